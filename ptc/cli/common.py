@@ -1,0 +1,97 @@
+"""Shared CLI plumbing: error → exit code mapping, options defined once, atomic output."""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import click
+
+from ptc.errors import InputError, PtcError
+from ptc.ingest import Overrides
+
+EXIT_OK = 0
+EXIT_INTERNAL = 1
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+def fail(message: str, code: int) -> "NoReturn":  # noqa: F821
+    """Print one line ``ptc: error: <message>`` on stderr and exit with ``code``."""
+    click.echo(f"ptc: error: {message}", err=True)
+    sys.exit(code)
+
+
+def handle_errors(command):
+    """Wrap a command body: PtcError → one line + exit 2; Ctrl-C → exit 130; bugs → exit 1.
+
+    With ``--debug`` on the root group the traceback is shown instead.
+    """
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        debug = bool(click.get_current_context().find_root().params.get("debug"))
+        try:
+            return command(*args, **kwargs)
+        except InputError as err:
+            if debug:
+                raise
+            fail(str(err), EXIT_BAD_INPUT)
+        except PtcError as err:
+            if debug:
+                raise
+            fail(str(err), EXIT_BAD_INPUT)
+        except KeyboardInterrupt:
+            fail("interrupted", EXIT_INTERRUPTED)
+        except Exception as err:  # a bug: say so in one line unless --debug
+            if debug:
+                raise
+            fail(f"internal error: {type(err).__name__}: {err} (rerun with --debug for the traceback)",
+                 EXIT_INTERNAL)
+
+    return wrapper
+
+
+def override_options(command):
+    """Options that supply metadata a file lacks: --black, --white, --pattern, --exposure."""
+    command = click.option("--exposure", "exposure_s", type=float, default=None,
+                           help="Exposure time in seconds, for files that lack it.")(command)
+    command = click.option("--pattern", type=str, default=None,
+                           help="CFA pattern (RGGB, BGGR, GRBG, GBRG or mono), for files that lack it.")(command)
+    command = click.option("--white", "white_dn", type=float, default=None,
+                           help="White (clip) level in DN, overriding the file's.")(command)
+    command = click.option("--black", "black_dn", type=float, default=None,
+                           help="Black level in DN (all channels), overriding the file's.")(command)
+    return command
+
+
+def overrides_from(black_dn, white_dn, pattern, exposure_s) -> Overrides:
+    """Build the ingest Overrides from the shared CLI options."""
+    return Overrides(black_dn=black_dn, white_dn=white_dn, pattern=pattern, exposure_s=exposure_s)
+
+
+def write_atomically(path: str | os.PathLike, text: str, force: bool) -> None:
+    """Write ``text`` to ``path`` via a temporary file in the same folder and a rename.
+
+    Refuses to replace an existing file unless ``force``; never leaves a partial file behind.
+    """
+    target = Path(path)
+    if target.is_dir():
+        raise InputError(str(target), "is a directory, expected an output file name")
+    if target.exists() and not force:
+        raise InputError(str(target), "already exists (use --force to overwrite)")
+    folder = target.parent if str(target.parent) else Path(".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
+    except OSError as err:
+        raise InputError(str(target), f"cannot write here: {err.strerror}") from None
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
