@@ -95,3 +95,11 @@ def write_atomically(path: str | os.PathLike, text: str, force: bool) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def progress_bar(total: int, unit: str, enabled: bool = True):
+    """A tqdm bar on stderr, shown only when enabled and stderr is a terminal."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit=f" {unit}", file=sys.stderr, leave=False,
+                disable=not (enabled and sys.stderr.isatty()))

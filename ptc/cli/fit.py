@@ -1,0 +1,50 @@
+"""``ptc fit FILES...``: characterize a sensor from a burst of raw frames of one static scene."""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from ptc.cli.common import handle_errors, override_options, overrides_from, progress_bar, write_atomically
+from ptc.estimate import BinningParameters
+from ptc.fit import FitParameters
+from ptc.pipeline import Parameters, characterize_files
+from ptc.report.text import full_report
+
+
+@click.command("fit")
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=True))
+@click.option("--json", "as_json", is_flag=True, help="Print the ptc.fit/1 JSON object on stdout (nothing else).")
+@click.option("-o", "--output", type=click.Path(), default=None, help="Also write the JSON result to this file.")
+@click.option("--force", is_flag=True, help="Overwrite an existing output file.")
+@override_options
+@click.option("--bins", "n_bins", type=click.IntRange(8, 1000), default=BinningParameters.n_bins, show_default=True,
+              help="Photon-transfer bins, spaced evenly in √signal.")
+@click.option("--min-bin-pixels", type=click.IntRange(10), default=BinningParameters.min_pixels_per_bin,
+              show_default=True, help="Fewest pixels in a usable bin.")
+@click.option("--clip-sigma", type=click.FloatRange(0), default=FitParameters.clip_sigma, show_default=True,
+              help="Drop bins within this many temporal σ of the black or white clip point.")
+@click.option("--no-drift-correction", is_flag=True, help="Do not remove illumination drift (flicker) variance.")
+@click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="Frames decoded in parallel.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+@handle_errors
+def command(files, as_json, output, force, black_dn, white_dn, pattern, exposure_s, n_bins, min_bin_pixels,
+            clip_sigma, no_drift_correction, threads, quiet):
+    """Fit var = a·signal + b per CFA channel and report gain, read noise, full well, DR and SNR."""
+    params = Parameters(
+        binning=BinningParameters(n_bins=n_bins, min_pixels_per_bin=min_bin_pixels),
+        fit=FitParameters(clip_sigma=clip_sigma),
+        correct_drift=not no_drift_correction,
+        threads=threads,
+    )
+    overrides = overrides_from(black_dn, white_dn, pattern, exposure_s)
+    with progress_bar(len(files), "frames", enabled=not (as_json or quiet)) as bar:
+        result = characterize_files(list(files), overrides, params, on_frame=lambda _: bar.update(1))
+    text = result.to_json()
+    if output:
+        write_atomically(output, text, force)
+    if as_json:
+        sys.stdout.write(text)
+    else:
+        click.echo(full_report(result), nl=False)

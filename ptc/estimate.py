@@ -1,0 +1,151 @@
+"""Estimate photon-transfer points: per channel, bins of pixels by mean signal with their mean variance.
+
+Bins are spaced evenly in √signal (equal-width bins cost about 2× in read-noise precision). Within a
+bin, pixels whose temporal variance is improbably large for the bin (a chi-square tail probability
+below ``outlier_tail_probability``: RTS/flickering pixels, defects) are rejected before averaging.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats as sps
+
+from ptc.accumulate import BurstStatistics
+from ptc.cfa import channel_black_dn, channel_values, mean_channel_black_dn
+
+
+@dataclass(frozen=True)
+class BinningParameters:
+    """How pixels are binned into photon-transfer points.
+
+    n_bins : number of bins spaced evenly in √signal between the lowest and highest pixel mean.
+    min_pixels_per_bin : bins with fewer pixels are dropped.
+    outlier_tail_probability : a pixel is rejected from its bin when its variance exceeds the bin
+        mean by more than the chi-square(N−1) quantile at this upper-tail probability.
+    low_quantile : pixel means below this quantile of a channel are left out (dead pixels).
+    """
+
+    n_bins: int = 64
+    min_pixels_per_bin: int = 200
+    outlier_tail_probability: float = 1e-6
+    low_quantile: float = 1e-4
+
+
+@dataclass
+class ChannelPoints:
+    """Photon-transfer points of one channel (arrays over bins) and the levels they relate to.
+
+    signal_dn, variance_dn2 : bin means of black-subtracted pixel means and of temporal variances.
+    n_pixels, n_rejected : pixels kept / rejected as outliers in each bin.
+    bin_low_dn, bin_high_dn : bin edges in black-subtracted DN.
+    clip_low_dn : black-subtracted value where the data clips at the bottom (raw 0), DN.
+    clip_high_dn : black-subtracted value where the data clips at the top: the lower of the white
+        level and the highest pixel mean seen, DN.
+    black_dn : mean black level of the channel, DN.
+    n_frames : frames behind each pixel's statistics.
+    """
+
+    name: str
+    signal_dn: np.ndarray
+    variance_dn2: np.ndarray
+    n_pixels: np.ndarray
+    n_rejected: np.ndarray
+    bin_low_dn: np.ndarray
+    bin_high_dn: np.ndarray
+    clip_low_dn: float
+    clip_high_dn: float
+    black_dn: float
+    white_dn: float
+    n_frames: int
+    total_pixels: int
+
+
+def illumination_factors(frame_signal_dn: np.ndarray) -> np.ndarray:
+    """Per-frame illumination relative to the burst mean, per channel: array (n_frames, n_channels).
+
+    Channels without signal (mean ≤ 1 DN) get factors of exactly 1 (no drift can be measured).
+    """
+    mean = np.nanmean(frame_signal_dn, axis=0)
+    usable = mean > 1.0
+    factors = np.ones_like(frame_signal_dn)
+    factors[:, usable] = frame_signal_dn[:, usable] / mean[usable]
+    return factors
+
+
+def drift_variance(factors: np.ndarray) -> np.ndarray:
+    """Sample variance (ddof = 1) of the illumination factors, per channel (dimensionless)."""
+    if factors.shape[0] < 2:
+        return np.zeros(factors.shape[1])
+    return np.var(factors, axis=0, ddof=1)
+
+
+def channel_points(burst: BurstStatistics, params: BinningParameters,
+                   correct_drift: bool = True) -> list[ChannelPoints]:
+    """Photon-transfer points for every channel of a burst.
+
+    With ``correct_drift`` the variance added by frame-to-frame illumination drift,
+    signal² · Var(illumination factor), is subtracted per pixel before binning.
+    """
+    info = burst.info
+    mean_raw = burst.moments.mean()
+    variance = burst.moments.variance()
+    drift = drift_variance(illumination_factors(burst.frame_signal_dn)) if correct_drift \
+        else np.zeros(len(info.channel_names))
+    out = []
+    for channel, name in enumerate(info.channel_names):
+        black = channel_black_dn(info, channel)
+        signal = channel_values(mean_raw, info, channel) - black
+        var = channel_values(variance, info, channel) - signal * signal * drift[channel]
+        finite = np.isfinite(signal) & np.isfinite(var)
+        signal, var, black = signal[finite], var[finite], black[finite]
+        black_mean = mean_channel_black_dn(info, channel)
+        clip_high = min(info.white_level_dn - black_mean, float(np.max(signal))) if signal.size else 0.0
+        out.append(_bin_channel(name, signal, var, params, burst.n_frames, black_mean,
+                                info.white_level_dn, clip_high, int(finite.size)))
+    return out
+
+
+def _bin_channel(name: str, signal: np.ndarray, var: np.ndarray, params: BinningParameters,
+                 n_frames: int, black_dn: float, white_dn: float, clip_high_dn: float,
+                 total_pixels: int) -> ChannelPoints:
+    low = float(np.quantile(signal, params.low_quantile)) if signal.size else 0.0
+    high = float(clip_high_dn)
+    keep = (signal >= low) & (signal <= high)
+    signal, var = signal[keep], var[keep]
+    span = max(high - low, 1e-12)
+    root_step = np.sqrt(span) / params.n_bins
+    index = np.minimum((np.sqrt(np.maximum(signal - low, 0.0)) / root_step).astype(np.int64),
+                       params.n_bins - 1)
+    counts = np.bincount(index, minlength=params.n_bins)
+    mean_var = np.bincount(index, var, minlength=params.n_bins) / np.maximum(counts, 1)
+    threshold = mean_var * _outlier_ratio(n_frames, params.outlier_tail_probability)
+    inlier = var <= threshold[index]
+    n_kept = np.bincount(index, inlier, minlength=params.n_bins).astype(np.int64)
+    sum_signal = np.bincount(index, signal * inlier, minlength=params.n_bins)
+    sum_var = np.bincount(index, var * inlier, minlength=params.n_bins)
+    edges = low + (np.arange(params.n_bins + 1) * root_step) ** 2
+    full = n_kept >= params.min_pixels_per_bin
+    n = np.maximum(n_kept[full], 1)
+    return ChannelPoints(
+        name=name,
+        signal_dn=sum_signal[full] / n,
+        variance_dn2=sum_var[full] / n,
+        n_pixels=n_kept[full],
+        n_rejected=(counts - n_kept)[full],
+        bin_low_dn=edges[:-1][full],
+        bin_high_dn=edges[1:][full],
+        clip_low_dn=-black_dn,
+        clip_high_dn=high,
+        black_dn=black_dn,
+        white_dn=white_dn,
+        n_frames=n_frames,
+        total_pixels=total_pixels,
+    )
+
+
+def _outlier_ratio(n_frames: int, tail_probability: float) -> float:
+    """Upper chi-square quantile of s²/σ² with N−1 degrees of freedom at ``tail_probability``."""
+    dof = max(n_frames - 1, 1)
+    return float(sps.chi2.isf(tail_probability, dof) / dof)

@@ -1,0 +1,223 @@
+"""Fit the affine noise model var = a·signal + b to photon-transfer points, and derive the figures.
+
+Weighted least squares with weights 1/Var(bin variance), where for N frames and n pixels
+
+    Var(bin variance) ≈ [2 v²/(N−1) + κ₄/N + a²·v/N] / n,   v = a·x + b (model, floored at 1/12 DN²),
+
+κ₄ = a³·x is the Poisson fourth cumulant in DN⁴ and a²·v/N the effect of the noisy bin mean (x-error).
+Weights come from the model, iterated (IRLS), not from the noisy observed variances, which would
+bias the fit. Bins whose pixels come within ``clip_sigma`` temporal σ of a clip point (raw 0 below,
+the clip level above) are excluded: clipping biases both mean and variance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ptc.errors import PtcError
+from ptc.estimate import ChannelPoints
+from ptc.results import AffineFit, Estimate, estimate
+
+QUANTIZATION_VARIANCE_DN2 = 1.0 / 12.0
+
+
+class FitError(PtcError):
+    """The data cannot support a fit (too few usable points, no signal range)."""
+
+
+@dataclass(frozen=True)
+class FitParameters:
+    """Thresholds of the fit, each recorded in the result.
+
+    clip_sigma : bins whose pixels come within this many temporal σ of a clip point are dropped.
+    preliminary_range : (low, high) fractions of the clip level for the first, guard-setting fit.
+    min_points : fewest usable bins for a fit.
+    irls_iterations : reweighting passes (weights from the current model).
+    quantization_limit_dn : read noise below this (DN) is flagged ``quantization_limited``.
+    misfit_sigma : when χ²/dof exceeds 1 + misfit_sigma·√(2/dof), standard errors are scaled by
+        √(χ²/dof) and the fit is flagged ``model_misfit``.
+    snr_reference_fraction : fraction of full well at which SNR is reported.
+    """
+
+    clip_sigma: float = 4.0
+    preliminary_range: tuple[float, float] = (0.05, 0.6)
+    min_points: int = 3
+    irls_iterations: int = 4
+    quantization_limit_dn: float = 0.5
+    misfit_sigma: float = 3.0
+    snr_reference_fraction: float = 0.18
+
+
+def point_variance(x: np.ndarray, n_pixels: np.ndarray, n_frames: int, a: float, b: float) -> np.ndarray:
+    """Variance (DN⁴) of each bin's mean temporal variance under the model var = a·x + b."""
+    v = np.maximum(a * x + b, QUANTIZATION_VARIANCE_DN2)
+    kappa4 = max(a, 0.0) ** 3 * np.maximum(x, 0.0)
+    return (2.0 * v * v / max(n_frames - 1, 1) + kappa4 / n_frames + a * a * v / n_frames) / n_pixels
+
+
+def weighted_line(x: np.ndarray, y: np.ndarray, var_y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Weighted least-squares line y = a·x + b; returns ((a, b), 2×2 covariance, χ²)."""
+    w = 1.0 / var_y
+    design = np.column_stack([x, np.ones_like(x)])
+    normal = design.T @ (design * w[:, None])
+    cov = np.linalg.inv(normal)
+    theta = cov @ (design.T @ (w * y))
+    chi2 = float(np.sum(w * (y - design @ theta) ** 2))
+    return theta, cov, chi2
+
+
+def weighted_slope_through_origin(x: np.ndarray, y: np.ndarray, var_y: np.ndarray) -> tuple[float, float]:
+    """Weighted least-squares slope of y = a·x; returns (a, variance of a)."""
+    w = 1.0 / var_y
+    sxx = float(np.sum(w * x * x))
+    return float(np.sum(w * x * y) / sxx), 1.0 / sxx
+
+
+def fit_points(points: ChannelPoints, params: FitParameters) -> tuple[AffineFit, np.ndarray, np.ndarray]:
+    """Fit one channel; returns (fit, mask of bins used, model standard error of each bin's variance)."""
+    x, y, n = points.signal_dn, points.variance_dn2, points.n_pixels
+    lo, hi = params.preliminary_range
+    prelim = (x >= lo * points.clip_high_dn) & (x <= hi * points.clip_high_dn)
+    if np.count_nonzero(prelim) < params.min_points:
+        prelim = x <= hi * points.clip_high_dn
+    if np.count_nonzero(prelim) < params.min_points:
+        raise FitError(f"channel {points.name}: only {np.count_nonzero(prelim)} usable photon-transfer "
+                       f"points (too little signal range to fit)")
+    theta, _, _ = _irls(x[prelim], y[prelim], n[prelim], points.n_frames, params)
+    used = prelim
+    for _ in range(3):  # the guard depends on the fit, the fit on the guard: settle both
+        used = unclipped_bins(points, theta[0], theta[1], params.clip_sigma)
+        if np.count_nonzero(used) < params.min_points:
+            raise FitError(f"channel {points.name}: only {np.count_nonzero(used)} photon-transfer points "
+                           f"clear of clipping (too little signal range to fit)")
+        theta, cov, chi2 = _irls(x[used], y[used], n[used], points.n_frames, params)
+    a, b = float(theta[0]), float(theta[1])
+    dof = int(np.count_nonzero(used)) - 2
+    flags: list[str] = []
+    scale = _misfit_scale(chi2, dof, params.misfit_sigma)
+    if scale > 1.0:
+        flags.append("model_misfit")
+        cov = cov * scale
+    if b < 0.0:
+        var_y = point_variance(x[used], n[used], points.n_frames, a, 0.0)
+        a, var_a = weighted_slope_through_origin(x[used], y[used], var_y)
+        cov = np.array([[var_a * scale, 0.0], [0.0, cov[1, 1]]])
+        b = 0.0
+        flags.append("read_noise_clamped_at_zero")
+    stderr = np.sqrt(point_variance(x, n, points.n_frames, a, b))
+    fit = AffineFit(a=a, b=b, cov=cov.tolist(), chi2=chi2, dof=dof,
+                    signal_range_dn=(float(points.bin_low_dn[used].min()), float(points.bin_high_dn[used].max())),
+                    flags=flags)
+    return fit, used, stderr
+
+
+def unclipped_bins(points: ChannelPoints, a: float, b: float, clip_sigma: float) -> np.ndarray:
+    """Bins whose whole pixel range stays ``clip_sigma`` temporal σ (per frame) inside both clip points."""
+    def sigma(s: np.ndarray) -> np.ndarray:
+        return np.sqrt(np.maximum(a * s + b, QUANTIZATION_VARIANCE_DN2))
+
+    low_ok = points.bin_low_dn - clip_sigma * sigma(points.bin_low_dn) > points.clip_low_dn
+    high_ok = points.bin_high_dn + clip_sigma * sigma(points.bin_high_dn) < points.clip_high_dn
+    return low_ok & high_ok
+
+
+def _irls(x, y, n, n_frames, params: FitParameters):
+    theta, cov, chi2 = weighted_line(x, y, np.maximum(y, QUANTIZATION_VARIANCE_DN2) ** 2 / n)
+    for _ in range(params.irls_iterations):
+        theta, cov, chi2 = weighted_line(x, y, point_variance(x, n, n_frames, theta[0], theta[1]))
+    return theta, cov, chi2
+
+
+def _misfit_scale(chi2: float, dof: int, misfit_sigma: float) -> float:
+    if dof <= 0:
+        return 1.0
+    reduced = chi2 / dof
+    return reduced if reduced > 1.0 + misfit_sigma * math.sqrt(2.0 / dof) else 1.0
+
+
+def combine_fits(fits: list[AffineFit], misfit_sigma: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Inverse-covariance weighted mean of several channels' (a, b); returns (θ, cov, flags).
+
+    When the channels disagree beyond their errors (χ² test as in :class:`FitParameters`),
+    the covariance is scaled by χ²/dof and ``channels_disagree`` is flagged.
+    """
+    thetas = [np.array([f.a, f.b]) for f in fits]
+    infos = [np.linalg.inv(np.asarray(f.cov)) for f in fits]
+    cov = np.linalg.inv(sum(infos))
+    theta = cov @ sum(i @ t for i, t in zip(infos, thetas))
+    flags: list[str] = []
+    if len(fits) > 1:
+        chi2 = float(sum((t - theta) @ i @ (t - theta) for i, t in zip(infos, thetas)))
+        scale = _misfit_scale(chi2, 2 * (len(fits) - 1), misfit_sigma)
+        if scale > 1.0:
+            cov = cov * scale
+            flags.append("channels_disagree")
+    return theta, cov, flags
+
+
+def propagate(func: Callable[[float, float], float], theta: np.ndarray, cov: np.ndarray) -> tuple[float, float]:
+    """Value and delta-method standard error of ``func(a, b)`` given (a, b) and their covariance."""
+    value = func(theta[0], theta[1])
+    grad = np.zeros(2)
+    for i in range(2):
+        h = 1e-6 * max(abs(theta[i]), math.sqrt(abs(cov[i][i])), 1e-12)
+        up, down = np.array(theta, dtype=float), np.array(theta, dtype=float)
+        up[i] += h
+        down[i] -= h
+        grad[i] = (func(*up) - func(*down)) / (2.0 * h)
+    variance = float(grad @ np.asarray(cov) @ grad)
+    return float(value), math.sqrt(max(variance, 0.0))
+
+
+def derived_estimates(theta: np.ndarray, cov: np.ndarray, clip_signal_dn: float, white_signal_dn: float,
+                      params: FitParameters, fit_flags: list[str] = ()) -> dict[str, Estimate]:
+    """Gain, read noise, noise floor, full well, dynamic range and SNR from (a, b) and the clip level.
+
+    ``clip_signal_dn`` is the black-subtracted level where the data clips; ``white_signal_dn`` the
+    black-subtracted white level (used only to say where the clip level came from).
+    """
+    def read_dn(a, b):
+        return math.sqrt(max(b - QUANTIZATION_VARIANCE_DN2, 0.0))
+
+    def floor_e(a, b):
+        return math.sqrt(max(b, 0.0)) / a
+
+    def full_well(a, b):
+        return clip_signal_dn / a
+
+    def dr_stops(a, b):
+        return math.log2(full_well(a, b) / floor_e(a, b)) if b > 0 else math.inf
+
+    def snr_db(a, b):
+        s = params.snr_reference_fraction * full_well(a, b)
+        return 20.0 * math.log10(s / math.sqrt(s + floor_e(a, b) ** 2))
+
+    formulas = {
+        "gain_e_per_dn": lambda a, b: 1.0 / a,
+        "read_noise_dn": read_dn,
+        "read_noise_e": lambda a, b: read_dn(a, b) / a,
+        "noise_floor_e": floor_e,
+        "full_well_e": full_well,
+        "dynamic_range_stops": dr_stops,
+        "dynamic_range_db": lambda a, b: 20.0 * math.log10(2.0) * dr_stops(a, b),
+        "snr_18pct_db": snr_db,
+    }
+    shared = [f for f in fit_flags if f in ("model_misfit", "channels_disagree")]
+    flags: dict[str, list[str]] = {key: list(shared) for key in formulas}
+    if read_dn(*theta) < params.quantization_limit_dn:
+        for key in ("read_noise_dn", "read_noise_e"):
+            flags[key].append("quantization_limited")
+    if "read_noise_clamped_at_zero" in fit_flags:
+        for key in ("read_noise_dn", "read_noise_e", "noise_floor_e", "dynamic_range_stops", "dynamic_range_db"):
+            flags[key].append("read_noise_clamped_at_zero")
+    flags["full_well_e"].append("from_white_level" if clip_signal_dn >= white_signal_dn - 0.5
+                                else "from_highest_signal")
+    out = {}
+    for key, func in formulas.items():
+        value, stderr = propagate(func, theta, cov)
+        out[key] = estimate(key, value, stderr, flags[key])
+    return out

@@ -1,0 +1,1 @@
+"""Report: turn results into text tables (and, later, plots, HTML and exports)."""

@@ -1,0 +1,69 @@
+"""Readable text tables of a fit result, labelled and united from the quantity registry."""
+
+from __future__ import annotations
+
+import math
+
+from ptc.quantities import QUANTITIES, SUMMARY_KEYS
+from ptc.results import Estimate, FitResult
+
+
+def format_value(estimate: Estimate, digits: int = 4) -> str:
+    """``value ± stderr`` with the standard error to two significant digits and the value to match."""
+    value, err = estimate.value, estimate.stderr
+    if not math.isfinite(value):
+        return "n/a"
+    if not math.isfinite(err) or err <= 0:
+        return f"{value:.{digits}g}"
+    decimals = max(0, 1 - int(math.floor(math.log10(err))))
+    return f"{value:.{decimals}f} ± {err:.{decimals}f}"
+
+
+def summary_table(result: FitResult) -> str:
+    """The summary as an aligned table: quantity, value ± standard error, unit, flags."""
+    rows = [("quantity", "value ± stderr", "unit", "flags")]
+    for key in SUMMARY_KEYS:
+        if key in result.summary:
+            q, e = QUANTITIES[key], result.summary[key]
+            rows.append((f"{q.label}", format_value(e, q.digits), q.unit, ", ".join(e.flags)))
+    return _align(rows)
+
+
+def channel_table(result: FitResult) -> str:
+    """Per-channel gain, read noise and fit quality, one row per CFA channel."""
+    rows = [("channel", "gain e-/DN", "read noise e-", "read noise DN", "black DN", "clip DN",
+             "fit range DN", "χ²/dof")]
+    for c in result.channels:
+        lo, hi = c.fit.signal_range_dn
+        rows.append((c.name, format_value(c.estimates["gain_e_per_dn"]), format_value(c.estimates["read_noise_e"]),
+                     format_value(c.estimates["read_noise_dn"]), f"{c.black_level_dn:g}", f"{c.clip_level_dn:g}",
+                     f"{lo:.0f}…{hi:.0f}", f"{c.fit.chi2:.0f}/{c.fit.dof}"))
+    return _align(rows)
+
+
+def inputs_line(result: FitResult) -> str:
+    """One line saying what was measured: frames, camera, size, settings, drift."""
+    i = result.inputs
+    parts = [f"{i['n_frames']} frames", i.get("camera") or "unknown camera", f"{i['width']}×{i['height']}",
+             i["cfa_pattern"]]
+    if i.get("iso"):
+        parts.append(f"ISO {i['iso']:g}")
+    if i.get("exposure_s"):
+        parts.append(f"{i['exposure_s']:g} s")
+    drift = i["illumination"]["drift_percent"]
+    parts.append(f"illumination drift {drift['value']:.3f} % (corrected)" if drift["value"] is not None else "")
+    return ", ".join(p for p in parts if p)
+
+
+def full_report(result: FitResult) -> str:
+    """Inputs line, summary table and channel table, ready to print."""
+    skipped = "; ".join(f"{s['stage']}: {s['reason']}" for s in result.stages["skipped"])
+    return "\n".join([inputs_line(result), "", summary_table(result), "", channel_table(result), "",
+                      f"skipped — {skipped}"]) + "\n"
+
+
+def _align(rows: list[tuple[str, ...]]) -> str:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)

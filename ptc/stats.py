@@ -1,0 +1,158 @@
+"""Streaming per-pixel temporal statistics: memory O(one frame) whatever the number of frames.
+
+Two accumulators with one interface (``add``, ``merge``, ``mean``, ``variance``):
+
+* :class:`ExactMoments` for uint8/uint16 data: int64 sums of x and uint64 sums of x², exact.
+  x² is formed with ``np.multiply(x, x, dtype=np.uint32)`` (``x*x`` on uint16 wraps).
+* :class:`FloatMoments` for float (or wide integer) data: Chan/Welford in float64 around a shift
+  (the first frame), with a per-pixel count so NaN/Inf pixels are skipped, not propagated.
+
+Partial accumulators merge exactly, so frames may be decoded and accumulated in parallel.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Pixels per tile: the inner loop works on tiles that stay in cache (x, x², two sums).
+TILE_PIXELS = 1 << 16
+
+
+class ExactMoments:
+    """Exact per-pixel sums of x and x² over frames of unsigned integer data (≤ 16 bits)."""
+
+    def __init__(self, shape: tuple[int, int]):
+        self.shape = tuple(shape)
+        self.n_frames = 0
+        self.sum_x = np.zeros(self.shape, dtype=np.int64)
+        self.sum_x2 = np.zeros(self.shape, dtype=np.uint64)
+        self.max_value = 0
+
+    def add(self, pixels: np.ndarray) -> None:
+        """Add one frame (uint8 or uint16, same shape) to the sums."""
+        _check_frame(pixels, self.shape)
+        flat = np.ascontiguousarray(pixels).reshape(-1)
+        s1 = self.sum_x.reshape(-1)
+        s2 = self.sum_x2.reshape(-1)
+        square = np.empty(min(TILE_PIXELS, flat.size), dtype=np.uint32)
+        for start in range(0, flat.size, TILE_PIXELS):
+            tile = flat[start:start + TILE_PIXELS]
+            sq = square[:tile.size]
+            np.multiply(tile, tile, out=sq, dtype=np.uint32)
+            s1[start:start + tile.size] += tile
+            s2[start:start + tile.size] += sq
+        self.n_frames += 1
+        self.max_value = max(self.max_value, int(np.iinfo(pixels.dtype).max))
+
+    def merge(self, other: "ExactMoments") -> "ExactMoments":
+        """Fold another accumulator of the same shape into this one (exact); returns self."""
+        if other.shape != self.shape:
+            raise ValueError(f"cannot merge moments of shape {other.shape} into {self.shape}")
+        self.sum_x += other.sum_x
+        self.sum_x2 += other.sum_x2
+        self.n_frames += other.n_frames
+        self.max_value = max(self.max_value, other.max_value)
+        return self
+
+    def count(self) -> np.ndarray | int:
+        """Frames contributing to each pixel (the same for all pixels here)."""
+        return self.n_frames
+
+    def mean(self) -> np.ndarray:
+        """Per-pixel temporal mean, float64, in DN."""
+        return self.sum_x / float(self.n_frames)
+
+    def variance(self) -> np.ndarray:
+        """Per-pixel unbiased temporal variance (ddof = 1), float64, in DN².
+
+        Computed as (N·Σx² − (Σx)²) / (N·(N−1)) in exact int64 while that cannot overflow,
+        else in float64 around the mean (still exact to ~1e-12 relative at 16 bits).
+        """
+        n = self.n_frames
+        if n < 2:
+            raise ValueError("the variance needs at least 2 frames")
+        fits_int64 = float(n) * float(n) * float(self.max_value) ** 2 < 2.0 ** 62
+        if fits_int64:
+            numerator = n * self.sum_x2.astype(np.int64) - self.sum_x * self.sum_x
+            return numerator / float(n * (n - 1))
+        s1 = self.sum_x.astype(np.float64)
+        return (self.sum_x2.astype(np.float64) - s1 * (s1 / n)) / (n - 1)
+
+
+class FloatMoments:
+    """Per-pixel mean and M2 in float64 by Chan/Welford updates around a shift; skips non-finite values."""
+
+    def __init__(self, shape: tuple[int, int]):
+        self.shape = tuple(shape)
+        self.n_frames = 0
+        self.shift: np.ndarray | None = None
+        self.n = np.zeros(self.shape, dtype=np.int64)
+        self.mean_dev = np.zeros(self.shape, dtype=np.float64)  # mean of (x − shift)
+        self.m2 = np.zeros(self.shape, dtype=np.float64)
+        self.n_nonfinite = 0
+
+    def add(self, pixels: np.ndarray) -> None:
+        """Add one frame (any real dtype, same shape); NaN/Inf pixels are counted and skipped."""
+        _check_frame(pixels, self.shape)
+        x = pixels.astype(np.float64, copy=False)
+        finite = np.isfinite(x)
+        self.n_nonfinite += int(finite.size - np.count_nonzero(finite))
+        if self.shift is None:
+            self.shift = np.where(finite, x, 0.0)
+        dev = np.where(finite, x - self.shift, 0.0)
+        self.n += finite
+        delta = dev - self.mean_dev
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self.mean_dev += np.where(finite, delta / np.maximum(self.n, 1), 0.0)
+        self.m2 += np.where(finite, delta * (dev - self.mean_dev), 0.0)
+        self.n_frames += 1
+
+    def merge(self, other: "FloatMoments") -> "FloatMoments":
+        """Fold another accumulator into this one with Chan's parallel formula; returns self."""
+        if other.shape != self.shape:
+            raise ValueError(f"cannot merge moments of shape {other.shape} into {self.shape}")
+        if other.shift is None:
+            return self
+        if self.shift is None:
+            self.__dict__.update({k: (v.copy() if isinstance(v, np.ndarray) else v)
+                                  for k, v in other.__dict__.items()})
+            return self
+        other_mean = other.mean_dev + (other.shift - self.shift)
+        n = self.n + other.n
+        delta = other_mean - self.mean_dev
+        with np.errstate(invalid="ignore", divide="ignore"):
+            frac = np.where(n > 0, other.n / np.maximum(n, 1), 0.0)
+        self.mean_dev = self.mean_dev + delta * frac
+        self.m2 = self.m2 + other.m2 + delta * delta * self.n * frac
+        self.n = n
+        self.n_frames += other.n_frames
+        self.n_nonfinite += other.n_nonfinite
+        return self
+
+    def count(self) -> np.ndarray:
+        """Finite values seen per pixel."""
+        return self.n
+
+    def mean(self) -> np.ndarray:
+        """Per-pixel temporal mean, float64 (NaN where no finite value was seen)."""
+        with np.errstate(invalid="ignore"):
+            return np.where(self.n > 0, self.mean_dev + self.shift, np.nan)
+
+    def variance(self) -> np.ndarray:
+        """Per-pixel unbiased temporal variance (ddof = 1), float64 (NaN where fewer than 2 values)."""
+        if self.n_frames < 2:
+            raise ValueError("the variance needs at least 2 frames")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(self.n > 1, self.m2 / (self.n - 1), np.nan)
+
+
+def moments_for(pixels: np.ndarray) -> ExactMoments | FloatMoments:
+    """The right (empty) accumulator for frames like ``pixels``: exact for ≤16-bit unsigned ints."""
+    if pixels.dtype in (np.uint8, np.uint16):
+        return ExactMoments(pixels.shape)
+    return FloatMoments(pixels.shape)
+
+
+def _check_frame(pixels: np.ndarray, shape: tuple[int, ...]) -> None:
+    if pixels.shape != shape:
+        raise ValueError(f"frame of shape {pixels.shape} does not match {shape}")
