@@ -1,8 +1,15 @@
 """Estimate photon-transfer points: per channel, bins of pixels by mean signal with their mean variance.
 
-Bins are spaced evenly in √signal (equal-width bins cost about 2× in read-noise precision). Within a
-bin, pixels whose temporal variance is improbably large for the bin (a chi-square tail probability
-below ``outlier_tail_probability``: RTS/flickering pixels, defects) are rejected before averaging.
+Bins are spaced evenly in √signal (equal-width bins cost about 2× in read-noise precision).
+
+A pixel is assigned to a bin by the mean of its two same-colour neighbours along the row, not by its
+own mean: selecting pixels on their own noisy mean and then averaging that same mean is regression to
+the mean where the pixel density is steep (it biased read noise by +0.6 % at 4 frames). The
+neighbours' noise is independent of the pixel's, so the bin's average of the pixel's own mean and
+variance is unbiased. Within a bin, pixels are rejected when their variance is improbably large for
+the bin (chi-square tail probability below ``outlier_tail_probability``: RTS pixels, defects) or when
+their own mean departs from their neighbours' by more than ``texture_sigma`` noise σ (edges, texture:
+their neighbours do not predict them).
 """
 
 from __future__ import annotations
@@ -25,12 +32,15 @@ class BinningParameters:
     outlier_tail_probability : a pixel is rejected from its bin when its variance exceeds the bin
         mean by more than the chi-square(N−1) quantile at this upper-tail probability.
     low_quantile : pixel means below this quantile of a channel are left out (dead pixels).
+    texture_sigma : a pixel whose mean differs from its neighbours' by more than this many σ of that
+        difference is left out of its bin.
     """
 
     n_bins: int = 64
     min_pixels_per_bin: int = 200
     outlier_tail_probability: float = 1e-6
     low_quantile: float = 1e-4
+    texture_sigma: float = 6.0
 
 
 @dataclass
@@ -90,6 +100,7 @@ def channel_points(burst: BurstStatistics, params: BinningParameters,
     """
     info = burst.info
     mean_raw = burst.moments.mean()
+    key_raw = neighbour_mean(mean_raw, info.period)
     variance = burst.moments.variance()
     drift = drift_variance(illumination_factors(burst.frame_signal_dn)) if correct_drift \
         else np.zeros(len(info.channel_names))
@@ -97,31 +108,51 @@ def channel_points(burst: BurstStatistics, params: BinningParameters,
     for channel, name in enumerate(info.channel_names):
         black = channel_black_dn(info, channel)
         signal = channel_values(mean_raw, info, channel) - black
+        key = channel_values(key_raw, info, channel) - black
         var = channel_values(variance, info, channel) - signal * signal * drift[channel]
-        finite = np.isfinite(signal) & np.isfinite(var)
-        signal, var, black = signal[finite], var[finite], black[finite]
+        finite = np.isfinite(signal) & np.isfinite(var) & np.isfinite(key)
+        signal, key, var = signal[finite], key[finite], var[finite]
         black_mean = mean_channel_black_dn(info, channel)
         clip_high = min(info.white_level_dn - black_mean, float(np.max(signal))) if signal.size else 0.0
-        out.append(_bin_channel(name, signal, var, params, burst.n_frames, black_mean,
+        out.append(_bin_channel(name, key, signal, var, params, burst.n_frames, black_mean,
                                 info.white_level_dn, clip_high, int(finite.size)))
     return out
 
 
-def _bin_channel(name: str, signal: np.ndarray, var: np.ndarray, params: BinningParameters,
+def neighbour_mean(mean: np.ndarray, period: tuple[int, int]) -> np.ndarray:
+    """For each pixel, the mean of its two same-colour neighbours along the row (one at the edges).
+
+    ``period`` is the CFA tile (rows, columns): same-colour neighbours are one period apart.
+    Frames narrower than three tiles use the column neighbours instead.
+    """
+    rows, cols = period
+    height, width = mean.shape
+    if width < 3 * cols:
+        return neighbour_mean(mean.T, (cols, rows)).T
+    key = np.empty_like(mean)
+    key[:, cols:-cols] = 0.5 * (mean[:, :-2 * cols] + mean[:, 2 * cols:])
+    key[:, :cols] = mean[:, cols:2 * cols]
+    key[:, -cols:] = mean[:, -2 * cols:-cols]
+    return key
+
+
+def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray, params: BinningParameters,
                  n_frames: int, black_dn: float, white_dn: float, clip_high_dn: float,
                  total_pixels: int) -> ChannelPoints:
-    low = float(np.quantile(signal, params.low_quantile)) if signal.size else 0.0
+    low = float(np.quantile(key, params.low_quantile)) if key.size else 0.0
     high = float(clip_high_dn)
-    keep = (signal >= low) & (signal <= high)
-    signal, var = signal[keep], var[keep]
+    keep = (key >= low) & (key <= high)
+    key, signal, var = key[keep], signal[keep], var[keep]
     span = max(high - low, 1e-12)
     root_step = np.sqrt(span) / params.n_bins
-    index = np.minimum((np.sqrt(np.maximum(signal - low, 0.0)) / root_step).astype(np.int64),
+    index = np.minimum((np.sqrt(np.maximum(key - low, 0.0)) / root_step).astype(np.int64),
                        params.n_bins - 1)
     counts = np.bincount(index, minlength=params.n_bins)
     mean_var = np.bincount(index, var, minlength=params.n_bins) / np.maximum(counts, 1)
     threshold = mean_var * _outlier_ratio(n_frames, params.outlier_tail_probability)
-    inlier = var <= threshold[index]
+    # own mean − neighbours' mean has noise variance v/N + v/(2N) = 1.5·v/N
+    texture_tolerance = params.texture_sigma * np.sqrt(np.maximum(mean_var, 1.0 / 12.0) * 1.5 / n_frames)
+    inlier = (var <= threshold[index]) & (np.abs(signal - key) <= texture_tolerance[index])
     n_kept = np.bincount(index, inlier, minlength=params.n_bins).astype(np.int64)
     sum_signal = np.bincount(index, signal * inlier, minlength=params.n_bins)
     sum_var = np.bincount(index, var * inlier, minlength=params.n_bins)
