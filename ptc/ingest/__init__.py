@@ -1,10 +1,19 @@
-"""Ingest: read frames and their metadata from files; every reader returns a Frame (see frame.py)."""
+"""Ingest: read frames and their metadata from files; every reader returns a Frame (see frame.py).
+
+:func:`read_info` and :func:`read_frame` pick the reader by the file's content (magic bytes), with
+the extension as a hint only where content cannot decide (a plain TIFF versus a TIFF-based raw,
+unrecognised content), then apply command-line :class:`Overrides` and check the levels. Every
+failure is an :class:`~ptc.errors.InputError` naming the file and the reason.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
+from ptc.errors import InputError
 from ptc.ingest.frame import Frame, FrameInfo, bayer_layout, mono_layout
+from ptc.ingest.metadata import apply_overrides, check_levels
 
 
 @dataclass(frozen=True)
@@ -21,6 +30,94 @@ class Overrides:
     white_dn: float | None = None
     pattern: str | None = None
     exposure_s: float | None = None
+
+
+FITS_EXTENSIONS = {".fits", ".fit", ".fts"}
+IMAGE_EXTENSIONS = {".png", ".tif", ".tiff", ".exr"}
+TIFF_MAGIC = (b"II*\x00", b"MM\x00*")
+IMAGE_MAGIC = (b"\x89PNG\r\n\x1a\n", b"v/1\x01")  # PNG, OpenEXR
+JPEG_MAGIC = b"\xff\xd8\xff"
+FITS_MAGIC = b"SIMPLE  ="
+DNG_VERSION_TAG = 50706
+
+
+def _head(path: str, size: int = 512) -> bytes:
+    """The first ``size`` bytes of a readable, non-empty regular file; raises InputError otherwise."""
+    file = Path(path)
+    if not file.exists():
+        raise InputError(path, "no such file")
+    if file.is_dir():
+        raise InputError(path, "is a directory, expected a frame file")
+    try:
+        with open(file, "rb") as handle:
+            head = handle.read(size)
+    except OSError as err:
+        raise InputError(path, f"cannot read ({err.strerror or err})") from None
+    if not head:
+        raise InputError(path, "empty file (0 bytes)")
+    return head
+
+
+def looks_like_text(head: bytes) -> bool:
+    """Whether a file's first bytes are all printable ASCII or line breaks/tabs.
+
+    Binary formats (raw headers, image magics) always hold a NUL or other control byte within
+    their first 512 bytes; FITS is text-like but is recognised before this test.
+    """
+    return all(32 <= byte < 127 or byte in b"\t\r\n" for byte in head)
+
+
+def _is_dng(path: str) -> bool:
+    """Whether a TIFF file carries the DNGVersion tag (a raw, whatever its extension)."""
+    import tifffile  # loaded on first use, like the readers
+
+    try:
+        with tifffile.TiffFile(path) as tif:
+            return DNG_VERSION_TAG in tif.pages.first.tags
+    except Exception:  # not parseable by tifffile: let the image reader report it
+        return False
+
+
+def _reader(path: str):
+    """The reader module (``raw``, ``fits`` or ``image``) for ``path``, chosen by content first."""
+    from ptc.ingest import fits, image, raw  # rawpy/astropy/OIIO load on first use: `ptc --help` stays fast
+
+    head, suffix = _head(path), Path(path).suffix.lower()
+    if head.startswith(JPEG_MAGIC):
+        raise InputError(path, "JPEG is lossy, processed data, not a raw sensor frame")
+    if head.startswith(FITS_MAGIC):
+        return fits
+    if head.startswith(IMAGE_MAGIC):
+        return image
+    if looks_like_text(head):
+        raise InputError(path, "is a text file, not an image or camera raw")
+    if head.startswith(TIFF_MAGIC):
+        return image if suffix in {".tif", ".tiff"} and not _is_dng(path) else raw
+    if suffix in FITS_EXTENSIONS:
+        return fits
+    return image if suffix in IMAGE_EXTENSIONS else raw
+
+
+def read_info(path, overrides: Overrides = Overrides()) -> FrameInfo:
+    """Return what a file says about its frame (no pixels copied), with ``overrides`` applied.
+
+    Raises InputError for a file that cannot be used (missing, unreadable, unsupported, absurd levels).
+    """
+    path = str(path)
+    return check_levels(apply_overrides(_reader(path).read_info(path), overrides))
+
+
+def read_frame(path, overrides: Overrides = Overrides()) -> Frame:
+    """Return a file's pixels and FrameInfo, with ``overrides`` applied to the info.
+
+    Raises InputError for a file that cannot be used (see :func:`read_info`).
+    """
+    path = str(path)
+    frame = _reader(path).read_frame(path)
+    info = check_levels(apply_overrides(frame.info, overrides))
+    if frame.pixels.shape != (info.height, info.width):
+        raise InputError(path, f"decoded {frame.pixels.shape} pixels, header says {info.height}×{info.width}")
+    return Frame(info=info, pixels=frame.pixels)
 
 
 __all__ = ["Frame", "FrameInfo", "Overrides", "bayer_layout", "mono_layout", "read_info", "read_frame"]

@@ -1,0 +1,139 @@
+"""Camera raws (every format LibRaw reads, DNG included) via rawpy.
+
+Pixels are LibRaw's ``raw_image_visible``: the undemosaiced sensor values without the masked
+margins. ``bits_per_sample`` is the bit length of the white level (LibRaw does not report the
+ADC depth; 15000 gives 14, 4095 gives 12). LibRaw settles black and white levels only while unpacking, so even :func:`read_info`
+unpacks the file (it does not copy the pixels). Each call opens its own ``RawPy`` object, so the
+functions are safe to call from a thread pool (rawpy releases the GIL while decoding).
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from datetime import datetime
+
+import numpy as np
+import rawpy
+
+from ptc.errors import InputError
+from ptc.ingest.frame import BAYER_PATTERNS, Frame, FrameInfo, bayer_layout, mono_layout
+from ptc.ingest.metadata import exif_settings, known_positive
+
+#: Order in which non-Bayer CFA colours are numbered as channels.
+COLOUR_ORDER = "RGBCMYEW"
+
+
+#: What each LibRaw failure means for the user; others are reported with LibRaw's own text.
+LIBRAW_REASONS = {
+    rawpy.LibRawFileUnsupportedError: "not a raw format LibRaw can decode",
+    rawpy.LibRawIOError: "LibRaw cannot decode it: the raw data is truncated or missing",
+    rawpy.LibRawDataError: "LibRaw cannot decode it: the raw data is corrupt or in an unsupported variant",
+    rawpy.LibRawTooBigError: "LibRaw cannot decode it: its header gives an implausible image size",
+}
+
+
+def libraw_reason(err: Exception) -> str:
+    """A short reason for a LibRaw failure, ending with LibRaw's own text."""
+    message = err.args[0] if err.args else type(err).__name__
+    text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+    return f"{LIBRAW_REASONS.get(type(err), 'LibRaw cannot decode it')} (LibRaw: {text})"
+
+
+@contextmanager
+def _unpacked(path: str):
+    """Yield an open, unpacked RawPy for ``path``; LibRaw failures become InputError."""
+    try:
+        with rawpy.imread(path) as raw:
+            raw.unpack()
+            if raw.raw_type != rawpy.RawType.Flat:
+                raise InputError(path, "LibRaw decodes it as full-colour data (Foveon, sRAW or linear DNG), "
+                                       "not a CFA mosaic")
+            yield raw
+    except rawpy.LibRawError as err:
+        raise InputError(path, libraw_reason(err)) from None
+    except NotImplementedError as err:  # rawpy: a CFA layout it has no pattern for
+        raise InputError(path, f"unsupported CFA layout ({err})") from None
+
+
+def cfa_tile(raw: rawpy.RawPy) -> np.ndarray:
+    """Return the colour indices of one CFA period as it lies on the visible area's (0, 0).
+
+    Equal to ``raw.raw_colors_visible[:n, :n]`` (which can differ from ``raw_pattern`` when the
+    margins are odd) without building the full-frame colour map.
+    """
+    period = raw.raw_pattern.shape[0]
+    top, left = raw.sizes.top_margin, raw.sizes.left_margin
+    return np.array([[raw.raw_color(top + y, left + x) for x in range(period)] for y in range(period)])
+
+
+def cfa_layout(tile: np.ndarray, color_desc: str):
+    """Return ``(cfa_pattern, cfa_channels, channel_names)`` for a tile of LibRaw colour indices.
+
+    ``color_desc`` is LibRaw's colour letters per index (e.g. ``"RGBG"``: index 3 is the second
+    green). A 2×2 Bayer tile gets channels R/Gr/Gb/B; any other CFA (X-Trans 6×6, CMYG, …) keeps its
+    own period with one channel per colour letter (R, G, B, …).
+    """
+    if tile.shape == (1, 1):
+        return ("mono", *mono_layout())
+    letters = "".join(color_desc[index] for index in tile.flat)
+    if letters in BAYER_PATTERNS:
+        return (letters, *bayer_layout(letters))
+    names = tuple(sorted(set(letters), key=COLOUR_ORDER.find))
+    channels = tuple(tuple(names.index(color_desc[index]) for index in row) for row in tile)
+    return letters, channels, names
+
+
+def black_per_position(tile: np.ndarray, black_per_colour: list[int]) -> tuple[tuple[float, ...], ...]:
+    """Return the black level (DN) of each tile position.
+
+    LibRaw's ``black_level_per_channel`` is indexed by *colour index* (the values in ``tile``), not
+    by position in the 2×2 tile; a monochrome tile (index beyond the list) uses the first entry.
+    """
+    lookup = np.asarray(black_per_colour, dtype=np.float64)
+    return tuple(tuple(float(lookup[i] if i < lookup.size else lookup[0]) for i in row) for row in tile)
+
+
+def _libraw_timestamp(value: datetime) -> str | None:
+    """LibRaw's capture time as ISO 8601, or None for its 'unknown' (the Unix epoch)."""
+    return value.isoformat() if value.timestamp() > 86400 else None
+
+
+def _settings(raw: rawpy.RawPy, path: str) -> tuple[dict, tuple[str, ...]]:
+    """Capture settings: EXIF first (a present-but-zero tag means unknown), then LibRaw's values."""
+    exif = exif_settings(path)
+    other = raw.other
+    libraw = {"iso": known_positive(other.iso_speed), "exposure_s": known_positive(other.shutter_speed),
+              "timestamp": _libraw_timestamp(other.timestamp), "camera": None}
+    settings = {key: exif.get(key, value) for key, value in libraw.items()}
+    from_libraw = [key for key in libraw if key not in exif and settings[key] is not None]
+    notes = (f"{', '.join(from_libraw)} from LibRaw (no EXIF tag)",) if from_libraw else ()
+    return settings, notes
+
+
+def _describe(raw: rawpy.RawPy, path: str) -> FrameInfo:
+    """FrameInfo of an unpacked raw."""
+    tile = cfa_tile(raw)
+    cfa_pattern, channels, names = cfa_layout(tile, raw.color_desc.decode("ascii", "replace"))
+    white_dn = int(raw.white_level)
+    settings, notes = _settings(raw, path)
+    return FrameInfo(
+        path=str(path), format="raw", width=raw.sizes.width, height=raw.sizes.height,
+        cfa_pattern=cfa_pattern, cfa_channels=channels, channel_names=names,
+        black_level_dn=black_per_position(tile, raw.black_level_per_channel),
+        white_level_dn=float(white_dn), bits_per_sample=white_dn.bit_length() or None,
+        notes=notes, **settings,
+    )
+
+
+def read_info(path: str) -> FrameInfo:
+    """Return the FrameInfo of a camera raw (levels, CFA, settings); raises InputError."""
+    with _unpacked(path) as raw:
+        return _describe(raw, path)
+
+
+def read_frame(path: str) -> Frame:
+    """Return the visible raw pixels (uint16, no margins) and their FrameInfo; raises InputError."""
+    with _unpacked(path) as raw:
+        info = _describe(raw, path)
+        pixels = np.array(raw.raw_image_visible, dtype=np.uint16, copy=True)
+    return Frame(info=info, pixels=pixels)
