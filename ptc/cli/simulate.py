@@ -1,0 +1,65 @@
+"""``ptc simulate``: write a simulated raw burst (DNG frames) and its truth.json to a folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ptc.cli.common import handle_errors, progress_bar, write_atomically
+from ptc.errors import InputError
+from ptc.simulate import SCENES, load_profile, simulate_burst, write_dng
+from ptc.simulate.profiles import resized
+
+FRAME_NAME = "frame_{:04d}.dng"
+TRUTH_NAME = "truth.json"
+
+
+def prepare_folder(folder: Path, force: bool) -> None:
+    """Create ``folder``; refuse one that holds files unless ``force``."""
+    if folder.exists() and not folder.is_dir():
+        raise InputError(str(folder), "exists and is not a folder")
+    if folder.is_dir() and any(folder.iterdir()) and not force:
+        raise InputError(str(folder), "is not empty (use --force to write into it)")
+    folder.mkdir(parents=True, exist_ok=True)
+
+
+def remove_stale_frames(folder: Path, n_frames: int) -> None:
+    """Delete ``frame_NNNN.dng`` files an earlier, longer burst left beyond this one's end."""
+    for path in folder.glob("frame_[0-9][0-9][0-9][0-9].dng"):
+        if int(path.stem[6:]) >= n_frames:
+            path.unlink()
+
+
+@click.command("simulate")
+@click.argument("profile")
+@click.option("-o", "--output", "folder", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Folder to write frame_0000.dng … and truth.json into.")
+@click.option("--scene", type=click.Choice(sorted(SCENES)), default="ramp", show_default=True,
+              help="ramp: shadows to clipped highlights; flat: uniform; dark: no light.")
+@click.option("--frames", "n_frames", type=click.IntRange(min=1), default=16, show_default=True,
+              help="Number of frames in the burst.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of the sensor's fixed pattern and of every frame's noise.")
+@click.option("--width", type=click.IntRange(min=1), default=None, help="Frame width in pixels (default: the profile's).")
+@click.option("--height", type=click.IntRange(min=1), default=None, help="Frame height in pixels (default: the profile's).")
+@click.option("--level", type=float, default=None,
+              help="Signal as a fraction of the saturation capacity: the flat level, or the ramp's right edge "
+                   "(defaults 0.5 and 1.15).")
+@click.option("--drift", type=float, default=0.0, show_default=True,
+              help="Relative sd of the per-frame illumination (flicker), recorded in truth.json.")
+@click.option("--force", is_flag=True, help="Write into a non-empty folder, replacing earlier frames.")
+@handle_errors
+def command(profile, folder, scene, n_frames, seed, width, height, level, drift, force):
+    """Simulate a raw burst of PROFILE (a shipped name or a JSON file) into a folder of DNGs."""
+    sensor = resized(load_profile(profile), width, height)
+    scene_params = {} if level is None else {"level": level}
+    frames, truth = simulate_burst(sensor, scene, n_frames, seed, drift, **scene_params)
+    prepare_folder(folder, force)
+    with progress_bar(n_frames, "frame") as bar:
+        for index, frame in enumerate(frames):
+            write_dng(folder / FRAME_NAME.format(index), frame.pixels, frame.info, force=force)
+            bar.update()
+    remove_stale_frames(folder, n_frames)
+    write_atomically(folder / TRUTH_NAME, truth.to_json(), force=force)
+    click.echo(f"wrote {n_frames} {scene} frames of {sensor.name} and {TRUTH_NAME} to {folder}")

@@ -1,0 +1,166 @@
+"""Write simulated frames as uncompressed DNG files that LibRaw (rawpy) reads back bit-exactly.
+
+Bayer frames are CFA DNGs (photometric 32803) with the pattern, per-position black levels and
+white level in the DNG tags. Monochrome frames are LinearRaw DNGs (photometric 34892) with one
+sample per pixel, which LibRaw 0.22 also returns unchanged in ``raw_image_visible``.
+
+ISO and exposure time are written twice: in IFD 0 (``Image ISOSpeedRatings`` / ``Image
+ExposureTime`` for exifread) and in an EXIF sub-IFD (``EXIF ISOSpeedRatings`` / ``EXIF
+ExposureTime``), which is where LibRaw looks for the ISO (``raw.other.iso_speed``). tifffile writes
+neither an EXIF IFD nor a one-sample LinearRaw image, so both are patched into its output: the EXIF
+IFD is appended and IFD 0's pointer to it filled in; the photometric tag is rewritten in place.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import io
+import os
+import struct
+import tempfile
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import tifffile
+
+from ptc import __version__
+from ptc.errors import InputError
+from ptc.ingest.frame import FrameInfo
+
+CFA_PHOTOMETRIC, LINEAR_RAW_PHOTOMETRIC, MINISBLACK_PHOTOMETRIC = 32803, 34892, 1
+PHOTOMETRIC_TAG, EXIF_IFD_TAG = 262, 34665
+EXPOSURE_TIME_TAG, ISO_TAG, DATETIME_ORIGINAL_TAG = 33434, 34855, 36867
+TIFF_ASCII, TIFF_SHORT, TIFF_RATIONAL = 2, 3, 5
+DNG_VERSION = (1, 4, 0, 0)
+D65_ILLUMINANT = 21
+CFA_COLOUR_CODES = {"R": 0, "G": 1, "B": 2}
+IDENTITY_COLOR_MATRIX = (1, 1, 0, 1, 0, 1, 0, 1, 1, 1, 0, 1, 0, 1, 0, 1, 1, 1)
+
+
+def _exif_datetime(info: FrameInfo) -> str:
+    """The frame's timestamp (now if unknown) as a TIFF ``YYYY:MM:DD HH:MM:SS`` string."""
+    moment = dt.datetime.fromisoformat(info.timestamp) if info.timestamp else dt.datetime.now()
+    return moment.strftime("%Y:%m:%d %H:%M:%S")
+
+
+def _exposure_fraction(exposure_s: float) -> Fraction:
+    """Exposure time as a TIFF rational (1/125 stays 1/125)."""
+    return Fraction(exposure_s).limit_denominator(1_000_000)
+
+
+def _ifd0_tags(info: FrameInfo, make: str, model: str, mono: bool) -> list[tuple]:
+    """tifffile ``extratags`` of IFD 0: DNG, CFA, levels, camera and capture settings."""
+    exposure = _exposure_fraction(info.exposure_s)
+    black = [int(v) for row in info.black_level_dn for v in row]
+    rows, cols = info.period
+    tags = [
+        (50706, "B", 4, DNG_VERSION, True),
+        (50707, "B", 4, DNG_VERSION, True),
+        (50708, "s", 0, f"{make} {model}", True),
+        (50713, "H", 2, (rows, cols), True),
+        (50714, "I", len(black), black, True),
+        (50717, "I", 1, int(info.white_level_dn), True),
+        (271, "s", 0, make, True),
+        (272, "s", 0, model, True),
+        (EXPOSURE_TIME_TAG, "2I", 1, (exposure.numerator, exposure.denominator), True),
+        (ISO_TAG, "H", 1, int(round(info.iso)), True),
+        (DATETIME_ORIGINAL_TAG, "s", 0, _exif_datetime(info), True),
+        ("ExifTag", "I", 1, 0, True),  # by name: tifffile filters this code; filled in later
+    ]
+    if not mono:
+        tags += [
+            (33421, "H", 2, (rows, cols), True),
+            (33422, "B", rows * cols, [CFA_COLOUR_CODES[c] for c in info.cfa_pattern], True),
+            (50710, "B", 3, (0, 1, 2), True),
+            (50711, "H", 1, 1, True),
+            (50721, "2i", 9, IDENTITY_COLOR_MATRIX, True),
+            (50778, "H", 1, D65_ILLUMINANT, True),
+        ]
+    return tags
+
+
+def _ifd0_entry_value_offset(data: bytes, tag: int) -> int:
+    """Byte offset of the value field of ``tag``'s entry in IFD 0 of a little-endian TIFF."""
+    (ifd,) = struct.unpack_from("<I", data, 4)
+    (count,) = struct.unpack_from("<H", data, ifd)
+    for entry in range(ifd + 2, ifd + 2 + 12 * count, 12):
+        if struct.unpack_from("<H", data, entry)[0] == tag:
+            return entry + 8
+    raise ValueError(f"tag {tag} not in IFD 0")
+
+
+def _ifd_bytes(entries: list[tuple[int, int, int, bytes]], start: int) -> bytes:
+    """A little-endian TIFF IFD placed at ``start``: (tag, type, count, value bytes) entries."""
+    data_offset = start + 2 + 12 * len(entries) + 4
+    head, extra = [struct.pack("<H", len(entries))], b""
+    for tag, kind, count, value in sorted(entries):
+        if len(value) <= 4:
+            head.append(struct.pack("<HHI", tag, kind, count) + value.ljust(4, b"\0"))
+        else:
+            head.append(struct.pack("<HHII", tag, kind, count, data_offset + len(extra)))
+            extra += value + b"\0" * (len(value) % 2)
+    return b"".join(head) + struct.pack("<I", 0) + extra
+
+
+def _exif_entries(info: FrameInfo) -> list[tuple[int, int, int, bytes]]:
+    """EXIF sub-IFD entries: exposure time, ISO, original date."""
+    exposure = _exposure_fraction(info.exposure_s)
+    when = _exif_datetime(info).encode("ascii") + b"\0"
+    return [
+        (EXPOSURE_TIME_TAG, TIFF_RATIONAL, 1, struct.pack("<II", exposure.numerator, exposure.denominator)),
+        (ISO_TAG, TIFF_SHORT, 1, struct.pack("<H", int(round(info.iso)))),
+        (DATETIME_ORIGINAL_TAG, TIFF_ASCII, len(when), when),
+    ]
+
+
+def dng_bytes(pixels: np.ndarray, info: FrameInfo) -> bytes:
+    """The bytes of an uncompressed DNG holding ``pixels`` (uint16, height × width) and ``info``.
+
+    ``info`` must give the CFA pattern (Bayer or ``"mono"``), integer black levels per position,
+    the white level, ISO, exposure time and ``camera`` as ``"Make Model"`` (split at the first
+    space).
+    """
+    if pixels.dtype != np.uint16 or pixels.shape != (info.height, info.width):
+        raise ValueError(f"expected uint16 pixels of shape {(info.height, info.width)}, "
+                         f"got {pixels.dtype} {pixels.shape}")
+    make, _, model = (info.camera or "ptc simulated").partition(" ")
+    mono = info.cfa_pattern == "mono"
+    buffer = io.BytesIO()
+    tifffile.imwrite(buffer, pixels, byteorder="<", compression=None, metadata=None,
+                     photometric=MINISBLACK_PHOTOMETRIC if mono else CFA_PHOTOMETRIC,
+                     software=f"ptc {__version__}", datetime=_exif_datetime(info),
+                     extratags=_ifd0_tags(info, make, model, mono))
+    data = bytearray(buffer.getvalue())
+    if mono:
+        struct.pack_into("<H", data, _ifd0_entry_value_offset(data, PHOTOMETRIC_TAG), LINEAR_RAW_PHOTOMETRIC)
+    data += b"\0" * (len(data) % 2)
+    exif_start = len(data)
+    data += _ifd_bytes(_exif_entries(info), exif_start)
+    struct.pack_into("<I", data, _ifd0_entry_value_offset(data, EXIF_IFD_TAG), exif_start)
+    return bytes(data)
+
+
+def write_dng(path: str | os.PathLike, pixels: np.ndarray, info: FrameInfo, force: bool = False) -> None:
+    """Write ``pixels`` and ``info`` as a DNG at ``path``, atomically (temporary file + rename).
+
+    Raises
+    ------
+    InputError : ``path`` exists and ``force`` is false, or the folder is not writable.
+    """
+    target = Path(path)
+    if target.exists() and not force:
+        raise InputError(str(target), "already exists (use --force to overwrite)")
+    data = dng_bytes(pixels, info)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    except OSError as err:
+        raise InputError(str(target), f"cannot write here: {err.strerror}") from None
+    try:
+        os.fchmod(fd, 0o644)  # mkstemp's 0600 would make the frames private
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
