@@ -27,7 +27,8 @@ from ptc.cfa import channel_black_dn, channel_values, mean_channel_black_dn
 class BinningParameters:
     """How pixels are binned into photon-transfer points.
 
-    n_bins : number of bins spaced evenly in √signal between the lowest and highest pixel mean.
+    n_bins : number of bins spaced evenly in √signal between the lowest and highest pixel mean;
+        fewer when a channel has too few pixels to give each bin ``2·min_pixels_per_bin`` on average.
     min_pixels_per_bin : bins with fewer pixels are dropped.
     outlier_tail_probability : a pixel is rejected from its bin when its variance exceeds the bin
         mean by more than the chi-square(N−1) quantile at this upper-tail probability.
@@ -143,20 +144,20 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
     high = float(clip_high_dn)
     keep = (key >= low) & (key <= high)
     key, signal, var = key[keep], signal[keep], var[keep]
+    n_bins = bins_for(key.size, params)
     span = max(high - low, 1e-12)
-    root_step = np.sqrt(span) / params.n_bins
-    index = np.minimum((np.sqrt(np.maximum(key - low, 0.0)) / root_step).astype(np.int64),
-                       params.n_bins - 1)
-    counts = np.bincount(index, minlength=params.n_bins)
-    mean_var = np.bincount(index, var, minlength=params.n_bins) / np.maximum(counts, 1)
+    root_step = np.sqrt(span) / n_bins
+    index = np.minimum((np.sqrt(np.maximum(key - low, 0.0)) / root_step).astype(np.int64), n_bins - 1)
+    counts = np.bincount(index, minlength=n_bins)
+    mean_var = np.bincount(index, var, minlength=n_bins) / np.maximum(counts, 1)
     threshold = mean_var * _outlier_ratio(n_frames, params.outlier_tail_probability)
     # own mean − neighbours' mean has noise variance v/N + v/(2N) = 1.5·v/N
     texture_tolerance = params.texture_sigma * np.sqrt(np.maximum(mean_var, 1.0 / 12.0) * 1.5 / n_frames)
     inlier = (var <= threshold[index]) & (np.abs(signal - key) <= texture_tolerance[index])
-    n_kept = np.bincount(index, inlier, minlength=params.n_bins).astype(np.int64)
-    sum_signal = np.bincount(index, signal * inlier, minlength=params.n_bins)
-    sum_var = np.bincount(index, var * inlier, minlength=params.n_bins)
-    edges = low + (np.arange(params.n_bins + 1) * root_step) ** 2
+    n_kept = np.bincount(index, inlier, minlength=n_bins).astype(np.int64)
+    sum_signal = np.bincount(index, signal * inlier, minlength=n_bins)
+    sum_var = np.bincount(index, var * inlier, minlength=n_bins)
+    edges = low + (np.arange(n_bins + 1) * root_step) ** 2
     full = n_kept >= params.min_pixels_per_bin
     n = np.maximum(n_kept[full], 1)
     return ChannelPoints(
@@ -174,6 +175,12 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
         n_frames=n_frames,
         total_pixels=total_pixels,
     )
+
+
+def bins_for(n_pixels: int, params: BinningParameters) -> int:
+    """The number of bins for a channel of ``n_pixels``: ``n_bins``, or fewer (at least 8) for small frames."""
+    affordable = n_pixels // (2 * params.min_pixels_per_bin)
+    return int(max(8, min(params.n_bins, affordable)))
 
 
 def _outlier_ratio(n_frames: int, tail_probability: float) -> float:

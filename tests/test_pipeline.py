@@ -1,0 +1,99 @@
+"""End to end on simulated bursts: truth recovered within bounds derived from the statistics."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ptc.errors import InputError
+from ptc.pipeline import Parameters, characterize_frames
+from ptc.simulate import load_profile, simulate_burst
+
+DONE_WHEN_SENSORS = ["phone-high-iso", "fullframe-base", "astro-cooled"]
+
+
+def _fit(profile_name, n_frames=16, seed=0, params=Parameters(), **kwargs):
+    frames, truth = simulate_burst(load_profile(profile_name), "ramp", n_frames=n_frames, seed=seed, **kwargs)
+    return characterize_frames(frames, params), truth
+
+
+@pytest.mark.parametrize("name", DONE_WHEN_SENSORS)
+def test_truth_recovered_within_tolerance_and_four_standard_errors(name):
+    result, truth = _fit(name)
+    gain, read = result.summary["gain_e_per_dn"], result.summary["read_noise_e"]
+    assert abs(gain.value / truth.gain_e_per_dn - 1) < 0.01
+    assert abs(gain.value - truth.gain_e_per_dn) < 4 * gain.stderr
+    assert abs(read.value / truth.read_noise_e - 1) < 0.05
+    assert abs(read.value - truth.read_noise_e) < 4 * read.stderr
+    assert result.inputs["width"] * result.inputs["height"] >= 300_000
+    for channel in result.channels:
+        g = channel.estimates["gain_e_per_dn"]
+        assert abs(g.value - truth.gain_e_per_dn) < 4 * g.stderr, channel.name
+
+
+def test_channels_and_black_levels_follow_the_cfa():
+    result, truth = _fit("fullframe-high-iso", n_frames=4)
+    assert [c.name for c in result.channels] == ["R", "Gr", "Gb", "B"]
+    black = {c.name: c.black_level_dn for c in result.channels}
+    # GRBG: Gr at (0,0), R at (0,1), B at (1,0), Gb at (1,1)
+    (gr, r), (b, gb) = truth.black_level_dn
+    assert black == {"R": r, "Gr": gr, "Gb": gb, "B": b}
+
+
+def test_standard_errors_are_honest_over_seeds():
+    """Spread of estimates over seeds matches the reported standard error within ±30 %."""
+    profile = load_profile("phone-base")
+    small = type(profile)(**{**profile.__dict__, "width": 256, "height": 192})
+    gains, gain_errs, reads, read_errs = [], [], [], []
+    for seed in range(40):
+        frames, truth = simulate_burst(small, "ramp", n_frames=8, seed=seed)
+        s = characterize_frames(frames).summary
+        gains.append(s["gain_e_per_dn"].value)
+        gain_errs.append(s["gain_e_per_dn"].stderr)
+        reads.append(s["read_noise_e"].value)
+        read_errs.append(s["read_noise_e"].stderr)
+    for values, errors, true in ((gains, gain_errs, truth.gain_e_per_dn), (reads, read_errs, truth.read_noise_e)):
+        spread, reported = np.std(values, ddof=1), np.sqrt(np.mean(np.square(errors)))
+        assert 0.7 < spread / reported < 1.3
+        assert abs(np.mean(values) - true) < 4 * spread / math.sqrt(len(values))
+
+
+def test_illumination_drift_is_measured_and_corrected():
+    corrected, truth = _fit("fullframe-base", n_frames=12, drift=0.005)
+    naive, _ = _fit("fullframe-base", n_frames=12, drift=0.005, params=Parameters(correct_drift=False))
+    g, g_naive = corrected.summary["gain_e_per_dn"], naive.summary["gain_e_per_dn"]
+    assert abs(g.value - truth.gain_e_per_dn) < 4 * g.stderr
+    assert g_naive.value < truth.gain_e_per_dn * 0.97  # drift inflates variance: gain biased low
+    drift = corrected.inputs["illumination"]["drift_percent"]
+    true_drift = 100 * np.std(truth.illumination_factors / np.mean(truth.illumination_factors), ddof=1)
+    assert abs(drift["value"] - true_drift) < 0.05 * true_drift + 4 * drift["stderr"] * 0.1
+    assert "drift_correction" in corrected.stages["ran"]
+
+
+def test_quantization_limited_sensor_is_flagged():
+    profile = load_profile("phone-base")
+    eight_bit = type(profile)(**{**profile.__dict__, "bits": 8, "white_level_dn": 255,
+                                 "black_level_dn": ((16, 16), (16, 16)), "gain_e_per_dn": 40.0,
+                                 "read_noise_e": 6.0, "width": 320, "height": 240})
+    frames, _ = simulate_burst(eight_bit, "ramp", n_frames=8, seed=1)
+    result = characterize_frames(frames)
+    assert "quantization_limited" in result.summary["read_noise_dn"].flags
+
+
+def test_one_frame_is_refused():
+    frames, _ = simulate_burst(load_profile("phone-base"), "ramp", n_frames=1)
+    with pytest.raises(InputError, match="at least 2 frames"):
+        characterize_frames(frames)
+
+
+def test_json_contract_keys():
+    result, _ = _fit("phone-base", n_frames=4)
+    data = result.to_dict()
+    assert data["schema"] == "ptc.fit/1"
+    for key in ("gain_e_per_dn", "read_noise_e", "read_noise_dn", "full_well_e", "dynamic_range_stops",
+                "dynamic_range_db", "snr_18pct_db"):
+        entry = data["summary"][key]
+        assert set(entry) == {"value", "stderr", "unit", "flags"} and entry["value"] is not None
+    assert {"name", "gain_e_per_dn", "points", "fit"} <= set(data["channels"][0])
+    assert {"ran", "skipped"} == set(data["stages"])
+    assert all({"stage", "reason"} == set(s) for s in data["stages"]["skipped"])
