@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -137,6 +138,14 @@ def test_synthetic_dng_round_trip_with_uneven_grbg_blacks(tmp_path):
     assert info.white_level_dn == 4095
     assert info.exposure_s == pytest.approx(0.01) and info.iso == 400
     assert info.camera == "Acme Sensor 1" and info.timestamp == "2024-01-02T03:04:05"
+
+
+def test_concurrent_reads_agree(tmp_path):
+    pixels = np.random.default_rng(2).integers(0, 4096, (64, 96), dtype=np.uint16)
+    path = write_dng(tmp_path / "t.dng", pixels, cfa=(2, 1, 1, 0), black_per_position=(1, 2, 3, 4), white_dn=4095)
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        frames = list(pool.map(read_frame, [path] * 8))
+    assert all(np.array_equal(frame.pixels, pixels) and frame.info == frames[0].info for frame in frames)
 
 
 def test_dng_with_tif_extension_goes_to_libraw(tmp_path):

@@ -70,7 +70,7 @@ def as_plain(info: FrameInfo) -> dict:
 
 
 @click.command("info")
-@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=True))
+@click.argument("files", nargs=-1, required=True, type=click.Path())
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list with one object per file.")
 @override_options
 @handle_errors

@@ -33,7 +33,8 @@ class Overrides:
 
 
 FITS_EXTENSIONS = {".fits", ".fit", ".fts"}
-IMAGE_EXTENSIONS = {".png", ".tif", ".tiff", ".exr"}
+TIFF_EXTENSIONS = {".tif", ".tiff"}
+IMAGE_EXTENSIONS = {".png", ".exr"} | TIFF_EXTENSIONS
 TIFF_MAGIC = (b"II*\x00", b"MM\x00*")
 IMAGE_MAGIC = (b"\x89PNG\r\n\x1a\n", b"v/1\x01")  # PNG, OpenEXR
 JPEG_MAGIC = b"\xff\xd8\xff"
@@ -79,7 +80,11 @@ def _is_dng(path: str) -> bool:
 
 
 def _reader(path: str):
-    """The reader module (``raw``, ``fits`` or ``image``) for ``path``, chosen by content first."""
+    """The reader module (``raw``, ``fits`` or ``image``) for ``path``, chosen by content first.
+
+    Every reader module offers ``opened(path)`` (a context manager yielding an open handle),
+    ``describe(handle, path) -> FrameInfo`` and ``pixels(handle, info) -> ndarray``.
+    """
     from ptc.ingest import fits, image, raw  # rawpy/astropy/OIIO load on first use: `ptc --help` stays fast
 
     head, suffix = _head(path), Path(path).suffix.lower()
@@ -92,7 +97,7 @@ def _reader(path: str):
     if looks_like_text(head):
         raise InputError(path, "is a text file, not an image or camera raw")
     if head.startswith(TIFF_MAGIC):
-        return image if suffix in {".tif", ".tiff"} and not _is_dng(path) else raw
+        return image if suffix in TIFF_EXTENSIONS and not _is_dng(path) else raw
     if suffix in FITS_EXTENSIONS:
         return fits
     return image if suffix in IMAGE_EXTENSIONS else raw
@@ -104,7 +109,10 @@ def read_info(path, overrides: Overrides = Overrides()) -> FrameInfo:
     Raises InputError for a file that cannot be used (missing, unreadable, unsupported, absurd levels).
     """
     path = str(path)
-    return check_levels(apply_overrides(_reader(path).read_info(path), overrides))
+    reader = _reader(path)
+    with reader.opened(path) as handle:
+        info = reader.describe(handle, path)
+    return check_levels(apply_overrides(info, overrides))
 
 
 def read_frame(path, overrides: Overrides = Overrides()) -> Frame:
@@ -113,11 +121,14 @@ def read_frame(path, overrides: Overrides = Overrides()) -> Frame:
     Raises InputError for a file that cannot be used (see :func:`read_info`).
     """
     path = str(path)
-    frame = _reader(path).read_frame(path)
-    info = check_levels(apply_overrides(frame.info, overrides))
-    if frame.pixels.shape != (info.height, info.width):
-        raise InputError(path, f"decoded {frame.pixels.shape} pixels, header says {info.height}×{info.width}")
-    return Frame(info=info, pixels=frame.pixels)
+    reader = _reader(path)
+    with reader.opened(path) as handle:
+        info = reader.describe(handle, path)
+        pixels = reader.pixels(handle, info)
+    info = check_levels(apply_overrides(info, overrides))
+    if pixels.shape != (info.height, info.width):
+        raise InputError(path, f"decoded {pixels.shape} pixels, header says {info.height}×{info.width}")
+    return Frame(info=info, pixels=pixels)
 
 
 __all__ = ["Frame", "FrameInfo", "Overrides", "bayer_layout", "mono_layout", "read_info", "read_frame"]

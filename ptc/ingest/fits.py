@@ -25,7 +25,7 @@ import numpy as np
 from astropy.io import fits
 
 from ptc.errors import InputError
-from ptc.ingest.frame import Frame, FrameInfo
+from ptc.ingest.frame import FrameInfo
 from ptc.ingest.metadata import known_number, known_positive, layout_for, uniform_black
 
 #: Header keywords in order of preference, per quantity.
@@ -42,11 +42,11 @@ KEYWORDS = {
 
 
 @contextmanager
-def _opened(path: str):
-    """Yield the open HDU list of ``path``; astropy's failures become InputError."""
+def opened(path: str):
+    """Yield the first 2-D image HDU of ``path`` (data not yet read); astropy's failures become InputError."""
     try:
         with fits.open(path, memmap=False, lazy_load_hdus=True) as hdus:
-            yield hdus
+            yield _image_hdu(hdus, path)
     except (OSError, ValueError, TypeError, KeyError, IndexError) as err:
         raise InputError(path, f"cannot read FITS ({err})") from None
 
@@ -146,8 +146,9 @@ def _white(header) -> tuple[float, int | None, tuple[str, ...]]:
     return integer_white_dn(bitpix, bzero, bscale), bits, ()
 
 
-def _describe(header, path: str) -> FrameInfo:
-    """FrameInfo from a 2-D image HDU's header."""
+def describe(hdu, path: str) -> FrameInfo:
+    """Return the FrameInfo of a 2-D image HDU, from its header alone."""
+    header = hdu.header
     width, height = int(header["NAXIS1"]), int(header["NAXIS2"])
     cfa_pattern, pattern_notes = _pattern(header, height, path)
     _, channels, names = layout_for(cfa_pattern, path)
@@ -171,17 +172,7 @@ def _describe(header, path: str) -> FrameInfo:
     )
 
 
-def read_info(path: str) -> FrameInfo:
-    """Return the FrameInfo of a FITS frame from its header (no pixels read); raises InputError."""
-    with _opened(path) as hdus:
-        return _describe(_image_hdu(hdus, path).header, path)
-
-
-def read_frame(path: str) -> Frame:
-    """Return the pixels (true values, native byte order) and FrameInfo of a FITS frame."""
-    with _opened(path) as hdus:
-        hdu = _image_hdu(hdus, path)
-        info = _describe(hdu.header, path)
-        data = hdu.data
-        pixels = np.ascontiguousarray(data, dtype=data.dtype.newbyteorder("="))
-    return Frame(info=info, pixels=pixels)
+def pixels(hdu, info: FrameInfo) -> np.ndarray:
+    """Return the HDU's pixels at their true values (BZERO/BSCALE applied), in native byte order."""
+    data = hdu.data
+    return np.ascontiguousarray(data, dtype=data.dtype.newbyteorder("="))

@@ -17,7 +17,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from ptc.errors import InputError
-from ptc.ingest.frame import Frame, FrameInfo, mono_layout
+from ptc.ingest.frame import FrameInfo, mono_layout
 
 #: OpenImageIO sample type → (type to read as, numpy dtype returned).
 SAMPLE_TYPES = {
@@ -31,7 +31,7 @@ SAMPLE_TYPES = {
 
 
 @contextmanager
-def _opened(path: str):
+def opened(path: str):
     """Yield an open ImageInput; OpenImageIO failures become InputError."""
     image = oiio.ImageInput.open(str(path))
     if image is None:
@@ -64,8 +64,8 @@ def sample_bits(spec, dtype) -> int | None:
     return declared if 0 < declared < type_bits else type_bits
 
 
-def _describe(image, path: str) -> FrameInfo:
-    """FrameInfo of an open one-channel image."""
+def describe(image, path: str) -> FrameInfo:
+    """Return the FrameInfo of an open one-channel image, from its header alone."""
     spec = image.spec()
     _, dtype = _sample_type(spec, path)
     bits = sample_bits(spec, dtype)
@@ -82,22 +82,14 @@ def _describe(image, path: str) -> FrameInfo:
     )
 
 
-def read_info(path: str) -> FrameInfo:
-    """Return the FrameInfo of a one-channel image from its header; raises InputError."""
-    with _opened(path) as image:
-        return _describe(image, path)
-
-
-def read_frame(path: str) -> Frame:
-    """Return the pixels (native type, N-bit samples at their true values) and FrameInfo of an image."""
-    with _opened(path) as image:
-        info = _describe(image, path)
-        spec = image.spec()
-        read_as, dtype = _sample_type(spec, path)
-        data = image.read_image(0, 0, 0, 1, read_as)
-        if data is None:
-            raise InputError(path, f"cannot decode image ({image.geterror() or 'OpenImageIO failed'})")
-    pixels = np.ascontiguousarray(np.asarray(data).reshape(spec.height, spec.width), dtype=dtype)
-    if info.bits_per_sample is not None and info.bits_per_sample < pixels.dtype.itemsize * 8:
-        pixels >>= pixels.dtype.itemsize * 8 - info.bits_per_sample
-    return Frame(info=info, pixels=pixels)
+def pixels(image, info: FrameInfo) -> np.ndarray:
+    """Return the image's samples in their native type, N-bit samples shifted back to their true values."""
+    spec = image.spec()
+    read_as, dtype = _sample_type(spec, info.path)
+    data = image.read_image(0, 0, 0, 1, read_as)
+    if data is None:
+        raise InputError(info.path, f"cannot decode image ({image.geterror() or 'OpenImageIO failed'})")
+    samples = np.ascontiguousarray(np.asarray(data).reshape(spec.height, spec.width), dtype=dtype)
+    if info.bits_per_sample is not None and info.bits_per_sample < samples.dtype.itemsize * 8:
+        samples >>= samples.dtype.itemsize * 8 - info.bits_per_sample
+    return samples

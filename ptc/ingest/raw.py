@@ -1,10 +1,12 @@
 """Camera raws (every format LibRaw reads, DNG included) via rawpy.
 
+Reader interface (see :mod:`ptc.ingest`): :func:`opened`, :func:`describe`, :func:`pixels`.
 Pixels are LibRaw's ``raw_image_visible``: the undemosaiced sensor values without the masked
-margins. ``bits_per_sample`` is the bit length of the white level (LibRaw does not report the
-ADC depth; 15000 gives 14, 4095 gives 12). LibRaw settles black and white levels only while unpacking, so even :func:`read_info`
-unpacks the file (it does not copy the pixels). Each call opens its own ``RawPy`` object, so the
-functions are safe to call from a thread pool (rawpy releases the GIL while decoding).
+margins. LibRaw settles black and white levels only while unpacking, so :func:`opened` unpacks
+even when only the metadata is wanted. ``bits_per_sample`` is the bit length of the white level
+(LibRaw does not report the ADC depth; 15000 gives 14, 4095 gives 12). Every :func:`opened` makes
+its own ``RawPy`` object, never shared, so frames can be decoded from a thread pool (rawpy
+releases the GIL while decoding).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import numpy as np
 import rawpy
 
 from ptc.errors import InputError
-from ptc.ingest.frame import BAYER_PATTERNS, Frame, FrameInfo, bayer_layout, mono_layout
+from ptc.ingest.frame import BAYER_PATTERNS, FrameInfo, bayer_layout, mono_layout
 from ptc.ingest.metadata import exif_settings, known_positive
 
 #: Order in which non-Bayer CFA colours are numbered as channels.
@@ -40,7 +42,7 @@ def libraw_reason(err: Exception) -> str:
 
 
 @contextmanager
-def _unpacked(path: str):
+def opened(path: str):
     """Yield an open, unpacked RawPy for ``path``; LibRaw failures become InputError."""
     try:
         with rawpy.imread(path) as raw:
@@ -110,8 +112,8 @@ def _settings(raw: rawpy.RawPy, path: str) -> tuple[dict, tuple[str, ...]]:
     return settings, notes
 
 
-def _describe(raw: rawpy.RawPy, path: str) -> FrameInfo:
-    """FrameInfo of an unpacked raw."""
+def describe(raw: rawpy.RawPy, path: str) -> FrameInfo:
+    """Return the FrameInfo of an unpacked raw."""
     tile = cfa_tile(raw)
     cfa_pattern, channels, names = cfa_layout(tile, raw.color_desc.decode("ascii", "replace"))
     white_dn = int(raw.white_level)
@@ -125,15 +127,6 @@ def _describe(raw: rawpy.RawPy, path: str) -> FrameInfo:
     )
 
 
-def read_info(path: str) -> FrameInfo:
-    """Return the FrameInfo of a camera raw (levels, CFA, settings); raises InputError."""
-    with _unpacked(path) as raw:
-        return _describe(raw, path)
-
-
-def read_frame(path: str) -> Frame:
-    """Return the visible raw pixels (uint16, no margins) and their FrameInfo; raises InputError."""
-    with _unpacked(path) as raw:
-        info = _describe(raw, path)
-        pixels = np.array(raw.raw_image_visible, dtype=np.uint16, copy=True)
-    return Frame(info=info, pixels=pixels)
+def pixels(raw: rawpy.RawPy, info: FrameInfo) -> np.ndarray:
+    """Return a copy of the visible raw pixels (uint16, no margins), usable after ``raw`` is closed."""
+    return np.array(raw.raw_image_visible, dtype=np.uint16, copy=True)
