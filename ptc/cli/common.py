@@ -1,16 +1,13 @@
-"""Shared CLI plumbing: error → exit code mapping, options defined once, atomic output."""
+"""Shared CLI plumbing: error → exit code mapping, options defined once, the progress bar."""
 
 from __future__ import annotations
 
 import functools
-import os
 import sys
-import tempfile
-from pathlib import Path
 
 import click
 
-from ptc.errors import InputError, PtcError
+from ptc.errors import PtcError
 from ptc.ingest import Overrides
 
 EXIT_OK = 0
@@ -36,11 +33,7 @@ def handle_errors(command):
         debug = bool(click.get_current_context().find_root().params.get("debug"))
         try:
             return command(*args, **kwargs)
-        except InputError as err:
-            if debug:
-                raise
-            fail(str(err), EXIT_BAD_INPUT)
-        except PtcError as err:
+        except PtcError as err:  # InputError and the other typed errors: bad input
             if debug:
                 raise
             fail(str(err), EXIT_BAD_INPUT)
@@ -71,30 +64,6 @@ def override_options(command):
 def overrides_from(black_dn, white_dn, pattern, exposure_s) -> Overrides:
     """Build the ingest Overrides from the shared CLI options."""
     return Overrides(black_dn=black_dn, white_dn=white_dn, pattern=pattern, exposure_s=exposure_s)
-
-
-def write_atomically(path: str | os.PathLike, text: str, force: bool) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder and a rename.
-
-    Refuses to replace an existing file unless ``force``; never leaves a partial file behind.
-    """
-    target = Path(path)
-    if target.is_dir():
-        raise InputError(str(target), "is a directory, expected an output file name")
-    if target.exists() and not force:
-        raise InputError(str(target), "already exists (use --force to overwrite)")
-    folder = target.parent if str(target.parent) else Path(".")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
-    except OSError as err:
-        raise InputError(str(target), f"cannot write here: {err.strerror}") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def progress_bar(total: int, unit: str, enabled: bool = True):

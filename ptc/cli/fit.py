@@ -6,7 +6,8 @@ import sys
 
 import click
 
-from ptc.cli.common import handle_errors, override_options, overrides_from, progress_bar, write_atomically
+from ptc.atomic import write_atomically
+from ptc.cli.common import handle_errors, override_options, overrides_from, progress_bar
 from ptc.estimate import BinningParameters
 from ptc.fit import FitParameters
 from ptc.pipeline import Parameters, characterize_files

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import click
 
-from ptc.cli.common import handle_errors, progress_bar, write_atomically
+from ptc.atomic import write_atomically
+from ptc.cli.common import handle_errors, progress_bar
 from ptc.errors import InputError
 from ptc.simulate import SCENES, load_profile, simulate_burst, write_dng
 from ptc.simulate.profiles import resized

@@ -17,15 +17,13 @@ import datetime as dt
 import io
 import os
 import struct
-import tempfile
 from fractions import Fraction
-from pathlib import Path
 
 import numpy as np
 import tifffile
 
 from ptc import __version__
-from ptc.errors import InputError
+from ptc.atomic import write_atomically
 from ptc.ingest.frame import FrameInfo
 
 CFA_PHOTOMETRIC, LINEAR_RAW_PHOTOMETRIC, MINISBLACK_PHOTOMETRIC = 32803, 34892, 1
@@ -148,19 +146,4 @@ def write_dng(path: str | os.PathLike, pixels: np.ndarray, info: FrameInfo, forc
     ------
     InputError : ``path`` exists and ``force`` is false, or the folder is not writable.
     """
-    target = Path(path)
-    if target.exists() and not force:
-        raise InputError(str(target), "already exists (use --force to overwrite)")
-    data = dng_bytes(pixels, info)
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    except OSError as err:
-        raise InputError(str(target), f"cannot write here: {err.strerror}") from None
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp's 0600 would make the frames private
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomically(path, dng_bytes(pixels, info), force)

@@ -1,0 +1,103 @@
+"""`ptc fit` from the command line: the JSON contract, the table, atomic output, clear errors."""
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from ptc.cli import main
+from ptc.simulate import load_profile, simulate_burst, write_dng
+from ptc.simulate.profiles import resized
+
+DEMO = Path(__file__).resolve().parent.parent / "fixtures" / "demo"
+
+
+def _write_burst(folder: Path, n=4, profile="phone-base", width=320, height=240, seed=0, prefix="f", **changes):
+    p = resized(load_profile(profile), width, height)
+    if changes:
+        p = type(p)(**{**p.__dict__, **changes})
+    frames, truth = simulate_burst(p, "ramp", n_frames=n, seed=seed)
+    paths = []
+    for i, frame in enumerate(frames):
+        path = folder / f"{prefix}{i:02d}.dng"
+        write_dng(path, frame.pixels, frame.info)
+        paths.append(str(path))
+    return paths, truth
+
+
+def _run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def test_json_is_one_object_on_stdout_and_matches_truth(tmp_path):
+    paths, truth = _write_burst(tmp_path, n=6)
+    result = _run("fit", *paths, "--json")
+    assert result.exit_code == 0
+    data = json.loads(result.stdout)
+    assert data["schema"] == "ptc.fit/1"
+    gain = data["summary"]["gain_e_per_dn"]
+    assert abs(gain["value"] - truth.gain_e_per_dn) < 4 * gain["stderr"]
+    assert data["inputs"]["n_frames"] == 6 and data["inputs"]["iso"] == truth.iso
+    assert data["inputs"]["exposure_s"] == pytest.approx(truth.exposure_s, rel=1e-6)
+
+
+def test_demo_burst_prints_the_table():
+    result = _run("fit", *sorted(DEMO.glob("*.dng")))
+    assert result.exit_code == 0
+    for label in ("Gain", "Read noise", "Full well", "Dynamic range", "SNR at 18 % of full well", "e-/DN"):
+        assert label in result.stdout
+
+
+def test_output_file_is_written_atomically_and_not_overwritten(tmp_path):
+    paths, _ = _write_burst(tmp_path, n=3)
+    out = tmp_path / "result.json"
+    assert _run("fit", *paths, "-q", "-o", out).exit_code == 0
+    first = out.read_text()
+    assert json.loads(first)["schema"] == "ptc.fit/1"
+    again = _run("fit", *paths, "-q", "-o", out)
+    assert again.exit_code == 2 and "already exists" in again.stderr
+    assert out.read_text() == first
+    assert _run("fit", *paths, "-q", "-o", out, "--force").exit_code == 0
+    assert not [p for p in os.listdir(tmp_path) if p.endswith(".tmp")]
+
+
+def test_mixed_settings_are_refused_naming_the_groups(tmp_path):
+    a, _ = _write_burst(tmp_path, n=2, prefix="iso50_")
+    b, _ = _write_burst(tmp_path, n=2, prefix="iso100_", iso=100)
+    out = tmp_path / "r.json"
+    result = _run("fit", *a, *b, "-o", out)
+    assert result.exit_code == 2
+    assert "mixed settings" in result.stderr and "ISO 50" in result.stderr and "ISO 100" in result.stderr
+    assert "Traceback" not in result.stderr and not out.exists()
+
+
+@pytest.mark.parametrize("case", ["missing", "text_as_dng", "one_frame", "twice", "sizes", "saturated"])
+def test_bad_input_is_one_line_exit_2_and_no_output(tmp_path, case):
+    good, _ = _write_burst(tmp_path, n=2)
+    if case == "missing":
+        args, culprit = [good[0], str(tmp_path / "nope.dng")], "nope.dng"
+    elif case == "text_as_dng":
+        fake = tmp_path / "fake.dng"
+        fake.write_text("not a raw file\n")
+        args, culprit = [good[0], str(fake)], "fake.dng"
+    elif case == "one_frame":
+        args, culprit = [good[0]], "f00.dng"
+    elif case == "twice":
+        args, culprit = [good[0], good[0]], "given twice"
+    elif case == "sizes":
+        other, _ = _write_burst(tmp_path, n=1, width=256, height=192, prefix="small")
+        args, culprit = [good[0], other[0]], "small00.dng"
+    else:
+        frame = simulate_burst(resized(load_profile("phone-base"), 64, 48), "flat", n_frames=1)[0][0]
+        for i in range(2):
+            write_dng(tmp_path / f"sat{i}.dng", np.full_like(frame.pixels, int(frame.info.white_level_dn)), frame.info)
+        args, culprit = [tmp_path / "sat0.dng", tmp_path / "sat1.dng"], "saturated"
+    out = tmp_path / "r.json"
+    result = _run("fit", *args, "-o", out)
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ptc: error:") and culprit in lines[0]
+    assert "Traceback" not in result.stderr and result.stdout == "" and not out.exists()
