@@ -101,3 +101,23 @@ def test_bad_input_is_one_line_exit_2_and_no_output(tmp_path, case):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("ptc: error:") and culprit in lines[0]
     assert "Traceback" not in result.stderr and result.stdout == "" and not out.exists()
+
+
+SHARED = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+
+
+@pytest.mark.parametrize("name", ["exiftool-stubs/Nikon.nef", "exiftool-stubs/FujiFilm.raf",
+                                  "exiftool-stubs/CanonRaw.cr2", "single-raws/imagemeta_Hero8.GPR"])
+def test_real_undecodable_raw_gives_exactly_one_stderr_line(name):
+    """In a real process LibRaw's own C-level messages are silenced: one line, ours."""
+    import subprocess
+    import sys
+
+    path = SHARED / name
+    demo = sorted(DEMO.glob("*.dng"))[0]
+    proc = subprocess.run([sys.executable, "-c", "from ptc.cli import main; main()", "fit", str(path), str(demo)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"ptc: error: {path}:"), proc.stderr
+    assert proc.stdout == ""

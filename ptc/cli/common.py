@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
+import os
 import sys
 
 import click
@@ -22,17 +25,47 @@ def fail(message: str, code: int) -> "NoReturn":  # noqa: F821
     sys.exit(code)
 
 
+@contextlib.contextmanager
+def native_stderr_silenced(enabled: bool = True):
+    """Send what C libraries write to file descriptor 2 (LibRaw's "Unexpected end of file"...) to
+    /dev/null, while Python's ``sys.stderr`` keeps writing to the real stderr.
+
+    ptc reports every decode failure itself, in one line naming the file; LibRaw's own messages
+    would only add unlabelled noise. ``--debug`` keeps them.
+    """
+    if not enabled:
+        yield
+        return
+    sys.stderr.flush()
+    saved_fd = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    python_stderr = sys.stderr
+    try:
+        os.dup2(devnull, 2)
+        sys.stderr = io.TextIOWrapper(os.fdopen(os.dup(saved_fd), "wb", buffering=0), write_through=True,
+                                      errors="backslashreplace")
+        yield
+    finally:
+        sys.stderr.flush()
+        sys.stderr.close()
+        sys.stderr = python_stderr
+        os.dup2(saved_fd, 2)
+        os.close(saved_fd)
+        os.close(devnull)
+
+
 def handle_errors(command):
     """Wrap a command body: PtcError → one line + exit 2; Ctrl-C → exit 130; bugs → exit 1.
 
-    With ``--debug`` on the root group the traceback is shown instead.
+    With ``--debug`` on the root group the traceback is shown instead (and LibRaw's own messages).
     """
 
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
         debug = bool(click.get_current_context().find_root().params.get("debug"))
         try:
-            return command(*args, **kwargs)
+            with native_stderr_silenced(enabled=not debug and _stderr_is_a_real_file()):
+                return command(*args, **kwargs)
         except PtcError as err:  # InputError and the other typed errors: bad input
             if debug:
                 raise
@@ -46,6 +79,14 @@ def handle_errors(command):
                  EXIT_INTERNAL)
 
     return wrapper
+
+
+def _stderr_is_a_real_file() -> bool:
+    """True when sys.stderr is the process's fd 2 (not a test runner's capture buffer)."""
+    try:
+        return sys.stderr.fileno() == 2
+    except (AttributeError, ValueError, io.UnsupportedOperation):
+        return False
 
 
 def override_options(command):
