@@ -16,9 +16,12 @@ from ptc.errors import InputError
 from ptc.ingest.frame import Frame, FrameInfo
 from ptc.stats import ExactMoments, FloatMoments, moments_for
 
-# The drift reference mask keeps pixels of the first frame between these fractions of the range.
+# The drift reference mask keeps pixels of the first frame between these fractions of the range,
+# unless fewer than REFERENCE_MIN_SHARE of all pixels qualify (a dark scene with a few bright
+# objects, e.g. stars, which would make the mask track the objects rather than the light).
 REFERENCE_LOW_FRACTION = 0.02
 REFERENCE_HIGH_FRACTION = 0.90
+REFERENCE_MIN_SHARE = 0.25
 
 
 @dataclass
@@ -96,7 +99,7 @@ def check_compatible(first: FrameInfo, info: FrameInfo) -> None:
 def reference_mask(frame: Frame) -> np.ndarray:
     """Pixels of ``frame`` well inside the range (not near black, not near clipping), as a bool array.
 
-    Falls back to all finite pixels when too few qualify (a dark or nearly flat-black burst).
+    Falls back to all finite pixels when fewer than ``REFERENCE_MIN_SHARE`` of them qualify.
     """
     info = frame.info
     black = np.tile(info.black_map(), _tiles(info))[:info.height, :info.width]
@@ -104,7 +107,7 @@ def reference_mask(frame: Frame) -> np.ndarray:
     signal = frame.pixels - black
     with np.errstate(invalid="ignore"):
         mask = (signal > REFERENCE_LOW_FRACTION * span) & (signal < REFERENCE_HIGH_FRACTION * span)
-    if np.count_nonzero(mask) < 100 * len(info.channel_names):
+    if np.count_nonzero(mask) < REFERENCE_MIN_SHARE * mask.size:
         mask = np.isfinite(frame.pixels)
     return mask
 

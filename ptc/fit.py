@@ -85,15 +85,16 @@ def fit_points(points: ChannelPoints, params: FitParameters) -> tuple[AffineFit,
     if np.count_nonzero(prelim) < params.min_points:
         prelim = x <= hi * points.clip_high_dn
     if np.count_nonzero(prelim) < params.min_points:
-        raise FitError(f"channel {points.name}: only {np.count_nonzero(prelim)} usable photon-transfer "
-                       f"points (too little signal range to fit)")
+        raise FitError(f"channel {points.name}: only {np.count_nonzero(prelim)} usable photon-transfer points "
+                       f"({_signal_span(points)}): too little signal range to fit; the scene needs shadows "
+                       f"to highlights (a ramp, a chart) or use a flat-field series")
     theta, _, _ = _irls(x[prelim], y[prelim], n[prelim], points.n_frames, params)
     used = prelim
     for _ in range(3):  # the guard depends on the fit, the fit on the guard: settle both
         used = unclipped_bins(points, theta[0], theta[1], params.clip_sigma)
         if np.count_nonzero(used) < params.min_points:
-            raise FitError(f"channel {points.name}: only {np.count_nonzero(used)} photon-transfer points "
-                           f"clear of clipping (too little signal range to fit)")
+            raise FitError(f"channel {points.name}: only {np.count_nonzero(used)} photon-transfer points clear "
+                           f"of clipping ({_signal_span(points)}): too little signal range to fit")
         theta, cov, chi2 = _irls(x[used], y[used], n[used], points.n_frames, params)
     a, b = float(theta[0]), float(theta[1])
     dof = int(np.count_nonzero(used)) - 2
@@ -113,6 +114,14 @@ def fit_points(points: ChannelPoints, params: FitParameters) -> tuple[AffineFit,
                     signal_range_dn=(float(points.bin_low_dn[used].min()), float(points.bin_high_dn[used].max())),
                     flags=flags)
     return fit, used, stderr
+
+
+def _signal_span(points: ChannelPoints) -> str:
+    """For messages: where the binned signal lies relative to the clip level."""
+    if points.signal_dn.size == 0:
+        return "no bin has enough pixels"
+    return (f"binned signal {points.signal_dn.min():.0f}–{points.signal_dn.max():.0f} DN above black, "
+            f"clip level {points.clip_high_dn:.0f} DN")
 
 
 def unclipped_bins(points: ChannelPoints, a: float, b: float, clip_sigma: float) -> np.ndarray:
