@@ -12,7 +12,7 @@ from ptc.cli.common import handle_errors
 from ptc.compare import (DEFAULT_SIGMA, Comparison, ComparisonReport, Location, Tolerance, compare_figures, figures,
                          location_name)
 from ptc.errors import InputError
-from ptc.report.text import _align, format_value
+from ptc.report.text import align_rows, format_value
 from ptc.results import Estimate, load_result
 
 EXIT_MOVED = 1  # something moved (as with `diff`); 2 stays bad input
@@ -83,7 +83,7 @@ def text_report(report: ComparisonReport) -> str:
     if report.failures:
         rows = [("key", "channel", "old ± se", "new ± se", "difference", "tolerance", "in σ", "change")]
         rows += [_failure_row(c) for c in report.failures]
-        parts += [_align(rows), ""]
+        parts += [align_rows(rows), ""]
     for side, locations in (("baseline", report.only_in_baseline), ("result", report.only_in_result)):
         if locations:
             parts.append(f"only in {side} (not compared): " + ", ".join(location_name(loc) for loc in locations))

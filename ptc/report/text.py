@@ -26,7 +26,7 @@ def summary_table(result: FitResult) -> str:
         if key in result.summary:
             q, e = QUANTITIES[key], result.summary[key]
             rows.append((f"{q.label}", format_value(e, q.digits), q.unit, ", ".join(e.flags)))
-    return _align(rows)
+    return align_rows(rows)
 
 
 def channel_table(result: FitResult) -> str:
@@ -38,7 +38,7 @@ def channel_table(result: FitResult) -> str:
         rows.append((c.name, format_value(c.estimates["gain_e_per_dn"]), format_value(c.estimates["read_noise_e"]),
                      format_value(c.estimates["read_noise_dn"]), f"{c.black_level_dn:g}", f"{c.clip_level_dn:g}",
                      f"{lo:.0f}…{hi:.0f}", f"{c.fit.chi2:.0f}/{c.fit.dof}"))
-    return _align(rows)
+    return align_rows(rows)
 
 
 def inputs_line(result: FitResult) -> str:
@@ -62,7 +62,8 @@ def full_report(result: FitResult) -> str:
                       f"skipped — {skipped}"]) + "\n"
 
 
-def _align(rows: list[tuple[str, ...]]) -> str:
+def align_rows(rows: list[tuple[str, ...]]) -> str:
+    """Rows of cells as left-aligned columns, a dashed rule under the header row."""
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
