@@ -1,0 +1,243 @@
+"""The report folder: the figures and one self-contained HTML page (``index.html``) of a result.
+
+The page embeds its figures as base64 data URIs, so ``index.html`` alone can be mailed or archived;
+the figure files sit beside it for slides and papers. Everything is read from the plain ``ptc.fit/1``
+dict, so a report can be made from any saved result. Labels and units come from the quantity registry.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import os
+from pathlib import Path
+from typing import Any, Iterable
+
+from ptc import __version__
+from ptc.atomic import write_atomically
+from ptc.errors import InputError
+from ptc.quantities import QUANTITIES, SUMMARY_KEYS
+from ptc.report.plots import PLOTS, channel_colour, render_plots
+from ptc.report.text import format_value
+from ptc.results import Estimate
+
+INDEX = "index.html"
+MIME_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
+#: The per-channel figures shown in the channel table, in this order.
+CHANNEL_KEYS = ("gain_e_per_dn", "read_noise_e", "read_noise_dn", "noise_floor_e", "full_well_e",
+                "dynamic_range_stops")
+
+STYLE = """
+body { font: 15px/1.45 system-ui, -apple-system, "Segoe UI", sans-serif; color: #222; margin: 0 auto;
+       max-width: 1120px; padding: 24px; }
+h1 { font-size: 1.6em; margin: 0 0 4px; } h2 { font-size: 1.2em; margin: 32px 0 8px; }
+.sub { color: #555; margin: 0 0 16px; }
+.scroll { overflow-x: auto; }
+table { border-collapse: collapse; margin: 8px 0; font-size: 0.92em; }
+th, td { border-bottom: 1px solid #ddd; padding: 4px 8px; text-align: left; vertical-align: top; }
+th { background: #f4f4f4; } .num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
+td.flags { color: #a33; } td.note { color: #555; }
+.swatch { display: inline-block; width: 0.8em; height: 0.8em; border-radius: 50%; margin-right: 6px; }
+figure { margin: 16px 0 28px; } figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
+figcaption { color: #555; font-size: 0.9em; margin-top: 4px; }
+details { margin: 6px 0; } code { font-size: 0.9em; }
+"""
+
+
+def write_report(result: dict[str, Any], folder: str | os.PathLike, fmt: str = "png", force: bool = False) -> Path:
+    """Write the figures (``fmt``: ``"png"`` or ``"svg"``) and ``index.html`` into ``folder``; return the page's path.
+
+    ``result`` is the plain ``ptc.fit/1`` dict (``load_result`` or ``FitResult.to_dict()``). The folder
+    is created if needed; an existing non-empty one is refused unless ``force`` (then the report's files
+    are replaced, other files are left alone). Every file is written atomically.
+
+    Raises
+    ------
+    InputError : the folder is a file, is not empty (without ``force``), or cannot be created.
+    """
+    target = prepare_folder(folder, force)
+    images = render_plots(result, fmt)
+    for name, data in images.items():
+        write_atomically(target / name, data, force)
+    write_atomically(target / INDEX, render_html(result, images), force)
+    return target / INDEX
+
+
+def prepare_folder(folder: str | os.PathLike, force: bool = False) -> Path:
+    """The report folder, created if missing; refuses a file, or a non-empty folder unless ``force``."""
+    target = Path(folder)
+    if target.exists() and not target.is_dir():
+        raise InputError(str(target), "is a file, expected a folder for the report")
+    if target.is_dir() and any(target.iterdir()) and not force:
+        raise InputError(str(target), "is not empty (use --force to write the report into it)")
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(str(target), f"cannot create the folder: {err.strerror}") from None
+    return target
+
+
+def render_html(result: dict[str, Any], images: dict[str, bytes]) -> str:
+    """The whole page as one HTML document, ``images`` (file name → PNG/SVG bytes) embedded inline."""
+    inputs = result["inputs"]
+    body = "\n".join([
+        "<h1>Photon transfer report</h1>",
+        f'<p class="sub">{_e(inputs.get("camera") or "unknown camera")} — {inputs["n_frames"]} frames; '
+        f'ptc {_e(result.get("ptc_version") or __version__)}, schema <code>{_e(result["schema"])}</code></p>',
+        "<h2>Summary</h2>", summary_table(result),
+        "<h2>Figures</h2>", figures(images),
+        "<h2>Channels</h2>", channel_table(result),
+        "<h2>Inputs</h2>", inputs_table(inputs), files_list(inputs["files"]),
+        "<h2>Stages</h2>", stages_section(result["stages"]),
+        "<h2>Parameters</h2>", parameters_table(result["parameters"]),
+    ])
+    title = f"Photon transfer report — {inputs.get('camera') or 'unknown camera'}"
+    return (f'<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
+            f'<meta name="viewport" content="width=device-width, initial-scale=1">\n<title>{_e(title)}</title>\n'
+            f"<style>{STYLE}</style>\n</head>\n<body>\n{body}\n</body>\n</html>\n")
+
+
+def summary_table(result: dict[str, Any]) -> str:
+    """The summary figures: quantity, value ± stderr, unit, flags and meaning, from the registry."""
+    rows = []
+    for key in SUMMARY_KEYS:
+        if key in result["summary"]:
+            q, entry = QUANTITIES[key], result["summary"][key]
+            rows.append([q.label, _value(entry, key), q.unit, ", ".join(entry["flags"]), q.description])
+    return _table(["quantity", "value ± stderr", "unit", "flags", "meaning"], rows,
+                  classes=["", "num", "", "flags", "note"])
+
+
+def channel_table(result: dict[str, Any]) -> str:
+    """One column per CFA channel: its figures ± stderr, levels, bins used and fit quality."""
+    channels = result["channels"]
+    rows = [[QUANTITIES[k].label, QUANTITIES[k].unit] + [_value(c[k], k) for c in channels] for k in CHANNEL_KEYS]
+    rows += [[label, unit] + [show(c) for c in channels] for label, unit, show in CHANNEL_ROWS]
+    names = [c["name"] for c in channels]
+    return _table(["quantity", "unit"] + names, rows, classes=["", ""] + ["num"] * len(names),
+                  header_swatches=[None, None] + [channel_colour(n) for n in names])
+
+
+def _channel_flags(channel: dict[str, Any]) -> str:
+    """The flags of a channel's figures and of its fit, each once."""
+    flags = {f for k in CHANNEL_KEYS for f in channel[k]["flags"]} | set(channel["fit"]["flags"])
+    return ", ".join(sorted(flags)) or "none"
+
+
+#: The channel table's rows after the figures: label, unit, and how to show a channel's value.
+CHANNEL_ROWS = (
+    ("black level", "DN", lambda c: f"{c['black_level_dn']:g}"),
+    ("clip level", "DN", lambda c: f"{c['clip_level_dn']:.1f}"),
+    ("pixels", "", lambda c: f"{c['n_pixels']}"),
+    ("bins used / binned", "", lambda c: f"{sum(p['used'] for p in c['points'])} / {len(c['points'])}"),
+    ("fit range", "DN", lambda c: " … ".join(f"{round(x)}" for x in c["fit"]["signal_range_dn"])),
+    ("χ² / degrees of freedom", "", lambda c: f"{c['fit']['chi2']:.1f} / {c['fit']['dof']}"),
+    ("flags", "", _channel_flags),
+)
+
+
+def inputs_table(inputs: dict[str, Any]) -> str:
+    """What was measured: camera, size, pattern, settings, levels and the illumination drift."""
+    drift = inputs["illumination"]["drift_percent"]
+    drift_q = QUANTITIES["illumination_drift_percent"]
+    rows = [
+        ["frames", f"{inputs['n_frames']}"],
+        ["camera", inputs.get("camera") or "unknown"],
+        ["format", inputs.get("format") or "unknown"],
+        ["size", f"{inputs['width']} × {inputs['height']} px"],
+        ["CFA pattern", f"{inputs['cfa_pattern']} (channels {', '.join(inputs['channel_names'])})"],
+        ["ISO", _known(inputs.get("iso"))],
+        ["exposure", _known(inputs.get("exposure_s"), "s")],
+        ["temperature", _known(inputs.get("temperature_c"), "°C")],
+        ["black level", " / ".join(", ".join(f"{v:g}" for v in row) for row in inputs["black_level_dn"]) + " DN"],
+        ["white level", _known(inputs.get("white_level_dn"), "DN")],
+        ["bits per sample", _known(inputs.get("bits_per_sample"))],
+        [f"{drift_q.label}", f"{_value(drift, 'illumination_drift_percent')} {drift_q.unit}"
+                             f"{' (' + ', '.join(drift['flags']) + ')' if drift['flags'] else ' (corrected)'}"
+                             f" over {inputs['illumination']['reference_pixels']} reference pixels"],
+        ["non-finite values", f"{inputs.get('nonfinite_values', 0)}"],
+    ]
+    return _table(["input", "value"], rows)
+
+
+def files_list(files: list[str]) -> str:
+    """The input files, folded away under a one-line summary."""
+    items = "".join(f"<li><code>{_e(f)}</code></li>" for f in files)
+    return f"<details><summary>{len(files)} files</summary><ul>{items}</ul></details>"
+
+
+def stages_section(stages: dict[str, Any]) -> str:
+    """The stages that ran, and a table of the skipped ones with the reason."""
+    ran = ", ".join(stages["ran"])
+    skipped = _table(["skipped stage", "reason"], [[s["stage"], s["reason"]] for s in stages["skipped"]])
+    return f"<p>Ran: {_e(ran)}.</p>\n{skipped}"
+
+
+def parameters_table(parameters: dict[str, Any]) -> str:
+    """Every parameter the result was made with, one row per dotted name."""
+    return _table(["parameter", "value"], [[name, _plain(value)] for name, value in flatten(parameters)],
+                  classes=["", "num"])
+
+
+def flatten(tree: dict[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]:
+    """The leaves of a nested dict as (``dotted.name``, value) pairs, in order."""
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            yield from flatten(value, f"{name}.")
+        else:
+            yield name, value
+
+
+def figures(images: dict[str, bytes]) -> str:
+    """Each image as an inline ``<figure>`` (a data URI), captioned by its figure function's first paragraph."""
+    blocks = []
+    for name, data in images.items():
+        stem, fmt = name.rsplit(".", 1)
+        caption = " ".join((PLOTS[stem].__doc__ or "").strip().split("\n\n")[0].split())
+        uri = f"data:{MIME_TYPES[fmt]};base64,{base64.b64encode(data).decode('ascii')}"
+        blocks.append(f'<figure><img src="{uri}" alt="{_e(caption)}">'
+                      f"<figcaption>{_e(caption)} (<code>{_e(name)}</code>)</figcaption></figure>")
+    return "\n".join(blocks)
+
+
+def _table(header: list[str], rows: list[list[str]], classes: list[str] | None = None,
+           header_swatches: list[str | None] | None = None) -> str:
+    """An HTML table of escaped text; ``classes`` per column, ``header_swatches`` a colour dot per header cell."""
+    classes = classes or [""] * len(header)
+    dots = header_swatches or [None] * len(header)
+    head = "".join(f"<th{_class(cls)}>{_swatch(dot)}{_e(h)}</th>" for h, cls, dot in zip(header, classes, dots))
+    lines = ["<tr>" + "".join(f"<td{_class(cls)}>{_e(cell)}</td>" for cell, cls in zip(row, classes)) + "</tr>"
+             for row in rows]
+    return f'<div class="scroll"><table>\n<tr>{head}</tr>\n' + "\n".join(lines) + "\n</table></div>"
+
+
+def _class(name: str) -> str:
+    """A ``class`` attribute, or nothing for an empty name."""
+    return f' class="{name}"' if name else ""
+
+
+def _swatch(colour: str | None) -> str:
+    """A coloured dot (the channel's plot colour), or nothing."""
+    return f'<span class="swatch" style="background:{colour}"></span>' if colour else ""
+
+
+def _value(entry: dict[str, Any], key: str) -> str:
+    """``value ± stderr`` of a JSON entry, with the registry's digits."""
+    return format_value(Estimate.from_dict(entry), QUANTITIES[key].digits)
+
+
+def _known(value: float | None, unit: str = "") -> str:
+    """A number with its unit, or ``unknown``."""
+    return "unknown" if value is None else f"{value:g}{' ' + unit if unit else ''}"
+
+
+def _plain(value: Any) -> str:
+    """A parameter value as text: floats in short form, lists joined by commas."""
+    if isinstance(value, list):
+        return ", ".join(_plain(v) for v in value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _e(text: str) -> str:
+    return html.escape(str(text), quote=True)
