@@ -18,9 +18,9 @@ def main(debug: bool) -> None:
 
 
 def _register() -> None:
-    from ptc.cli import compare, fit, info, simulate
+    from ptc.cli import compare, fit, info, report, simulate
 
-    for module in (fit, info, simulate, compare):
+    for module in (fit, info, simulate, compare, report):
         main.add_command(module.command)
 
 

@@ -11,6 +11,7 @@ from ptc.cli.common import handle_errors, override_options, overrides_from, prog
 from ptc.estimate import BinningParameters
 from ptc.fit import FitParameters
 from ptc.pipeline import Parameters, characterize_files
+from ptc.report.html import write_report
 from ptc.report.text import full_report
 
 
@@ -18,7 +19,9 @@ from ptc.report.text import full_report
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=True))
 @click.option("--json", "as_json", is_flag=True, help="Print the ptc.fit/1 JSON object on stdout (nothing else).")
 @click.option("-o", "--output", type=click.Path(), default=None, help="Also write the JSON result to this file.")
-@click.option("--force", is_flag=True, help="Overwrite an existing output file.")
+@click.option("--report", "report_dir", type=click.Path(), default=None,
+              help="Also write plots and a self-contained HTML report into this folder.")
+@click.option("--force", is_flag=True, help="Overwrite an existing output file (or reuse a non-empty report folder).")
 @override_options
 @click.option("--bins", "n_bins", type=click.IntRange(8, 1000), default=BinningParameters.n_bins, show_default=True,
               help="Photon-transfer bins, spaced evenly in √signal.")
@@ -30,7 +33,7 @@ from ptc.report.text import full_report
 @click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="Frames decoded in parallel.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 @handle_errors
-def command(files, as_json, output, force, black_dn, white_dn, pattern, exposure_s, n_bins, min_bin_pixels,
+def command(files, as_json, output, report_dir, force, black_dn, white_dn, pattern, exposure_s, n_bins, min_bin_pixels,
             clip_sigma, no_drift_correction, threads, quiet):
     """Fit var = a·signal + b per CFA channel and report gain, read noise, full well, DR and SNR."""
     params = Parameters(
@@ -45,6 +48,8 @@ def command(files, as_json, output, force, black_dn, white_dn, pattern, exposure
     text = result.to_json()
     if output:
         write_atomically(output, text, force)
+    if report_dir:
+        write_report(result.to_dict(), report_dir, force=force)
     if as_json:
         sys.stdout.write(text)
     else:
