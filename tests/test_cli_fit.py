@@ -121,3 +121,13 @@ def test_real_undecodable_raw_gives_exactly_one_stderr_line(name):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"ptc: error: {path}:"), proc.stderr
     assert proc.stdout == ""
+
+
+def test_report_option_writes_the_page_and_keeps_json_alone_on_stdout(tmp_path):
+    paths, _ = _write_burst(tmp_path, n=3)
+    folder = tmp_path / "report"
+    result = _run("fit", *paths, "--json", "--report", folder)
+    assert result.exit_code == 0
+    assert json.loads(result.stdout)["schema"] == "ptc.fit/1"
+    assert (folder / "index.html").stat().st_size > 1000
+    assert {p.name for p in folder.glob("*.png")} == {"photon-transfer.png", "variance-vs-mean.png", "snr.png"}
