@@ -20,7 +20,7 @@ import numpy as np
 from scipy import stats as sps
 
 from ptc.accumulate import BurstStatistics
-from ptc.cfa import channel_black_dn, channel_values, mean_channel_black_dn
+from ptc.cfa import channel_positions, mean_channel_black_dn
 
 
 @dataclass(frozen=True)
@@ -96,44 +96,51 @@ def channel_points(burst: BurstStatistics, params: BinningParameters,
                    correct_drift: bool = True) -> list[ChannelPoints]:
     """Photon-transfer points for every channel of a burst.
 
-    With ``correct_drift`` the variance added by frame-to-frame illumination drift,
-    signal² · Var(illumination factor), is subtracted per pixel before binning.
+    Works one CFA plane at a time (a strided view of the sums), so the float64 temporaries are a
+    plane's size, not the frame's. With ``correct_drift`` the variance added by frame-to-frame
+    illumination drift, signal² · Var(illumination factor), is subtracted per pixel before binning.
     """
     info = burst.info
-    mean_raw = burst.moments.mean()
-    key_raw = neighbour_mean(mean_raw, info.period)
-    variance = burst.moments.variance()
+    rows, cols = info.period
     drift = drift_variance(illumination_factors(burst.frame_signal_dn)) if correct_drift \
         else np.zeros(len(info.channel_names))
     out = []
-    for channel, name in enumerate(info.channel_names):
-        black = channel_black_dn(info, channel)
-        signal = channel_values(mean_raw, info, channel) - black
-        key = channel_values(key_raw, info, channel) - black
-        var = channel_values(variance, info, channel) - signal * signal * drift[channel]
+    for channel, (name, positions) in enumerate(zip(info.channel_names, channel_positions(info))):
+        parts = [plane_statistics(burst.moments.subset(np.s_[r::rows, c::cols]), info.black_level_dn[r][c])
+                 for r, c in positions]
+        signal, key, var = (p[0] if len(parts) == 1 else np.concatenate(p) for p in zip(*parts))
+        var -= signal * signal * drift[channel]
         finite = np.isfinite(signal) & np.isfinite(var) & np.isfinite(key)
-        signal, key, var = signal[finite], key[finite], var[finite]
+        total = int(finite.size)
+        if not finite.all():
+            signal, key, var = signal[finite], key[finite], var[finite]
         black_mean = mean_channel_black_dn(info, channel)
         clip_high = min(info.white_level_dn - black_mean, float(np.max(signal))) if signal.size else 0.0
         out.append(_bin_channel(name, key, signal, var, params, burst.n_frames, black_mean,
-                                info.white_level_dn, clip_high, int(finite.size)))
+                                info.white_level_dn, clip_high, total))
     return out
 
 
-def neighbour_mean(mean: np.ndarray, period: tuple[int, int]) -> np.ndarray:
-    """For each pixel, the mean of its two same-colour neighbours along the row (one at the edges).
+def plane_statistics(moments, black_dn: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Black-subtracted mean, neighbours' mean (the binning key) and variance of one CFA plane, 1-D."""
+    mean = moments.mean()
+    mean -= black_dn
+    key = neighbour_mean(mean)
+    return mean.reshape(-1), key.reshape(-1), moments.variance().reshape(-1)
 
-    ``period`` is the CFA tile (rows, columns): same-colour neighbours are one period apart.
-    Frames narrower than three tiles use the column neighbours instead.
+
+def neighbour_mean(plane: np.ndarray) -> np.ndarray:
+    """For each pixel of a single-colour plane, the mean of its two neighbours along the row.
+
+    Edge pixels take their one neighbour; planes narrower than three pixels use the column instead.
     """
-    rows, cols = period
-    height, width = mean.shape
-    if width < 3 * cols:
-        return neighbour_mean(mean.T, (cols, rows)).T
-    key = np.empty_like(mean)
-    key[:, cols:-cols] = 0.5 * (mean[:, :-2 * cols] + mean[:, 2 * cols:])
-    key[:, :cols] = mean[:, cols:2 * cols]
-    key[:, -cols:] = mean[:, -2 * cols:-cols]
+    if plane.shape[1] < 3:
+        return neighbour_mean(plane.T).T
+    key = np.empty_like(plane)
+    np.add(plane[:, :-2], plane[:, 2:], out=key[:, 1:-1])
+    key[:, 1:-1] *= 0.5
+    key[:, 0] = plane[:, 1]
+    key[:, -1] = plane[:, -2]
     return key
 
 

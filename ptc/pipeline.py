@@ -14,7 +14,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from ptc import __version__
-from ptc.accumulate import BurstStatistics, accumulate
+from ptc.accumulate import BurstStatistics, MixedSettings, accumulate
 from ptc.errors import InputError
 from ptc.estimate import BinningParameters, channel_points, drift_variance, illumination_factors
 from ptc.fit import FitParameters, combine_fits, derived_estimates, fit_points
@@ -39,12 +39,21 @@ class Parameters:
 
 def characterize_files(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
                        on_frame: Callable[[Frame], None] | None = None) -> FitResult:
-    """Read a burst of files, check they form one group, and characterize the sensor."""
+    """Read a burst of files, check they form one group, and characterize the sensor.
+
+    Each file is decoded once; settings are checked frame by frame as they stream in. When a frame's
+    settings differ, every file's metadata is read to name all the groups in the error.
+    """
     check_distinct_files(paths)
-    infos = [read_info(p, overrides) for p in paths]
-    single_group(infos)
-    frames = decode_frames(paths, overrides, params.threads)
-    return characterize_burst(accumulate(frames, on_frame), params)
+    if len(paths) < 2:
+        raise InputError(paths[0] if paths else None,
+                         "only 1 frame: a burst needs at least 2 frames of the same scene")
+    try:
+        burst = accumulate(decode_frames(paths, overrides, params.threads), on_frame)
+    except MixedSettings:
+        single_group([read_info(p, overrides) for p in paths])
+        raise
+    return characterize_burst(burst, params)
 
 
 def characterize_frames(frames: Iterable[Frame], params: Parameters = Parameters()) -> FitResult:

@@ -19,18 +19,31 @@ TILE_PIXELS = 1 << 16
 
 
 class ExactMoments:
-    """Exact per-pixel sums of x and x² over frames of unsigned integer data (≤ 16 bits)."""
+    """Exact per-pixel sums of x and x² over frames of unsigned integer data (≤ 16 bits).
+
+    Σx is kept in uint32 (half the memory traffic of int64) while it cannot overflow, i.e. while
+    frames · 65535 < 2³², and promoted to uint64 once before it could; Σx² is uint64.
+    """
 
     def __init__(self, shape: tuple[int, int]):
         self.shape = tuple(shape)
         self.n_frames = 0
-        self.sum_x = np.zeros(self.shape, dtype=np.int64)
+        self.sum_x = np.zeros(self.shape, dtype=np.uint32)
         self.sum_x2 = np.zeros(self.shape, dtype=np.uint64)
         self.max_value = 0
+
+    def subset(self, index) -> "ExactMoments":
+        """The moments of a part of the frame (e.g. one CFA plane ``np.s_[r::2, c::2]``), as views."""
+        part = ExactMoments.__new__(ExactMoments)
+        part.sum_x, part.sum_x2 = self.sum_x[index], self.sum_x2[index]
+        part.shape, part.n_frames, part.max_value = part.sum_x.shape, self.n_frames, self.max_value
+        return part
 
     def add(self, pixels: np.ndarray) -> None:
         """Add one frame (uint8 or uint16, same shape) to the sums."""
         _check_frame(pixels, self.shape)
+        if self.sum_x.dtype == np.uint32 and (self.n_frames + 1) * 65535 >= 2 ** 32:
+            self.sum_x = self.sum_x.astype(np.uint64)
         flat = np.ascontiguousarray(pixels).reshape(-1)
         s1 = self.sum_x.reshape(-1)
         s2 = self.sum_x2.reshape(-1)
@@ -48,6 +61,8 @@ class ExactMoments:
         """Fold another accumulator of the same shape into this one (exact); returns self."""
         if other.shape != self.shape:
             raise ValueError(f"cannot merge moments of shape {other.shape} into {self.shape}")
+        if self.sum_x.dtype == np.uint32 and (self.n_frames + other.n_frames) * 65535 >= 2 ** 32:
+            self.sum_x = self.sum_x.astype(np.uint64)
         self.sum_x += other.sum_x
         self.sum_x2 += other.sum_x2
         self.n_frames += other.n_frames
@@ -73,7 +88,9 @@ class ExactMoments:
             raise ValueError("the variance needs at least 2 frames")
         fits_int64 = float(n) * float(n) * float(self.max_value) ** 2 < 2.0 ** 62
         if fits_int64:
-            numerator = n * self.sum_x2.astype(np.int64) - self.sum_x * self.sum_x
+            s1 = self.sum_x.astype(np.int64)
+            numerator = n * self.sum_x2.astype(np.int64)
+            numerator -= s1 * s1
             return numerator / float(n * (n - 1))
         s1 = self.sum_x.astype(np.float64)
         return (self.sum_x2.astype(np.float64) - s1 * (s1 / n)) / (n - 1)
@@ -90,6 +107,14 @@ class FloatMoments:
         self.mean_dev = np.zeros(self.shape, dtype=np.float64)  # mean of (x − shift)
         self.m2 = np.zeros(self.shape, dtype=np.float64)
         self.n_nonfinite = 0
+
+    def subset(self, index) -> "FloatMoments":
+        """The moments of a part of the frame (e.g. one CFA plane ``np.s_[r::2, c::2]``), as views."""
+        part = FloatMoments.__new__(FloatMoments)
+        part.n, part.mean_dev, part.m2 = self.n[index], self.mean_dev[index], self.m2[index]
+        part.shift = None if self.shift is None else self.shift[index]
+        part.shape, part.n_frames, part.n_nonfinite = part.n.shape, self.n_frames, self.n_nonfinite
+        return part
 
     def add(self, pixels: np.ndarray) -> None:
         """Add one frame (any real dtype, same shape); NaN/Inf pixels are counted and skipped."""
