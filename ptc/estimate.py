@@ -14,6 +14,7 @@ their neighbours do not predict them).
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,7 +94,7 @@ def drift_variance(factors: np.ndarray) -> np.ndarray:
 
 
 def channel_points(burst: BurstStatistics, params: BinningParameters,
-                   correct_drift: bool = True) -> list[ChannelPoints]:
+                   correct_drift: bool = True, threads: int = 2) -> list[ChannelPoints]:
     """Photon-transfer points for every channel of a burst.
 
     Works one CFA plane at a time (a strided view of the sums), so the float64 temporaries are a
@@ -104,10 +105,10 @@ def channel_points(burst: BurstStatistics, params: BinningParameters,
     rows, cols = info.period
     drift = drift_variance(illumination_factors(burst.frame_signal_dn)) if correct_drift \
         else np.zeros(len(info.channel_names))
-    out = []
-    for channel, (name, positions) in enumerate(zip(info.channel_names, channel_positions(info))):
+
+    def one_channel(channel: int) -> ChannelPoints:
         parts = [plane_statistics(burst.moments.subset(np.s_[r::rows, c::cols]), info.black_level_dn[r][c])
-                 for r, c in positions]
+                 for r, c in channel_positions(info)[channel]]
         signal, key, var = (p[0] if len(parts) == 1 else np.concatenate(p) for p in zip(*parts))
         var -= signal * signal * drift[channel]
         finite = np.isfinite(signal) & np.isfinite(var) & np.isfinite(key)
@@ -116,9 +117,12 @@ def channel_points(burst: BurstStatistics, params: BinningParameters,
             signal, key, var = signal[finite], key[finite], var[finite]
         black_mean = mean_channel_black_dn(info, channel)
         clip_high = min(info.white_level_dn - black_mean, float(np.max(signal))) if signal.size else 0.0
-        out.append(_bin_channel(name, key, signal, var, params, burst.n_frames, black_mean,
-                                info.white_level_dn, clip_high, total))
-    return out
+        return _bin_channel(info.channel_names[channel], key, signal, var, params, burst.n_frames, black_mean,
+                            info.white_level_dn, clip_high, total)
+
+    # numpy releases the GIL in these array passes: two channels at a time use both cores
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        return list(pool.map(one_channel, range(len(info.channel_names))))
 
 
 def plane_statistics(moments, black_dn: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -147,23 +151,25 @@ def neighbour_mean(plane: np.ndarray) -> np.ndarray:
 def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray, params: BinningParameters,
                  n_frames: int, black_dn: float, white_dn: float, clip_high_dn: float,
                  total_pixels: int) -> ChannelPoints:
-    low = float(np.quantile(key, params.low_quantile)) if key.size else 0.0
+    low = low_cut(key, params.low_quantile)
     high = float(clip_high_dn)
-    keep = (key >= low) & (key <= high)
-    key, signal, var = key[keep], signal[keep], var[keep]
     n_bins = bins_for(key.size, params)
-    span = max(high - low, 1e-12)
-    root_step = np.sqrt(span) / n_bins
-    index = np.minimum((np.sqrt(np.maximum(key - low, 0.0)) / root_step).astype(np.int64), n_bins - 1)
-    counts = np.bincount(index, minlength=n_bins)
-    mean_var = np.bincount(index, var, minlength=n_bins) / np.maximum(counts, 1)
+    root_step = np.sqrt(max(high - low, 1e-12)) / n_bins
+    index = bin_index(key, low, high, root_step, n_bins)
+    trash = n_bins  # pixels outside [low, high] and rejected pixels go to this extra bin
+    counts = np.bincount(index, minlength=n_bins + 1)
+    mean_var = np.bincount(index, var, minlength=n_bins + 1) / np.maximum(counts, 1)
     threshold = mean_var * _outlier_ratio(n_frames, params.outlier_tail_probability)
     # own mean − neighbours' mean has noise variance v/N + v/(2N) = 1.5·v/N
     texture_tolerance = params.texture_sigma * np.sqrt(np.maximum(mean_var, 1.0 / 12.0) * 1.5 / n_frames)
-    inlier = (var <= threshold[index]) & (np.abs(signal - key) <= texture_tolerance[index])
-    n_kept = np.bincount(index, inlier, minlength=n_bins).astype(np.int64)
-    sum_signal = np.bincount(index, signal * inlier, minlength=n_bins)
-    sum_var = np.bincount(index, var * inlier, minlength=n_bins)
+    departure = np.subtract(signal, key)
+    np.abs(departure, out=departure)
+    outlier = var > threshold[index]
+    outlier |= departure > texture_tolerance[index]
+    index[outlier] = trash
+    n_kept = np.bincount(index, minlength=n_bins + 1)[:n_bins]
+    sum_signal = np.bincount(index, signal, minlength=n_bins + 1)[:n_bins]
+    sum_var = np.bincount(index, var, minlength=n_bins + 1)[:n_bins]
     edges = low + (np.arange(n_bins + 1) * root_step) ** 2
     full = n_kept >= params.min_pixels_per_bin
     n = np.maximum(n_kept[full], 1)
@@ -172,7 +178,7 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
         signal_dn=sum_signal[full] / n,
         variance_dn2=sum_var[full] / n,
         n_pixels=n_kept[full],
-        n_rejected=(counts - n_kept)[full],
+        n_rejected=(counts[:n_bins] - n_kept)[full],
         bin_low_dn=edges[:-1][full],
         bin_high_dn=edges[1:][full],
         clip_low_dn=-black_dn,
@@ -182,6 +188,26 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
         n_frames=n_frames,
         total_pixels=total_pixels,
     )
+
+
+def low_cut(key: np.ndarray, quantile: float) -> float:
+    """The ``quantile`` of ``key``, from a regular subsample of at most ~10⁶ values (a cut, not a statistic)."""
+    if key.size == 0:
+        return 0.0
+    step = max(1, key.size // 1_000_000)
+    return float(np.quantile(key[::step], quantile))
+
+
+def bin_index(key: np.ndarray, low: float, high: float, root_step: float, n_bins: int) -> np.ndarray:
+    """Bin of each pixel for bins evenly spaced in √(key − low); ``n_bins`` for keys outside [low, high]."""
+    root = np.subtract(key, low)
+    np.maximum(root, 0.0, out=root)
+    np.sqrt(root, out=root)
+    root /= root_step
+    index = root.astype(np.intp)
+    np.minimum(index, n_bins - 1, out=index)
+    index[(key < low) | (key > high)] = n_bins
+    return index
 
 
 def bins_for(n_pixels: int, params: BinningParameters) -> int:

@@ -77,7 +77,7 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     """Estimate photon-transfer points per channel, fit them, and assemble the result."""
     if burst.n_frames < 2:
         raise InputError(burst.paths[0], "only 1 frame: a burst needs at least 2 frames of the same scene")
-    points = channel_points(burst, params.binning, params.correct_drift)
+    points = channel_points(burst, params.binning, params.correct_drift, params.threads)
     channels = []
     for p in points:
         fit, used, stderr = fit_points(p, params.fit)
