@@ -40,7 +40,36 @@ QUANTITIES: dict[str, Quantity] = {q.key: q for q in (
     Quantity("illumination_drift_percent", "Illumination drift", "%",
              "Frame-to-frame standard deviation of the illumination (global mean) relative to its mean; "
              "its contribution to the temporal variance is removed."),
+    Quantity("saturation_capacity_e", "Saturation capacity", "e-",
+             "EMVA 1288 saturation: mean signal (dark subtracted) of the series level where the temporal "
+             "variance peaks before it collapses, times K."),
+    Quantity("linearity_error_percent", "Linearity error", "%",
+             "Half the spread (max − min) of the relative deviations of the mean signal from a straight line "
+             "in photons (or exposure) over 5–95 % of saturation."),
+    Quantity("prnu_percent", "PRNU", "%",
+             "Photo response non-uniformity: spatial sd of the averaged flat stack minus dark, temporal part "
+             "removed, relative to the mean signal (EMVA 1288)."),
+    Quantity("dsnu_e", "DSNU", "e-",
+             "Dark signal non-uniformity: spatial sd of the averaged dark stack, temporal part removed, times K."),
+    Quantity("snr_max_db", "SNR max", "dB",
+             "20·log10(sqrt(saturation capacity)): the shot-noise-limited SNR at saturation."),
+    Quantity("quantum_efficiency", "Quantum efficiency", "e-/photon",
+             "η = R·K: responsivity R (DN per photon, slope of mean signal vs photons) times K."),
+    Quantity("dark_noise_e", "Dark noise", "e-",
+             "Temporal dark noise from the dark frames, quantization removed: sqrt(σ²_y.dark − 1/12)·K, "
+             "σ²_y.dark extrapolated to zero exposure."),
+    Quantity("dark_noise_dn", "Dark noise", "DN",
+             "Temporal dark noise from the dark frames, quantization included (EMVA σ_y.dark), at zero exposure."),
+    Quantity("absolute_sensitivity_threshold_photons", "Absolute sensitivity threshold", "photons",
+             "Photons per pixel giving SNR 1: (σ_y.dark·K + 1/2)/η (EMVA 1288)."),
+    Quantity("dark_current_e_per_s", "Dark current", "e-/s",
+             "Slope of the mean dark signal vs exposure time, times K; depends on the assumed exposure unit."),
 )}
 
 SUMMARY_KEYS = ("gain_e_per_dn", "read_noise_e", "read_noise_dn", "noise_floor_e", "full_well_e",
                 "dynamic_range_stops", "dynamic_range_db", "snr_18pct_db")
+
+#: Figures of a flat/dark series (EMVA 1288 data sets), reported after ``SUMMARY_KEYS``.
+SERIES_SUMMARY_KEYS = ("saturation_capacity_e", "linearity_error_percent", "prnu_percent", "dsnu_e", "snr_max_db",
+                       "quantum_efficiency", "dark_noise_e", "dark_noise_dn",
+                       "absolute_sensitivity_threshold_photons", "dark_current_e_per_s")
