@@ -189,6 +189,12 @@ def dark_variance_at_zero(exposure_s: np.ndarray, variance_dn2: np.ndarray, n_fr
     return float(theta[1]), math.sqrt(cov[1, 1]), float(theta[0])
 
 
+def bootstrap_block_side(shape: tuple[int, int], block_pixels: int, min_blocks: int = 64) -> int:
+    """Side (pixels) of the bootstrap blocks: ``block_pixels``, smaller on frames too small for
+    ``min_blocks`` blocks of that size."""
+    return max(1, min(block_pixels, math.isqrt(int(shape[0] * shape[1]) // min_blocks)))
+
+
 def block_moments(image: np.ndarray, variance_image: np.ndarray, block: int) -> np.ndarray:
     """Per square block: (pixel count, Σ mean, Σ mean², Σ temporal variance), shape (n_blocks, 4).
 
@@ -223,7 +229,8 @@ def block_bootstrap(moments: list[np.ndarray], statistic: Callable[..., np.ndarr
 def nonuniformity(bright: StepStatistics, dark: StepStatistics, gain: Estimate,
                   params: SeriesParameters) -> dict[str, Estimate]:
     """PRNU (%) and DSNU (e-) from the averaged flat and dark stacks, bootstrap standard errors."""
-    blocks = [block_moments(s.mean_image, s.variance_image, params.block_pixels) for s in (bright, dark)]
+    side = bootstrap_block_side(bright.mean_image.shape, params.block_pixels)
+    blocks = [block_moments(s.mean_image, s.variance_image, side) for s in (bright, dark)]
 
     def dsnu_variance(b, d):
         return spatial_variance(d, dark.n_frames)
@@ -249,7 +256,8 @@ def _root_or_limit(key: str, variance: float, variance_se: float, scale: float, 
         root = math.sqrt(variance)
         return estimate(key, scale * root, scale * variance_se / (2.0 * root))
     bound = math.sqrt(max(variance, 0.0) + limit_sigma * variance_se)
-    return estimate(key, scale * bound, scale * variance_se / (2.0 * bound), ["upper_limit"])
+    stderr = scale * variance_se / (2.0 * bound) if bound > 0 else math.nan
+    return estimate(key, scale * bound, stderr, ["upper_limit"])
 
 
 def reduce_levels(steps: list[SeriesStep]) -> tuple[list[Level], list[tuple[SeriesStep, StepStatistics]]]:

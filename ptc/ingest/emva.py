@@ -200,7 +200,7 @@ def _image_path(path: str, folder: Path, number: int, relative: str) -> str:
     parts = PureWindowsPath(relative).parts if "\\" in relative else Path(relative).parts
     image = folder.joinpath(*parts)
     if not image.is_file():
-        raise InputError(path, f"line {number}: image {relative!r} not found (looked for {image})")
+        raise InputError(path, f"line {number}: image '{relative}' not found (looked for {image})")
     return str(image)
 
 
