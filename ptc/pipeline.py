@@ -6,10 +6,8 @@ Each stage is a module of its own; this one only connects them and records what 
 from __future__ import annotations
 
 import math
-from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -19,7 +17,8 @@ from ptc.errors import InputError
 from ptc.estimate import BinningParameters, channel_points, drift_variance, illumination_factors
 from ptc.fit import FitParameters, combine_fits, derived_estimates, fit_points
 from ptc.group import check_distinct_files, single_group
-from ptc.ingest import Frame, Overrides, read_frame, read_info
+from ptc.ingest import Frame, Overrides, read_info
+from ptc.ingest.burst import read_burst
 from ptc.results import ChannelResult, Estimate, FitResult, TransferPoint
 
 
@@ -49,7 +48,7 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
         raise InputError(paths[0] if paths else None,
                          "only 1 frame: a burst needs at least 2 frames of the same scene")
     try:
-        burst = accumulate(decode_frames(paths, overrides, params.threads), on_frame)
+        burst = accumulate(read_burst(paths, overrides, params.threads), on_frame)
     except MixedSettings:
         single_group([read_info(p, overrides) for p in paths])
         raise
@@ -59,18 +58,6 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
 def characterize_frames(frames: Iterable[Frame], params: Parameters = Parameters()) -> FitResult:
     """Characterize the sensor from in-memory frames (e.g. from the simulator)."""
     return characterize_burst(accumulate(frames), params)
-
-
-def decode_frames(paths: list[str], overrides: Overrides, threads: int) -> Iterator[Frame]:
-    """Decode files in a thread pool, yielding frames in order with at most ``threads + 1`` in flight."""
-    with ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
-        pending: deque = deque()
-        for path in paths:
-            pending.append(pool.submit(read_frame, path, overrides))
-            if len(pending) > threads:
-                yield pending.popleft().result()
-        while pending:
-            yield pending.popleft().result()
 
 
 def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()) -> FitResult:

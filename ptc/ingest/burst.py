@@ -1,0 +1,58 @@
+"""Read a burst of files as a stream of Frames: decoded in a thread pool, in order, O(threads) in memory.
+
+For uncompressed 16-bit DNGs the strips are read directly (:mod:`ptc.ingest.dng_strips`) once the
+first frame has shown that path bit-exact against LibRaw; every other file goes through the normal
+readers (:func:`ptc.ingest.read_frame`).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable, Iterator
+
+import numpy as np
+
+from ptc.ingest import Frame, Overrides, read_frame
+from ptc.ingest.dng_strips import read_visible, strip_layout
+
+
+def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: int = 2) -> Iterator[Frame]:
+    """Yield the frames of ``paths`` in order, with at most ``threads + 1`` decoded frames in flight."""
+    if not paths:
+        return
+    first = read_frame(paths[0], overrides)
+    yield first
+    reader = strip_reader(first, overrides) or (lambda path: read_frame(path, overrides))
+    with ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
+        pending: deque = deque()
+        for path in paths[1:]:
+            pending.append(pool.submit(reader, path))
+            if len(pending) > threads:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+
+
+def strip_reader(first: Frame, overrides: Overrides) -> Callable[[str], Frame] | None:
+    """A fast reader for files laid out like ``first``'s DNG, or None when that path is not exact.
+
+    The strips of the first file must reproduce LibRaw's pixels exactly. A later file whose layout
+    signature differs (other size, levels, CFA, camera or settings) falls back to ``read_frame``, so
+    its own metadata is read and checked as usual.
+    """
+    layout = strip_layout(first.info.path)
+    if layout is None or not np.array_equal(read_visible(first.info.path, layout), first.pixels):
+        return None
+
+    def read(path: str) -> Frame:
+        mine = strip_layout(path)
+        if mine is None or mine.signature != layout.signature:
+            return read_frame(path, overrides)
+        try:
+            pixels = read_visible(path, mine)
+        except OSError:
+            return read_frame(path, overrides)  # let the normal reader name the problem
+        return Frame(first.info.with_changes(path=path, timestamp=None), pixels)
+
+    return read

@@ -1,0 +1,69 @@
+"""Reading a burst: the uncompressed-DNG strip path is bit-exact and falls back whenever it must."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ptc.accumulate import MixedSettings, accumulate
+from ptc.errors import InputError
+from ptc.ingest import Overrides, read_frame
+from ptc.ingest.burst import read_burst, strip_reader
+from ptc.ingest.dng_strips import read_visible, strip_layout
+from ptc.simulate import load_profile, simulate_burst, write_dng
+from ptc.simulate.profiles import resized
+
+SHARED = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+
+
+def _dngs(folder, n=3, profile="fullframe-high-iso", prefix="f", **changes):
+    p = resized(load_profile(profile), 96, 64)
+    if changes:
+        p = type(p)(**{**p.__dict__, **changes})
+    frames, _ = simulate_burst(p, "ramp", n_frames=n, seed=3)
+    paths = []
+    for i, frame in enumerate(frames):
+        path = str(folder / f"{prefix}{i}.dng")
+        write_dng(path, frame.pixels, frame.info)
+        paths.append(path)
+    return paths
+
+
+def test_strip_path_is_bit_exact_against_libraw(tmp_path):
+    paths = _dngs(tmp_path, n=4)
+    fast = list(read_burst(paths))
+    slow = [read_frame(p) for p in paths]
+    assert strip_reader(slow[0], Overrides()) is not None  # the fast path is really taken
+    for a, b in zip(fast, slow):
+        assert a.info.path == b.info.path
+        np.testing.assert_array_equal(a.pixels, b.pixels)
+        assert a.pixels.dtype == np.uint16 and a.pixels.flags.c_contiguous
+        assert (a.info.iso, a.info.exposure_s, a.info.black_level_dn, a.info.white_level_dn) == \
+               (b.info.iso, b.info.exposure_s, b.info.black_level_dn, b.info.white_level_dn)
+
+
+def test_a_file_with_other_settings_falls_back_and_is_caught(tmp_path):
+    paths = _dngs(tmp_path, n=2) + _dngs(tmp_path, n=1, prefix="iso", iso=12800)
+    frames = list(read_burst(paths))
+    assert frames[-1].info.iso == 12800  # read by LibRaw with its own metadata
+    with pytest.raises(MixedSettings):
+        accumulate(iter(frames))
+
+
+def test_packed_or_compressed_raws_are_not_strip_readable():
+    assert strip_layout(str(SHARED / "single-raws" / "tinydng_colorchart.dng")) is None  # 14-bit packed
+    assert strip_layout(str(SHARED / "single-raws" / "imagemeta_CRW.CRW")) is None
+    assert strip_layout(str(SHARED / "exiftool-stubs" / "DNG.dng")) is None  # lossless JPEG
+
+
+def test_truncated_later_file_is_reported_by_the_normal_reader(tmp_path):
+    paths = _dngs(tmp_path, n=3)
+    data = open(paths[2], "rb").read()
+    open(paths[2], "wb").write(data[: len(data) // 2])
+    layout = strip_layout(paths[2])
+    if layout is not None:
+        with pytest.raises(OSError):
+            read_visible(paths[2], layout)
+    with pytest.raises(InputError) as err:
+        list(read_burst(paths))
+    assert err.value.path == paths[2]
