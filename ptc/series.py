@@ -146,7 +146,7 @@ def matching_dark(step: SeriesStep, darks: list[SeriesStep]) -> SeriesStep:
 def saturation_index(variance: np.ndarray, collapse_fraction: float = 0.5) -> tuple[int, bool]:
     """Index of the saturation level and whether the variance collapsed after it.
 
-    The levels are in order of signal. The first level whose variance falls below
+    The levels are in order of illumination (photons or exposure). The first level whose variance falls below
     ``collapse_fraction`` × the highest variance so far marks the collapse; saturation is the
     variance maximum before it. Variance that creeps up again after the collapse (smear, blooming,
     hot pixels) cannot move it, unlike "the last local maximum". With no collapse, the highest
@@ -156,6 +156,20 @@ def saturation_index(variance: np.ndarray, collapse_fraction: float = 0.5) -> tu
     collapsed = np.nonzero(variance < collapse_fraction * running)[0]
     end = int(collapsed[0]) if collapsed.size else len(variance)
     return int(np.argmax(variance[:end])), bool(collapsed.size)
+
+
+def last_local_maximum(variance: np.ndarray) -> int:
+    """Index of the saturation level as the EMVA 1288 reference implementation picks it
+    (``Results1288.index_u_ysat``): the last local maximum, scanning down from the top level.
+
+    Kept for comparison only (tests, bench): variance creeping up past saturation moves it."""
+    best, best_i = 0.0, 0
+    for i in range(len(variance) - 1, -1, -1):
+        if variance[i] >= best or variance[abs(i - 1)] >= best:
+            best, best_i = variance[i], i
+        else:
+            break
+    return best_i
 
 
 def linearity_error(x: np.ndarray, signal_dn: np.ndarray, signal_variance_dn2: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -260,15 +274,22 @@ def _root_or_limit(key: str, variance: float, variance_se: float, scale: float, 
     return estimate(key, scale * bound, stderr, ["upper_limit"])
 
 
+def series_order(level: Level) -> tuple[float, float, float]:
+    """Sort key of a level: photons, then exposure, then signal. Past saturation the signal is flat,
+    so ordering by it would be ordering by noise."""
+    photons = level.step.photons if level.step.photons > 0 else 0.0
+    return photons, level.step.exposure_s, level.signal_dn
+
+
 def reduce_levels(steps: list[SeriesStep]) -> tuple[list[Level], list[tuple[SeriesStep, StepStatistics]]]:
-    """Every bright step paired with its dark, reduced, in order of signal; and every dark, reduced."""
+    """Every bright step paired with its dark, reduced, in :func:`series_order`; and every dark, reduced."""
     darks = [s for s in steps if s.kind == "dark"]
     dark_stats = {id(d): step_statistics(d.frames()) for d in darks}
     levels = []
     for step in (s for s in steps if s.kind == "bright"):
         dark = matching_dark(step, darks)
         levels.append(Level(step, step_statistics(step.frames()), dark_stats[id(dark)], dark.label))
-    levels.sort(key=lambda level: level.signal_dn)
+    levels.sort(key=series_order)
     return levels, [(d, dark_stats[id(d)]) for d in darks]
 
 

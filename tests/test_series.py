@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from ptc.errors import InputError
-from ptc.series import (SeriesParameters, SeriesStep, characterize_steps, linearity_error, saturation_index,
-                        step_statistics)
+from ptc.series import (SeriesParameters, SeriesStep, characterize_steps, last_local_maximum, linearity_error,
+                        saturation_index, step_statistics)
 from ptc.simulate import load_profile, simulate_burst
 
 #: Well-filling levels (fractions of the saturation capacity) and post-saturation levels.
@@ -74,16 +74,6 @@ def test_saturation_quantum_efficiency_and_linearity(simulated):
     assert result.summary["dark_current_e_per_s"].flags == ["not_measured"]  # one exposure only
     assert result.to_json()  # JSON-safe (no NaN)
 
-
-def last_local_maximum(variance):
-    """The EMVA 1288 reference implementation's pick (Results1288.index_u_ysat), for comparison."""
-    best, best_i = 0.0, 0
-    for i in range(len(variance) - 1, -1, -1):
-        if variance[i] >= best or variance[abs(i - 1)] >= best:
-            best, best_i = variance[i], i
-        else:
-            break
-    return best_i
 
 
 def test_saturation_pick_ignores_variance_creeping_up_after_the_collapse():

@@ -1,0 +1,124 @@
+"""ptc against the EMVA 1288 reference implementation (``emva1288`` from PyPI) on reference data set 001.
+
+    python bench/bench_emva.py [DESCRIPTOR]
+
+Needs ``pip install emva1288`` (not a ptc dependency). emva1288 1.0.2 still calls ``np.asfarray``,
+removed in NumPy 2, so a shim is installed before it is imported. Prints a Markdown table (quantity,
+ptc value ± standard error, reference value, difference in ptc σ) and writes it, with both programs'
+raw numbers, to ``bench/out/bench_emva.json``. Also shows where the gain difference comes from, by
+applying the reference's estimator (unweighted fit through the origin of dark-subtracted variance over
+its 0–70 % levels) to ptc's own level points, and both saturation picks on ptc's level variances.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ptc.ingest.emva import read_descriptor
+from ptc.series import characterize_series, last_local_maximum, saturation_index
+
+HERE = Path(__file__).resolve().parent
+DEFAULT_SET = HERE.parents[1] / "shared" / "data" / "emva1288-ref001-ccd12" / "EMVA1288_Data.txt"
+
+
+def reference_results(descriptor: Path):
+    """The reference implementation's Results1288 for a descriptor, and its run time (s)."""
+    if not hasattr(np, "asfarray"):
+        np.asfarray = lambda a, dtype=float: np.asarray(a, dtype=dtype)
+    from emva1288.process import Data1288, LoadImageData, ParseEmvaDescriptorFile, Results1288
+
+    start = time.perf_counter()
+    parsed = ParseEmvaDescriptorFile(str(descriptor), loglevel=logging.WARNING)
+    data = Data1288(LoadImageData(parsed.images, loglevel=logging.WARNING).data, loglevel=logging.WARNING)
+    results = Results1288(data.data, loglevel=logging.WARNING)
+    results.K  # noqa: B018 — properties compute on access; time one
+    return results, time.perf_counter() - start
+
+
+def reference_figures(r) -> dict[str, float]:
+    """The reference's figures in ptc's keys and units (its K is DN/e-, its QE in %)."""
+    linearity = r.linearity()
+    saturation_dn = r.temporal["u_y"][r.index_u_ysat] - r.temporal["u_ydark"][r.index_u_ysat]
+    return {
+        "gain_e_per_dn": 1.0 / r.K,
+        "dark_noise_dn": r.sigma_y_dark,
+        "dark_noise_e": r.sigma_d,
+        "saturation_capacity_e": r.u_e_sat,
+        "saturation_dn": saturation_dn,
+        "dsnu_e": r.DSNU1288,
+        "prnu_percent": r.PRNU1288,
+        "quantum_efficiency": r.QE / 100.0,
+        "absolute_sensitivity_threshold_photons": r.u_p_min,
+        "snr_max_db": r.SNR_max_dB(),
+        "linearity_error_percent": 0.5 * (linearity["linearity_error_max"] - linearity["linearity_error_min"]),
+        "dark_current_e_per_s": r.u_I_mean,
+    }
+
+
+
+def reference_gain_on_ptc_levels(levels: list[dict]) -> float:
+    """The reference's gain estimator applied to ptc's level points: unweighted least squares through
+    the origin of (variance − dark variance) on signal, levels up to 70 % of its saturation pick."""
+    pairs = [lv for lv in levels if lv["n_frames"] == 2]
+    signal = np.array([lv["signal_dn"] for lv in pairs])
+    y = np.array([lv["variance_dn2"] - lv["dark_variance_dn2"] for lv in pairs])
+    order = np.argsort([lv["exposure_s"] for lv in pairs])
+    signal, y, variance = signal[order], y[order], np.array([lv["variance_dn2"] for lv in pairs])[order]
+    top = 0.7 * signal[last_local_maximum(variance)]
+    keep = signal <= top
+    return float(np.sum(signal[keep] ** 2) / np.sum(signal[keep] * y[keep]))
+
+
+def main(argv: list[str]) -> int:
+    descriptor = Path(argv[1]) if len(argv) > 1 else DEFAULT_SET
+    start = time.perf_counter()
+    ours = characterize_series(read_descriptor(descriptor))
+    ours_s = time.perf_counter() - start
+    ref, ref_s = reference_results(descriptor)
+    theirs = reference_figures(ref)
+    summary = ours.summary
+    saturation = ours.inputs["saturation_level"]["signal_dn"]
+    rows = []
+    for key, value in theirs.items():
+        if key == "saturation_dn":
+            mine, se = saturation, None
+        else:
+            mine, se = summary[key].value, summary[key].stderr
+        sigma = (mine - value) / se if se else None
+        rows.append({"quantity": key, "ptc": mine, "ptc_stderr": se, "reference": value, "difference_sigma": sigma,
+                     "ptc_flags": [] if key == "saturation_dn" else summary[key].flags})
+    levels = ours.inputs["levels"]
+    variance = np.array([lv["variance_dn2"] for lv in levels])
+    extra = {"reference_gain_on_ptc_levels": reference_gain_on_ptc_levels(levels),
+             "saturation_pick_ptc": levels[saturation_index(variance)[0]]["signal_dn"],
+             "saturation_pick_last_local_maximum": levels[last_local_maximum(variance)]["signal_dn"],
+             "fit": ours.to_dict()["channels"][0]["fit"], "dark_noise_check": ours.stages["checks"][0],
+             "exposure_unit": ours.inputs["descriptor"]["exposure_unit_reason"],
+             "seconds": {"ptc": ours_s, "reference": ref_s}}
+    print(markdown_table(rows))
+    print(json.dumps(extra, indent=2))
+    out = HERE / "out"
+    out.mkdir(exist_ok=True)
+    (out / "bench_emva.json").write_text(json.dumps({"rows": rows, **extra}, indent=2) + "\n")
+    return 0
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """The comparison as a Markdown table."""
+    lines = ["| quantity | ptc ± se | reference (emva1288) | difference (ptc σ) | ptc flags |", "|---|---|---|---|---|"]
+    for row in rows:
+        se = f" ± {row['ptc_stderr']:.3g}" if row["ptc_stderr"] else ""
+        sigma = f"{row['difference_sigma']:+.1f}" if row["difference_sigma"] is not None else "—"
+        lines.append(f"| `{row['quantity']}` | {row['ptc']:.5g}{se} | {row['reference']:.5g} | {sigma} | "
+                     f"{' '.join(row['ptc_flags'])} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))
