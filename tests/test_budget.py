@@ -12,8 +12,10 @@ from PIL import Image
 
 from ptc.cli.budget import command
 from ptc.errors import InputError
+from ptc.report.html import budget_section as html_budget_section
+from ptc.report.html import write_report
 from ptc.pipeline import characterize_frames
-from ptc.report.budget import (SCHEMA, SOURCES, SensorSpec, budget_figure, budget_image, budget_section_html,
+from ptc.report.budget import (SCHEMA, SOURCES, SensorSpec, budget_figure, budget_image,
                                min_signal_for_snr_e, noise_budget, spec_from_result)
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
@@ -141,11 +143,14 @@ def test_figure_has_a_bar_per_level_and_source_and_is_deterministic(result):
     assert Image.open(io.BytesIO(first)).size == (880, 550)
 
 
-def test_html_section_embeds_table_and_figure_or_says_why_not(result):
-    section = budget_section_html(result)
-    assert "<table>" in section and "data:image/png;base64," in section and "18 % grey" in section
+def test_report_has_budget_tables_and_figure_or_says_why_not(result, tmp_path):
+    section = html_budget_section(result)
+    assert "<table>" in section and "18 % grey" in section
+    page = write_report(result, tmp_path / "report")
+    assert (tmp_path / "report" / "noise-budget.png").stat().st_size > 1000
+    assert "Noise budget" in page.read_text() and page.read_text().count("data:image/png;base64,") == 4
     broken = {**result, "summary": {**result["summary"], "gain_e_per_dn": {"value": None}}}
-    assert "No noise budget" in budget_section_html(broken)
+    assert "No noise budget" in html_budget_section(broken)
 
 
 def test_cli_table_json_and_figure(result, tmp_path):

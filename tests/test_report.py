@@ -17,13 +17,13 @@ from ptc.cli.report import command
 from ptc.pipeline import characterize_frames
 from ptc.quantities import QUANTITIES, SUMMARY_KEYS
 from ptc.report import plots
-from ptc.report.html import INDEX, render_html, write_report
+from ptc.report.html import BUDGET_STEM, INDEX, render_html, write_report
 from ptc.report.text import format_value
 from ptc.results import Estimate
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
 
-FIGURE_FILES = {f"{stem}.png" for stem in plots.PLOTS}
+FIGURE_FILES = {f"{stem}.png" for stem in plots.PLOTS} | {f"{BUDGET_STEM}.png"}
 
 
 def _simulated(profile_name: str, width: int = 192, height: int = 144) -> dict:

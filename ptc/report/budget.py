@@ -12,7 +12,6 @@ with S the photo-electrons, K the conversion gain in e-/DN and dark_signal = dar
 
 from __future__ import annotations
 
-import base64
 import math
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -380,27 +379,3 @@ def budget_figure(budget: NoiseBudget) -> Figure:
 def budget_image(result: dict[str, Any], fmt: str = "png") -> bytes:
     """The budget figure of a ``ptc.fit/1`` result encoded as PNG or SVG (deterministic bytes)."""
     return figure_bytes(budget_figure(noise_budget(spec_from_result(result))), fmt)
-
-
-def budget_section_html(result: dict[str, Any]) -> str:
-    """The noise budget of a ``ptc.fit/1`` result as an HTML fragment for the report: the levels table,
-    the other figures and the stacked-bar figure inline; a one-line note when the result has no budget.
-    """
-    from ptc.report import html  # here, not at the top: html imports this module for the section
-
-    try:
-        budget = noise_budget(spec_from_result(result))
-    except InputError as err:
-        return f"<p>No noise budget: {html._e(err.reason)}.</p>"
-    header = level_header()
-    figure = _inline_figure(figure_bytes(budget_figure(budget)), budget_figure.__doc__ or "", html._e)
-    return "\n".join([html._table(header, level_rows(budget), classes=[""] + ["num"] * (len(header) - 1)),
-                      html._table(["quantity", "value", "unit"], [list(r) for r in budget_lines(budget)],
-                                  classes=["", "num", ""]), figure])
-
-
-def _inline_figure(png: bytes, doc: str, escape) -> str:
-    """A ``<figure>`` with the PNG as a data URI, captioned by the docstring's first paragraph."""
-    caption = escape(" ".join(doc.strip().split("\n\n")[0].split()))
-    uri = f"data:image/png;base64,{base64.b64encode(png).decode('ascii')}"
-    return f'<figure><img src="{uri}" alt="{caption}"><figcaption>{caption}</figcaption></figure>'

@@ -17,7 +17,8 @@ from ptc import __version__
 from ptc.atomic import write_atomically
 from ptc.errors import InputError
 from ptc.quantities import QUANTITIES, SUMMARY_KEYS
-from ptc.report.plots import PLOTS, channel_colour, render_plots
+from ptc.report.budget import budget_figure, budget_lines, level_header, level_rows, noise_budget, spec_from_result
+from ptc.report.plots import PLOTS, channel_colour, figure_bytes, render_plots
 from ptc.report.text import format_value
 from ptc.results import Estimate
 
@@ -44,6 +45,9 @@ details { margin: 6px 0; } code { font-size: 0.9em; }
 """
 
 
+BUDGET_STEM = "noise-budget"
+
+
 def write_report(result: dict[str, Any], folder: str | os.PathLike, fmt: str = "png", force: bool = False) -> Path:
     """Write the figures (``fmt``: ``"png"`` or ``"svg"``) and ``index.html`` into ``folder``; return the page's path.
 
@@ -57,6 +61,9 @@ def write_report(result: dict[str, Any], folder: str | os.PathLike, fmt: str = "
     """
     target = prepare_folder(folder, force)
     images = render_plots(result, fmt)
+    budget = budget_or_none(result)
+    if budget is not None:
+        images[f"{BUDGET_STEM}.{fmt}"] = figure_bytes(budget_figure(budget), fmt)
     for name, data in images.items():
         write_atomically(target / name, data, force)
     write_atomically(target / INDEX, render_html(result, images), force)
@@ -87,6 +94,7 @@ def render_html(result: dict[str, Any], images: dict[str, bytes]) -> str:
         "<h2>Summary</h2>", summary_table(result),
         "<h2>Figures</h2>", figures(images),
         "<h2>Channels</h2>", channel_table(result),
+        "<h2>Noise budget</h2>", budget_section(result),
         "<h2>Inputs</h2>", inputs_table(inputs), files_list(inputs["files"]),
         "<h2>Stages</h2>", stages_section(result["stages"]),
         "<h2>Parameters</h2>", parameters_table(result["parameters"]),
@@ -189,12 +197,32 @@ def flatten(tree: dict[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]
             yield name, value
 
 
+def budget_or_none(result: dict[str, Any]):
+    """The noise budget of a result, or None when the result lacks gain or full well."""
+    try:
+        return noise_budget(spec_from_result(result))
+    except InputError:
+        return None
+
+
+def budget_section(result: dict[str, Any]) -> str:
+    """The noise budget tables (levels; model and dynamic range), or a one-line note when there is none."""
+    budget = budget_or_none(result)
+    if budget is None:
+        return "<p>No noise budget: the result has no gain or full well.</p>"
+    header = level_header()
+    return "\n".join([_table(header, level_rows(budget), classes=[""] + ["num"] * (len(header) - 1)),
+                      _table(["quantity", "value", "unit"], [list(r) for r in budget_lines(budget)],
+                             classes=["", "num", ""])])
+
+
 def figures(images: dict[str, bytes]) -> str:
     """Each image as an inline ``<figure>`` (a data URI), captioned by its figure function's first paragraph."""
     blocks = []
+    makers = {**PLOTS, BUDGET_STEM: budget_figure}
     for name, data in images.items():
         stem, fmt = name.rsplit(".", 1)
-        caption = " ".join((PLOTS[stem].__doc__ or "").strip().split("\n\n")[0].split())
+        caption = " ".join((makers[stem].__doc__ or "").strip().split("\n\n")[0].split())
         uri = f"data:{MIME_TYPES[fmt]};base64,{base64.b64encode(data).decode('ascii')}"
         blocks.append(f'<figure><img src="{uri}" alt="{_e(caption)}">'
                       f"<figcaption>{_e(caption)} (<code>{_e(name)}</code>)</figcaption></figure>")
