@@ -173,7 +173,7 @@ def test_cli_svg_format_writes_svg_files_and_embeds_them(result_file, tmp_path):
     run = _run(result_file, "-o", tmp_path / "svg", "--format", "svg")
     assert run.exit_code == 0, run.output
     assert {p.name for p in (tmp_path / "svg").iterdir()} == {f"{stem}.svg" for stem in [*plots.PLOTS, BUDGET_STEM]} | {INDEX}
-    assert (tmp_path / "svg" / INDEX).read_text(encoding="utf-8").count("data:image/svg+xml;base64,") == 3
+    assert (tmp_path / "svg" / INDEX).read_text(encoding="utf-8").count("data:image/svg+xml;base64,") == 4
 
 
 @pytest.mark.parametrize("content, message", [
