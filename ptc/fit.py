@@ -99,7 +99,7 @@ def fit_points(points: ChannelPoints, params: FitParameters) -> tuple[AffineFit,
     a, b = float(theta[0]), float(theta[1])
     dof = int(np.count_nonzero(used)) - 2
     flags: list[str] = []
-    scale = _misfit_scale(chi2, dof, params.misfit_sigma)
+    scale = misfit_scale(chi2, dof, params.misfit_sigma)
     if scale > 1.0:
         flags.append("model_misfit")
         cov = cov * scale
@@ -141,7 +141,7 @@ def _irls(x, y, n, n_frames, params: FitParameters):
     return theta, cov, chi2
 
 
-def _misfit_scale(chi2: float, dof: int, misfit_sigma: float) -> float:
+def misfit_scale(chi2: float, dof: int, misfit_sigma: float) -> float:
     if dof <= 0:
         return 1.0
     reduced = chi2 / dof
@@ -161,7 +161,7 @@ def combine_fits(fits: list[AffineFit], misfit_sigma: float) -> tuple[np.ndarray
     flags: list[str] = []
     if len(fits) > 1:
         chi2 = float(sum((t - theta) @ i @ (t - theta) for i, t in zip(infos, thetas)))
-        scale = _misfit_scale(chi2, 2 * (len(fits) - 1), misfit_sigma)
+        scale = misfit_scale(chi2, 2 * (len(fits) - 1), misfit_sigma)
         if scale > 1.0:
             cov = cov * scale
             flags.append("channels_disagree")

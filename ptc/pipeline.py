@@ -19,6 +19,8 @@ from ptc.fit import FitParameters, combine_fits, derived_estimates, fit_points
 from ptc.group import check_distinct_files, single_group
 from ptc.ingest import Frame, Overrides, read_info
 from ptc.ingest.burst import read_burst
+from ptc.ingest.emva import is_emva_descriptor, read_descriptor
+from ptc.series import SeriesParameters, characterize_series
 from ptc.results import ChannelResult, Estimate, FitResult, TransferPoint
 
 
@@ -34,6 +36,16 @@ class Parameters:
     fit: FitParameters = field(default_factory=FitParameters)
     correct_drift: bool = True
     threads: int = 2
+
+
+def characterize(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
+                 on_frame: Callable[[Frame], None] | None = None, series: SeriesParameters | None = None,
+                 exposure_unit: str = "auto") -> FitResult:
+    """Characterize a sensor from files: one EMVA 1288 descriptor (a flat/dark series), or a burst."""
+    if len(paths) == 1 and is_emva_descriptor(paths[0]):
+        series = series or SeriesParameters(fit=params.fit)
+        return characterize_series(read_descriptor(paths[0], exposure_unit), series)
+    return characterize_files(paths, overrides, params, on_frame)
 
 
 def characterize_files(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),

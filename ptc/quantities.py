@@ -73,3 +73,6 @@ SUMMARY_KEYS = ("gain_e_per_dn", "read_noise_e", "read_noise_dn", "noise_floor_e
 SERIES_SUMMARY_KEYS = ("saturation_capacity_e", "linearity_error_percent", "prnu_percent", "dsnu_e", "snr_max_db",
                        "quantum_efficiency", "dark_noise_e", "dark_noise_dn",
                        "absolute_sensitivity_threshold_photons", "dark_current_e_per_s")
+
+#: Every summary figure in the order tables and reports show them (each only when present).
+REPORT_KEYS = SUMMARY_KEYS + SERIES_SUMMARY_KEYS

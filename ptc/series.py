@@ -25,7 +25,7 @@ import numpy as np
 from ptc import __version__
 from ptc.errors import InputError
 from ptc.estimate import ChannelPoints
-from ptc.fit import (QUANTIZATION_VARIANCE_DN2, FitParameters, _misfit_scale, derived_estimates, fit_points,
+from ptc.fit import (QUANTIZATION_VARIANCE_DN2, FitParameters, misfit_scale, derived_estimates, fit_points,
                      point_variance, propagate, weighted_line, weighted_slope_through_origin)
 from ptc.results import ChannelResult, Estimate, FitResult, TransferPoint, estimate
 from ptc.stats import moments_for
@@ -199,7 +199,7 @@ def dark_variance_at_zero(exposure_s: np.ndarray, variance_dn2: np.ndarray, n_fr
         w = 1.0 / var_y
         return float(np.sum(w * variance_dn2) / np.sum(w)), math.sqrt(1.0 / np.sum(w)), 0.0
     theta, cov, chi2 = weighted_line(exposure_s, variance_dn2, var_y)
-    cov = cov * _misfit_scale(chi2, len(variance_dn2) - 2, misfit_sigma)
+    cov = cov * misfit_scale(chi2, len(variance_dn2) - 2, misfit_sigma)
     return float(theta[1]), math.sqrt(cov[1, 1]), float(theta[0])
 
 
@@ -447,7 +447,7 @@ def _dark_current(exposure: np.ndarray, mean_dn: np.ndarray, mean_var: np.ndarra
     if np.unique(exposure).size < 2:
         return estimate("dark_current_e_per_s", math.nan, math.nan, ["not_measured"])
     theta, cov, chi2 = weighted_line(exposure, mean_dn, mean_var)
-    cov = cov * _misfit_scale(chi2, len(exposure) - 2, misfit_sigma)
+    cov = cov * misfit_scale(chi2, len(exposure) - 2, misfit_sigma)
     value, se = propagate(lambda s, k: s * k, np.array([theta[0], gain.value]),
                           np.diag([cov[0, 0], gain.stderr ** 2]))
     return estimate("dark_current_e_per_s", value, se)
@@ -463,7 +463,7 @@ def photon_estimates(levels: list[Level], signal: np.ndarray, photons: np.ndarra
     var = np.array([lv.signal_variance_dn2 for lv in levels])[pick]
     r, r_var = weighted_slope_through_origin(photons[pick], signal[pick], var)
     chi2 = float(np.sum((signal[pick] - r * photons[pick]) ** 2 / var))
-    r_var *= _misfit_scale(chi2, int(np.count_nonzero(pick)) - 1, params.fit.misfit_sigma)
+    r_var *= misfit_scale(chi2, int(np.count_nonzero(pick)) - 1, params.fit.misfit_sigma)
     gain, dark = summary["gain_e_per_dn"], summary["dark_noise_dn"]
     cov = np.diag([r_var, gain.stderr ** 2])
     qe, qe_se = propagate(lambda r_, k: r_ * k, np.array([r, gain.value]), cov)

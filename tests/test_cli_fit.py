@@ -130,4 +130,5 @@ def test_report_option_writes_the_page_and_keeps_json_alone_on_stdout(tmp_path):
     assert result.exit_code == 0
     assert json.loads(result.stdout)["schema"] == "ptc.fit/1"
     assert (folder / "index.html").stat().st_size > 1000
-    assert {p.name for p in folder.glob("*.png")} == {"photon-transfer.png", "variance-vs-mean.png", "snr.png"}
+    assert {p.name for p in folder.glob("*.png")} == {"photon-transfer.png", "variance-vs-mean.png", "snr.png",
+                                                   "noise-budget.png"}

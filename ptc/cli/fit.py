@@ -10,7 +10,8 @@ from ptc.atomic import write_atomically
 from ptc.cli.common import handle_errors, override_options, overrides_from, progress_bar
 from ptc.estimate import BinningParameters
 from ptc.fit import FitParameters
-from ptc.pipeline import Parameters, characterize_files
+from ptc.pipeline import Parameters, characterize
+from ptc.series import SeriesParameters
 from ptc.report.html import write_report
 from ptc.report.text import full_report
 
@@ -29,13 +30,21 @@ from ptc.report.text import full_report
               show_default=True, help="Fewest pixels in a usable bin.")
 @click.option("--clip-sigma", type=click.FloatRange(0), default=FitParameters.clip_sigma, show_default=True,
               help="Drop bins within this many temporal σ of the black or white clip point.")
+@click.option("--exposure-unit", type=click.Choice(["auto", "ns", "us"]), default="auto", show_default=True,
+              help="EMVA 1288 descriptors only: unit of the exposure column (auto decides by plausibility).")
+@click.option("--fit-range", type=(click.FloatRange(0, 100), click.FloatRange(0, 100)), default=(0.0, 70.0),
+              show_default=True, help="EMVA 1288 descriptors only: levels fitted, in % of saturation.")
 @click.option("--no-drift-correction", is_flag=True, help="Do not remove illumination drift (flicker) variance.")
 @click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="Frames decoded in parallel.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 @handle_errors
 def command(files, as_json, output, report_dir, force, black_dn, white_dn, pattern, exposure_s, n_bins, min_bin_pixels,
-            clip_sigma, no_drift_correction, threads, quiet):
-    """Fit var = a·signal + b per CFA channel and report gain, read noise, full well, DR and SNR."""
+            clip_sigma, exposure_unit, fit_range, no_drift_correction, threads, quiet):
+    """Fit var = a·signal + b per CFA channel and report gain, read noise, full well, DR and SNR.
+
+    FILES is a burst of raw frames of one static scene, or one EMVA 1288 descriptor
+    (EMVA1288_Data.txt) for a flat/dark series.
+    """
     params = Parameters(
         binning=BinningParameters(n_bins=n_bins, min_pixels_per_bin=min_bin_pixels),
         fit=FitParameters(clip_sigma=clip_sigma),
@@ -43,8 +52,10 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
         threads=threads,
     )
     overrides = overrides_from(black_dn, white_dn, pattern, exposure_s)
+    series = SeriesParameters(fit=params.fit, fit_range=(fit_range[0] / 100.0, fit_range[1] / 100.0))
     with progress_bar(len(files), "frames", enabled=not (as_json or quiet)) as bar:
-        result = characterize_files(list(files), overrides, params, on_frame=lambda _: bar.update(1))
+        result = characterize(list(files), overrides, params, on_frame=lambda _: bar.update(1), series=series,
+                              exposure_unit=exposure_unit)
     text = result.to_json()
     if output:
         write_atomically(output, text, force)

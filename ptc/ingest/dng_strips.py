@@ -72,7 +72,7 @@ def strip_layout(path: str) -> StripLayout | None:
                          tuple(_plain(page.tags[t].value) if t in page.tags else None for t in SIGNATURE_TAGS))
             return StripLayout(tuple(int(o) for o in page.dataoffsets), tuple(int(c) for c in page.databytecounts),
                                shape, f"{tif.byteorder}u2", crop, signature)
-    except (OSError, ValueError, KeyError, IndexError, TypeError, tifffile.TiffFileError):
+    except Exception:  # any parse failure only means "no fast path": the normal reader names the problem
         return None
 
 

@@ -16,7 +16,7 @@ from typing import Any, Iterable
 from ptc import __version__
 from ptc.atomic import write_atomically
 from ptc.errors import InputError
-from ptc.quantities import QUANTITIES, SUMMARY_KEYS
+from ptc.quantities import QUANTITIES, REPORT_KEYS
 from ptc.report.budget import budget_figure, budget_lines, level_header, level_rows, noise_budget, spec_from_result
 from ptc.report.plots import PLOTS, channel_colour, figure_bytes, render_plots
 from ptc.report.text import format_value
@@ -108,7 +108,7 @@ def render_html(result: dict[str, Any], images: dict[str, bytes]) -> str:
 def summary_table(result: dict[str, Any]) -> str:
     """The summary figures: quantity, value ± stderr, unit, flags and meaning, from the registry."""
     rows = []
-    for key in SUMMARY_KEYS:
+    for key in REPORT_KEYS:
         if key in result["summary"]:
             q, entry = QUANTITIES[key], result["summary"][key]
             rows.append([q.label, _value(entry, key), q.unit, ", ".join(entry["flags"]), q.description])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from ptc.quantities import QUANTITIES, SUMMARY_KEYS
+from ptc.quantities import QUANTITIES, REPORT_KEYS
 from ptc.results import Estimate, FitResult
 
 
@@ -22,7 +22,7 @@ def format_value(estimate: Estimate, digits: int = 4) -> str:
 def summary_table(result: FitResult) -> str:
     """The summary as an aligned table: quantity, value ± standard error, unit, flags."""
     rows = [("quantity", "value ± stderr", "unit", "flags")]
-    for key in SUMMARY_KEYS:
+    for key in REPORT_KEYS:
         if key in result.summary:
             q, e = QUANTITIES[key], result.summary[key]
             rows.append((f"{q.label}", format_value(e, q.digits), q.unit, ", ".join(e.flags)))
@@ -57,7 +57,7 @@ def inputs_line(result: FitResult) -> str:
 
 def full_report(result: FitResult) -> str:
     """Inputs line, summary table and channel table, ready to print."""
-    skipped = "; ".join(f"{s['stage']}: {s['reason']}" for s in result.stages["skipped"])
+    skipped = "; ".join(f"{s['stage']}: {s['reason']}" for s in result.stages["skipped"]) or "nothing"
     return "\n".join([inputs_line(result), "", summary_table(result), "", channel_table(result), "",
                       f"skipped — {skipped}"]) + "\n"
 
