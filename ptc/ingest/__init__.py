@@ -49,6 +49,8 @@ def _head(path: str, size: int = 512) -> bytes:
         raise InputError(path, "no such file")
     if file.is_dir():
         raise InputError(path, "is a directory, expected a frame file")
+    if not file.is_file():  # a FIFO would block the read forever; a device is not a frame
+        raise InputError(path, "is not a regular file (a FIFO, socket or device), expected a frame file")
     try:
         with open(file, "rb") as handle:
             head = handle.read(size)

@@ -19,6 +19,11 @@ Conventions
 
 from __future__ import annotations
 
+import math
+import os
+import re
+import threading
+import warnings
 from contextlib import contextmanager
 
 import numpy as np
@@ -26,7 +31,7 @@ from astropy.io import fits
 
 from ptc.errors import InputError
 from ptc.ingest.frame import FrameInfo
-from ptc.ingest.metadata import known_number, known_positive, layout_for, uniform_black
+from ptc.ingest.metadata import known_number, known_positive, layout_for, one_line, uniform_black
 
 #: Header keywords in order of preference, per quantity.
 KEYWORDS = {
@@ -39,29 +44,173 @@ KEYWORDS = {
     "camera": ("INSTRUME", "TELESCOP"),
     "timestamp": ("DATE-OBS",),
 }
+#: Every other keyword :func:`describe` reads.
+OTHER_KEYWORDS = ("BITPIX", "NAXIS1", "NAXIS2", "BZERO", "BSCALE", "BAYERPAT", "ROWORDER", "XBAYROFF", "YBAYROFF",
+                  "OFFSET")
+
+BLOCK, CARD = 2880, 80
+BITPIX_VALUES = (8, 16, 32, 64, -32, -64)
+MAX_AXES = 999  # the FITS standard's limit
+MAX_PIXELS = 2 ** 31  # a larger frame is a damaged header, not a sensor
+MAX_HDUS = 1000
+_STRUCTURAL = re.compile(r"^(SIMPLE|XTENSION|BITPIX|NAXIS\d*|PCOUNT|GCOUNT|ZIMAGE|ZBITPIX|ZNAXIS\d*|BZERO|BSCALE)$")
+_INTEGER = re.compile(r"^\s*([+-]?\d+)\s*(/.*)?$")
+
+#: astropy's warnings (truncated file, non-standard cards, null padding) would reach the CLI's stderr
+#: next to its one-line message; the pre-scan reports what matters, so they are silenced while
+#: astropy runs. ``warnings.catch_warnings`` changes process-wide state, hence one FITS read at a time.
+_ASTROPY_LOCK = threading.Lock()
+
+
+@contextmanager
+def _quiet_astropy():
+    with _ASTROPY_LOCK, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield
+
+
+def _card_integer(cards: dict, key: str, path: str, hdu: int) -> int:
+    """An integer card the FITS structure depends on (BITPIX, NAXISn, ...); InputError if absent or not an integer."""
+    if key not in cards:
+        raise InputError(path, f"FITS header {hdu} has no {key} card")
+    match = _INTEGER.match(cards[key])
+    if not match:
+        raise InputError(path, f"FITS header {hdu}: {key} = {one_line(cards[key].split('/')[0]).strip()!r} "
+                               "is not an integer")
+    return int(match.group(1))
+
+
+def scan_hdus(path: str) -> list[dict]:
+    """The structure of every HDU from the raw header cards, checked before astropy reads anything.
+
+    astropy hangs on ``NAXIS = 9223372036854775808``, pads a truncated data unit with zeros (with a
+    warning only) and allocates whatever ``NAXISn`` ask for; this scan refuses such files first.
+    Returns per HDU ``{"index", "image_axes", "shape", "data_start", "data_bytes"}`` up to and
+    including the first HDU holding an image. Later HDUs are not looked at.
+    """
+    size = os.path.getsize(path)
+    hdus, offset = [], 0
+    with open(path, "rb") as handle:
+        while offset < size and len(hdus) < MAX_HDUS:
+            index = len(hdus)
+            handle.seek(offset)
+            cards, start, ended = {}, offset, False
+            while not ended:
+                block = handle.read(BLOCK)
+                if len(block) < BLOCK:
+                    if index == 0 or cards:
+                        raise InputError(path, f"truncated FITS: header {index} ends without an END card "
+                                               f"(file is {size} bytes)")
+                    return hdus  # trailing bytes after the last HDU: ignored
+                offset += BLOCK
+                for at in range(0, BLOCK, CARD):
+                    card = block[at:at + CARD].decode("ascii", "replace")
+                    key = card[:8].strip()
+                    if key == "END":
+                        ended = True
+                        break
+                    if card[8:10] != "= ":
+                        continue
+                    if key in cards and _STRUCTURAL.match(key):  # astropy would use the other one (or hang)
+                        raise InputError(path, f"FITS header {index} repeats the {key} card")
+                    cards.setdefault(key, card[10:])
+                if len(cards) > 100_000:
+                    raise InputError(path, f"FITS header {index} has no END card")
+            if index == 0 and "SIMPLE" not in cards:
+                raise InputError(path, "not a FITS file: the first header has no SIMPLE card")
+            if index > 0 and "XTENSION" not in cards:
+                return hdus  # not an extension: trailing data after the last HDU
+            bitpix = _card_integer(cards, "BITPIX", path, index)
+            if bitpix not in BITPIX_VALUES:
+                raise InputError(path, f"FITS BITPIX = {bitpix} is not a FITS data type "
+                                       f"({', '.join(map(str, BITPIX_VALUES))})")
+            naxis = _card_integer(cards, "NAXIS", path, index)
+            if not 0 <= naxis <= MAX_AXES:
+                raise InputError(path, f"FITS NAXIS = {naxis} is not a number of axes (0–{MAX_AXES})")
+            axes = [_card_integer(cards, f"NAXIS{n}", path, index) for n in range(1, naxis + 1)]
+            if any(a < 0 for a in axes):
+                raise InputError(path, f"FITS header {index}: negative axis length in NAXISn = {axes}")
+            pcount = _card_integer(cards, "PCOUNT", path, index) if "PCOUNT" in cards else 0
+            gcount = _card_integer(cards, "GCOUNT", path, index) if "GCOUNT" in cards else 1
+            data_bytes = abs(bitpix) // 8 * max(gcount, 0) * (max(pcount, 0) + (math.prod(axes) if axes else 0))
+            xtension = cards.get("XTENSION", "").split("/")[0].strip().strip("'").strip().upper()
+            compressed = xtension == "BINTABLE" and cards.get("ZIMAGE", "").split("/")[0].strip() == "T"
+            is_image = (index == 0 or xtension == "IMAGE") and naxis > 0 and math.prod(axes) > 0
+            if compressed:
+                znaxis = _card_integer(cards, "ZNAXIS", path, index)
+                if not 0 < znaxis <= MAX_AXES:
+                    raise InputError(path, f"FITS ZNAXIS = {znaxis} is not a number of axes (1–{MAX_AXES})")
+                axes = [_card_integer(cards, f"ZNAXIS{n}", path, index) for n in range(1, znaxis + 1)]
+                is_image = all(a > 0 for a in axes)
+            hdus.append({"index": index, "image_axes": len(axes) if is_image else 0,
+                         "shape": tuple(reversed(axes)), "data_start": offset, "data_bytes": data_bytes})
+            if offset + data_bytes > size:
+                raise InputError(path, f"truncated FITS: HDU {index} declares {data_bytes} bytes of data, "
+                                       f"the file holds {max(size - offset, 0)} after its header")
+            if is_image:
+                return hdus
+            offset += -(-data_bytes // BLOCK) * BLOCK
+    return hdus
 
 
 @contextmanager
 def opened(path: str):
     """Yield the first 2-D image HDU of ``path`` (data not yet read); astropy's failures become InputError."""
+    hdus = scan_hdus(path)
+    images = [h for h in hdus if h["image_axes"]]
+    if not images:
+        raise InputError(path, "FITS file holds no image data")
+    image = images[0]
+    if image["image_axes"] != 2:
+        raise InputError(path, f"FITS image has {image['image_axes']} axes {image['shape']}; expected a 2-D "
+                               "single-channel frame")
+    if math.prod(image["shape"]) > MAX_PIXELS:
+        raise InputError(path, f"FITS image of {image['shape'][1]}×{image['shape'][0]} px is implausibly large")
     try:
-        with fits.open(path, memmap=False, lazy_load_hdus=True) as hdus:
-            yield _image_hdu(hdus, path)
-    except (OSError, ValueError, TypeError, KeyError, IndexError) as err:
-        raise InputError(path, f"cannot read FITS ({err})") from None
+        with _quiet_astropy():
+            hdulist = fits.open(path, memmap=False, lazy_load_hdus=True)
+    except Exception as err:  # noqa: BLE001 — astropy raises many kinds (OSError, VerifyError, …) on bad files
+        raise InputError(path, one_line(f"cannot read FITS ({err})")) from None
+    try:
+        try:
+            with _quiet_astropy():
+                hdu = hdulist[image["index"]]
+                if not isinstance(hdu, (fits.PrimaryHDU, fits.ImageHDU, fits.CompImageHDU)):
+                    raise InputError(path, f"FITS HDU {image['index']} is a {type(hdu).__name__}, not an image")
+        except InputError:
+            raise
+        except Exception as err:  # noqa: BLE001
+            raise InputError(path, one_line(f"cannot read FITS ({err})")) from None
+        yield hdu
+    finally:
+        with _quiet_astropy():
+            try:
+                hdulist.close()
+            except Exception:  # noqa: BLE001 — closing a damaged file must not hide the real error
+                pass
 
 
-def _image_hdu(hdus, path: str):
-    """The first HDU whose header declares a 2-D image."""
-    shapes = []
-    for hdu in hdus:
-        if isinstance(hdu, (fits.PrimaryHDU, fits.ImageHDU, fits.CompImageHDU)) and hdu.header.get("NAXIS", 0):
-            if hdu.header["NAXIS"] == 2:
-                return hdu
-            shapes.append(hdu.header["NAXIS"])
-    if shapes:
-        raise InputError(path, f"FITS image has {shapes[0]} axes; expected a 2-D single-channel frame")
-    raise InputError(path, "FITS file holds no image data")
+def header_cards(hdu, path: str) -> tuple[dict, tuple[str, ...]]:
+    """The keywords :func:`describe` uses, as a plain dict, and notes on cards that were unparsable.
+
+    astropy raises ``VerifyError`` when a card's value is read, not when the header is parsed; an
+    unreadable metadata card counts as absent (and is noted), an unreadable structural card
+    (BITPIX, NAXISn, BZERO, BSCALE) makes the file unusable.
+    """
+    values, notes = {}, []
+    with _quiet_astropy():
+        header = hdu.header
+        for key in {k for keys in KEYWORDS.values() for k in keys} | set(OTHER_KEYWORDS):
+            try:
+                value = header.get(key)
+            except Exception:  # noqa: BLE001 — astropy's VerifyError and friends
+                if key in ("BITPIX", "NAXIS1", "NAXIS2", "BZERO", "BSCALE"):
+                    raise InputError(path, f"FITS header card {key} is unparsable") from None
+                notes.append(f"FITS card {key} is unparsable: ignored")
+                continue
+            if value is not None:
+                values[key] = value
+    return values, tuple(sorted(notes))
 
 
 def header_value(header, quantity: str):
@@ -148,8 +297,16 @@ def _white(header) -> tuple[float, int | None, tuple[str, ...]]:
 
 def describe(hdu, path: str) -> FrameInfo:
     """Return the FrameInfo of a 2-D image HDU, from its header alone."""
-    header = hdu.header
-    width, height = int(header["NAXIS1"]), int(header["NAXIS2"])
+    header, card_notes = header_cards(hdu, path)
+    for key in ("BZERO", "BSCALE"):
+        if key in header and (known_number(header[key]) is None or abs(known_number(header[key])) > 1e30):
+            raise InputError(path, f"FITS {key} = {header[key]!r} is not a usable scaling")
+    if known_number(header.get("BSCALE", 1)) == 0:
+        raise InputError(path, "FITS BSCALE = 0 maps every pixel to BZERO")
+    shape = getattr(hdu, "shape", None) or ()
+    if len(shape) != 2:
+        raise InputError(path, f"FITS image has shape {tuple(shape)}; expected a 2-D single-channel frame")
+    height, width = (int(n) for n in shape)
     cfa_pattern, pattern_notes = _pattern(header, height, path)
     _, channels, names = layout_for(cfa_pattern, path)
     black_dn, black_notes = _black(header)
@@ -168,11 +325,29 @@ def describe(hdu, path: str) -> FrameInfo:
         exposure_s=known_positive(header_number(header, "exposure_s")[0]),
         temperature_c=header_number(header, "temperature_c")[0],
         camera=None if camera is None else str(camera), timestamp=None if timestamp is None else str(timestamp),
-        gain_setting=gain, notes=pattern_notes + black_notes + white_notes + gain_notes,
+        gain_setting=gain, notes=pattern_notes + black_notes + white_notes + gain_notes + card_notes,
     )
 
 
 def pixels(hdu, info: FrameInfo) -> np.ndarray:
-    """Return the HDU's pixels at their true values (BZERO/BSCALE applied), in native byte order."""
-    data = hdu.data
-    return np.ascontiguousarray(data, dtype=data.dtype.newbyteorder("="))
+    """Return the HDU's pixels at their true values (BZERO/BSCALE applied), in native byte order.
+
+    Integer data that scale to non-finite values (an absurd BZERO/BSCALE) are refused; float data
+    keep their NaN/Inf (the statistics count and skip them).
+    """
+    path = info.path
+    try:
+        with _quiet_astropy():
+            data = hdu.data
+            integer_file = int(hdu.header["BITPIX"]) > 0
+    except Exception as err:  # noqa: BLE001 — astropy on a damaged data unit
+        raise InputError(path, one_line(f"cannot read FITS data ({err})")) from None
+    if data is None or not isinstance(data, np.ndarray) or data.ndim != 2:
+        raise InputError(path, "FITS image HDU holds no 2-D pixel data")
+    if data.dtype.kind not in "uif":
+        raise InputError(path, f"FITS pixel type {data.dtype} is not a number")
+    with np.errstate(all="ignore"):
+        out = np.ascontiguousarray(data, dtype=data.dtype.newbyteorder("="))
+    if integer_file and out.dtype.kind == "f" and not np.all(np.isfinite(out)):
+        raise InputError(path, "FITS BZERO/BSCALE scale the integer pixels beyond the float range")
+    return out

@@ -18,6 +18,7 @@ import OpenImageIO as oiio
 
 from ptc.errors import InputError
 from ptc.ingest.frame import FrameInfo, mono_layout
+from ptc.ingest.metadata import one_line
 
 #: OpenImageIO sample type → (type to read as, numpy dtype returned).
 SAMPLE_TYPES = {
@@ -35,7 +36,7 @@ def opened(path: str):
     """Yield an open ImageInput; OpenImageIO failures become InputError."""
     image = oiio.ImageInput.open(str(path))
     if image is None:
-        raise InputError(path, f"cannot read image ({oiio.geterror() or 'OpenImageIO failed'})")
+        raise InputError(path, one_line(f"cannot read image ({oiio.geterror() or 'OpenImageIO failed'})"))
     try:
         yield image
     finally:
@@ -88,7 +89,7 @@ def pixels(image, info: FrameInfo) -> np.ndarray:
     read_as, dtype = _sample_type(spec, info.path)
     data = image.read_image(0, 0, 0, 1, read_as)
     if data is None:
-        raise InputError(info.path, f"cannot decode image ({image.geterror() or 'OpenImageIO failed'})")
+        raise InputError(info.path, one_line(f"cannot decode image ({image.geterror() or 'OpenImageIO failed'})"))
     samples = np.ascontiguousarray(np.asarray(data).reshape(spec.height, spec.width), dtype=dtype)
     if info.bits_per_sample is not None and info.bits_per_sample < samples.dtype.itemsize * 8:
         samples >>= samples.dtype.itemsize * 8 - info.bits_per_sample

@@ -25,6 +25,12 @@ EXIF_TAGS = {
 }
 
 
+def one_line(text: str) -> str:
+    """``text`` with every run of line breaks and other whitespace made one space: the CLI promises
+    one line per error, and C libraries (libpng, libtiff, astropy) put newlines in their messages."""
+    return " ".join(str(text).split())
+
+
 def known_number(value) -> float | None:
     """Return ``value`` as a float if it is a finite number, else None (unknown)."""
     try:
