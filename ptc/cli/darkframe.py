@@ -1,0 +1,65 @@
+"""``ptc darkframe DARKS... -o master_dark.fits``: combine dark frames into a master dark with a defect map."""
+
+from __future__ import annotations
+
+import click
+
+from ptc.atomic import write_atomically
+from ptc.calibrate import write_master
+from ptc.cli.common import handle_errors, override_options, overrides_from, progress_bar
+from ptc.darks import METHODS, CombineParameters, build_master
+from ptc.defects import DefectParameters, defect_table, defects_text, find_defects
+
+
+def summary(master, defects) -> str:
+    """Readable lines: what was combined, values rejected, defects found."""
+    n_pixels = master.rejected.size
+    lost = int((master.rejected > 0).sum())
+    lines = [f"master dark      {master.n_frames} frames, {master.params.method}"
+             f"{'' if master.params.method in ('mean', 'median') else f' {master.params.sigma_high:g}σ'}"
+             f"{f', bias-subtracted ({master.bias_frames} bias frames)' if master.bias_subtracted else ''}",
+             f"rejected values  {int(master.rejected.sum(dtype='int64'))} "
+             f"({lost} pixels lost ≥ 1 value, {100 * lost / n_pixels:.3f} %; max {int(master.rejected.max())} per pixel)",
+             f"hot pixels       {defects.hot_count}",
+             f"dead pixels      {defects.dead_count}"]
+    for level in defects.levels:
+        lines.append(f"  {level.channel:5s} centre {level.centre_dn:.3f} DN, scale {level.scale_dn:.3f} DN, "
+                     f"cut ±{level.k:.2f} scales")
+    return "\n".join(lines) + "\n"
+
+
+@click.command("darkframe")
+@click.argument("darks", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="Master dark FITS to write.")
+@click.option("--bias", "bias", multiple=True, type=click.Path(dir_okay=False),
+              help="Bias frame(s); their combination is subtracted (BIASSUB=T). Repeat the option per file.")
+@click.option("--method", type=click.Choice(METHODS), default=CombineParameters.method, show_default=True,
+              help="How each pixel's values are combined.")
+@click.option("--sigma", type=click.FloatRange(min=0, min_open=True), default=CombineParameters.sigma_high,
+              show_default=True, help="Rejection threshold (both sides), in scales from the median.")
+@click.option("--false-alarm", type=click.FloatRange(min=0, min_open=True), default=DefectParameters.false_alarm,
+              show_default=True, help="Expected number of normal pixels flagged hot (and dead) by chance.")
+@click.option("--hot-pixels", "hot_pixels", type=click.Path(dir_okay=False), default=None,
+              help="Also write the hot/dead pixel list (.json, else CSV).")
+@click.option("--max-memory", type=click.IntRange(min=0), default=1024, show_default=True,
+              help="MiB: hold the frames in memory up to this, else in a scratch file.")
+@click.option("--scratch-dir", type=click.Path(file_okay=False), default=None, help="Folder of the scratch file.")
+@click.option("--force", is_flag=True, help="Overwrite existing output files.")
+@override_options
+@click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="Decode/combine threads.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar, no summary.")
+@handle_errors
+def command(darks, output, bias, method, sigma, false_alarm, hot_pixels, max_memory, scratch_dir, force,
+            black_dn, white_dn, pattern, exposure_s, threads, quiet):
+    """Combine DARKS into a master dark (float32 FITS with BADPIX and NREJECT extensions)."""
+    params = CombineParameters(method=method, sigma_low=sigma, sigma_high=sigma)
+    with progress_bar(len(darks) + len(bias), "frames", enabled=not quiet) as bar:
+        master = build_master(list(darks), overrides_from(black_dn, white_dn, pattern, exposure_s), params,
+                              list(bias), threads, max_memory * 2 ** 20, scratch_dir, on_frame=lambda _: bar.update(1))
+    defects = find_defects(master.data, master.info, DefectParameters(false_alarm=false_alarm))
+    write_master(output, master, defects, force)
+    if hot_pixels:
+        records = defect_table(defects, master.data, master.info)
+        write_atomically(hot_pixels, defects_text(records, hot_pixels.lower().endswith(".json")), force)
+    if not quiet:
+        click.echo(summary(master, defects), nl=False)
