@@ -26,6 +26,12 @@ REFERENCE_MIN_SHARE = 0.25
 # The reference uses every k-th row of each CFA plane, k chosen to keep about this many pixels:
 # plenty for a mean whose noise is far below any measurable drift.
 REFERENCE_TARGET_PIXELS = 1_000_000
+# Each channel's reference is split into up to REFERENCE_GRID × REFERENCE_GRID tiles of at least
+# REFERENCE_TILE_PIXELS sampled pixels; the illumination factor of a frame is the median over tiles
+# of its tile means relative to theirs over the burst, so a moving object, a star or a passing
+# cloud in a few tiles does not pass for flicker.
+REFERENCE_GRID = 8
+REFERENCE_TILE_PIXELS = 4096
 
 
 class MixedSettings(InputError):
@@ -38,8 +44,9 @@ class BurstStatistics:
 
     info : FrameInfo of the first frame (all frames were checked to agree with it).
     moments : per-pixel temporal moments.
-    frame_signal_dn : array (n_frames, n_channels), mean black-subtracted signal of each frame per
-        channel over the drift reference pixels, in DN, in the order the frames arrived.
+    frame_signal_dn : array (n_frames, n_channels, n_tiles), mean black-subtracted signal of each
+        frame per channel and reference tile, in DN (NaN for a tile without reference pixels), in the
+        order the frames arrived.
     reference_pixels : number of pixels in the drift reference.
     paths : source of each frame, in arrival order.
     """
@@ -57,18 +64,20 @@ class BurstStatistics:
 
 @dataclass
 class DriftReference:
-    """Per channel, the sampled CFA-plane pixels whose mean tracks the illumination.
+    """Per channel, the sampled CFA-plane pixels whose mean tracks the illumination, in tiles.
 
-    planes[channel] is a list of (row, col, mask, count, black_dn): tile position, boolean mask over
-    that plane's sampled rows, its number of True pixels, and the position's black level.
+    planes[channel] is a list of (row, col, labels, counts, black_dn): CFA tile position; for each
+    pixel of that plane's sampled rows, its reference tile (``n_tiles`` for pixels outside the
+    reference); the number of reference pixels per tile; and the position's black level.
     """
 
     row_step: int
-    planes: list[list[tuple[int, int, np.ndarray, int, float]]]
+    n_tiles: int
+    planes: list[list[tuple[int, int, np.ndarray, np.ndarray, float]]]
 
     @property
     def n_pixels(self) -> int:
-        return sum(count for channel in self.planes for _, _, _, count, _ in channel)
+        return int(sum(counts.sum() for channel in self.planes for _, _, _, counts, _ in channel))
 
 
 def accumulate(frames: Iterable[Frame], on_frame: Callable[[Frame], None] | None = None) -> BurstStatistics:
@@ -139,28 +148,40 @@ def drift_reference(frame: Frame) -> DriftReference:
     chosen = sum(int(np.count_nonzero(m)) for m in masks.values())
     if chosen < REFERENCE_MIN_SHARE * sum(m.size for m in masks.values()):
         masks = {rc: np.isfinite(plane(*rc)) for rc in masks}
-    return DriftReference(step, [[(r, c, masks[r, c], int(np.count_nonzero(masks[r, c])), info.black_level_dn[r][c])
-                                  for r, c in channel] for channel in positions])
+    smallest = min(m.size for m in masks.values())
+    grid = int(max(1, min(REFERENCE_GRID, np.sqrt(smallest / REFERENCE_TILE_PIXELS))))
+    n_tiles = grid * grid
+
+    def labelled(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rows_idx = np.arange(mask.shape[0]) * grid // mask.shape[0]
+        cols_idx = np.arange(mask.shape[1]) * grid // mask.shape[1]
+        labels = (rows_idx[:, None] * grid + cols_idx[None, :]).astype(np.intp)
+        labels[~mask] = n_tiles
+        return labels.reshape(-1), np.bincount(labels.reshape(-1), minlength=n_tiles + 1)[:n_tiles]
+
+    return DriftReference(step, n_tiles, [[(r, c, *labelled(masks[r, c]), info.black_level_dn[r][c])
+                                           for r, c in channel] for channel in positions])
 
 
-def channel_signal(frame: Frame, reference: DriftReference) -> list[float]:
-    """Mean black-subtracted signal (DN) of each channel over the reference pixels of ``frame``."""
+def channel_signal(frame: Frame, reference: DriftReference) -> list[np.ndarray]:
+    """Per channel, the mean black-subtracted signal (DN) of each reference tile of ``frame`` (NaN if empty)."""
     rows, cols = frame.info.period
-    integer = frame.pixels.dtype.kind in "ui"
     out = []
     for channel in reference.planes:
-        total, count = 0.0, 0
-        for r, c, mask, n, black in channel:
-            plane = frame.pixels[r::rows, c::cols][::reference.row_step]
-            if integer:
-                total += float(np.sum(plane, where=mask, dtype=np.int64)) - black * n
-                count += n
-            else:
-                valid = mask & np.isfinite(plane)
-                m = int(np.count_nonzero(valid))
-                total += float(np.sum(plane, where=valid, dtype=np.float64)) - black * m
-                count += m
-        out.append(total / count if count else float("nan"))
+        total = np.zeros(reference.n_tiles)
+        count = np.zeros(reference.n_tiles)
+        for r, c, labels, counts, black in channel:
+            values = frame.pixels[r::rows, c::cols][::reference.row_step].reshape(-1)
+            if values.dtype.kind == "f":
+                finite = np.isfinite(values)
+                labels = np.where(finite, labels, reference.n_tiles)
+                values = np.where(finite, values, 0.0)
+                counts = np.bincount(labels, minlength=reference.n_tiles + 1)[:reference.n_tiles]
+            total += np.bincount(labels, weights=values, minlength=reference.n_tiles + 1)[:reference.n_tiles]
+            total -= black * counts
+            count += counts
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out.append(np.where(count > 0, total / count, np.nan))
     return out
 
 

@@ -7,7 +7,7 @@ The photon-transfer statistics need every pixel's frames to see the same scene p
    pixels with sub-pixel precision (:func:`detection_plane`, :func:`estimate_shift`, :func:`is_static`);
 2. **aligns** by whole CFA periods only — a crop, never an interpolation, so no pixel's noise is mixed
    with its neighbours' (interpolation shrinks variance) and every pixel keeps its colour
-   (:func:`integer_cfa_shift`, :func:`common_crop` / :func:`fixed_crop`, :func:`aligned_view`);
+   (:func:`integer_cfa_shift`, :func:`common_crop` / :func:`burst_crop`, :func:`aligned_view`);
 3. **predicts** what is left: the residual sub-pixel shift δ adds ≈ (δ·∇I)² of variance where the
    scene has gradients (:func:`misalignment_variance`, :func:`misalignment_mask`), and the sensor's
    fixed pattern, now seen through different pixels in different frames, adds κ·σ²_PRNU·μ²
@@ -53,8 +53,9 @@ class AlignParameters:
         fine-plane pixel (one CFA period).
     static_threshold_px : a burst whose every shift component is below this (full-resolution pixels)
         is static (tripod): alignment and the misalignment mask are skipped.
-    max_shift_px : largest camera shift accepted (full-resolution pixels); fixes the crop of the
-        one-pass design before any frame is accumulated; frames beyond it are dropped.
+    max_shift_px : largest camera shift accepted (full-resolution pixels); frames beyond it are dropped.
+    max_match_error : a frame whose match error (0 identical … 1 nothing in common) exceeds this is
+        not measurable: a flat or dark scene has nothing to align on.
     misalignment_fraction : a pixel is masked where the predicted misalignment variance exceeds this
         fraction of its predicted shot + read variance.
     motion_tail_probability : a pixel is masked as moving where its variance is this improbable
@@ -68,12 +69,13 @@ class AlignParameters:
     upsample_factor: int = 50
     static_threshold_px: float = 0.1
     max_shift_px: float = 16.0
+    max_match_error: float = 0.5
     misalignment_fraction: float = 0.05
     motion_tail_probability: float = 1e-6
     motion_dilation_px: int = 3
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Shift:
     """The displacement of one frame against the first, from phase correlation.
 
@@ -132,8 +134,8 @@ def detection_plane(pixels: np.ndarray, info: FrameInfo, bin_px: int) -> np.ndar
     blocks = pixels[:h * bin_px, :w * bin_px].reshape(h, bin_px // rows, rows, w, bin_px // cols, cols)
     plane = np.zeros((h, w), dtype=np.float32)
     for r, c in detection_positions(info):
-        plane += blocks[:, :, r, :, :, c].sum(axis=(1, 3), dtype=np.float32)
-    return plane
+        plane += np.nansum(blocks[:, :, r, :, :, c], axis=(1, 3), dtype=np.float32)
+    return np.nan_to_num(plane, posinf=0.0, neginf=0.0)
 
 
 def coarse_plane(pixels: np.ndarray, info: FrameInfo, bin_px: int) -> np.ndarray:
@@ -146,7 +148,7 @@ def coarse_plane(pixels: np.ndarray, info: FrameInfo, bin_px: int) -> np.ndarray
     plane = np.zeros((h, w), dtype=np.float32)
     for r, c in detection_positions(info):
         plane += pixels[r:h * bin_px:bin_px, c:w * bin_px:bin_px]
-    return plane
+    return np.nan_to_num(plane, nan=0.0, posinf=0.0, neginf=0.0)
 
 
 def tukey_window(shape: tuple[int, int], alpha: float = TAPER) -> np.ndarray:
@@ -289,12 +291,6 @@ def common_crop(shape: tuple[int, int], integer_shifts: Iterable[tuple[int, int]
     return Crop(y0=int(-low[0]), x0=int(-low[1]), height=size[0], width=size[1])
 
 
-def fixed_crop(shape: tuple[int, int], max_shift_px: float, period: tuple[int, int]) -> Crop:
-    """The crop that fits any whole-period shift up to ``max_shift_px``: known before the first frame."""
-    margins = [p * math.ceil(max_shift_px / p) for p in period]
-    return common_crop(shape, [(-margins[0], -margins[1]), (margins[0], margins[1])], period)
-
-
 def fits_crop(crop: Crop, shape: tuple[int, int], integer_shift: tuple[int, int]) -> bool:
     """True when the frame shifted by ``integer_shift`` covers the whole crop."""
     dy, dx = integer_shift
@@ -316,39 +312,60 @@ def aligned_frame(frame: Frame, crop: Crop, integer_shift: tuple[int, int]) -> F
     return Frame(info=info, pixels=aligned_view(frame.pixels, crop, integer_shift))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class FrameAlignment:
-    """What alignment did to one frame: its measured shift, the whole-period shift applied, whether used."""
+    """What alignment did to one frame: its shift, the whole-period shift applied, whether used.
+
+    ``measured`` is False when the frame could not be matched to the first (no structure to match on,
+    or a match error above ``max_match_error``); its shift is then recorded as 0.
+    """
 
     path: str
     shift: Shift
     integer_shift: tuple[int, int]
     used: bool
+    measured: bool = True
 
 
-def align_stream(frames: Iterable[Frame], params: AlignParameters,
-                 record: list[FrameAlignment]) -> Iterator[Frame]:
-    """One-pass alignment: yield each frame's aligned view as it arrives (memory O(one frame)).
+def measure_stream(frames: Iterable[Frame], params: AlignParameters,
+                   record: list[FrameAlignment]) -> Iterator[Frame]:
+    """Pass 1: yield every frame unchanged while measuring its shift against the first frame.
 
-    The first frame's detection plane is the reference; the crop is :func:`fixed_crop` at
-    ``params.max_shift_px``, known before any frame is accumulated. Frames whose whole-period shift
-    leaves the crop are not yielded (``used=False``). Each frame's :class:`FrameAlignment` is appended
-    to ``record`` (in arrival order) before the frame is yielded.
+    Each frame's :class:`FrameAlignment` (shift, whole-period shift, ``used``) is appended to
+    ``record`` before the frame is yielded. Frames whose shift exceeds ``params.max_shift_px`` are
+    marked unused. Memory: the reference's small planes only.
     """
-    reference = crop = None
+    reference = first = None
     for frame in frames:
-        period = frame.info.period
         if reference is None:
-            reference = make_reference(frame.pixels, frame.info, params)
-            crop = fixed_crop(frame.pixels.shape, params.max_shift_px, period)
+            reference, first = make_reference(frame.pixels, frame.info, params), frame
             shift = Shift(0.0, 0.0, 0.0)
+        elif frame.pixels.shape != first.pixels.shape or frame.info.period != first.info.period:
+            yield frame  # not measurable: the accumulation that consumes it names the mismatch
+            continue
         else:
             shift = estimate_shift(reference, frame.pixels, frame.info, params.upsample_factor)
-        whole = integer_cfa_shift(shift, period)
-        used = fits_crop(crop, frame.pixels.shape, whole)
-        record.append(FrameAlignment(frame.info.path, shift, whole, used))
-        if used:
-            yield aligned_frame(frame, crop, whole)
+        measured = shift.match_error <= params.max_match_error  # False for NaN too
+        if not measured:
+            shift = Shift(0.0, 0.0, shift.match_error)
+        used = measured and max(abs(shift.dy), abs(shift.dx)) <= params.max_shift_px
+        record.append(FrameAlignment(frame.info.path, shift, integer_cfa_shift(shift, frame.info.period), used,
+                                     measured))
+        yield frame
+
+
+def burst_crop(shape: tuple[int, int], record: list[FrameAlignment], period: tuple[int, int]) -> Crop:
+    """The common crop of the used frames after their whole-period shifts (pass 2's geometry)."""
+    return common_crop(shape, [r.integer_shift for r in record if r.used], period)
+
+
+def apply_shifts(frames: Iterable[Frame], record: list[FrameAlignment], crop: Crop) -> Iterator[Frame]:
+    """Pass 2: the same frames again, in the same order, each cut to its aligned view; unused ones skipped."""
+    for frame, entry in zip(frames, record):
+        if entry.path != frame.info.path:
+            raise ValueError(f"frame order changed between passes: {frame.info.path} where {entry.path} was")
+        if entry.used:
+            yield aligned_frame(frame, crop, entry.integer_shift)
 
 
 # --- what alignment leaves ------------------------------------------------------------------------------

@@ -75,14 +75,21 @@ class ChannelPoints:
 
 
 def illumination_factors(frame_signal_dn: np.ndarray) -> np.ndarray:
-    """Per-frame illumination relative to the burst mean, per channel: array (n_frames, n_channels).
+    """Per-frame illumination relative to the burst, per channel: array (n_frames, n_channels).
 
-    Channels without signal (mean ≤ 1 DN) get factors of exactly 1 (no drift can be measured).
+    ``frame_signal_dn`` is (n_frames, n_channels, n_tiles). Each tile's signal is divided by its mean
+    over the burst; a frame's factor is the median of those ratios over the tiles with signal
+    (mean > 1 DN), so a few tiles with motion do not pass for illumination drift. Channels without
+    such tiles get factors of exactly 1 (no drift can be measured).
     """
-    mean = np.nanmean(frame_signal_dn, axis=0)
-    usable = mean > 1.0
-    factors = np.ones_like(frame_signal_dn)
-    factors[:, usable] = frame_signal_dn[:, usable] / mean[usable]
+    finite = np.isfinite(frame_signal_dn)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(finite, frame_signal_dn, 0.0).sum(axis=0, keepdims=True) / finite.sum(axis=0, keepdims=True)
+        ratio = np.where(mean > 1.0, frame_signal_dn / mean, np.nan)
+    usable = np.isfinite(ratio).any(axis=(0, 2))
+    factors = np.ones(frame_signal_dn.shape[:2])
+    if usable.any():
+        factors[:, usable] = np.nanmedian(ratio[:, usable, :], axis=2)
     return factors
 
 
@@ -93,13 +100,14 @@ def drift_variance(factors: np.ndarray) -> np.ndarray:
     return np.var(factors, axis=0, ddof=1)
 
 
-def channel_points(burst: BurstStatistics, params: BinningParameters,
-                   correct_drift: bool = True, threads: int = 2) -> list[ChannelPoints]:
+def channel_points(burst: BurstStatistics, params: BinningParameters, correct_drift: bool = True,
+                   threads: int = 2, drop: np.ndarray | None = None) -> list[ChannelPoints]:
     """Photon-transfer points for every channel of a burst.
 
     Works one CFA plane at a time (a strided view of the sums), so the float64 temporaries are a
     plane's size, not the frame's. With ``correct_drift`` the variance added by frame-to-frame
     illumination drift, signal² · Var(illumination factor), is subtracted per pixel before binning.
+    ``drop`` (bool, frame-shaped) marks pixels to leave out (e.g. moving or misaligned ones).
     """
     info = burst.info
     rows, cols = info.period
@@ -107,7 +115,8 @@ def channel_points(burst: BurstStatistics, params: BinningParameters,
         else np.zeros(len(info.channel_names))
 
     def one_channel(channel: int) -> ChannelPoints:
-        parts = [plane_statistics(burst.moments.subset(np.s_[r::rows, c::cols]), info.black_level_dn[r][c])
+        parts = [plane_statistics(burst.moments.subset(np.s_[r::rows, c::cols]), info.black_level_dn[r][c],
+                                  None if drop is None else drop[r::rows, c::cols])
                  for r, c in channel_positions(info)[channel]]
         signal, key, var = (p[0] if len(parts) == 1 else np.concatenate(p) for p in zip(*parts))
         var -= signal * signal * drift[channel]
@@ -125,12 +134,19 @@ def channel_points(burst: BurstStatistics, params: BinningParameters,
         return list(pool.map(one_channel, range(len(info.channel_names))))
 
 
-def plane_statistics(moments, black_dn: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Black-subtracted mean, neighbours' mean (the binning key) and variance of one CFA plane, 1-D."""
+def plane_statistics(moments, black_dn: float, drop: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Black-subtracted mean, neighbours' mean (the binning key) and variance of one CFA plane, 1-D.
+
+    Pixels marked in ``drop`` get a NaN variance, so binning leaves them out.
+    """
     mean = moments.mean()
     mean -= black_dn
     key = neighbour_mean(mean)
-    return mean.reshape(-1), key.reshape(-1), moments.variance().reshape(-1)
+    var = moments.variance()
+    if drop is not None:
+        var[drop] = np.nan
+    return mean.reshape(-1), key.reshape(-1), var.reshape(-1)
 
 
 def neighbour_mean(plane: np.ndarray) -> np.ndarray:
@@ -158,14 +174,16 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
     index = bin_index(key, low, high, root_step, n_bins)
     trash = n_bins  # pixels outside [low, high] and rejected pixels go to this extra bin
     counts = np.bincount(index, minlength=n_bins + 1)
-    mean_var = np.bincount(index, var, minlength=n_bins + 1) / np.maximum(counts, 1)
-    threshold = mean_var * _outlier_ratio(n_frames, params.outlier_tail_probability)
+    expected = expected_variance(key, index, var, counts, n_bins)
+    outlier = var > expected * _outlier_ratio(n_frames, params.outlier_tail_probability)
     # own mean − neighbours' mean has noise variance v/N + v/(2N) = 1.5·v/N
-    texture_tolerance = params.texture_sigma * np.sqrt(np.maximum(mean_var, 1.0 / 12.0) * 1.5 / n_frames)
+    np.maximum(expected, 1.0 / 12.0, out=expected)
+    expected *= 1.5 / n_frames
+    np.sqrt(expected, out=expected)
+    expected *= params.texture_sigma
     departure = np.subtract(signal, key)
     np.abs(departure, out=departure)
-    outlier = var > threshold[index]
-    outlier |= departure > texture_tolerance[index]
+    outlier |= departure > expected
     index[outlier] = trash
     n_kept = np.bincount(index, minlength=n_bins + 1)[:n_bins]
     sum_signal = np.bincount(index, signal, minlength=n_bins + 1)[:n_bins]
@@ -208,6 +226,21 @@ def bin_index(key: np.ndarray, low: float, high: float, root_step: float, n_bins
     np.minimum(index, n_bins - 1, out=index)
     index[(key < low) | (key > high)] = n_bins
     return index
+
+
+def expected_variance(key: np.ndarray, index: np.ndarray, var: np.ndarray, counts: np.ndarray,
+                      n_bins: int) -> np.ndarray:
+    """Each pixel's expected variance (DN²): the bins' mean variance interpolated at the pixel's key.
+
+    Interpolating, rather than taking the bin's mean, matters at large N, where the outlier cut sits
+    only a few % above the expected value while the variance changes by more across a wide bin.
+    """
+    filled = counts[:n_bins] > 0
+    if not filled.any():
+        return np.zeros_like(var)
+    centre = np.bincount(index, key, minlength=n_bins + 1)[:n_bins][filled] / counts[:n_bins][filled]
+    mean_var = np.bincount(index, var, minlength=n_bins + 1)[:n_bins][filled] / counts[:n_bins][filled]
+    return np.interp(key, centre, mean_var)
 
 
 def bins_for(n_pixels: int, params: BinningParameters) -> int:

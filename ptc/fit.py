@@ -20,7 +20,7 @@ import numpy as np
 
 from ptc.errors import PtcError
 from ptc.estimate import ChannelPoints
-from ptc.results import AffineFit, Estimate, estimate
+from ptc.results import AffineFit, ChannelResult, Estimate, TransferPoint, estimate
 
 QUANTIZATION_VARIANCE_DN2 = 1.0 / 12.0
 
@@ -41,6 +41,9 @@ class FitParameters:
     misfit_sigma : when χ²/dof exceeds 1 + misfit_sigma·√(2/dof), standard errors are scaled by
         √(χ²/dof) and the fit is flagged ``model_misfit``.
     snr_reference_fraction : fraction of full well at which SNR is reported.
+    fixed_pattern_term : also fit c·signal² (var = a·signal + b + c·signal²): after aligning a
+        handheld burst, each scene point is seen by different sensor pixels, so their sensitivity
+        spread (PRNU) becomes temporal variance proportional to signal².
     """
 
     clip_sigma: float = 4.0
@@ -50,19 +53,27 @@ class FitParameters:
     quantization_limit_dn: float = 0.5
     misfit_sigma: float = 3.0
     snr_reference_fraction: float = 0.18
+    fixed_pattern_term: bool = False
 
 
-def point_variance(x: np.ndarray, n_pixels: np.ndarray, n_frames: int, a: float, b: float) -> np.ndarray:
-    """Variance (DN⁴) of each bin's mean temporal variance under the model var = a·x + b."""
-    v = np.maximum(a * x + b, QUANTIZATION_VARIANCE_DN2)
+def point_variance(x: np.ndarray, n_pixels: np.ndarray, n_frames: int, a: float, b: float,
+                   c: float = 0.0) -> np.ndarray:
+    """Variance (DN⁴) of each bin's mean temporal variance under the model var = a·x + b (+ c·x²)."""
+    v = np.maximum(a * x + b + c * x * x, QUANTIZATION_VARIANCE_DN2)
     kappa4 = max(a, 0.0) ** 3 * np.maximum(x, 0.0)
     return (2.0 * v * v / max(n_frames - 1, 1) + kappa4 / n_frames + a * a * v / n_frames) / n_pixels
 
 
-def weighted_line(x: np.ndarray, y: np.ndarray, var_y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Weighted least-squares line y = a·x + b; returns ((a, b), 2×2 covariance, χ²)."""
+def weighted_line(x: np.ndarray, y: np.ndarray, var_y: np.ndarray,
+                  quadratic: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
+    """Weighted least squares of y = a·x + b (+ c·x²); returns ((a, b[, c]), covariance, χ²)."""
+    columns = [x, np.ones_like(x)] + ([x * x] if quadratic else [])
+    return weighted_design_fit(np.column_stack(columns), y, var_y)
+
+
+def weighted_design_fit(design: np.ndarray, y: np.ndarray, var_y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Weighted linear least squares y ≈ design·θ; returns (θ, covariance of θ, χ²)."""
     w = 1.0 / var_y
-    design = np.column_stack([x, np.ones_like(x)])
     normal = design.T @ (design * w[:, None])
     cov = np.linalg.inv(normal)
     theta = cov @ (design.T @ (w * y))
@@ -72,9 +83,8 @@ def weighted_line(x: np.ndarray, y: np.ndarray, var_y: np.ndarray) -> tuple[np.n
 
 def weighted_slope_through_origin(x: np.ndarray, y: np.ndarray, var_y: np.ndarray) -> tuple[float, float]:
     """Weighted least-squares slope of y = a·x; returns (a, variance of a)."""
-    w = 1.0 / var_y
-    sxx = float(np.sum(w * x * x))
-    return float(np.sum(w * x * y) / sxx), 1.0 / sxx
+    theta, cov, _ = weighted_design_fit(x[:, None], y, var_y)
+    return float(theta[0]), float(cov[0, 0])
 
 
 def fit_points(points: ChannelPoints, params: FitParameters) -> tuple[AffineFit, np.ndarray, np.ndarray]:
@@ -91,29 +101,43 @@ def fit_points(points: ChannelPoints, params: FitParameters) -> tuple[AffineFit,
     theta, _, _ = _irls(x[prelim], y[prelim], n[prelim], points.n_frames, params)
     used = prelim
     for _ in range(3):  # the guard depends on the fit, the fit on the guard: settle both
-        used = unclipped_bins(points, theta[0], theta[1], params.clip_sigma)
+        used = unclipped_bins(points, theta[0], theta[1], params.clip_sigma, _c(theta))
         if np.count_nonzero(used) < params.min_points:
             raise FitError(f"channel {points.name}: only {np.count_nonzero(used)} photon-transfer points clear "
                            f"of clipping ({_signal_span(points)}): too little signal range to fit")
         theta, cov, chi2 = _irls(x[used], y[used], n[used], points.n_frames, params)
-    a, b = float(theta[0]), float(theta[1])
-    dof = int(np.count_nonzero(used)) - 2
+    a, b, c = float(theta[0]), float(theta[1]), _c(theta)
+    if a <= 0.0:
+        raise FitError(f"channel {points.name}: too little signal range to measure gain: no positive "
+                       f"shot-noise slope (a = {a:.3g} DN per e-, {_signal_span(points)})")
+    dof = int(np.count_nonzero(used)) - len(theta)
     flags: list[str] = []
     scale = misfit_scale(chi2, dof, params.misfit_sigma)
     if scale > 1.0:
         flags.append("model_misfit")
         cov = cov * scale
-    if b < 0.0:
-        var_y = point_variance(x[used], n[used], points.n_frames, a, 0.0)
-        a, var_a = weighted_slope_through_origin(x[used], y[used], var_y)
-        cov = np.array([[var_a * scale, 0.0], [0.0, cov[1, 1]]])
-        b = 0.0
+    if b < 0.0:  # refit with b fixed at 0: drop the constant column
+        xu = x[used]
+        var_y = point_variance(xu, n[used], points.n_frames, a, 0.0, c)
+        design = np.column_stack([xu] + ([xu * xu] if params.fixed_pattern_term else []))
+        refit, refit_cov, _ = weighted_design_fit(design, y[used], var_y)
+        a, b, c = float(refit[0]), 0.0, float(refit[1]) if params.fixed_pattern_term else 0.0
+        b_var = cov[1, 1]
+        cov = np.zeros_like(cov)
+        cov[0, 0], cov[1, 1] = refit_cov[0, 0] * scale, b_var
+        if params.fixed_pattern_term:
+            cov[2, 2] = refit_cov[1, 1] * scale
         flags.append("read_noise_clamped_at_zero")
-    stderr = np.sqrt(point_variance(x, n, points.n_frames, a, b))
-    fit = AffineFit(a=a, b=b, cov=cov.tolist(), chi2=chi2, dof=dof,
+    stderr = np.sqrt(point_variance(x, n, points.n_frames, a, b, c))
+    fit = AffineFit(a=a, b=b, cov=cov[:2, :2].tolist(), chi2=chi2, dof=dof,
                     signal_range_dn=(float(points.bin_low_dn[used].min()), float(points.bin_high_dn[used].max())),
-                    flags=flags)
+                    flags=flags, c=c, c_stderr=float(np.sqrt(cov[2, 2])) if len(theta) == 3 else 0.0)
     return fit, used, stderr
+
+
+def _c(theta: np.ndarray) -> float:
+    """The signal² coefficient of a fit (0 for the plain affine model)."""
+    return float(theta[2]) if len(theta) == 3 else 0.0
 
 
 def _signal_span(points: ChannelPoints) -> str:
@@ -124,10 +148,10 @@ def _signal_span(points: ChannelPoints) -> str:
             f"clip level {points.clip_high_dn:.0f} DN")
 
 
-def unclipped_bins(points: ChannelPoints, a: float, b: float, clip_sigma: float) -> np.ndarray:
+def unclipped_bins(points: ChannelPoints, a: float, b: float, clip_sigma: float, c: float = 0.0) -> np.ndarray:
     """Bins whose whole pixel range stays ``clip_sigma`` temporal σ (per frame) inside both clip points."""
     def sigma(s: np.ndarray) -> np.ndarray:
-        return np.sqrt(np.maximum(a * s + b, QUANTIZATION_VARIANCE_DN2))
+        return np.sqrt(np.maximum(a * s + b + c * s * s, QUANTIZATION_VARIANCE_DN2))
 
     low_ok = points.bin_low_dn - clip_sigma * sigma(points.bin_low_dn) > points.clip_low_dn
     high_ok = points.bin_high_dn + clip_sigma * sigma(points.bin_high_dn) < points.clip_high_dn
@@ -135,9 +159,11 @@ def unclipped_bins(points: ChannelPoints, a: float, b: float, clip_sigma: float)
 
 
 def _irls(x, y, n, n_frames, params: FitParameters):
-    theta, cov, chi2 = weighted_line(x, y, np.maximum(y, QUANTIZATION_VARIANCE_DN2) ** 2 / n)
+    quadratic = params.fixed_pattern_term
+    theta, cov, chi2 = weighted_line(x, y, np.maximum(y, QUANTIZATION_VARIANCE_DN2) ** 2 / n, quadratic)
     for _ in range(params.irls_iterations):
-        theta, cov, chi2 = weighted_line(x, y, point_variance(x, n, n_frames, theta[0], theta[1]))
+        theta, cov, chi2 = weighted_line(x, y, point_variance(x, n, n_frames, theta[0], theta[1], _c(theta)),
+                                         quadratic)
     return theta, cov, chi2
 
 
@@ -230,3 +256,25 @@ def derived_estimates(theta: np.ndarray, cov: np.ndarray, clip_signal_dn: float,
         value, stderr = propagate(func, theta, cov)
         out[key] = estimate(key, value, stderr, flags[key])
     return out
+
+
+def fit_channel(points: ChannelPoints, params: FitParameters) -> ChannelResult:
+    """Fit one channel's points and derive its figures: the per-channel part of a result."""
+    fit, used, stderr = fit_points(points, params)
+    estimates = derived_estimates(np.array([fit.a, fit.b]), np.asarray(fit.cov), points.clip_high_dn,
+                                  points.white_dn - points.black_dn, params, fit.flags)
+    return ChannelResult(
+        name=points.name, estimates=estimates, black_level_dn=points.black_dn,
+        clip_level_dn=points.clip_high_dn + points.black_dn, n_pixels=points.total_pixels, fit=fit,
+        points=[TransferPoint(float(x), float(v), float(s), int(n), int(r), float(lo), float(hi), bool(u))
+                for x, v, s, n, r, lo, hi, u in zip(points.signal_dn, points.variance_dn2, stderr, points.n_pixels,
+                                                   points.n_rejected, points.bin_low_dn, points.bin_high_dn, used)],
+    )
+
+
+def combined_model(fits: list[AffineFit], misfit_sigma: float) -> tuple[float, float, float]:
+    """(a, b, c) of the channels together: (a, b) as in :func:`combine_fits`, c inverse-variance weighted."""
+    theta, _, _ = combine_fits(fits, misfit_sigma)
+    weights = [1.0 / f.c_stderr ** 2 for f in fits if f.c_stderr > 0]
+    c = sum(w * f.c for w, f in zip(weights, [f for f in fits if f.c_stderr > 0])) / sum(weights) if weights else 0.0
+    return float(theta[0]), float(theta[1]), float(c)

@@ -6,7 +6,7 @@ Each stage is a module of its own; this one only connects them and records what 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Callable, Iterable
 
 import numpy as np
@@ -15,13 +15,15 @@ from ptc import __version__
 from ptc.accumulate import BurstStatistics, MixedSettings, accumulate
 from ptc.errors import InputError
 from ptc.estimate import BinningParameters, channel_points, drift_variance, illumination_factors
-from ptc.fit import FitParameters, combine_fits, derived_estimates, fit_points
+from ptc.align import AlignParameters, FrameAlignment, apply_shifts, burst_crop, measure_stream
+from ptc.fit import FitParameters, combine_fits, combined_model, derived_estimates, fit_channel
+from ptc.handheld import Alignment, assess, burst_moved
 from ptc.group import check_distinct_files, single_group
 from ptc.ingest import Frame, Overrides, read_info
 from ptc.ingest.burst import read_burst
 from ptc.ingest.emva import is_emva_descriptor, read_descriptor
 from ptc.series import SeriesParameters, characterize_series
-from ptc.results import ChannelResult, Estimate, FitResult, TransferPoint
+from ptc.results import Estimate, FitResult
 
 
 @dataclass(frozen=True)
@@ -30,12 +32,17 @@ class Parameters:
 
     correct_drift : remove the variance added by frame-to-frame illumination drift.
     threads : frames decoded in parallel (LibRaw releases the GIL).
+    align_mode : ``"auto"`` measures each frame's shift, aligns a burst that moved (whole CFA periods)
+        and masks what alignment leaves; ``"off"`` treats the burst as static without looking.
+    align : alignment thresholds.
     """
 
     binning: BinningParameters = field(default_factory=BinningParameters)
     fit: FitParameters = field(default_factory=FitParameters)
     correct_drift: bool = True
     threads: int = 2
+    align_mode: str = "auto"
+    align: AlignParameters = field(default_factory=AlignParameters)
 
 
 def characterize(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
@@ -60,42 +67,87 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
         raise InputError(paths[0] if paths else None,
                          "only 1 frame: a burst needs at least 2 frames of the same scene")
     try:
-        burst = accumulate(read_burst(paths, overrides, params.threads), on_frame)
+        return characterize_source(lambda: read_burst(paths, overrides, params.threads), params, on_frame)
     except MixedSettings:
         single_group([read_info(p, overrides) for p in paths])
         raise
-    return characterize_burst(burst, params)
 
 
-def characterize_frames(frames: Iterable[Frame], params: Parameters = Parameters()) -> FitResult:
-    """Characterize the sensor from in-memory frames (e.g. from the simulator)."""
-    return characterize_burst(accumulate(frames), params)
+def characterize_frames(frames: Iterable[Frame], params: Parameters = Parameters(),
+                        on_frame: Callable[[Frame], None] | None = None) -> FitResult:
+    """Characterize the sensor from in-memory frames (e.g. the simulator's).
+
+    A burst that moved is read twice (measure, then align), so ``frames`` should be a sequence;
+    a one-shot iterator works for static bursts only.
+    """
+    one_shot = iter(frames) is frames
+    return characterize_source(lambda: frames, params, on_frame, one_shot)
 
 
-def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()) -> FitResult:
-    """Estimate photon-transfer points per channel, fit them, and assemble the result."""
+def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Parameters = Parameters(),
+                        on_frame: Callable[[Frame], None] | None = None, one_shot: bool = False) -> FitResult:
+    """The burst flow for frames that ``open_frames()`` yields, in the same order each time it is called.
+
+    With alignment on, pass 1 accumulates the frames as they are while measuring each one's shift. A
+    static burst (every shift below the threshold) is done after that one pass; a burst that moved is
+    read again (pass 2), each frame cut to its whole-CFA-period aligned view of the common crop.
+    """
+    if params.align_mode == "off":
+        return characterize_burst(accumulate(open_frames(), on_frame), params)
+    record: list[FrameAlignment] = []
+    burst = accumulate(measure_stream(open_frames(), params.align, record), on_frame)
+    if not burst_moved(record, params.align):
+        return characterize_burst(burst, params, record)
+    if one_shot:
+        raise InputError(None, "the burst moved: aligning it needs frames that can be read twice (a sequence)")
+    info = burst.info
+    crop = burst_crop((info.height, info.width), record, info.period)
+    return characterize_burst(accumulate(apply_shifts(open_frames(), record, crop)), params, record)
+
+
+def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters(),
+                       record: list[FrameAlignment] | None = None) -> FitResult:
+    """Estimate photon-transfer points per channel, fit them, and assemble the result.
+
+    ``record`` is what alignment measured per frame (None when alignment was off).
+    """
     if burst.n_frames < 2:
         raise InputError(burst.paths[0], "only 1 frame: a burst needs at least 2 frames of the same scene")
-    points = channel_points(burst, params.binning, params.correct_drift, params.threads)
-    channels = []
-    for p in points:
-        fit, used, stderr = fit_points(p, params.fit)
-        estimates = derived_estimates(np.array([fit.a, fit.b]), np.asarray(fit.cov), p.clip_high_dn,
-                                      p.white_dn - p.black_dn, params.fit, fit.flags)
-        channels.append(ChannelResult(
-            name=p.name, estimates=estimates, black_level_dn=p.black_dn,
-            clip_level_dn=p.clip_high_dn + p.black_dn, n_pixels=p.total_pixels, fit=fit,
-            points=[TransferPoint(float(x), float(v), float(s), int(n), int(r), float(lo), float(hi), bool(u))
-                    for x, v, s, n, r, lo, hi, u in zip(p.signal_dn, p.variance_dn2, stderr, p.n_pixels,
-                                                       p.n_rejected, p.bin_low_dn, p.bin_high_dn, used)],
-        ))
+    alignment = None if record is None else assess(burst, record, params.align, params.binning, params.fit,
+                                                   params.correct_drift, params.threads)
+    moved = alignment is not None and not alignment.static
+    fit_params = replace(params.fit, fixed_pattern_term=True) if moved else params.fit
+    points = channel_points(burst, params.binning, params.correct_drift, params.threads,
+                            drop=alignment.drop if moved else None)
+    channels = [fit_channel(p, fit_params) for p in points]
     theta, cov, flags = combine_fits([c.fit for c in channels], params.fit.misfit_sigma)
     clip_signal = float(np.mean([p.clip_high_dn for p in points]))
     white_signal = float(np.mean([p.white_dn - p.black_dn for p in points]))
     summary = derived_estimates(theta, cov, clip_signal, white_signal, params.fit,
                                 flags + sorted({f for c in channels for f in c.fit.flags}))
-    return FitResult(summary=summary, channels=channels, inputs=describe_inputs(burst, params),
-                     parameters=asdict(params), stages=stages_record(burst, params), ptc_version=__version__)
+    inputs = describe_inputs(burst, params)
+    if alignment is not None:
+        inputs["alignment"] = alignment.describe(params.align)
+    if moved:
+        inputs["alignment"]["fixed_pattern"] = fixed_pattern_term([c.fit for c in channels], alignment.kappa,
+                                                                  fit_params)
+    return FitResult(summary=summary, channels=channels, inputs=inputs, parameters=asdict(params),
+                     stages=stages_record(burst, params, alignment), ptc_version=__version__)
+
+
+def fixed_pattern_term(fits: list, kappa: float, fit_params: FitParameters) -> dict:
+    """The fitted c·signal² term of an aligned burst and the PRNU it suggests, σ_p = √(c/κ).
+
+    Indicative only: c also takes up whatever misalignment the masks left, which its standard error
+    (statistical only) does not cover; flat fields measure PRNU properly.
+    """
+    _, _, c = combined_model(fits, fit_params.misfit_sigma)
+    weights = [1.0 / f.c_stderr ** 2 for f in fits if f.c_stderr > 0]
+    c_se = 1.0 / math.sqrt(sum(weights)) if weights else math.nan
+    prnu = 100.0 * math.sqrt(c / kappa) if kappa > 0 and c > 0 else None
+    return {"signal2_coefficient": c, "signal2_coefficient_stderr": c_se, "prnu_percent_indicative": prnu,
+            "note": "c·signal² absorbs PRNU seen through the frame shifts (κ·σ_p²) and any unmasked "
+                    "misalignment; use flat fields for a PRNU measurement"}
 
 
 def describe_inputs(burst: BurstStatistics, params: Parameters) -> dict:
@@ -129,11 +181,10 @@ def describe_inputs(burst: BurstStatistics, params: Parameters) -> dict:
     }
 
 
-def stages_record(burst: BurstStatistics, params: Parameters) -> dict:
+def stages_record(burst: BurstStatistics, params: Parameters, alignment: Alignment | None = None) -> dict:
     """Which stages ran and which were skipped, with the reason."""
     ran = ["ingest", "group", "accumulate", "estimate", "fit"]
     skipped = [
-        {"stage": "align", "reason": "burst treated as static (tripod): alignment is not part of this version"},
         {"stage": "dark_current", "reason": "no dark frames given"},
         {"stage": "prnu", "reason": "no flat fields given"},
     ]
@@ -141,4 +192,14 @@ def stages_record(burst: BurstStatistics, params: Parameters) -> dict:
         ran.insert(3, "drift_correction")
     else:
         skipped.insert(0, {"stage": "drift_correction", "reason": "disabled by the user"})
+    if alignment is None:
+        skipped.insert(0, {"stage": "align", "reason": "disabled by the user (--align off): burst treated as static"})
+    elif alignment.unmatched:
+        skipped.insert(0, {"stage": "align", "reason": "no structure to measure shifts on (flat or dark scene): "
+                                                       "treated as static"})
+    elif alignment.static:
+        skipped.insert(0, {"stage": "align", "reason": f"static burst: largest shift {alignment.largest_shift_px:.3f} px, "
+                                                       f"below the {params.align.static_threshold_px:g} px threshold"})
+    else:
+        ran[3:3] = ["align", "misalignment_mask", "motion_mask"]
     return {"ran": ran, "skipped": skipped}

@@ -55,15 +55,21 @@ class TransferPoint:
 
 @dataclass
 class AffineFit:
-    """Weighted least-squares fit of var = a·signal + b: a = 1/K in DN per electron, b in DN²."""
+    """Weighted least-squares fit of var = a·signal + b (+ c·signal²).
+
+    a = 1/K in DN per electron, b in DN², c (dimensionless, 0 unless the fixed-pattern term was
+    fitted) with its standard error; cov is the 2×2 covariance of (a, b).
+    """
 
     a: float
     b: float
-    cov: list[list[float]]  # 2×2 covariance of (a, b)
+    cov: list[list[float]]
     chi2: float
     dof: int
     signal_range_dn: tuple[float, float]
     flags: list[str] = field(default_factory=list)
+    c: float = 0.0
+    c_stderr: float = 0.0
 
 
 @dataclass

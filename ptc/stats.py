@@ -78,22 +78,22 @@ class ExactMoments:
         return self.sum_x / float(self.n_frames)
 
     def variance(self) -> np.ndarray:
-        """Per-pixel unbiased temporal variance (ddof = 1), float64, in DN².
+        """Per-pixel unbiased temporal variance (ddof = 1), float64, in DN², to float64 precision.
 
-        Computed as (N·Σx² − (Σx)²) / (N·(N−1)) in exact int64 while that cannot overflow,
-        else in float64 around the mean (still exact to ~1e-12 relative at 16 bits).
+        With Σx = q·N + r (integer division), Σ(x − mean)² = Σx² − q·(Σx + r) − r²/N, whose integer
+        part is exact in int64 for any N below ~2·10⁹ frames of 16-bit data (where Σx² < 2⁶³); no
+        (Σx)² is ever formed, so nothing cancels in floating point.
         """
         n = self.n_frames
         if n < 2:
             raise ValueError("the variance needs at least 2 frames")
-        fits_int64 = float(n) * float(n) * float(self.max_value) ** 2 < 2.0 ** 62
-        if fits_int64:
-            s1 = self.sum_x.astype(np.int64)
-            numerator = n * self.sum_x2.astype(np.int64)
-            numerator -= s1 * s1
-            return numerator / float(n * (n - 1))
-        s1 = self.sum_x.astype(np.float64)
-        return (self.sum_x2.astype(np.float64) - s1 * (s1 / n)) / (n - 1)
+        s1 = self.sum_x.astype(np.int64)
+        q, r = np.divmod(s1, n)
+        s1 += r
+        s1 *= q
+        deviations = self.sum_x2.astype(np.int64)
+        deviations -= s1
+        return (deviations - (r * r) / n) / (n - 1)
 
 
 class FloatMoments:

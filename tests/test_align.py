@@ -11,6 +11,7 @@ from ptc import align as al
 from ptc.accumulate import BurstStatistics
 from ptc.estimate import BinningParameters, channel_points
 from ptc.fit import FitParameters, combine_fits, fit_points
+from ptc.handheld import robust_model
 from ptc.ingest.frame import bayer_layout
 from ptc.simulate import load_profile
 from ptc.simulate.motion import disk_cover, handheld_burst
@@ -43,12 +44,15 @@ def handheld():
 def aligned(handheld):
     frames, _ = handheld
     record: list[al.FrameAlignment] = []
+    for _ in al.measure_stream(frames, PARAMS, record):
+        pass
+    crop = al.burst_crop(frames[0].pixels.shape, record, frames[0].info.period)
     moments = None
-    for frame in al.align_stream(frames, PARAMS, record):
+    for frame in al.apply_shifts(frames, record, crop):
         if moments is None:
             moments, info = ExactMoments(frame.pixels.shape), frame.info
         moments.add(frame.pixels)
-    return moments, info, record
+    return moments, info, record, crop
 
 
 def test_shifts_recovered_within_stated_precision():
@@ -101,10 +105,12 @@ def test_common_crop_is_the_overlap_and_views_hold_the_same_content():
         al.common_crop((10, 10), [(0, 0), (12, 0)], (2, 2))
 
 
-def test_fixed_crop_takes_any_shift_up_to_the_maximum():
-    crop = al.fixed_crop((480, 640), 7.0, (2, 2))
-    assert crop == al.Crop(y0=8, x0=8, height=464, width=624)
-    assert al.fits_crop(crop, (480, 640), (8, -8)) and not al.fits_crop(crop, (480, 640), (10, 0))
+def test_burst_crop_covers_the_used_frames_only():
+    record = [al.FrameAlignment(f"f{i}", al.Shift(dy, dx, 0.0), (dy, dx), used)
+              for i, (dy, dx, used) in enumerate([(0, 0, True), (8, -8, True), (-4, 2, True), (40, 0, False)])]
+    crop = al.burst_crop((480, 640), record, (2, 2))
+    assert crop == al.Crop(y0=4, x0=8, height=468, width=630)
+    assert all(al.fits_crop(crop, (480, 640), r.integer_shift) for r in record if r.used)
 
 
 def test_fixed_pattern_factor():
@@ -171,7 +177,7 @@ def alignment_masks(moments, info, record, iterations: int = 3):
     drop = al.misalignment_mask(al.misalignment_variance(mean, info.period, residuals), np.maximum(variance, 1.0),
                                 PARAMS.misalignment_fraction)
     for _ in range(iterations):
-        (a, b), _ = fitted_model(moments, info, drop)
+        a, b, _ = robust_model(signal, variance, drop, info, moments.n_frames)
         model = al.model_variance(signal, a, b)
         extra = al.misalignment_variance(mean, info.period, residuals, model / moments.n_frames)
         misaligned = al.misalignment_mask(extra, model, PARAMS.misalignment_fraction)
@@ -183,7 +189,7 @@ def alignment_masks(moments, info, record, iterations: int = 3):
 
 @pytest.fixture(scope="module")
 def masks(aligned):
-    return alignment_masks(*aligned)
+    return alignment_masks(*aligned[:3])
 
 
 def test_naive_gain_is_biased_and_aligned_masked_gain_is_right(handheld, aligned, masks):
@@ -194,7 +200,7 @@ def test_naive_gain_is_biased_and_aligned_masked_gain_is_right(handheld, aligned
     k_true = truth.sensor.gain_e_per_dn
     gain, stderr = fitted_gain(naive, frames[0].info)
     assert abs(gain - k_true) > 10 * stderr and abs(gain / k_true - 1) > 0.2
-    moments, info, record = aligned
+    moments, info, record, crop = aligned
     assert all(r.used for r in record)
     gain, stderr = fitted_gain(moments, info, masks[0] | masks[1])
     assert abs(gain - k_true) < 4 * stderr
@@ -203,9 +209,7 @@ def test_naive_gain_is_biased_and_aligned_masked_gain_is_right(handheld, aligned
 
 def test_motion_mask_catches_the_moving_object(handheld, aligned, masks):
     _, truth = handheld
-    moments, info, record = aligned
-    crop = al.fixed_crop((truth.sensor.profile.height, truth.sensor.profile.width), PARAMS.max_shift_px,
-                         info.period)
+    moments, info, record, crop = aligned
     motion = truth.motion
     origin = np.array([crop.y0, crop.x0])
     cover = np.array([disk_cover((info.height, info.width), c + s - origin - np.asarray(r.integer_shift),

@@ -103,10 +103,6 @@ def test_all_pixels_at_black_is_a_clear_signal_range_error():
         characterize_frames([Frame(info, black.copy()) for _ in range(4)])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "a dark burst (noise, DSNU and hot pixels only) crashes: fit.fit_points accepts a negative slope "
-    "(a = −0.27 DN/e- at seed 3), and derived_estimates' snr_db takes math.log10 of a negative number "
-    "(ValueError: math domain error) instead of a FitError about the signal range"))
 def test_dark_burst_is_a_clear_signal_range_error():
     frames, _ = _frames(n_frames=4, scene="dark")
     with pytest.raises(FitError, match="signal range"):
@@ -173,15 +169,9 @@ def test_ten_thousand_small_frames_accumulate_exactly_in_bounded_memory(many_sma
     # nothing like the stack (30.7 MB): a few frames' worth of temporaries plus the per-frame
     # record (one signal per channel and a path per frame: ~200 B/frame, measured 1.97 MB in all)
     assert peak < 64 * frame_bytes + 400 * SMALL_N
-    assert burst.frame_signal_dn.shape == (SMALL_N, 1)
+    assert burst.frame_signal_dn.shape == (SMALL_N, 1, 1)  # frames, channels, reference tiles
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "at N = 10,000 the outlier cut in estimate._bin_channel (variance > bin-mean variance × "
-    "χ²(N−1) quantile at 1e-6, a ratio of only 1.067) rejects the legitimate pixels at the top of "
-    "each √-spaced bin, whose expected variance exceeds the bin mean by up to 13 %: 10–45 pixels per "
-    "bin (≈ 26 % of all), truncating variances from above → slope low, gain +0.15…0.23 % "
-    "(3.2–5.0 σ over seeds 0–3); with the cut off, 4 pixels per bin (edge columns) and +1.7 σ"))
 def test_ten_thousand_small_frames_give_the_gain(many_small_frames):
     burst, _, _ = many_small_frames
     result = characterize_burst(burst, Parameters(binning=BinningParameters(min_pixels_per_bin=50)))
@@ -237,11 +227,6 @@ def test_variance_is_exact_while_the_int64_numerator_fits():
     assert Fraction(float(m.variance()[0, 0])) == Fraction(float(exact))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "ExactMoments.variance beyond N = 32,768 frames of 16-bit data takes a float64 path "
-    "(Σx² − Σx·(Σx/N))/(N−1) whose cancellation loses 3e-9 relative at N = 40,000 (σ ≈ 1.3 DN "
-    "around 60000) and 2.5e-5 for a pixel that changed by 1 DN once; the docstring promises "
-    "~1e-12 ('exact')"))
 @pytest.mark.parametrize("n", [40_000, 70_000])
 def test_variance_stays_exact_beyond_the_int64_numerator(n):
     m, exact = _state_with_counts({-3: n // 10, 0: n - n // 5, 3: n // 10 + 1})

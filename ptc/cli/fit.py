@@ -34,12 +34,15 @@ from ptc.report.text import full_report
               help="EMVA 1288 descriptors only: unit of the exposure column (auto decides by plausibility).")
 @click.option("--fit-range", type=(click.FloatRange(0, 100), click.FloatRange(0, 100)), default=(0.0, 70.0),
               show_default=True, help="EMVA 1288 descriptors only: levels fitted, in % of saturation.")
+@click.option("--align", "align_mode", type=click.Choice(["auto", "off"]), default="auto", show_default=True,
+              help="auto: measure each frame's shift; a burst that moved is aligned by whole CFA periods "
+                   "(read twice) and moving/misaligned pixels are masked. off: assume a tripod burst.")
 @click.option("--no-drift-correction", is_flag=True, help="Do not remove illumination drift (flicker) variance.")
 @click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="Frames decoded in parallel.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 @handle_errors
 def command(files, as_json, output, report_dir, force, black_dn, white_dn, pattern, exposure_s, n_bins, min_bin_pixels,
-            clip_sigma, exposure_unit, fit_range, no_drift_correction, threads, quiet):
+            clip_sigma, exposure_unit, fit_range, align_mode, no_drift_correction, threads, quiet):
     """Fit var = a·signal + b per CFA channel and report gain, read noise, full well, DR and SNR.
 
     FILES is a burst of raw frames of one static scene, or one EMVA 1288 descriptor
@@ -50,6 +53,7 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
         fit=FitParameters(clip_sigma=clip_sigma),
         correct_drift=not no_drift_correction,
         threads=threads,
+        align_mode=align_mode,
     )
     overrides = overrides_from(black_dn, white_dn, pattern, exposure_s)
     series = SeriesParameters(fit=params.fit, fit_range=(fit_range[0] / 100.0, fit_range[1] / 100.0))

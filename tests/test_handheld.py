@@ -1,0 +1,68 @@
+"""ptc fit on handheld bursts: measured shifts, whole-period alignment, masks, and the same answer as a tripod."""
+
+import math
+
+import pytest
+
+from ptc.pipeline import Parameters, characterize_frames
+from ptc.simulate import load_profile
+from ptc.simulate.motion import handheld_burst
+
+N_FRAMES = 16
+
+
+def _burst(max_shift, object_fraction, seed=3):
+    burst, truth = handheld_burst(load_profile("fullframe-base"), n_frames=N_FRAMES, seed=seed,
+                                  max_shift=max_shift, object_fraction=object_fraction)
+    return [burst[i] for i in range(N_FRAMES)], truth
+
+
+@pytest.fixture(scope="module")
+def handheld():
+    frames, truth = _burst(8.0, 0.05)
+    return frames, truth, characterize_frames(frames)
+
+
+@pytest.fixture(scope="module")
+def tripod():
+    frames, truth = _burst(0.0, 0.0)
+    return characterize_frames(frames)
+
+
+def _agree(a, b, sigma=4.0):
+    return abs(a.value - b.value) < sigma * math.hypot(a.stderr, b.stderr)
+
+
+def test_handheld_agrees_with_tripod_and_truth(handheld, tripod):
+    _, truth, result = handheld
+    for key in ("gain_e_per_dn", "read_noise_e"):
+        assert _agree(result.summary[key], tripod.summary[key]), key
+    gain = result.summary["gain_e_per_dn"]
+    assert abs(gain.value - truth.sensor.gain_e_per_dn) < 4 * gain.stderr
+
+
+def test_naive_unaligned_estimate_is_biased(handheld):
+    frames, truth, _ = handheld
+    naive = characterize_frames(frames, Parameters(align_mode="off")).summary["gain_e_per_dn"]
+    assert abs(naive.value - truth.sensor.gain_e_per_dn) > 10 * naive.stderr
+
+
+def test_shifts_and_masks_are_recorded(handheld):
+    _, truth, result = handheld
+    alignment = result.inputs["alignment"]
+    assert not alignment["static"] and len(alignment["frames"]) == N_FRAMES
+    true = truth.motion.shifts_px - truth.motion.shifts_px[0]
+    for frame, (dy, dx) in zip(alignment["frames"], true):
+        assert abs(frame["dy_px"] - dy) < 0.25 and abs(frame["dx_px"] - dx) < 0.25
+        assert all(v % 2 == 0 for v in frame["whole_period_shift_px"])
+    removed = alignment["pixels_removed"]
+    assert removed["motion"] > 0.05 * result.inputs["width"] * result.inputs["height"] * 0.5
+    assert {"align", "misalignment_mask", "motion_mask"} <= set(result.stages["ran"])
+    assert alignment["fixed_pattern"]["prnu_percent_indicative"] is not None
+
+
+def test_tripod_burst_skips_alignment_and_keeps_every_pixel(tripod):
+    assert tripod.inputs["alignment"]["static"]
+    skipped = {s["stage"]: s["reason"] for s in tripod.stages["skipped"]}
+    assert "static burst" in skipped["align"]
+    assert tripod.inputs["width"] == load_profile("fullframe-base").width
