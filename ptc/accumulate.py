@@ -32,6 +32,9 @@ REFERENCE_TARGET_PIXELS = 1_000_000
 # cloud in a few tiles does not pass for flicker.
 REFERENCE_GRID = 8
 REFERENCE_TILE_PIXELS = 4096
+# A frame whose illumination is outside [1/ILLUMINATION_RATIO, ILLUMINATION_RATIO] × the first
+# frame's is not part of the burst (a lens-cap frame, a saturated or mis-exposed one).
+ILLUMINATION_RATIO = 2.0
 
 
 class MixedSettings(InputError):
@@ -80,32 +83,59 @@ class DriftReference:
         return int(sum(counts.sum() for channel in self.planes for _, _, _, counts, _ in channel))
 
 
-def accumulate(frames: Iterable[Frame], on_frame: Callable[[Frame], None] | None = None) -> BurstStatistics:
+def accumulate(frames: Iterable[Frame], on_frame: Callable[[Frame], None] | None = None,
+               on_reject: Callable[[InputError], None] | None = None) -> BurstStatistics:
     """Stream ``frames`` into per-pixel moments and per-frame channel means.
 
-    Raises MixedSettings when a frame's settings differ from the first one's, InputError naming the
-    file when its levels or pixel type differ, or when the first frame is saturated everywhere.
+    A frame is refused (InputError naming it) when its settings differ from the first frame's
+    (MixedSettings), its levels or pixel type differ, its illumination is far from the first frame's,
+    or (first frame) it is saturated everywhere. With ``on_reject`` such a frame is handed to it and
+    left out instead; otherwise the error is raised.
     """
     first: Frame | None = None
-    moments = reference = None
-    signals: list[list[float]] = []
+    moments = reference = first_signal = None
+    signals: list[list[np.ndarray]] = []
     paths: list[str] = []
     for frame in frames:
-        if first is None:
-            first = frame
-            _check_not_all_saturated(frame)
-            moments = moments_for(frame.pixels)
-            reference = drift_reference(frame)
-        else:
-            check_compatible(first, frame)
+        try:
+            if first is None:
+                _check_not_all_saturated(frame)
+                reference = drift_reference(frame)
+                signal = first_signal = channel_signal(frame, reference)
+                moments = moments_for(frame.pixels)
+                first = frame
+            else:
+                check_compatible(first, frame)
+                signal = channel_signal(frame, reference)
+                check_illumination(frame, signal, first, first_signal)
+        except InputError as err:
+            if on_reject is None:
+                raise
+            on_reject(err)
+            continue
         moments.add(frame.pixels)
-        signals.append(channel_signal(frame, reference))
+        signals.append(signal)
         paths.append(frame.info.path)
         if on_frame is not None:
             on_frame(frame)
     if first is None:
-        raise InputError(None, "no frames given")
+        raise InputError(None, "no usable frames given")
     return BurstStatistics(first.info, moments, np.asarray(signals, dtype=np.float64), reference.n_pixels, paths)
+
+
+def check_illumination(frame: Frame, signal: list[np.ndarray], first: Frame, first_signal: list[np.ndarray]) -> None:
+    """Raise InputError when ``frame``'s light differs from the first frame's by more than ILLUMINATION_RATIO.
+
+    The ratio is the median over channels and reference tiles (with signal > 1 DN in the first frame).
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratios = np.concatenate([np.where(f > 1.0, s / f, np.nan) for s, f in zip(signal, first_signal)])
+    if not np.isfinite(ratios).any():
+        return  # no light in the first frame: nothing to compare
+    ratio = float(np.nanmedian(ratios))
+    if not 1.0 / ILLUMINATION_RATIO <= ratio <= ILLUMINATION_RATIO:
+        raise InputError(frame.info.path, f"illumination {ratio:.3g}× the first frame's ({first.info.path}): "
+                                          f"a black, saturated or mis-exposed frame does not belong in the burst")
 
 
 def check_compatible(first: Frame, frame: Frame) -> None:

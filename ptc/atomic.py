@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from pathlib import Path
@@ -15,11 +16,7 @@ def write_atomically(path: str | os.PathLike, data: str | bytes, force: bool = F
     Refuses to replace an existing file unless ``force``; the file gets the usual permissions
     (0666 less the umask), not mkstemp's private 0600.
     """
-    target = Path(path)
-    if target.is_dir():
-        raise InputError(str(target), "is a directory, expected an output file name")
-    if target.exists() and not force:
-        raise InputError(str(target), "already exists (use --force to overwrite)")
+    target = check_target(path, force)
     payload = data.encode("utf-8") if isinstance(data, str) else data
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
@@ -33,6 +30,22 @@ def write_atomically(path: str | os.PathLike, data: str | bytes, force: bool = F
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def check_target(path: str | os.PathLike, force: bool = False) -> Path:
+    """Raise InputError unless ``path`` can be written: not a directory, absent (or ``force``), in a folder.
+
+    Called before any work, so that a run never ends in an unwritable output.
+    """
+    target = Path(path)
+    if target.is_dir():
+        raise InputError(str(target), "is a directory, expected an output file name")
+    if target.exists() and not force:
+        raise InputError(str(target), "already exists (use --force to overwrite)")
+    if not target.parent.is_dir():
+        missing = errno.ENOTDIR if target.parent.exists() else errno.ENOENT
+        raise InputError(str(target), f"cannot write here: {os.strerror(missing)}")
+    return target
 
 
 def _umask() -> int:

@@ -103,9 +103,9 @@ def read_calibration(path: str) -> CalibrationFrame:
         raise InputError(path, "a master must be a FITS file")
     from astropy.io import fits
 
-    from ptc.ingest.fits import _quiet_astropy
+    from ptc.ingest.fits import quiet_astropy
 
-    with _quiet_astropy():
+    with quiet_astropy():
         header = dict(fits.getheader(path))
     header["_pattern"] = frame.info.cfa_pattern
     header["_info"] = frame.info
@@ -205,9 +205,9 @@ def light_header(light: Frame) -> dict:
         return _info_cards(light.info)
     from astropy.io import fits
 
-    from ptc.ingest.fits import _quiet_astropy
+    from ptc.ingest.fits import quiet_astropy
 
-    with _quiet_astropy():
+    with quiet_astropy():
         header = fits.getheader(light.info.path)
         return {k: v for k, v in header.items() if k not in HEADER_SKIP and not k.startswith("NAXIS")}
 

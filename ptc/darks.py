@@ -419,9 +419,9 @@ def fits_cards(path: str, keys: dict = CARRIED_CARDS) -> dict:
             return {}
     from astropy.io import fits
 
-    from ptc.ingest.fits import _quiet_astropy
+    from ptc.ingest.fits import quiet_astropy
 
-    with _quiet_astropy():
+    with quiet_astropy():
         header = fits.getheader(path)
     found = {}
     for name, synonyms in {**keys, "PTCCAL": ("PTCCAL",), "BIASSUB": ("BIASSUB",)}.items():

@@ -47,30 +47,41 @@ class Parameters:
 
 def characterize(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
                  on_frame: Callable[[Frame], None] | None = None, series: SeriesParameters | None = None,
-                 exposure_unit: str = "auto") -> FitResult:
+                 exposure_unit: str = "auto", skip_bad: bool = False) -> FitResult:
     """Characterize a sensor from files: one EMVA 1288 descriptor (a flat/dark series), or a burst."""
     if len(paths) == 1 and is_emva_descriptor(paths[0]):
         series = series or SeriesParameters(fit=params.fit)
         return characterize_series(read_descriptor(paths[0], exposure_unit), series)
-    return characterize_files(paths, overrides, params, on_frame)
+    return characterize_files(paths, overrides, params, on_frame, skip_bad)
 
 
 def characterize_files(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
-                       on_frame: Callable[[Frame], None] | None = None) -> FitResult:
+                       on_frame: Callable[[Frame], None] | None = None, skip_bad: bool = False) -> FitResult:
     """Read a burst of files, check they form one group, and characterize the sensor.
 
     Each file is decoded once; settings are checked frame by frame as they stream in. When a frame's
-    settings differ, every file's metadata is read to name all the groups in the error.
+    settings differ, every file's metadata is read to name all the groups in the error. With
+    ``skip_bad`` a file that cannot be read or does not belong (other settings, levels, light) is
+    left out and listed in ``inputs.skipped`` instead.
     """
     check_distinct_files(paths)
     if len(paths) < 2:
         raise InputError(paths[0] if paths else None,
                          "only 1 frame: a burst needs at least 2 frames of the same scene")
+    skipped: dict[str, str] = {}
+
+    def skip(err: InputError) -> None:
+        skipped.setdefault(err.path or "", err.reason)
+
+    on_error = skip if skip_bad else None
     try:
-        return characterize_source(lambda: read_burst(paths, overrides, params.threads), params, on_frame)
+        result = characterize_source(lambda: read_burst(paths, overrides, params.threads, on_error), params,
+                                     on_frame, on_reject=on_error)
     except MixedSettings:
         single_group([read_info(p, overrides) for p in paths])
         raise
+    result.inputs["skipped"] = [{"file": path, "reason": reason} for path, reason in skipped.items()]
+    return result
 
 
 def characterize_frames(frames: Iterable[Frame], params: Parameters = Parameters(),
@@ -85,7 +96,8 @@ def characterize_frames(frames: Iterable[Frame], params: Parameters = Parameters
 
 
 def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Parameters = Parameters(),
-                        on_frame: Callable[[Frame], None] | None = None, one_shot: bool = False) -> FitResult:
+                        on_frame: Callable[[Frame], None] | None = None, one_shot: bool = False,
+                        on_reject: Callable[[InputError], None] | None = None) -> FitResult:
     """The burst flow for frames that ``open_frames()`` yields, in the same order each time it is called.
 
     With alignment on, pass 1 accumulates the frames as they are while measuring each one's shift. A
@@ -93,16 +105,17 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
     read again (pass 2), each frame cut to its whole-CFA-period aligned view of the common crop.
     """
     if params.align_mode == "off":
-        return characterize_burst(accumulate(open_frames(), on_frame), params)
+        return characterize_burst(accumulate(open_frames(), on_frame, on_reject), params)
     record: list[FrameAlignment] = []
-    burst = accumulate(measure_stream(open_frames(), params.align, record), on_frame)
+    burst = accumulate(measure_stream(open_frames(), params.align, record), on_frame, on_reject)
     if not burst_moved(record, params.align):
         return characterize_burst(burst, params, record)
     if one_shot:
         raise InputError(None, "the burst moved: aligning it needs frames that can be read twice (a sequence)")
     info = burst.info
     crop = burst_crop((info.height, info.width), record, info.period)
-    return characterize_burst(accumulate(apply_shifts(open_frames(), record, crop)), params, record)
+    return characterize_burst(accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject), params,
+                              record)
 
 
 def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters(),

@@ -394,8 +394,6 @@ def test_ctrl_c_while_reading_exits_130_one_line_no_output(tmp_path):
 
 # --- changes needed outside the readers (the lead's) -----------------------------------------
 
-@pytest.mark.xfail(strict=True, reason="needs accumulate/estimate to refuse a frame whose illumination is far "
-                                       "from the burst's (a black or saturated frame in a same-settings group)")
 def test_black_frame_inside_a_burst_is_refused_naming_it(tmp_path):
     paths = _burst(tmp_path, n=4)
     frame = _frames(1)[0]
@@ -404,8 +402,6 @@ def test_black_frame_inside_a_burst_is_refused_naming_it(tmp_path):
     _fit([*paths, black], tmp_path / "out.json", expect=(f"{black}:", "illumination"))
 
 
-@pytest.mark.xfail(strict=True, reason="needs ptc fit --skip-bad (pipeline: drop unreadable frames, list them "
-                                       "under inputs.skipped, one warning line each)")
 def test_skip_bad_drops_a_truncated_frame_and_records_it(tmp_path):
     paths = _burst(tmp_path, n=4)
     cut = tmp_path / "cut.dng"
@@ -419,7 +415,6 @@ def test_skip_bad_drops_a_truncated_frame_and_records_it(tmp_path):
     assert result.stderr.strip().splitlines() == [f"ptc: warning: {cut}: {data['inputs']['skipped'][0]['reason']} (skipped)"]
 
 
-@pytest.mark.xfail(strict=True, reason="needs ptc fit to check -o/--report targets before reading any frame")
 def test_unusable_output_is_reported_before_any_frame_is_read(tmp_path):
     paths = _burst(tmp_path, n=2)
     out = tmp_path / "out.json"

@@ -6,13 +6,13 @@ import sys
 
 import click
 
-from ptc.atomic import write_atomically
+from ptc.atomic import check_target, write_atomically
 from ptc.cli.common import handle_errors, override_options, overrides_from, progress_bar
 from ptc.estimate import BinningParameters
 from ptc.fit import FitParameters
 from ptc.pipeline import Parameters, characterize
 from ptc.series import SeriesParameters
-from ptc.report.html import write_report
+from ptc.report.html import check_folder, write_report
 from ptc.report.text import full_report
 
 
@@ -39,10 +39,13 @@ from ptc.report.text import full_report
                    "(read twice) and moving/misaligned pixels are masked. off: assume a tripod burst.")
 @click.option("--no-drift-correction", is_flag=True, help="Do not remove illumination drift (flicker) variance.")
 @click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="Frames decoded in parallel.")
+@click.option("--skip-bad", is_flag=True,
+              help="Leave out files that cannot be read or do not belong (other settings, levels or light), "
+                   "with a warning each, instead of stopping.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 @handle_errors
 def command(files, as_json, output, report_dir, force, black_dn, white_dn, pattern, exposure_s, n_bins, min_bin_pixels,
-            clip_sigma, exposure_unit, fit_range, align_mode, no_drift_correction, threads, quiet):
+            clip_sigma, exposure_unit, fit_range, align_mode, no_drift_correction, threads, skip_bad, quiet):
     """Fit var = a·signal + b per CFA channel and report gain, read noise, full well, DR and SNR.
 
     FILES is a burst of raw frames of one static scene, or one EMVA 1288 descriptor
@@ -56,10 +59,16 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
         align_mode=align_mode,
     )
     overrides = overrides_from(black_dn, white_dn, pattern, exposure_s)
+    if output:
+        check_target(output, force)
+    if report_dir:
+        check_folder(report_dir, force)
     series = SeriesParameters(fit=params.fit, fit_range=(fit_range[0] / 100.0, fit_range[1] / 100.0))
     with progress_bar(len(files), "frames", enabled=not (as_json or quiet)) as bar:
         result = characterize(list(files), overrides, params, on_frame=lambda _: bar.update(1), series=series,
-                              exposure_unit=exposure_unit)
+                              exposure_unit=exposure_unit, skip_bad=skip_bad)
+    for skipped in result.inputs.get("skipped", []):
+        click.echo(f"ptc: warning: {skipped['file']}: {skipped['reason']} (skipped)", err=True)
     text = result.to_json()
     if output:
         write_atomically(output, text, force)

@@ -13,25 +13,48 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from ptc.errors import InputError
 from ptc.ingest import Frame, Overrides, read_frame
 from ptc.ingest.dng_strips import read_visible, strip_layout
 
 
-def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: int = 2) -> Iterator[Frame]:
-    """Yield the frames of ``paths`` in order, with at most ``threads + 1`` decoded frames in flight."""
-    if not paths:
+def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: int = 2,
+               on_error: Callable[[InputError], None] | None = None) -> Iterator[Frame]:
+    """Yield the frames of ``paths`` in order, with at most ``threads + 1`` decoded frames in flight.
+
+    A file that cannot be read raises its InputError, or, with ``on_error``, is handed to it and skipped.
+    """
+    def tolerant(read: Callable[[str], Frame]) -> Callable[[str], Frame | None]:
+        def attempt(path: str) -> Frame | None:
+            try:
+                return read(path)
+            except InputError as err:
+                if on_error is None:
+                    raise
+                on_error(err)
+                return None
+        return attempt
+
+    remaining = list(paths)
+    first = None
+    while first is None and remaining:
+        first = tolerant(lambda path: read_frame(path, overrides))(remaining.pop(0))
+    if first is None:
         return
-    first = read_frame(paths[0], overrides)
     yield first
-    reader = strip_reader(first, overrides) or (lambda path: read_frame(path, overrides))
+    reader = tolerant(strip_reader(first, overrides) or (lambda path: read_frame(path, overrides)))
     with ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
         pending: deque = deque()
-        for path in paths[1:]:
+        for path in remaining:
             pending.append(pool.submit(reader, path))
             if len(pending) > threads:
-                yield pending.popleft().result()
+                frame = pending.popleft().result()
+                if frame is not None:
+                    yield frame
         while pending:
-            yield pending.popleft().result()
+            frame = pending.popleft().result()
+            if frame is not None:
+                yield frame
 
 
 def strip_reader(first: Frame, overrides: Overrides) -> Callable[[str], Frame] | None:

@@ -63,7 +63,8 @@ _ASTROPY_LOCK = threading.Lock()
 
 
 @contextmanager
-def _quiet_astropy():
+def quiet_astropy():
+    """Silence astropy's warnings (under a lock: warning filters are process-wide) while reading FITS."""
     with _ASTROPY_LOCK, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         yield
@@ -167,13 +168,13 @@ def opened(path: str):
     if math.prod(image["shape"]) > MAX_PIXELS:
         raise InputError(path, f"FITS image of {image['shape'][1]}×{image['shape'][0]} px is implausibly large")
     try:
-        with _quiet_astropy():
+        with quiet_astropy():
             hdulist = fits.open(path, memmap=False, lazy_load_hdus=True)
     except Exception as err:  # noqa: BLE001 — astropy raises many kinds (OSError, VerifyError, …) on bad files
         raise InputError(path, one_line(f"cannot read FITS ({err})")) from None
     try:
         try:
-            with _quiet_astropy():
+            with quiet_astropy():
                 hdu = hdulist[image["index"]]
                 if not isinstance(hdu, (fits.PrimaryHDU, fits.ImageHDU, fits.CompImageHDU)):
                     raise InputError(path, f"FITS HDU {image['index']} is a {type(hdu).__name__}, not an image")
@@ -183,7 +184,7 @@ def opened(path: str):
             raise InputError(path, one_line(f"cannot read FITS ({err})")) from None
         yield hdu
     finally:
-        with _quiet_astropy():
+        with quiet_astropy():
             try:
                 hdulist.close()
             except Exception:  # noqa: BLE001 — closing a damaged file must not hide the real error
@@ -198,7 +199,7 @@ def header_cards(hdu, path: str) -> tuple[dict, tuple[str, ...]]:
     (BITPIX, NAXISn, BZERO, BSCALE) makes the file unusable.
     """
     values, notes = {}, []
-    with _quiet_astropy():
+    with quiet_astropy():
         header = hdu.header
         for key in {k for keys in KEYWORDS.values() for k in keys} | set(OTHER_KEYWORDS):
             try:
@@ -337,7 +338,7 @@ def pixels(hdu, info: FrameInfo) -> np.ndarray:
     """
     path = info.path
     try:
-        with _quiet_astropy():
+        with quiet_astropy():
             data = hdu.data
             integer_file = int(hdu.header["BITPIX"]) > 0
     except Exception as err:  # noqa: BLE001 — astropy on a damaged data unit

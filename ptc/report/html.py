@@ -72,15 +72,21 @@ def write_report(result: dict[str, Any], folder: str | os.PathLike, fmt: str = "
 
 def prepare_folder(folder: str | os.PathLike, force: bool = False) -> Path:
     """The report folder, created if missing; refuses a file, or a non-empty folder unless ``force``."""
+    target = check_folder(folder, force)
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(str(target), f"cannot create the folder: {err.strerror}") from None
+    return target
+
+
+def check_folder(folder: str | os.PathLike, force: bool = False) -> Path:
+    """Raise InputError unless ``folder`` can take a report: not a file, empty or absent (or ``force``)."""
     target = Path(folder)
     if target.exists() and not target.is_dir():
         raise InputError(str(target), "is a file, expected a folder for the report")
     if target.is_dir() and any(target.iterdir()) and not force:
         raise InputError(str(target), "is not empty (use --force to write the report into it)")
-    try:
-        target.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise InputError(str(target), f"cannot create the folder: {err.strerror}") from None
     return target
 
 
