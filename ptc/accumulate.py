@@ -83,44 +83,76 @@ class DriftReference:
         return int(sum(counts.sum() for channel in self.planes for _, _, _, counts, _ in channel))
 
 
-def accumulate(frames: Iterable[Frame], on_frame: Callable[[Frame], None] | None = None,
-               on_reject: Callable[[InputError], None] | None = None) -> BurstStatistics:
-    """Stream ``frames`` into per-pixel moments and per-frame channel means.
+class BurstAccumulator:
+    """Frames in, :class:`BurstStatistics` out, one frame at a time (so a caller may stop early).
 
     A frame is refused (InputError naming it) when its settings differ from the first frame's
     (MixedSettings), its levels or pixel type differ, its illumination is far from the first frame's,
     or (first frame) it is saturated everywhere. With ``on_reject`` such a frame is handed to it and
     left out instead; otherwise the error is raised.
     """
-    first: Frame | None = None
-    moments = reference = first_signal = None
-    signals: list[list[np.ndarray]] = []
-    paths: list[str] = []
-    for frame in frames:
+
+    def __init__(self, on_frame: Callable[[Frame], None] | None = None,
+                 on_reject: Callable[[InputError], None] | None = None):
+        self.on_frame, self.on_reject = on_frame, on_reject
+        self.first: Frame | None = None
+        self.moments = self.reference = self.first_signal = None
+        self.signals: list[list[np.ndarray]] = []
+        self.paths: list[str] = []
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.paths)
+
+    @property
+    def reference_share(self) -> float:
+        """Fraction of the first frame's pixels inside the drift reference range (well exposed), 0–1."""
+        if self.reference is None:
+            return 0.0
+        sampled = sum(labels.size for channel in self.reference.planes for _, _, labels, _, _ in channel)
+        return self.reference.n_pixels / max(sampled, 1)
+
+    def add(self, frame: Frame) -> bool:
+        """Add one frame; returns False when it was refused and handed to ``on_reject``."""
         try:
-            if first is None:
+            if self.first is None:
                 _check_not_all_saturated(frame)
-                reference = drift_reference(frame)
-                signal = first_signal = channel_signal(frame, reference)
-                moments = moments_for(frame.pixels)
-                first = frame
+                self.reference = drift_reference(frame)
+                signal = self.first_signal = channel_signal(frame, self.reference)
+                self.moments = moments_for(frame.pixels)
+                self.first = frame
             else:
-                check_compatible(first, frame)
-                signal = channel_signal(frame, reference)
-                check_illumination(frame, signal, first, first_signal)
+                check_compatible(self.first, frame)
+                signal = channel_signal(frame, self.reference)
+                check_illumination(frame, signal, self.first, self.first_signal)
         except InputError as err:
-            if on_reject is None:
+            if self.on_reject is None:
                 raise
-            on_reject(err)
-            continue
-        moments.add(frame.pixels)
-        signals.append(signal)
-        paths.append(frame.info.path)
-        if on_frame is not None:
-            on_frame(frame)
-    if first is None:
-        raise InputError(None, "no usable frames given")
-    return BurstStatistics(first.info, moments, np.asarray(signals, dtype=np.float64), reference.n_pixels, paths)
+            self.on_reject(err)
+            return False
+        self.moments.add(frame.pixels)
+        self.signals.append(signal)
+        self.paths.append(frame.info.path)
+        if self.on_frame is not None:
+            self.on_frame(frame)
+        return True
+
+    def statistics(self) -> BurstStatistics:
+        """The burst so far. It shares the accumulator's sums, which estimating only reads, so more frames
+        may be added afterwards and the statistics taken again."""
+        if self.first is None:
+            raise InputError(None, "no usable frames given")
+        return BurstStatistics(self.first.info, self.moments, np.asarray(self.signals, dtype=np.float64),
+                               self.reference.n_pixels, list(self.paths))
+
+
+def accumulate(frames: Iterable[Frame], on_frame: Callable[[Frame], None] | None = None,
+               on_reject: Callable[[InputError], None] | None = None) -> BurstStatistics:
+    """Stream ``frames`` into per-pixel moments and per-frame channel means (see :class:`BurstAccumulator`)."""
+    accumulator = BurstAccumulator(on_frame, on_reject)
+    for frame in frames:
+        accumulator.add(frame)
+    return accumulator.statistics()
 
 
 def check_illumination(frame: Frame, signal: list[np.ndarray], first: Frame, first_signal: list[np.ndarray]) -> None:

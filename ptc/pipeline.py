@@ -12,12 +12,13 @@ from typing import Callable, Iterable
 import numpy as np
 
 from ptc import __version__
-from ptc.accumulate import BurstStatistics, MixedSettings, accumulate
+from ptc.accumulate import BurstAccumulator, BurstStatistics, MixedSettings, accumulate
 from ptc.errors import InputError
 from ptc.estimate import BinningParameters, channel_points, drift_variance, illumination_factors
 from ptc.align import AlignParameters, FrameAlignment, apply_shifts, burst_crop, measure_stream
 from ptc.fit import FitParameters, combine_fits, combined_model, derived_estimates, fit_channel
 from ptc.handheld import Alignment, assess, burst_moved
+from ptc.precision import frames_needed, more_frames, read_frames
 from ptc.group import check_distinct_files, single_group
 from ptc.ingest import Frame, Overrides, read_info
 from ptc.ingest.burst import read_burst
@@ -35,6 +36,8 @@ class Parameters:
     align_mode : ``"auto"`` measures each frame's shift, aligns a burst that moved (whole CFA periods)
         and masks what alignment leaves; ``"off"`` treats the burst as static without looking.
     align : alignment thresholds.
+    precision : target relative standard error of the gain (e.g. 0.005); frames are read only until it
+        is reached (None: read every frame).
     """
 
     binning: BinningParameters = field(default_factory=BinningParameters)
@@ -43,6 +46,7 @@ class Parameters:
     threads: int = 2
     align_mode: str = "auto"
     align: AlignParameters = field(default_factory=AlignParameters)
+    precision: float | None = None
 
 
 def characterize(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
@@ -104,18 +108,60 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
     static burst (every shift below the threshold) is done after that one pass; a burst that moved is
     read again (pass 2), each frame cut to its whole-CFA-period aligned view of the common crop.
     """
-    if params.align_mode == "off":
-        return characterize_burst(accumulate(open_frames(), on_frame, on_reject), params)
-    record: list[FrameAlignment] = []
-    burst = accumulate(measure_stream(open_frames(), params.align, record), on_frame, on_reject)
-    if not burst_moved(record, params.align):
-        return characterize_burst(burst, params, record)
+    record: list[FrameAlignment] | None = None if params.align_mode == "off" else []
+    frames = iter(open_frames() if record is None else measure_stream(open_frames(), params.align, record))
+    accumulator = BurstAccumulator(on_frame, on_reject)
+    try:
+        read_frames(frames, accumulator, 1)
+        pixels = accumulator.reference_share * (accumulator.first.pixels.size if accumulator.first else 0)
+        exhausted = not read_frames(frames, accumulator, frames_needed(pixels, params.precision) - 1)
+        if record is None or not burst_moved(record, params.align):
+            result = characterize_burst(accumulator.statistics(), params, record)
+            while not exhausted and precision_short(result, params.precision):
+                achieved = relative_gain_error(result)
+                exhausted = not read_frames(frames, accumulator,
+                                            more_frames(accumulator.n_frames, achieved, params.precision))
+                result = characterize_burst(accumulator.statistics(), params, record)
+            return with_precision(result, params.precision, exhausted)
+    finally:
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()  # stop the decoding threads of frames not needed
     if one_shot:
         raise InputError(None, "the burst moved: aligning it needs frames that can be read twice (a sequence)")
-    info = burst.info
+    info = accumulator.statistics().info
     crop = burst_crop((info.height, info.width), record, info.period)
-    return characterize_burst(accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject), params,
-                              record)
+    burst = accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject)
+    return with_precision(characterize_burst(burst, params, record), params.precision, exhausted)
+
+
+def relative_gain_error(result: FitResult) -> float:
+    """The summary gain's standard error relative to its value."""
+    gain = result.summary["gain_e_per_dn"]
+    return gain.stderr / gain.value
+
+
+def precision_short(result: FitResult, target: float | None) -> bool:
+    """True when a precision target is set and the gain's relative error is still above it."""
+    return target is not None and relative_gain_error(result) > target
+
+
+def with_precision(result: FitResult, target: float | None, exhausted: bool) -> FitResult:
+    """Record the precision target and what was achieved (``inputs.precision``, a stage entry)."""
+    achieved = relative_gain_error(result)
+    result.inputs["precision"] = {
+        "target_percent": None if target is None else 100.0 * target,
+        "achieved_percent": 100.0 * achieved,
+        "frames_used": result.inputs["n_frames"],
+        "stopped_early": target is not None and not exhausted,
+    }
+    if target is None:
+        result.stages["skipped"].append({"stage": "precision_stop", "reason": "no --precision target: every frame read"})
+    else:
+        result.stages["ran"].append("precision_stop")
+        if achieved > target:
+            result.summary["gain_e_per_dn"].flags.append("precision_target_not_reached")
+    return result
 
 
 def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters(),

@@ -372,10 +372,19 @@ def test_existing_output_is_not_overwritten_without_force(tmp_path):
 
 # --- Ctrl-C ----------------------------------------------------------------------------------
 
+# A ptc whose frame reading is slowed down (0.2 s a frame, no fast strip path), so that SIGINT
+# surely lands mid-run however fast the machine is.
+SLOW_CLI = [sys.executable, "-c",
+            "import time, ptc.ingest.burst as b; read = b.read_frame; "
+            "b.read_frame = lambda *a, **k: (time.sleep(0.2), read(*a, **k))[1]; "
+            "b.strip_reader = lambda *a, **k: None; "
+            "from ptc.cli import main; main()"]
+
+
 def test_ctrl_c_while_reading_exits_130_one_line_no_output(tmp_path):
     paths = _burst(tmp_path, n=16, width=512, height=384)
     out = tmp_path / "out.json"
-    proc = subprocess.Popen(CLI + ["fit", *map(str, paths), "-o", str(out), "--threads", "1"],
+    proc = subprocess.Popen(SLOW_CLI + ["fit", *map(str, paths), "-o", str(out), "--threads", "1"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     fd_dir, deadline, reading = Path(f"/proc/{proc.pid}/fd"), time.monotonic() + 30, False
     while not reading and time.monotonic() < deadline and proc.poll() is None:

@@ -97,3 +97,17 @@ def test_json_contract_keys():
     assert {"name", "gain_e_per_dn", "points", "fit"} <= set(data["channels"][0])
     assert {"ran", "skipped"} == set(data["stages"])
     assert all({"stage", "reason"} == set(s) for s in data["stages"]["skipped"])
+
+
+def test_precision_target_reads_only_the_frames_it_needs():
+    profile = load_profile("phone-base")
+    small = type(profile)(**{**profile.__dict__, "width": 320, "height": 240})
+    frames, truth = simulate_burst(small, "ramp", n_frames=48, seed=4)
+    full = characterize_frames(frames)
+    target = 3.0 * full.summary["gain_e_per_dn"].stderr / full.summary["gain_e_per_dn"].value
+    quick = characterize_frames(frames, Parameters(precision=target))
+    gain, used = quick.summary["gain_e_per_dn"], quick.inputs["precision"]
+    assert used["stopped_early"] and used["frames_used"] < 48 / 4  # (3×)² fewer frames, about
+    assert gain.stderr / gain.value <= target and "precision_stop" in quick.stages["ran"]
+    assert abs(gain.value - truth.gain_e_per_dn) < 4 * gain.stderr
+    assert full.inputs["precision"]["frames_used"] == 48 and not full.inputs["precision"]["stopped_early"]

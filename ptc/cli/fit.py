@@ -39,13 +39,17 @@ from ptc.report.text import full_report
                    "(read twice) and moving/misaligned pixels are masked. off: assume a tripod burst.")
 @click.option("--no-drift-correction", is_flag=True, help="Do not remove illumination drift (flicker) variance.")
 @click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="Frames decoded in parallel.")
+@click.option("--precision", type=str, default=None,
+              help="Target relative standard error of the gain, e.g. 0.5% or 0.005: read frames only until it "
+                   "is reached (the JSON records frames used and the precision achieved).")
 @click.option("--skip-bad", is_flag=True,
               help="Leave out files that cannot be read or do not belong (other settings, levels or light), "
                    "with a warning each, instead of stopping.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 @handle_errors
 def command(files, as_json, output, report_dir, force, black_dn, white_dn, pattern, exposure_s, n_bins, min_bin_pixels,
-            clip_sigma, exposure_unit, fit_range, align_mode, no_drift_correction, threads, skip_bad, quiet):
+            clip_sigma, exposure_unit, fit_range, align_mode, no_drift_correction, threads, precision, skip_bad,
+            quiet):
     """Fit var = a·signal + b per CFA channel and report gain, read noise, full well, DR and SNR.
 
     FILES is a burst of raw frames of one static scene, or one EMVA 1288 descriptor
@@ -57,6 +61,7 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
         correct_drift=not no_drift_correction,
         threads=threads,
         align_mode=align_mode,
+        precision=parse_fraction(precision, "--precision"),
     )
     overrides = overrides_from(black_dn, white_dn, pattern, exposure_s)
     if output:
@@ -78,3 +83,16 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
         sys.stdout.write(text)
     else:
         click.echo(full_report(result), nl=False)
+
+
+def parse_fraction(text: str | None, option: str) -> float | None:
+    """``"0.5%"`` → 0.005, ``"0.005"`` → 0.005; a value outside (0, 1) is a usage error."""
+    if text is None:
+        return None
+    try:
+        value = float(text[:-1]) / 100.0 if text.endswith("%") else float(text)
+    except ValueError:
+        raise click.BadParameter(f"{text!r} is not a number or a percentage", param_hint=option) from None
+    if not 0.0 < value < 1.0:
+        raise click.BadParameter(f"{text!r} must be between 0 and 100 %", param_hint=option)
+    return value
