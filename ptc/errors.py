@@ -17,3 +17,6 @@ class InputError(PtcError):
         self.path = None if path is None else str(path)
         self.reason = reason
         super().__init__(f"{self.path}: {reason}" if self.path else reason)
+
+    def __reduce__(self):  # pickle as (path, reason), e.g. from an isolated decoding process
+        return self.__class__, (self.path, self.reason)

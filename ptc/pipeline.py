@@ -51,22 +51,24 @@ class Parameters:
 
 def characterize(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
                  on_frame: Callable[[Frame], None] | None = None, series: SeriesParameters | None = None,
-                 exposure_unit: str = "auto", skip_bad: bool = False) -> FitResult:
+                 exposure_unit: str = "auto", skip_bad: bool = False, isolate: bool = False) -> FitResult:
     """Characterize a sensor from files: one EMVA 1288 descriptor (a flat/dark series), or a burst."""
     if len(paths) == 1 and is_emva_descriptor(paths[0]):
         series = series or SeriesParameters(fit=params.fit)
         return characterize_series(read_descriptor(paths[0], exposure_unit), series)
-    return characterize_files(paths, overrides, params, on_frame, skip_bad)
+    return characterize_files(paths, overrides, params, on_frame, skip_bad, isolate)
 
 
 def characterize_files(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
-                       on_frame: Callable[[Frame], None] | None = None, skip_bad: bool = False) -> FitResult:
+                       on_frame: Callable[[Frame], None] | None = None, skip_bad: bool = False,
+                       isolate: bool = False) -> FitResult:
     """Read a burst of files, check they form one group, and characterize the sensor.
 
     Each file is decoded once; settings are checked frame by frame as they stream in. When a frame's
     settings differ, every file's metadata is read to name all the groups in the error. With
     ``skip_bad`` a file that cannot be read or does not belong (other settings, levels, light) is
-    left out and listed in ``inputs.skipped`` instead.
+    left out and listed in ``inputs.skipped`` instead. With ``isolate`` files are decoded in a child
+    process, so a decoder crash is reported as that file's error.
     """
     check_distinct_files(paths)
     if len(paths) < 2:
@@ -79,8 +81,8 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
 
     on_error = skip if skip_bad else None
     try:
-        result = characterize_source(lambda: read_burst(paths, overrides, params.threads, on_error), params,
-                                     on_frame, on_reject=on_error)
+        result = characterize_source(lambda: read_burst(paths, overrides, params.threads, on_error, isolate),
+                                     params, on_frame, on_reject=on_error)
     except MixedSettings:
         single_group([read_info(p, overrides) for p in paths])
         raise

@@ -45,11 +45,14 @@ from ptc.report.text import full_report
 @click.option("--skip-bad", is_flag=True,
               help="Leave out files that cannot be read or do not belong (other settings, levels or light), "
                    "with a warning each, instead of stopping.")
+@click.option("--isolate", is_flag=True,
+              help="Decode each file in a separate process: a decoder crash on a hostile file becomes that "
+                   "file's error instead of ending the run (slower).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 @handle_errors
 def command(files, as_json, output, report_dir, force, black_dn, white_dn, pattern, exposure_s, n_bins, min_bin_pixels,
             clip_sigma, exposure_unit, fit_range, align_mode, no_drift_correction, threads, precision, skip_bad,
-            quiet):
+            isolate, quiet):
     """Fit var = a·signal + b per CFA channel and report gain, read noise, full well, DR and SNR.
 
     FILES is a burst of raw frames of one static scene, or one EMVA 1288 descriptor
@@ -71,7 +74,7 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
     series = SeriesParameters(fit=params.fit, fit_range=(fit_range[0] / 100.0, fit_range[1] / 100.0))
     with progress_bar(len(files), "frames", enabled=not (as_json or quiet)) as bar:
         result = characterize(list(files), overrides, params, on_frame=lambda _: bar.update(1), series=series,
-                              exposure_unit=exposure_unit, skip_bad=skip_bad)
+                              exposure_unit=exposure_unit, skip_bad=skip_bad, isolate=isolate)
     for skipped in result.inputs.get("skipped", []):
         click.echo(f"ptc: warning: {skipped['file']}: {skipped['reason']} (skipped)", err=True)
     text = result.to_json()

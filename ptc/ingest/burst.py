@@ -16,14 +16,19 @@ import numpy as np
 from ptc.errors import InputError
 from ptc.ingest import Frame, Overrides, read_frame
 from ptc.ingest.dng_strips import read_visible, strip_layout
+from ptc.ingest.isolate import IsolatedReader
 
 
 def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: int = 2,
-               on_error: Callable[[InputError], None] | None = None) -> Iterator[Frame]:
+               on_error: Callable[[InputError], None] | None = None, isolate: bool = False) -> Iterator[Frame]:
     """Yield the frames of ``paths`` in order, with at most ``threads + 1`` decoded frames in flight.
 
     A file that cannot be read raises its InputError, or, with ``on_error``, is handed to it and skipped.
+    With ``isolate`` every file is decoded in a child process, one at a time (:mod:`ptc.ingest.isolate`).
     """
+    if isolate:
+        yield from read_isolated(paths, overrides, on_error)
+        return
     def tolerant(read: Callable[[str], Frame]) -> Callable[[str], Frame | None]:
         def attempt(path: str) -> Frame | None:
             try:
@@ -79,3 +84,21 @@ def strip_reader(first: Frame, overrides: Overrides) -> Callable[[str], Frame] |
         return Frame(first.info.with_changes(path=path, timestamp=None), pixels)
 
     return read
+
+
+def read_isolated(paths: list[str], overrides: Overrides, on_error: Callable[[InputError], None] | None
+                  ) -> Iterator[Frame]:
+    """The frames of ``paths`` decoded one by one in a child process; a crash is that file's InputError."""
+    reader = IsolatedReader(overrides)
+    try:
+        for path in paths:
+            try:
+                frame = reader(path)
+            except InputError as err:
+                if on_error is None:
+                    raise
+                on_error(err)
+                continue
+            yield frame
+    finally:
+        reader.close()
