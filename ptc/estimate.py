@@ -36,6 +36,9 @@ class BinningParameters:
     low_quantile : pixel means below this quantile of a channel are left out (dead pixels).
     texture_sigma : a pixel whose mean differs from its neighbours' by more than this many σ of that
         difference is left out of its bin.
+    max_pixels : when set, each channel keeps at most about this many pixels, drawn with a fixed seed
+        and stratified by signal (each bin keeps the same share of its quota), to save time.
+    seed : the seed of that subsample.
     """
 
     n_bins: int = 64
@@ -43,6 +46,8 @@ class BinningParameters:
     outlier_tail_probability: float = 1e-6
     low_quantile: float = 1e-4
     texture_sigma: float = 6.0
+    max_pixels: int | None = None
+    seed: int = 0
 
 
 @dataclass
@@ -172,7 +177,9 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
     n_bins = bins_for(key.size, params)
     root_step = np.sqrt(max(high - low, 1e-12)) / n_bins
     index = bin_index(key, low, high, root_step, n_bins)
-    trash = n_bins  # pixels outside [low, high] and rejected pixels go to this extra bin
+    trash = n_bins  # pixels outside [low, high], rejected and unsampled pixels go to this extra bin
+    if params.max_pixels is not None and key.size > params.max_pixels:
+        subsample(index, n_bins, params.max_pixels, params.seed)
     counts = np.bincount(index, minlength=n_bins + 1)
     expected = expected_variance(key, index, var, counts, n_bins)
     outlier = var > expected * _outlier_ratio(n_frames, params.outlier_tail_probability)
@@ -226,6 +233,19 @@ def bin_index(key: np.ndarray, low: float, high: float, root_step: float, n_bins
     np.minimum(index, n_bins - 1, out=index)
     index[(key < low) | (key > high)] = n_bins
     return index
+
+
+def subsample(index: np.ndarray, n_bins: int, max_pixels: int, seed: int) -> None:
+    """Send pixels to the trash bin so that each bin keeps about ``max_pixels / n_bins`` (in place).
+
+    Stratified by signal: a bin with fewer pixels than its quota keeps them all. Deterministic for a
+    given ``seed``.
+    """
+    counts = np.bincount(index, minlength=n_bins + 1)[:n_bins]
+    keep_share = np.ones(n_bins + 1)
+    keep_share[:n_bins] = np.minimum(1.0, (max_pixels / n_bins) / np.maximum(counts, 1))
+    draw = np.random.default_rng(seed).random(index.size)
+    index[draw > keep_share[index]] = n_bins
 
 
 def expected_variance(key: np.ndarray, index: np.ndarray, var: np.ndarray, counts: np.ndarray,

@@ -16,7 +16,7 @@ from ptc.accumulate import BurstAccumulator, BurstStatistics, MixedSettings, acc
 from ptc.errors import InputError
 from ptc.estimate import BinningParameters, channel_points, drift_variance, illumination_factors
 from ptc.align import AlignParameters, FrameAlignment, apply_shifts, burst_crop, measure_stream
-from ptc.fit import FitParameters, combine_fits, combined_model, derived_estimates, fit_channel
+from ptc.fit import FitError, FitParameters, combine_fits, combined_model, derived_estimates, fit_channel
 from ptc.handheld import Alignment, assess, burst_moved
 from ptc.precision import frames_needed, more_frames, read_frames
 from ptc.group import check_distinct_files, single_group
@@ -87,6 +87,7 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
         single_group([read_info(p, overrides) for p in paths])
         raise
     result.inputs["skipped"] = [{"file": path, "reason": reason} for path, reason in skipped.items()]
+    result.inputs["precision"]["frames_available"] = len(paths)
     return result
 
 
@@ -180,10 +181,11 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     fit_params = replace(params.fit, fixed_pattern_term=True) if moved else params.fit
     points = channel_points(burst, params.binning, params.correct_drift, params.threads,
                             drop=alignment.drop if moved else None)
-    channels = [fit_channel(p, fit_params) for p in points]
+    channels, unfit = fit_channels(points, fit_params)
+    fitted = [p for p in points if p.name in {c.name for c in channels}]
     theta, cov, flags = combine_fits([c.fit for c in channels], params.fit.misfit_sigma)
-    clip_signal = float(np.mean([p.clip_high_dn for p in points]))
-    white_signal = float(np.mean([p.white_dn - p.black_dn for p in points]))
+    clip_signal = float(np.mean([p.clip_high_dn for p in fitted]))
+    white_signal = float(np.mean([p.white_dn - p.black_dn for p in fitted]))
     summary = derived_estimates(theta, cov, clip_signal, white_signal, params.fit,
                                 flags + sorted({f for c in channels for f in c.fit.flags}))
     inputs = describe_inputs(burst, params)
@@ -192,8 +194,27 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     if moved:
         inputs["alignment"]["fixed_pattern"] = fixed_pattern_term([c.fit for c in channels], alignment.kappa,
                                                                   fit_params)
+    stages = stages_record(burst, params, alignment)
+    stages["skipped"] += [{"stage": f"fit:{name}", "reason": reason} for name, reason in unfit]
     return FitResult(summary=summary, channels=channels, inputs=inputs, parameters=asdict(params),
-                     stages=stages_record(burst, params, alignment), ptc_version=__version__)
+                     stages=stages, ptc_version=__version__)
+
+
+def fit_channels(points: list, fit_params: FitParameters) -> tuple[list, list[tuple[str, str]]]:
+    """Fit every channel that can be fitted; returns (channel results, [(channel, why not)]).
+
+    A channel with too little signal range (e.g. a red channel under blue light) is skipped and said
+    so; only when no channel can be fitted is that an error.
+    """
+    channels, unfit = [], []
+    for p in points:
+        try:
+            channels.append(fit_channel(p, fit_params))
+        except FitError as err:
+            unfit.append((p.name, str(err)))
+    if not channels:
+        raise FitError(unfit[0][1] if len(unfit) == 1 else "; ".join(reason for _, reason in unfit))
+    return channels, unfit
 
 
 def fixed_pattern_term(fits: list, kappa: float, fit_params: FitParameters) -> dict:

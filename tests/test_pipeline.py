@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from ptc.errors import InputError
+from ptc.estimate import BinningParameters
 from ptc.pipeline import Parameters, characterize_frames
 from ptc.simulate import load_profile, simulate_burst
 
@@ -111,3 +112,30 @@ def test_precision_target_reads_only_the_frames_it_needs():
     assert gain.stderr / gain.value <= target and "precision_stop" in quick.stages["ran"]
     assert abs(gain.value - truth.gain_e_per_dn) < 4 * gain.stderr
     assert full.inputs["precision"]["frames_used"] == 48 and not full.inputs["precision"]["stopped_early"]
+
+
+def test_max_pixels_subsample_is_deterministic_and_costs_the_expected_precision():
+    frames, truth = simulate_burst(load_profile("phone-base"), "ramp", n_frames=6, seed=2)
+    frames = list(frames)
+    full = characterize_frames(frames).summary["gain_e_per_dn"]
+    params = Parameters(binning=BinningParameters(max_pixels=20_000))
+    a, b = (characterize_frames(frames, params).summary["gain_e_per_dn"] for _ in range(2))
+    assert (a.value, a.stderr) == (b.value, b.stderr)
+    pixels_per_channel = 640 * 480 / 4
+    assert 0.7 < a.stderr / (full.stderr * math.sqrt(pixels_per_channel / 20_000)) < 1.3
+    assert abs(a.value - truth.gain_e_per_dn) < 4 * a.stderr
+
+
+def test_a_channel_without_signal_range_is_skipped_not_fatal():
+    frames, truth = simulate_burst(load_profile("phone-base"), "ramp", n_frames=4, seed=5)
+    dark_red = []
+    for frame in frames:
+        pixels = frame.pixels.copy()
+        pixels[1::2, 1::2] = 257  # BGGR: red at (1, 1); the black level there
+        dark_red.append(type(frame)(frame.info, pixels))
+    result = characterize_frames(dark_red)
+    assert [c.name for c in result.channels] == ["Gr", "Gb", "B"]
+    skipped = {s["stage"]: s["reason"] for s in result.stages["skipped"]}
+    assert "signal range" in skipped["fit:R"]
+    gain = result.summary["gain_e_per_dn"]
+    assert abs(gain.value - truth.gain_e_per_dn) < 4 * gain.stderr

@@ -42,6 +42,8 @@ from ptc.report.text import full_report
 @click.option("--precision", type=str, default=None,
               help="Target relative standard error of the gain, e.g. 0.5% or 0.005: read frames only until it "
                    "is reached (the JSON records frames used and the precision achieved).")
+@click.option("--max-pixels", type=click.IntRange(1000), default=None,
+              help="Use at most about this many pixels per channel (a seeded subsample stratified by signal).")
 @click.option("--skip-bad", is_flag=True,
               help="Leave out files that cannot be read or do not belong (other settings, levels or light), "
                    "with a warning each, instead of stopping.")
@@ -49,17 +51,18 @@ from ptc.report.text import full_report
               help="Decode each file in a separate process: a decoder crash on a hostile file becomes that "
                    "file's error instead of ending the run (slower).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+@click.option("-v", "--verbose", is_flag=True, help="One line per stage on stderr: what ran, what was skipped and why.")
 @handle_errors
 def command(files, as_json, output, report_dir, force, black_dn, white_dn, pattern, exposure_s, n_bins, min_bin_pixels,
-            clip_sigma, exposure_unit, fit_range, align_mode, no_drift_correction, threads, precision, skip_bad,
-            isolate, quiet):
+            clip_sigma, exposure_unit, fit_range, align_mode, no_drift_correction, threads, precision, max_pixels,
+            skip_bad, isolate, quiet, verbose):
     """Fit var = a·signal + b per CFA channel and report gain, read noise, full well, DR and SNR.
 
     FILES is a burst of raw frames of one static scene, or one EMVA 1288 descriptor
     (EMVA1288_Data.txt) for a flat/dark series.
     """
     params = Parameters(
-        binning=BinningParameters(n_bins=n_bins, min_pixels_per_bin=min_bin_pixels),
+        binning=BinningParameters(n_bins=n_bins, min_pixels_per_bin=min_bin_pixels, max_pixels=max_pixels),
         fit=FitParameters(clip_sigma=clip_sigma),
         correct_drift=not no_drift_correction,
         threads=threads,
@@ -77,6 +80,11 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
                               exposure_unit=exposure_unit, skip_bad=skip_bad, isolate=isolate)
     for skipped in result.inputs.get("skipped", []):
         click.echo(f"ptc: warning: {skipped['file']}: {skipped['reason']} (skipped)", err=True)
+    if verbose:
+        for stage in result.stages["ran"]:
+            click.echo(f"ptc: stage {stage}: ran", err=True)
+        for stage in result.stages["skipped"]:
+            click.echo(f"ptc: stage {stage['stage']}: skipped — {stage['reason']}", err=True)
     text = result.to_json()
     if output:
         write_atomically(output, text, force)
