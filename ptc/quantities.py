@@ -64,6 +64,21 @@ QUANTITIES: dict[str, Quantity] = {q.key: q for q in (
              "Photons per pixel giving SNR 1: (σ_y.dark·K + 1/2)/η (EMVA 1288)."),
     Quantity("dark_current_e_per_s", "Dark current", "e-/s",
              "Slope of the mean dark signal vs exposure time, times K; depends on the assumed exposure unit."),
+    Quantity("dark_current_doubling_c", "Dark current doubling", "°C",
+             "Temperature rise that doubles the dark current: ln 2 / slope of ln(dark current) vs temperature."),
+    Quantity("dark_temperature_c", "Dark frames' temperature", "°C",
+             "Mean sensor temperature of the dark frames the dark current was measured from."),
+    Quantity("dark_read_noise_dn", "Read noise (darks)", "DN",
+             "Temporal noise per pixel, averaged, of the bias frames (else the darks at zero exposure), "
+             "quantization removed: sqrt(σ² − 1/12)."),
+    Quantity("dark_read_noise_e", "Read noise (darks)", "e-",
+             "Read noise of the bias/dark frames in electrons: sqrt(σ² − 1/12)·K."),
+    Quantity("measured_black_level_dn", "Black level (measured)", "DN",
+             "Mean raw level of the bias frames (else the shortest darks), defects excluded."),
+    Quantity("hot_pixel_count", "Hot pixels", "pixels",
+             "Pixels whose dark-current rate lies above the false-alarm threshold of their CFA colour."),
+    Quantity("dead_pixel_count", "Dead pixels", "pixels",
+             "Pixels of the flat field far below their colour's response (false-alarm threshold and a fraction)."),
 )}
 
 SUMMARY_KEYS = ("gain_e_per_dn", "read_noise_e", "read_noise_dn", "noise_floor_e", "full_well_e",
@@ -74,5 +89,9 @@ SERIES_SUMMARY_KEYS = ("saturation_capacity_e", "linearity_error_percent", "prnu
                        "quantum_efficiency", "dark_noise_e", "dark_noise_dn",
                        "absolute_sensitivity_threshold_photons", "dark_current_e_per_s")
 
+#: Figures of dark/flat/bias sets given with a burst (:mod:`ptc.calsets`), reported after those.
+CALSET_SUMMARY_KEYS = ("dark_current_doubling_c", "dark_temperature_c", "dark_read_noise_e", "dark_read_noise_dn",
+                       "measured_black_level_dn", "hot_pixel_count", "dead_pixel_count")
+
 #: Every summary figure in the order tables and reports show them (each only when present).
-REPORT_KEYS = SUMMARY_KEYS + SERIES_SUMMARY_KEYS
+REPORT_KEYS = SUMMARY_KEYS + SERIES_SUMMARY_KEYS + CALSET_SUMMARY_KEYS

@@ -1,0 +1,691 @@
+"""Dark, flat and bias sets given with a burst: dark current, DSNU, read noise, PRNU, hot and dead pixels.
+
+``ptc fit BURST... --dark DARKS... --flat FLATS... [--bias BIAS...]``. Each set is split into groups of
+equal settings (camera, size, CFA, ISO, exposure; temperatures within ``temperature_spread_c``) from the
+files' metadata; every group is streamed once into exact per-pixel accumulators
+(:func:`ptc.series.step_statistics`) and kept as two float32 images (temporal mean and variance), so
+memory is O(one frame) per group whatever its number of frames. From those images:
+
+* **defects** first, so no figure below is spoilt by them: hot pixels from the dark-current rate map
+  (longest − shortest dark, DN/s; one dark exposure: the dark level, bias subtracted when given), dead
+  pixels from the dark-subtracted flat (below the false-alarm threshold *and* below
+  ``dead_response_fraction`` of the channel's median), both per CFA colour by :func:`ptc.defects.find_defects`;
+* **dark current** (e-/s): weighted line of the mean dark signal of the good pixels against exposure,
+  per temperature, times K (:func:`ptc.series._dark_current`); cross-checked with the slope of the
+  temporal variance (shot noise of the dark charge, × K²); with ≥ 2 temperatures, the doubling
+  temperature from a weighted line of ln(dark current) against temperature;
+* **read noise** (DN, e-): the per-pixel temporal variance of the good pixels, averaged, of the bias
+  frames, else of the darks extrapolated to zero exposure (:func:`ptc.series.dark_variance_at_zero`),
+  quantization removed; compared with the burst's photon-transfer intercept (z-score);
+* **black level**: mean of the bias (or shortest darks), per channel;
+* **DSNU** (e-) of the longest darks and **PRNU** (%) of the flat group with most frames: EMVA 1288
+  spatial variance of the averaged stack with the temporal part (variance/N) removed
+  (:func:`ptc.series.spatial_variance`), per CFA channel and combined; PRNU from the flat minus the
+  nearest dark pixel by pixel, optionally high-passed (``prnu_highpass_px``).
+
+Standard errors: analytic (weighted fits, delta method) for dark current, doubling temperature, read
+noise and black level; block bootstrap over square pixel blocks (:func:`ptc.series.block_bootstrap`)
+for DSNU and PRNU; K's error is propagated into every figure in electrons.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from ptc.cfa import channel_positions
+from ptc.defects import DEAD, GOOD, HOT, DefectParameters, Defects, defect_table, find_defects
+from ptc.errors import InputError
+from ptc.fit import QUANTIZATION_VARIANCE_DN2, misfit_scale, point_variance, propagate, weighted_line
+from ptc.group import check_distinct_files, group_infos
+from ptc.ingest import Overrides, read_info
+from ptc.ingest.frame import FrameInfo
+from ptc.results import Estimate, FitResult, estimate
+from ptc.series import (SeriesParameters, StepStatistics, _dark_current, _root_or_limit, block_bootstrap,
+                        block_moments, bootstrap_block_side, dark_variance_at_zero, spatial_variance,
+                        step_statistics)
+
+#: The settings every group of every set must share (the exposure may differ, the temperature too).
+SHARED_FIELDS = ("camera", "width", "height", "cfa_pattern", "iso")
+QUANTIZATION_LIMIT_DN = 0.5  # read noise below this is flagged quantization_limited (as the burst fit)
+
+
+@dataclass(frozen=True)
+class CalsetParameters:
+    """Thresholds of the dark/flat/bias analysis, each recorded in the result.
+
+    prnu_highpass_px : side (pixels of one CFA plane) of the box filter subtracted from the flat before
+        PRNU, removing illumination fall-off; None: no high-pass.
+    false_alarm : expected normal pixels flagged hot (or dead) by chance (:mod:`ptc.defects`).
+    dead_response_fraction : a dead pixel also responds below this fraction of its channel's median.
+    temperature_spread_c : frames whose temperatures lie within this span (°C) form one group.
+    threads : frames decoded in parallel.
+    series : bootstrap blocks and replicates, upper-limit and disagreement thresholds, misfit test.
+    """
+
+    prnu_highpass_px: int | None = None
+    false_alarm: float = 1.0
+    dead_response_fraction: float = 0.5
+    temperature_spread_c: float = 2.0
+    threads: int = 2
+    series: SeriesParameters = field(default_factory=SeriesParameters)
+
+
+@dataclass(frozen=True)
+class FrameGroup:
+    """The frames of one set at one setting: kind (``dark``/``flat``/``bias``), their infos, and a
+    zero-argument callable yielding their pixels (2-D arrays, DN) one at a time."""
+
+    kind: str
+    infos: tuple[FrameInfo, ...]
+    frames: Callable[[], Iterable[np.ndarray]]
+
+    @property
+    def exposure_s(self) -> float:
+        """Exposure time, s (0 when the files do not say: bias frames)."""
+        return float(self.infos[0].exposure_s or 0.0)
+
+    @property
+    def temperature_c(self) -> float | None:
+        """Mean sensor temperature of the frames, °C, or None when unknown."""
+        known = [i.temperature_c for i in self.infos if i.temperature_c is not None]
+        return float(np.mean(known)) if known else None
+
+    @property
+    def label(self) -> str:
+        """E.g. ``dark 10 s −10 °C (8 × a.dng …)``."""
+        temperature = "" if self.temperature_c is None else f" {self.temperature_c:g} °C"
+        name = os.path.basename(self.infos[0].path)
+        return f"{self.kind} {self.exposure_s:g} s{temperature} ({len(self.infos)} × {name} …)"
+
+
+@dataclass(frozen=True)
+class Reduced:
+    """A group and its statistics (``mean_image``/``variance_image`` float32, DN and DN²)."""
+
+    group: FrameGroup
+    stats: StepStatistics
+
+
+@dataclass
+class CalibrationSets:
+    """What the dark/flat/bias sets measured, as plain data to merge into a burst's ``FitResult``.
+
+    summary : figures by registry key.  channels : per CFA channel name, figures by key.
+    inputs : the ``inputs.calibration_sets`` fragment (groups found, what each figure came from).
+    stages : ``{"ran", "skipped", "checks"}`` fragments.  parameters : the parameters used.
+    defect_mask : uint8 per pixel (0 good, 1 hot, 2 dead) or None.  defects : one record per defect
+        (row, column, channel, kind, value_dn — DN/s on the rate map, DN on the dark or flat — z).
+    """
+
+    summary: dict[str, Estimate]
+    channels: dict[str, dict[str, Estimate]]
+    inputs: dict
+    stages: dict
+    parameters: dict
+    defect_mask: np.ndarray | None = None
+    defects: list[dict] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------------------------------
+# Grouping and reduction.
+
+def temperature_clusters(temperatures: list[float | None], spread_c: float) -> list[list[int]]:
+    """Indices grouped so each group's temperatures span at most ``spread_c`` °C (unknown: one group)."""
+    known = sorted((t, i) for i, t in enumerate(temperatures) if t is not None)
+    clusters: list[list[int]] = []
+    start = None
+    for t, i in known:
+        if start is None or t - start > spread_c:
+            clusters.append([])
+            start = t
+        clusters[-1].append(i)
+    unknown = [i for i, t in enumerate(temperatures) if t is None]
+    return clusters + ([unknown] if unknown else [])
+
+
+def group_set(kind: str, infos: list[FrameInfo], open_frames: Callable[[list[str]], Iterable[np.ndarray]],
+              spread_c: float) -> list[FrameGroup]:
+    """Split one set's frames by settings (:func:`ptc.group.group_infos`) and then by temperature."""
+    groups = []
+    for settings in group_infos(infos):
+        members = settings.infos
+        for cluster in temperature_clusters([i.temperature_c for i in members], spread_c):
+            chosen = tuple(members[i] for i in cluster)
+            paths = [i.path for i in chosen]
+            groups.append(FrameGroup(kind, chosen, lambda paths=paths: open_frames(paths)))
+    return groups
+
+
+def check_shared_settings(groups: list[FrameGroup], burst: FitResult | None = None) -> None:
+    """InputError unless every group (and the burst) shares camera, size, CFA pattern and ISO."""
+    keys = {tuple(getattr(g.infos[0], f) for f in SHARED_FIELDS): g for g in groups}
+    if burst is not None:
+        keys.setdefault(tuple(burst.inputs.get(f) for f in SHARED_FIELDS), None)
+    if len(keys) > 1:
+        listing = "; ".join(f"{g.label if g else 'the burst'}: {', '.join(map(str, key))}" for key, g in keys.items())
+        raise InputError(None, f"dark/flat/bias sets must share camera, size, CFA and ISO with each other and "
+                               f"the burst: {listing}")
+
+
+def reduce_group(group: FrameGroup) -> Reduced:
+    """Stream a group's frames into its statistics, images kept as float32; InputError for < 2 frames."""
+    if len(group.infos) < 2:
+        raise InputError(group.infos[0].path, f"only 1 frame in {group.label}: each exposure group needs at "
+                                              f"least 2 frames for a temporal variance")
+    stats = step_statistics(group.frames(), keep_images=True)
+    return Reduced(group, replace(stats, mean_image=stats.mean_image.astype(np.float32),
+                                  variance_image=stats.variance_image.astype(np.float32)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Pixel bookkeeping per CFA channel.
+
+def channel_slices(info: FrameInfo) -> list[list[tuple[slice, slice]]]:
+    """For each channel, the slices of its CFA planes (one per tile position)."""
+    rows, cols = info.period
+    return [[np.s_[r::rows, c::cols] for r, c in positions] for positions in channel_positions(info)]
+
+
+def channel_means(image: np.ndarray, keep: np.ndarray, slices) -> tuple[np.ndarray, np.ndarray]:
+    """Per channel, the mean of ``image`` over the kept pixels and their number."""
+    sums = np.array([sum(float(image[s][keep[s]].sum(dtype=np.float64)) for s in ch) for ch in slices])
+    counts = np.array([sum(int(np.count_nonzero(keep[s])) for s in ch) for ch in slices])
+    return sums / np.maximum(counts, 1), counts
+
+
+def pooled_variance(reduced: Reduced, keep: np.ndarray, slices) -> tuple[np.ndarray, np.ndarray]:
+    """Per channel, the drift-free temporal variance (DN²) averaged over kept pixels, and their number."""
+    variance, counts = channel_means(reduced.stats.variance_image, keep, slices)
+    return variance - reduced.stats.drift_variance_dn2, counts
+
+
+def overall(values: np.ndarray, counts: np.ndarray) -> float:
+    """The pixel-weighted mean of per-channel values."""
+    return float(np.sum(values * counts) / np.sum(counts))
+
+
+def masked_blocks(image: np.ndarray, variance: np.ndarray, keep: np.ndarray, side: int,
+                  reference: float) -> np.ndarray:
+    """Block moments (:func:`ptc.series.block_moments`) of the kept pixels of one plane, ``image`` taken
+    relative to ``reference`` (float64, so the spatial variance does not cancel away)."""
+    moments = block_moments(np.where(keep, image.astype(np.float64) - reference, 0.0),
+                            np.where(keep, variance.astype(np.float64), 0.0), side)
+    moments[:, 0] = block_moments(keep.astype(np.float64), np.zeros(keep.shape), side)[:, 1]
+    return moments
+
+
+def highpass(plane: np.ndarray, keep: np.ndarray, side: int) -> np.ndarray:
+    """``plane`` minus its box-filtered (``side`` px) version over the kept pixels (normalized)."""
+    from scipy.ndimage import uniform_filter
+
+    weight = uniform_filter(keep.astype(np.float64), side, mode="reflect")
+    smooth = uniform_filter(np.where(keep, plane, 0.0), side, mode="reflect")
+    return plane - smooth / np.maximum(weight, 1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# Defects.
+
+def channel_map(info: FrameInfo, shape: tuple[int, int]) -> np.ndarray:
+    """The channel index of every pixel."""
+    rows, cols = info.period
+    layout = np.asarray(info.cfa_channels, dtype=np.uint8)
+    return layout[np.arange(shape[0])[:, None] % rows, np.arange(shape[1])[None, :] % cols]
+
+
+def hot_pixels(darks: list[Reduced], bias: Reduced | None, info: FrameInfo,
+               params: CalsetParameters) -> tuple[Defects, np.ndarray, str]:
+    """Hot pixels (mask values 1) of the dark-rate map (DN/s) per CFA colour; the map; what it is."""
+    by_exposure = sorted(darks, key=lambda r: r.group.exposure_s)
+    short, long = by_exposure[0], by_exposure[-1]
+    if long.group.exposure_s > short.group.exposure_s:
+        rate = (long.stats.mean_image - short.stats.mean_image) / (long.group.exposure_s - short.group.exposure_s)
+        source = f"dark-current rate map (DN/s): ({long.group.label} − {short.group.label}) / Δt"
+    else:
+        rate = long.stats.mean_image - (bias.stats.mean_image if bias else 0.0)
+        source = f"dark level (DN) of {long.group.label}" + (f" − {bias.group.label}" if bias else "")
+    defects = find_defects(rate, info, DefectParameters(params.false_alarm))
+    defects.mask[defects.mask != HOT] = GOOD
+    return defects, rate, source
+
+
+def dead_pixels(signal: np.ndarray, info: FrameInfo, params: CalsetParameters) -> Defects:
+    """Dead pixels (mask values 2) of a dark-subtracted flat (DN): below the false-alarm threshold and
+    below ``dead_response_fraction`` of their channel's median response."""
+    defects = find_defects(signal, info, DefectParameters(params.false_alarm))
+    centre = np.array([lv.centre_dn for lv in defects.levels])[channel_map(info, signal.shape)]
+    dead = (defects.mask == DEAD) & ~(signal >= params.dead_response_fraction * centre)
+    defects.mask[:] = np.where(dead, DEAD, GOOD)
+    return defects
+
+
+# ---------------------------------------------------------------------------------------------
+# Figures.
+
+def count_estimate(key: str, count: int, false_alarm: float) -> Estimate:
+    """A defect count; its standard error is the Poisson spread of the expected chance hits, √false_alarm."""
+    return estimate(key, count, math.sqrt(false_alarm))
+
+
+def with_gain(key: str, value_dn: float, stderr_dn: float, gain: Estimate, flags: list[str]) -> Estimate:
+    """``value_dn · K`` with the errors of both propagated."""
+    value, se = propagate(lambda v, k: v * k, np.array([value_dn, gain.value]),
+                          np.diag([stderr_dn ** 2, gain.stderr ** 2]))
+    return estimate(key, value, se, flags)
+
+
+def read_noise(variance_dn2: float, variance_se: float, gain: Estimate, flags: list[str]) -> dict[str, Estimate]:
+    """Read noise √(σ² − 1/12) in DN and e- from a temporal variance (DN²) and its error."""
+    dn = math.sqrt(max(variance_dn2 - QUANTIZATION_VARIANCE_DN2, 0.0))
+    flags = flags + (["quantization_limited"] if dn < QUANTIZATION_LIMIT_DN else [])
+    se = variance_se / (2.0 * dn) if dn > 0 else math.nan
+    return {"dark_read_noise_dn": estimate("dark_read_noise_dn", dn, se, flags),
+            "dark_read_noise_e": with_gain("dark_read_noise_e", dn, se, gain, list(flags))}
+
+
+def zero_exposure_variance(points: list[Reduced], keep: np.ndarray, slices, misfit_sigma: float):
+    """Per channel and overall: temporal variance at zero exposure (DN²) and its error, from the groups'
+    pooled variances (a weighted line in exposure, or their weighted mean at one exposure)."""
+    exposure = np.array([r.group.exposure_s for r in points])
+    frames = np.array([r.stats.n_frames for r in points])
+    per_group = [pooled_variance(r, keep, slices) for r in points]
+    variances = np.array([v for v, _ in per_group])
+    counts = per_group[0][1]
+    channels = [dark_variance_at_zero(exposure, variances[:, c], frames, np.full(len(points), counts[c]),
+                                      misfit_sigma)[:2] for c in range(len(counts))]
+    total = dark_variance_at_zero(exposure, variances @ counts / counts.sum(), frames,
+                                  np.full(len(points), counts.sum()), misfit_sigma)[:2]
+    return channels, total
+
+
+def variance_slope_dark_current(darks: list[Reduced], keep: np.ndarray, slices, gain: Estimate,
+                                misfit_sigma: float) -> Estimate:
+    """Dark current (e-/s) from the slope of the temporal variance against exposure: shot noise of the
+    dark charge, var = q/K², so q̇ = slope · K²."""
+    exposure = np.array([r.group.exposure_s for r in darks])
+    variance = np.array([overall(*pooled_variance(r, keep, slices)) for r in darks])
+    n = int(np.count_nonzero(keep))
+    var_y = np.array([point_variance(np.zeros(1), n, r.stats.n_frames, 0.0, v)[0] for r, v in zip(darks, variance)])
+    theta, cov, chi2 = weighted_line(exposure, variance, var_y)
+    cov = cov * misfit_scale(chi2, len(darks) - 2, misfit_sigma)
+    value, se = propagate(lambda s, k: s * k * k, np.array([theta[0], gain.value]),
+                          np.diag([cov[0, 0], gain.stderr ** 2]))
+    return estimate("dark_current_e_per_s", value, se)
+
+
+def mean_slope_dark_current(darks: list[Reduced], keep: np.ndarray, slices, gain: Estimate,
+                            misfit_sigma: float) -> Estimate:
+    """Dark current (e-/s): weighted slope of the good pixels' mean dark signal against exposure, × K."""
+    means = [channel_means(r.stats.mean_image, keep, slices) for r in darks]
+    variances = [pooled_variance(r, keep, slices) for r in darks]
+    n = int(np.count_nonzero(keep))
+    return _dark_current(np.array([r.group.exposure_s for r in darks]), np.array([overall(*m) for m in means]),
+                         np.array([overall(*v) / r.stats.n_frames / n for v, r in zip(variances, darks)]),
+                         gain, misfit_sigma)
+
+
+def doubling_temperature(temperatures: np.ndarray, currents: list[Estimate], misfit_sigma: float) -> Estimate:
+    """°C per doubling of the dark current: ln 2 / slope of a weighted line of ln(current) vs temperature."""
+    value = np.array([c.value for c in currents])
+    var = (np.array([c.stderr for c in currents]) / value) ** 2
+    theta, cov, chi2 = weighted_line(temperatures, np.log(value), var)
+    cov = cov * misfit_scale(chi2, len(value) - 2, misfit_sigma)
+    slope, slope_se = float(theta[0]), math.sqrt(cov[0, 0])
+    return estimate("dark_current_doubling_c", math.log(2.0) / slope, math.log(2.0) * slope_se / slope ** 2)
+
+
+def z_check(name: str, mine: Estimate, other: Estimate, limit: float) -> dict:
+    """A cross-check record: both values, the z-score of their difference and whether |z| ≤ ``limit``."""
+    z = (mine.value - other.value) / math.hypot(mine.stderr, other.stderr)
+    return {"check": name, "value": mine.value, "stderr": mine.stderr, "other": other.value,
+            "other_stderr": other.stderr, "z": z, "agrees": bool(abs(z) <= limit)}
+
+
+def spatial_figure(blocks: list[np.ndarray], statistic: Callable[..., np.ndarray],
+                   params: SeriesParameters) -> tuple[float, float]:
+    """A spatial variance ``statistic`` of paired block moments and its block-bootstrap standard error."""
+    value = float(statistic(*(m[None] for m in blocks))[0])
+    spread = float(np.std(block_bootstrap(blocks, statistic, params.bootstrap_replicates, params.seed), ddof=1))
+    return value, spread
+
+
+def nonuniformity_estimates(key: str, per_channel: list[tuple[float, float, int]], names: tuple[str, ...],
+                            scale: float, params: SeriesParameters) -> tuple[dict[str, Estimate], Estimate]:
+    """Per-channel and combined root of spatial variances (value, bootstrap error, pixels) × ``scale``.
+
+    Combined: the channels' variances averaged with weights n − 1 (each channel about its own mean, so
+    black-level or colour differences between channels do not count), errors taken independent."""
+    out = {name: _root_or_limit(key, v, se, scale, params.limit_sigma) for name, (v, se, _) in zip(names, per_channel)}
+    w = np.array([n - 1.0 for _, _, n in per_channel])
+    v = np.array([v for v, _, _ in per_channel])
+    se = np.array([s for _, s, _ in per_channel])
+    combined = _root_or_limit(key, float(w @ v / w.sum()), float(np.sqrt(w ** 2 @ se ** 2) / w.sum()), scale,
+                              params.limit_sigma)
+    return out, combined
+
+
+def dsnu(dark: Reduced, keep: np.ndarray, slices, info: FrameInfo, gain: Estimate,
+         params: SeriesParameters) -> tuple[dict[str, Estimate], Estimate]:
+    """DSNU (e-) of the averaged dark stack per channel and combined, bootstrap errors, K's error added."""
+    n_frames = dark.stats.n_frames
+    per_channel = []
+    for ch in slices:
+        side = bootstrap_block_side(dark.stats.mean_image[ch[0]].shape, params.block_pixels)
+        reference = float(np.median(dark.stats.mean_image[ch[0]]))
+        blocks = np.concatenate([masked_blocks(dark.stats.mean_image[s], dark.stats.variance_image[s], keep[s],
+                                               side, reference) for s in ch])
+        value, spread = spatial_figure([blocks], lambda d: spatial_variance(d, n_frames), params)
+        per_channel.append((value, spread, int(blocks[:, 0].sum())))
+    channels, combined = nonuniformity_estimates("dsnu_e", per_channel, info.channel_names, gain.value, params)
+    for e in (*channels.values(), combined):
+        e.stderr = math.hypot(e.stderr, e.value * gain.stderr / gain.value)
+    return channels, combined
+
+
+def flat_signal(flat: Reduced, dark: Reduced | None, info: FrameInfo) -> tuple[np.ndarray, np.ndarray]:
+    """The flat minus its dark, pixel by pixel (DN), and the temporal variance that difference's mean
+    carries, expressed per flat frame (DN²: var_flat + var_dark·N_flat/N_dark). Without a dark the
+    metadata black level is subtracted."""
+    if dark is None:
+        rows, cols = info.period
+        black = np.tile(info.black_map(), (-(-info.height // rows), -(-info.width // cols)))[:info.height, :info.width]
+        return flat.stats.mean_image - black, flat.stats.variance_image.astype(np.float64)
+    ratio = flat.stats.n_frames / dark.stats.n_frames
+    return (flat.stats.mean_image.astype(np.float64) - dark.stats.mean_image,
+            flat.stats.variance_image + ratio * dark.stats.variance_image.astype(np.float64))
+
+
+def prnu(signal: np.ndarray, variance: np.ndarray, n_frames: int, keep: np.ndarray, slices, info: FrameInfo,
+         params: CalsetParameters) -> tuple[dict[str, Estimate], Estimate]:
+    """PRNU (%) per channel and combined: spatial variance of the dark-subtracted averaged flat, temporal
+    part removed, over its mean squared; with ``prnu_highpass_px`` the spatial part is taken of the flat
+    minus its box-filtered version, divided by (1 − 1/w²), the share of white noise a w × w box leaves."""
+    side_hp = params.prnu_highpass_px
+    leave = 1.0 - 1.0 / side_hp ** 2 if side_hp else 1.0
+    per_channel = []
+    for ch in slices:
+        side = bootstrap_block_side(signal[ch[0]].shape, params.series.block_pixels)
+        reference = float(np.median(signal[ch[0]]))
+        raw = np.concatenate([masked_blocks(signal[s], variance[s], keep[s], side, reference) for s in ch])
+        filtered = raw if not side_hp else np.concatenate(
+            [masked_blocks(highpass(signal[s], keep[s], side_hp), leave * variance[s], keep[s], side, 0.0)
+             for s in ch])
+
+        def relative_variance(r, f, reference=reference):
+            mean = r[..., 1].sum(-1) / r[..., 0].sum(-1) + reference
+            return spatial_variance(f, n_frames) / leave / mean ** 2
+
+        value, spread = spatial_figure([raw, filtered], relative_variance, params.series)
+        per_channel.append((value, spread, int(raw[:, 0].sum())))
+    return nonuniformity_estimates("prnu_percent", per_channel, info.channel_names, 100.0, params.series)
+
+
+# ---------------------------------------------------------------------------------------------
+# The whole analysis.
+
+class _Record:
+    """Collects figures, per-channel figures, stages and the inputs fragment as the analysis runs."""
+
+    def __init__(self, names: tuple[str, ...]):
+        self.summary: dict[str, Estimate] = {}
+        self.channels: dict[str, dict[str, Estimate]] = {name: {} for name in names}
+        self.ran: list[str] = []
+        self.skipped: list[dict] = []
+        self.checks: list[dict] = []
+        self.inputs: dict = {}
+
+    def put(self, key: str, combined: Estimate, per_channel: dict[str, Estimate] | None = None) -> None:
+        """Store a figure and, when given, its per-channel values."""
+        self.summary[key] = combined
+        for name, e in (per_channel or {}).items():
+            self.channels[name][key] = e
+
+    def skip(self, stage: str, reason: str) -> None:
+        """Record a stage that did not run, and why."""
+        self.skipped.append({"stage": stage, "reason": reason})
+
+
+def describe_group(r: Reduced) -> dict:
+    """One group in the inputs fragment."""
+    g = r.group
+    return {"kind": g.kind, "label": g.label, "files": [i.path for i in g.infos], "n_frames": r.stats.n_frames,
+            "exposure_s": g.exposure_s, "temperature_c": g.temperature_c, "mean_dn": r.stats.mean_dn,
+            "variance_dn2": r.stats.variance_dn2}
+
+
+def main_cluster(darks: list[Reduced], spread_c: float) -> tuple[list[list[Reduced]], list[Reduced]]:
+    """The darks split by temperature, and the cluster with most frames (where single figures come from)."""
+    clusters = [[darks[i] for i in c]
+                for c in temperature_clusters([r.group.temperature_c for r in darks], spread_c)]
+    return clusters, max(clusters, key=lambda c: sum(r.stats.n_frames for r in c)) if clusters else []
+
+
+def characterize_sets(darks: list[str], flats: list[str], bias: list[str], gain: Estimate,
+                      overrides: Overrides = Overrides(), params: CalsetParameters = CalsetParameters(),
+                      burst: FitResult | None = None) -> CalibrationSets:
+    """Characterize dark, flat and bias files given with a burst (any of the three lists may be empty).
+
+    Each list is grouped by exposure and temperature from the files' metadata. ``gain`` (e-/DN) is the
+    burst's; ``burst`` (optional) is checked for shared settings and files and gives the photon-transfer
+    read noise the darks are compared with. Raises InputError for unreadable files, mixed camera/size/CFA/
+    ISO, a file given twice, or a group of one frame.
+    """
+    from ptc.ingest.burst import read_burst
+
+    sets = {"dark": [str(p) for p in darks], "flat": [str(p) for p in flats], "bias": [str(p) for p in bias]}
+    check_distinct_files([p for files in sets.values() for p in files] + list(burst.inputs["files"] if burst else []))
+
+    def open_frames(paths: list[str]) -> Iterable[np.ndarray]:
+        return (frame.pixels for frame in read_burst(paths, overrides, params.threads))
+
+    groups = {kind: group_set(kind, [read_info(p, overrides) for p in files], open_frames,
+                              params.temperature_spread_c) for kind, files in sets.items()}
+    return characterize_groups(groups["dark"], groups["flat"], groups["bias"], gain, params, burst)
+
+
+def characterize_groups(darks: list[FrameGroup], flats: list[FrameGroup], bias: list[FrameGroup], gain: Estimate,
+                        params: CalsetParameters = CalsetParameters(),
+                        burst: FitResult | None = None) -> CalibrationSets:
+    """Characterize already grouped dark, flat and bias frames (e.g. the simulator's); see the module."""
+    everything = darks + flats + bias
+    if not everything:
+        raise InputError(None, "no dark, flat or bias frames given")
+    check_shared_settings(everything, burst)
+    info = everything[0].infos[0]
+    dark_r, flat_r, bias_r = ([reduce_group(g) for g in groups] for groups in (darks, flats, bias))
+    record = _Record(info.channel_names)
+    record.inputs["groups"] = [describe_group(r) for r in dark_r + flat_r + bias_r]
+    clusters, main = main_cluster(dark_r, params.temperature_spread_c)
+    bias_one = max(bias_r, key=lambda r: r.stats.n_frames) if bias_r else None
+    flat_one = max(flat_r, key=lambda r: r.stats.n_frames) if flat_r else None
+    references = main + ([bias_one] if bias_one else [])
+    flat_dark = min(references, key=lambda r: abs(r.group.exposure_s - flat_one.group.exposure_s)) \
+        if references and flat_one else None
+    mask = np.zeros((info.height, info.width), np.uint8)
+    found = defect_stages(record, main, bias_one, flat_one, flat_dark, info, mask, params)
+    keep = mask == GOOD
+    slices = channel_slices(info)
+    black_stage(record, bias_one, main, keep, slices)
+    read_noise_stage(record, bias_one, main, keep, slices, gain, burst, params)
+    dark_current_stages(record, clusters, main, keep, slices, gain, params)
+    dsnu_source = max(main, key=lambda r: r.group.exposure_s) if main else bias_one
+    if dsnu_source is None:
+        record.skip("dsnu", "no DSNU without darks or bias frames")
+    else:
+        channels, combined = dsnu(dsnu_source, keep, slices, info, gain, params.series)
+        record.put("dsnu_e", combined, channels)
+        record.ran.append("dsnu")
+        record.inputs["dsnu_from"] = dsnu_source.group.label
+    prnu_stage(record, flat_one, flat_dark, keep, slices, info, params)
+    record.inputs["stderr_methods"] = stderr_methods(params.series)
+    return CalibrationSets(record.summary, record.channels, record.inputs,
+                           {"ran": record.ran, "skipped": record.skipped, "checks": record.checks},
+                           asdict(params), mask if found else None, found)
+
+
+def defect_stages(record: _Record, main: list[Reduced], bias: Reduced | None, flat: Reduced | None,
+                  flat_dark: Reduced | None, info: FrameInfo, mask: np.ndarray, params: CalsetParameters) -> list[dict]:
+    """Hot pixels from the darks, dead pixels from the flat, written into ``mask``; the defect records."""
+    records: list[dict] = []
+    if main:
+        hot, rate, source = hot_pixels(main, bias, info, params)
+        mask[hot.mask == HOT] = HOT
+        records += defect_table(hot, rate, info)
+        record.put("hot_pixel_count", count_estimate("hot_pixel_count", hot.hot_count, params.false_alarm))
+        record.inputs["hot_pixels_from"] = source
+        record.inputs["defect_threshold_k"] = hot.levels[0].k
+        record.ran.append("hot_pixels")
+    else:
+        record.skip("hot_pixels", "no hot pixels without dark frames")
+    if flat:
+        signal, _ = flat_signal(flat, flat_dark, info)
+        dead = dead_pixels(signal, info, params)
+        mask[dead.mask == DEAD] = DEAD
+        records += defect_table(dead, signal, info)
+        record.put("dead_pixel_count", count_estimate("dead_pixel_count", dead.dead_count, params.false_alarm))
+        record.ran.append("dead_pixels")
+    else:
+        record.skip("dead_pixels", "no dead pixels without flats")
+    return records
+
+
+def black_stage(record: _Record, bias: Reduced | None, main: list[Reduced], keep: np.ndarray, slices) -> None:
+    """Black level per channel from the bias, else the shortest darks (flagged so)."""
+    source = bias or (min(main, key=lambda r: r.group.exposure_s) if main else None)
+    if source is None:
+        record.skip("black_level", "no bias or dark frames")
+        return
+    flags = ["from_bias"] if source is bias else ["from_shortest_darks"]
+    means, counts = channel_means(source.stats.mean_image, keep, slices)
+    variances, _ = pooled_variance(source, keep, slices)
+    se = np.sqrt(variances / source.stats.n_frames / counts)
+    names = list(record.channels)
+    record.put("measured_black_level_dn",
+               estimate("measured_black_level_dn", overall(means, counts),
+                        math.sqrt(float(np.sum((se * counts) ** 2))) / counts.sum(), flags),
+               {n: estimate("measured_black_level_dn", m, s, flags) for n, m, s in zip(names, means, se)})
+    record.ran.append("black_level")
+    record.inputs["black_level_from"] = source.group.label
+
+
+def read_noise_stage(record: _Record, bias: Reduced | None, main: list[Reduced], keep: np.ndarray, slices,
+                     gain: Estimate, burst: FitResult | None, params: CalsetParameters) -> None:
+    """Read noise from the bias, else the darks at zero exposure; the z-score against the burst."""
+    points = [bias] if bias else main
+    if not points:
+        record.skip("dark_read_noise", "no bias or dark frames")
+        return
+    exposures = {r.group.exposure_s for r in points}
+    flags = ["from_bias"] if bias else (["extrapolated_to_zero_exposure"] if len(exposures) > 1
+                                        else ["from_shortest_darks", "includes_dark_shot_noise"])
+    channels, total = zero_exposure_variance(points, keep, slices, params.series.fit.misfit_sigma)
+    figures = read_noise(*total, gain, flags)
+    for key, combined in figures.items():
+        record.put(key, combined, {n: read_noise(*c, gain, flags)[key] for n, c in zip(record.channels, channels)})
+    record.ran.append("dark_read_noise")
+    record.inputs["read_noise_from"] = [r.group.label for r in points]
+    if burst is not None and "read_noise_dn" in burst.summary:
+        check = z_check("dark_read_noise_vs_burst_intercept", figures["dark_read_noise_dn"],
+                        burst.summary["read_noise_dn"], params.series.disagreement_sigma)
+        record.checks.append(check)
+        if not check["agrees"]:
+            for e in figures.values():
+                e.flags.append("disagrees_with_burst_intercept")
+
+
+def dark_current_stages(record: _Record, clusters: list[list[Reduced]], main: list[Reduced], keep: np.ndarray,
+                        slices, gain: Estimate, params: CalsetParameters) -> None:
+    """Dark current per temperature (the main one in the summary), its variance cross-check, the
+    temperature of the darks and the doubling temperature."""
+    misfit = params.series.fit.misfit_sigma
+    if not main:
+        record.skip("dark_current", "no dark frames given")
+        return
+    measured = []
+    for cluster in clusters:
+        if len({r.group.exposure_s for r in cluster}) > 1:
+            current = mean_slope_dark_current(cluster, keep, slices, gain, misfit)
+            measured.append((cluster, current))
+    record.inputs["dark_current"] = [{"temperature_c": temperature(c), "exposures_s": sorted({r.group.exposure_s for r in c}),
+                                      **current.to_dict()} for c, current in measured]
+    temperatures = [r.group.temperature_c for r in main if r.group.temperature_c is not None]
+    if temperatures:
+        record.put("dark_temperature_c", estimate("dark_temperature_c", float(np.mean(temperatures)),
+                                                  float(np.std(temperatures)) / math.sqrt(len(temperatures))))
+    main_current = next((current for c, current in measured if c is main), None)
+    if main_current is None:
+        record.skip("dark_current", "no dark-current slope with one exposure time")
+    else:
+        record.put("dark_current_e_per_s", main_current)
+        record.ran.append("dark_current")
+        record.checks.append(z_check("dark_current_mean_vs_variance_slope", main_current,
+                                     variance_slope_dark_current(main, keep, slices, gain, misfit),
+                                     params.series.disagreement_sigma))
+    warm = [(temperature(c), current) for c, current in measured if temperature(c) is not None and current.value > 0]
+    if len(warm) < 2:
+        reason = ("no temperature in the darks' metadata" if not temperatures else
+                  "dark current measured at fewer than 2 temperatures (each needs ≥ 2 exposure times)")
+        record.skip("dark_current_doubling", reason)
+        return
+    record.put("dark_current_doubling_c", doubling_temperature(np.array([t for t, _ in warm]), [c for _, c in warm],
+                                                               misfit))
+    record.ran.append("dark_current_doubling")
+
+
+def temperature(cluster: list[Reduced]) -> float | None:
+    """Mean temperature of a cluster of groups, °C, or None."""
+    known = [r.group.temperature_c for r in cluster if r.group.temperature_c is not None]
+    return float(np.mean(known)) if known else None
+
+
+def prnu_stage(record: _Record, flat: Reduced | None, dark: Reduced | None, keep: np.ndarray, slices,
+               info: FrameInfo, params: CalsetParameters) -> None:
+    """PRNU from the flat with most frames, its nearest dark (or bias, or the metadata black) subtracted."""
+    if flat is None:
+        record.skip("prnu", "no PRNU without flats")
+        return
+    signal, variance = flat_signal(flat, dark, info)
+    flags = [f"highpass_{params.prnu_highpass_px}px"] if params.prnu_highpass_px else ["no_highpass"]
+    if dark is None:
+        flags.append("black_level_from_metadata")
+    elif dark.group.exposure_s != flat.group.exposure_s:
+        flags.append("dark_exposure_differs")
+    channels, combined = prnu(signal, variance, flat.stats.n_frames, keep, slices, info, params)
+    for e in (*channels.values(), combined):
+        e.flags.extend(flags)
+    record.put("prnu_percent", combined, channels)
+    record.ran.append("prnu")
+    record.inputs["prnu_from"] = {"flat": flat.group.label, "dark": dark.group.label if dark else "metadata black level",
+                                  "highpass_px": params.prnu_highpass_px}
+
+
+def stderr_methods(params: SeriesParameters) -> dict[str, str]:
+    """How each figure's standard error was made."""
+    bootstrap = f"block bootstrap ({params.block_pixels} px blocks, {params.bootstrap_replicates} replicates) + K"
+    return {"dark_current_e_per_s": "analytic: weighted line, temporal noise, misfit-scaled, + K",
+            "dark_current_doubling_c": "analytic: weighted line of ln(dark current) vs temperature",
+            "dark_read_noise_dn": "analytic: Var(s²) = 2σ⁴/(N−1) per pixel", "dark_read_noise_e": "analytic + K",
+            "measured_black_level_dn": "analytic: temporal noise of the mean", "dsnu_e": bootstrap,
+            "prnu_percent": bootstrap.removesuffix(" + K"),
+            "hot_pixel_count": "√(expected false alarms)", "dead_pixel_count": "√(expected false alarms)"}
+
+
+def merge_into(result: FitResult, sets: CalibrationSets) -> FitResult:
+    """Merge the sets' figures, per-channel figures, inputs, parameters and stages into a burst result.
+
+    The burst's placeholder "skipped" entries for stages the sets ran or skipped are replaced."""
+    result.summary.update(sets.summary)
+    for channel in result.channels:
+        channel.estimates.update(sets.channels.get(channel.name, {}))
+    result.inputs["calibration_sets"] = sets.inputs
+    result.parameters["calibration_sets"] = sets.parameters
+    mine = set(sets.stages["ran"]) | {s["stage"] for s in sets.stages["skipped"]}
+    result.stages["ran"] = result.stages["ran"] + sets.stages["ran"]
+    result.stages["skipped"] = [s for s in result.stages["skipped"] if s["stage"] not in mine] + sets.stages["skipped"]
+    result.stages["checks"] = result.stages.get("checks", []) + sets.stages["checks"]
+    return result
