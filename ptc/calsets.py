@@ -38,6 +38,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from ptc.cfa import channel_positions
+from ptc.darks import MAX_TEMPERATURE_SPREAD_C
 from ptc.defects import DEAD, GOOD, HOT, DefectParameters, Defects, defect_table, find_defects
 from ptc.errors import InputError
 from ptc.fit import QUANTIZATION_VARIANCE_DN2, misfit_scale, point_variance, propagate, weighted_line
@@ -70,7 +71,7 @@ class CalsetParameters:
     prnu_highpass_px: int | None = None
     false_alarm: float = 1.0
     dead_response_fraction: float = 0.5
-    temperature_spread_c: float = 2.0
+    temperature_spread_c: float = MAX_TEMPERATURE_SPREAD_C
     threads: int = 2
     series: SeriesParameters = field(default_factory=SeriesParameters)
 
