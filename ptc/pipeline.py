@@ -15,6 +15,7 @@ from ptc import __version__
 from ptc.accumulate import BurstAccumulator, BurstStatistics, MixedSettings, accumulate
 from ptc.errors import InputError
 from ptc.estimate import BinningParameters, channel_points, drift_variance, illumination_factors
+from ptc.calsets import CalibrationSets, CalsetParameters, characterize_sets, merge_into
 from ptc.align import AlignParameters, FrameAlignment, apply_shifts, burst_crop, measure_stream
 from ptc.fit import FitError, FitParameters, combine_fits, combined_model, derived_estimates, fit_channel
 from ptc.handheld import Alignment, assess, burst_moved
@@ -49,14 +50,53 @@ class Parameters:
     precision: float | None = None
 
 
+@dataclass(frozen=True)
+class CalibrationInputs:
+    """Dark, flat and bias files given with a burst, and how to analyse them (:mod:`ptc.calsets`)."""
+
+    darks: list[str] = field(default_factory=list)
+    flats: list[str] = field(default_factory=list)
+    bias: list[str] = field(default_factory=list)
+    params: CalsetParameters = field(default_factory=CalsetParameters)
+
+    def __bool__(self) -> bool:
+        return bool(self.darks or self.flats or self.bias)
+
+
 def characterize(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
                  on_frame: Callable[[Frame], None] | None = None, series: SeriesParameters | None = None,
-                 exposure_unit: str = "auto", skip_bad: bool = False, isolate: bool = False) -> FitResult:
-    """Characterize a sensor from files: one EMVA 1288 descriptor (a flat/dark series), or a burst."""
+                 exposure_unit: str = "auto", skip_bad: bool = False, isolate: bool = False,
+                 sets: CalibrationInputs = CalibrationInputs()) -> FitResult:
+    """Characterize a sensor from files: one EMVA 1288 descriptor (a flat/dark series), or a burst,
+    with optional dark, flat and bias sets."""
+    return characterize_with_sets(paths, overrides, params, on_frame, series, exposure_unit, skip_bad, isolate,
+                                  sets)[0]
+
+
+def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
+                           on_frame: Callable[[Frame], None] | None = None, series: SeriesParameters | None = None,
+                           exposure_unit: str = "auto", skip_bad: bool = False, isolate: bool = False,
+                           sets: CalibrationInputs = CalibrationInputs()) -> tuple[FitResult, CalibrationSets | None]:
+    """As :func:`characterize`, also returning the dark/flat/bias record (defects) when sets were given."""
     if len(paths) == 1 and is_emva_descriptor(paths[0]):
+        if sets:
+            raise InputError(paths[0], "an EMVA 1288 descriptor names its own darks: --dark/--flat/--bias do not apply")
         series = series or SeriesParameters(fit=params.fit)
-        return characterize_series(read_descriptor(paths[0], exposure_unit), series)
-    return characterize_files(paths, overrides, params, on_frame, skip_bad, isolate)
+        return characterize_series(read_descriptor(paths[0], exposure_unit), series), None
+    return with_sets(characterize_files(paths, overrides, params, on_frame, skip_bad, isolate), sets, overrides)
+
+
+def with_sets(result: FitResult, sets: CalibrationInputs, overrides: Overrides = Overrides()
+              ) -> tuple[FitResult, CalibrationSets | None]:
+    """Analyse the dark/flat/bias sets with the burst's gain and merge them into ``result``.
+
+    Returns the result and the sets' own record (defect list and mask, which stay out of the JSON).
+    """
+    if not sets:
+        return result, None
+    analysed = characterize_sets(sets.darks, sets.flats, sets.bias, result.summary["gain_e_per_dn"], overrides,
+                                 sets.params, burst=result)
+    return merge_into(result, analysed), analysed
 
 
 def characterize_files(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),

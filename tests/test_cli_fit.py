@@ -132,3 +132,34 @@ def test_report_option_writes_the_page_and_keeps_json_alone_on_stdout(tmp_path):
     assert (folder / "index.html").stat().st_size > 1000
     assert {p.name for p in folder.glob("*.png")} == {"photon-transfer.png", "variance-vs-mean.png", "snr.png",
                                                    "noise-budget.png"}
+
+
+def test_dark_and_flat_sets_from_the_command_line(tmp_path):
+    """`ptc fit BURST --dark D... --flat F...`: shell-expanded lists go to their option, figures merge in."""
+    from dataclasses import replace
+
+    # a narrow dark-current spread: ptc/defects.py's Gaussian threshold over-counts hot pixels on a
+    # skewed 50 % spread (a known limit), which would bias this check of the dark current
+    profile = replace(resized(load_profile("phone-base"), 192, 144), dark_current_e_per_s=50.0, dsnu_fraction=0.05)
+    paths, _ = _write_burst(tmp_path, n=4, profile="phone-base", width=192, height=144)
+
+    def written(scene, exposure_s, n, prefix, seed):
+        frames, _ = simulate_burst(replace(profile, exposure_s=exposure_s), scene, n_frames=n, seed=seed)
+        out = []
+        for i, frame in enumerate(frames):
+            out.append(str(tmp_path / f"{prefix}{i}.dng"))
+            write_dng(out[-1], frame.pixels, frame.info)
+        return out
+
+    darks = written("dark", 1.0, 3, "dark1s_", 1) + written("dark", 4.0, 3, "dark4s_", 2)
+    flats = written("flat", profile.exposure_s, 3, "flat_", 3)
+    defects = tmp_path / "defects.csv"
+    result = _run("fit", *paths, "--dark", *darks, "--flat", *flats, "--json", "--defects-csv", defects)
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    assert data["inputs"]["n_frames"] == 4  # the darks and flats did not join the burst
+    for key in ("dark_current_e_per_s", "dsnu_e", "prnu_percent", "hot_pixel_count"):
+        assert data["summary"][key]["value"] is not None, key
+    current = data["summary"]["dark_current_e_per_s"]
+    assert abs(current["value"] - 50.0) < 4 * current["stderr"]
+    assert defects.read_text().splitlines()[0].startswith(("row", "y", "channel", "kind", "x"))

@@ -81,6 +81,49 @@ def handle_errors(command):
     return wrapper
 
 
+class GreedyOption(click.Option):
+    """A repeatable option that also takes the values after it, up to the next option.
+
+    So ``--dark darks/*.dng`` (expanded by the shell into many words) gives all the darks to
+    ``--dark`` rather than the first to ``--dark`` and the rest to the burst. Values before the next
+    ``-x``/``--x`` word (or ``--``) belong to the option.
+    """
+
+    def add_to_parser(self, parser, ctx):
+        result = super().add_to_parser(parser, ctx)
+        for name in self.opts:
+            option = parser._long_opt.get(name) or parser._short_opt.get(name)
+            if option is not None:
+                option.process = self._greedy(option.process)
+        return result
+
+    @staticmethod
+    def _greedy(process):
+        def take_all(value, state):
+            values = [value]
+            while state.rargs and not state.rargs[0].startswith("-"):
+                values.append(state.rargs.pop(0))
+            for one in values:
+                process(one, state)
+        return take_all
+
+
+def expand_paths(values: tuple[str, ...]) -> list[str]:
+    """Files from option values that may be files, folders (their files, sorted) or quoted globs."""
+    import glob
+    import os
+
+    out: list[str] = []
+    for value in values:
+        if os.path.isdir(value):
+            out += sorted(os.path.join(value, f) for f in os.listdir(value) if not f.startswith("."))
+        elif any(ch in value for ch in "*?[") and not os.path.exists(value):
+            out += sorted(glob.glob(value)) or [value]
+        else:
+            out.append(value)
+    return out
+
+
 def _stderr_is_a_real_file() -> bool:
     """True when sys.stderr is the process's fd 2 (not a test runner's capture buffer)."""
     try:

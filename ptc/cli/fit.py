@@ -7,10 +7,12 @@ import sys
 import click
 
 from ptc.atomic import check_target, write_atomically
-from ptc.cli.common import handle_errors, override_options, overrides_from, progress_bar
+from ptc.calsets import CalsetParameters
+from ptc.cli.common import GreedyOption, expand_paths, handle_errors, override_options, overrides_from, progress_bar
+from ptc.defects import defects_text
 from ptc.estimate import BinningParameters
 from ptc.fit import FitParameters
-from ptc.pipeline import Parameters, characterize
+from ptc.pipeline import CalibrationInputs, Parameters, characterize_with_sets
 from ptc.series import SeriesParameters
 from ptc.report.html import check_folder, write_report
 from ptc.report.text import full_report
@@ -30,6 +32,16 @@ from ptc.report.text import full_report
               show_default=True, help="Fewest pixels in a usable bin.")
 @click.option("--clip-sigma", type=click.FloatRange(0), default=FitParameters.clip_sigma, show_default=True,
               help="Drop bins within this many temporal σ of the black or white clip point.")
+@click.option("--dark", "darks", cls=GreedyOption, multiple=True,
+              help="Dark frames (files, folders or quoted globs; all words up to the next option): dark current, "
+                   "DSNU, read noise, hot pixels.")
+@click.option("--flat", "flats", cls=GreedyOption, multiple=True, help="Flat fields (likewise): PRNU, dead pixels.")
+@click.option("--bias", "biases", cls=GreedyOption, multiple=True, help="Bias frames (likewise): black level, read noise.")
+@click.option("--prnu-highpass", type=click.IntRange(3), default=None,
+              help="Remove illumination fall-off before PRNU: subtract a box filter of this side (CFA-plane px).")
+@click.option("--defect-false-alarm", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
+              help="Expected normal pixels flagged hot or dead by chance (sets the threshold).")
+@click.option("--defects-csv", type=click.Path(), default=None, help="Write the hot/dead pixel list as CSV.")
 @click.option("--exposure-unit", type=click.Choice(["auto", "ns", "us"]), default="auto", show_default=True,
               help="EMVA 1288 descriptors only: unit of the exposure column (auto decides by plausibility).")
 @click.option("--fit-range", type=(click.FloatRange(0, 100), click.FloatRange(0, 100)), default=(0.0, 70.0),
@@ -53,7 +65,8 @@ from ptc.report.text import full_report
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 @click.option("-v", "--verbose", is_flag=True, help="One line per stage on stderr: what ran, what was skipped and why.")
 @handle_errors
-def command(files, as_json, output, report_dir, force, black_dn, white_dn, pattern, exposure_s, n_bins, min_bin_pixels,
+def command(files, as_json, output, report_dir, force, darks, flats, biases, prnu_highpass, defect_false_alarm,
+            defects_csv, black_dn, white_dn, pattern, exposure_s, n_bins, min_bin_pixels,
             clip_sigma, exposure_unit, fit_range, align_mode, no_drift_correction, threads, precision, max_pixels,
             skip_bad, isolate, quiet, verbose):
     """Fit var = a·signal + b per CFA channel and report gain, read noise, full well, DR and SNR.
@@ -74,10 +87,16 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
         check_target(output, force)
     if report_dir:
         check_folder(report_dir, force)
+    if defects_csv:
+        check_target(defects_csv, force)
+    sets = CalibrationInputs(expand_paths(darks), expand_paths(flats), expand_paths(biases),
+                             CalsetParameters(prnu_highpass_px=prnu_highpass, false_alarm=defect_false_alarm,
+                                              threads=threads))
     series = SeriesParameters(fit=params.fit, fit_range=(fit_range[0] / 100.0, fit_range[1] / 100.0))
     with progress_bar(len(files), "frames", enabled=not (as_json or quiet)) as bar:
-        result = characterize(list(files), overrides, params, on_frame=lambda _: bar.update(1), series=series,
-                              exposure_unit=exposure_unit, skip_bad=skip_bad, isolate=isolate)
+        result, analysed = characterize_with_sets(list(files), overrides, params, on_frame=lambda _: bar.update(1),
+                                                  series=series, exposure_unit=exposure_unit, skip_bad=skip_bad,
+                                                  isolate=isolate, sets=sets)
     for skipped in result.inputs.get("skipped", []):
         click.echo(f"ptc: warning: {skipped['file']}: {skipped['reason']} (skipped)", err=True)
     if verbose:
@@ -88,6 +107,8 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
     text = result.to_json()
     if output:
         write_atomically(output, text, force)
+    if defects_csv:
+        write_atomically(defects_csv, defects_text(analysed.defects if analysed else [], as_json=False), force)
     if report_dir:
         write_report(result.to_dict(), report_dir, force=force)
     if as_json:
