@@ -211,8 +211,9 @@ def pixel_data(burst_run, with_sets) -> maps.PixelData:
     flat = list(simulate_burst(PHONE, "flat", n_frames=3, seed=0)[0])
     stats = step_statistics((f.pixels for f in flat), keep_images=True)
     black = np.tile(frames[0].info.black_map(), (PHONE.height // 2, PHONE.width // 2))
-    return maps.PixelData(maps.maps_from_burst(burst), sampler, with_sets[1].defect_mask, stats.mean_image - black,
-                          frames[0].info.cfa_channels, stats.variance_image / stats.n_frames)
+    prnu = maps.prnu_maps(stats.mean_image - black, frames[0].info.cfa_channels,
+                          noise_variance_dn2=stats.variance_image / stats.n_frames)
+    return maps.PixelData(maps.maps_from_burst(burst), sampler, with_sets[1].defect_mask, prnu)
 
 
 @pytest.fixture(scope="module")

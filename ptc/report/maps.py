@@ -347,14 +347,13 @@ def prnu_maps(flat_dn: np.ndarray, cfa_channels: Sequence[Sequence[int]], max_si
             "block_px": np.array([rows, cols])}
 
 
-def prnu_map_figure(flat_dn: np.ndarray, cfa_channels: Sequence[Sequence[int]], max_side_px: int = 512,
-                    noise_variance_dn2: np.ndarray | float | None = None) -> Figure:
+def prnu_map_figure(maps: dict[str, np.ndarray]) -> Figure:
     """PRNU over the sensor from a dark-subtracted flat field: the relative response per block (%, each
     pixel against its CFA channel's median) and the pixel-to-pixel spread within each block (PRNU, %).
 
-    The block spread includes the temporal noise of the averaged flat unless its variance is given.
+    ``maps`` is :func:`prnu_maps` output. The block spread includes the temporal noise of the averaged
+    flat unless its variance was given there.
     """
-    maps = prnu_maps(flat_dn, cfa_channels, max_side_px, noise_variance_dn2)
     block = [int(b) for b in maps["block_px"]]
     fig = _new_figure((9.0, 4.2))
     left, right = fig.subplots(1, 2)
@@ -377,16 +376,13 @@ class PixelData:
 
     maps : :func:`maps_from_burst` output.  sampler : a :class:`PixelSampler` fed the burst's frames.
     defect_mask : uint8 per pixel, 0 good, 1 hot, 2 dead (``CalibrationSets.defect_mask``).
-    flat_dn : dark-subtracted flat (DN per pixel) with ``cfa_channels`` (``FrameInfo.cfa_channels``) and,
-    optionally, ``flat_noise_variance_dn2`` (temporal variance of the flat's mean, DN²).
+    prnu : :func:`prnu_maps` of the dark-subtracted flat (small block maps: the full flat need not be kept).
     """
 
     maps: dict[str, np.ndarray] | None = None
     sampler: PixelSampler | None = None
     defect_mask: np.ndarray | None = None
-    flat_dn: np.ndarray | None = None
-    cfa_channels: Sequence[Sequence[int]] | None = None
-    flat_noise_variance_dn2: np.ndarray | float | None = None
+    prnu: dict[str, np.ndarray] | None = None
 
 
 def _scene_maps(data: PixelData) -> Figure | str:
@@ -405,9 +401,7 @@ def _defect_map(data: PixelData) -> Figure | str:
 
 
 def _prnu_map(data: PixelData) -> Figure | str:
-    if data.flat_dn is None or data.cfa_channels is None:
-        return "no flat-field map (needs --flat)"
-    return prnu_map_figure(data.flat_dn, data.cfa_channels, noise_variance_dn2=data.flat_noise_variance_dn2)
+    return prnu_map_figure(data.prnu) if data.prnu is not None else "no flat-field map (needs --flat)"
 
 
 #: The per-pixel figures by file stem: the figure function (its docstring is the caption) and how to
