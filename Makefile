@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 PTC     = $(VENV)/bin/ptc
 STAMP   = $(VENV)/.installed
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench accuracy clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,11 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/bench_fit.py
+	$(PY) bench/bench_precision.py --docs docs/precision.md
+
+accuracy: $(STAMP)
+	$(PY) -m pip install -q emva1288
+	$(PTC) bench -o docs/accuracy
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -39,6 +39,7 @@ import numpy as np
 
 from ptc.cfa import channel_positions
 from ptc.darks import MAX_TEMPERATURE_SPREAD_C
+from ptc.report.maps import prnu_maps
 from ptc.defects import DEAD, GOOD, HOT, DefectParameters, Defects, defect_table, find_defects
 from ptc.errors import InputError
 from ptc.fit import QUANTIZATION_VARIANCE_DN2, misfit_scale, point_variance, propagate, weighted_line
@@ -130,6 +131,7 @@ class CalibrationSets:
     parameters: dict
     defect_mask: np.ndarray | None = None
     defects: list[dict] = field(default_factory=list)
+    prnu_maps: dict | None = None  # block maps of the flat's response for the report (ptc.report.maps.prnu_maps)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -439,6 +441,7 @@ class _Record:
         self.skipped: list[dict] = []
         self.checks: list[dict] = []
         self.inputs: dict = {}
+        self.prnu_maps: dict | None = None
 
     def put(self, key: str, combined: Estimate, per_channel: dict[str, Estimate] | None = None) -> None:
         """Store a figure and, when given, its per-channel values."""
@@ -526,7 +529,7 @@ def characterize_groups(darks: list[FrameGroup], flats: list[FrameGroup], bias: 
     record.inputs["stderr_methods"] = stderr_methods(params.series)
     return CalibrationSets(record.summary, record.channels, record.inputs,
                            {"ran": record.ran, "skipped": record.skipped, "checks": record.checks},
-                           asdict(params), mask if found else None, found)
+                           asdict(params), mask if found else None, found, record.prnu_maps)
 
 
 def defect_stages(record: _Record, main: list[Reduced], bias: Reduced | None, flat: Reduced | None,
@@ -663,6 +666,7 @@ def prnu_stage(record: _Record, flat: Reduced | None, dark: Reduced | None, keep
     record.ran.append("prnu")
     record.inputs["prnu_from"] = {"flat": flat.group.label, "dark": dark.group.label if dark else "metadata black level",
                                   "highpass_px": params.prnu_highpass_px}
+    record.prnu_maps = prnu_maps(signal, info.cfa_channels, noise_variance_dn2=variance / flat.stats.n_frames)
 
 
 def stderr_methods(params: SeriesParameters) -> dict[str, str]:

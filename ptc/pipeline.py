@@ -76,14 +76,18 @@ def characterize(paths: list[str], overrides: Overrides = Overrides(), params: P
 def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
                            on_frame: Callable[[Frame], None] | None = None, series: SeriesParameters | None = None,
                            exposure_unit: str = "auto", skip_bad: bool = False, isolate: bool = False,
-                           sets: CalibrationInputs = CalibrationInputs()) -> tuple[FitResult, CalibrationSets | None]:
-    """As :func:`characterize`, also returning the dark/flat/bias record (defects) when sets were given."""
+                           sets: CalibrationInputs = CalibrationInputs(),
+                           on_burst: Callable[[BurstStatistics], None] | None = None
+                           ) -> tuple[FitResult, CalibrationSets | None]:
+    """As :func:`characterize`, also returning the dark/flat/bias record (defects, PRNU maps) when sets
+    were given; ``on_burst`` receives the burst's final per-pixel statistics (e.g. for report maps)."""
     if len(paths) == 1 and is_emva_descriptor(paths[0]):
         if sets:
             raise InputError(paths[0], "an EMVA 1288 descriptor names its own darks: --dark/--flat/--bias do not apply")
         series = series or SeriesParameters(fit=params.fit)
         return characterize_series(read_descriptor(paths[0], exposure_unit), series), None
-    return with_sets(characterize_files(paths, overrides, params, on_frame, skip_bad, isolate), sets, overrides)
+    return with_sets(characterize_files(paths, overrides, params, on_frame, skip_bad, isolate, on_burst), sets,
+                     overrides)
 
 
 def with_sets(result: FitResult, sets: CalibrationInputs, overrides: Overrides = Overrides()
@@ -101,7 +105,8 @@ def with_sets(result: FitResult, sets: CalibrationInputs, overrides: Overrides =
 
 def characterize_files(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
                        on_frame: Callable[[Frame], None] | None = None, skip_bad: bool = False,
-                       isolate: bool = False) -> FitResult:
+                       isolate: bool = False, on_burst: Callable[[BurstStatistics], None] | None = None
+                       ) -> FitResult:
     """Read a burst of files, check they form one group, and characterize the sensor.
 
     Each file is decoded once; settings are checked frame by frame as they stream in. When a frame's
@@ -122,7 +127,7 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
     on_error = skip if skip_bad else None
     try:
         result = characterize_source(lambda: read_burst(paths, overrides, params.threads, on_error, isolate),
-                                     params, on_frame, on_reject=on_error)
+                                     params, on_frame, on_reject=on_error, on_burst=on_burst)
     except MixedSettings:
         single_group([read_info(p, overrides) for p in paths])
         raise
@@ -144,7 +149,8 @@ def characterize_frames(frames: Iterable[Frame], params: Parameters = Parameters
 
 def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Parameters = Parameters(),
                         on_frame: Callable[[Frame], None] | None = None, one_shot: bool = False,
-                        on_reject: Callable[[InputError], None] | None = None) -> FitResult:
+                        on_reject: Callable[[InputError], None] | None = None,
+                        on_burst: Callable[[BurstStatistics], None] | None = None) -> FitResult:
     """The burst flow for frames that ``open_frames()`` yields, in the same order each time it is called.
 
     With alignment on, pass 1 accumulates the frames as they are while measuring each one's shift. A
@@ -165,6 +171,8 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
                 exhausted = not read_frames(frames, accumulator,
                                             more_frames(accumulator.n_frames, achieved, params.precision))
                 result = characterize_burst(accumulator.statistics(), params, record)
+            if on_burst is not None:
+                on_burst(accumulator.statistics())
             return with_precision(result, params.precision, exhausted)
     finally:
         close = getattr(frames, "close", None)
@@ -175,7 +183,10 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
     info = accumulator.statistics().info
     crop = burst_crop((info.height, info.width), record, info.period)
     burst = accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject)
-    return with_precision(characterize_burst(burst, params, record), params.precision, exhausted)
+    result = characterize_burst(burst, params, record)
+    if on_burst is not None:
+        on_burst(burst)
+    return with_precision(result, params.precision, exhausted)
 
 
 def relative_gain_error(result: FitResult) -> float:

@@ -131,7 +131,9 @@ def test_report_option_writes_the_page_and_keeps_json_alone_on_stdout(tmp_path):
     assert json.loads(result.stdout)["schema"] == "ptc.fit/1"
     assert (folder / "index.html").stat().st_size > 1000
     assert {p.name for p in folder.glob("*.png")} == {"photon-transfer.png", "variance-vs-mean.png", "snr.png",
-                                                   "noise-budget.png"}
+                                                   "noise-budget.png", "scene-maps.png", "pixel-histograms.png"}
+    page = (folder / "index.html").read_text()
+    assert "Figures not drawn" in page and "no dark frames" in page
 
 
 def test_dark_and_flat_sets_from_the_command_line(tmp_path):

@@ -18,7 +18,7 @@ REFERENCE_SET = Path(__file__).resolve().parents[2] / "shared" / "data" / "emva1
 def _write_png(path: Path, pixels: np.ndarray) -> None:
     out = oiio.ImageOutput.create(str(path))
     out.open(str(path), oiio.ImageSpec(pixels.shape[1], pixels.shape[0], 1, oiio.UINT16))
-    out.write_image(pixels.astype(np.uint16))
+    out.write_image(pixels.astype(np.uint16)[:, :, None])  # OIIO 3.2 scrambles a 2-D array: give it H×W×1
     out.close()
 
 

@@ -15,6 +15,7 @@ from ptc.fit import FitParameters
 from ptc.pipeline import CalibrationInputs, Parameters, characterize_with_sets
 from ptc.series import SeriesParameters
 from ptc.report.html import check_folder, write_report
+from ptc.report.maps import PixelData, PixelSampler, maps_from_burst
 from ptc.report.text import full_report
 
 
@@ -93,10 +94,18 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
                              CalsetParameters(prnu_highpass_px=prnu_highpass, false_alarm=defect_false_alarm,
                                               threads=threads))
     series = SeriesParameters(fit=params.fit, fit_range=(fit_range[0] / 100.0, fit_range[1] / 100.0))
+    sampler, grabbed = PixelSampler(), {}
+
+    def on_frame(frame) -> None:
+        bar.update(1)
+        if report_dir:
+            sampler.add(frame)
+
     with progress_bar(len(files), "frames", enabled=not (as_json or quiet)) as bar:
-        result, analysed = characterize_with_sets(list(files), overrides, params, on_frame=lambda _: bar.update(1),
-                                                  series=series, exposure_unit=exposure_unit, skip_bad=skip_bad,
-                                                  isolate=isolate, sets=sets)
+        result, analysed = characterize_with_sets(
+            list(files), overrides, params, on_frame=on_frame, series=series, exposure_unit=exposure_unit,
+            skip_bad=skip_bad, isolate=isolate, sets=sets,
+            on_burst=(lambda burst: grabbed.update(maps=maps_from_burst(burst))) if report_dir else None)
     for skipped in result.inputs.get("skipped", []):
         click.echo(f"ptc: warning: {skipped['file']}: {skipped['reason']} (skipped)", err=True)
     if verbose:
@@ -110,7 +119,11 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
     if defects_csv:
         write_atomically(defects_csv, defects_text(analysed.defects if analysed else [], as_json=False), force)
     if report_dir:
-        write_report(result.to_dict(), report_dir, force=force)
+        static = result.inputs.get("alignment", {}).get("static", True)
+        write_report(result.to_dict(), report_dir, force=force,
+                     pixels=PixelData(grabbed.get("maps"), sampler if static and sampler.positions is not None else None,
+                                      analysed.defect_mask if analysed else None,
+                                      analysed.prnu_maps if analysed else None))
     if as_json:
         sys.stdout.write(text)
     else:

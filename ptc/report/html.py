@@ -18,7 +18,9 @@ from ptc.atomic import write_atomically
 from ptc.errors import InputError
 from ptc.quantities import QUANTITIES, REPORT_KEYS
 from ptc.report.budget import budget_figure, budget_lines, level_header, level_rows, noise_budget, spec_from_result
+from ptc.report.maps import PIXEL_PLOTS, PixelData, render_pixel_plots
 from ptc.report.plots import PLOTS, channel_colour, figure_bytes, render_plots
+from ptc.report.series_plots import RESULT_PLOTS, render_result_plots
 from ptc.report.text import format_value
 from ptc.results import Estimate
 
@@ -48,12 +50,15 @@ details { margin: 6px 0; } code { font-size: 0.9em; }
 BUDGET_STEM = "noise-budget"
 
 
-def write_report(result: dict[str, Any], folder: str | os.PathLike, fmt: str = "png", force: bool = False) -> Path:
+def write_report(result: dict[str, Any], folder: str | os.PathLike, fmt: str = "png", force: bool = False,
+                 pixels: PixelData | None = None) -> Path:
     """Write the figures (``fmt``: ``"png"`` or ``"svg"``) and ``index.html`` into ``folder``; return the page's path.
 
-    ``result`` is the plain ``ptc.fit/1`` dict (``load_result`` or ``FitResult.to_dict()``). The folder
-    is created if needed; an existing non-empty one is refused unless ``force`` (then the report's files
-    are replaced, other files are left alone). Every file is written atomically.
+    ``result`` is the plain ``ptc.fit/1`` dict (``load_result`` or ``FitResult.to_dict()``); ``pixels``
+    the per-pixel data the JSON does not hold (maps, sampled pixels, defect and PRNU maps), when the
+    report is written by the run itself. Figures without their data are listed with the reason. The
+    folder is created if needed; an existing non-empty one is refused unless ``force`` (then the report's
+    files are replaced, other files are left alone). Every file is written atomically.
 
     Raises
     ------
@@ -61,12 +66,16 @@ def write_report(result: dict[str, Any], folder: str | os.PathLike, fmt: str = "
     """
     target = prepare_folder(folder, force)
     images = render_plots(result, fmt)
+    more, skipped = render_result_plots(result, fmt)
+    images.update(more)
+    pixel_images, pixel_skipped = render_pixel_plots(pixels, fmt)
+    images.update(pixel_images)
     budget = budget_or_none(result)
     if budget is not None:
         images[f"{BUDGET_STEM}.{fmt}"] = figure_bytes(budget_figure(budget), fmt)
     for name, data in images.items():
         write_atomically(target / name, data, force)
-    write_atomically(target / INDEX, render_html(result, images), force)
+    write_atomically(target / INDEX, render_html(result, images, skipped + pixel_skipped), force)
     return target / INDEX
 
 
@@ -90,15 +99,16 @@ def check_folder(folder: str | os.PathLike, force: bool = False) -> Path:
     return target
 
 
-def render_html(result: dict[str, Any], images: dict[str, bytes]) -> str:
-    """The whole page as one HTML document, ``images`` (file name → PNG/SVG bytes) embedded inline."""
+def render_html(result: dict[str, Any], images: dict[str, bytes], not_drawn: list[dict] = ()) -> str:
+    """The whole page as one HTML document, ``images`` (file name → PNG/SVG bytes) embedded inline;
+    ``not_drawn`` lists the figures left out, ``{"figure", "reason"}``."""
     inputs = result["inputs"]
     body = "\n".join([
         "<h1>Photon transfer report</h1>",
         f'<p class="sub">{_e(inputs.get("camera") or "unknown camera")} — {inputs["n_frames"]} frames; '
         f'ptc {_e(result.get("ptc_version") or __version__)}, schema <code>{_e(result["schema"])}</code></p>',
         "<h2>Summary</h2>", summary_table(result),
-        "<h2>Figures</h2>", figures(images),
+        "<h2>Figures</h2>", figures(images), not_drawn_table(not_drawn),
         "<h2>Channels</h2>", channel_table(result),
         "<h2>Noise budget</h2>", budget_section(result),
         "<h2>Inputs</h2>", inputs_table(inputs), files_list(inputs["files"]),
@@ -203,6 +213,13 @@ def flatten(tree: dict[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]
             yield name, value
 
 
+def not_drawn_table(not_drawn: list[dict]) -> str:
+    """The figures left out and why, or nothing."""
+    if not not_drawn:
+        return ""
+    return "<p>Figures not drawn:</p>\n" + _table(["figure", "reason"], [[d["figure"], d["reason"]] for d in not_drawn])
+
+
 def budget_or_none(result: dict[str, Any]):
     """The noise budget of a result, or None when the result lacks gain or full well."""
     try:
@@ -225,7 +242,7 @@ def budget_section(result: dict[str, Any]) -> str:
 def figures(images: dict[str, bytes]) -> str:
     """Each image as an inline ``<figure>`` (a data URI), captioned by its figure function's first paragraph."""
     blocks = []
-    makers = {**PLOTS, BUDGET_STEM: budget_figure}
+    makers = {**PLOTS, **RESULT_PLOTS, **{stem: f for stem, (f, _) in PIXEL_PLOTS.items()}, BUDGET_STEM: budget_figure}
     for name, data in images.items():
         stem, fmt = name.rsplit(".", 1)
         caption = " ".join((makers[stem].__doc__ or "").strip().split("\n\n")[0].split())

@@ -102,7 +102,9 @@ def maps_from_burst(burst: BurstStatistics, max_side_px: int = 512, channel: str
     for r, c in channel_positions(info)[index]:
         part, black = burst.moments.subset(np.s_[r::rows, c::cols]), info.black_level_dn[r][c]
         means.append(part.mean() - black)
-        variances.append(unclipped(means[-1], part.variance(), info.white_level_dn - black))
+        # the clip level: the white level, or lower where the well fills first (the highest mean seen)
+        clip_dn = min(info.white_level_dn - black, float(np.nanmax(means[-1])))
+        variances.append(unclipped(means[-1], part.variance(), clip_dn))
     h, w = min(m.shape[0] for m in means), min(m.shape[1] for m in means)
     mean = np.mean([m[:h, :w] for m in means], axis=0)
     variance = np.mean([v[:h, :w] for v in variances], axis=0)
