@@ -163,7 +163,7 @@ def _tukey(shape: tuple[int, int], alpha: float) -> np.ndarray:
 
 def plane_spectrum(plane: np.ndarray) -> np.ndarray:
     """FFT of a detection plane after removing its mean and tapering its borders (no wrap-around edges)."""
-    return sp_fft.fft2((plane - plane.mean()) * tukey_window(plane.shape), workers=-1)
+    return sp_fft.fft2((plane - plane.mean()) * tukey_window(plane.shape), workers=1)
 
 
 def correlate(reference: np.ndarray, moving: np.ndarray, upsample_factor: int) -> tuple[np.ndarray, float]:
@@ -182,7 +182,7 @@ def correlate(reference: np.ndarray, moving: np.ndarray, upsample_factor: int) -
 def correlation_peak(reference_spectrum: np.ndarray, moving_spectrum: np.ndarray) -> np.ndarray:
     """Whole-pixel displacement (dy, dx) of the moving plane's content: the cross-correlation maximum."""
     product = moving_spectrum * reference_spectrum.conj()
-    correlation = np.abs(sp_fft.ifft2(product, workers=-1))
+    correlation = np.abs(sp_fft.ifft2(product, workers=1))
     peak = np.array(np.unravel_index(np.argmax(correlation), correlation.shape), dtype=np.float64)
     size = np.array(correlation.shape)
     return np.where(peak > size // 2, peak - size, peak)
@@ -194,7 +194,8 @@ class Reference:
 
     bin_px, spectrum : the coarse plane's decimation and its :func:`plane_spectrum`.
     fine_origin, fine_plane : the refinement window — the detection plane at the finest binning
-        (one CFA period) of a central region starting at full-resolution pixel ``fine_origin``.
+        (one CFA period) of a central region starting at full-resolution pixel ``fine_origin`` —
+        kept as its :func:`plane_spectrum`, computed once.
     fine_bin_px : full-resolution pixels per fine-plane pixel.
     """
 
@@ -214,7 +215,7 @@ def make_reference(pixels: np.ndarray, info: FrameInfo, params: "AlignParameters
     origin = tuple(_round_down((n - s) // 2, fine_bin) for n, s in zip(pixels.shape, size))
     window = pixels[origin[0]:origin[0] + size[0], origin[1]:origin[1] + size[1]]
     return Reference(bin_px, plane_spectrum(coarse_plane(pixels, info, bin_px)), origin, fine_bin,
-                     detection_plane(window, info, fine_bin))
+                     plane_spectrum(detection_plane(window, info, fine_bin)))
 
 
 def estimate_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo, upsample_factor: int = 50) -> Shift:

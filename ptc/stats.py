@@ -80,14 +80,19 @@ class ExactMoments:
     def variance(self) -> np.ndarray:
         """Per-pixel unbiased temporal variance (ddof = 1), float64, in DN², to float64 precision.
 
-        With Σx = q·N + r (integer division), Σ(x − mean)² = Σx² − q·(Σx + r) − r²/N, whose integer
-        part is exact in int64 for any N below ~2·10⁹ frames of 16-bit data (where Σx² < 2⁶³); no
-        (Σx)² is ever formed, so nothing cancels in floating point.
+        Exact integers throughout: N·Σx² − (Σx)² in int64 while it fits (N < 32,768 frames of 16-bit
+        data); beyond, with Σx = q·N + r, Σ(x − mean)² = Σx² − q·(Σx + r) − r²/N, whose integer part is
+        exact in int64 for any N below ~2·10⁹ frames (Σx² < 2⁶³). Nothing cancels in floating point.
         """
         n = self.n_frames
         if n < 2:
             raise ValueError("the variance needs at least 2 frames")
         s1 = self.sum_x.astype(np.int64)
+        if float(n) * float(n) * float(self.max_value) ** 2 < 2.0 ** 62:  # N·Σx² − (Σx)² fits int64: faster
+            numerator = self.sum_x2.astype(np.int64)
+            numerator *= n
+            numerator -= s1 * s1
+            return numerator / float(n * (n - 1))
         q, r = np.divmod(s1, n)
         s1 += r
         s1 *= q
