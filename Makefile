@@ -19,9 +19,12 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
+# Benchmarks (not tests): speed against the read/decode floors, --precision, and accuracy against the
+# statistical bound with the naive and EMVA 1288 peers. Minutes, not seconds.
 bench: $(STAMP)
 	$(PY) bench/bench_fit.py
 	$(PY) bench/bench_precision.py --docs docs/precision.md
+	$(MAKE) accuracy
 
 accuracy: $(STAMP)
 	$(PY) -m pip install -q emva1288
