@@ -17,7 +17,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 FOLDER = "fullframe-base-6000x4000-ramp-seed0"
-TARGETS = (None, 0.002, 0.001, 0.0005, 0.0002)
+TARGETS = (None, 0.001, 0.0002, 0.0001, 0.00007)
 
 CHILD = """
 import json, sys, time
@@ -45,11 +45,11 @@ def run(paths: list[str], target: float | None) -> dict:
 
 def table(rows: list[tuple[float | None, dict]], truth_gain: float) -> str:
     """The Markdown table of targets, frames used, time, errors and memory."""
-    lines = ["| target (rel. gain error) | frames used | run time s | achieved rel. stderr | |error| vs truth | peak RSS MB |",
+    lines = ["| target (rel. gain error) | frames used | run time s | achieved rel. stderr | abs. error vs truth | peak RSS MB |",
              "|---|---:|---:|---:|---:|---:|"]
     for target, r in rows:
         error = abs(r["gain"] / truth_gain - 1)
-        lines.append(f"| {'none (all frames)' if target is None else f'{100 * target:.2f} %'} | "
+        lines.append(f"| {'none (all frames)' if target is None else f'{100 * target:.3f} %'} | "
                      f"{r['precision']['frames_used']} | {r['seconds']:.2f} | {100 * r['gain_stderr'] / r['gain']:.4f} % | "
                      f"{100 * error:.4f} % | {r['peak_rss_mb']:.0f} |")
     return "\n".join(lines)
@@ -70,7 +70,12 @@ def main() -> None:
         with tempfile.NamedTemporaryFile("w", dir=args.docs.parent, delete=False, suffix=".tmp") as handle:
             handle.write(f"# `ptc fit --precision` on 32 frames × 24 MP\n\nCommand: `python bench/bench_precision.py "
                          f"--docs {args.docs}` (one run each; same machine and burst as docs/benchmarks.md).\n\n"
-                         f"{text}\n")
+                         f"{text}\n\nThe target is the gain's relative standard error. After the first frame ptc predicts "
+                         f"the frames it needs from the bound √(2/((N−1)·P)) (P = well-exposed pixels, ×1.15 margin), "
+                         f"reads them, fits, and reads more only if the achieved error is still above the target. "
+                         f"A 24 MP ramp holds so many pixels that two frames already give about 0.03 %; the time "
+                         f"left at two frames is the fixed cost (first-frame LibRaw decode proving the strip path, "
+                         f"shift measurement, estimate and fit).\n")
         Path(handle.name).replace(args.docs)
 
 
