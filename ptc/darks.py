@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ptc.errors import InputError
+from ptc.ingest.frame import FrameInfo
 
 METHODS = ("winsorized", "sigma-clip", "mean", "median")
 WINSOR_CLIP = 1.5  # winsorization bound, in current scales

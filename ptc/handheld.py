@@ -17,7 +17,7 @@ fit → masks, ``MASK_ITERATIONS`` times.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats as sps
@@ -25,8 +25,7 @@ from scipy import stats as sps
 from ptc.accumulate import BurstStatistics
 from ptc.align import (AlignParameters, FrameAlignment, fixed_pattern_factor, is_static, misalignment_mask,
                        misalignment_variance, model_variance, motion_mask, residual_shifts)
-from ptc.estimate import BinningParameters, channel_points
-from ptc.fit import FitError, FitParameters
+from ptc.fit import FitError
 
 MASK_ITERATIONS = 3
 ROBUST_BINS = 48
@@ -115,8 +114,7 @@ def burst_moved(record: list[FrameAlignment], align: AlignParameters) -> bool:
     return not (all(r.used for r in record) and is_static([r.shift for r in record], align.static_threshold_px))
 
 
-def assess(burst: BurstStatistics, record: list[FrameAlignment], align: AlignParameters,
-           binning: BinningParameters, fit: FitParameters, correct_drift: bool, threads: int) -> Alignment:
+def assess(burst: BurstStatistics, record: list[FrameAlignment], align: AlignParameters) -> Alignment:
     """For a burst that moved (and was aligned), build the drop mask with the iterated model."""
     if not burst_moved(record, align):
         return Alignment(record, static=True)

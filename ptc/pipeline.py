@@ -226,8 +226,7 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     """
     if burst.n_frames < 2:
         raise InputError(burst.paths[0], "only 1 frame: a burst needs at least 2 frames of the same scene")
-    alignment = None if record is None else assess(burst, record, params.align, params.binning, params.fit,
-                                                   params.correct_drift, params.threads)
+    alignment = None if record is None else assess(burst, record, params.align)
     moved = alignment is not None and not alignment.static
     fit_params = replace(params.fit, fixed_pattern_term=True) if moved else params.fit
     points = channel_points(burst, params.binning, params.correct_drift, params.threads,

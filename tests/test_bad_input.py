@@ -6,7 +6,6 @@ The cases and messages are tabulated in docs/robustness.md.
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import signal

@@ -16,7 +16,7 @@ from ptc.accumulate import accumulate
 from ptc.calsets import FrameGroup, characterize_groups, merge_into
 from ptc.pipeline import Parameters, characterize_frames
 from ptc.report import maps, series_plots
-from ptc.report.plots import channel_colour, figure_bytes
+from ptc.report.plots import channel_colour
 from ptc.series import SeriesStep, characterize_steps, step_statistics
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized

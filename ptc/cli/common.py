@@ -7,6 +7,7 @@ import functools
 import io
 import os
 import sys
+from typing import NoReturn
 
 import click
 
@@ -19,7 +20,7 @@ EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 
 
-def fail(message: str, code: int) -> "NoReturn":  # noqa: F821
+def fail(message: str, code: int) -> NoReturn:
     """Print one line ``ptc: error: <message>`` on stderr and exit with ``code``."""
     click.echo(f"ptc: error: {message}", err=True)
     sys.exit(code)

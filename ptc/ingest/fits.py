@@ -95,7 +95,7 @@ def scan_hdus(path: str) -> list[dict]:
         while offset < size and len(hdus) < MAX_HDUS:
             index = len(hdus)
             handle.seek(offset)
-            cards, start, ended = {}, offset, False
+            cards, ended = {}, False
             while not ended:
                 block = handle.read(BLOCK)
                 if len(block) < BLOCK:
