@@ -386,9 +386,10 @@ def test_ctrl_c_while_reading_exits_130_one_line_no_output(tmp_path):
     proc = subprocess.Popen(SLOW_CLI + ["fit", *map(str, paths), "-o", str(out), "--threads", "1"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     fd_dir, deadline, reading = Path(f"/proc/{proc.pid}/fd"), time.monotonic() + 30, False
+    later = {str(p) for p in paths[2:]}
     while not reading and time.monotonic() < deadline and proc.poll() is None:
-        try:  # it is reading once one of the burst's files is open
-            reading = any(os.readlink(fd).startswith(str(tmp_path)) for fd in fd_dir.iterdir())
+        try:  # well into the burst once a file after the second is open (the thread pool is running)
+            reading = any(os.readlink(fd) in later for fd in fd_dir.iterdir())
         except OSError:
             pass
         time.sleep(0.002)
@@ -430,3 +431,15 @@ def test_unusable_output_is_reported_before_any_frame_is_read(tmp_path):
     missing = tmp_path / "missing.dng"
     result = CliRunner().invoke(main, ["fit", *map(str, paths), str(missing), "-o", str(out)], catch_exceptions=False)
     assert result.exit_code == 2 and f"{out}: already exists" in result.stderr
+
+
+def test_ctrl_c_during_start_up_is_one_line_too(tmp_path):
+    """The console script guards the (slow) imports: an early Ctrl-C is exit 130 with one line, no traceback."""
+    proc = subprocess.Popen([sys.executable, "-c", "from ptc.entry import run; run()", "--help"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.15)  # well inside the imports of numpy/scipy/astropy/matplotlib/rawpy
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=30)
+    if proc.returncode == 0:
+        pytest.skip("start-up finished before the signal arrived (a very fast machine)")
+    assert proc.returncode == 130 and stderr.strip().splitlines() == ["ptc: error: interrupted"]
