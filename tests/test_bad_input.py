@@ -380,10 +380,18 @@ SLOW_CLI = [sys.executable, "-c",
             "from ptc.cli import main; main()"]
 
 
+def _default_sigint() -> None:
+    """In the child: SIGINT back to its default, so Python turns it into KeyboardInterrupt. A test run
+    started in the background by a non-interactive shell has SIGINT ignored, and children inherit that
+    (and rightly ignore Ctrl-C then)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_while_reading_exits_130_one_line_no_output(tmp_path):
     paths = _burst(tmp_path, n=16, width=512, height=384)
     out = tmp_path / "out.json"
     proc = subprocess.Popen(SLOW_CLI + ["fit", *map(str, paths), "-o", str(out), "--threads", "1"],
+                            preexec_fn=_default_sigint,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     fd_dir, deadline, reading = Path(f"/proc/{proc.pid}/fd"), time.monotonic() + 30, False
     later = {str(p) for p in paths[2:]}
@@ -436,6 +444,7 @@ def test_unusable_output_is_reported_before_any_frame_is_read(tmp_path):
 def test_ctrl_c_during_start_up_is_one_line_too(tmp_path):
     """The console script guards the (slow) imports: an early Ctrl-C is exit 130 with one line, no traceback."""
     proc = subprocess.Popen([sys.executable, "-c", "from ptc.entry import run; run()", "--help"],
+                            preexec_fn=_default_sigint,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(0.15)  # well inside the imports of numpy/scipy/astropy/matplotlib/rawpy
     proc.send_signal(signal.SIGINT)
