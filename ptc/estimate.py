@@ -124,15 +124,16 @@ def channel_points(burst: BurstStatistics, params: BinningParameters, correct_dr
                                   None if drop is None else drop[r::rows, c::cols])
                  for r, c in channel_positions(info)[channel]]
         signal, key, var = (p[0] if len(parts) == 1 else np.concatenate(p) for p in zip(*parts))
+        constant = var == 0.0  # the same value in every frame (judged before the drift correction)
         var -= signal * signal * drift[channel]
         finite = np.isfinite(signal) & np.isfinite(var) & np.isfinite(key)
         total = int(finite.size)
         if not finite.all():
-            signal, key, var = signal[finite], key[finite], var[finite]
+            signal, key, var, constant = signal[finite], key[finite], var[finite], constant[finite]
         black_mean = mean_channel_black_dn(info, channel)
         clip_high = min(info.white_level_dn - black_mean, float(np.max(signal))) if signal.size else 0.0
-        return _bin_channel(info.channel_names[channel], key, signal, var, params, burst.n_frames, black_mean,
-                            info.white_level_dn, clip_high, total)
+        return _bin_channel(info.channel_names[channel], key, signal, var, constant, params, burst.n_frames,
+                            black_mean, info.white_level_dn, clip_high, total)
 
     # numpy releases the GIL in these array passes: two channels at a time use both cores
     with ThreadPoolExecutor(max_workers=threads) as pool:
@@ -169,7 +170,8 @@ def neighbour_mean(plane: np.ndarray) -> np.ndarray:
     return key
 
 
-def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray, params: BinningParameters,
+def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.ndarray,
+                 params: BinningParameters,
                  n_frames: int, black_dn: float, white_dn: float, clip_high_dn: float,
                  total_pixels: int) -> ChannelPoints:
     low = low_cut(key, params.low_quantile)
@@ -183,6 +185,7 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
     counts = np.bincount(index, minlength=n_bins + 1)
     expected = expected_variance(key, index, var, counts, n_bins)
     outlier = var > expected * _outlier_ratio(n_frames, params.outlier_tail_probability)
+    outlier |= improbably_constant(constant, expected, n_frames, params.outlier_tail_probability)
     # own mean − neighbours' mean has noise variance v/N + v/(2N) = 1.5·v/N
     np.maximum(expected, 1.0 / 12.0, out=expected)
     expected *= 1.5 / n_frames
@@ -261,6 +264,23 @@ def expected_variance(key: np.ndarray, index: np.ndarray, var: np.ndarray, count
     centre = np.bincount(index, key, minlength=n_bins + 1)[:n_bins][filled] / counts[:n_bins][filled]
     mean_var = np.bincount(index, var, minlength=n_bins + 1)[:n_bins][filled] / counts[:n_bins][filled]
     return np.interp(key, centre, mean_var)
+
+
+def improbably_constant(constant: np.ndarray, expected: np.ndarray, n_frames: int,
+                        tail_probability: float) -> np.ndarray:
+    """Of the ``constant`` pixels (the same value in every frame), those whose expected variance makes
+    that improbable.
+
+    For integer data with noise σ ≳ 0.5 DN, N equal readings have probability ≈ (2πσ²)^−(N−1)/2 / √N
+    (about 0.28 for σ = 1 DN at N = 2, so honest dark pixels stay); below ``tail_probability`` the pixel
+    is stuck or clamped, not noisy (a constant patch would pull its bin's variance down).
+    """
+    zero = constant.copy()
+    if not zero.any():
+        return zero
+    log_p = -0.5 * (n_frames - 1) * np.log(2.0 * np.pi * np.maximum(expected[zero], 1.0 / 12.0)) - 0.5 * np.log(n_frames)
+    zero[zero] = log_p < np.log(tail_probability)
+    return zero
 
 
 def bins_for(n_pixels: int, params: BinningParameters) -> int:

@@ -80,11 +80,6 @@ def test_isolated_stuck_pixels_do_not_move_the_answer():
     assert abs(result.summary["gain_e_per_dn"].value - clean.value) < clean.stderr
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "a 40×40 patch of one constant value (3 % of the pixels, variance 0) lands in one bin per channel "
-    "and pulls its mean variance down: gain 2.111 ± 0.042 (model_misfit) vs 1.995 ± 0.007 clean, truth 2.0. "
-    "estimate._bin_channel rejects only variances above the chi-square upper tail, and the patch "
-    "passes the texture test because its neighbours are equal"))
 def test_constant_patch_does_not_bias_the_gain():
     frames, truth = _frames()
     for f in frames:
