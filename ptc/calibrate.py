@@ -117,9 +117,7 @@ def normalized_flat(flat: CalibrationFrame) -> np.ndarray:
     info: FrameInfo = flat.header["_info"]
     data = flat.data.astype(np.float64)
     if not flat.header.get("BIASSUB", False):
-        rows, cols = info.period
-        data = data - np.tile(info.black_map(), (info.height // rows + 1, info.width // cols + 1))[:info.height,
-                                                                                                   :info.width]
+        data = data - info.black_frame()
     out = np.full(data.shape, np.nan, np.float32)
     rows, cols = info.period
     for channel in range(len(info.channel_names)):

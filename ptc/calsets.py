@@ -395,9 +395,7 @@ def flat_signal(flat: Reduced, dark: Reduced | None, info: FrameInfo) -> tuple[n
     carries, expressed per flat frame (DN²: var_flat + var_dark·N_flat/N_dark). Without a dark the
     metadata black level is subtracted."""
     if dark is None:
-        rows, cols = info.period
-        black = np.tile(info.black_map(), (-(-info.height // rows), -(-info.width // cols)))[:info.height, :info.width]
-        return flat.stats.mean_image - black, flat.stats.variance_image.astype(np.float64)
+        return flat.stats.mean_image - info.black_frame(), flat.stats.variance_image.astype(np.float64)
     ratio = flat.stats.n_frames / dark.stats.n_frames
     return (flat.stats.mean_image.astype(np.float64) - dark.stats.mean_image,
             flat.stats.variance_image + ratio * dark.stats.variance_image.astype(np.float64))

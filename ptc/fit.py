@@ -272,9 +272,13 @@ def fit_channel(points: ChannelPoints, params: FitParameters) -> ChannelResult:
     )
 
 
-def combined_model(fits: list[AffineFit], misfit_sigma: float) -> tuple[float, float, float]:
-    """(a, b, c) of the channels together: (a, b) as in :func:`combine_fits`, c inverse-variance weighted."""
-    theta, _, _ = combine_fits(fits, misfit_sigma)
-    weights = [1.0 / f.c_stderr ** 2 for f in fits if f.c_stderr > 0]
-    c = sum(w * f.c for w, f in zip(weights, [f for f in fits if f.c_stderr > 0])) / sum(weights) if weights else 0.0
-    return float(theta[0]), float(theta[1]), float(c)
+def combined_signal2_term(fits: list[AffineFit]) -> tuple[float, float]:
+    """The channels' c (signal² coefficient) together, inverse-variance weighted, and its standard error.
+
+    (0, NaN) when no channel fitted the term.
+    """
+    fitted = [f for f in fits if f.c_stderr > 0]
+    if not fitted:
+        return 0.0, math.nan
+    weights = [1.0 / f.c_stderr ** 2 for f in fitted]
+    return sum(w * f.c for w, f in zip(weights, fitted)) / sum(weights), 1.0 / math.sqrt(sum(weights))

@@ -123,8 +123,7 @@ def assess(burst: BurstStatistics, record: list[FrameAlignment], align: AlignPar
     residuals = residual_shifts([r.shift for r in used], [r.integer_shift for r in used])
     mean = burst.moments.mean()
     variance = burst.moments.variance()
-    black = np.tile(info.black_map(), (-(-info.height // info.period[0]), -(-info.width // info.period[1])))
-    signal = mean - black[:info.height, :info.width]
+    signal = mean - info.black_frame()
     n = burst.n_frames
     drop = misalignment_mask(misalignment_variance(mean, info.period, residuals), np.maximum(variance, 1.0),
                              align.misalignment_fraction)

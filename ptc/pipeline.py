@@ -17,7 +17,7 @@ from ptc.errors import InputError
 from ptc.estimate import BinningParameters, channel_points, drift_variance, illumination_factors
 from ptc.calsets import CalibrationSets, CalsetParameters, characterize_sets, merge_into
 from ptc.align import AlignParameters, FrameAlignment, apply_shifts, burst_crop, measure_stream
-from ptc.fit import FitError, FitParameters, combine_fits, combined_model, derived_estimates, fit_channel
+from ptc.fit import FitError, FitParameters, combine_fits, combined_signal2_term, derived_estimates, fit_channel
 from ptc.handheld import Alignment, assess, burst_moved
 from ptc.precision import frames_needed, more_frames, read_frames
 from ptc.group import check_distinct_files, single_group
@@ -242,8 +242,7 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     if alignment is not None:
         inputs["alignment"] = alignment.describe(params.align)
     if moved:
-        inputs["alignment"]["fixed_pattern"] = fixed_pattern_term([c.fit for c in channels], alignment.kappa,
-                                                                  fit_params)
+        inputs["alignment"]["fixed_pattern"] = fixed_pattern_term([c.fit for c in channels], alignment.kappa)
     stages = stages_record(burst, params, alignment)
     stages["skipped"] += [{"stage": f"fit:{name}", "reason": reason} for name, reason in unfit]
     return FitResult(summary=summary, channels=channels, inputs=inputs, parameters=asdict(params),
@@ -267,15 +266,13 @@ def fit_channels(points: list, fit_params: FitParameters) -> tuple[list, list[tu
     return channels, unfit
 
 
-def fixed_pattern_term(fits: list, kappa: float, fit_params: FitParameters) -> dict:
+def fixed_pattern_term(fits: list, kappa: float) -> dict:
     """The fitted c·signal² term of an aligned burst and the PRNU it suggests, σ_p = √(c/κ).
 
     Indicative only: c also takes up whatever misalignment the masks left, which its standard error
     (statistical only) does not cover; flat fields measure PRNU properly.
     """
-    _, _, c = combined_model(fits, fit_params.misfit_sigma)
-    weights = [1.0 / f.c_stderr ** 2 for f in fits if f.c_stderr > 0]
-    c_se = 1.0 / math.sqrt(sum(weights)) if weights else math.nan
+    c, c_se = combined_signal2_term(fits)
     prnu = 100.0 * math.sqrt(c / kappa) if kappa > 0 and c > 0 else None
     return {"signal2_coefficient": c, "signal2_coefficient_stderr": c_se, "prnu_percent_indicative": prnu,
             "note": "c·signal² absorbs PRNU seen through the frame shifts (κ·σ_p²) and any unmasked "

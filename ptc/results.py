@@ -91,8 +91,8 @@ class ChannelResult:
             "black_level_dn": self.black_level_dn,
             "clip_level_dn": self.clip_level_dn,
             "n_pixels": self.n_pixels,
-            "fit": _plain(asdict(self.fit)),
-            "points": [_plain(asdict(p)) for p in self.points],
+            "fit": json_safe(asdict(self.fit)),
+            "points": [json_safe(asdict(p)) for p in self.points],
         })
         return out
 
@@ -114,9 +114,9 @@ class FitResult:
             "ptc_version": self.ptc_version,
             "summary": {k: e.to_dict() for k, e in self.summary.items()},
             "channels": [c.to_dict() for c in self.channels],
-            "inputs": _plain(self.inputs),
-            "parameters": _plain(self.parameters),
-            "stages": _plain(self.stages),
+            "inputs": json_safe(self.inputs),
+            "parameters": json_safe(self.parameters),
+            "stages": json_safe(self.stages),
         }
 
     def to_json(self) -> str:
@@ -139,12 +139,12 @@ def _none_to_nan(x: float | None) -> float:
     return math.nan if x is None else float(x)
 
 
-def _plain(obj: Any) -> Any:
+def json_safe(obj: Any) -> Any:
     """Recursively turn numpy scalars, tuples and non-finite floats into JSON-safe values."""
     if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
+        return {str(k): json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
+        return [json_safe(v) for v in obj]
     if hasattr(obj, "item") and callable(obj.item):  # numpy scalar
         obj = obj.item()
     if isinstance(obj, float):

@@ -74,6 +74,12 @@ class FrameInfo:
         """Black level per tile position as a float64 array of shape ``period``, in DN."""
         return np.asarray(self.black_level_dn, dtype=np.float64)
 
+    def black_frame(self) -> np.ndarray:
+        """Black level of every pixel as a float64 array of shape (height, width), in DN."""
+        rows, cols = self.period
+        tiles = (-(-self.height // rows), -(-self.width // cols))
+        return np.tile(self.black_map(), tiles)[:self.height, :self.width]
+
     def with_changes(self, **changes) -> "FrameInfo":
         """A copy with some fields replaced."""
         return replace(self, **changes)

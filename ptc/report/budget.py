@@ -24,7 +24,7 @@ from ptc.errors import InputError
 from ptc.quantities import QUANTITIES
 from ptc.report.plots import DPI, FIGURE_SIZE_IN, figure_bytes
 from ptc.report.text import align_rows
-from ptc.results import _plain
+from ptc.results import json_safe
 
 SCHEMA = "ptc.budget/1"
 ELECTRONS = QUANTITIES["read_noise_e"].unit
@@ -159,7 +159,7 @@ class NoiseBudget:
         """The budget as a ``ptc.budget/1`` JSON-ready dict (non-finite numbers as null)."""
         derived = {k: getattr(self, k) for k in ("full_well_e", "gain_e_per_dn", "saturation_e", "dark_signal_e",
                                                   "quantization_variance_e2", "full_well_density_e_per_um2")}
-        return _plain({
+        return json_safe({
             "schema": SCHEMA, "ptc_version": __version__, "spec": asdict(self.spec), "derived": derived,
             "levels": [asdict(level) for level in self.levels], "affine": asdict(self.affine),
             "dynamic_range": asdict(self.dynamic_range),
