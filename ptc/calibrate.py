@@ -23,6 +23,7 @@ from ptc.errors import InputError
 from ptc.ingest.frame import Frame, FrameInfo
 
 MASTER_DARK_TYPE = "Master Dark"
+EXPOSURE_RTOL = 1e-3  # relative difference below which a light's and a dark's exposures count as equal
 HEADER_SKIP = {"SIMPLE", "BITPIX", "NAXIS", "NAXIS1", "NAXIS2", "EXTEND", "BZERO", "BSCALE", "END", "DATAMAX",
                "SATURATE", "BLKLEVEL", "PEDESTAL", "COMMENT", "HISTORY", ""}
 
@@ -33,7 +34,7 @@ def _info_cards(info: FrameInfo) -> dict:
              "DATE-OBS": info.timestamp}
     if info.gain_setting is not None:
         cards["GAIN"] = info.gain_setting
-    elif info.iso is not None:
+    if info.iso is not None and info.iso != info.gain_setting:
         cards["ISOSPEED"] = info.iso
     if info.cfa_pattern != "mono":
         cards.update(BAYERPAT=info.cfa_pattern, XBAYROFF=0, YBAYROFF=0)
@@ -141,6 +142,14 @@ def check_master_fits(light: FrameInfo, master: CalibrationFrame, role: str) -> 
                                      f"{master.header['_pattern']}")
 
 
+def exposure_scale(light_exposure_s: float | None, dark_exposure_s: float | None) -> float:
+    """Light / dark exposure: the dark-current scale (1 when equal within EXPOSURE_RTOL or either is unknown)."""
+    if not (light_exposure_s and dark_exposure_s) or math.isclose(light_exposure_s, dark_exposure_s,
+                                                                  rel_tol=EXPOSURE_RTOL):
+        return 1.0
+    return light_exposure_s / dark_exposure_s
+
+
 def dark_to_subtract(light: FrameInfo, dark: CalibrationFrame, bias: CalibrationFrame | None) -> tuple[np.ndarray, float]:
     """The frame (DN) to subtract from ``light`` and the dark's exposure scale factor.
 
@@ -154,9 +163,8 @@ def dark_to_subtract(light: FrameInfo, dark: CalibrationFrame, bias: Calibration
         raise InputError(dark.path, "master dark is bias-subtracted (BIASSUB=T): give the master bias with --bias")
     if bias is not None and bias.header.get("PTCCAL") == "DARK":
         raise InputError(bias.path, "is a master dark, not a bias")
-    ratio = 1.0
-    if light.exposure_s and dark.exposure_s and not math.isclose(light.exposure_s, dark.exposure_s, rel_tol=1e-3):
-        ratio = light.exposure_s / dark.exposure_s
+    ratio = exposure_scale(light.exposure_s, dark.exposure_s)
+    if ratio != 1.0:
         warnings.warn(f"{light.path}: exposure {light.exposure_s:g} s, master dark {dark.exposure_s:g} s: "
                       f"dark current scaled by {ratio:.4g}", stacklevel=2)
     if bias_subtracted:

@@ -18,9 +18,9 @@ def main(debug: bool) -> None:
 
 
 def _register() -> None:
-    from ptc.cli import bench, budget, calibrate, compare, darkframe, export, fit, info, report, simulate
+    from ptc.cli import bench, budget, calibrate, compare, darkframe, export, fit, info, library, report, simulate
 
-    for module in (fit, info, simulate, compare, report, budget, export, darkframe, calibrate, bench):
+    for module in (fit, info, simulate, compare, report, budget, export, darkframe, calibrate, library, bench):
         main.add_command(module.command)
 
 

@@ -9,6 +9,8 @@ from ptc.calibrate import write_master
 from ptc.cli.common import handle_errors, override_options, overrides_from, progress_bar
 from ptc.darks import METHODS, CombineParameters, build_master
 from ptc.defects import DefectParameters, defect_table, defects_text, find_defects
+from ptc.errors import InputError
+from ptc.library import open_library, plan_darks, store_master
 
 
 def summary(master, defects) -> str:
@@ -30,7 +32,10 @@ def summary(master, defects) -> str:
 
 @click.command("darkframe")
 @click.argument("darks", nargs=-1, required=True, type=click.Path(dir_okay=False))
-@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="Master dark FITS to write.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
+              help="Master dark FITS to write (darks of one group of settings).")
+@click.option("--library", "library_dir", type=click.Path(file_okay=False), default=None,
+              help="Master library folder: one master per group of settings, named from them and indexed.")
 @click.option("--bias", "bias", multiple=True, type=click.Path(dir_okay=False),
               help="Bias frame(s); their combination is subtracted (BIASSUB=T). Repeat the option per file.")
 @click.option("--method", type=click.Choice(METHODS), default=CombineParameters.method, show_default=True,
@@ -49,17 +54,37 @@ def summary(master, defects) -> str:
 @click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="Decode/combine threads.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar, no summary.")
 @handle_errors
-def command(darks, output, bias, method, sigma, false_alarm, hot_pixels, max_memory, scratch_dir, force,
+def command(darks, output, library_dir, bias, method, sigma, false_alarm, hot_pixels, max_memory, scratch_dir, force,
             black_dn, white_dn, pattern, exposure_s, threads, quiet):
-    """Combine DARKS into a master dark (float32 FITS with BADPIX and NREJECT extensions)."""
+    """Combine DARKS into a master dark (float32 FITS with BADPIX and NREJECT extensions).
+
+    With --library DIR: one master per group of settings (camera, size, CFA, gain/ISO, offset, exposure,
+    temperature), each written into DIR under a name made from its settings and indexed.
+    """
+    if (output is None) == (library_dir is None):
+        raise InputError(None, "give either -o FILE (one master) or --library DIR (one master per group)")
+    if library_dir is not None and hot_pixels:
+        raise InputError(None, "--hot-pixels needs -o FILE (one master)")
     params = CombineParameters(method=method, sigma_low=sigma, sigma_high=sigma)
-    with progress_bar(len(darks) + len(bias), "frames", enabled=not quiet) as bar:
-        master = build_master(list(darks), overrides_from(black_dn, white_dn, pattern, exposure_s), params,
-                              list(bias), threads, max_memory * 2 ** 20, scratch_dir, on_frame=lambda _: bar.update(1))
-    defects = find_defects(master.data, master.info, DefectParameters(false_alarm=false_alarm))
-    write_master(output, master, defects, force)
-    if hot_pixels:
-        records = defect_table(defects, master.data, master.info)
-        write_atomically(hot_pixels, defects_text(records, hot_pixels.lower().endswith(".json")), force)
-    if not quiet:
-        click.echo(summary(master, defects), nl=False)
+    overrides = overrides_from(black_dn, white_dn, pattern, exposure_s)
+    if library_dir is None:
+        groups = [(None, list(darks), list(bias))]
+    else:
+        library = open_library(library_dir, missing_ok=True)
+        groups = [(plan, plan.darks, plan.biases) for plan in plan_darks(library, darks, bias, overrides, force)]
+    with progress_bar(sum(len(d) + len(b) for _, d, b in groups), "frames", enabled=not quiet) as bar:
+        for plan, dark_paths, bias_paths in groups:
+            master = build_master(dark_paths, overrides, params, bias_paths, threads, max_memory * 2 ** 20,
+                                  scratch_dir, on_frame=lambda _: bar.update(1))
+            defects = find_defects(master.data, master.info, DefectParameters(false_alarm=false_alarm))
+            if plan is None:
+                write_master(output, master, defects, force)
+                if hot_pixels:
+                    records = defect_table(defects, master.data, master.info)
+                    write_atomically(hot_pixels, defects_text(records, hot_pixels.lower().endswith(".json")), force)
+                heading = ""
+            else:
+                library, entry = store_master(library, plan, master, defects)
+                heading = library.path(entry) + (f" (replaces {plan.replaces.file})" if plan.replaces else "") + "\n"
+            if not quiet:
+                click.echo(heading + summary(master, defects), nl=False)
