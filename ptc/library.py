@@ -347,7 +347,7 @@ def _replaced(library: Library, entry: Master, force: bool) -> Master | None:
     """The master with ``entry``'s key that ``force`` lets it replace; InputError when it may not be written."""
     existing = library.with_key(entry.key)
     if existing is not None and not force:
-        raise InputError(library.path(existing), f"already holds the {entry.describe()} (use --force to replace it)")
+        raise InputError(library.path(existing), f"is already the library's {entry.describe()} (use --force to replace it)")
     taken = library.masters.get(entry.file)
     if taken is not None and taken.key != entry.key:
         raise InputError(library.path(taken), f"is another master ({taken.describe()}); move it out of the library")

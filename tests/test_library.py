@@ -164,13 +164,13 @@ def test_temperature_nearest_and_warned_beyond_the_tolerance(library, tmp_path):
     cold = light(tmp_path, "cold.fits", exposure=60.0, temp=-19.5)  # the 300 s −20 °C dark beats the 60 s −10 °C one
     selection = select_masters(open_library(library), light_entry(cold))
     assert selection.dark.set_temperature_c == -20 and selection.exposure_ratio == pytest.approx(0.2)
-    warm = light(tmp_path, "warm.fits", temp=-13.0)  # 3 °C from −10, 7 °C from −20
-    result = run("calibrate", warm, "--library", library, "-o", tmp_path / "out")
+    off = light(tmp_path, "off.fits", temp=-13.0)  # 3 °C from −10, 7 °C from −20
+    result = run("calibrate", off, "--library", library, "-o", tmp_path / "out")
     assert result.exit_code == 0, result.output
-    assert result.stderr == (f"ptc: warning: {warm}: 3.0 °C colder than the master dark "
+    assert result.stderr == (f"ptc: warning: {off}: 3.0 °C colder than the master dark "
                              "dark_SimCam_32x24_mono_gain100_offset50_300s_-10C.fits (-13 vs -10 °C), more than the "
                              "1 °C tolerance\n")
-    quiet = run("calibrate", warm, "--library", library, "-o", tmp_path / "out2", "--temperature-tolerance", "5")
+    quiet = run("calibrate", off, "--library", library, "-o", tmp_path / "out2", "--temperature-tolerance", "5")
     assert quiet.exit_code == 0 and "tolerance" not in quiet.stderr
 
 
@@ -196,7 +196,7 @@ def test_existing_key_is_replaced_only_with_force(library, tmp_path):
     target = library / "dark_SimCam_32x24_mono_gain100_offset50_300s_-10C.fits"
     stamp = target.stat().st_mtime_ns
     refused = run("darkframe", *paths, "--library", library)
-    assert refused.exit_code == 2 and "already holds" in refused.stderr and "--force" in refused.stderr
+    assert refused.exit_code == 2 and "is already the library's dark SimCam" in refused.stderr and "--force" in refused.stderr
     assert target.stat().st_mtime_ns == stamp
     # the same key under another name (copied in): --force replaces it and removes the old file
     os.rename(target, library / "copied.fits")
