@@ -261,3 +261,19 @@ def test_a_master_or_a_repeated_file_among_the_darks_is_refused_before_any_outpu
         result = run("darkframe", *darks, extra, "--library", tmp_path / "new")
         assert result.exit_code == 2 and not (tmp_path / "new").exists()
         assert ("already a ptc calibration product" if extra == master else "given twice") in result.stderr
+
+
+def test_a_failed_index_write_leaves_the_old_index_and_no_partial_file(library, monkeypatch):
+    before = (library / INDEX_NAME).read_bytes()
+    next(library.glob("*_60s_*.fits")).unlink()
+    changed = open_library(library)
+    assert not changed.index_current and len(changed.masters) == 2
+
+    def interrupted(*args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        save_index(changed)
+    assert (library / INDEX_NAME).read_bytes() == before
+    assert sorted(p.name for p in library.iterdir() if p.name.startswith(".")) == []
