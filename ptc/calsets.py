@@ -63,6 +63,8 @@ class CalsetParameters:
     prnu_highpass_px : side (pixels of one CFA plane) of the box filter subtracted from the flat before
         PRNU, removing illumination fall-off; None: no high-pass.
     false_alarm : expected normal pixels flagged hot (or dead) by chance (:mod:`ptc.defects`).
+    defect_tail_fit_z, defect_tail_refit_z : the quantile ranges (normal units) the defect cuts' tail
+        models are fitted over, first and second pass (:class:`ptc.defects.DefectParameters`).
     dead_response_fraction : a dead pixel also responds below this fraction of its channel's median.
     temperature_spread_c : frames whose temperatures lie within this span (°C) form one group.
     threads : frames decoded in parallel.
@@ -71,6 +73,8 @@ class CalsetParameters:
 
     prnu_highpass_px: int | None = None
     false_alarm: float = 1.0
+    defect_tail_fit_z: float = DefectParameters.tail_fit_z
+    defect_tail_refit_z: float = DefectParameters.tail_refit_z
     dead_response_fraction: float = 0.5
     temperature_spread_c: float = MAX_TEMPERATURE_SPREAD_C
     threads: int = 2
@@ -241,6 +245,11 @@ def channel_map(info: FrameInfo, shape: tuple[int, int]) -> np.ndarray:
     return layout[np.arange(shape[0])[:, None] % rows, np.arange(shape[1])[None, :] % cols]
 
 
+def defect_parameters(params: CalsetParameters) -> DefectParameters:
+    """The :mod:`ptc.defects` parameters of the sets' analysis."""
+    return DefectParameters(params.false_alarm, params.defect_tail_fit_z, params.defect_tail_refit_z)
+
+
 def hot_pixels(darks: list[Reduced], bias: Reduced | None, info: FrameInfo,
                params: CalsetParameters) -> tuple[Defects, np.ndarray, str]:
     """Hot pixels (mask values 1) of the dark-rate map (DN/s) per CFA colour; the map; what it is."""
@@ -252,7 +261,7 @@ def hot_pixels(darks: list[Reduced], bias: Reduced | None, info: FrameInfo,
     else:
         rate = long.stats.mean_image - (bias.stats.mean_image if bias else 0.0)
         source = f"dark level (DN) of {long.group.label}" + (f" − {bias.group.label}" if bias else "")
-    defects = find_defects(rate, info, DefectParameters(params.false_alarm))
+    defects = find_defects(rate, info, defect_parameters(params))
     defects.mask[defects.mask != HOT] = GOOD
     return defects, rate, source
 
@@ -260,7 +269,7 @@ def hot_pixels(darks: list[Reduced], bias: Reduced | None, info: FrameInfo,
 def dead_pixels(signal: np.ndarray, info: FrameInfo, params: CalsetParameters) -> Defects:
     """Dead pixels (mask values 2) of a dark-subtracted flat (DN): below the false-alarm threshold and
     below ``dead_response_fraction`` of their channel's median response."""
-    defects = find_defects(signal, info, DefectParameters(params.false_alarm))
+    defects = find_defects(signal, info, defect_parameters(params))
     centre = np.array([lv.centre_dn for lv in defects.levels])[channel_map(info, signal.shape)]
     dead = (defects.mask == DEAD) & ~(signal >= params.dead_response_fraction * centre)
     defects.mask[:] = np.where(dead, DEAD, GOOD)
@@ -541,6 +550,7 @@ def defect_stages(record: _Record, main: list[Reduced], bias: Reduced | None, fl
         record.put("hot_pixel_count", count_estimate("hot_pixel_count", hot.hot_count, params.false_alarm))
         record.inputs["hot_pixels_from"] = source
         record.inputs["defect_threshold_k"] = hot.levels[0].k
+        record.inputs["hot_pixel_levels"] = [asdict(level) for level in hot.levels]
         record.ran.append("hot_pixels")
     else:
         record.skip("hot_pixels", "no hot pixels without dark frames")
@@ -550,6 +560,7 @@ def defect_stages(record: _Record, main: list[Reduced], bias: Reduced | None, fl
         mask[dead.mask == DEAD] = DEAD
         records += defect_table(dead, signal, info)
         record.put("dead_pixel_count", count_estimate("dead_pixel_count", dead.dead_count, params.false_alarm))
+        record.inputs["dead_pixel_levels"] = [asdict(level) for level in dead.levels]
         record.ran.append("dead_pixels")
     else:
         record.skip("dead_pixels", "no dead pixels without flats")

@@ -183,3 +183,23 @@ def test_files_grouped_by_exposure_and_merged_into_a_burst(tmp_path):
     data = json.loads(merged.to_json())
     assert data["summary"]["dark_current_e_per_s"]["unit"] == "e-/s"
     assert "dsnu_e" in data["channels"][0] and data["inputs"]["calibration_sets"]["prnu_from"]
+
+
+def test_hot_pixels_and_dsnu_on_a_skewed_dark_current():
+    """fullframe-base's 40 % gamma DSNU (a long right tail of ordinary pixels) with 0.05 % hot pixels:
+    recall and precision ≥ 99 % (1 MP: 500 hot pixels, so ≤ 5 chance hits, P(Poisson(1) > 5) < 1e-3), and
+    the DSNU, with the flagged pixels left out, is the realized pattern's."""
+    wide = replace(pr.resized(BASE, 1000, 1000), dsnu_fraction=0.4)
+    darks = [group_of("dark", replace(wide, exposure_s=t), 4, 100 + i) for i, t in enumerate((2.0, 20.0))]
+    result = characterize_groups(darks, [], [], GAIN)
+    pattern = sensor_pattern(wide, 0)
+    truth = {tuple(p) for p in pattern.hot_pixels.tolist()}
+    found = {(d["row"], d["column"]) for d in result.defects if d["kind"] == "hot"}
+    assert len(truth) == 500
+    assert len(truth & found) / len(truth) >= 0.99 and len(truth & found) / len(found) >= 0.99
+    good = np.ones(pattern.dsnu.shape, bool)
+    good[tuple(pattern.hot_pixels.T)] = False
+    signal_e = wide.dark_current_e_per_s * 20.0 * pattern.dsnu
+    for (name, figures), (r, c) in zip(result.channels.items(), ((0, 0), (0, 1), (1, 0), (1, 1))):
+        plane, keep = signal_e[r::2, c::2], good[r::2, c::2]
+        assert within(figures["dsnu_e"], float(np.std(plane[keep], ddof=1))), name
