@@ -86,6 +86,9 @@ class DriftReference:
 class BurstAccumulator:
     """Frames in, :class:`BurstStatistics` out, one frame at a time (so a caller may stop early).
 
+    The accumulator keeps a reference to the pixels of the first frame and of up to one more, so
+    frames given to it must not be modified afterwards.
+
     A frame is refused (InputError naming it) when its settings differ from the first frame's
     (MixedSettings), its levels or pixel type differ, its illumination is far from the first frame's,
     or (first frame) it is saturated everywhere. With ``on_reject`` such a frame is handed to it and
@@ -97,6 +100,7 @@ class BurstAccumulator:
         self.on_frame, self.on_reject = on_frame, on_reject
         self.first: Frame | None = None
         self.moments = self.reference = self.first_signal = None
+        self.held: np.ndarray | None = None  # pixels of an accepted frame not yet in the moments
         self.signals: list[list[np.ndarray]] = []
         self.paths: list[str] = []
 
@@ -130,18 +134,30 @@ class BurstAccumulator:
                 raise
             self.on_reject(err)
             return False
-        self.moments.add(frame.pixels)
+        self._add_pixels(frame.pixels)
         self.signals.append(signal)
         self.paths.append(frame.info.path)
         if self.on_frame is not None:
             self.on_frame(frame)
         return True
 
+    def _add_pixels(self, pixels: np.ndarray) -> None:
+        """Fold frames into the moments two at a time (half the passes over the frame-sized sums):
+        the first of a pair waits in ``held`` until the second arrives or the statistics are taken."""
+        if self.held is None and isinstance(self.moments, ExactMoments):
+            self.held = pixels
+            return
+        self.moments.add(*([] if self.held is None else [self.held]), pixels)
+        self.held = None
+
     def statistics(self) -> BurstStatistics:
         """The burst so far. It shares the accumulator's sums, which estimating only reads, so more frames
         may be added afterwards and the statistics taken again."""
         if self.first is None:
             raise InputError(None, "no usable frames given")
+        if self.held is not None:
+            self.moments.add(self.held)
+            self.held = None
         return BurstStatistics(self.first.info, self.moments, np.asarray(self.signals, dtype=np.float64),
                                self.reference.n_pixels, list(self.paths))
 

@@ -24,6 +24,8 @@ are black-subtracted DN, variances DN².
 from __future__ import annotations
 
 import math
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Iterable, Iterator
@@ -328,31 +330,56 @@ class FrameAlignment:
     measured: bool = True
 
 
-def measure_stream(frames: Iterable[Frame], params: AlignParameters,
-                   record: list[FrameAlignment]) -> Iterator[Frame]:
-    """Pass 1: yield every frame unchanged while measuring its shift against the first frame.
+class ShiftMeter:
+    """Pass 1's shift measurement, in a worker thread beside the accumulation.
 
-    Each frame's :class:`FrameAlignment` (shift, whole-period shift, ``used``) is appended to
-    ``record`` before the frame is yielded. Frames whose shift exceeds ``params.max_shift_px`` are
-    marked unused. Memory: the reference's small planes only.
+    :meth:`stream` yields every frame unchanged as soon as it arrives and hands its shift estimate
+    to the worker (FFTs and array passes release the GIL, so it runs on the second core); at most
+    ``max_pending`` frames wait there, so memory stays a few frames. :attr:`record` waits for the
+    pending estimates and returns one :class:`FrameAlignment` per measured frame, in arrival order.
+    Frames whose shift exceeds ``params.max_shift_px`` are marked unused; frames of another size or
+    CFA period are passed on unmeasured (the accumulation that consumes them names the mismatch).
     """
-    reference = first = None
-    for frame in frames:
-        if reference is None:
-            reference, first = make_reference(frame.pixels, frame.info, params), frame
-            shift = Shift(0.0, 0.0, 0.0)
-        elif frame.pixels.shape != first.pixels.shape or frame.info.period != first.info.period:
-            yield frame  # not measurable: the accumulation that consumes it names the mismatch
-            continue
-        else:
-            shift = estimate_shift(reference, frame.pixels, frame.info, params.upsample_factor)
-        measured = shift.match_error <= params.max_match_error  # False for NaN too
+
+    def __init__(self, params: AlignParameters, max_pending: int = 2):
+        self.params, self.max_pending = params, max_pending
+        self._record: list[FrameAlignment] = []
+        self._pending: deque = deque()  # (frame info, future of its Shift)
+
+    @property
+    def record(self) -> list[FrameAlignment]:
+        """The alignment of every frame streamed so far (waits for the worker)."""
+        while self._pending:
+            self._settle_oldest()
+        return self._record
+
+    def stream(self, frames: Iterable[Frame]) -> Iterator[Frame]:
+        reference = first = None
+        with ThreadPoolExecutor(max_workers=1) as worker:
+            for frame in frames:
+                if reference is None:
+                    reference, first = make_reference(frame.pixels, frame.info, self.params), frame
+                    self._record.append(self._entry(frame.info, Shift(0.0, 0.0, 0.0)))
+                elif frame.pixels.shape != first.pixels.shape or frame.info.period != first.info.period:
+                    yield frame
+                    continue
+                else:
+                    self._pending.append((frame.info, worker.submit(
+                        estimate_shift, reference, frame.pixels, frame.info, self.params.upsample_factor)))
+                    while len(self._pending) > self.max_pending:
+                        self._settle_oldest()
+                yield frame
+
+    def _settle_oldest(self) -> None:
+        info, future = self._pending.popleft()
+        self._record.append(self._entry(info, future.result()))
+
+    def _entry(self, info: FrameInfo, shift: Shift) -> FrameAlignment:
+        measured = shift.match_error <= self.params.max_match_error  # False for NaN too
         if not measured:
             shift = Shift(0.0, 0.0, shift.match_error)
-        used = measured and max(abs(shift.dy), abs(shift.dx)) <= params.max_shift_px
-        record.append(FrameAlignment(frame.info.path, shift, integer_cfa_shift(shift, frame.info.period), used,
-                                     measured))
-        yield frame
+        used = measured and max(abs(shift.dy), abs(shift.dx)) <= self.params.max_shift_px
+        return FrameAlignment(info.path, shift, integer_cfa_shift(shift, info.period), used, measured)
 
 
 def burst_crop(shape: tuple[int, int], record: list[FrameAlignment], period: tuple[int, int]) -> Crop:

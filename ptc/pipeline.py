@@ -16,7 +16,7 @@ from ptc.accumulate import BurstAccumulator, BurstStatistics, MixedSettings, acc
 from ptc.errors import InputError
 from ptc.estimate import BinningParameters, channel_points, drift_variance, illumination_factors
 from ptc.calsets import CalibrationSets, CalsetParameters, characterize_sets, merge_into
-from ptc.align import AlignParameters, FrameAlignment, apply_shifts, burst_crop, measure_stream
+from ptc.align import AlignParameters, FrameAlignment, ShiftMeter, apply_shifts, burst_crop
 from ptc.fit import FitError, FitParameters, combine_fits, combined_signal2_term, derived_estimates, fit_channel
 from ptc.handheld import Alignment, assess, burst_moved
 from ptc.precision import frames_needed, more_frames, read_frames
@@ -157,20 +157,20 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
     static burst (every shift below the threshold) is done after that one pass; a burst that moved is
     read again (pass 2), each frame cut to its whole-CFA-period aligned view of the common crop.
     """
-    record: list[FrameAlignment] | None = None if params.align_mode == "off" else []
-    frames = iter(open_frames() if record is None else measure_stream(open_frames(), params.align, record))
+    meter = None if params.align_mode == "off" else ShiftMeter(params.align)
+    frames = iter(open_frames() if meter is None else meter.stream(open_frames()))
     accumulator = BurstAccumulator(on_frame, on_reject)
     try:
         read_frames(frames, accumulator, 1)
         pixels = accumulator.reference_share * (accumulator.first.pixels.size if accumulator.first else 0)
         exhausted = not read_frames(frames, accumulator, frames_needed(pixels, params.precision) - 1)
-        if record is None or not burst_moved(record, params.align):
-            result = characterize_burst(accumulator.statistics(), params, record)
+        if meter is None or not burst_moved(meter.record, params.align):
+            result = characterize_burst(accumulator.statistics(), params, alignment_record(meter))
             while not exhausted and precision_short(result, params.precision):
                 achieved = relative_gain_error(result)
                 exhausted = not read_frames(frames, accumulator,
                                             more_frames(accumulator.n_frames, achieved, params.precision))
-                result = characterize_burst(accumulator.statistics(), params, record)
+                result = characterize_burst(accumulator.statistics(), params, alignment_record(meter))
             if on_burst is not None:
                 on_burst(accumulator.statistics())
             return with_precision(result, params.precision, exhausted)
@@ -180,13 +180,18 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
             close()  # stop the decoding threads of frames not needed
     if one_shot:
         raise InputError(None, "the burst moved: aligning it needs frames that can be read twice (a sequence)")
-    info = accumulator.statistics().info
+    info, record = accumulator.statistics().info, meter.record
     crop = burst_crop((info.height, info.width), record, info.period)
     burst = accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject)
     result = characterize_burst(burst, params, record)
     if on_burst is not None:
         on_burst(burst)
     return with_precision(result, params.precision, exhausted)
+
+
+def alignment_record(meter: ShiftMeter | None) -> list[FrameAlignment] | None:
+    """The shifts measured so far (None with alignment off)."""
+    return None if meter is None else meter.record
 
 
 def relative_gain_error(result: FitResult) -> float:

@@ -43,9 +43,10 @@ def handheld():
 @pytest.fixture(scope="module")
 def aligned(handheld):
     frames, _ = handheld
-    record: list[al.FrameAlignment] = []
-    for _ in al.measure_stream(frames, PARAMS, record):
+    meter = al.ShiftMeter(PARAMS)
+    for _ in meter.stream(frames):
         pass
+    record = meter.record
     crop = al.burst_crop(frames[0].pixels.shape, record, frames[0].info.period)
     moments = None
     for frame in al.apply_shifts(frames, record, crop):

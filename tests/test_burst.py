@@ -33,7 +33,7 @@ def test_strip_path_is_bit_exact_against_libraw(tmp_path):
     paths = _dngs(tmp_path, n=4)
     fast = list(read_burst(paths))
     slow = [read_frame(p) for p in paths]
-    assert strip_reader(slow[0], Overrides()) is not None  # the fast path is really taken
+    assert strip_reader(slow[0], Overrides(), 2) is not None  # the fast path is really taken
     for a, b in zip(fast, slow):
         assert a.info.path == b.info.path
         np.testing.assert_array_equal(a.pixels, b.pixels)
@@ -67,3 +67,41 @@ def test_truncated_later_file_is_reported_by_the_normal_reader(tmp_path):
     with pytest.raises(InputError) as err:
         list(read_burst(paths))
     assert err.value.path == paths[2]
+
+
+def test_buffer_pool_reuses_only_buffers_nobody_holds():
+    from ptc.ingest.buffers import BufferPool
+
+    def address(a):
+        return a.__array_interface__["data"][0]
+
+    pool = BufferPool(capacity=2)
+    first = pool.take((4, 5), np.uint16)
+    first_address, view = address(first), first[1:, ::2]
+    del first
+    second = pool.take((4, 5), np.uint16)
+    assert not np.shares_memory(second, view)  # a view keeps its buffer out of reuse
+    second_address = address(second)
+    del second
+    assert address(pool.take((4, 5), np.uint16)) == second_address  # free again: reused
+    kept = pool.take((4, 5), np.uint16)
+    assert address(kept) == second_address
+    del view
+    third = pool.take((4, 5), np.uint16)
+    assert address(third) == first_address  # its last view gone: reused
+    extra = pool.take((4, 5), np.uint16)  # both pooled buffers held (kept, third): a new, unpooled one
+    assert address(extra) not in (first_address, second_address)
+    assert len(pool._buffers) == 2
+
+
+def test_strip_reads_into_reused_buffers_stay_bit_exact(tmp_path):
+    """Frames read through the pool equal LibRaw's, also when earlier frames are still held."""
+    from ptc.ingest.burst import read_burst
+
+    paths = _dngs(tmp_path, 6)
+    frames = list(read_burst(paths, threads=2))  # every frame held: no buffer may be reused
+    for path, frame in zip(paths, frames):
+        np.testing.assert_array_equal(frame.pixels, read_frame(path).pixels)
+    streamed = [(frame.info.path, frame.pixels.copy()) for frame in read_burst(paths, threads=2)]
+    for path, pixels in streamed:  # each frame dropped at once: buffers are reused
+        np.testing.assert_array_equal(pixels, read_frame(path).pixels)

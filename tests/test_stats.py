@@ -72,6 +72,35 @@ def test_frame_order_does_not_change_exact_results(order):
     np.testing.assert_array_equal(a.sum_x2, b.sum_x2)
 
 
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.integers(1, 4), st.sampled_from([255, 4095, 16383, 46340, 46341, 65535])),
+                min_size=1, max_size=40))
+def test_sums_are_exact_however_frames_are_grouped_and_whatever_their_peaks(calls):
+    """Frames added singly or several per call, with peaks that fill the uint32 block of squares at
+    different rates (12/14-bit: many frames per block; > 46 340 DN: straight to the uint64 total),
+    give exactly the integer sums; tiles are smaller than the frame so the tile loop runs."""
+    rng = np.random.default_rng(len(calls))
+    shape = (301, 700)  # 210 700 pixels: more than three tiles, the last one partial
+    m = ExactMoments(shape)
+    expected_x = np.zeros(shape, dtype=object)
+    expected_x2 = np.zeros(shape, dtype=object)
+    frames = 0
+    for count, peak in calls:
+        group = [rng.integers(0, peak + 1, shape).astype(np.uint16) for _ in range(count)]
+        for frame in group:
+            frame.flat[rng.integers(frame.size)] = peak  # the peak is reached
+            expected_x += frame.astype(object)
+            expected_x2 += frame.astype(object) ** 2
+        m.add(*group)
+        frames += count
+    assert m.n_frames == frames and m.max_value == max(peak for _, peak in calls)
+    np.testing.assert_array_equal(m.sum_x.astype(object), expected_x)
+    np.testing.assert_array_equal(m.sum_x2.astype(object), expected_x2)
+    if frames > 1:
+        exact = (frames * expected_x2 - expected_x * expected_x) / (frames * (frames - 1))
+        np.testing.assert_allclose(m.variance(), exact.astype(np.float64), rtol=1e-13)
+
+
 def test_float_moments_tiny_variance_around_large_mean():
     rng = np.random.default_rng(5)
     frames = [1e6 + 1e-3 * rng.standard_normal((20, 20)) for _ in range(64)]

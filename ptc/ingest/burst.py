@@ -15,8 +15,13 @@ import numpy as np
 
 from ptc.errors import InputError
 from ptc.ingest import Frame, Overrides, read_frame
+from ptc.ingest.buffers import BufferPool
 from ptc.ingest.dng_strips import read_visible, strip_layout
 from ptc.ingest.isolate import IsolatedReader
+
+# Frames a consumer typically still holds besides those in flight: the accumulator's pending
+# half-pair, the shift measurement's queue (2) and the one being accumulated.
+FRAMES_HELD = 4
 
 
 def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: int = 2,
@@ -47,7 +52,7 @@ def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: in
     if first is None:
         return
     yield first
-    reader = tolerant(strip_reader(first, overrides) or (lambda path: read_frame(path, overrides)))
+    reader = tolerant(strip_reader(first, overrides, threads + FRAMES_HELD) or (lambda path: read_frame(path, overrides)))
     with ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
         pending: deque = deque()
         for path in remaining:
@@ -62,8 +67,11 @@ def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: in
                 yield frame
 
 
-def strip_reader(first: Frame, overrides: Overrides) -> Callable[[str], Frame] | None:
+def strip_reader(first: Frame, overrides: Overrides, capacity: int) -> Callable[[str], Frame] | None:
     """A fast reader for files laid out like ``first``'s DNG, or None when that path is not exact.
+
+    Frames are read into up to ``capacity`` reused buffers (:class:`~ptc.ingest.buffers.BufferPool`):
+    as many as the frames in flight plus those the consumer holds, so steady state allocates nothing.
 
     The strips of the first file must reproduce LibRaw's pixels exactly. A later file whose layout
     signature differs (other size, levels, CFA, camera or settings) falls back to ``read_frame``, so
@@ -73,12 +81,14 @@ def strip_reader(first: Frame, overrides: Overrides) -> Callable[[str], Frame] |
     if layout is None or not np.array_equal(read_visible(first.info.path, layout), first.pixels):
         return None
 
+    buffers = BufferPool(capacity)
+
     def read(path: str) -> Frame:
         mine = strip_layout(path)
         if mine is None or mine.signature != layout.signature:
             return read_frame(path, overrides)
         try:
-            pixels = read_visible(path, mine)
+            pixels = read_visible(path, mine, buffers)
         except OSError:
             return read_frame(path, overrides)  # let the normal reader name the problem
         return Frame(first.info.with_changes(path=path, timestamp=None), pixels)

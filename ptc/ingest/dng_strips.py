@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import tifffile
 
+from ptc.ingest.buffers import BufferPool
+
 PHOTOMETRIC_CFA = 32803
 ACTIVE_AREA = 50829
 # Tags that decide how LibRaw turns the strips into raw_image_visible and its levels, plus the
@@ -76,10 +78,14 @@ def strip_layout(path: str) -> StripLayout | None:
         return None
 
 
-def read_visible(path: str, layout: StripLayout) -> np.ndarray:
-    """The visible raw values of ``path`` as a C-contiguous native uint16 array (rows, columns)."""
+def read_visible(path: str, layout: StripLayout, buffers: BufferPool | None = None) -> np.ndarray:
+    """The visible raw values of ``path`` as a C-contiguous native uint16 array (rows, columns).
+
+    With ``buffers`` the strips are read into (and the visible area copied into) reused buffers.
+    """
     rows, cols = layout.shape
-    raw = np.empty(rows * cols, dtype=layout.dtype)
+    take = buffers.take if buffers is not None else lambda shape, dtype: np.empty(shape, dtype=dtype)
+    raw = take((rows * cols,), layout.dtype)
     view = memoryview(raw).cast("B")
     position = 0
     with open(path, "rb") as handle:
@@ -89,11 +95,16 @@ def read_visible(path: str, layout: StripLayout) -> np.ndarray:
             if handle.readinto(view[position:position + count]) != count:
                 raise OSError(f"{path}: strip at offset {offset} is truncated")
             position += count
-    if position != view.nbytes:
-        raise OSError(f"{path}: strips hold {position} of {view.nbytes} bytes")
+    del view
+    if position != raw.nbytes:
+        raise OSError(f"{path}: strips hold {position} of {raw.nbytes} bytes")
     top, left, bottom, right = layout.crop
     visible = raw.reshape(rows, cols)[top:bottom, left:right]
-    return np.ascontiguousarray(visible, dtype=np.uint16)
+    if visible.flags.c_contiguous and visible.dtype == np.uint16:
+        return visible
+    pixels = take(visible.shape, np.uint16)
+    np.copyto(pixels, visible)
+    return pixels
 
 
 def _raw_page(tif: tifffile.TiffFile):

@@ -1,0 +1,42 @@
+"""Frame-sized buffers reused across a burst, so decoding a frame does not fault in fresh memory.
+
+A new 48 MB array is fresh address space: the kernel maps and zeroes its pages on first touch
+(measured at 24 MP: ~30 % of ``ptc fit``'s CPU went to ``clear_page`` under the strip reads). A
+:class:`BufferPool` hands out a buffer it made before once nothing outside the pool refers to it
+any more — no frame, view or pending task — which CPython's reference count tells exactly. A
+buffer still in use is never handed out again, so reuse cannot change a frame someone holds.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+
+import numpy as np
+
+# References to a pooled buffer while the pool checks it: the pool's list, the loop variable and
+# getrefcount's own argument. More means someone else still holds it (or a view of it).
+_POOL_ONLY_REFERENCES = 3
+
+
+class BufferPool:
+    """Up to ``capacity`` reusable uninitialized buffers (thread-safe)."""
+
+    def __init__(self, capacity: int):
+        self.capacity = capacity
+        self._buffers: list[np.ndarray] = []
+        self._lock = threading.Lock()
+
+    def take(self, shape: tuple[int, ...], dtype) -> np.ndarray:
+        """An uninitialized array of ``shape`` and ``dtype``: a free pooled one, else a new one (pooled
+        while there is room)."""
+        dtype = np.dtype(dtype)
+        with self._lock:
+            for buffer in self._buffers:
+                if buffer.shape == shape and buffer.dtype == dtype and \
+                        sys.getrefcount(buffer) == _POOL_ONLY_REFERENCES:
+                    return buffer
+            buffer = np.empty(shape, dtype=dtype)
+            if len(self._buffers) < self.capacity:
+                self._buffers.append(buffer)
+            return buffer
