@@ -46,10 +46,12 @@ from ptc.fit import QUANTIZATION_VARIANCE_DN2, misfit_scale, point_variance, pro
 from ptc.group import check_distinct_files, group_infos
 from ptc.ingest import Overrides, read_info
 from ptc.ingest.frame import FrameInfo
+from ptc.nonuniformity import VarianceSplit, pooled, split_variance
+from ptc.quantities import DSNU_SPLIT_KEYS, PRNU_SPLIT_KEYS
 from ptc.results import Estimate, FitResult, estimate
-from ptc.series import (SeriesParameters, StepStatistics, _dark_current, _root_or_limit, block_bootstrap,
-                        block_moments, bootstrap_block_side, dark_variance_at_zero, spatial_variance,
-                        step_statistics)
+from ptc.series import (SeriesParameters, StepStatistics, _dark_current, _root_or_limit, add_gain_error,
+                        block_bootstrap, block_moments, bootstrap_block_side, dark_variance_at_zero,
+                        spatial_variance, split_estimates, step_statistics)
 
 #: The settings every group of every set must share (the exposure may differ, the temperature too).
 SHARED_FIELDS = ("camera", "width", "height", "cfa_pattern", "iso")
@@ -394,9 +396,45 @@ def dsnu(dark: Reduced, keep: np.ndarray, slices, info: FrameInfo, gain: Estimat
         value, spread = spatial_figure([blocks], lambda d: spatial_variance(d, n_frames), params)
         per_channel.append((value, spread, int(blocks[:, 0].sum())))
     channels, combined = nonuniformity_estimates("dsnu_e", per_channel, info.channel_names, gain.value, params)
-    for e in (*channels.values(), combined):
-        e.stderr = math.hypot(e.stderr, e.value * gain.stderr / gain.value)
+    add_gain_error([*channels.values(), combined], gain)
     return channels, combined
+
+
+def channel_splits(image: np.ndarray, temporal: np.ndarray, n_frames: int, keep: np.ndarray, slices,
+                   relative: bool) -> tuple[list[VarianceSplit], VarianceSplit]:
+    """Row/column/pixel splits (:func:`ptc.nonuniformity.split_variance`) of an averaged image per channel
+    (its CFA planes pooled) and of the whole frame with each channel taken about its own mean — relative to
+    it (``relative``, for PRNU) or in DN (DSNU), so black-level and colour differences do not count and the
+    rows shared by the channels are counted once. ``temporal``: per-pixel temporal variance of the average."""
+    means, _ = channel_means(image, keep, slices)
+    factors = 1.0 / means if relative else np.ones(len(slices))
+    per_channel = [pooled([split_variance(image[s], temporal[s], n_frames, keep[s]) for s in ch]).scaled(f)
+                   for ch, f in zip(slices, factors)]
+    centred, scaled_temporal = np.empty(image.shape), np.empty(image.shape)
+    for ch, mean, f in zip(slices, means, factors):
+        for s in ch:
+            centred[s] = (image[s] - mean) * f
+            scaled_temporal[s] = temporal[s] * f * f
+    return per_channel, split_variance(centred, scaled_temporal, n_frames, keep)
+
+
+def split_figures(keys: tuple[str, ...], per_channel: list[VarianceSplit], whole: VarianceSplit,
+                  names: tuple[str, ...], scale: float, limit_sigma: float) -> dict[str, tuple[Estimate, dict]]:
+    """For each part's key: the whole frame's estimate and the channels' (``scale·sqrt(variance)``)."""
+    channels = [split_estimates(keys, split, scale, limit_sigma) for split in per_channel]
+    combined = split_estimates(keys, whole, scale, limit_sigma)
+    return {key: (combined[key], {name: c[key] for name, c in zip(names, channels)}) for key in keys}
+
+
+def dsnu_split(dark: Reduced, keep: np.ndarray, slices, info: FrameInfo, gain: Estimate,
+               params: SeriesParameters) -> dict[str, tuple[Estimate, dict]]:
+    """Row, column and pixel DSNU (e-) of the averaged dark stack, per channel and combined, + K's error."""
+    stats = dark.stats
+    figures = split_figures(DSNU_SPLIT_KEYS, *channel_splits(stats.mean_image, stats.variance_image / stats.n_frames,
+                                                             stats.n_frames, keep, slices, relative=False),
+                            info.channel_names, gain.value, params.limit_sigma)
+    add_gain_error([e for combined, channels in figures.values() for e in (combined, *channels.values())], gain)
+    return figures
 
 
 def flat_signal(flat: Reduced, dark: Reduced | None, info: FrameInfo) -> tuple[np.ndarray, np.ndarray]:
@@ -530,6 +568,8 @@ def characterize_groups(darks: list[FrameGroup], flats: list[FrameGroup], bias: 
     else:
         channels, combined = dsnu(dsnu_source, keep, slices, info, gain, params.series)
         record.put("dsnu_e", combined, channels)
+        for key, (combined, channels) in dsnu_split(dsnu_source, keep, slices, info, gain, params.series).items():
+            record.put(key, combined, channels)
         record.ran.append("dsnu")
         record.inputs["dsnu_from"] = dsnu_source.group.label
     prnu_stage(record, flat_one, flat_dark, keep, slices, info, params)
@@ -663,15 +703,17 @@ def prnu_stage(record: _Record, flat: Reduced | None, dark: Reduced | None, keep
         record.skip("prnu", "no PRNU without flats")
         return
     signal, variance = flat_signal(flat, dark, info)
-    flags = [f"highpass_{params.prnu_highpass_px}px"] if params.prnu_highpass_px else ["no_highpass"]
-    if dark is None:
-        flags.append("black_level_from_metadata")
-    elif dark.group.exposure_s != flat.group.exposure_s:
-        flags.append("dark_exposure_differs")
-    channels, combined = prnu(signal, variance, flat.stats.n_frames, keep, slices, info, params)
-    for e in (*channels.values(), combined):
-        e.flags.extend(flags)
-    record.put("prnu_percent", combined, channels)
+    dark_flags = (["black_level_from_metadata"] if dark is None else
+                  ["dark_exposure_differs"] if dark.group.exposure_s != flat.group.exposure_s else [])
+    n = flat.stats.n_frames
+    figures = {"prnu_percent": prnu(signal, variance, n, keep, slices, info, params)[::-1]}
+    figures.update(split_figures(PRNU_SPLIT_KEYS, *channel_splits(signal, variance / n, n, keep, slices, relative=True),
+                                 info.channel_names, 100.0, params.series.limit_sigma))
+    for key, (combined, channels) in figures.items():
+        highpass = params.prnu_highpass_px if key == "prnu_percent" else None  # the parts are never high-passed
+        for e in (*channels.values(), combined):
+            e.flags.extend([f"highpass_{highpass}px" if highpass else "no_highpass", *dark_flags])
+        record.put(key, combined, channels)
     record.ran.append("prnu")
     record.inputs["prnu_from"] = {"flat": flat.group.label, "dark": dark.group.label if dark else "metadata black level",
                                   "highpass_px": params.prnu_highpass_px}

@@ -51,6 +51,24 @@ QUANTITIES: dict[str, Quantity] = {q.key: q for q in (
              "removed, relative to the mean signal (EMVA 1288)."),
     Quantity("dsnu_e", "DSNU", "e-",
              "Dark signal non-uniformity: spatial sd of the averaged dark stack, temporal part removed, times K."),
+    Quantity("dsnu_row_e", "DSNU, rows", "e-",
+             "Row part of the DSNU (EMVA 1288 Release 4): sd of the averaged dark's row means (over the columns), "
+             "temporal and pixel parts removed, times K."),
+    Quantity("dsnu_column_e", "DSNU, columns", "e-",
+             "Column part of the DSNU (EMVA 1288 Release 4): sd of the averaged dark's column means (over the rows), "
+             "temporal and pixel parts removed, times K."),
+    Quantity("dsnu_pixel_e", "DSNU, pixels", "e-",
+             "Pixel part of the DSNU (EMVA 1288 Release 4): sd of the averaged dark less its row and column means, "
+             "temporal part removed, times K."),
+    Quantity("prnu_row_percent", "PRNU, rows", "%",
+             "Row part of the PRNU (EMVA 1288 Release 4): sd of the row means of the flat (dark removed), "
+             "temporal and pixel parts removed, relative to the mean signal."),
+    Quantity("prnu_column_percent", "PRNU, columns", "%",
+             "Column part of the PRNU (EMVA 1288 Release 4): sd of the column means of the flat (dark removed), "
+             "temporal and pixel parts removed, relative to the mean signal."),
+    Quantity("prnu_pixel_percent", "PRNU, pixels", "%",
+             "Pixel part of the PRNU (EMVA 1288 Release 4): sd of the flat (dark removed) less its row and column "
+             "means, temporal part removed, relative to the mean signal."),
     Quantity("snr_max_db", "SNR max", "dB",
              "20·log10(sqrt(saturation capacity)): the shot-noise-limited SNR at saturation."),
     Quantity("quantum_efficiency", "Quantum efficiency", "e-/photon",
@@ -84,8 +102,13 @@ QUANTITIES: dict[str, Quantity] = {q.key: q for q in (
 SUMMARY_KEYS = ("gain_e_per_dn", "read_noise_e", "read_noise_dn", "noise_floor_e", "full_well_e",
                 "dynamic_range_stops", "dynamic_range_db", "snr_18pct_db")
 
+#: The row, column and pixel parts of the DSNU and of the PRNU (EMVA 1288 Release 4), in that order.
+DSNU_SPLIT_KEYS = ("dsnu_row_e", "dsnu_column_e", "dsnu_pixel_e")
+PRNU_SPLIT_KEYS = ("prnu_row_percent", "prnu_column_percent", "prnu_pixel_percent")
+
 #: Figures of a flat/dark series (EMVA 1288 data sets), reported after ``SUMMARY_KEYS``.
-SERIES_SUMMARY_KEYS = ("saturation_capacity_e", "linearity_error_percent", "prnu_percent", "dsnu_e", "snr_max_db",
+SERIES_SUMMARY_KEYS = ("saturation_capacity_e", "linearity_error_percent", "prnu_percent", *PRNU_SPLIT_KEYS,
+                       "dsnu_e", *DSNU_SPLIT_KEYS, "snr_max_db",
                        "quantum_efficiency", "dark_noise_e", "dark_noise_dn",
                        "absolute_sensitivity_threshold_photons", "dark_current_e_per_s")
 

@@ -10,8 +10,10 @@ Each bright step (a flat field at one exposure and illumination) becomes one lev
 Saturation is the level where the variance peaks before it collapses (:func:`saturation_index`).
 Gain and read noise come from the weighted affine fit of ``ptc.fit`` over ``fit_range`` of saturation;
 linearity, responsivity, quantum efficiency, dark noise, DSNU and PRNU follow EMVA 1288 (Release 3.0/4.0
-definitions). Standard errors: analytic (delta method) everywhere except PRNU and DSNU, which are
-bootstrapped over square pixel blocks (spatial correlation such as column patterns is kept).
+definitions), DSNU and PRNU also split into row, column and pixel parts (Release 4, :mod:`ptc.nonuniformity`).
+Standard errors: analytic (delta method) everywhere except the PRNU and DSNU totals, which are
+bootstrapped over square pixel blocks (spatial correlation such as column patterns is kept); their parts'
+errors are analytic (sample-variance errors from the rows', columns' and pixels' own kurtosis).
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from ptc.errors import InputError
 from ptc.estimate import ChannelPoints
 from ptc.fit import (QUANTIZATION_VARIANCE_DN2, FitParameters, misfit_scale, derived_estimates, fit_points,
                      point_variance, propagate, weighted_line, weighted_slope_through_origin)
+from ptc.nonuniformity import VarianceSplit, split_variance
+from ptc.quantities import DSNU_SPLIT_KEYS, PRNU_SPLIT_KEYS
 from ptc.results import ChannelResult, Estimate, FitResult, TransferPoint, estimate
 from ptc.stats import moments_for
 
@@ -242,7 +246,8 @@ def block_bootstrap(moments: list[np.ndarray], statistic: Callable[..., np.ndarr
 
 def nonuniformity(bright: StepStatistics, dark: StepStatistics, gain: Estimate,
                   params: SeriesParameters) -> dict[str, Estimate]:
-    """PRNU (%) and DSNU (e-) from the averaged flat and dark stacks, bootstrap standard errors."""
+    """PRNU (%) and DSNU (e-) from the averaged flat and dark stacks, bootstrap standard errors; and their
+    row, column and pixel parts (:mod:`ptc.nonuniformity`: PRNU's as the flat's parts less the dark's)."""
     side = bootstrap_block_side(bright.mean_image.shape, params.block_pixels)
     blocks = [block_moments(s.mean_image, s.variance_image, side) for s in (bright, dark)]
 
@@ -258,9 +263,24 @@ def nonuniformity(bright: StepStatistics, dark: StepStatistics, gain: Estimate,
         value = float(stat(*(m[None] for m in blocks))[0])
         spread = float(np.std(block_bootstrap(blocks, stat, params.bootstrap_replicates, params.seed), ddof=1))
         out[key] = _root_or_limit(key, value, spread, scale, params.limit_sigma)
-    dsnu = out["dsnu_e"]
-    dsnu.stderr = math.hypot(dsnu.stderr, dsnu.value * gain.stderr / gain.value)
-    return out
+    dark_split, bright_split = (split_variance(s.mean_image, s.variance_image / s.n_frames, s.n_frames)
+                                for s in (dark, bright))
+    dsnu_parts = split_estimates(DSNU_SPLIT_KEYS, dark_split, gain.value, params.limit_sigma)
+    add_gain_error([out["dsnu_e"], *dsnu_parts.values()], gain)
+    prnu_split = bright_split.minus(dark_split).scaled(1.0 / (bright.mean_dn - dark.mean_dn))
+    return out | dsnu_parts | split_estimates(PRNU_SPLIT_KEYS, prnu_split, 100.0, params.limit_sigma)
+
+
+def split_estimates(keys: tuple[str, ...], split: VarianceSplit, scale: float, limit_sigma: float) -> dict[str, Estimate]:
+    """The row, column and pixel parts of a split as ``scale·sqrt(variance)`` estimates (or upper limits)."""
+    return {key: _root_or_limit(key, v, se, scale, limit_sigma)
+            for key, v, se in zip(keys, split.variance, split.stderr)}
+
+
+def add_gain_error(estimates: Iterable[Estimate], gain: Estimate) -> None:
+    """Add K's relative error to figures that are proportional to K (in place)."""
+    for e in estimates:
+        e.stderr = math.hypot(e.stderr, e.value * gain.stderr / gain.value)
 
 
 def _root_or_limit(key: str, variance: float, variance_se: float, scale: float, limit_sigma: float) -> Estimate:

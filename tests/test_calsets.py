@@ -203,3 +203,30 @@ def test_hot_pixels_and_dsnu_on_a_skewed_dark_current():
     for (name, figures), (r, c) in zip(result.channels.items(), ((0, 0), (0, 1), (1, 0), (1, 1))):
         plane, keep = signal_e[r::2, c::2], good[r::2, c::2]
         assert within(figures["dsnu_e"], float(np.std(plane[keep], ddof=1))), name
+
+
+def test_row_column_and_pixel_parts_of_dsnu_and_prnu():
+    """EMVA 1288 Release 4 split on a sensor with row and column patterns in its dark current and its
+    sensitivity: each part, per channel and combined, within 4 standard errors of the population value."""
+    lines = replace(BASE, dsnu_row_fraction=0.02, dsnu_column_fraction=0.03, prnu_row_fraction=0.003,
+                    prnu_column_fraction=0.005)
+    darks = [group_of("dark", replace(lines, exposure_s=20.0), 8, 110)]
+    flats = [group_of("flat", replace(lines, exposure_s=0.01), 8, 111, flat_light(lines))]
+    bias = [group_of("bias", replace(lines, exposure_s=1e-4), 8, 112)]
+    result = characterize_groups(darks, flats, bias, GAIN)
+    signal_e = lines.dark_current_e_per_s * 20.0
+    truth = {"dsnu_row_e": signal_e * 0.02, "dsnu_column_e": signal_e * 0.03, "dsnu_pixel_e": signal_e * 0.05,
+             "prnu_row_percent": 0.3, "prnu_column_percent": 0.5, "prnu_pixel_percent": 1.0}
+    for figures in [result.summary, *result.channels.values()]:
+        for key, value in truth.items():
+            assert within(figures[key], value), (key, figures[key])
+        for total, parts in (("dsnu_e", ("dsnu_row_e", "dsnu_column_e", "dsnu_pixel_e")),
+                             ("prnu_percent", ("prnu_row_percent", "prnu_column_percent", "prnu_pixel_percent"))):
+            # the parts add up to the total variance, far inside the total's own error
+            assert abs(sum(figures[k].value ** 2 for k in parts) - figures[total].value ** 2) \
+                <= 2.0 * figures[total].value * figures[total].stderr, total
+    assert result.summary["prnu_row_percent"].flags == ["no_highpass", "dark_exposure_differs"]
+    plain = characterize_groups([], [group_of("flat", replace(BASE, exposure_s=0.01), 4, 113, flat_light(BASE))],
+                                [group_of("bias", BASE, 4, 114)], GAIN).summary
+    assert plain["prnu_row_percent"].flags[0] == "upper_limit"  # no row pattern: an upper limit, and a small one
+    assert plain["prnu_row_percent"].value < 0.1

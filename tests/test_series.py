@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from ptc.errors import InputError
+from ptc.results import Estimate
 from ptc.series import (SeriesParameters, SeriesStep, characterize_steps, last_local_maximum, linearity_error,
-                        saturation_index, step_statistics)
+                        nonuniformity, saturation_index, step_statistics)
 from ptc.simulate import load_profile, simulate_burst
 
 #: Well-filling levels (fractions of the saturation capacity) and post-saturation levels.
@@ -120,3 +121,19 @@ def test_series_without_darks_is_refused():
     step = SeriesStep("bright", 1.0, 100.0, "b", lambda: [np.zeros((4, 4), np.uint16)] * 2)
     with pytest.raises(InputError, match="no dark"):
         characterize_steps([step] * 3, 4095.0, SeriesParameters())
+
+
+def test_row_column_and_pixel_parts_of_the_stacks():
+    """EMVA 1288 Release 4 split of the averaged dark (DSNU) and flat (PRNU, the flat's parts less the
+    dark's) on a sensor with row and column patterns: each part within 4 standard errors of the truth."""
+    profile = replace(_profile(), width=256, height=256, dsnu_row_fraction=0.1, dsnu_column_fraction=0.15,
+                      prnu_row_fraction=0.003, prnu_column_fraction=0.005)
+    dark = step_statistics(_frames(profile, "dark", 0, STACK_FRAMES)(), keep_images=True)
+    flat = step_statistics(_frames(profile, "flat", STACK_FRAMES, STACK_FRAMES, level=STACK_LEVEL)(), keep_images=True)
+    figures = nonuniformity(flat, dark, Estimate(profile.gain_e_per_dn, 1e-4, "e-/DN"), SeriesParameters())
+    dark_e = profile.dark_current_e_per_s * profile.exposure_s
+    truth = {"dsnu_row_e": 0.1 * dark_e, "dsnu_column_e": 0.15 * dark_e, "dsnu_pixel_e": 0.3 * dark_e,
+             "prnu_row_percent": 0.3, "prnu_column_percent": 0.5, "prnu_pixel_percent": 1.0}
+    for key, value in truth.items():
+        e = figures[key]
+        assert abs(e.value - value) <= 4 * e.stderr and not e.flags, (key, e)

@@ -8,7 +8,8 @@ Per pixel and frame, in electrons then DN (the chapter's recipe, with the fixed 
 5. divide by K (e-/DN), add the black level of the CFA position, round half up, clip to
    [0, white]; uint16.
 
-Random streams are independent and reproducible: the fixed pattern from ``(seed, PATTERN)``, the
+Random streams are independent and reproducible: the fixed pattern from ``(seed, PATTERN)`` (its row and
+column parts from ``(seed, LINE_PATTERN)``, so a sensor without them is drawn as before), the
 illumination factor of frame *i* from ``(seed, ILLUMINATION, i)`` and its noise from
 ``(seed, NOISE, i)`` — so frame *i* is the same whatever the burst length or generation order.
 """
@@ -29,7 +30,7 @@ from ptc.ingest.frame import Frame, FrameInfo
 from ptc.simulate import profiles as pr
 from ptc.simulate.scene import scene_electrons
 
-PATTERN_STREAM, ILLUMINATION_STREAM, NOISE_STREAM = 0, 1, 2
+PATTERN_STREAM, ILLUMINATION_STREAM, NOISE_STREAM, LINE_PATTERN_STREAM = 0, 1, 2, 3
 MAX_DRIFT = 0.1
 FIRST_FRAME_TIME = dt.datetime(2024, 1, 1, 12, 0, 0)
 
@@ -45,9 +46,11 @@ class SensorPattern:
 
     Attributes
     ----------
-    prnu : relative sensitivity deviation per pixel (Gaussian, mean 0, sd ``prnu_fraction``).
+    prnu : relative sensitivity deviation per pixel (Gaussian, mean 0, sd ``prnu_fraction``), plus a
+        Gaussian deviation per row (sd ``prnu_row_fraction``) and per column (``prnu_column_fraction``).
     dsnu : relative dark-current deviation per pixel (gamma-distributed dark current of mean 1 and
-        sd ``dsnu_fraction`` minus 1, so the dark current is never negative).
+        sd ``dsnu_fraction`` minus 1), plus Gaussian row and column deviations (``dsnu_row_fraction``,
+        ``dsnu_column_fraction``); at least −1, so the dark current is never negative.
     hot_pixels : ``(n, 2)`` int array of the hot pixels' (row, column).
     """
 
@@ -66,7 +69,17 @@ def sensor_pattern(profile: pr.Profile, seed: int) -> SensorPattern:
     count = round(profile.hot_pixel_fraction * profile.width * profile.height)
     flat_index = np.sort(rng.choice(profile.width * profile.height, size=count, replace=False))
     hot_pixels = np.column_stack(np.unravel_index(flat_index, shape)).astype(np.int64)
+    lines = stream_rng(seed, LINE_PATTERN_STREAM)
+    dsnu = np.maximum(dsnu + line_pattern(lines, shape, profile.dsnu_row_fraction, profile.dsnu_column_fraction), -1.0)
+    prnu = prnu + line_pattern(lines, shape, profile.prnu_row_fraction, profile.prnu_column_fraction)
     return SensorPattern(prnu=prnu, dsnu=dsnu, hot_pixels=hot_pixels.reshape(count, 2))
+
+
+def line_pattern(rng: np.random.Generator, shape: tuple[int, int], row_sd: float, column_sd: float) -> np.ndarray:
+    """A relative deviation per row (Gaussian, sd ``row_sd``) plus one per column (``column_sd``), as a frame."""
+    rows = row_sd * rng.standard_normal(shape[0])
+    columns = column_sd * rng.standard_normal(shape[1])
+    return rows[:, None] + columns[None, :]
 
 
 def dark_electrons(profile: pr.Profile, pattern: SensorPattern) -> np.ndarray:

@@ -50,6 +50,10 @@ class Profile:
     hot_pixel_rate_e_per_s : extra dark current of a hot pixel, electrons per second.
     camera_make, camera_model : what the files say made them (the make has no spaces).
     temperature_c : sensor temperature in °C, when regulated (cooled cameras), else ``None``.
+    dsnu_row_fraction, dsnu_column_fraction : spread of dark current from row to row and from column to
+        column, relative to its mean (standard deviation; EMVA 1288 Release 4's row and column DSNU),
+        added to the pixel spread; 0 (the default) leaves the sensor as without them.
+    prnu_row_fraction, prnu_column_fraction : the same for the sensitivity (row and column PRNU).
     """
 
     name: str
@@ -73,6 +77,10 @@ class Profile:
     camera_make: str
     camera_model: str
     temperature_c: float | None = None
+    dsnu_row_fraction: float = 0.0
+    dsnu_column_fraction: float = 0.0
+    prnu_row_fraction: float = 0.0
+    prnu_column_fraction: float = 0.0
 
     def __post_init__(self):
         pattern = MONO if self.cfa_pattern.lower() == MONO else self.cfa_pattern.upper()
@@ -119,7 +127,8 @@ def _first_problem(p: Profile) -> str | None:
         (p.gain_e_per_dn > 0 and p.full_well_e > 0 and p.exposure_s > 0 and p.iso > 0,
          "gain, full well, exposure and ISO must be positive"),
         (min(p.read_noise_e, p.dark_current_e_per_s, p.dsnu_fraction, p.prnu_fraction,
-             p.hot_pixel_rate_e_per_s) >= 0, "noise and dark-current parameters must be ≥ 0"),
+             p.hot_pixel_rate_e_per_s, p.dsnu_row_fraction, p.dsnu_column_fraction, p.prnu_row_fraction,
+             p.prnu_column_fraction) >= 0, "noise and dark-current parameters must be ≥ 0"),
         (0 <= p.hot_pixel_fraction < 1, "hot_pixel_fraction must be in [0, 1)"),
         (" " not in p.camera_make, "camera_make must not contain spaces"),
     ]
