@@ -36,6 +36,7 @@ from scipy import ndimage
 from scipy import stats as sps
 from scipy.signal import windows
 from skimage.registration import phase_cross_correlation
+from threadpoolctl import threadpool_limits
 
 from ptc.cfa import channel_positions
 from ptc.ingest.frame import Frame, FrameInfo
@@ -355,7 +356,9 @@ class ShiftMeter:
 
     def stream(self, frames: Iterable[Frame]) -> Iterator[Frame]:
         reference = first = None
-        with ThreadPoolExecutor(max_workers=1) as worker:
+        # The refinement's small matrix products (scikit-image's upsampled DFT) gain nothing from BLAS
+        # threads, whose spin-waiting took ~15 % of the CPU beside the accumulation: one thread.
+        with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(max_workers=1) as worker:
             for frame in frames:
                 if reference is None:
                     reference, first = make_reference(frame.pixels, frame.info, self.params), frame

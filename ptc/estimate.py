@@ -22,6 +22,7 @@ from scipy import stats as sps
 
 from ptc.accumulate import BurstStatistics
 from ptc.cfa import channel_positions, mean_channel_black_dn
+from ptc.ingest.buffers import BufferPool
 
 
 @dataclass(frozen=True)
@@ -105,64 +106,82 @@ def drift_variance(factors: np.ndarray) -> np.ndarray:
     return np.var(factors, axis=0, ddof=1)
 
 
+# Pixels per chunk of the per-pixel passes: a chunk's float64 temporaries (8 MB) stay below glibc's
+# mmap threshold (32 MB), so they come from the heap and are reused; a frame-sized temporary would
+# be fresh pages for the kernel to fault in and zero every time (measured: a quarter of the CPU).
+CHUNK_PIXELS = 1 << 20
+
+
 def channel_points(burst: BurstStatistics, params: BinningParameters, correct_drift: bool = True,
-                   threads: int = 2, drop: np.ndarray | None = None) -> list[ChannelPoints]:
+                   threads: int = 2, drop: np.ndarray | None = None,
+                   workspace: BufferPool | None = None) -> list[ChannelPoints]:
     """Photon-transfer points for every channel of a burst.
 
-    Works one CFA plane at a time (a strided view of the sums), so the float64 temporaries are a
-    plane's size, not the frame's. With ``correct_drift`` the variance added by frame-to-frame
-    illumination drift, signal² · Var(illumination factor), is subtracted per pixel before binning.
-    ``drop`` (bool, frame-shaped) marks pixels to leave out (e.g. moving or misaligned ones).
+    Each channel's black-subtracted mean, binning key and variance fill three buffers of ``workspace``
+    (e.g. the pool the frames were read into; a new pool when None); everything else works on chunks of
+    ``CHUNK_PIXELS``. With ``correct_drift`` the variance added by frame-to-frame illumination drift,
+    signal² · Var(illumination factor), is subtracted per pixel before binning. ``drop`` (bool,
+    frame-shaped) marks pixels to leave out (e.g. moving or misaligned ones).
     """
     info = burst.info
     rows, cols = info.period
     drift = drift_variance(illumination_factors(burst.frame_signal_dn)) if correct_drift \
         else np.zeros(len(info.channel_names))
+    workspace = workspace or BufferPool(capacity=3 * threads)
 
     def one_channel(channel: int) -> ChannelPoints:
-        parts = [plane_statistics(burst.moments.subset(np.s_[r::rows, c::cols]), info.black_level_dn[r][c],
-                                  None if drop is None else drop[r::rows, c::cols])
-                 for r, c in channel_positions(info)[channel]]
-        signal, key, var = (p[0] if len(parts) == 1 else np.concatenate(p) for p in zip(*parts))
-        constant = var == 0.0  # the same value in every frame (judged before the drift correction)
-        var -= signal * signal * drift[channel]
-        finite = np.isfinite(signal) & np.isfinite(var) & np.isfinite(key)
-        total = int(finite.size)
-        if not finite.all():
-            signal, key, var, constant = signal[finite], key[finite], var[finite], constant[finite]
+        positions = channel_positions(info)[channel]
+        planes = [burst.moments.subset(np.s_[r::rows, c::cols]) for r, c in positions]
+        size = sum(int(np.prod(plane.shape)) for plane in planes)
+        signal, key, var = (workspace.take((size,), np.float64) for _ in range(3))
+        constant = np.empty(size, dtype=bool)
+        start = 0
+        for plane, (r, c) in zip(planes, positions):
+            part = np.s_[start:start + int(np.prod(plane.shape))]
+            plane_statistics(plane, info.black_level_dn[r][c], None if drop is None else drop[r::rows, c::cols],
+                             *(a[part].reshape(plane.shape) for a in (signal, key, var, constant)),
+                             drift[channel])
+            start = part.stop
         black_mean = mean_channel_black_dn(info, channel)
-        clip_high = min(info.white_level_dn - black_mean, float(np.max(signal))) if signal.size else 0.0
         return _bin_channel(info.channel_names[channel], key, signal, var, constant, params, burst.n_frames,
-                            black_mean, info.white_level_dn, clip_high, total)
+                            black_mean, info.white_level_dn)
 
     # numpy releases the GIL in these array passes: two channels at a time use both cores
     with ThreadPoolExecutor(max_workers=threads) as pool:
         return list(pool.map(one_channel, range(len(info.channel_names))))
 
 
-def plane_statistics(moments, black_dn: float, drop: np.ndarray | None = None
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Black-subtracted mean, neighbours' mean (the binning key) and variance of one CFA plane, 1-D.
+def plane_statistics(moments, black_dn: float, drop: np.ndarray | None, signal: np.ndarray, key: np.ndarray,
+                     var: np.ndarray, constant: np.ndarray, drift_variance: float = 0.0) -> None:
+    """Fill, for one CFA plane (arrays of its shape), the black-subtracted mean (DN), the neighbours'
+    mean (the binning key, DN), the variance (DN²) less signal²·``drift_variance``, and whether the
+    pixel had the same value in every frame (judged before the drift correction).
 
-    Pixels marked in ``drop`` get a NaN variance, so binning leaves them out.
+    Pixels marked in ``drop`` get a NaN variance, so binning leaves them out. Works in row chunks.
     """
-    mean = moments.mean()
-    mean -= black_dn
-    key = neighbour_mean(mean)
-    var = moments.variance()
-    if drop is not None:
-        var[drop] = np.nan
-    return mean.reshape(-1), key.reshape(-1), var.reshape(-1)
+    step = max(1, CHUNK_PIXELS // max(signal.shape[1], 1))
+    for r0 in range(0, signal.shape[0], step):
+        rows = np.s_[r0:r0 + step]
+        part = moments.subset(rows)
+        np.subtract(part.mean(), black_dn, out=signal[rows])
+        neighbour_mean(signal[rows], out=key[rows])
+        v = var[rows]
+        v[...] = part.variance()
+        np.equal(v, 0.0, out=constant[rows])
+        if drift_variance:
+            v -= signal[rows] * signal[rows] * drift_variance
+        if drop is not None:
+            v[drop[rows]] = np.nan
 
 
-def neighbour_mean(plane: np.ndarray) -> np.ndarray:
+def neighbour_mean(plane: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """For each pixel of a single-colour plane, the mean of its two neighbours along the row.
 
     Edge pixels take their one neighbour; planes narrower than three pixels use the column instead.
     """
     if plane.shape[1] < 3:
-        return neighbour_mean(plane.T).T
-    key = np.empty_like(plane)
+        return neighbour_mean(plane.T, None if out is None else out.T).T
+    key = np.empty_like(plane) if out is None else out
     np.add(plane[:, :-2], plane[:, 2:], out=key[:, 1:-1])
     key[:, 1:-1] *= 0.5
     key[:, 0] = plane[:, 1]
@@ -170,21 +189,66 @@ def neighbour_mean(plane: np.ndarray) -> np.ndarray:
     return key
 
 
+def chunks(size: int) -> list[slice]:
+    """Consecutive slices of at most ``CHUNK_PIXELS`` covering ``range(size)``."""
+    return [np.s_[start:min(start + CHUNK_PIXELS, size)] for start in range(0, size, CHUNK_PIXELS)]
+
+
 def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.ndarray,
-                 params: BinningParameters,
-                 n_frames: int, black_dn: float, white_dn: float, clip_high_dn: float,
-                 total_pixels: int) -> ChannelPoints:
-    low = low_cut(key, params.low_quantile)
-    high = float(clip_high_dn)
-    n_bins = bins_for(key.size, params)
+                 params: BinningParameters, n_frames: int, black_dn: float, white_dn: float) -> ChannelPoints:
+    parts = chunks(key.size)
+    finite = np.empty(key.size, dtype=bool)
+    for part in parts:
+        np.isfinite(signal[part], out=finite[part])
+        finite[part] &= np.isfinite(key[part])
+        finite[part] &= np.isfinite(var[part])
+    usable = int(np.count_nonzero(finite))
+    low = low_cut(key, finite, params.low_quantile)
+    peak = max((float(np.max(signal[part][finite[part]])) for part in parts if finite[part].any()), default=0.0)
+    high = min(white_dn - black_dn, peak) if usable else 0.0
+    n_bins = bins_for(usable, params)
     root_step = np.sqrt(max(high - low, 1e-12)) / n_bins
-    index = bin_index(key, low, high, root_step, n_bins)
-    trash = n_bins  # pixels outside [low, high], rejected and unsampled pixels go to this extra bin
-    if params.max_pixels is not None and key.size > params.max_pixels:
+    trash = n_bins  # pixels outside [low, high], non-finite, rejected and unsampled pixels go to this extra bin
+    index = np.empty(key.size, dtype=np.uint8 if trash <= np.iinfo(np.uint8).max else np.intp)
+    for part in parts:
+        index[part] = bin_index(key[part], low, high, root_step, n_bins)
+        index[part][~finite[part]] = trash
+    if params.max_pixels is not None and usable > params.max_pixels:
         subsample(index, n_bins, params.max_pixels, params.seed)
-    counts = np.bincount(index, minlength=n_bins + 1)
-    expected = expected_variance(key, index, var, counts, n_bins)
-    outlier = var > expected * _outlier_ratio(n_frames, params.outlier_tail_probability)
+    counts, sum_key, sum_var = bin_sums(index, n_bins, key, var)
+    centre, mean_var = bin_means(counts, sum_key, sum_var)
+    ratio = _outlier_ratio(n_frames, params.outlier_tail_probability)
+    for part in parts:
+        outlier = outliers(key[part], signal[part], var[part], constant[part], centre, mean_var, ratio, n_frames,
+                           params)
+        index[part][outlier] = trash
+    n_kept, sum_signal, sum_var = bin_sums(index, n_bins, signal, var)
+    edges = low + (np.arange(n_bins + 1) * root_step) ** 2
+    full = n_kept >= params.min_pixels_per_bin
+    n = np.maximum(n_kept[full], 1)
+    return ChannelPoints(
+        name=name,
+        signal_dn=sum_signal[full] / n,
+        variance_dn2=sum_var[full] / n,
+        n_pixels=n_kept[full],
+        n_rejected=(counts - n_kept)[full],
+        bin_low_dn=edges[:-1][full],
+        bin_high_dn=edges[1:][full],
+        clip_low_dn=-black_dn,
+        clip_high_dn=high,
+        black_dn=black_dn,
+        white_dn=white_dn,
+        n_frames=n_frames,
+        total_pixels=key.size,
+    )
+
+
+def outliers(key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.ndarray, centre: np.ndarray,
+             mean_var: np.ndarray, ratio: float, n_frames: int, params: BinningParameters) -> np.ndarray:
+    """Pixels (of a chunk) to reject from their bins: variance above ``ratio`` × the expected variance,
+    improbably constant, or own mean too far from the neighbours' (texture, edges)."""
+    expected = expected_variance(key, centre, mean_var)
+    outlier = var > expected * ratio
     outlier |= improbably_constant(constant, expected, n_frames, params.outlier_tail_probability)
     # own mean − neighbours' mean has noise variance v/N + v/(2N) = 1.5·v/N
     np.maximum(expected, 1.0 / 12.0, out=expected)
@@ -194,36 +258,25 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
     departure = np.subtract(signal, key)
     np.abs(departure, out=departure)
     outlier |= departure > expected
-    index[outlier] = trash
-    n_kept = np.bincount(index, minlength=n_bins + 1)[:n_bins]
-    sum_signal = np.bincount(index, signal, minlength=n_bins + 1)[:n_bins]
-    sum_var = np.bincount(index, var, minlength=n_bins + 1)[:n_bins]
-    edges = low + (np.arange(n_bins + 1) * root_step) ** 2
-    full = n_kept >= params.min_pixels_per_bin
-    n = np.maximum(n_kept[full], 1)
-    return ChannelPoints(
-        name=name,
-        signal_dn=sum_signal[full] / n,
-        variance_dn2=sum_var[full] / n,
-        n_pixels=n_kept[full],
-        n_rejected=(counts[:n_bins] - n_kept)[full],
-        bin_low_dn=edges[:-1][full],
-        bin_high_dn=edges[1:][full],
-        clip_low_dn=-black_dn,
-        clip_high_dn=high,
-        black_dn=black_dn,
-        white_dn=white_dn,
-        n_frames=n_frames,
-        total_pixels=total_pixels,
-    )
+    return outlier
 
 
-def low_cut(key: np.ndarray, quantile: float) -> float:
-    """The ``quantile`` of ``key``, from a regular subsample of at most ~10⁶ values (a cut, not a statistic)."""
-    if key.size == 0:
-        return 0.0
+def bin_sums(index: np.ndarray, n_bins: int, *weights: np.ndarray) -> list[np.ndarray]:
+    """Per bin (the trash bin ``n_bins`` left out): the pixel count, then the sum of each of ``weights``."""
+    totals = [np.zeros(n_bins + 1, dtype=np.int64)] + [np.zeros(n_bins + 1) for _ in weights]
+    for part in chunks(index.size):
+        totals[0] += np.bincount(index[part], minlength=n_bins + 1)
+        for total, weight in zip(totals[1:], weights):
+            total += np.bincount(index[part], weight[part], minlength=n_bins + 1)
+    return [total[:n_bins] for total in totals]
+
+
+def low_cut(key: np.ndarray, finite: np.ndarray, quantile: float) -> float:
+    """The ``quantile`` of the finite keys, from a regular subsample of at most ~10⁶ values (a cut, not a
+    statistic)."""
     step = max(1, key.size // 1_000_000)
-    return float(np.quantile(key[::step], quantile))
+    sample = key[::step][finite[::step]]
+    return float(np.quantile(sample, quantile)) if sample.size else 0.0
 
 
 def bin_index(key: np.ndarray, low: float, high: float, root_step: float, n_bins: int) -> np.ndarray:
@@ -232,8 +285,8 @@ def bin_index(key: np.ndarray, low: float, high: float, root_step: float, n_bins
     np.maximum(root, 0.0, out=root)
     np.sqrt(root, out=root)
     root /= root_step
+    np.minimum(root, n_bins - 1, out=root)
     index = root.astype(np.intp)
-    np.minimum(index, n_bins - 1, out=index)
     index[(key < low) | (key > high)] = n_bins
     return index
 
@@ -242,27 +295,31 @@ def subsample(index: np.ndarray, n_bins: int, max_pixels: int, seed: int) -> Non
     """Send pixels to the trash bin so that each bin keeps about ``max_pixels / n_bins`` (in place).
 
     Stratified by signal: a bin with fewer pixels than its quota keeps them all. Deterministic for a
-    given ``seed``.
+    given ``seed`` (the draws come in chunks of one stream, the same numbers as one draw).
     """
-    counts = np.bincount(index, minlength=n_bins + 1)[:n_bins]
+    counts = bin_sums(index, n_bins)[0]
     keep_share = np.ones(n_bins + 1)
     keep_share[:n_bins] = np.minimum(1.0, (max_pixels / n_bins) / np.maximum(counts, 1))
-    draw = np.random.default_rng(seed).random(index.size)
-    index[draw > keep_share[index]] = n_bins
+    rng = np.random.default_rng(seed)
+    for part in chunks(index.size):
+        draw = rng.random(part.stop - part.start)
+        index[part][draw > keep_share[index[part]]] = n_bins
 
 
-def expected_variance(key: np.ndarray, index: np.ndarray, var: np.ndarray, counts: np.ndarray,
-                      n_bins: int) -> np.ndarray:
+def bin_means(counts: np.ndarray, sum_key: np.ndarray, sum_var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mean key (DN) and mean variance (DN²) of the bins that hold pixels."""
+    filled = counts > 0
+    return sum_key[filled] / counts[filled], sum_var[filled] / counts[filled]
+
+
+def expected_variance(key: np.ndarray, centre: np.ndarray, mean_var: np.ndarray) -> np.ndarray:
     """Each pixel's expected variance (DN²): the bins' mean variance interpolated at the pixel's key.
 
     Interpolating, rather than taking the bin's mean, matters at large N, where the outlier cut sits
     only a few % above the expected value while the variance changes by more across a wide bin.
     """
-    filled = counts[:n_bins] > 0
-    if not filled.any():
-        return np.zeros_like(var)
-    centre = np.bincount(index, key, minlength=n_bins + 1)[:n_bins][filled] / counts[:n_bins][filled]
-    mean_var = np.bincount(index, var, minlength=n_bins + 1)[:n_bins][filled] / counts[:n_bins][filled]
+    if centre.size == 0:
+        return np.zeros_like(key)
     return np.interp(key, centre, mean_var)
 
 

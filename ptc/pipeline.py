@@ -22,7 +22,8 @@ from ptc.handheld import Alignment, assess, burst_moved
 from ptc.precision import frames_needed, more_frames, read_frames
 from ptc.group import check_distinct_files, single_group
 from ptc.ingest import Frame, Overrides, read_info
-from ptc.ingest.burst import read_burst
+from ptc.ingest.buffers import BufferPool
+from ptc.ingest.burst import pool_capacity, read_burst
 from ptc.ingest.emva import is_emva_descriptor, read_descriptor
 from ptc.series import SeriesParameters, characterize_series
 from ptc.results import Estimate, FitResult
@@ -125,9 +126,10 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
         skipped.setdefault(err.path or "", err.reason)
 
     on_error = skip if skip_bad else None
+    buffers = BufferPool(max(pool_capacity(params.threads), 3 * params.threads))  # frames, then planes
     try:
-        result = characterize_source(lambda: read_burst(paths, overrides, params.threads, on_error, isolate),
-                                     params, on_frame, on_reject=on_error, on_burst=on_burst)
+        result = characterize_source(lambda: read_burst(paths, overrides, params.threads, on_error, isolate, buffers),
+                                     params, on_frame, on_reject=on_error, on_burst=on_burst, workspace=buffers)
     except MixedSettings:
         single_group([read_info(p, overrides) for p in paths])
         raise
@@ -150,8 +152,11 @@ def characterize_frames(frames: Iterable[Frame], params: Parameters = Parameters
 def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Parameters = Parameters(),
                         on_frame: Callable[[Frame], None] | None = None, one_shot: bool = False,
                         on_reject: Callable[[InputError], None] | None = None,
-                        on_burst: Callable[[BurstStatistics], None] | None = None) -> FitResult:
+                        on_burst: Callable[[BurstStatistics], None] | None = None,
+                        workspace: BufferPool | None = None) -> FitResult:
     """The burst flow for frames that ``open_frames()`` yields, in the same order each time it is called.
+
+    ``workspace`` lends the estimate stage its per-channel buffers (e.g. the pool the frames came in).
 
     With alignment on, pass 1 accumulates the frames as they are while measuring each one's shift. A
     static burst (every shift below the threshold) is done after that one pass; a burst that moved is
@@ -165,12 +170,12 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
         pixels = accumulator.reference_share * (accumulator.first.pixels.size if accumulator.first else 0)
         exhausted = not read_frames(frames, accumulator, frames_needed(pixels, params.precision) - 1)
         if meter is None or not burst_moved(meter.record, params.align):
-            result = characterize_burst(accumulator.statistics(), params, alignment_record(meter))
+            result = characterize_burst(accumulator.statistics(), params, alignment_record(meter), workspace)
             while not exhausted and precision_short(result, params.precision):
                 achieved = relative_gain_error(result)
                 exhausted = not read_frames(frames, accumulator,
                                             more_frames(accumulator.n_frames, achieved, params.precision))
-                result = characterize_burst(accumulator.statistics(), params, alignment_record(meter))
+                result = characterize_burst(accumulator.statistics(), params, alignment_record(meter), workspace)
             if on_burst is not None:
                 on_burst(accumulator.statistics())
             return with_precision(result, params.precision, exhausted)
@@ -183,7 +188,7 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
     info, record = accumulator.statistics().info, meter.record
     crop = burst_crop((info.height, info.width), record, info.period)
     burst = accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject)
-    result = characterize_burst(burst, params, record)
+    result = characterize_burst(burst, params, record, workspace)
     if on_burst is not None:
         on_burst(burst)
     return with_precision(result, params.precision, exhausted)
@@ -224,10 +229,12 @@ def with_precision(result: FitResult, target: float | None, exhausted: bool) -> 
 
 
 def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters(),
-                       record: list[FrameAlignment] | None = None) -> FitResult:
+                       record: list[FrameAlignment] | None = None, workspace: BufferPool | None = None
+                       ) -> FitResult:
     """Estimate photon-transfer points per channel, fit them, and assemble the result.
 
-    ``record`` is what alignment measured per frame (None when alignment was off).
+    ``record`` is what alignment measured per frame (None when alignment was off); ``workspace`` lends
+    the estimate its buffers.
     """
     if burst.n_frames < 2:
         raise InputError(burst.paths[0], "only 1 frame: a burst needs at least 2 frames of the same scene")
@@ -235,7 +242,7 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     moved = alignment is not None and not alignment.static
     fit_params = replace(params.fit, fixed_pattern_term=True) if moved else params.fit
     points = channel_points(burst, params.binning, params.correct_drift, params.threads,
-                            drop=alignment.drop if moved else None)
+                            drop=alignment.drop if moved else None, workspace=workspace)
     channels, unfit = fit_channels(points, fit_params)
     fitted = [p for p in points if p.name in {c.name for c in channels}]
     theta, cov, flags = combine_fits([c.fit for c in channels], params.fit.misfit_sigma)

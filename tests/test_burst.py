@@ -8,6 +8,7 @@ import pytest
 from ptc.accumulate import MixedSettings, accumulate
 from ptc.errors import InputError
 from ptc.ingest import Overrides, read_frame
+from ptc.ingest.buffers import BufferPool
 from ptc.ingest.burst import read_burst, strip_reader
 from ptc.ingest.dng_strips import read_visible, strip_layout
 from ptc.simulate import load_profile, simulate_burst, write_dng
@@ -33,7 +34,7 @@ def test_strip_path_is_bit_exact_against_libraw(tmp_path):
     paths = _dngs(tmp_path, n=4)
     fast = list(read_burst(paths))
     slow = [read_frame(p) for p in paths]
-    assert strip_reader(slow[0], Overrides(), 2) is not None  # the fast path is really taken
+    assert strip_reader(slow[0], Overrides(), BufferPool(2)) is not None  # the fast path is really taken
     for a, b in zip(fast, slow):
         assert a.info.path == b.info.path
         np.testing.assert_array_equal(a.pixels, b.pixels)
@@ -70,8 +71,6 @@ def test_truncated_later_file_is_reported_by_the_normal_reader(tmp_path):
 
 
 def test_buffer_pool_reuses_only_buffers_nobody_holds():
-    from ptc.ingest.buffers import BufferPool
-
     def address(a):
         return a.__array_interface__["data"][0]
 
@@ -92,6 +91,9 @@ def test_buffer_pool_reuses_only_buffers_nobody_holds():
     extra = pool.take((4, 5), np.uint16)  # both pooled buffers held (kept, third): a new, unpooled one
     assert address(extra) not in (first_address, second_address)
     assert len(pool._buffers) == 2
+    del kept
+    floats = pool.take((5,), np.float64)  # the same 40 bytes as a (4, 5) uint16 frame: reused
+    assert address(floats) == second_address and floats.shape == (5,) and floats.dtype == np.float64
 
 
 def test_strip_reads_into_reused_buffers_stay_bit_exact(tmp_path):

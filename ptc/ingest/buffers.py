@@ -20,23 +20,25 @@ _POOL_ONLY_REFERENCES = 3
 
 
 class BufferPool:
-    """Up to ``capacity`` reusable uninitialized buffers (thread-safe)."""
+    """Up to ``capacity`` reusable uninitialized buffers (thread-safe), handed out by size in bytes, so
+    one pool can serve the frames (uint16) and later the estimate's planes (float64, a quarter as many
+    values for a 2×2 CFA: the same bytes)."""
 
     def __init__(self, capacity: int):
         self.capacity = capacity
-        self._buffers: list[np.ndarray] = []
+        self._buffers: list[np.ndarray] = []  # uint8
         self._lock = threading.Lock()
 
     def take(self, shape: tuple[int, ...], dtype) -> np.ndarray:
-        """An uninitialized array of ``shape`` and ``dtype``: a free pooled one, else a new one (pooled
-        while there is room)."""
+        """An uninitialized array of ``shape`` and ``dtype``: a view of a free pooled buffer of the same
+        size in bytes, else of a new one (pooled while there is room)."""
         dtype = np.dtype(dtype)
+        nbytes = int(np.prod(shape)) * dtype.itemsize
         with self._lock:
             for buffer in self._buffers:
-                if buffer.shape == shape and buffer.dtype == dtype and \
-                        sys.getrefcount(buffer) == _POOL_ONLY_REFERENCES:
-                    return buffer
-            buffer = np.empty(shape, dtype=dtype)
+                if buffer.size == nbytes and sys.getrefcount(buffer) == _POOL_ONLY_REFERENCES:
+                    return buffer.view(dtype).reshape(shape)
+            buffer = np.empty(nbytes, dtype=np.uint8)
             if len(self._buffers) < self.capacity:
                 self._buffers.append(buffer)
-            return buffer
+            return buffer.view(dtype).reshape(shape)

@@ -19,17 +19,19 @@ from ptc.ingest.buffers import BufferPool
 from ptc.ingest.dng_strips import read_visible, strip_layout
 from ptc.ingest.isolate import IsolatedReader
 
-# Frames a consumer typically still holds besides those in flight: the accumulator's pending
-# half-pair, the shift measurement's queue (2) and the one being accumulated.
+# Frames a consumer holds besides those in flight: the accumulator's pending half-pair, the shift
+# measurement's queue (2) and the one being accumulated.
 FRAMES_HELD = 4
 
 
 def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: int = 2,
-               on_error: Callable[[InputError], None] | None = None, isolate: bool = False) -> Iterator[Frame]:
+               on_error: Callable[[InputError], None] | None = None, isolate: bool = False,
+               buffers: BufferPool | None = None) -> Iterator[Frame]:
     """Yield the frames of ``paths`` in order, with at most ``threads + 1`` decoded frames in flight.
 
     A file that cannot be read raises its InputError, or, with ``on_error``, is handed to it and skipped.
     With ``isolate`` every file is decoded in a child process, one at a time (:mod:`ptc.ingest.isolate`).
+    Fast-path frames are read into ``buffers`` (a pool of its own when None; see :func:`strip_reader`).
     """
     if isolate:
         yield from read_isolated(paths, overrides, on_error)
@@ -52,7 +54,8 @@ def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: in
     if first is None:
         return
     yield first
-    reader = tolerant(strip_reader(first, overrides, threads + FRAMES_HELD) or (lambda path: read_frame(path, overrides)))
+    buffers = buffers or BufferPool(pool_capacity(threads))
+    reader = tolerant(strip_reader(first, overrides, buffers) or (lambda path: read_frame(path, overrides)))
     with ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
         pending: deque = deque()
         for path in remaining:
@@ -67,11 +70,16 @@ def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: in
                 yield frame
 
 
-def strip_reader(first: Frame, overrides: Overrides, capacity: int) -> Callable[[str], Frame] | None:
+def pool_capacity(threads: int) -> int:
+    """Buffers a burst's pool keeps: the frames in flight plus those a consumer holds, so that steady
+    state allocates nothing."""
+    return threads + 1 + FRAMES_HELD
+
+
+def strip_reader(first: Frame, overrides: Overrides, buffers: BufferPool) -> Callable[[str], Frame] | None:
     """A fast reader for files laid out like ``first``'s DNG, or None when that path is not exact.
 
-    Frames are read into up to ``capacity`` reused buffers (:class:`~ptc.ingest.buffers.BufferPool`):
-    as many as the frames in flight plus those the consumer holds, so steady state allocates nothing.
+    Frames are read into reused ``buffers`` (:class:`~ptc.ingest.buffers.BufferPool`).
 
     The strips of the first file must reproduce LibRaw's pixels exactly. A later file whose layout
     signature differs (other size, levels, CFA, camera or settings) falls back to ``read_frame``, so
@@ -80,8 +88,6 @@ def strip_reader(first: Frame, overrides: Overrides, capacity: int) -> Callable[
     layout = strip_layout(first.info.path)
     if layout is None or not np.array_equal(read_visible(first.info.path, layout), first.pixels):
         return None
-
-    buffers = BufferPool(capacity)
 
     def read(path: str) -> Frame:
         mine = strip_layout(path)
