@@ -9,6 +9,7 @@ import pytest
 
 from ptc.errors import InputError
 from ptc.ingest.emva import infer_exposure_unit, is_emva_descriptor, read_descriptor, step_frames
+from ptc.quantities import PRNU_SPLIT_KEYS
 from ptc.series import characterize_series
 from ptc.simulate import load_profile, simulate_burst
 
@@ -114,3 +115,6 @@ def test_reference_set_001_matches_its_sanity_range():
     assert 3.0 < s["dark_noise_dn"].value < 3.2
     assert 3800 < s["saturation_capacity_e"].value / s["gain_e_per_dn"].value < 4100
     assert 0 < s["prnu_percent"].value < 1 and 0 < s["dsnu_e"].value < 1
+    # the Release 4 parts add up to the total, far inside the total's error
+    prnu = s["prnu_percent"]
+    assert abs(sum(s[k].value ** 2 for k in PRNU_SPLIT_KEYS) - prnu.value ** 2) <= 2 * prnu.value * prnu.stderr
