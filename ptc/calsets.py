@@ -21,11 +21,12 @@ memory is O(one frame) per group whatever its number of frames. From those image
 * **DSNU** (e-) of the longest darks and **PRNU** (%) of the flat group with most frames: EMVA 1288
   spatial variance of the averaged stack with the temporal part (variance/N) removed
   (:func:`ptc.series.spatial_variance`), per CFA channel and combined; PRNU from the flat minus the
-  nearest dark pixel by pixel, optionally high-passed (``prnu_highpass_px``).
+  nearest dark pixel by pixel, optionally high-passed (``prnu_highpass_px``); both also split into their
+  row, column and pixel parts (EMVA 1288 Release 4, :mod:`ptc.nonuniformity`).
 
 Standard errors: analytic (weighted fits, delta method) for dark current, doubling temperature, read
 noise and black level; block bootstrap over square pixel blocks (:func:`ptc.series.block_bootstrap`)
-for DSNU and PRNU; K's error is propagated into every figure in electrons.
+for DSNU and PRNU, analytic for their parts; K's error is propagated into every figure in electrons.
 """
 
 from __future__ import annotations
@@ -728,7 +729,9 @@ def stderr_methods(params: SeriesParameters) -> dict[str, str]:
             "dark_read_noise_dn": "analytic: Var(s²) = 2σ⁴/(N−1) per pixel", "dark_read_noise_e": "analytic + K",
             "measured_black_level_dn": "analytic: temporal noise of the mean", "dsnu_e": bootstrap,
             "prnu_percent": bootstrap.removesuffix(" + K"),
-            "hot_pixel_count": "√(expected false alarms)", "dead_pixel_count": "√(expected false alarms)"}
+            "hot_pixel_count": "√(expected false alarms)", "dead_pixel_count": "√(expected false alarms)",
+            **{key: "analytic: sample-variance errors of the row means, column means and residuals (kurtosis)"
+                    + (" + K" if key in DSNU_SPLIT_KEYS else "") for key in DSNU_SPLIT_KEYS + PRNU_SPLIT_KEYS}}
 
 
 def merge_into(result: FitResult, sets: CalibrationSets) -> FitResult:
