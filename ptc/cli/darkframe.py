@@ -7,7 +7,8 @@ import click
 from ptc.atomic import write_atomically
 from ptc.calibrate import write_master
 from ptc.cli.common import handle_errors, override_options, overrides_from, progress_bar
-from ptc.darks import METHODS, CombineParameters, build_master
+from ptc.combine import METHODS, CombineParameters
+from ptc.darks import build_master
 from ptc.defects import DefectParameters, defect_table, defects_text, find_defects
 from ptc.errors import InputError
 from ptc.library import open_library, plan_darks, store_master
@@ -47,7 +48,7 @@ def summary(master, defects) -> str:
 @click.option("--hot-pixels", "hot_pixels", type=click.Path(dir_okay=False), default=None,
               help="Also write the hot/dead pixel list (.json, else CSV).")
 @click.option("--max-memory", type=click.IntRange(min=0), default=1024, show_default=True,
-              help="MiB: hold the frames in memory up to this, else in a scratch file.")
+              help="MiB: hold frames that are not uncompressed FITS in memory up to this, else in a scratch file.")
 @click.option("--scratch-dir", type=click.Path(file_okay=False), default=None, help="Folder of the scratch file.")
 @click.option("--force", is_flag=True, help="Overwrite existing output files.")
 @override_options
@@ -75,7 +76,7 @@ def command(darks, output, library_dir, bias, method, sigma, false_alarm, hot_pi
     with progress_bar(sum(len(d) + len(b) for _, d, b in groups), "frames", enabled=not quiet) as bar:
         for plan, dark_paths, bias_paths in groups:
             master = build_master(dark_paths, overrides, params, bias_paths, threads, max_memory * 2 ** 20,
-                                  scratch_dir, on_frame=lambda _: bar.update(1))
+                                  scratch_dir, on_frames=bar.update)
             defects = find_defects(master.data, master.info, DefectParameters(false_alarm=false_alarm))
             if plan is None:
                 write_master(output, master, defects, force)
