@@ -40,7 +40,7 @@ import numpy as np
 
 from ptc.cfa import channel_positions
 from ptc.darks import MAX_TEMPERATURE_SPREAD_C
-from ptc.report.maps import prnu_maps
+from ptc.report.pixels import prnu_maps
 from ptc.defects import DEAD, GOOD, HOT, DefectParameters, Defects, defect_table, find_defects
 from ptc.errors import InputError
 from ptc.fit import QUANTIZATION_VARIANCE_DN2, misfit_scale, point_variance, propagate, weighted_line
@@ -138,7 +138,7 @@ class CalibrationSets:
     parameters: dict
     defect_mask: np.ndarray | None = None
     defects: list[dict] = field(default_factory=list)
-    prnu_maps: dict | None = None  # block maps of the flat's response for the report (ptc.report.maps.prnu_maps)
+    prnu_maps: dict | None = None  # block maps of the flat's response for the report (ptc.report.pixels.prnu_maps)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -342,6 +342,25 @@ def mean_slope_dark_current(darks: list[Reduced], keep: np.ndarray, slices, gain
     return _dark_current(np.array([r.group.exposure_s for r in darks]), np.array([overall(*m) for m in means]),
                          np.array([overall(*v) / r.stats.n_frames / n for v, r in zip(variances, darks)]),
                          gain, misfit_sigma)
+
+
+def level_dark_current(darks: list[Reduced], bias: Reduced | None, keep: np.ndarray, slices, info: FrameInfo,
+                       gain: Estimate) -> Estimate:
+    """Dark current (e-/s) from darks of one exposure t: (good pixels' mean dark − the bias's mean) / t × K,
+    flagged ``above_bias``; without a bias the metadata black level is subtracted (``above_metadata_black``).
+    Error: the temporal noise of both means, and K's. The bias's mean is taken as the black level at
+    every temperature (a black level that moves with temperature moves this figure)."""
+    dark = max(darks, key=lambda r: r.stats.n_frames)
+    n = int(np.count_nonzero(keep))
+    level = overall(*channel_means(dark.stats.mean_image, keep, slices))
+    noise_var = overall(*pooled_variance(dark, keep, slices)) / dark.stats.n_frames / n
+    if bias is None:
+        black, flags = overall(*channel_means(info.black_frame(), keep, slices)), ["above_metadata_black"]
+    else:
+        black, flags = overall(*channel_means(bias.stats.mean_image, keep, slices)), ["above_bias"]
+        noise_var += overall(*pooled_variance(bias, keep, slices)) / bias.stats.n_frames / n
+    t = dark.group.exposure_s
+    return with_gain("dark_current_e_per_s", (level - black) / t, math.sqrt(noise_var) / t, gain, flags)
 
 
 def doubling_temperature(temperatures: np.ndarray, currents: list[Estimate], misfit_sigma: float) -> Estimate:
@@ -562,7 +581,7 @@ def characterize_groups(darks: list[FrameGroup], flats: list[FrameGroup], bias: 
     slices = channel_slices(info)
     black_stage(record, bias_one, main, keep, slices)
     read_noise_stage(record, bias_one, main, keep, slices, gain, burst, params)
-    dark_current_stages(record, clusters, main, keep, slices, gain, params)
+    dark_current_stages(record, clusters, main, bias_one, keep, slices, info, gain, params)
     dsnu_source = max(main, key=lambda r: r.group.exposure_s) if main else bias_one
     if dsnu_source is None:
         record.skip("dsnu", "no DSNU without darks or bias frames")
@@ -652,21 +671,25 @@ def read_noise_stage(record: _Record, bias: Reduced | None, main: list[Reduced],
                 e.flags.append("disagrees_with_burst_intercept")
 
 
-def dark_current_stages(record: _Record, clusters: list[list[Reduced]], main: list[Reduced], keep: np.ndarray,
-                        slices, gain: Estimate, params: CalsetParameters) -> None:
-    """Dark current per temperature (the main one in the summary), its variance cross-check, the
-    temperature of the darks and the doubling temperature."""
+def dark_current_stages(record: _Record, clusters: list[list[Reduced]], main: list[Reduced], bias: Reduced | None,
+                        keep: np.ndarray, slices, info: FrameInfo, gain: Estimate, params: CalsetParameters) -> None:
+    """Dark current per temperature (the main one's slope in the summary), its variance cross-check, the
+    temperature of the darks and the doubling temperature — from the slope where a temperature has ≥ 2
+    exposure times, else from its one exposure's level above the bias (:func:`level_dark_current`)."""
     misfit = params.series.fit.misfit_sigma
     if not main:
         record.skip("dark_current", "no dark frames given")
         return
-    measured = []
+    measured, levels = [], []
     for cluster in clusters:
         if len({r.group.exposure_s for r in cluster}) > 1:
-            current = mean_slope_dark_current(cluster, keep, slices, gain, misfit)
-            measured.append((cluster, current))
+            measured.append((cluster, mean_slope_dark_current(cluster, keep, slices, gain, misfit)))
+        elif cluster[0].group.exposure_s > 0:
+            levels.append((cluster, level_dark_current(cluster, bias, keep, slices, info, gain)))
     record.inputs["dark_current"] = [{"temperature_c": temperature(c), "exposures_s": sorted({r.group.exposure_s for r in c}),
-                                      **current.to_dict()} for c, current in measured]
+                                      "method": method, **current.to_dict()}
+                                     for method, found in (("slope", measured), ("one_exposure", levels))
+                                     for c, current in found]
     temperatures = [r.group.temperature_c for r in main if r.group.temperature_c is not None]
     if temperatures:
         record.put("dark_temperature_c", estimate("dark_temperature_c", float(np.mean(temperatures)),
@@ -680,10 +703,11 @@ def dark_current_stages(record: _Record, clusters: list[list[Reduced]], main: li
         record.checks.append(z_check("dark_current_mean_vs_variance_slope", main_current,
                                      variance_slope_dark_current(main, keep, slices, gain, misfit),
                                      params.series.disagreement_sigma))
-    warm = [(temperature(c), current) for c, current in measured if temperature(c) is not None and current.value > 0]
+    warm = [(temperature(c), current) for c, current in measured + levels
+            if temperature(c) is not None and current.value > 0]
     if len(warm) < 2:
         reason = ("no temperature in the darks' metadata" if not temperatures else
-                  "dark current measured at fewer than 2 temperatures (each needs ≥ 2 exposure times)")
+                  "dark current measured at fewer than 2 temperatures")
         record.skip("dark_current_doubling", reason)
         return
     record.put("dark_current_doubling_c", doubling_temperature(np.array([t for t, _ in warm]), [c for _, c in warm],

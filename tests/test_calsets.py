@@ -230,3 +230,21 @@ def test_row_column_and_pixel_parts_of_dsnu_and_prnu():
                                 [group_of("bias", BASE, 4, 114)], GAIN).summary
     assert plain["prnu_row_percent"].flags[0] == "upper_limit"  # no row pattern: an upper limit, and a small one
     assert plain["prnu_row_percent"].value < 0.1
+
+
+@pytest.mark.parametrize("with_bias", [True, False])
+def test_doubling_temperature_from_one_exposure_per_temperature(with_bias):
+    """One 30 s dark group at each of −10, 0, 10 °C: each temperature's dark current is its level above
+    the bias (or the metadata black level) over 30 s; the sensor's pattern mean cancels in the slope."""
+    small = pr.resized(BASE, 320, 240)
+    darks = [group_of("dark", replace(small, temperature_c=t, exposure_s=30.0,
+                                      dark_current_e_per_s=2.0 * 2.0 ** (t / 6.5)), 4, 120 + i)
+             for i, t in enumerate((-10.0, 0.0, 10.0))]
+    bias = [group_of("bias", replace(small, exposure_s=1e-4), 4, 125)] if with_bias else []
+    result = characterize_groups(darks, [], bias, GAIN)
+    assert within(result.summary["dark_current_doubling_c"], 6.5)
+    assert [d["method"] for d in result.inputs["dark_current"]] == ["one_exposure"] * 3
+    flag = "above_bias" if with_bias else "above_metadata_black"
+    assert all(d["flags"] == [flag] for d in result.inputs["dark_current"])
+    assert {s["stage"]: s["reason"] for s in result.stages["skipped"]}["dark_current"] == \
+        "no dark-current slope with one exposure time"  # the summary figure still needs a slope
