@@ -51,24 +51,16 @@ QUANTITIES: dict[str, Quantity] = {q.key: q for q in (
              "removed, relative to the mean signal (EMVA 1288)."),
     Quantity("dsnu_e", "DSNU", "e-",
              "Dark signal non-uniformity: spatial sd of the averaged dark stack, temporal part removed, times K."),
-    Quantity("dsnu_row_e", "DSNU, rows", "e-",
-             "Row part of the DSNU (EMVA 1288 Release 4): sd of the averaged dark's row means (over the columns), "
-             "temporal and pixel parts removed, times K."),
-    Quantity("dsnu_column_e", "DSNU, columns", "e-",
-             "Column part of the DSNU (EMVA 1288 Release 4): sd of the averaged dark's column means (over the rows), "
-             "temporal and pixel parts removed, times K."),
-    Quantity("dsnu_pixel_e", "DSNU, pixels", "e-",
-             "Pixel part of the DSNU (EMVA 1288 Release 4): sd of the averaged dark less its row and column means, "
-             "temporal part removed, times K."),
-    Quantity("prnu_row_percent", "PRNU, rows", "%",
-             "Row part of the PRNU (EMVA 1288 Release 4): sd of the row means of the flat (dark removed), "
-             "temporal and pixel parts removed, relative to the mean signal."),
-    Quantity("prnu_column_percent", "PRNU, columns", "%",
-             "Column part of the PRNU (EMVA 1288 Release 4): sd of the column means of the flat (dark removed), "
-             "temporal and pixel parts removed, relative to the mean signal."),
-    Quantity("prnu_pixel_percent", "PRNU, pixels", "%",
-             "Pixel part of the PRNU (EMVA 1288 Release 4): sd of the flat (dark removed) less its row and column "
-             "means, temporal part removed, relative to the mean signal."),
+    *(Quantity(f"{figure.lower()}_{part}_{unit_key}", f"{figure}, {part}s", unit,
+               f"{part.capitalize()} part of the {figure} (EMVA 1288 Release 4): sd of {spread.format(source)}, "
+               f"{removed} removed, {scale}.")
+      for figure, unit_key, unit, source, scale in (
+          ("DSNU", "e", "e-", "the averaged dark", "times K"),
+          ("PRNU", "percent", "%", "the averaged flat less its dark", "relative to the mean signal"))
+      for part, spread, removed in (
+          ("row", "the row means (over the columns) of {}", "temporal and pixel parts"),
+          ("column", "the column means (over the rows) of {}", "temporal and pixel parts"),
+          ("pixel", "{} less its row and column means", "temporal part"))),
     Quantity("snr_max_db", "SNR max", "dB",
              "20·log10(sqrt(saturation capacity)): the shot-noise-limited SNR at saturation."),
     Quantity("quantum_efficiency", "Quantum efficiency", "e-/photon",
