@@ -7,10 +7,12 @@ import pytest
 from astropy.io import fits
 from click.testing import CliRunner
 
-from ptc.darks import BandStack, CombineParameters, band_rows, build_master, combine_bands, combine_stack
+from ptc.combine import CombineParameters, combine_stack
+from ptc.darks import BandStack, FitsRows, band_rows, build_master, combine_bands, stack_files
 from ptc.defects import DefectParameters, find_defects, threshold_k
 from ptc.errors import InputError
-from ptc.ingest import Overrides
+from ptc.ingest import Overrides, read_info
+from ptc.ingest.fits_rows import row_layout
 from ptc.ingest.frame import bayer_layout
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.capture import dark_electrons, sensor_pattern
@@ -157,6 +159,35 @@ def fits_darks(folder, n=5, exposure=120.0, temperature=-10.0, prefix="d", seed=
     return [write_fits(folder / f"{prefix}{i}.fits", f.pixels, EXPOSURE=exposure, CCD_TEMP=temperature,
                        GAIN=100, OFFSET=50, BLKLEVEL=500, **{"SET-TEMP": -10.0})
             for i, f in enumerate(frames)]
+
+
+@pytest.mark.parametrize("method", ["winsorized", "sigma-clip", "median"])
+def test_fits_rows_are_read_from_the_files_and_give_the_stack_result(tmp_path, monkeypatch, method):
+    paths = fits_darks(tmp_path, 7)
+    stack = np.stack([fits.getdata(p) for p in paths])
+    import ptc.ingest.burst
+
+    monkeypatch.setattr(ptc.ingest.burst, "read_burst", None)  # FITS frames must never be decoded whole
+    progress = []
+    params = CombineParameters(method=method)
+    infos = [read_info(p) for p in paths]
+    combined, rejected = stack_files(paths, infos, Overrides(), params, 2, 0, None, progress.append)
+    expected = combine_stack(stack, params)
+    np.testing.assert_array_equal(combined, expected[0])
+    np.testing.assert_array_equal(rejected, expected[1])
+    assert sum(progress) == pytest.approx(7)
+    bands = FitsRows([row_layout(p) for p in paths], rows_per_band=10)  # 5 bands, the last of 8 rows
+    banded = combine_bands(bands, params, threads=2)
+    np.testing.assert_array_equal(banded[0], expected[0])
+    np.testing.assert_array_equal(banded[1], expected[1])
+
+
+def test_fits_frames_of_another_type_are_named(tmp_path):
+    paths = fits_darks(tmp_path, 3)
+    odd = write_fits(tmp_path / "odd.fits", fits.getdata(paths[0]).astype(np.int32), EXPOSURE=120.0, CCD_TEMP=-10.0,
+                     GAIN=100, BLKLEVEL=500)
+    with pytest.raises(InputError, match=r"odd\.fits: is \(48, 64\) int32, the first frame \(48, 64\) uint16"):
+        build_master(paths + [odd], Overrides())
 
 
 def test_mixed_exposures_and_temperatures_are_refused(tmp_path):
