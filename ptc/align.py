@@ -33,7 +33,7 @@ from typing import Iterable, Iterator
 import numpy as np
 from scipy import fft as sp_fft
 from scipy import ndimage
-from scipy import stats as sps
+from scipy import special
 from scipy.signal import windows
 from skimage.registration import phase_cross_correlation
 from threadpoolctl import threadpool_limits
@@ -481,7 +481,7 @@ def motion_mask(signal_dn: np.ndarray, variance_dn2: np.ndarray, n_frames: int, 
     dof = max(n_frames - 1, 1)
     expected = np.maximum(a * signal_dn + b + extra_variance_dn2, QUANTIZATION_VARIANCE_DN2)
     with np.errstate(invalid="ignore"):
-        flagged = variance_dn2 > expected * (sps.chi2.isf(tail_probability, dof) / dof)
+        flagged = variance_dn2 > expected * (special.chdtri(dof, tail_probability) / dof)
     if dilation_px <= 0:
         return flagged
     y, x = np.ogrid[-dilation_px:dilation_px + 1, -dilation_px:dilation_px + 1]

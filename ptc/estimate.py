@@ -18,7 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats as sps
+from scipy import special
 
 from ptc.accumulate import BurstStatistics
 from ptc.cfa import channel_positions, mean_channel_black_dn
@@ -349,4 +349,4 @@ def bins_for(n_pixels: int, params: BinningParameters) -> int:
 def _outlier_ratio(n_frames: int, tail_probability: float) -> float:
     """Upper chi-square quantile of s²/σ² with N−1 degrees of freedom at ``tail_probability``."""
     dof = max(n_frames - 1, 1)
-    return float(sps.chi2.isf(tail_probability, dof) / dof)
+    return float(special.chdtri(dof, tail_probability) / dof)

@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats as sps
+from scipy import special
 
 from ptc.accumulate import BurstStatistics
 from ptc.align import (AlignParameters, FrameAlignment, fixed_pattern_factor, is_static, misalignment_mask,
@@ -92,7 +92,7 @@ def robust_model(signal: np.ndarray, variance: np.ndarray, drop: np.ndarray, inf
     centre = np.array([np.median(x[g]) for g in groups if g.size])
     median_var = np.array([np.median(v[g]) for g in groups if g.size])
     dof = max(n_frames - 1, 1)
-    median_var /= sps.chi2.ppf(0.5, dof) / dof
+    median_var /= special.chdtri(dof, 0.5) / dof
     clipped = (centre > 0.02 * centre.max()) & (centre < 0.9 * centre.max()) if centre.size else centre > 0
     if np.count_nonzero(clipped) < 3:
         raise FitError(f"the aligned burst has too little signal range for a noise model "

@@ -157,6 +157,7 @@ class _Moments:
 
     def __init__(self, n_frames, mean, variance):
         self.n_frames, self._mean, self._variance = n_frames, mean, variance
+        self.shape = mean.shape
 
     def subset(self, index):
         return _Moments(self.n_frames, self._mean[index], self._variance[index])

@@ -15,7 +15,7 @@ from PIL import Image
 from ptc.accumulate import accumulate
 from ptc.calsets import FrameGroup, characterize_groups, merge_into
 from ptc.pipeline import Parameters, characterize_frames
-from ptc.report import maps, series_plots
+from ptc.report import maps, pixels, series_plots
 from ptc.report.plots import channel_colour
 from ptc.series import SeriesStep, characterize_steps, step_statistics
 from ptc.simulate import load_profile, simulate_burst
@@ -60,7 +60,7 @@ def _group(kind: str, profile, scene: str, n_frames: int, **level) -> FrameGroup
 def burst_run():
     """A 6-frame ramp burst: its result, per-pixel moments, and a sampler fed while the frames streamed."""
     frames = list(simulate_burst(PHONE, "ramp", n_frames=6, seed=3)[0])
-    sampler = maps.PixelSampler()
+    sampler = pixels.PixelSampler()
     result = characterize_frames(frames, Parameters(align_mode="off"), on_frame=sampler.add)
     return result, accumulate(frames), sampler, frames
 
@@ -164,7 +164,7 @@ def test_result_figures_give_the_same_bytes_twice(series_result, series_images):
 
 def test_maps_are_block_means_of_the_green_plane_and_fit_the_size_limit(burst_run):
     _, burst, _, frames = burst_run
-    m = maps.maps_from_burst(burst, max_side_px=16)
+    m = pixels.maps_from_burst(burst, max_side_px=16)
     assert str(m["channel"]) == "Gr" and max(m["mean_dn"].shape) <= 16
     assert m["mean_dn"].shape == m["variance_dn2"].shape == m["snr"].shape
     info = frames[0].info
@@ -177,22 +177,22 @@ def test_maps_are_block_means_of_the_green_plane_and_fit_the_size_limit(burst_ru
     assert m["snr"][0, 0] == pytest.approx(m["mean_dn"][0, 0] / np.sqrt(m["variance_dn2"][0, 0]))
     assert np.isnan(m["variance_dn2"][:, -1]).all()  # the ramp's clipped right edge has no variance
     with pytest.raises(ValueError, match="no channel"):
-        maps.maps_from_burst(burst, channel="G")
+        pixels.maps_from_burst(burst, channel="G")
 
 
 def test_pixel_sampler_records_the_chosen_pixels_of_every_frame(burst_run):
     _, _, sampler, frames = burst_run
-    assert len(sampler.positions) == maps.DEFAULT_SAMPLED_PIXELS == len(set(sampler.positions))
+    assert len(sampler.positions) == pixels.DEFAULT_SAMPLED_PIXELS == len(set(sampler.positions))
     assert sampler.channels == ["Gr"] * len(sampler.positions)
     rows, cols = np.array(sampler.positions).T
     assert np.array_equal(sampler.values(), np.stack([f.pixels[rows, cols] for f in frames]).astype(float))
     signal = sampler.values().mean(axis=0)
     assert np.all(np.diff(np.sort(signal)) > 0)  # spread over the ramp's levels
-    fixed = maps.PixelSampler([(0, 1), (5, 7)])
+    fixed = pixels.PixelSampler([(0, 1), (5, 7)])
     fixed.add(frames[0].pixels)
     assert fixed.values().shape == (1, 2)
     with pytest.raises(ValueError, match="Frames"):
-        maps.PixelSampler().add(frames[0].pixels)
+        pixels.PixelSampler().add(frames[0].pixels)
 
 
 def test_prnu_map_recovers_the_simulated_prnu(with_sets):
@@ -201,19 +201,19 @@ def test_prnu_map_recovers_the_simulated_prnu(with_sets):
     info = flat[0].info
     black = np.tile(info.black_map(), (info.height // 2, info.width // 2))
     dark_subtracted = stats.mean_image - black
-    local = maps.prnu_maps(dark_subtracted, info.cfa_channels, 64, stats.variance_image / stats.n_frames)
+    local = pixels.prnu_maps(dark_subtracted, info.cfa_channels, 64, stats.variance_image / stats.n_frames)
     assert np.nanmean(local["prnu_percent"]) == pytest.approx(100 * PHONE.prnu_fraction, rel=0.25)
 
 
 @pytest.fixture(scope="module")
-def pixel_data(burst_run, with_sets) -> maps.PixelData:
+def pixel_data(burst_run, with_sets) -> pixels.PixelData:
     _, burst, sampler, frames = burst_run
     flat = list(simulate_burst(PHONE, "flat", n_frames=3, seed=0)[0])
     stats = step_statistics((f.pixels for f in flat), keep_images=True)
     black = np.tile(frames[0].info.black_map(), (PHONE.height // 2, PHONE.width // 2))
-    prnu = maps.prnu_maps(stats.mean_image - black, frames[0].info.cfa_channels,
+    prnu = pixels.prnu_maps(stats.mean_image - black, frames[0].info.cfa_channels,
                           noise_variance_dn2=stats.variance_image / stats.n_frames)
-    return maps.PixelData(maps.maps_from_burst(burst), sampler, with_sets[1].defect_mask, prnu)
+    return pixels.PixelData(pixels.maps_from_burst(burst), sampler, with_sets[1].defect_mask, prnu)
 
 
 @pytest.fixture(scope="module")
@@ -224,10 +224,10 @@ def pixel_images(pixel_data) -> tuple[dict[str, bytes], list[dict[str, str]]]:
 def test_every_pixel_figure_renders_valid_png_in_the_channel_colours(pixel_data, pixel_images):
     images, skipped = pixel_images
     assert skipped == [] and set(images) == {f"{stem}.png" for stem in maps.PIXEL_PLOTS}
-    pixels = {name: _assert_valid_png(data) for name, data in images.items()}
-    assert _has_colour(pixels["scene-maps.png"], channel_colour("Gr"))
-    assert _has_colour(pixels["pixel-histograms.png"], channel_colour("Gr"))
-    assert _has_colour(pixels["defect-map.png"], maps.HOT_COLOUR)
+    decoded = {name: _assert_valid_png(data) for name, data in images.items()}
+    assert _has_colour(decoded["scene-maps.png"], channel_colour("Gr"))
+    assert _has_colour(decoded["pixel-histograms.png"], channel_colour("Gr"))
+    assert _has_colour(decoded["defect-map.png"], maps.HOT_COLOUR)
     assert int(np.count_nonzero(pixel_data.defect_mask == 1)) > 0
 
 
@@ -239,7 +239,7 @@ def test_pixel_figures_without_data_are_skipped_with_a_reason(burst_run):
     _, skipped = maps.render_pixel_plots(None)
     assert [s["figure"] for s in skipped] == list(maps.PIXEL_PLOTS)
     assert all("not saved in the result JSON" in s["reason"] for s in skipped)
-    images, skipped = maps.render_pixel_plots(maps.PixelData(sampler=burst_run[2]))
+    images, skipped = maps.render_pixel_plots(pixels.PixelData(sampler=burst_run[2]))
     assert set(images) == {"pixel-histograms.png"}
     assert {s["figure"]: s["reason"] for s in skipped}["defect-map"] == "no defect mask (needs --dark)"
 

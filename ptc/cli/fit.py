@@ -14,8 +14,7 @@ from ptc.estimate import BinningParameters
 from ptc.fit import FitParameters
 from ptc.pipeline import CalibrationInputs, Parameters, characterize_with_sets
 from ptc.series import SeriesParameters
-from ptc.report.html import check_folder, write_report
-from ptc.report.maps import PixelData, PixelSampler, maps_from_burst
+from ptc.report.pixels import PixelData, PixelSampler, maps_from_burst
 from ptc.report.text import full_report
 
 
@@ -87,6 +86,7 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
     if output:
         check_target(output, force)
     if report_dir:
+        from ptc.report.html import check_folder  # matplotlib only when a report is wanted
         check_folder(report_dir, force)
     if defects_csv:
         check_target(defects_csv, force)
@@ -119,6 +119,7 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
     if defects_csv:
         write_atomically(defects_csv, defects_text(analysed.defects if analysed else [], as_json=False), force)
     if report_dir:
+        from ptc.report.html import write_report
         static = result.inputs.get("alignment", {}).get("static", True)
         write_report(result.to_dict(), report_dir, force=force,
                      pixels=PixelData(grabbed.get("maps"), sampler if static and sampler.positions is not None else None,

@@ -18,7 +18,8 @@ from ptc.atomic import write_atomically
 from ptc.errors import InputError
 from ptc.quantities import QUANTITIES, REPORT_KEYS
 from ptc.report.budget import budget_figure, budget_lines, level_header, level_rows, noise_budget, spec_from_result
-from ptc.report.maps import PIXEL_PLOTS, PixelData, render_pixel_plots
+from ptc.report.maps import PIXEL_PLOTS, render_pixel_plots
+from ptc.report.pixels import PixelData
 from ptc.report.plots import PLOTS, channel_colour, figure_bytes, render_plots
 from ptc.report.series_plots import RESULT_PLOTS, render_result_plots
 from ptc.report.text import format_value
