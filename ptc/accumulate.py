@@ -15,7 +15,8 @@ from ptc.cfa import channel_positions
 from ptc.errors import InputError
 from ptc.group import group_key
 from ptc.ingest.frame import Frame, FrameInfo
-from ptc.stats import ExactMoments, FloatMoments, moments_for
+from ptc.stats import (QUANTIZATION_VARIANCE_DN2, ExactMoments, FloatMoments, moments_for,
+                       quantization_variance_dn2)
 
 # The drift reference keeps pixels of the first frame between these fractions of the range,
 # unless fewer than REFERENCE_MIN_SHARE of all pixels qualify (a dark scene with a few bright
@@ -52,6 +53,8 @@ class BurstStatistics:
         order the frames arrived.
     reference_pixels : number of pixels in the drift reference.
     paths : source of each frame, in arrival order.
+    quantization_variance_dn2 : what rounding to whole DN adds to each value's variance (1/12 DN² for
+        integer data, 0 for continuous float data; :func:`ptc.stats.quantization_variance_dn2`).
     """
 
     info: FrameInfo
@@ -59,6 +62,7 @@ class BurstStatistics:
     frame_signal_dn: np.ndarray
     reference_pixels: int
     paths: list[str]
+    quantization_variance_dn2: float = QUANTIZATION_VARIANCE_DN2
 
     @property
     def n_frames(self) -> int:
@@ -159,7 +163,8 @@ class BurstAccumulator:
             self.moments.add(self.held)
             self.held = None
         return BurstStatistics(self.first.info, self.moments, np.asarray(self.signals, dtype=np.float64),
-                               self.reference.n_pixels, list(self.paths))
+                               self.reference.n_pixels, list(self.paths),
+                               quantization_variance_dn2(self.first.pixels))
 
 
 def accumulate(frames: Iterable[Frame], on_frame: Callable[[Frame], None] | None = None,

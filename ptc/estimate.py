@@ -23,6 +23,7 @@ from scipy import special
 from ptc.accumulate import BurstStatistics
 from ptc.cfa import channel_positions, mean_channel_black_dn
 from ptc.ingest.buffers import BufferPool
+from ptc.stats import QUANTIZATION_VARIANCE_DN2
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,8 @@ class ChannelPoints:
         level and the highest pixel mean seen, DN.
     black_dn : mean black level of the channel, DN.
     n_frames : frames behind each pixel's statistics.
+    quantization_variance_dn2 : variance rounding adds to each value (1/12 DN² for integer data, 0 for
+        continuous float data).
     """
 
     name: str
@@ -78,6 +81,7 @@ class ChannelPoints:
     white_dn: float
     n_frames: int
     total_pixels: int
+    quantization_variance_dn2: float = QUANTIZATION_VARIANCE_DN2
 
 
 def illumination_factors(frame_signal_dn: np.ndarray) -> np.ndarray:
@@ -144,7 +148,7 @@ def channel_points(burst: BurstStatistics, params: BinningParameters, correct_dr
             start = part.stop
         black_mean = mean_channel_black_dn(info, channel)
         return _bin_channel(info.channel_names[channel], key, signal, var, constant, params, burst.n_frames,
-                            black_mean, info.white_level_dn)
+                            black_mean, info.white_level_dn, burst.quantization_variance_dn2)
 
     # numpy releases the GIL in these array passes: two channels at a time use both cores
     with ThreadPoolExecutor(max_workers=threads) as pool:
@@ -195,7 +199,8 @@ def chunks(size: int) -> list[slice]:
 
 
 def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.ndarray,
-                 params: BinningParameters, n_frames: int, black_dn: float, white_dn: float) -> ChannelPoints:
+                 params: BinningParameters, n_frames: int, black_dn: float, white_dn: float,
+                 quantization_dn2: float) -> ChannelPoints:
     parts = chunks(key.size)
     finite = np.empty(key.size, dtype=bool)
     for part in parts:
@@ -220,7 +225,7 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
     ratio = _outlier_ratio(n_frames, params.outlier_tail_probability)
     for part in parts:
         outlier = outliers(key[part], signal[part], var[part], constant[part], centre, mean_var, ratio, n_frames,
-                           params)
+                           params, quantization_dn2)
         index[part][outlier] = trash
     n_kept, sum_signal, sum_var = bin_sums(index, n_bins, signal, var)
     edges = low + (np.arange(n_bins + 1) * root_step) ** 2
@@ -240,18 +245,20 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
         white_dn=white_dn,
         n_frames=n_frames,
         total_pixels=key.size,
+        quantization_variance_dn2=quantization_dn2,
     )
 
 
 def outliers(key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.ndarray, centre: np.ndarray,
-             mean_var: np.ndarray, ratio: float, n_frames: int, params: BinningParameters) -> np.ndarray:
+             mean_var: np.ndarray, ratio: float, n_frames: int, params: BinningParameters,
+             quantization_dn2: float) -> np.ndarray:
     """Pixels (of a chunk) to reject from their bins: variance above ``ratio`` × the expected variance,
     improbably constant, or own mean too far from the neighbours' (texture, edges)."""
     expected = expected_variance(key, centre, mean_var)
     outlier = var > expected * ratio
-    outlier |= improbably_constant(constant, expected, n_frames, params.outlier_tail_probability)
-    # own mean − neighbours' mean has noise variance v/N + v/(2N) = 1.5·v/N
-    np.maximum(expected, 1.0 / 12.0, out=expected)
+    outlier |= improbably_constant(constant, expected, n_frames, params.outlier_tail_probability, quantization_dn2)
+    # own mean − neighbours' mean has noise variance v/N + v/(2N) = 1.5·v/N (and at least rounding's)
+    np.maximum(expected, quantization_dn2, out=expected)
     expected *= 1.5 / n_frames
     np.sqrt(expected, out=expected)
     expected *= params.texture_sigma
@@ -324,18 +331,20 @@ def expected_variance(key: np.ndarray, centre: np.ndarray, mean_var: np.ndarray)
 
 
 def improbably_constant(constant: np.ndarray, expected: np.ndarray, n_frames: int,
-                        tail_probability: float) -> np.ndarray:
+                        tail_probability: float, quantization_dn2: float = QUANTIZATION_VARIANCE_DN2) -> np.ndarray:
     """Of the ``constant`` pixels (the same value in every frame), those whose expected variance makes
     that improbable.
 
     For integer data with noise σ ≳ 0.5 DN, N equal readings have probability ≈ (2πσ²)^−(N−1)/2 / √N
     (about 0.28 for σ = 1 DN at N = 2, so honest dark pixels stay); below ``tail_probability`` the pixel
-    is stuck or clamped, not noisy (a constant patch would pull its bin's variance down).
+    is stuck or clamped, not noisy (a constant patch would pull its bin's variance down). For continuous
+    (float) data, ``quantization_dn2`` = 0, equal readings have probability 0: every constant pixel is.
     """
     zero = constant.copy()
-    if not zero.any():
+    if not zero.any() or quantization_dn2 == 0.0:
         return zero
-    log_p = -0.5 * (n_frames - 1) * np.log(2.0 * np.pi * np.maximum(expected[zero], 1.0 / 12.0)) - 0.5 * np.log(n_frames)
+    log_p = -0.5 * (n_frames - 1) * np.log(2.0 * np.pi * np.maximum(expected[zero], quantization_dn2)) \
+        - 0.5 * np.log(n_frames)
     zero[zero] = log_p < np.log(tail_probability)
     return zero
 

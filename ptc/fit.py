@@ -20,9 +20,11 @@ import numpy as np
 
 from ptc.errors import PtcError
 from ptc.estimate import ChannelPoints
+from ptc.stats import QUANTIZATION_VARIANCE_DN2
 from ptc.results import AffineFit, ChannelResult, Estimate, TransferPoint, estimate
 
-QUANTIZATION_VARIANCE_DN2 = 1.0 / 12.0
+# A variance floor for model weights when the data has no rounding floor (continuous float data), DN².
+VARIANCE_FLOOR_DN2 = 1e-30
 
 
 class FitError(PtcError):
@@ -57,9 +59,10 @@ class FitParameters:
 
 
 def point_variance(x: np.ndarray, n_pixels: np.ndarray, n_frames: int, a: float, b: float,
-                   c: float = 0.0) -> np.ndarray:
-    """Variance (DN⁴) of each bin's mean temporal variance under the model var = a·x + b (+ c·x²)."""
-    v = np.maximum(a * x + b + c * x * x, QUANTIZATION_VARIANCE_DN2)
+                   c: float = 0.0, floor_dn2: float = QUANTIZATION_VARIANCE_DN2) -> np.ndarray:
+    """Variance (DN⁴) of each bin's mean temporal variance under the model var = a·x + b (+ c·x²),
+    the model floored at ``floor_dn2`` (rounding's variance: no variance can be below it)."""
+    v = np.maximum(a * x + b + c * x * x, max(floor_dn2, VARIANCE_FLOOR_DN2))
     kappa4 = max(a, 0.0) ** 3 * np.maximum(x, 0.0)
     return (2.0 * v * v / max(n_frames - 1, 1) + kappa4 / n_frames + a * a * v / n_frames) / n_pixels
 
@@ -98,14 +101,15 @@ def fit_points(points: ChannelPoints, params: FitParameters) -> tuple[AffineFit,
         raise FitError(f"channel {points.name}: only {np.count_nonzero(prelim)} usable photon-transfer points "
                        f"({_signal_span(points)}): too little signal range to fit; the scene needs shadows "
                        f"to highlights (a ramp, a chart) or use a flat-field series")
-    theta, _, _ = _irls(x[prelim], y[prelim], n[prelim], points.n_frames, params)
+    floor = points.quantization_variance_dn2
+    theta, _, _ = _irls(x[prelim], y[prelim], n[prelim], points.n_frames, params, floor)
     used = prelim
     for _ in range(3):  # the guard depends on the fit, the fit on the guard: settle both
         used = unclipped_bins(points, theta[0], theta[1], params.clip_sigma, _c(theta))
         if np.count_nonzero(used) < params.min_points:
             raise FitError(f"channel {points.name}: only {np.count_nonzero(used)} photon-transfer points clear "
                            f"of clipping ({_signal_span(points)}): too little signal range to fit")
-        theta, cov, chi2 = _irls(x[used], y[used], n[used], points.n_frames, params)
+        theta, cov, chi2 = _irls(x[used], y[used], n[used], points.n_frames, params, floor)
     a, b, c = float(theta[0]), float(theta[1]), _c(theta)
     if a <= 0.0:
         raise FitError(f"channel {points.name}: too little signal range to measure gain: no positive "
@@ -118,7 +122,7 @@ def fit_points(points: ChannelPoints, params: FitParameters) -> tuple[AffineFit,
         cov = cov * scale
     if b < 0.0:  # refit with b fixed at 0: drop the constant column
         xu = x[used]
-        var_y = point_variance(xu, n[used], points.n_frames, a, 0.0, c)
+        var_y = point_variance(xu, n[used], points.n_frames, a, 0.0, c, floor)
         design = np.column_stack([xu] + ([xu * xu] if params.fixed_pattern_term else []))
         refit, refit_cov, _ = weighted_design_fit(design, y[used], var_y)
         a, b, c = float(refit[0]), 0.0, float(refit[1]) if params.fixed_pattern_term else 0.0
@@ -128,7 +132,7 @@ def fit_points(points: ChannelPoints, params: FitParameters) -> tuple[AffineFit,
         if params.fixed_pattern_term:
             cov[2, 2] = refit_cov[1, 1] * scale
         flags.append("read_noise_clamped_at_zero")
-    stderr = np.sqrt(point_variance(x, n, points.n_frames, a, b, c))
+    stderr = np.sqrt(point_variance(x, n, points.n_frames, a, b, c, floor))
     fit = AffineFit(a=a, b=b, cov=cov[:2, :2].tolist(), chi2=chi2, dof=dof,
                     signal_range_dn=(float(points.bin_low_dn[used].min()), float(points.bin_high_dn[used].max())),
                     flags=flags, c=c, c_stderr=float(np.sqrt(cov[2, 2])) if len(theta) == 3 else 0.0)
@@ -151,19 +155,19 @@ def _signal_span(points: ChannelPoints) -> str:
 def unclipped_bins(points: ChannelPoints, a: float, b: float, clip_sigma: float, c: float = 0.0) -> np.ndarray:
     """Bins whose whole pixel range stays ``clip_sigma`` temporal σ (per frame) inside both clip points."""
     def sigma(s: np.ndarray) -> np.ndarray:
-        return np.sqrt(np.maximum(a * s + b + c * s * s, QUANTIZATION_VARIANCE_DN2))
+        return np.sqrt(np.maximum(a * s + b + c * s * s, points.quantization_variance_dn2))
 
     low_ok = points.bin_low_dn - clip_sigma * sigma(points.bin_low_dn) > points.clip_low_dn
     high_ok = points.bin_high_dn + clip_sigma * sigma(points.bin_high_dn) < points.clip_high_dn
     return low_ok & high_ok
 
 
-def _irls(x, y, n, n_frames, params: FitParameters):
+def _irls(x, y, n, n_frames, params: FitParameters, floor_dn2: float):
     quadratic = params.fixed_pattern_term
-    theta, cov, chi2 = weighted_line(x, y, np.maximum(y, QUANTIZATION_VARIANCE_DN2) ** 2 / n, quadratic)
+    theta, cov, chi2 = weighted_line(x, y, np.maximum(y, max(floor_dn2, VARIANCE_FLOOR_DN2)) ** 2 / n, quadratic)
     for _ in range(params.irls_iterations):
-        theta, cov, chi2 = weighted_line(x, y, point_variance(x, n, n_frames, theta[0], theta[1], _c(theta)),
-                                         quadratic)
+        theta, cov, chi2 = weighted_line(x, y, point_variance(x, n, n_frames, theta[0], theta[1], _c(theta),
+                                                              floor_dn2), quadratic)
     return theta, cov, chi2
 
 
@@ -209,14 +213,17 @@ def propagate(func: Callable[[float, float], float], theta: np.ndarray, cov: np.
 
 
 def derived_estimates(theta: np.ndarray, cov: np.ndarray, clip_signal_dn: float, white_signal_dn: float,
-                      params: FitParameters, fit_flags: list[str] = ()) -> dict[str, Estimate]:
+                      params: FitParameters, fit_flags: list[str] = (),
+                      quantization_dn2: float = QUANTIZATION_VARIANCE_DN2) -> dict[str, Estimate]:
     """Gain, read noise, noise floor, full well, dynamic range and SNR from (a, b) and the clip level.
 
     ``clip_signal_dn`` is the black-subtracted level where the data clips; ``white_signal_dn`` the
-    black-subtracted white level (used only to say where the clip level came from).
+    black-subtracted white level (used only to say where the clip level came from). Read noise is
+    √(b − ``quantization_dn2``): rounding's variance (1/12 DN² for integer data, 0 for float) removed;
+    only data with rounding can be ``quantization_limited``.
     """
     def read_dn(a, b):
-        return math.sqrt(max(b - QUANTIZATION_VARIANCE_DN2, 0.0))
+        return math.sqrt(max(b - quantization_dn2, 0.0))
 
     def floor_e(a, b):
         return math.sqrt(max(b, 0.0)) / a
@@ -243,7 +250,7 @@ def derived_estimates(theta: np.ndarray, cov: np.ndarray, clip_signal_dn: float,
     }
     shared = [f for f in fit_flags if f in ("model_misfit", "channels_disagree")]
     flags: dict[str, list[str]] = {key: list(shared) for key in formulas}
-    if read_dn(*theta) < params.quantization_limit_dn:
+    if quantization_dn2 > 0.0 and read_dn(*theta) < params.quantization_limit_dn:
         for key in ("read_noise_dn", "read_noise_e"):
             flags[key].append("quantization_limited")
     if "read_noise_clamped_at_zero" in fit_flags:
@@ -262,7 +269,8 @@ def fit_channel(points: ChannelPoints, params: FitParameters) -> ChannelResult:
     """Fit one channel's points and derive its figures: the per-channel part of a result."""
     fit, used, stderr = fit_points(points, params)
     estimates = derived_estimates(np.array([fit.a, fit.b]), np.asarray(fit.cov), points.clip_high_dn,
-                                  points.white_dn - points.black_dn, params, fit.flags)
+                                  points.white_dn - points.black_dn, params, fit.flags,
+                                  points.quantization_variance_dn2)
     return ChannelResult(
         name=points.name, estimates=estimates, black_level_dn=points.black_dn,
         clip_level_dn=points.clip_high_dn + points.black_dn, n_pixels=points.total_pixels, fit=fit,

@@ -249,7 +249,8 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     clip_signal = float(np.mean([p.clip_high_dn for p in fitted]))
     white_signal = float(np.mean([p.white_dn - p.black_dn for p in fitted]))
     summary = derived_estimates(theta, cov, clip_signal, white_signal, params.fit,
-                                flags + sorted({f for c in channels for f in c.fit.flags}))
+                                flags + sorted({f for c in channels for f in c.fit.flags}),
+                                burst.quantization_variance_dn2)
     inputs = describe_inputs(burst, params)
     if alignment is not None:
         inputs["alignment"] = alignment.describe(params.align)

@@ -257,6 +257,16 @@ def _tiny_float_burst(n_frames=8, gain_e_per_dn=7e4, read_e=3.0, black=1000.0, s
             for _ in range(n_frames)]
 
 
+def test_rounding_variance_follows_the_data_not_its_type():
+    from ptc.stats import quantization_variance_dn2
+
+    whole = np.arange(12.0).reshape(3, 4)
+    assert quantization_variance_dn2(whole.astype(np.uint16)) == quantization_variance_dn2(whole) == 1.0 / 12.0
+    whole[0, 0] = np.nan  # non-finite values do not count
+    assert quantization_variance_dn2(whole.astype(np.float32)) == 1.0 / 12.0
+    assert quantization_variance_dn2(whole + 0.25) == 0.0
+
+
 def test_float_data_in_electron_units_are_fine():
     """The same burst as below, 1 DN = 1 e-: variances of 10…10⁴ DN² — works."""
     frames = [Frame(f.info, 1000.0 + (f.pixels - 1000.0) * 7e4) for f in _tiny_float_burst()]
@@ -266,15 +276,12 @@ def test_float_data_in_electron_units_are_fine():
     assert abs(result.summary["read_noise_e"].value / 3.0 - 1) < 0.05
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "float data whose noise is far below 1 DN (variance ~1e-6 DN² around 1000 DN) raise "
-    "FitError 'only 0 photon-transfer points clear of clipping': fit.py applies the 8/16-bit "
-    "quantization floor 1/12 DN² to float data — unclipped_bins floors σ at √(1/12) = 0.29 DN, "
-    "more than the whole 0.14 DN signal range; point_variance floors the weights at 1/12 and "
-    "read_noise_dn subtracts 1/12 (would clamp to 0)"))
 def test_float_data_with_variance_1e_minus_6_dn2_around_a_large_mean():
+    """Continuous float data has no rounding floor (1/12 DN² is integer data's): nothing is floored at
+    it, subtracted or flagged quantization-limited."""
     result = characterize_frames(_tiny_float_burst())
     _assert_finite(result)
+    assert result.channels[0].fit.flags == [] and "quantization_limited" not in result.summary["read_noise_e"].flags
     _assert_gain_right(result, 7e4)
     assert abs(result.summary["read_noise_e"].value / 3.0 - 1) < 0.1
 
