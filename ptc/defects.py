@@ -14,9 +14,13 @@ barely moves the quantiles), is fitted by least squares with a shifted log-norma
     Q(z) = m + s · (exp(g·z) − 1) / g,        g ≥ 0 (g → 0: the Gaussian m + s·z),
 
 and the cut is that curve extrapolated to z = k: the hot threshold Q(k), the dead threshold the same
-on the mirrored values. A log-normal is fitted exactly, a Gaussian gives g ≈ 0 (the MAD cut), a gamma
-spread (whose tail is lighter than a log-normal's) a slightly high cut: fewer false hits than FA, never
-more. A tail is never taken lighter than Gaussian (g ≥ 0). Non-finite pixels of the master are dead.
+on the mirrored values. A second pass repeats the fit on the pixels inside the first cuts (the defects
+set aside, the quantile levels corrected for the Φ(−k) share of normal pixels cut on each side) out to
+z = min(``tail_refit_z``, k − 1): it extrapolates less far and no longer feels the defects. A log-normal
+is fitted exactly, a Gaussian gives g ≈ 0 (the MAD cut), a gamma spread (whose far tail is lighter than
+the log-normal its core suggests) a slightly high cut: fewer chance hits than FA (0.5–0.95 × FA in a
+Monte Carlo, docs/darks-and-flats.md). A tail is never taken lighter than Gaussian (g ≥ 0). Non-finite
+pixels of the master are dead.
 """
 
 from __future__ import annotations
