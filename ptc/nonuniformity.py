@@ -30,10 +30,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: The parts in the order they are reported.
-PARTS = ("row", "column", "pixel")
-
-
 @dataclass(frozen=True)
 class VarianceSplit:
     """Row, column and pixel variances of an averaged image (image units², temporal part removed), their
@@ -77,7 +73,7 @@ def split_variance(image: np.ndarray, temporal: np.ndarray, n_frames: int,
     """The row, column and pixel variances (module docstring) of an averaged image.
 
     image : the averaged stack (any unit, e.g. DN).  temporal : per-pixel temporal variance of the
-    average (unit²: the frames' variance / L).  n_frames : L, for the temporal part's error.
+    average (unit²: the frames' variance / L).  n_frames : L (≥ 2), for the temporal part's error.
     keep : pixels to use (default all).
     """
     image = np.asarray(image, dtype=np.float64)
@@ -93,7 +89,7 @@ def split_variance(image: np.ndarray, temporal: np.ndarray, n_frames: int,
     ms_res_var = variance_error2(ms_res, residual, dof)
     t = temporal[keep]
     t_mean = float(np.mean(t))
-    t_var = 2.0 * float(np.mean(t * t)) / (max(n_frames, 2) - 1) / n
+    t_var = 2.0 * float(np.mean(t * t)) / (n_frames - 1) / n
     parts = []
     for means, counts in ((rows[used_rows], row_n[used_rows]), (columns[used_columns], column_n[used_columns])):
         share = float(np.mean(1.0 / counts))
