@@ -129,15 +129,25 @@ def _at(table: np.ndarray, index: np.ndarray) -> np.ndarray:
     return np.take_along_axis(table, index[None, :], axis=0)[0]
 
 
-def sorted_columns(stack: np.ndarray) -> tuple[Columns, np.ndarray]:
+def _sorted_copy(stack: np.ndarray, overwrite: bool) -> np.ndarray:
+    """``stack`` (N, P) sorted along axis 0 (float data as float32, NaN last; integers in their own type,
+    faster than float32 and in the same order), in place when ``overwrite`` allows."""
+    if stack.dtype.kind == "f":
+        values = stack.astype(np.float32, copy=not overwrite)
+    else:
+        values = stack if overwrite else stack.copy()
+    values.sort(axis=0)
+    return values
+
+
+def sorted_columns(stack: np.ndarray, overwrite: bool = False) -> tuple[Columns, np.ndarray]:
     """Sorted per-pixel values of an (N, P) stack, and per pixel the count of finite values.
 
-    Integer data are sorted in their own type (faster than float32; the conversion is exact up to
-    2²⁴ and monotone beyond, so the order is the same).
+    overwrite : ``stack``'s contents may be overwritten (sorted in place) instead of copied.
     """
     n = stack.shape[0]
     floating = stack.dtype.kind == "f"
-    values = np.sort(stack.astype(np.float32, copy=False) if floating else stack, axis=0)
+    values = _sorted_copy(stack, overwrite)
     finite = n - np.count_nonzero(np.isnan(values), axis=0) if floating else np.full(stack.shape[1], n)
     ref = _at(values, np.maximum(finite - 1, 0) // 2).astype(np.float64)
     ref[finite == 0] = 0.0
@@ -350,18 +360,25 @@ def reject(c: Columns, finite: np.ndarray, centre: np.ndarray, sample_sigma: np.
     return pixels, (lo, hi), part
 
 
-def combine_stack(stack: np.ndarray, params: CombineParameters = CombineParameters()) -> tuple[np.ndarray, np.ndarray]:
+def combine_stack(stack: np.ndarray, params: CombineParameters = CombineParameters(),
+                  overwrite: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Combine an (N, ...) stack of frames (or bands) along axis 0.
 
     Returns the combined values (float32, DN, shape ``stack.shape[1:]``; NaN where a pixel had no
     finite value) and the number of values rejected per pixel (uint16, NaNs not counted).
+    ``overwrite``: the stack's contents may be reordered in place (saves a copy of it).
     """
     n, shape = stack.shape[0], stack.shape[1:]
     flat = stack.reshape(n, -1)
     rejected = np.zeros(flat.shape[1], np.uint16)
-    if params.method == "mean" and flat.dtype.kind in "ui":
-        return (flat.sum(axis=0, dtype=np.float64) / n).astype(np.float32).reshape(shape), rejected.reshape(shape)
-    c, finite = sorted_columns(flat)
+    if flat.dtype.kind in "ui" and params.method in ("mean", "median"):  # exact without the float32 copy
+        if params.method == "mean":
+            value = flat.sum(axis=0, dtype=np.float64) / n
+        else:
+            values = _sorted_copy(flat, overwrite)
+            value = 0.5 * (values[(n - 1) // 2].astype(np.float64) + values[n // 2])
+        return value.astype(np.float32).reshape(shape), rejected.reshape(shape)
+    c, finite = sorted_columns(flat, overwrite)
     lo = np.zeros_like(finite)
     if params.method == "median":
         value = interval_median(c, lo, finite)

@@ -23,8 +23,8 @@ from ptc.ingest.frame import FrameInfo
 class BandStack:
     """N frames of one size, stored band-major so that one row band of all frames is one read.
 
-    Frames are written once each (:meth:`put`); :meth:`band` returns rows ``[r0, r1)`` of all N frames
-    as an (N, r1 − r0, width) array in the frames' dtype. Held in memory when ``N × frame bytes`` fits
+    Frames are written once each (:meth:`put`); :meth:`band` reads rows ``[r0, r1)`` of all N frames
+    into the caller's buffer as an (N, r1 − r0, width) array in the frames' dtype. Held in memory when ``N × frame bytes`` fits
     ``max_memory_bytes``, else in an unlinked scratch file under ``scratch_dir`` (written with
     ``pwrite``, read with ``pread``: the page cache holds it, not the process).
     """
@@ -57,15 +57,16 @@ class BandStack:
         for r0, r1 in self.bands():
             os.pwrite(self.file.fileno(), pixels[r0:r1].tobytes(), self._offset(index, r0))
 
-    def band(self, r0: int, r1: int) -> np.ndarray:
-        """Rows [r0, r1) of every frame, shape (N, r1 − r0, width)."""
+    def band(self, r0: int, r1: int, out: np.ndarray) -> np.ndarray:
+        """Rows [r0, r1) of every frame, shape (N, r1 − r0, width), read into ``out`` (flat, ≥ that size)."""
         import os
 
+        band = _band_view(out, self.n, r1 - r0, self.shape[1])
         if self.memory is not None:
-            return self.memory[:, r0:r1]
-        size = self.n * (r1 - r0) * self.row_bytes
-        data = os.pread(self.file.fileno(), size, self._offset(0, r0))
-        return np.frombuffer(data, self.dtype).reshape(self.n, r1 - r0, self.shape[1])
+            np.copyto(band, self.memory[:, r0:r1])
+        else:
+            os.preadv(self.file.fileno(), [memoryview(band).cast("B")], self._offset(0, r0))
+        return band
 
     def close(self) -> None:
         """Release the scratch file."""
@@ -77,7 +78,7 @@ class FitsRows:
     """N uncompressed FITS frames of one size and type, read band by band straight from the files.
 
     layouts : the frames' :class:`~ptc.ingest.fits_rows.RowLayout` (same shape and dtype); :meth:`band`
-    reads rows ``[r0, r1)`` of every file once, into a new (N, r1 − r0, width) array.
+    reads rows ``[r0, r1)`` of every file once, into the caller's buffer as an (N, r1 − r0, width) array.
     """
 
     def __init__(self, layouts: list, rows_per_band: int):
@@ -85,22 +86,28 @@ class FitsRows:
         for layout in layouts:
             _check_like(layout.path, layout.shape, layout.dtype, first.shape, first.dtype)
         self.layouts, self.shape, self.dtype, self.rows = layouts, first.shape, first.dtype, rows_per_band
+        self.n = len(layouts)
 
     def bands(self) -> list[tuple[int, int]]:
         """The row bands ``(r0, r1)`` in order."""
         return row_bands(self.shape[0], self.rows)
 
-    def band(self, r0: int, r1: int) -> np.ndarray:
-        """Rows [r0, r1) of every frame, shape (N, r1 − r0, width)."""
+    def band(self, r0: int, r1: int, out: np.ndarray) -> np.ndarray:
+        """Rows [r0, r1) of every frame, shape (N, r1 − r0, width), read into ``out`` (flat, ≥ that size)."""
         from ptc.ingest.fits_rows import read_rows
 
-        out = np.empty((len(self.layouts), r1 - r0, self.shape[1]), self.dtype)
-        for layout, rows in zip(self.layouts, out):
+        band = _band_view(out, self.n, r1 - r0, self.shape[1])
+        for layout, rows in zip(self.layouts, band):
             read_rows(layout, r0, r1, rows)
-        return out
+        return band
 
     def close(self) -> None:
         """Nothing to release (each read opens and closes its file)."""
+
+
+def _band_view(buffer: np.ndarray, n_frames: int, rows: int, width: int) -> np.ndarray:
+    """The start of a flat buffer as a contiguous (n_frames, rows, width) array."""
+    return buffer[:n_frames * rows * width].reshape(n_frames, rows, width)
 
 
 def row_bands(height: int, rows_per_band: int) -> list[tuple[int, int]]:
@@ -118,22 +125,30 @@ def combine_bands(source: BandStack | FitsRows, params: CombineParameters, threa
                   on_band=None) -> tuple[np.ndarray, np.ndarray]:
     """Combine a band source band by band (``threads`` bands at a time; numpy releases the GIL).
 
-    Returns the combined frame (float32, DN) and the per-pixel count of rejected values (uint16);
-    ``on_band(r0, r1)`` is called after each band.
+    Each thread reads its bands into one buffer of its own and sorts them there (fresh band-sized
+    arrays would cost a page fault per 4 KiB each time). Returns the combined frame (float32, DN) and
+    the per-pixel count of rejected values (uint16); ``on_band(r0, r1)`` is called after each band.
     """
+    import threading
     from concurrent.futures import ThreadPoolExecutor
 
     combined = np.empty(source.shape, np.float32)
     rejected = np.empty(source.shape, np.uint16)
+    bands = source.bands()
+    buffer_size = max(r1 - r0 for r0, r1 in bands) * source.shape[1] * source.n
+    local = threading.local()
 
     def work(band: tuple[int, int]) -> None:
         r0, r1 = band
-        combined[r0:r1], rejected[r0:r1] = combine_stack(source.band(r0, r1), params)
+        if not hasattr(local, "buffer"):
+            local.buffer = np.empty(buffer_size, source.dtype)
+        stack = source.band(r0, r1, local.buffer)
+        combined[r0:r1], rejected[r0:r1] = combine_stack(stack, params, overwrite=True)
         if on_band is not None:
             on_band(r0, r1)
 
     with ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
-        list(pool.map(work, source.bands()))
+        list(pool.map(work, bands))
     return combined, rejected
 
 
