@@ -24,6 +24,7 @@ are black-subtracted DN, variances DN².
 from __future__ import annotations
 
 import math
+import warnings
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -33,17 +34,18 @@ from typing import Iterable, Iterator
 import numpy as np
 from scipy import fft as sp_fft
 from scipy import ndimage
-from scipy import special
 from scipy.signal import windows
 from skimage.registration import phase_cross_correlation
 from threadpoolctl import threadpool_limits
 
 from ptc.cfa import channel_positions
+from ptc.estimate import outlier_ratios
 from ptc.ingest.frame import Frame, FrameInfo
 
 QUANTIZATION_VARIANCE_DN2 = 1.0 / 12.0
 GREEN_CHANNELS = ("Gr", "Gb")
 TAPER = 0.25  # Tukey taper of the detection planes: the outer 12.5 % of each side
+KURTOSIS_GRID = 64  # points at which the motion test's kurtosis-dependent threshold is computed
 
 
 @dataclass(frozen=True)
@@ -126,19 +128,24 @@ def detection_positions(info: FrameInfo) -> list[tuple[int, int]]:
 def detection_plane(pixels: np.ndarray, info: FrameInfo, bin_px: int) -> np.ndarray:
     """The fine detection plane: float32, shape ``(height // bin_px, width // bin_px)``, DN.
 
-    Each plane pixel is the sum over a ``bin_px × bin_px`` block of its green pixels (Bayer) or of all
-    its pixels (mono, other CFAs); ``bin_px`` must be a multiple of the CFA period. Black is not
-    subtracted (the correlation ignores the mean).
+    Each plane pixel is the sum over the tile positions used (greens for Bayer, all for mono and other
+    CFAs) of their mean in a ``bin_px × bin_px`` block (non-finite values left out); ``bin_px`` must
+    be a multiple of the CFA period. Black is not subtracted (the correlation ignores the mean).
     """
     rows, cols = info.period
     if bin_px % rows or bin_px % cols:
         raise ValueError(f"bin of {bin_px} px is not a multiple of the CFA period {rows}×{cols}")
     h, w = pixels.shape[0] // bin_px, pixels.shape[1] // bin_px
-    blocks = pixels[:h * bin_px, :w * bin_px].reshape(h, bin_px // rows, rows, w, bin_px // cols, cols)
+    blocks = finite_or_nan(pixels[:h * bin_px, :w * bin_px]).reshape(h, bin_px // rows, rows, w, bin_px // cols, cols)
+    positions = detection_positions(info)
     plane = np.zeros((h, w), dtype=np.float32)
-    for r, c in detection_positions(info):
-        plane += np.nansum(blocks[:, :, r, :, :, c], axis=(1, 3), dtype=np.float32)
-    return np.nan_to_num(plane, posinf=0.0, neginf=0.0)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN block: filled below
+        for r, c in positions:
+            part = blocks[:, :, r, :, :, c]
+            plane += np.nanmean(part, axis=(1, 3), dtype=np.float32) if part.dtype.kind == "f" \
+                else part.sum(axis=(1, 3), dtype=np.float32) / (part.shape[1] * part.shape[3])
+    return filled(plane)
 
 
 def coarse_plane(pixels: np.ndarray, info: FrameInfo, bin_px: int) -> np.ndarray:
@@ -150,8 +157,32 @@ def coarse_plane(pixels: np.ndarray, info: FrameInfo, bin_px: int) -> np.ndarray
     h, w = pixels.shape[0] // bin_px, pixels.shape[1] // bin_px
     plane = np.zeros((h, w), dtype=np.float32)
     for r, c in detection_positions(info):
-        plane += pixels[r:h * bin_px:bin_px, c:w * bin_px:bin_px]
-    return np.nan_to_num(plane, nan=0.0, posinf=0.0, neginf=0.0)
+        plane += finite_or_nan(pixels[r:h * bin_px:bin_px, c:w * bin_px:bin_px])
+    return filled(plane)
+
+
+def finite_or_nan(pixels: np.ndarray) -> np.ndarray:
+    """``pixels`` with ±Inf made NaN (float data; integer data is returned as it is)."""
+    if pixels.dtype.kind != "f":
+        return pixels
+    return np.where(np.isinf(pixels), np.nan, pixels)
+
+
+def filled(plane: np.ndarray) -> np.ndarray:
+    """A detection plane with its NaN pixels (non-finite raw values) set to the mean of their finite
+    neighbours (3 × 3, normalized convolution; the plane's mean where none is), so a bad pixel is no
+    spike for the correlation to lock on (all 0 when nothing is finite)."""
+    missing = np.isnan(plane)
+    if not missing.any():
+        return plane
+    if missing.all():
+        return np.zeros_like(plane)
+    valid = (~missing).astype(np.float32)
+    values = np.where(missing, 0.0, plane).astype(np.float32)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        local = ndimage.uniform_filter(values, 3, mode="nearest") / ndimage.uniform_filter(valid, 3, mode="nearest")
+    plane[missing] = np.where(np.isfinite(local), local, np.nanmean(plane))[missing]
+    return plane
 
 
 def tukey_window(shape: tuple[int, int], alpha: float = TAPER) -> np.ndarray:
@@ -472,16 +503,20 @@ def motion_mask(signal_dn: np.ndarray, variance_dn2: np.ndarray, n_frames: int, 
     variance_dn2 : per-pixel temporal variance (ddof = 1), DN².
     n_frames : N, frames behind each pixel.
     a, b : the (preliminary) model var = a·signal + b, DN and DN².
-    tail_probability : pixels whose (N−1)·s²/v exceeds the χ²(N−1) quantile at this upper-tail
-        probability are flagged (about ``tail_probability`` × pixels false alarms).
+    tail_probability : pixels whose s²/v exceeds the quantile at this upper-tail probability are flagged
+        (about ``tail_probability`` × pixels false alarms): the χ²(N−1) quantile for Gaussian noise,
+        widened for the excess kurtosis a³·signal/v² of Poisson electrons
+        (:func:`ptc.estimate.outlier_ratios`).
     dilation_px : the flagged set is grown by a disk of this radius, full-resolution pixels.
     extra_variance_dn2 : variance the model should include besides shot and read noise (e.g. the
         predicted misalignment or fixed-pattern variance), DN².
     """
-    dof = max(n_frames - 1, 1)
     expected = np.maximum(a * signal_dn + b + extra_variance_dn2, QUANTIZATION_VARIANCE_DN2)
+    kurtosis = max(a, 0.0) ** 3 * np.maximum(np.nan_to_num(signal_dn), 0.0) / expected ** 2
+    grid = np.linspace(0.0, max(float(np.nanmax(kurtosis, initial=0.0)), 1e-9), KURTOSIS_GRID)
+    ratio = np.interp(kurtosis, grid, outlier_ratios(n_frames, tail_probability, grid))  # smooth in γ
     with np.errstate(invalid="ignore"):
-        flagged = variance_dn2 > expected * (special.chdtri(dof, tail_probability) / dof)
+        flagged = variance_dn2 > expected * ratio
     if dilation_px <= 0:
         return flagged
     y, x = np.ogrid[-dilation_px:dilation_px + 1, -dilation_px:dilation_px + 1]

@@ -222,10 +222,12 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
         subsample(index, n_bins, params.max_pixels, params.seed)
     counts, sum_key, sum_var = bin_sums(index, n_bins, key, var)
     centre, mean_var = bin_means(counts, sum_key, sum_var)
-    ratio = _outlier_ratio(n_frames, params.outlier_tail_probability)
+    kurtosis = bin_excess_kurtosis(centre, mean_var, high)
+    ratios = np.full(n_bins + 1, np.inf)  # the trash bin's pixels are out already
+    ratios[np.flatnonzero(counts > 0)] = outlier_ratios(n_frames, params.outlier_tail_probability, kurtosis)
     for part in parts:
-        outlier = outliers(key[part], signal[part], var[part], constant[part], centre, mean_var, ratio, n_frames,
-                           params, quantization_dn2)
+        outlier = outliers(key[part], signal[part], var[part], constant[part], centre, mean_var,
+                           ratios[index[part]], n_frames, params, quantization_dn2)
         index[part][outlier] = trash
     n_kept, sum_signal, sum_var = bin_sums(index, n_bins, signal, var)
     edges = low + (np.arange(n_bins + 1) * root_step) ** 2
@@ -250,10 +252,10 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
 
 
 def outliers(key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.ndarray, centre: np.ndarray,
-             mean_var: np.ndarray, ratio: float, n_frames: int, params: BinningParameters,
+             mean_var: np.ndarray, ratio: np.ndarray, n_frames: int, params: BinningParameters,
              quantization_dn2: float) -> np.ndarray:
-    """Pixels (of a chunk) to reject from their bins: variance above ``ratio`` × the expected variance,
-    improbably constant, or own mean too far from the neighbours' (texture, edges)."""
+    """Pixels (of a chunk) to reject from their bins: variance above ``ratio`` (per pixel, its bin's) ×
+    the expected variance, improbably constant, or own mean too far from the neighbours' (texture, edges)."""
     expected = expected_variance(key, centre, mean_var)
     outlier = var > expected * ratio
     outlier |= improbably_constant(constant, expected, n_frames, params.outlier_tail_probability, quantization_dn2)
@@ -355,7 +357,26 @@ def bins_for(n_pixels: int, params: BinningParameters) -> int:
     return int(max(8, min(params.n_bins, affordable)))
 
 
-def _outlier_ratio(n_frames: int, tail_probability: float) -> float:
-    """Upper chi-square quantile of s²/σ² with N−1 degrees of freedom at ``tail_probability``."""
-    dof = max(n_frames - 1, 1)
-    return float(special.chdtri(dof, tail_probability) / dof)
+def bin_excess_kurtosis(centre_dn: np.ndarray, mean_var_dn2: np.ndarray, high_dn: float) -> np.ndarray:
+    """Excess kurtosis of the pixel values in each bin under Poisson + Gaussian noise: κ₄/v² with the
+    Poisson fourth cumulant κ₄ = a³·x (DN⁴) and v the bin's mean variance.
+
+    a (DN per e-) is taken as the smallest v/x of the bins between 5 % and 60 % of ``high_dn``: v/x =
+    a + b/x ≥ a for shot + read noise, and any other variance (texture, motion, misalignment) only
+    raises it, so the estimate errs towards Gaussian (0 when no bin is there). It matters where
+    electrons are few and the DN per electron many (high ISO): at 0.15 e-/DN and 0.3 e- read noise the
+    kurtosis reaches ~3, and a Gaussian cut there rejects honest pixels.
+    """
+    middle = (centre_dn >= 0.05 * high_dn) & (centre_dn <= 0.6 * high_dn) & (centre_dn > 0)
+    slope = float(np.min(mean_var_dn2[middle] / centre_dn[middle])) if middle.any() else 0.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        kurtosis = max(slope, 0.0) ** 3 * np.maximum(centre_dn, 0.0) / mean_var_dn2 ** 2
+    return np.where(np.isfinite(kurtosis), kurtosis, 0.0)
+
+
+def outlier_ratios(n_frames: int, tail_probability: float, excess_kurtosis: np.ndarray | float = 0.0) -> np.ndarray:
+    """Upper quantile of s²/σ² at ``tail_probability`` for N frames: chi-square with N−1 degrees of
+    freedom for Gaussian data; for data of the given excess kurtosis γ, the chi-square with the
+    same variance of s² (Var(s²)/σ⁴ = 2/(N−1) + γ/N, so d = 1/(1/(N−1) + γ/(2N)) degrees of freedom)."""
+    dof = 1.0 / (1.0 / max(n_frames - 1, 1) + np.asarray(excess_kurtosis, dtype=np.float64) / (2.0 * n_frames))
+    return special.chdtri(dof, tail_probability) / dof
