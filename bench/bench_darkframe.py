@@ -1,18 +1,24 @@
-"""Benchmark ``ptc darkframe`` against Siril (``stack rej s 3 3 -nonorm`` and median) and ccdproc.combine.
+"""Benchmark ``ptc darkframe`` against Siril (``stack … rej s|w 3 3 -nonorm``, median) and ccdproc.combine.
 
-Simulates N uint16 FITS darks (astro-cooled profile resized), then runs each tool under /usr/bin/time -v
-in turn on the same machine, recording wall time and peak RSS. Results: bench/out/bench_darkframe.json.
+Simulates N uint16 FITS darks (astro-cooled profile resized; kept in ``--cache`` for later runs), then
+runs each tool under /usr/bin/time -v in turn on the same machine (``--repeats`` times each, ccdproc
+once), recording wall time, CPU time, peak RSS and the load average before each run, and compares
+the masters (ptc against Siril's and ccdproc's, in DN). Results: bench/out/bench_darkframe.json and
+a Markdown table on stdout. Hold the benchmark lock so runs of different benchmarks do not overlap:
 
-    python bench/bench_darkframe.py --width 6000 --height 4000 --frames 30
+    flock /tmp/ptc-bench.lock python bench/bench_darkframe.py --cache /tmp/ptc-darkbench
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
+import platform
 import re
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -28,6 +34,9 @@ files = sorted(glob.glob(sys.argv[1] + '/raw_*.fit'))
 kw = dict(method='median') if sys.argv[2] == 'median' else dict(method='average', sigma_clip=True)
 combine(files, output_file=sys.argv[3], unit='adu', mem_limit=16e9, **kw)
 """
+PTC_METHODS = ("sigma-clip", "median", "winsorized", "mean")
+SIRIL_METHODS = {"sigma-clip": "rej s 3 3", "median": "median", "winsorized": "rej w 3 3"}
+SIRIL_SCALE = 65535.0  # Siril writes 16-bit data stacked as float32 in [0, 1]
 
 
 def simulate(folder: Path, width: int, height: int, frames: int) -> list[str]:
@@ -48,15 +57,75 @@ def simulate(folder: Path, width: int, height: int, frames: int) -> list[str]:
     return paths
 
 
+def cached_darks(folder: Path, width: int, height: int, frames: int) -> list[str]:
+    """The darks in ``folder`` if it holds exactly ``frames`` of this size (from an earlier run), else new ones."""
+    from astropy.io import fits
+
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = sorted(str(p) for p in folder.glob("raw_*.fit"))
+    if len(paths) == frames and all((fits.getheader(p)["NAXIS1"], fits.getheader(p)["NAXIS2"]) == (width, height)
+                                    for p in (paths[0], paths[-1])):
+        return paths
+    for path in paths:
+        os.remove(path)
+    return simulate(folder, width, height, frames)
+
+
 def timed(command: list[str], cwd: str | None = None) -> dict:
-    """Wall seconds and peak RSS (GiB) of one run under /usr/bin/time -v."""
+    """Wall seconds, CPU seconds and peak RSS (GiB) of one run under /usr/bin/time -v, and the load before it."""
+    load = os.getloadavg()[0]
     result = subprocess.run(["/usr/bin/time", "-v", *command], cwd=cwd, capture_output=True, text=True)
     wall = re.search(r"Elapsed \(wall clock\) time.*: (?:(\d+):)?(\d+):([\d.]+)", result.stderr)
-    rss = re.search(r"Maximum resident set size \(kbytes\): (\d+)", result.stderr)
     hours, minutes, seconds = (float(g or 0) for g in wall.groups())
-    return {"command": " ".join(command), "exit": result.returncode, "wall_s": round(hours * 3600 + minutes * 60 + seconds, 2),
-            "peak_rss_gib": round(int(rss.group(1)) / 2 ** 20, 3),
+    cpu = sum(float(re.search(rf"{kind} time \(seconds\): ([\d.]+)", result.stderr).group(1)) for kind in ("User", "System"))
+    rss = re.search(r"Maximum resident set size \(kbytes\): (\d+)", result.stderr)
+    return {"exit": result.returncode, "wall_s": round(hours * 3600 + minutes * 60 + seconds, 2),
+            "cpu_s": round(cpu, 2), "peak_rss_gib": round(int(rss.group(1)) / 2 ** 20, 3), "load_before": load,
             "stderr_tail": result.stderr.splitlines()[-25:-23] if result.returncode else []}
+
+
+def repeated(command: list[str], repeats: int, cwd: str | None = None) -> dict:
+    """:func:`timed` ``repeats`` times: every run, and the median and best wall time."""
+    runs = [timed(command, cwd) for _ in range(repeats)]
+    walls = [r["wall_s"] for r in runs]
+    return {"command": " ".join(command), "runs": runs, "wall_median_s": statistics.median(walls),
+            "wall_best_s": min(walls), "peak_rss_gib": max(r["peak_rss_gib"] for r in runs),
+            "exit": max(r["exit"] for r in runs)}
+
+
+def difference_dn(ptc_path: Path, other_path: Path, scale: float = 1.0) -> dict:
+    """Largest and 99.99th-percentile |ptc − other·scale| (DN) between two masters, and the share above 0.01 DN."""
+    from astropy.io import fits
+
+    if not (ptc_path.exists() and other_path.exists()):
+        return {}
+    diff = np.abs(fits.getdata(ptc_path).astype(np.float64) - fits.getdata(other_path).astype(np.float64) * scale)
+    return {"max_dn": float(np.nanmax(diff)), "p9999_dn": float(np.nanpercentile(diff, 99.99)),
+            "share_above_0.01_dn": float(np.mean(diff > 0.01))}
+
+
+def machine() -> dict:
+    """CPU model, count, memory, OS and tool versions of this machine."""
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), platform.processor())
+    memory_kib = int(re.search(r"MemTotal:\s+(\d+)", Path("/proc/meminfo").read_text()).group(1))
+    siril = subprocess.run(["siril-cli", "--version"], capture_output=True, text=True).stdout.strip() \
+        if shutil.which("siril-cli") else None
+    return {"cpu": cpu, "cpus": os.cpu_count(), "memory_gib": round(memory_kib / 2 ** 20, 1),
+            "os": platform.platform(), "python": platform.python_version(), "numpy": np.__version__, "siril": siril}
+
+
+def markdown(result: dict) -> str:
+    """The timing table of a result, for the docs."""
+    lines = ["| tool, method | wall s (median of runs) | best s | CPU s | peak RSS GiB | runs | load before |",
+             "|---|---:|---:|---:|---:|---:|---|"]
+    for name, run in result["runs"].items():
+        cpu = statistics.median(r["cpu_s"] for r in run["runs"])
+        loads = ", ".join(f"{r['load_before']:.2f}" for r in run["runs"])
+        failed = f" (exit {run['exit']})" if run["exit"] else ""
+        lines.append(f"| {name}{failed} | {run['wall_median_s']:.2f} | {run['wall_best_s']:.2f} | {cpu:.2f} | "
+                     f"{run['peak_rss_gib']:.2f} | {len(run['runs'])} | {loads} |")
+    return "\n".join(lines) + "\n"
 
 
 def main() -> None:
@@ -64,35 +133,47 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=6000)
     parser.add_argument("--height", type=int, default=4000)
     parser.add_argument("--frames", type=int, default=30)
+    parser.add_argument("--repeats", type=int, default=3, help="runs of each ptc and Siril row (ccdproc: one)")
+    parser.add_argument("--cache", type=Path, default=None, help="folder keeping the simulated darks between runs")
     parser.add_argument("--skip-ccdproc", action="store_true")
     args = parser.parse_args()
     OUT.mkdir(exist_ok=True)
-    # the subcommand module itself, so the benchmark runs whether or not `ptc darkframe` is registered
-    ptc_darkframe = [sys.executable, "-c", "from ptc.cli.darkframe import command; command()"]
+    ptc_darkframe = [sys.executable, "-c", "from ptc.entry import run; run()", "darkframe"]  # what `ptc` runs
+    started = datetime.datetime.now(datetime.timezone.utc)
     with tempfile.TemporaryDirectory(prefix="bench-dark-") as tmp:
-        folder = Path(tmp)
-        paths = simulate(folder, args.width, args.height, args.frames)
-        results = folder / "results"  # outside the sequence folder: Siril's `link` takes every FITS there
+        work = Path(tmp)
+        darks = args.cache or work / "darks"
+        paths = cached_darks(darks, args.width, args.height, args.frames)
+        results = work / "results"  # outside the sequence folder: Siril's `link` takes every FITS there
         results.mkdir()
         runs = {}
-        for method in ("sigma-clip", "median", "winsorized", "mean"):
-            runs[f"ptc {method}"] = timed([*ptc_darkframe, *paths, "-o", str(results / f"ptc_{method}.fits"),
-                                           "--method", method, "-q", "--scratch-dir", tmp])
+        for method in PTC_METHODS:
+            runs[f"ptc {method}"] = repeated([*ptc_darkframe, *paths, "-o", str(results / f"ptc_{method}.fits"),
+                                              "--method", method, "-q", "--force"], args.repeats)
         if shutil.which("siril-cli"):
-            script = folder / "stack.ssf"
-            script.write_text("requires 1.0.0\nlink dark -out=seq\n")  # symlinks raw_* as seq/dark_*: not timed
+            script = work / "stack.ssf"
+            script.write_text(f"requires 1.0.0\ncd {darks}\nlink dark -out={work / 'seq'}\n")  # symlinks: not timed
             subprocess.run(["siril-cli", "-s", str(script), "-d", tmp], capture_output=True)
-            for name, line in (("siril sigma-clip", "stack dark_ rej s 3 3 -nonorm -out=siril_sigma"),
-                               ("siril median", "stack dark_ median -nonorm -out=siril_median")):
-                script.write_text(f"requires 1.0.0\ncd seq\n{line}\n")
-                runs[name] = timed(["siril-cli", "-s", str(script), "-d", tmp])
+            for method, rule in SIRIL_METHODS.items():
+                script.write_text(f"requires 1.0.0\ncd seq\nstack dark_ {rule} -nonorm -out={results / f'siril_{method}'}\n")
+                runs[f"siril {method}"] = repeated(["siril-cli", "-s", str(script), "-d", tmp], args.repeats)
         if not args.skip_ccdproc:
-            for name in ("sigma-clip", "median"):
-                runs[f"ccdproc {name}"] = timed([sys.executable, "-c", CCDPROC, tmp, name, str(results / f"cc_{name}.fits")])
-        result = {"width": args.width, "height": args.height, "frames": args.frames, "cpus": os.cpu_count(), "runs": runs}
+            for method in ("sigma-clip", "median"):
+                runs[f"ccdproc {method}"] = repeated([sys.executable, "-c", CCDPROC, str(darks), method,
+                                                      str(results / f"cc_{method}.fits")], 1)
+        agreement = {f"ptc {m} − siril {m}": difference_dn(results / f"ptc_{m}.fits", results / f"siril_{m}.fit",
+                                                           SIRIL_SCALE) for m in SIRIL_METHODS}
+        agreement["ptc median − ccdproc median"] = difference_dn(results / "ptc_median.fits", results / "cc_median.fits")
+        agreement["ptc sigma-clip − ccdproc sigma-clip"] = difference_dn(results / "ptc_sigma-clip.fits",
+                                                                         results / "cc_sigma-clip.fits")
+    result = {"width": args.width, "height": args.height, "frames": args.frames, "machine": machine(),
+              "started_utc": started.isoformat(timespec="seconds"),
+              "finished_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+              "page_cache": "warm: every tool reads the same cached files", "runs": runs, "agreement": agreement}
     (OUT / "bench_darkframe.json").write_text(json.dumps(result, indent=2) + "\n")
-    for name, run in runs.items():
-        print(f"{name:22s} {run['wall_s']:8.2f} s  {run['peak_rss_gib']:6.2f} GiB  exit {run['exit']}")
+    print(markdown(result))
+    for name, diff in agreement.items():
+        print(f"{name}: {diff}")
 
 
 if __name__ == "__main__":

@@ -198,14 +198,16 @@ def _count_below(d: np.ndarray, limit: np.ndarray, inclusive: bool) -> np.ndarra
 
 
 def winsorized_step(d: np.ndarray, centre: np.ndarray, sigma: np.ndarray, n: np.ndarray, floor: float,
-                    inside: np.ndarray | None = None) -> np.ndarray:
+                    inside: np.ndarray | None = None, scratch: np.ndarray | None = None) -> np.ndarray:
     """max(1.134 · std(ddof = 1) of each column's values clipped at centre ± 1.5·sigma, floor), DN.
 
     ``inside`` (same shape as ``d``, 1 or 0) marks the values that count (``None``: all); n is their number (≥ 2).
+    ``scratch``: a float32 buffer of at least ``d.size`` values for the clipped copy (reused between steps).
     """
     bound = (WINSOR_CLIP * sigma).astype(np.float32)
     centre32 = centre.astype(np.float32)
-    clipped = np.maximum(d, centre32 - bound)  # np.clip, ~3× faster as two passes
+    out = None if scratch is None else scratch[:d.size].reshape(d.shape)
+    clipped = np.maximum(d, centre32 - bound, out=out)  # np.clip, ~3× faster as two passes
     np.minimum(clipped, centre32 + bound, out=clipped)
     if inside is not None:
         clipped *= inside  # clipped values are finite, so 0 outside
@@ -235,11 +237,12 @@ def winsorized_sigma(d: np.ndarray, lo, hi, centre, sigma, params: CombineParame
     inside = _inside(part, lo[pixels], hi[pixels])
     n = (hi - lo)[pixels]
     live = np.ones(pixels.size, bool)
+    scratch = np.empty(part.size, np.float32)
     for _ in range(params.winsor_steps):
         if not live.any():
             break
         old = sigma[pixels]
-        new = winsorized_step(part, centre[pixels], old, n, floor, inside)
+        new = winsorized_step(part, centre[pixels], old, n, floor, inside, scratch)
         sigma[pixels[live]] = new[live]
         live &= np.abs(new - old) > WINSOR_TOLERANCE * old
         if enough is not None:
