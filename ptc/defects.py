@@ -32,8 +32,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize_scalar
-from scipy.stats import norm
+from scipy import special
 
 from ptc.ingest.frame import FrameInfo
 
@@ -109,7 +108,7 @@ class Defects:
 
 def threshold_k(n_pixels: int, false_alarm: float) -> float:
     """The one-sided cut k (in σ) at which ``n_pixels`` Gaussian pixels give ``false_alarm`` hits on average."""
-    return float(norm.isf(min(false_alarm / max(n_pixels, 1), 0.5)))
+    return float(-special.ndtri(min(false_alarm / max(n_pixels, 1), 0.5)))  # Φ⁻¹(1 − FA/P)
 
 
 def sorted_quantiles(ordered: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -146,8 +145,10 @@ def fit_tail(ordered: np.ndarray, side: int, fit_z: float, trimmed: float = 0.0)
     for each g. ``trimmed``: the share of the population known to be cut from each end of ``ordered``,
     so their quantile (Φ(z) − trimmed)/(1 − 2·trimmed) is the population's at Φ(z)."""
     z = np.linspace(0.0, fit_z, TAIL_FIT_POINTS)
-    p = (norm.cdf(z) - trimmed) / (1.0 - 2.0 * trimmed)
+    p = (special.ndtr(z) - trimmed) / (1.0 - 2.0 * trimmed)
     q = side * sorted_quantiles(ordered, p if side > 0 else 1.0 - p)
+    from scipy.optimize import minimize_scalar  # scipy.optimize costs ~0.3 s to import: only when cutting
+
     g = float(minimize_scalar(lambda g: _tail_line(z, q, g)[1], bounds=(0.0, MAX_TAIL_SHAPE), method="bounded").x)
     m, s = _tail_line(z, q, g)[0]
     return TailModel(float(m), float(s), g)
@@ -174,7 +175,7 @@ def channel_levels(name: str, values: np.ndarray, k: float, params: DefectParame
     refit_z = min(params.tail_refit_z, k - 1.0)
     if refit_z > params.tail_fit_z:
         core = ordered[np.searchsorted(ordered, found[1], "left"):np.searchsorted(ordered, found[0], "right")]
-        found = cuts(core, k, refit_z, float(norm.sf(k)))
+        found = cuts(core, k, refit_z, float(special.ndtr(-k)))
     return ChannelLevels(name, centre, scale, k, *found)
 
 

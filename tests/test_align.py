@@ -230,3 +230,11 @@ def test_motion_mask_catches_the_moving_object(handheld, aligned, masks):
           f"misaligned {misaligned.mean():.4f}, object region {near.mean():.4f}")
     assert recall > 0.99
     assert precision > 0.8  # measured 0.87 (seed 3): the 3-px dilation reaches past the object
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 10, 511, 768])
+@pytest.mark.parametrize("alpha", [0.0, 0.25, 0.5, 1.0])
+def test_tukey_window_is_scipys(n, alpha):
+    from scipy.signal import windows
+
+    np.testing.assert_allclose(al.tukey_1d(n, alpha), windows.tukey(n, alpha), atol=1e-12)
