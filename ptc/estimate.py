@@ -220,16 +220,23 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
         index[part][~finite[part]] = trash
     if params.max_pixels is not None and usable > params.max_pixels:
         subsample(index, n_bins, params.max_pixels, params.seed)
-    counts, sum_key, sum_var = bin_sums(index, n_bins, key, var)
+    counts, sum_key, sum_signal, sum_var = bin_sums(index, n_bins, key, signal, var)
     centre, mean_var = bin_means(counts, sum_key, sum_var)
     kurtosis = bin_excess_kurtosis(centre, mean_var, high)
     ratios = np.full(n_bins + 1, np.inf)  # the trash bin's pixels are out already
     ratios[np.flatnonzero(counts > 0)] = outlier_ratios(n_frames, params.outlier_tail_probability, kurtosis)
+    rejected = [np.zeros(n_bins + 1, dtype=np.int64), np.zeros(n_bins + 1), np.zeros(n_bins + 1)]
     for part in parts:
         outlier = outliers(key[part], signal[part], var[part], constant[part], centre, mean_var,
                            ratios[index[part]], n_frames, params, quantization_dn2)
+        outlier &= index[part] != trash
+        which = index[part][outlier].astype(np.intp)
+        for total, weight in zip(rejected, (None, signal[part][outlier], var[part][outlier])):
+            total += np.bincount(which, weight, minlength=n_bins + 1)
         index[part][outlier] = trash
-    n_kept, sum_signal, sum_var = bin_sums(index, n_bins, signal, var)
+    # the kept pixels' sums: all the bin's pixels less the (few) rejected ones
+    n_kept, sum_signal, sum_var = counts - rejected[0][:n_bins], sum_signal - rejected[1][:n_bins], \
+        sum_var - rejected[2][:n_bins]
     edges = low + (np.arange(n_bins + 1) * root_step) ** 2
     full = n_kept >= params.min_pixels_per_bin
     n = np.maximum(n_kept[full], 1)
@@ -274,9 +281,10 @@ def bin_sums(index: np.ndarray, n_bins: int, *weights: np.ndarray) -> list[np.nd
     """Per bin (the trash bin ``n_bins`` left out): the pixel count, then the sum of each of ``weights``."""
     totals = [np.zeros(n_bins + 1, dtype=np.int64)] + [np.zeros(n_bins + 1) for _ in weights]
     for part in chunks(index.size):
-        totals[0] += np.bincount(index[part], minlength=n_bins + 1)
+        which = index[part].astype(np.intp)  # np.bincount would convert it for every call
+        totals[0] += np.bincount(which, minlength=n_bins + 1)
         for total, weight in zip(totals[1:], weights):
-            total += np.bincount(index[part], weight[part], minlength=n_bins + 1)
+            total += np.bincount(which, weight[part], minlength=n_bins + 1)
     return [total[:n_bins] for total in totals]
 
 
@@ -295,7 +303,7 @@ def bin_index(key: np.ndarray, low: float, high: float, root_step: float, n_bins
     np.sqrt(root, out=root)
     root /= root_step
     np.minimum(root, n_bins - 1, out=root)
-    index = root.astype(np.intp)
+    index = root.astype(np.uint8 if n_bins < np.iinfo(np.uint8).max else np.intp)
     index[(key < low) | (key > high)] = n_bins
     return index
 

@@ -152,7 +152,7 @@ class ExactMoments:
         if float(n) * float(n) * float(self.max_value) ** 2 < 2.0 ** 62:  # N·Σx² − (Σx)² fits int64: faster
             numerator = self._sum_x2_int64()
             numerator *= n
-            numerator -= s1 * s1
+            numerator -= np.multiply(s1, s1, out=s1)
             return numerator / float(n * (n - 1))
         q, r = np.divmod(s1, n)
         s1 += r
