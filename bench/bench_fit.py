@@ -18,7 +18,7 @@ time of the work itself (interpreter start and imports excluded; the CLI row is 
 * ``ptc_fit_N``    — ``ptc.pipeline.characterize_files`` (what ``ptc fit`` runs), default parameters
   (2 threads, ``--align auto``), at N = 8, 16 and 32 (first N files): memory must be flat in N.
 * ``ptc_fit_32_align_off`` — the same with ``align_mode="off"`` (``ptc fit --align off``): the
-  difference to ``ptc_fit_32`` is the cost of pass 1's shift measurement (``measure_stream``).
+  difference to ``ptc_fit_32`` is the cost of pass 1's shift measurement (``align.ShiftMeter``).
 * ``ptc_cli_32``   — ``ptc fit FILES --json -q`` end to end (startup, imports, JSON included).
 * ``naive_numpy``  — ``np.stack`` of all decoded frames and ``.var(axis=0, ddof=1)``: the approach
   ptc avoids, for its memory.
@@ -284,7 +284,7 @@ PROFILE_STAGES = [
     ("read:   strip_layout (tifffile parse, reader thread)", "ptc.ingest.burst", "strip_layout", False),
     ("read:   read_visible (strip bytes, reader thread)", "ptc.ingest.burst", "read_visible", False),
     ("align: make_reference (first frame)", "ptc.align", "make_reference", False),
-    ("align: estimate_shift (measure_stream, frames 2…N)", "ptc.align", "estimate_shift", False),
+    ("align: estimate_shift (ShiftMeter worker thread, frames 2…N)", "ptc.align", "estimate_shift", False),
     ("align:   coarse_plane", "ptc.align", "coarse_plane", False),
     ("align:   plane_spectrum (FFT)", "ptc.align", "plane_spectrum", False),
     ("align:   correlation_peak", "ptc.align", "correlation_peak", False),
@@ -593,9 +593,10 @@ def ratio_lines(summary: dict) -> str:
 def profile_table(profile: dict) -> str:
     total, n = profile["seconds"], profile["n_frames"]
     lines = [f"One `characterize_files` run, N = {n}, `Parameters(threads=1)`: **{total:.2f} s** wall. "
-             "Everything runs in the main thread except the strip reads (one reader thread, one frame ahead: "
-             "'read: main thread waiting' is what it fails to hide). Indented rows are part of the row above; "
-             "per-call figures are seconds / calls.",
+             "The main thread accumulates and estimates; the strip reads run in one reader thread (one "
+             "frame ahead: 'read: main thread waiting' is what it fails to hide) and the shift estimates in "
+             "the ShiftMeter's worker thread, beside the accumulation. Indented rows are part of the row "
+             "above; per-call figures are seconds / calls.",
              "", "| stage | seconds | calls | ms per call | share of wall |", "|---|---:|---:|---:|---:|"]
     for label, module_name, attribute, generator in PROFILE_STAGES + [("fit: result.to_json", "", "", False)]:
         if label not in profile["stages"]:

@@ -208,9 +208,20 @@ def tukey_1d(n: int, alpha: float) -> np.ndarray:
     return window
 
 
+def tapered(plane: np.ndarray) -> np.ndarray:
+    """A detection plane less its mean, its borders tapered (no wrap-around edges in the FFT)."""
+    return (plane - plane.mean()) * tukey_window(plane.shape)
+
+
 def plane_spectrum(plane: np.ndarray) -> np.ndarray:
-    """FFT of a detection plane after removing its mean and tapering its borders (no wrap-around edges)."""
-    return sp_fft.fft2((plane - plane.mean()) * tukey_window(plane.shape), workers=1)
+    """FFT of a :func:`tapered` detection plane (the full complex spectrum scikit-image's
+    refinement works on)."""
+    return sp_fft.fft2(tapered(plane), workers=1)
+
+
+def coarse_spectrum(plane: np.ndarray) -> np.ndarray:
+    """Real-input FFT (half spectrum: half the work) of a :func:`tapered` coarse plane."""
+    return sp_fft.rfft2(tapered(plane), workers=1)
 
 
 def correlate(reference: np.ndarray, moving: np.ndarray, upsample_factor: int) -> tuple[np.ndarray, float]:
@@ -226,10 +237,13 @@ def correlate(reference: np.ndarray, moving: np.ndarray, upsample_factor: int) -
     return -np.asarray(shift, dtype=np.float64), float(error)
 
 
-def correlation_peak(reference_spectrum: np.ndarray, moving_spectrum: np.ndarray) -> np.ndarray:
-    """Whole-pixel displacement (dy, dx) of the moving plane's content: the cross-correlation maximum."""
+def correlation_peak(reference_spectrum: np.ndarray, moving_spectrum: np.ndarray, shape: tuple[int, int]
+                     ) -> np.ndarray:
+    """Whole-pixel displacement (dy, dx) of the moving plane's content: the cross-correlation maximum.
+
+    The spectra are :func:`coarse_spectrum` half spectra of planes of ``shape``."""
     product = moving_spectrum * reference_spectrum.conj()
-    correlation = np.abs(sp_fft.ifft2(product, workers=1))
+    correlation = np.abs(sp_fft.irfft2(product, s=shape, workers=1))
     peak = np.array(np.unravel_index(np.argmax(correlation), correlation.shape), dtype=np.float64)
     size = np.array(correlation.shape)
     return np.where(peak > size // 2, peak - size, peak)
@@ -239,7 +253,7 @@ def correlation_peak(reference_spectrum: np.ndarray, moving_spectrum: np.ndarray
 class Reference:
     """What shift estimation keeps of the first frame (a few MB whatever the frame size).
 
-    bin_px, spectrum : the coarse plane's decimation and its :func:`plane_spectrum`.
+    bin_px, spectrum, coarse_shape : the coarse plane's decimation, its :func:`coarse_spectrum` and shape.
     fine_origin, fine_plane : the refinement window — the detection plane at the finest binning
         (one CFA period) of a central region starting at full-resolution pixel ``fine_origin`` —
         kept as its :func:`plane_spectrum`, computed once.
@@ -248,6 +262,7 @@ class Reference:
 
     bin_px: int
     spectrum: np.ndarray
+    coarse_shape: tuple[int, int]
     fine_origin: tuple[int, int]
     fine_bin_px: int
     fine_plane: np.ndarray
@@ -261,7 +276,8 @@ def make_reference(pixels: np.ndarray, info: FrameInfo, params: "AlignParameters
     size = [_round_down(min(params.fine_window_px * fine_bin, n - margin), fine_bin) for n in pixels.shape]
     origin = tuple(_round_down((n - s) // 2, fine_bin) for n, s in zip(pixels.shape, size))
     window = pixels[origin[0]:origin[0] + size[0], origin[1]:origin[1] + size[1]]
-    return Reference(bin_px, plane_spectrum(coarse_plane(pixels, info, bin_px)), origin, fine_bin,
+    coarse = coarse_plane(pixels, info, bin_px)
+    return Reference(bin_px, coarse_spectrum(coarse), coarse.shape, origin, fine_bin,
                      plane_spectrum(detection_plane(window, info, fine_bin)))
 
 
@@ -273,7 +289,8 @@ def estimate_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo, up
     fine-plane pixels), so the two windows hold the same content and the taper cannot pull the
     estimate towards zero. Falls back to the coarse shift when the displaced window leaves the frame.
     """
-    coarse = correlation_peak(reference.spectrum, plane_spectrum(coarse_plane(pixels, info, reference.bin_px)))
+    coarse = correlation_peak(reference.spectrum, coarse_spectrum(coarse_plane(pixels, info, reference.bin_px)),
+                              reference.coarse_shape)
     coarse = coarse * reference.bin_px
     error = math.nan
     step = reference.fine_bin_px
