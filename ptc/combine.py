@@ -175,9 +175,21 @@ def _sums(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return values.sum(axis=0, dtype=np.float64), np.einsum("ij,ij->j", values, values, dtype=np.float64)
 
 
-def column_moments(c: Columns, finite: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mean (relative to ``ref``) and sample std (ddof = 1) of all finite values, without prefix sums."""
-    return _mean_and_std(*_sums(_finite_values(c.d)), finite)
+def column_moments(c: Columns, finite: np.ndarray, integer: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (relative to ``ref``) and sample std (ddof = 1) of all finite values, without prefix sums.
+
+    integer : the values are whole numbers; then columns whose N·max(d²) < 2²⁴ are summed in float32,
+        ~3× faster and exact (every partial sum is an integer float32 holds), the others in float64.
+    """
+    d = _finite_values(c.d)
+    if not integer:
+        return _mean_and_std(*_sums(d), finite)
+    sum1, sum2 = d.sum(axis=0), np.einsum("ij,ij->j", d, d)
+    wide = np.flatnonzero(d.shape[0] * np.maximum(np.square(d[0]), np.square(d[-1])) >= 2.0 ** 24)
+    if wide.size:
+        sum1, sum2 = sum1.astype(np.float64), sum2.astype(np.float64)
+        sum1[wide], sum2[wide] = _sums(d[:, wide])
+    return _mean_and_std(sum1, sum2, finite)
 
 
 def interval_moments(c: Columns, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -386,7 +398,7 @@ def combine_stack(stack: np.ndarray, params: CombineParameters = CombineParamete
     if params.method == "median":
         value = interval_median(c, lo, finite)
     else:
-        value, sample_sigma = column_moments(c, finite)
+        value, sample_sigma = column_moments(c, finite, integer=stack.dtype.kind in "ui")
         if params.method != "mean":
             floor = params.min_sigma_dn
             if floor is None:
