@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from ptc.combine import (QUANTIZATION_SIGMA_DN, WINSOR_CLIP, WINSOR_CORRECTION, WINSOR_TOLERANCE, CombineParameters,
-                         combine_stack, sorted_columns, winsorized_step)
+                         column_moments, combine_stack, sorted_columns, winsorized_step)
 
 
 def give_back_nearest(keep, ok, centre, min_kept):
@@ -106,3 +106,11 @@ def test_sorting_in_the_native_type_gives_the_float_order():
     columns, finite = sorted_columns(stack)
     np.testing.assert_array_equal(columns.d + columns.ref.astype(np.float32), np.sort(stack.astype(np.float32), axis=0))
     assert (finite == 7).all()
+
+
+def test_float32_moments_of_whole_numbers_equal_float64():
+    stack = np.random.default_rng(4).integers(400, 700, (30, 5000)).astype(np.uint16)
+    stack[0, :50] = 65535  # N·d² ≥ 2²⁴: these columns take the float64 sums
+    columns, finite = sorted_columns(stack)
+    for fast, exact in zip(column_moments(columns, finite, integer=True), column_moments(columns, finite)):
+        np.testing.assert_array_equal(fast, exact)
