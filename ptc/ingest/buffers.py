@@ -17,6 +17,8 @@ import numpy as np
 # References to a pooled buffer while the pool checks it: the pool's list, the loop variable and
 # getrefcount's own argument. More means someone else still holds it (or a view of it).
 _POOL_ONLY_REFERENCES = 3
+# A free-threaded interpreter (no GIL) does not promise exact reference counts: no reuse there.
+_REFCOUNTS_EXACT = getattr(sys, "_is_gil_enabled", lambda: True)()
 
 
 class BufferPool:
@@ -34,6 +36,8 @@ class BufferPool:
         size in bytes, else of a new one (pooled while there is room)."""
         dtype = np.dtype(dtype)
         nbytes = int(np.prod(shape)) * dtype.itemsize
+        if not _REFCOUNTS_EXACT:
+            return np.empty(shape, dtype=dtype)
         with self._lock:
             for buffer in self._buffers:
                 if buffer.size == nbytes and sys.getrefcount(buffer) == _POOL_ONLY_REFERENCES:
