@@ -29,6 +29,7 @@ import csv
 import io
 import json
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -179,16 +180,24 @@ def channel_levels(name: str, values: np.ndarray, k: float, params: DefectParame
     return ChannelLevels(name, centre, scale, k, *found)
 
 
-def find_defects(master: np.ndarray, info: FrameInfo, params: DefectParameters = DefectParameters()) -> Defects:
-    """Hot and dead pixels of a master frame (DN), per CFA channel of ``info``."""
+def find_defects(master: np.ndarray, info: FrameInfo, params: DefectParameters = DefectParameters(),
+                 threads: int = 2) -> Defects:
+    """Hot and dead pixels of a master frame (DN), per CFA channel of ``info``.
+
+    The channels' levels are found ``threads`` at a time (the sort that dominates releases the GIL)."""
     mask = np.zeros(master.shape, np.uint8)
     k = threshold_k(master.size, params.false_alarm)
     rows, cols = info.period
-    levels = []
-    for channel, name in enumerate(info.channel_names):
-        tiles = [(r, c) for r in range(rows) for c in range(cols) if info.cfa_channels[r][c] == channel]
-        level = channel_levels(name, np.concatenate([master[r::rows, c::cols].ravel() for r, c in tiles]), k, params)
-        levels.append(level)
+    channel_tiles = [[(r, c) for r in range(rows) for c in range(cols) if info.cfa_channels[r][c] == channel]
+                     for channel in range(len(info.channel_names))]
+
+    def level_of(channel: int) -> ChannelLevels:
+        values = np.concatenate([master[r::rows, c::cols].ravel() for r, c in channel_tiles[channel]])
+        return channel_levels(info.channel_names[channel], values, k, params)
+
+    with ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
+        levels = list(pool.map(level_of, range(len(info.channel_names))))
+    for level, tiles in zip(levels, channel_tiles):
         for r, c in tiles:
             plane = master[r::rows, c::cols]
             view = mask[r::rows, c::cols]
