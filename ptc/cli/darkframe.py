@@ -26,8 +26,8 @@ def summary(master, defects) -> str:
              f"hot pixels       {defects.hot_count}",
              f"dead pixels      {defects.dead_count}"]
     for level in defects.levels:
-        lines.append(f"  {level.channel:5s} centre {level.centre_dn:.3f} DN, scale {level.scale_dn:.3f} DN, "
-                     f"cut ±{level.k:.2f} scales")
+        lines.append(f"  {level.channel:5s} centre {level.centre_dn:.3f} DN, hot above {level.hot_threshold_dn:.3f} DN, "
+                     f"dead below {level.dead_threshold_dn:.3f} DN (z = ±{level.k:.2f} of each side's tail model)")
     return "\n".join(lines) + "\n"
 
 
