@@ -44,7 +44,7 @@ from ptc.ingest.frame import Frame, FrameInfo
 QUANTIZATION_VARIANCE_DN2 = 1.0 / 12.0
 GREEN_CHANNELS = ("Gr", "Gb")
 TAPER = 0.25  # Tukey taper of the detection planes: the outer 12.5 % of each side
-KURTOSIS_GRID = 64  # points at which the motion test's kurtosis-dependent threshold is computed
+SIGNAL_GRID = 64  # signal levels at which the motion test's non-Gaussian threshold is computed
 
 
 @dataclass(frozen=True)
@@ -535,16 +535,18 @@ def motion_mask(signal_dn: np.ndarray, variance_dn2: np.ndarray, n_frames: int, 
     a, b : the (preliminary) model var = a·signal + b, DN and DN².
     tail_probability : pixels whose s²/v exceeds the quantile at this upper-tail probability are flagged
         (about ``tail_probability`` × pixels false alarms): the χ²(N−1) quantile for Gaussian noise,
-        widened for the excess kurtosis a³·signal/v² of Poisson electrons
-        (:func:`ptc.estimate.outlier_ratios`).
+        widened for the skewness and kurtosis of Poisson electrons (:func:`ptc.estimate.outlier_ratios`,
+        computed on a grid of signal levels of the model and interpolated).
     dilation_px : the flagged set is grown by a disk of this radius, full-resolution pixels.
     extra_variance_dn2 : variance the model should include besides shot and read noise (e.g. the
         predicted misalignment or fixed-pattern variance), DN².
     """
     expected = np.maximum(a * signal_dn + b + extra_variance_dn2, QUANTIZATION_VARIANCE_DN2)
-    kurtosis = max(a, 0.0) ** 3 * np.maximum(np.nan_to_num(signal_dn), 0.0) / expected ** 2
-    grid = np.linspace(0.0, max(float(np.nanmax(kurtosis, initial=0.0)), 1e-9), KURTOSIS_GRID)
-    ratio = np.interp(kurtosis, grid, outlier_ratios(n_frames, tail_probability, grid))  # smooth in γ
+    # the threshold ratio is smooth in the signal: computed on a grid of the model, interpolated (the
+    # extra variance, Gaussian, only lowers the values' kurtosis: leaving it out errs towards leniency)
+    grid = np.linspace(0.0, max(float(np.nanmax(signal_dn, initial=0.0)), 1e-9), SIGNAL_GRID)
+    model = np.maximum(a * grid + b, QUANTIZATION_VARIANCE_DN2)
+    ratio = np.interp(signal_dn, grid, outlier_ratios(n_frames, tail_probability, a, grid, model))
     with np.errstate(invalid="ignore"):
         flagged = variance_dn2 > expected * ratio
     if dilation_px <= 0:

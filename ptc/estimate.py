@@ -222,9 +222,9 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
         subsample(index, n_bins, params.max_pixels, params.seed)
     counts, sum_key, sum_signal, sum_var = bin_sums(index, n_bins, key, signal, var)
     centre, mean_var = bin_means(counts, sum_key, sum_var)
-    kurtosis = bin_excess_kurtosis(centre, mean_var, high)
     ratios = np.full(n_bins + 1, np.inf)  # the trash bin's pixels are out already
-    ratios[np.flatnonzero(counts > 0)] = outlier_ratios(n_frames, params.outlier_tail_probability, kurtosis)
+    ratios[np.flatnonzero(counts > 0)] = outlier_ratios(n_frames, params.outlier_tail_probability,
+                                                        shot_noise_slope(centre, mean_var, high), centre, mean_var)
     rejected = [np.zeros(n_bins + 1, dtype=np.int64), np.zeros(n_bins + 1), np.zeros(n_bins + 1)]
     for part in parts:
         outlier = outliers(key[part], signal[part], var[part], constant[part], centre, mean_var,
@@ -365,26 +365,34 @@ def bins_for(n_pixels: int, params: BinningParameters) -> int:
     return int(max(8, min(params.n_bins, affordable)))
 
 
-def bin_excess_kurtosis(centre_dn: np.ndarray, mean_var_dn2: np.ndarray, high_dn: float) -> np.ndarray:
-    """Excess kurtosis of the pixel values in each bin under Poisson + Gaussian noise: κ₄/v² with the
-    Poisson fourth cumulant κ₄ = a³·x (DN⁴) and v the bin's mean variance.
-
-    a (DN per e-) is taken as the smallest v/x of the bins between 5 % and 60 % of ``high_dn``: v/x =
-    a + b/x ≥ a for shot + read noise, and any other variance (texture, motion, misalignment) only
-    raises it, so the estimate errs towards Gaussian (0 when no bin is there). It matters where
-    electrons are few and the DN per electron many (high ISO): at 0.15 e-/DN and 0.3 e- read noise the
-    kurtosis reaches ~3, and a Gaussian cut there rejects honest pixels.
-    """
+def shot_noise_slope(centre_dn: np.ndarray, mean_var_dn2: np.ndarray, high_dn: float) -> float:
+    """A robust upper estimate of the shot-noise slope a (DN per e-) from the bins: the smallest v/x of
+    the bins between 5 % and 60 % of ``high_dn``. v/x = a + b/x ≥ a for shot + read noise, and any
+    other variance (texture, motion, misalignment) only raises it; 0 when no bin is there."""
     middle = (centre_dn >= 0.05 * high_dn) & (centre_dn <= 0.6 * high_dn) & (centre_dn > 0)
-    slope = float(np.min(mean_var_dn2[middle] / centre_dn[middle])) if middle.any() else 0.0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        kurtosis = max(slope, 0.0) ** 3 * np.maximum(centre_dn, 0.0) / mean_var_dn2 ** 2
-    return np.where(np.isfinite(kurtosis), kurtosis, 0.0)
+    return max(float(np.min(mean_var_dn2[middle] / centre_dn[middle])), 0.0) if middle.any() else 0.0
 
 
-def outlier_ratios(n_frames: int, tail_probability: float, excess_kurtosis: np.ndarray | float = 0.0) -> np.ndarray:
-    """Upper quantile of s²/σ² at ``tail_probability`` for N frames: chi-square with N−1 degrees of
-    freedom for Gaussian data; for data of the given excess kurtosis γ, the chi-square with the
-    same variance of s² (Var(s²)/σ⁴ = 2/(N−1) + γ/N, so d = 1/(1/(N−1) + γ/(2N)) degrees of freedom)."""
-    dof = 1.0 / (1.0 / max(n_frames - 1, 1) + np.asarray(excess_kurtosis, dtype=np.float64) / (2.0 * n_frames))
-    return special.chdtri(dof, tail_probability) / dof
+def outlier_ratios(n_frames: int, tail_probability: float, slope_dn_per_e: float = 0.0,
+                   signal_dn: np.ndarray | float = 0.0, variance_dn2: np.ndarray | float = 1.0) -> np.ndarray:
+    """Upper quantile of s²/v at ``tail_probability`` for N frames of Poisson electrons (``slope_dn_per_e``
+    DN each, mean ``signal_dn``) plus Gaussian noise, total variance v = ``variance_dn2``.
+
+    The sample variance s² (the k-statistic k₂) has mean κ₂ = v, variance κ₄/N + 2κ₂²/(N−1) and third
+    cumulant κ₆/N² + 12κ₄κ₂/(N(N−1)) + 4(N−2)κ₃²/(N(N−1)²) + 8κ₂³/(N−1)², with the Poisson cumulants
+    κₙ = aⁿ⁻¹·x (DN). A gamma distribution (Pearson III) with those three moments gives the quantile;
+    for Gaussian data (a = 0) it is exactly the scaled χ²(N−1). Where few electrons carry many DN
+    (high ISO) the values' excess kurtosis reaches ~3 and a Gaussian cut rejects honest pixels many
+    times the nominal rate; this match keeps it within ~1–2.4× (measured for N = 2–16).
+    """
+    n = float(max(n_frames, 2))
+    x = np.maximum(np.asarray(signal_dn, dtype=np.float64), 0.0)
+    k2 = np.maximum(np.asarray(variance_dn2, dtype=np.float64), np.finfo(float).tiny)
+    a = max(slope_dn_per_e, 0.0)
+    k3, k4, k6 = a ** 2 * x, a ** 3 * x, a ** 5 * x
+    var = k4 / n + 2.0 * k2 ** 2 / (n - 1.0)
+    third = (k6 / n ** 2 + 12.0 * k4 * k2 / (n * (n - 1.0)) + 4.0 * (n - 2.0) * k3 ** 2 / (n * (n - 1.0) ** 2)
+             + 8.0 * k2 ** 3 / (n - 1.0) ** 2)
+    shape = 4.0 * var ** 3 / third ** 2  # 4 / skewness²
+    scale = np.sqrt(var / shape)
+    return (k2 - shape * scale + scale * special.gammainccinv(shape, tail_probability)) / k2

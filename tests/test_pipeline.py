@@ -141,28 +141,40 @@ def test_a_channel_without_signal_range_is_skipped_not_fatal():
     assert abs(gain.value - truth.gain_e_per_dn) < 4 * gain.stderr
 
 
-def test_outlier_cut_allows_for_the_kurtosis_of_few_electrons():
-    """Sample variances of Poisson electrons at ~0.5 e- (0.15 e-/DN, 2 DN read noise) have excess
-    kurtosis ~1.4: a Gaussian χ² cut at tail p rejects ~30× p of honest pixels, the moment-matched cut
-    a few × p."""
+@pytest.mark.parametrize("n_frames", [2, 4, 16])
+def test_outlier_cut_allows_for_the_skew_of_few_electrons(n_frames):
+    """Sample variances of Poisson electrons at ~0.5 e- (0.15 e-/DN, 2 DN read noise) are skewed and
+    heavy-tailed: a Gaussian χ² cut at tail p rejects 8–30× p of honest pixels, the three-moment
+    (gamma) match ~1.3–2.2× p."""
     from ptc.estimate import outlier_ratios
 
-    rng = np.random.default_rng(0)
-    n_frames, pixels, a, b, electrons, p = 16, 200_000, 1 / 0.15, 4.0, 0.5, 1e-4
+    rng = np.random.default_rng(n_frames)
+    pixels, a, b, electrons, p = 400_000, 1 / 0.15, 4.0, 0.5, 1e-4
     values = a * rng.poisson(electrons, (n_frames, pixels)) + rng.normal(0.0, 2.0, (n_frames, pixels))
     variance = values.var(axis=0, ddof=1)
-    v = a * a * electrons + b
-    kurtosis = a ** 3 * (a * electrons) / v ** 2
+    signal = a * electrons
+    v = a * signal + b
     expected = p * pixels
-    assert np.count_nonzero(variance > v * outlier_ratios(n_frames, p, 0.0)) > 20 * expected
-    assert np.count_nonzero(variance > v * outlier_ratios(n_frames, p, kurtosis)) < 6 * expected
+    assert np.count_nonzero(variance > v * outlier_ratios(n_frames, p)) > 8 * expected
+    assert np.count_nonzero(variance > v * outlier_ratios(n_frames, p, a, signal, v)) < 3 * expected
+
+
+def test_outlier_ratio_is_the_chi_square_one_for_gaussian_data():
+    from scipy import special
+
+    from ptc.estimate import outlier_ratios
+
+    for n_frames in (2, 3, 16, 10_000):
+        for p in (1e-6, 1e-3):
+            assert outlier_ratios(n_frames, p) == pytest.approx(special.chdtri(n_frames - 1, p) / (n_frames - 1),
+                                                                rel=1e-9)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_high_iso_read_noise_does_not_move_with_the_outlier_cut(seed):
     """At 0.15 e-/DN and 0.3 e- read noise the Gaussian cut biased read noise by −1…−1.3 % (about one
-    standard error, seeds 0–2); with the cut widened for the electrons' kurtosis the result stays
-    within 0.3 standard errors of what no cut at all gives."""
+    standard error, seeds 0–2); with the cut matched to the electrons' skew and kurtosis the result
+    stays within 0.3 standard errors of what no cut at all gives."""
     burst, truth = simulate_burst(load_profile("phone-high-iso"), "ramp", n_frames=16, seed=seed)
     frames = [burst[i] for i in range(16)]
     results = [characterize_frames(frames, Parameters(binning=BinningParameters(outlier_tail_probability=tail),
