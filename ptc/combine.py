@@ -40,6 +40,7 @@ such a pixel keeps all its values whatever the iteration would give. The others 
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +56,7 @@ IQR_PER_SIGMA = 1.349  # interquartile range of a normal distribution, in σ
 #: Relative margin of the winsorized screen (far above the float32 rounding of the clipped values, ~1e-7):
 #: a pixel whose scale may lie this close to the one its extremes need runs the full iteration.
 SCREEN_MARGIN = 1e-3
+_BUFFERS = threading.local()  # per-thread work arrays (:func:`_scratch`)
 
 
 @dataclass(frozen=True)
@@ -209,17 +211,26 @@ def _count_below(d: np.ndarray, limit: np.ndarray, inclusive: bool) -> np.ndarra
     return np.count_nonzero(compare(d, limit.astype(np.float32)), axis=0)
 
 
+def _scratch(size: int) -> np.ndarray:
+    """A float32 work array of ``size`` values, owned by the calling thread and reused by its later calls
+    (no fresh pages to fault in per band); grown when a call needs more."""
+    buffer = getattr(_BUFFERS, "float32", None)
+    if buffer is None or buffer.size < size:
+        buffer = _BUFFERS.float32 = np.empty(size, np.float32)
+    return buffer[:size]
+
+
 def winsorized_step(d: np.ndarray, centre: np.ndarray, sigma: np.ndarray, n: np.ndarray, floor: float,
-                    inside: np.ndarray | None = None, scratch: np.ndarray | None = None) -> np.ndarray:
+                    inside: np.ndarray | None = None) -> np.ndarray:
     """max(1.134 · std(ddof = 1) of each column's values clipped at centre ± 1.5·sigma, floor), DN.
 
     ``inside`` (same shape as ``d``, 1 or 0) marks the values that count (``None``: all); n is their number (≥ 2).
-    ``scratch``: a float32 buffer of at least ``d.size`` values for the clipped copy (reused between steps).
+    The clipped copy goes to the thread's :func:`_scratch` array.
     """
     bound = (WINSOR_CLIP * sigma).astype(np.float32)
     centre32 = centre.astype(np.float32)
-    out = None if scratch is None else scratch[:d.size].reshape(d.shape)
-    clipped = np.maximum(d, centre32 - bound, out=out)  # np.clip, ~3× faster as two passes
+    # np.clip, ~3× faster as two passes
+    clipped = np.maximum(d, centre32 - bound, out=_scratch(d.size).reshape(d.shape))
     np.minimum(clipped, centre32 + bound, out=clipped)
     if inside is not None:
         clipped *= inside  # clipped values are finite, so 0 outside
@@ -241,28 +252,29 @@ def winsorized_sigma(d: np.ndarray, lo, hi, centre, sigma, params: CombineParame
 
     enough : per column, a scale (DN) at which the column may stop early, because every later step is
         known to stay above it (:func:`_winsorized_screen`); ``None``: none stops early.
-    Converged columns leave the iteration; the rest are compacted once fewer than half remain.
+    The columns still iterating are kept compacted: a column leaves the working arrays at the step
+    where it converges (or reaches ``enough``), so each step clips and sums only the moving columns.
     """
     sigma = np.maximum(sigma, floor)
     pixels = np.flatnonzero(hi - lo > 1)
     part = d if pixels.size == d.shape[1] else d[:, pixels]
     inside = _inside(part, lo[pixels], hi[pixels])
-    n = (hi - lo)[pixels]
-    live = np.ones(pixels.size, bool)
-    scratch = np.empty(part.size, np.float32)
+    n, part_centre, old = (hi - lo)[pixels], centre[pixels].astype(np.float32), sigma[pixels]
+    stop = None if enough is None else enough[pixels]
     for _ in range(params.winsor_steps):
-        if not live.any():
+        if not pixels.size:
             break
-        old = sigma[pixels]
-        new = winsorized_step(part, centre[pixels], old, n, floor, inside, scratch)
-        sigma[pixels[live]] = new[live]
-        live &= np.abs(new - old) > WINSOR_TOLERANCE * old
-        if enough is not None:
-            live &= new < enough[pixels]
-        if 2 * np.count_nonzero(live) < live.size:
-            keep = np.flatnonzero(live)
-            pixels, part, n, live = pixels[keep], part[:, keep], n[keep], live[keep]
+        new = winsorized_step(part, part_centre, old, n, floor, inside)
+        sigma[pixels] = new
+        moving = np.abs(new - old) > WINSOR_TOLERANCE * old
+        if stop is not None:
+            moving &= new < stop
+        if not moving.all():
+            keep = np.flatnonzero(moving)
+            pixels, part, n, part_centre, new = pixels[keep], part[:, keep], n[keep], part_centre[keep], new[keep]
+            stop = None if stop is None else stop[keep]
             inside = None if inside is None else inside[:, keep]
+        old = new
     return sigma
 
 

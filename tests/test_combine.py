@@ -114,3 +114,16 @@ def test_float32_moments_of_whole_numbers_equal_float64():
     columns, finite = sorted_columns(stack)
     for fast, exact in zip(column_moments(columns, finite, integer=True), column_moments(columns, finite)):
         np.testing.assert_array_equal(fast, exact)
+
+
+def test_concurrent_threads_give_the_results_of_one():
+    # the winsorized steps clip into a work array kept per thread and reused (ptc.combine._scratch)
+    from concurrent.futures import ThreadPoolExecutor
+
+    stacks = [stack_with_outliers(n, integer, seed=n) for n in (5, 10, 30) for integer in (True, False)]
+    alone = [combine_stack(stack) for stack in stacks]
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        together = list(pool.map(combine_stack, stacks * 4))
+    for (value, rejected), (value_t, rejected_t) in zip(alone * 4, together):
+        np.testing.assert_array_equal(value_t, value)
+        np.testing.assert_array_equal(rejected_t, rejected)
