@@ -2,6 +2,7 @@
 
 import copy
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +12,8 @@ from click.testing import CliRunner
 
 from ptc.cli.compare import command
 from ptc.compare import Tolerance, compare, figures
+from ptc.report.text import format_value
+from ptc.results import Estimate
 
 BASELINE = Path(__file__).resolve().parent.parent / "fixtures" / "baselines" / "demo.json"
 RUN_COMMAND = [sys.executable, "-c", "import sys; from ptc.cli.compare import command; command()"]
@@ -164,7 +167,11 @@ def test_cli_moved_exits_1_with_a_table_of_what_moved(tmp_path, demo):
     assert header.split() == ["key", "channel", "old", "±", "se", "new", "±", "se", "difference", "tolerance", "in",
                               "σ", "change"]
     assert row.split()[:2] == ["gain_e_per_dn", "summary"] and row.endswith("moved")
-    assert "6.0010 ± 0.0057 e-/DN" in row and "6.1210 ± 0.0057 e-/DN" in row and "+14.9" in row
+    gain = Estimate.from_dict(demo["summary"]["gain_e_per_dn"])
+    moved = Estimate.from_dict(json.loads(changed.read_text())["summary"]["gain_e_per_dn"])
+    n_sigma = (moved.value - gain.value) / math.hypot(gain.stderr, moved.stderr)
+    assert f"{format_value(gain)} e-/DN" in row and f"{format_value(moved)} e-/DN" in row
+    assert f"{n_sigma:+.1f}" in row and n_sigma > 10  # a 2 % change is many σ on the demo burst
     assert verdict == "FAIL: 1 of 40 figures changed beyond 4σ combined standard error"
 
 
