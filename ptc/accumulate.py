@@ -1,7 +1,9 @@
 """Accumulate a burst: per-pixel temporal moments plus per-frame, per-channel mean signal.
 
 Frames arrive one at a time (any order); memory stays O(one frame). The per-frame means, taken over
-a fixed reference set of well-exposed pixels, measure illumination drift (flicker) across the burst.
+fixed tiles of a sampled set of pixels, measure illumination drift (flicker) across the burst. Which
+tiles count (the well-exposed ones) is decided from the burst's mean when the statistics are taken,
+not from any one frame, so the result does not depend on the order of the frames.
 """
 
 from __future__ import annotations
@@ -18,11 +20,13 @@ from ptc.ingest.frame import Frame, FrameInfo
 from ptc.stats import (QUANTIZATION_VARIANCE_DN2, ExactMoments, FloatMoments, moments_for,
                        quantization_variance_dn2)
 
-# The drift reference keeps pixels of the first frame between these fractions of the range,
-# unless fewer than REFERENCE_MIN_SHARE of all pixels qualify (a dark scene with a few bright
-# objects, e.g. stars, which would make the reference track the objects rather than the light).
+# The drift reference keeps the tiles whose sampled pixels lie, in the burst's mean, between these
+# fractions of the range (at least REFERENCE_TILE_SHARE of them), unless those tiles hold fewer than
+# REFERENCE_MIN_SHARE of the sampled pixels (a dark scene with a few bright objects, e.g. stars, which
+# would make the reference track the objects rather than the light): then every tile counts.
 REFERENCE_LOW_FRACTION = 0.02
 REFERENCE_HIGH_FRACTION = 0.90
+REFERENCE_TILE_SHARE = 0.99
 REFERENCE_MIN_SHARE = 0.25
 # The reference uses every k-th row of each CFA plane, k chosen to keep about this many pixels:
 # plenty for a mean whose noise is far below any measurable drift.
@@ -31,8 +35,8 @@ REFERENCE_TARGET_PIXELS = 1_000_000
 # REFERENCE_TILE_PIXELS sampled pixels; the illumination factor of a frame is the median over tiles
 # of its tile means relative to theirs over the burst, so a moving object, a star or a passing
 # cloud in a few tiles does not pass for flicker.
-REFERENCE_GRID = 8
-REFERENCE_TILE_PIXELS = 4096
+REFERENCE_GRID = 16
+REFERENCE_TILE_PIXELS = 1024
 # A frame whose illumination is outside [1/ILLUMINATION_RATIO, ILLUMINATION_RATIO] × the first
 # frame's is not part of the burst (a lens-cap frame, a saturated or mis-exposed one).
 ILLUMINATION_RATIO = 2.0
@@ -74,17 +78,20 @@ class DriftReference:
     """Per channel, the sampled CFA-plane pixels whose mean tracks the illumination, in tiles.
 
     planes[channel] is a list of (row, col, labels, counts, black_dn): CFA tile position; for each
-    pixel of that plane's sampled rows, its reference tile (``n_tiles`` for pixels outside the
-    reference); the number of reference pixels per tile; and the position's black level.
+    pixel of that plane's sampled rows, its tile (``n_tiles`` for a pixel left out); the number of
+    sampled pixels per tile; and the position's black level.
+    first_share : fraction of the first frame's sampled pixels within the well-exposed range (0–1),
+        for planning only (how many pixels a precision target can count on).
     """
 
     row_step: int
     n_tiles: int
     planes: list[list[tuple[int, int, np.ndarray, np.ndarray, float]]]
+    first_share: float
 
-    @property
-    def n_pixels(self) -> int:
-        return int(sum(counts.sum() for channel in self.planes for _, _, _, counts, _ in channel))
+    def sampled(self, pixels: np.ndarray, r: int, c: int, period: tuple[int, int]) -> np.ndarray:
+        """The sampled values (1-D) of CFA position (r, c) of a frame."""
+        return pixels[r::period[0], c::period[1]][::self.row_step].reshape(-1)
 
 
 class BurstAccumulator:
@@ -115,10 +122,7 @@ class BurstAccumulator:
     @property
     def reference_share(self) -> float:
         """Fraction of the first frame's pixels inside the drift reference range (well exposed), 0–1."""
-        if self.reference is None:
-            return 0.0
-        sampled = sum(labels.size for channel in self.reference.planes for _, _, labels, _, _ in channel)
-        return self.reference.n_pixels / max(sampled, 1)
+        return 0.0 if self.reference is None else self.reference.first_share
 
     def add(self, frame: Frame) -> bool:
         """Add one frame; returns False when it was refused and handed to ``on_reject``."""
@@ -162,8 +166,10 @@ class BurstAccumulator:
         if self.held is not None:
             self.moments.add(self.held)
             self.held = None
-        return BurstStatistics(self.first.info, self.moments, np.asarray(self.signals, dtype=np.float64),
-                               self.reference.n_pixels, list(self.paths),
+        usable, n_pixels = well_exposed_tiles(self.reference, self.moments, self.first.info)
+        signals = np.asarray(self.signals, dtype=np.float64)
+        signals[:, ~usable] = np.nan
+        return BurstStatistics(self.first.info, self.moments, signals, n_pixels, list(self.paths),
                                quantization_variance_dn2(self.first.pixels))
 
 
@@ -207,43 +213,61 @@ def check_compatible(first: Frame, frame: Frame) -> None:
                                         f"{show(expected)} ({theirs.path})")
 
 
-def drift_reference(frame: Frame) -> DriftReference:
-    """The pixels of ``frame`` well inside the range (not near black, not near clipping), sampled.
+def in_range(values: np.ndarray, black_dn: float, white_dn: float) -> np.ndarray:
+    """Values (DN, black included) well inside the range: above REFERENCE_LOW_FRACTION and below
+    REFERENCE_HIGH_FRACTION of it."""
+    span = white_dn - black_dn
+    with np.errstate(invalid="ignore"):
+        return (values > black_dn + REFERENCE_LOW_FRACTION * span) & (values < black_dn + REFERENCE_HIGH_FRACTION * span)
 
-    Falls back to all finite (sampled) pixels when fewer than ``REFERENCE_MIN_SHARE`` qualify.
-    """
+
+def drift_reference(frame: Frame) -> DriftReference:
+    """The sampled pixels of each CFA plane of ``frame`` (every k-th row, about REFERENCE_TARGET_PIXELS in
+    all), in up to REFERENCE_GRID × REFERENCE_GRID tiles per channel: geometry only, so any first frame
+    gives the same reference. Non-finite pixels of this frame are left out."""
     info = frame.info
-    rows, cols = info.period
     step = max(1, int(frame.pixels.size // REFERENCE_TARGET_PIXELS))
     positions = channel_positions(info)
-
-    def plane(r: int, c: int) -> np.ndarray:
-        return frame.pixels[r::rows, c::cols][::step]
-
-    def in_range(r: int, c: int) -> np.ndarray:
-        black = info.black_level_dn[r][c]
-        span = info.white_level_dn - black
-        with np.errstate(invalid="ignore"):
-            return (plane(r, c) > black + REFERENCE_LOW_FRACTION * span) & \
-                   (plane(r, c) < black + REFERENCE_HIGH_FRACTION * span)
-
-    masks = {(r, c): in_range(r, c) for channel in positions for r, c in channel}
-    chosen = sum(int(np.count_nonzero(m)) for m in masks.values())
-    if chosen < REFERENCE_MIN_SHARE * sum(m.size for m in masks.values()):
-        masks = {rc: np.isfinite(plane(*rc)) for rc in masks}
-    smallest = min(m.size for m in masks.values())
+    planes = {(r, c): frame.pixels[r::info.period[0], c::info.period[1]][::step]
+              for channel in positions for r, c in channel}
+    smallest = min(p.size for p in planes.values())
     grid = int(max(1, min(REFERENCE_GRID, np.sqrt(smallest / REFERENCE_TILE_PIXELS))))
     n_tiles = grid * grid
 
-    def labelled(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        rows_idx = np.arange(mask.shape[0]) * grid // mask.shape[0]
-        cols_idx = np.arange(mask.shape[1]) * grid // mask.shape[1]
+    def labelled(plane: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rows_idx = np.arange(plane.shape[0]) * grid // plane.shape[0]
+        cols_idx = np.arange(plane.shape[1]) * grid // plane.shape[1]
         labels = (rows_idx[:, None] * grid + cols_idx[None, :]).astype(np.intp)
-        labels[~mask] = n_tiles
+        labels[~np.isfinite(plane)] = n_tiles
         return labels.reshape(-1), np.bincount(labels.reshape(-1), minlength=n_tiles + 1)[:n_tiles]
 
-    return DriftReference(step, n_tiles, [[(r, c, *labelled(masks[r, c]), info.black_level_dn[r][c])
-                                           for r, c in channel] for channel in positions])
+    exposed = sum(int(np.count_nonzero(in_range(p, info.black_level_dn[r][c], info.white_level_dn)))
+                  for (r, c), p in planes.items())
+    return DriftReference(step, n_tiles, [[(r, c, *labelled(planes[r, c]), info.black_level_dn[r][c])
+                                           for r, c in channel] for channel in positions],
+                          exposed / max(sum(p.size for p in planes.values()), 1))
+
+
+def well_exposed_tiles(reference: DriftReference, moments: ExactMoments | FloatMoments, info: FrameInfo
+                       ) -> tuple[np.ndarray, int]:
+    """Which reference tiles count for drift, (n_channels, n_tiles) bool, and how many sampled pixels
+    they hold: the tiles with at least REFERENCE_TILE_SHARE of their pixels well exposed in the burst's
+    per-pixel temporal mean (of the sampled pixels only) — or, when those hold fewer than
+    REFERENCE_MIN_SHARE of all sampled pixels, every tile. Depends on the burst's sums only, not on the
+    order of its frames."""
+    usable = np.zeros((len(reference.planes), reference.n_tiles), dtype=bool)
+    totals = np.zeros_like(usable, dtype=np.int64)
+    for channel, planes in enumerate(reference.planes):
+        good = np.zeros(reference.n_tiles + 1, dtype=np.int64)
+        for r, c, labels, counts, black in planes:
+            sampled = moments.subset(np.s_[r::info.period[0], c::info.period[1]]).subset(np.s_[::reference.row_step])
+            exposed = in_range(sampled.mean().reshape(-1), black, info.white_level_dn)
+            good += np.bincount(labels[exposed], minlength=reference.n_tiles + 1)
+            totals[channel] += counts
+        usable[channel] = good[:reference.n_tiles] >= REFERENCE_TILE_SHARE * np.maximum(totals[channel], 1)
+    if totals[usable].sum() < REFERENCE_MIN_SHARE * totals.sum():
+        usable[:] = totals > 0
+    return usable, int(totals[usable].sum())
 
 
 def channel_signal(frame: Frame, reference: DriftReference) -> list[np.ndarray]:
@@ -254,7 +278,7 @@ def channel_signal(frame: Frame, reference: DriftReference) -> list[np.ndarray]:
         total = np.zeros(reference.n_tiles)
         count = np.zeros(reference.n_tiles)
         for r, c, labels, counts, black in channel:
-            values = frame.pixels[r::rows, c::cols][::reference.row_step].reshape(-1)
+            values = reference.sampled(frame.pixels, r, c, (rows, cols))
             if values.dtype.kind == "f":
                 finite = np.isfinite(values)
                 labels = np.where(finite, labels, reference.n_tiles)

@@ -93,8 +93,10 @@ def illumination_factors(frame_signal_dn: np.ndarray) -> np.ndarray:
     such tiles get factors of exactly 1 (no drift can be measured).
     """
     finite = np.isfinite(frame_signal_dn)
+    # summed in sorted order, so the mean (and every factor) does not depend on the frames' order
+    total = np.sort(np.where(finite, frame_signal_dn, 0.0), axis=0).sum(axis=0, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(finite, frame_signal_dn, 0.0).sum(axis=0, keepdims=True) / finite.sum(axis=0, keepdims=True)
+        mean = total / finite.sum(axis=0, keepdims=True)
         ratio = np.where(mean > 1.0, frame_signal_dn / mean, np.nan)
     usable = np.isfinite(ratio).any(axis=(0, 2))
     factors = np.ones(frame_signal_dn.shape[:2])
@@ -107,7 +109,7 @@ def drift_variance(factors: np.ndarray) -> np.ndarray:
     """Sample variance (ddof = 1) of the illumination factors, per channel (dimensionless)."""
     if factors.shape[0] < 2:
         return np.zeros(factors.shape[1])
-    return np.var(factors, axis=0, ddof=1)
+    return np.var(np.sort(factors, axis=0), axis=0, ddof=1)  # sorted: independent of the frames' order
 
 
 # Pixels per chunk of the per-pixel passes: a chunk's float64 temporaries (8 MB) stay below glibc's

@@ -44,15 +44,11 @@ def test_frame_order_leaves_the_result_bit_identical_without_drift_correction(or
     assert _summary(result) == ORDER_STATIC
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "drift correction depends on frame order: accumulate.drift_reference() builds the reference mask "
-    "from the FIRST frame's pixels (2 %–90 % of range), so another first frame selects other pixels "
-    "(9239 vs 9248–9257 at 128×96) and the per-frame factors change (gain moves by up to 5e-5 relative); "
-    "with the same first frame np.mean/np.var of the factors still sum in arrival order "
-    "(read noise moves by 4e-15 relative)"))
 @FEW
 @given(st.permutations(range(len(ORDER_FRAMES))))
 def test_frame_order_leaves_the_default_result_bit_identical(order):
+    """With drift correction on too: the drift tiles are chosen from the burst's mean, the factors'
+    mean and variance summed in sorted order."""
     result = characterize_frames([ORDER_FRAMES[i] for i in order])
     assert _summary(result) == ORDER_DEFAULT
 
