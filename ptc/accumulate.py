@@ -224,7 +224,8 @@ def in_range(values: np.ndarray, black_dn: float, white_dn: float) -> np.ndarray
 def drift_reference(frame: Frame) -> DriftReference:
     """The sampled pixels of each CFA plane of ``frame`` (every k-th row, about REFERENCE_TARGET_PIXELS in
     all), in up to REFERENCE_GRID × REFERENCE_GRID tiles per channel: geometry only, so any first frame
-    gives the same reference. Non-finite pixels of this frame are left out."""
+    gives the same reference (a float frame's non-finite values are left out frame by frame, in
+    :func:`channel_signal`)."""
     info = frame.info
     step = max(1, int(frame.pixels.size // REFERENCE_TARGET_PIXELS))
     positions = channel_positions(info)
@@ -237,9 +238,8 @@ def drift_reference(frame: Frame) -> DriftReference:
     def labelled(plane: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rows_idx = np.arange(plane.shape[0]) * grid // plane.shape[0]
         cols_idx = np.arange(plane.shape[1]) * grid // plane.shape[1]
-        labels = (rows_idx[:, None] * grid + cols_idx[None, :]).astype(np.intp)
-        labels[~np.isfinite(plane)] = n_tiles
-        return labels.reshape(-1), np.bincount(labels.reshape(-1), minlength=n_tiles + 1)[:n_tiles]
+        labels = (rows_idx[:, None] * grid + cols_idx[None, :]).astype(np.intp).reshape(-1)
+        return labels, np.bincount(labels, minlength=n_tiles + 1)[:n_tiles]
 
     exposed = sum(int(np.count_nonzero(in_range(p, info.black_level_dn[r][c], info.white_level_dn)))
                   for (r, c), p in planes.items())
