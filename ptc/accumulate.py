@@ -89,9 +89,14 @@ class DriftReference:
     planes: list[list[tuple[int, int, np.ndarray, np.ndarray, float]]]
     first_share: float
 
-    def sampled(self, pixels: np.ndarray, r: int, c: int, period: tuple[int, int]) -> np.ndarray:
-        """The sampled values (1-D) of CFA position (r, c) of a frame."""
-        return pixels[r::period[0], c::period[1]][::self.row_step].reshape(-1)
+    def index(self, r: int, c: int, period: tuple[int, int]) -> tuple[slice, slice]:
+        """Where the sampled pixels of CFA position (r, c) lie in a frame (or its per-pixel sums)."""
+        return sample_index(r, c, period, self.row_step)
+
+
+def sample_index(r: int, c: int, period: tuple[int, int], row_step: int) -> tuple[slice, slice]:
+    """The sampled pixels of CFA position (r, c): every ``row_step``-th row of its plane."""
+    return np.s_[r::period[0] * row_step, c::period[1]]
 
 
 class BurstAccumulator:
@@ -229,8 +234,7 @@ def drift_reference(frame: Frame) -> DriftReference:
     info = frame.info
     step = max(1, int(frame.pixels.size // REFERENCE_TARGET_PIXELS))
     positions = channel_positions(info)
-    planes = {(r, c): frame.pixels[r::info.period[0], c::info.period[1]][::step]
-              for channel in positions for r, c in channel}
+    planes = {(r, c): frame.pixels[sample_index(r, c, info.period, step)] for channel in positions for r, c in channel}
     smallest = min(p.size for p in planes.values())
     grid = int(max(1, min(REFERENCE_GRID, np.sqrt(smallest / REFERENCE_TILE_PIXELS))))
     n_tiles = grid * grid
@@ -260,8 +264,8 @@ def well_exposed_tiles(reference: DriftReference, moments: ExactMoments | FloatM
     for channel, planes in enumerate(reference.planes):
         good = np.zeros(reference.n_tiles + 1, dtype=np.int64)
         for r, c, labels, counts, black in planes:
-            sampled = moments.subset(np.s_[r::info.period[0], c::info.period[1]]).subset(np.s_[::reference.row_step])
-            exposed = in_range(sampled.mean().reshape(-1), black, info.white_level_dn)
+            sampled_mean = moments.subset(reference.index(r, c, info.period)).mean().reshape(-1)
+            exposed = in_range(sampled_mean, black, info.white_level_dn)
             good += np.bincount(labels[exposed], minlength=reference.n_tiles + 1)
             totals[channel] += counts
         usable[channel] = good[:reference.n_tiles] >= REFERENCE_TILE_SHARE * np.maximum(totals[channel], 1)
@@ -278,7 +282,7 @@ def channel_signal(frame: Frame, reference: DriftReference) -> list[np.ndarray]:
         total = np.zeros(reference.n_tiles)
         count = np.zeros(reference.n_tiles)
         for r, c, labels, counts, black in channel:
-            values = reference.sampled(frame.pixels, r, c, (rows, cols))
+            values = frame.pixels[reference.index(r, c, (rows, cols))].reshape(-1)
             if values.dtype.kind == "f":
                 finite = np.isfinite(values)
                 labels = np.where(finite, labels, reference.n_tiles)

@@ -216,7 +216,7 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
     n_bins = bins_for(usable, params)
     root_step = np.sqrt(max(high - low, 1e-12)) / n_bins
     trash = n_bins  # pixels outside [low, high], non-finite, rejected and unsampled pixels go to this extra bin
-    index = np.empty(key.size, dtype=np.uint8 if trash <= np.iinfo(np.uint8).max else np.intp)
+    index = np.empty(key.size, dtype=index_dtype(n_bins))
     for part in parts:
         index[part] = bin_index(key[part], low, high, root_step, n_bins)
         index[part][~finite[part]] = trash
@@ -227,18 +227,17 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
     ratios = np.full(n_bins + 1, np.inf)  # the trash bin's pixels are out already
     ratios[np.flatnonzero(counts > 0)] = outlier_ratios(n_frames, params.outlier_tail_probability,
                                                         shot_noise_slope(centre, mean_var, high), centre, mean_var)
-    rejected = [np.zeros(n_bins + 1, dtype=np.int64), np.zeros(n_bins + 1), np.zeros(n_bins + 1)]
+    rejected = [np.zeros(n_bins, dtype=np.int64), np.zeros(n_bins), np.zeros(n_bins)]
     for part in parts:
         outlier = outliers(key[part], signal[part], var[part], constant[part], centre, mean_var,
                            ratios[index[part]], n_frames, params, quantization_dn2)
         outlier &= index[part] != trash
-        which = index[part][outlier].astype(np.intp)
-        for total, weight in zip(rejected, (None, signal[part][outlier], var[part][outlier])):
-            total += np.bincount(which, weight, minlength=n_bins + 1)
+        for total, part_total in zip(rejected, bin_sums(index[part][outlier], n_bins, signal[part][outlier],
+                                                        var[part][outlier])):
+            total += part_total
         index[part][outlier] = trash
     # the kept pixels' sums: all the bin's pixels less the (few) rejected ones
-    n_kept, sum_signal, sum_var = counts - rejected[0][:n_bins], sum_signal - rejected[1][:n_bins], \
-        sum_var - rejected[2][:n_bins]
+    n_kept, sum_signal, sum_var = counts - rejected[0], sum_signal - rejected[1], sum_var - rejected[2]
     edges = low + (np.arange(n_bins + 1) * root_step) ** 2
     full = n_kept >= params.min_pixels_per_bin
     n = np.maximum(n_kept[full], 1)
@@ -298,6 +297,11 @@ def low_cut(key: np.ndarray, finite: np.ndarray, quantile: float) -> float:
     return float(np.quantile(sample, quantile)) if sample.size else 0.0
 
 
+def index_dtype(n_bins: int) -> type:
+    """The smallest type for bin indices 0…``n_bins`` (the last one the trash bin)."""
+    return np.uint8 if n_bins <= np.iinfo(np.uint8).max else np.intp
+
+
 def bin_index(key: np.ndarray, low: float, high: float, root_step: float, n_bins: int) -> np.ndarray:
     """Bin of each pixel for bins evenly spaced in √(key − low); ``n_bins`` for keys outside [low, high]."""
     root = np.subtract(key, low)
@@ -305,7 +309,7 @@ def bin_index(key: np.ndarray, low: float, high: float, root_step: float, n_bins
     np.sqrt(root, out=root)
     root /= root_step
     np.minimum(root, n_bins - 1, out=root)
-    index = root.astype(np.uint8 if n_bins < np.iinfo(np.uint8).max else np.intp)
+    index = root.astype(index_dtype(n_bins))
     index[(key < low) | (key > high)] = n_bins
     return index
 
