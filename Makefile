@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 PTC     = $(VENV)/bin/ptc
 STAMP   = $(VENV)/.installed
 
-.PHONY: demo test bench accuracy clean
+.PHONY: demo test test-fast lint bench accuracy clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,8 +16,18 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(PTC) fit fixtures/demo/*.dng
 
-test: $(STAMP)
+# The full suite, as CI runs it (.ci/run): the layer contract, lint, types, then every test.
+test: lint
 	$(PY) -m pytest -q
+
+# The inner loop: everything but the tests marked slow (under a minute).
+test-fast: lint
+	$(PY) -m pytest -q -m "not slow"
+
+lint: $(STAMP)
+	$(VENV)/bin/lint-imports --no-cache
+	$(VENV)/bin/ruff check -q ptc tests bench tools
+	$(VENV)/bin/mypy
 
 # Benchmarks (not tests): speed against the read/decode floors, --precision, and accuracy against the
 # statistical bound with the naive and EMVA 1288 peers. Minutes, not seconds.

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ptc.characterize.series import characterize_series, last_local_maximum, saturation_index
 from ptc.ingest.emva import read_descriptor
-from ptc.series import characterize_series, last_local_maximum, saturation_index
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_SET = HERE.parents[1] / "shared" / "data" / "emva1288-ref001-ccd12" / "EMVA1288_Data.txt"

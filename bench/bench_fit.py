@@ -15,7 +15,7 @@ time of the work itself (interpreter start and imports excluded; the CLI row is 
 * ``strip_read``   — ptc's own fast path for uncompressed DNGs, sequential:
   ``ptc.ingest.dng_strips.strip_layout`` + ``read_visible`` per file (checked bit-exact against
   rawpy on every file first).
-* ``ptc_fit_N``    — ``ptc.pipeline.characterize_files`` (what ``ptc fit`` runs), default parameters
+* ``ptc_fit_N``    — ``ptc.characterize.burst.characterize_files`` (what ``ptc fit`` runs), default parameters
   (2 threads, ``--align auto``), at N = 8, 16 and 32 (first N files): memory must be flat in N.
 * ``ptc_fit_32_align_off`` — the same with ``align_mode="off"`` (``ptc fit --align off``): the
   difference to ``ptc_fit_32`` is the cost of pass 1's shift measurement (``align.ShiftMeter``).
@@ -198,7 +198,7 @@ def child_naive(paths: list[str]) -> dict:
 
 
 def child_ptc_fit(paths: list[str], align_mode: str, result_json: str | None) -> dict:
-    from ptc.pipeline import Parameters, characterize_files
+    from ptc.characterize.burst import Parameters, characterize_files
 
     params = Parameters(align_mode=align_mode)
     start = time.perf_counter()
@@ -279,32 +279,32 @@ class StageTimer:
 #: (label, module, attribute, generator?) — the stages of one characterize_files run. The module
 #: is where the caller looks the name up (``from x import y`` binds y in the caller's module).
 PROFILE_STAGES = [
-    ("read: main thread waiting for the next frame (pipeline.read_burst)", "ptc.pipeline", "read_burst", True),
+    ("read: main thread waiting for the next frame (pipeline.read_burst)", "ptc.characterize.burst", "read_burst", True),
     ("read:   first frame, LibRaw (burst.read_frame)", "ptc.ingest.burst", "read_frame", False),
     ("read:   strip_layout (tifffile parse, reader thread)", "ptc.ingest.burst", "strip_layout", False),
     ("read:   read_visible (strip bytes, reader thread)", "ptc.ingest.burst", "read_visible", False),
-    ("align: make_reference (first frame)", "ptc.align", "make_reference", False),
-    ("align: estimate_shift (ShiftMeter worker thread, frames 2…N)", "ptc.align", "estimate_shift", False),
-    ("align:   coarse_plane", "ptc.align", "coarse_plane", False),
-    ("align:   plane_spectrum (FFT)", "ptc.align", "plane_spectrum", False),
-    ("align:   correlation_peak", "ptc.align", "correlation_peak", False),
-    ("align:   detection_plane (fine window)", "ptc.align", "detection_plane", False),
-    ("align:   correlate (phase_cross_correlation, upsampled)", "ptc.align", "correlate", False),
-    ("accumulate: ExactMoments.add", "ptc.stats", "ExactMoments.add", False),
-    ("accumulate: drift_reference (first frame)", "ptc.accumulate", "drift_reference", False),
-    ("accumulate: channel_signal", "ptc.accumulate", "channel_signal", False),
-    ("accumulate: check_compatible", "ptc.accumulate", "check_compatible", False),
-    ("accumulate: _check_not_all_saturated", "ptc.accumulate", "_check_not_all_saturated", False),
-    ("estimate: assess (static burst: returns at once)", "ptc.pipeline", "assess", False),
-    ("estimate: channel_points (total)", "ptc.pipeline", "channel_points", False),
-    ("estimate:   plane_statistics (mean, key, variance per CFA plane)", "ptc.estimate", "plane_statistics", False),
-    ("estimate:     ExactMoments.variance", "ptc.stats", "ExactMoments.variance", False),
-    ("estimate:     neighbour_mean", "ptc.estimate", "neighbour_mean", False),
-    ("estimate:   _bin_channel (cut, bins, outliers, bincounts)", "ptc.estimate", "_bin_channel", False),
-    ("fit: fit_channel", "ptc.pipeline", "fit_channel", False),
-    ("fit: combine_fits", "ptc.pipeline", "combine_fits", False),
-    ("fit: derived_estimates", "ptc.pipeline", "derived_estimates", False),
-    ("fit: describe_inputs", "ptc.pipeline", "describe_inputs", False),
+    ("align: make_reference (first frame)", "ptc.align.shift", "make_reference", False),
+    ("align: estimate_shift (ShiftMeter worker thread, frames 2…N)", "ptc.align.shift", "estimate_shift", False),
+    ("align:   coarse_plane", "ptc.align.shift", "coarse_plane", False),
+    ("align:   plane_spectrum (FFT)", "ptc.align.shift", "plane_spectrum", False),
+    ("align:   correlation_peak", "ptc.align.shift", "correlation_peak", False),
+    ("align:   detection_plane (fine window)", "ptc.align.shift", "detection_plane", False),
+    ("align:   correlate (phase_cross_correlation, upsampled)", "ptc.align.shift", "correlate", False),
+    ("accumulate: ExactMoments.add", "ptc.accumulate.moments", "ExactMoments.add", False),
+    ("accumulate: drift_reference (first frame)", "ptc.accumulate.burst", "drift_reference", False),
+    ("accumulate: channel_signal", "ptc.accumulate.burst", "channel_signal", False),
+    ("accumulate: check_compatible", "ptc.accumulate.burst", "check_compatible", False),
+    ("accumulate: _check_not_all_saturated", "ptc.accumulate.burst", "_check_not_all_saturated", False),
+    ("estimate: assess (static burst: returns at once)", "ptc.characterize.burst", "assess", False),
+    ("estimate: channel_points (total)", "ptc.characterize.burst", "channel_points", False),
+    ("estimate:   plane_statistics (mean, key, variance per CFA plane)", "ptc.estimate.bins", "plane_statistics", False),
+    ("estimate:     ExactMoments.variance", "ptc.accumulate.moments", "ExactMoments.variance", False),
+    ("estimate:     neighbour_mean", "ptc.estimate.bins", "neighbour_mean", False),
+    ("estimate:   _bin_channel (cut, bins, outliers, bincounts)", "ptc.estimate.bins", "_bin_channel", False),
+    ("fit: fit_channel", "ptc.characterize.burst", "fit_channel", False),
+    ("fit: combine_fits", "ptc.characterize.burst", "combine_fits", False),
+    ("fit: derived_estimates", "ptc.characterize.burst", "derived_estimates", False),
+    ("fit: describe_inputs", "ptc.characterize.burst", "describe_inputs", False),
 ]
 
 
@@ -312,7 +312,7 @@ def child_profile(paths: list[str]) -> dict:
     """One characterize_files run, threads = 1, with a timer around every stage of PROFILE_STAGES."""
     import importlib
 
-    import ptc.pipeline as pipeline
+    import ptc.characterize.burst as pipeline
 
     timer = StageTimer()
     for label, module_name, attribute, generator in PROFILE_STAGES:
@@ -426,7 +426,7 @@ def run_measurement(kind: str, n: int, folder: Path, scratch: Path) -> dict:
                "--folder", str(folder), "--n", str(n), "--result", str(result)]
     if kind.startswith("ptc_fit"):
         command += ["--result-json", str(scratch / f"{kind}-result-{n}.json")]
-    proc = subprocess.run(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.run(command, capture_output=True, text=True)
     if proc.returncode:
         raise RuntimeError(f"child {kind} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
     out = json.loads(result.read_text(encoding="utf-8"))
@@ -506,7 +506,7 @@ def ratio(summary: dict, top: str, bottom: str) -> float:
 
 def accuracy_rows(runs: dict[str, list[dict]], truth: dict) -> list[dict]:
     rows = []
-    for key, label, kind, n in MEASUREMENTS:
+    for key, _label, kind, _n in MEASUREMENTS:
         if not kind.startswith("ptc_") or key not in runs:
             continue
         r = runs[key][0]
@@ -598,7 +598,7 @@ def profile_table(profile: dict) -> str:
              "the ShiftMeter's worker thread, beside the accumulation. Indented rows are part of the row "
              "above; per-call figures are seconds / calls.",
              "", "| stage | seconds | calls | ms per call | share of wall |", "|---|---:|---:|---:|---:|"]
-    for label, module_name, attribute, generator in PROFILE_STAGES + [("fit: result.to_json", "", "", False)]:
+    for label, _module_name, _attribute, _generator in PROFILE_STAGES + [("fit: result.to_json", "", "", False)]:
         if label not in profile["stages"]:
             continue
         seconds, calls = profile["stages"][label], profile["calls"][label]

@@ -21,7 +21,7 @@ TARGETS = (None, 0.001, 0.0002, 0.0001, 0.00007)
 
 CHILD = """
 import json, sys, time
-from ptc.pipeline import Parameters, characterize_files
+from ptc.characterize.burst import Parameters, characterize_files
 paths, target = json.loads(sys.argv[1]), json.loads(sys.argv[2])
 for p in paths:
     open(p, "rb").read()

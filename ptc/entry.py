@@ -6,7 +6,7 @@ report commands: up to a second in which an interrupt would otherwise end in a t
 
 from __future__ import annotations
 
-import sys
+from ptc.interrupt import exit_interrupted
 
 
 def run() -> None:
@@ -16,9 +16,3 @@ def run() -> None:
     except KeyboardInterrupt:
         exit_interrupted()
     main()
-
-
-def exit_interrupted() -> None:
-    """Say the run was interrupted, in one line, and exit 130."""
-    sys.stderr.write("ptc: error: interrupted\n")
-    sys.exit(130)

@@ -1,4 +1,4 @@
-"""Alignment of handheld bursts (ptc.align) against the handheld simulator's truth (ptc.simulate.motion)."""
+"""Alignment of handheld bursts (ptc.align.shift) against the handheld simulator's truth (ptc.simulate.motion)."""
 
 from __future__ import annotations
 
@@ -7,15 +7,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ptc import align as al
-from ptc.accumulate import BurstStatistics
-from ptc.estimate import BinningParameters, channel_points
-from ptc.fit import FitParameters, combine_fits, fit_points
-from ptc.handheld import robust_model
-from ptc.ingest.frame import bayer_layout
+from ptc.accumulate.burst import BurstStatistics
+from ptc.accumulate.moments import ExactMoments
+from ptc.align import shift as al
+from ptc.characterize.handheld import robust_model
+from ptc.core.frame import bayer_layout
+from ptc.estimate.bins import BinningParameters, channel_points
+from ptc.estimate.fit import FitParameters, combine_fits, fit_points
 from ptc.simulate import load_profile
 from ptc.simulate.motion import disk_cover, handheld_burst
-from ptc.stats import ExactMoments
 
 N_FRAMES = 16
 PARAMS = al.AlignParameters()

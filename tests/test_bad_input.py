@@ -21,7 +21,7 @@ from astropy.io import fits
 from click.testing import CliRunner
 
 from ptc.cli import main
-from ptc.errors import InputError
+from ptc.core.errors import InputError
 from ptc.ingest import read_frame, read_info
 from ptc.simulate import dng_bytes, load_profile, simulate_burst, write_dng
 from ptc.simulate.profiles import resized
@@ -145,9 +145,8 @@ def test_empty_text_and_jpeg_named_dng(tmp_path, name, content, reason):
 
 
 def test_rgb_png_and_rgb_tiff_passed_as_raw(tmp_path):
-    import tifffile
-
     import OpenImageIO as oiio
+    import tifffile
 
     rgb = np.zeros((48, 64, 3), dtype=np.uint16)
     png = tmp_path / "rgb.png"

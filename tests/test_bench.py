@@ -6,8 +6,8 @@ import math
 import pytest
 from click.testing import CliRunner
 
-from ptc.bench import gain_bound, naive_estimates, read_noise_bound
 from ptc.cli.bench import command
+from ptc.qa.bench import gain_bound, naive_estimates, read_noise_bound
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
 

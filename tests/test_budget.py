@@ -7,16 +7,25 @@ import math
 
 import pytest
 from click.testing import CliRunner
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from PIL import Image
 
+from ptc.characterize.burst import characterize_frames
 from ptc.cli.budget import command
-from ptc.errors import InputError
+from ptc.core.errors import InputError
+from ptc.report.budget import (
+    SCHEMA,
+    SOURCES,
+    SensorSpec,
+    budget_figure,
+    budget_image,
+    min_signal_for_snr_e,
+    noise_budget,
+    spec_from_result,
+)
 from ptc.report.html import budget_section as html_budget_section
 from ptc.report.html import write_report
-from ptc.pipeline import characterize_frames
-from ptc.report.budget import (SCHEMA, SOURCES, SensorSpec, budget_figure, budget_image,
-                               min_signal_for_snr_e, noise_budget, spec_from_result)
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
 

@@ -5,10 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ptc.accumulate import MixedSettings, accumulate
-from ptc.errors import InputError
+from ptc.accumulate.burst import MixedSettings, accumulate
+from ptc.core.buffers import BufferPool
+from ptc.core.errors import InputError
 from ptc.ingest import Overrides, read_frame
-from ptc.ingest.buffers import BufferPool
 from ptc.ingest.burst import read_burst, strip_reader
 from ptc.ingest.dng_strips import read_visible, strip_layout
 from ptc.simulate import load_profile, simulate_burst, write_dng

@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 from astropy.io import fits
 from click.testing import CliRunner
-
-from ptc.calibrate import calibrate_frame, normalized_flat, read_calibration, write_master
-from ptc.darks import build_master
-from ptc.errors import InputError
-from ptc.ingest import Overrides, read_frame
 from test_darks import fits_darks, write_fits
+
+from ptc.astro.calibrate import calibrate_frame, normalized_flat, read_calibration, write_master
+from ptc.astro.masters import build_master
+from ptc.core.errors import InputError
+from ptc.ingest import Overrides, read_frame
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""Dark/flat/bias sets (ptc.calsets): truth recovered from simulated sets within 4 standard errors,
+"""Dark/flat/bias sets (ptc.characterize.calsets): truth recovered from simulated sets within 4 standard errors,
 hot and dead pixels found, skip reasons, grouping of files by exposure, merging into a burst result."""
 
 from __future__ import annotations
@@ -9,10 +9,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ptc.calsets import CalsetParameters, FrameGroup, characterize_groups, characterize_sets, merge_into
-from ptc.errors import InputError
-from ptc.pipeline import Parameters, characterize_frames
-from ptc.results import Estimate
+from ptc.characterize.burst import Parameters, characterize_frames
+from ptc.characterize.calsets import CalsetParameters, FrameGroup, characterize_groups, characterize_sets, merge_into
+from ptc.core.errors import InputError
+from ptc.core.results import Estimate
 from ptc.simulate import load_profile, simulate_burst, write_dng
 from ptc.simulate import profiles as pr
 from ptc.simulate.capture import Burst, dark_electrons, frame_info, sensor_pattern

@@ -140,7 +140,7 @@ def test_dark_and_flat_sets_from_the_command_line(tmp_path):
     """`ptc fit BURST --dark D... --flat F...`: shell-expanded lists go to their option, figures merge in."""
     from dataclasses import replace
 
-    # a narrow dark-current spread: ptc/defects.py's Gaussian threshold over-counts hot pixels on a
+    # a narrow dark-current spread: ptc/estimate/defects.py's Gaussian threshold over-counts hot pixels on a
     # skewed 50 % spread (a known limit), which would bias this check of the dark current
     profile = replace(resized(load_profile("phone-base"), 192, 144), dark_current_e_per_s=50.0, dsnu_fraction=0.05)
     paths, _ = _write_burst(tmp_path, n=4, profile="phone-base", width=192, height=144)

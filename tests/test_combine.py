@@ -3,8 +3,17 @@
 import numpy as np
 import pytest
 
-from ptc.combine import (QUANTIZATION_SIGMA_DN, WINSOR_CLIP, WINSOR_CORRECTION, WINSOR_TOLERANCE, CombineParameters,
-                         column_moments, combine_stack, sorted_columns, winsorized_step)
+from ptc.astro.combine import (
+    QUANTIZATION_SIGMA_DN,
+    WINSOR_CLIP,
+    WINSOR_CORRECTION,
+    WINSOR_TOLERANCE,
+    CombineParameters,
+    column_moments,
+    combine_stack,
+    sorted_columns,
+    winsorized_step,
+)
 
 
 def give_back_nearest(keep, ok, centre, min_kept):
@@ -17,7 +26,7 @@ def give_back_nearest(keep, ok, centre, min_kept):
 
 
 def winsorized_reference(values, k=3.0, min_kept=4, steps=5, floor=QUANTIZATION_SIGMA_DN):
-    """The winsorized clip of ptc.combine's docstring, one pixel at a time in float64: (mean kept, rejected)."""
+    """The winsorized clip of ptc.astro.combine's docstring, one pixel at a time in float64: (mean kept, rejected)."""
     keep = np.sort(values[np.isfinite(values)])
     finite = len(keep)
     while len(keep) > min_kept:
@@ -117,7 +126,7 @@ def test_float32_moments_of_whole_numbers_equal_float64():
 
 
 def test_concurrent_threads_give_the_results_of_one():
-    # the winsorized steps clip into a work array kept per thread and reused (ptc.combine._scratch)
+    # the winsorized steps clip into a work array kept per thread and reused (ptc.astro.combine._scratch)
     from concurrent.futures import ThreadPoolExecutor
 
     stacks = [stack_with_outliers(n, integer, seed=n) for n in (5, 10, 30) for integer in (True, False)]

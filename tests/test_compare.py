@@ -1,4 +1,4 @@
-"""`ptc.compare` and `ptc compare`: the tolerance rule, unit and null changes, one-sided keys, the CLI contract."""
+"""`ptc.qa.compare` and `ptc compare`: the tolerance rule, unit and null changes, one-sided keys, the CLI contract."""
 
 import copy
 import json
@@ -11,9 +11,9 @@ import pytest
 from click.testing import CliRunner
 
 from ptc.cli.compare import command
-from ptc.compare import Tolerance, compare, figures
+from ptc.core.results import Estimate
+from ptc.qa.compare import Tolerance, compare, figures
 from ptc.report.text import format_value
-from ptc.results import Estimate
 
 BASELINE = Path(__file__).resolve().parent.parent / "fixtures" / "baselines" / "demo.json"
 RUN_COMMAND = [sys.executable, "-c", "import sys; from ptc.cli.compare import command; command()"]

@@ -7,13 +7,13 @@ import pytest
 from astropy.io import fits
 from click.testing import CliRunner
 
-from ptc.combine import CombineParameters, combine_stack
-from ptc.darks import BandStack, FitsRows, band_rows, build_master, combine_bands, stack_files
-from ptc.defects import DefectParameters, find_defects, threshold_k
-from ptc.errors import InputError
+from ptc.astro.combine import CombineParameters, combine_stack
+from ptc.astro.masters import BandStack, FitsRows, band_rows, build_master, combine_bands, stack_files
+from ptc.core.errors import InputError
+from ptc.core.frame import bayer_layout
+from ptc.estimate.defects import DefectParameters, find_defects, threshold_k
 from ptc.ingest import Overrides, read_info
 from ptc.ingest.fits_rows import row_layout
-from ptc.ingest.frame import bayer_layout
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.capture import dark_electrons, sensor_pattern
 from ptc.simulate.profiles import resized
@@ -122,7 +122,7 @@ def test_false_alarm_threshold_values():
     assert threshold_k(24_000_000, 1.0) == pytest.approx(5.36, abs=0.01)
     noise = np.random.default_rng(3).normal(0, 1, (1000, 1000)).astype(np.float32)
     layout, names = bayer_layout("RGGB")
-    from ptc.ingest.frame import FrameInfo
+    from ptc.core.frame import FrameInfo
 
     info = FrameInfo("x", "sim", 1000, 1000, "RGGB", layout, names, ((0.0, 0.0), (0.0, 0.0)), 65535.0)
     noise[0::2, 0::2] += 50  # a channel offset is not a defect

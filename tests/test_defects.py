@@ -1,4 +1,4 @@
-"""Hot/dead thresholds by false-alarm rate (ptc.defects): on seeded defect-free maps — Gaussian, right-skewed
+"""Hot/dead thresholds by false-alarm rate (ptc.estimate.defects): on seeded defect-free maps — Gaussian, right-skewed
 (log-normal, gamma dark-current spreads as wide as real sensors'), the simulator's astro-cooled master darks —
 the number flagged is within Poisson bounds of ``false_alarm``; with 0.05 % hot pixels injected, recall and
 precision are ≥ 99 %."""
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from scipy.stats import poisson
 
-from ptc.darks import combine_stack
-from ptc.defects import DEAD, HOT, DefectParameters, defect_table, find_defects, robust_level
-from ptc.ingest.frame import FrameInfo, bayer_layout
+from ptc.astro.masters import combine_stack
+from ptc.core.frame import FrameInfo, bayer_layout
+from ptc.estimate.defects import DEAD, HOT, DefectParameters, defect_table, find_defects, robust_level
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
 

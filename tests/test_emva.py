@@ -7,10 +7,10 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from ptc.errors import InputError
+from ptc.characterize.series import characterize_series
+from ptc.core.errors import InputError
+from ptc.core.quantities import PRNU_SPLIT_KEYS
 from ptc.ingest.emva import infer_exposure_unit, is_emva_descriptor, read_descriptor, step_frames
-from ptc.quantities import PRNU_SPLIT_KEYS
-from ptc.series import characterize_series
 from ptc.simulate import load_profile, simulate_burst
 
 REFERENCE_SET = Path(__file__).resolve().parents[2] / "shared" / "data" / "emva1288-ref001-ccd12" / "EMVA1288_Data.txt"

@@ -12,13 +12,22 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
+from ptc.characterize.burst import characterize_frames
 from ptc.cli.export import command
-from ptc.errors import InputError
-from ptc.pipeline import characterize_frames
-from ptc.quantities import SUMMARY_KEYS
-from ptc.report.export import (POINT_COLUMNS, channel_range_dn, darktable_document, darktable_json,
-                               darktable_profile, gain_and_read_noise, merge_darktable, points_csv, summary_columns,
-                               summary_csv)
+from ptc.core.errors import InputError
+from ptc.core.quantities import SUMMARY_KEYS
+from ptc.report.export import (
+    POINT_COLUMNS,
+    channel_range_dn,
+    darktable_document,
+    darktable_json,
+    darktable_profile,
+    gain_and_read_noise,
+    merge_darktable,
+    points_csv,
+    summary_columns,
+    summary_csv,
+)
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
 

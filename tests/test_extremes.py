@@ -10,15 +10,15 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from ptc.accumulate import accumulate
-from ptc.errors import InputError, PtcError
-from ptc.estimate import BinningParameters
-from ptc.fit import FitError
-from ptc.ingest.frame import Frame, FrameInfo, mono_layout
-from ptc.pipeline import Parameters, characterize_burst, characterize_frames
+from ptc.accumulate.burst import accumulate
+from ptc.accumulate.moments import ExactMoments, FloatMoments
+from ptc.characterize.burst import Parameters, characterize_burst, characterize_frames
+from ptc.core.errors import InputError, PtcError
+from ptc.core.frame import Frame, FrameInfo, mono_layout
+from ptc.estimate.bins import BinningParameters
+from ptc.estimate.fit import FitError
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
-from ptc.stats import ExactMoments, FloatMoments
 
 PHONE = resized(load_profile("phone-base"), 256, 192)  # K = 2 e-/DN, 1.6 e- read noise, 12-bit
 
@@ -258,7 +258,7 @@ def _tiny_float_burst(n_frames=8, gain_e_per_dn=7e4, read_e=3.0, black=1000.0, s
 
 
 def test_rounding_variance_follows_the_data_not_its_type():
-    from ptc.stats import quantization_variance_dn2
+    from ptc.accumulate.moments import quantization_variance_dn2
 
     whole = np.arange(12.0).reshape(3, 4)
     assert quantization_variance_dn2(whole.astype(np.uint16)) == quantization_variance_dn2(whole) == 1.0 / 12.0

@@ -5,10 +5,18 @@ import math
 import numpy as np
 import pytest
 
-from ptc.estimate import ChannelPoints
-from ptc.fit import (FitError, FitParameters, combine_fits, derived_estimates, fit_points, point_variance,
-                     propagate, unclipped_bins)
-from ptc.results import AffineFit
+from ptc.core.results import AffineFit
+from ptc.estimate.bins import ChannelPoints
+from ptc.estimate.fit import (
+    FitError,
+    FitParameters,
+    combine_fits,
+    derived_estimates,
+    fit_points,
+    point_variance,
+    propagate,
+    unclipped_bins,
+)
 
 
 def _points(a=0.5, b=4.0, n_bins=40, clip_high=15000.0, clip_low=-512.0, n_pixels=2000, n_frames=16,

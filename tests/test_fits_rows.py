@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from astropy.io import fits
 
-from ptc.errors import InputError
+from ptc.core.errors import InputError
 from ptc.ingest import read_frame
 from ptc.ingest.fits_rows import read_rows, row_layout
 

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from ptc.pipeline import Parameters, characterize_frames
+from ptc.characterize.burst import Parameters, characterize_frames
 from ptc.simulate import load_profile
 from ptc.simulate.motion import handheld_burst
 

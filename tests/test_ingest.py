@@ -13,7 +13,7 @@ import rawpy
 import tifffile
 from astropy.io import fits
 
-from ptc.errors import InputError
+from ptc.core.errors import InputError
 from ptc.ingest import Overrides, read_frame, read_info
 from ptc.ingest.fits import bayer_on_array
 from ptc.ingest.metadata import camera_name

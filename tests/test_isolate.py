@@ -5,7 +5,7 @@ import textwrap
 
 import pytest
 
-from ptc.errors import InputError
+from ptc.core.errors import InputError
 from ptc.ingest import read_frame
 from ptc.ingest.burst import read_burst
 from ptc.ingest.isolate import IsolatedReader

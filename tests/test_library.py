@@ -7,13 +7,22 @@ import numpy as np
 import pytest
 from astropy.io import fits
 from click.testing import CliRunner
-
-from ptc.cli import main
-from ptc.errors import InputError
-from ptc.ingest import Overrides
-from ptc.library import (INDEX_NAME, frame_kind, light_entry, master_name, open_library, plan_darks,
-                         read_master, save_index, select_masters)
 from test_darks import write_fits
+
+from ptc.astro.library import (
+    INDEX_NAME,
+    frame_kind,
+    light_entry,
+    master_name,
+    open_library,
+    plan_darks,
+    read_master,
+    save_index,
+    select_masters,
+)
+from ptc.cli import main
+from ptc.core.errors import InputError
+from ptc.ingest import Overrides
 
 SHAPE = (24, 32)
 BLACK_DN = 500.0

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from ptc.errors import InputError
-from ptc.estimate import BinningParameters
-from ptc.pipeline import Parameters, characterize_frames
+from ptc.characterize.burst import Parameters, characterize_frames
+from ptc.core.errors import InputError
+from ptc.estimate.bins import BinningParameters
 from ptc.simulate import load_profile, simulate_burst
 
 DONE_WHEN_SENSORS = ["phone-high-iso", "fullframe-base", "astro-cooled"]
@@ -146,7 +146,7 @@ def test_outlier_cut_allows_for_the_skew_of_few_electrons(n_frames):
     """Sample variances of Poisson electrons at ~0.5 e- (0.15 e-/DN, 2 DN read noise) are skewed and
     heavy-tailed: a Gaussian χ² cut at tail p rejects 8–30× p of honest pixels, the three-moment
     (gamma) match ~1.3–2.2× p."""
-    from ptc.estimate import outlier_ratios
+    from ptc.estimate.bins import outlier_ratios
 
     rng = np.random.default_rng(n_frames)
     pixels, a, b, electrons, p = 400_000, 1 / 0.15, 4.0, 0.5, 1e-4
@@ -162,7 +162,7 @@ def test_outlier_cut_allows_for_the_skew_of_few_electrons(n_frames):
 def test_outlier_ratio_is_the_chi_square_one_for_gaussian_data():
     from scipy import special
 
-    from ptc.estimate import outlier_ratios
+    from ptc.estimate.bins import outlier_ratios
 
     for n_frames in (2, 3, 16, 10_000):
         for p in (1e-6, 1e-3):

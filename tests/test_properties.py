@@ -10,11 +10,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ptc.ingest.frame import Frame
-from ptc.pipeline import Parameters, characterize_frames
+from ptc.accumulate.moments import ExactMoments, FloatMoments
+from ptc.characterize.burst import Parameters, characterize_frames
+from ptc.core.frame import Frame
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
-from ptc.stats import ExactMoments, FloatMoments
 
 FEW = settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ptc.characterize.burst import characterize_files, characterize_frames
 from ptc.cli.compare import text_report
-from ptc.compare import compare
 from ptc.ingest import Frame, read_frame
-from ptc.pipeline import characterize_files, characterize_frames
+from ptc.qa.compare import compare
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
 SENSORS = ("demo", "phone-high-iso")

@@ -13,13 +13,13 @@ from click.testing import CliRunner
 from matplotlib.figure import Figure
 from PIL import Image
 
+from ptc.characterize.burst import characterize_frames
 from ptc.cli.report import command
-from ptc.pipeline import characterize_frames
-from ptc.quantities import QUANTITIES, SUMMARY_KEYS
+from ptc.core.quantities import QUANTITIES, SUMMARY_KEYS
+from ptc.core.results import Estimate
 from ptc.report import plots
 from ptc.report.html import BUDGET_STEM, INDEX, render_html, write_report
 from ptc.report.text import format_value
-from ptc.results import Estimate
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
 

@@ -12,12 +12,13 @@ import pytest
 from matplotlib.figure import Figure
 from PIL import Image
 
-from ptc.accumulate import accumulate
-from ptc.calsets import FrameGroup, characterize_groups, merge_into
-from ptc.pipeline import Parameters, characterize_frames
-from ptc.report import maps, pixels, series_plots
+from ptc.accumulate.burst import accumulate
+from ptc.characterize.burst import Parameters, characterize_frames
+from ptc.characterize.calsets import FrameGroup, characterize_groups, merge_into
+from ptc.characterize.series import SeriesStep, characterize_steps, step_statistics
+from ptc.estimate import pixel_maps as pixels
+from ptc.report import maps, series_plots
 from ptc.report.plots import channel_colour
-from ptc.series import SeriesStep, characterize_steps, step_statistics
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
 

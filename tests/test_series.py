@@ -6,10 +6,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ptc.errors import InputError
-from ptc.results import Estimate
-from ptc.series import (SeriesParameters, SeriesStep, characterize_steps, last_local_maximum, linearity_error,
-                        nonuniformity, saturation_index, step_statistics)
+from ptc.characterize.series import (
+    SeriesParameters,
+    SeriesStep,
+    characterize_steps,
+    last_local_maximum,
+    linearity_error,
+    nonuniformity,
+    saturation_index,
+    step_statistics,
+)
+from ptc.core.errors import InputError
+from ptc.core.results import Estimate
 from ptc.simulate import load_profile, simulate_burst
 
 #: Well-filling levels (fractions of the saturation capacity) and post-saturation levels.

@@ -14,8 +14,8 @@ import rawpy
 from click.testing import CliRunner
 
 from ptc.cli.simulate import command
-from ptc.errors import InputError
-from ptc.ingest.frame import BAYER_PATTERNS
+from ptc.core.errors import InputError
+from ptc.core.frame import BAYER_PATTERNS
 from ptc.simulate import Profile, load_profile, profile_names, sensor_pattern, simulate_burst, write_dng
 from ptc.simulate.capture import dark_electrons
 from ptc.simulate.profiles import black_map_dn, normalized_affine, saturation_capacity_e

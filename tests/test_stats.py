@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ptc.stats import ExactMoments, FloatMoments, moments_for
+from ptc.accumulate.moments import ExactMoments, FloatMoments, moments_for
 
 
 def _burst(n, shape=(6, 8), high=65535, seed=0, dtype=np.uint16):

@@ -254,12 +254,12 @@ def worker(memory_mb: int) -> None:
     if memory_mb:
         limit = memory_mb * 1024 * 1024
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+    import logging
+
     import numpy as np
 
-    from ptc.errors import InputError
+    from ptc.core.errors import InputError
     from ptc.ingest import read_frame
-
-    import logging
 
     logged: list[str] = []
 

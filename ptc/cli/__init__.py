@@ -6,9 +6,8 @@ import importlib
 
 import click
 
-from ptc import __version__
-from ptc.entry import exit_interrupted
-
+from ptc.core.version import __version__
+from ptc.interrupt import exit_interrupted
 
 #: Subcommand name → module (imported only when that subcommand runs, so ``ptc fit`` does not load
 #: matplotlib or the benchmark code).

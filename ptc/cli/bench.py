@@ -1,5 +1,5 @@
 """``ptc bench``: accuracy, run time and memory of ptc on simulated sensors, against truth, the
-statistical bound, a naive numpy approach and the EMVA 1288 reference implementation (see ptc.bench)."""
+statistical bound, a naive numpy approach and the EMVA 1288 reference implementation (see ptc.qa.bench)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from pathlib import Path
 
 import click
 
-from ptc.bench import DEFAULT_GRID, QUICK_GRID, SUMMARY_NAME, run_bench
 from ptc.cli.common import handle_errors
-from ptc.errors import InputError
+from ptc.core.errors import InputError
+from ptc.qa.bench import DEFAULT_GRID, QUICK_GRID, SUMMARY_NAME, run_bench
 
 
 @click.command("bench")

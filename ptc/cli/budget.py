@@ -9,12 +9,19 @@ from pathlib import Path
 
 import click
 
-from ptc.atomic import write_atomically
 from ptc.cli.common import handle_errors
 from ptc.cli.report import read_result_file
-from ptc.errors import InputError
-from ptc.report.budget import (DEFAULT_BITS, DEFAULT_MIN_SNR_DB, SensorSpec, budget_figure, budget_report,
-                               noise_budget, spec_from_result)
+from ptc.core.atomic import write_atomically
+from ptc.core.errors import InputError
+from ptc.report.budget import (
+    DEFAULT_BITS,
+    DEFAULT_MIN_SNR_DB,
+    SensorSpec,
+    budget_figure,
+    budget_report,
+    noise_budget,
+    spec_from_result,
+)
 from ptc.report.plots import FORMATS, figure_bytes
 
 #: The options that describe a sensor: SensorSpec field → (flag, type, help).

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import click
 
-from ptc.atomic import write_atomically
-from ptc.calibrate import calibrate_frame, calibrated_bytes, read_calibration
+from ptc.astro.calibrate import calibrate_frame, calibrated_bytes, read_calibration
+from ptc.astro.library import TEMPERATURE_TOLERANCE_C, light_entry, open_library, select_masters
 from ptc.cli.common import handle_errors, override_options, overrides_from, progress_bar
-from ptc.errors import InputError
-from ptc.library import TEMPERATURE_TOLERANCE_C, light_entry, open_library, select_masters
+from ptc.core.atomic import write_atomically
+from ptc.core.errors import InputError
 
 
 @click.command("calibrate")

@@ -11,7 +11,7 @@ from typing import NoReturn
 
 import click
 
-from ptc.errors import PtcError
+from ptc.core.errors import PtcError
 from ptc.ingest import Overrides
 
 EXIT_OK = 0

@@ -9,11 +9,19 @@ from pathlib import Path
 import click
 
 from ptc.cli.common import handle_errors
-from ptc.compare import (DEFAULT_SIGMA, Comparison, ComparisonReport, Location, Tolerance, compare_figures, figures,
-                         location_name)
-from ptc.errors import InputError
+from ptc.core.errors import InputError
+from ptc.core.results import Estimate, load_result
+from ptc.qa.compare import (
+    DEFAULT_SIGMA,
+    Comparison,
+    ComparisonReport,
+    Location,
+    Tolerance,
+    compare_figures,
+    figures,
+    location_name,
+)
 from ptc.report.text import align_rows, format_value
-from ptc.results import Estimate, load_result
 
 EXIT_MOVED = 1  # something moved (as with `diff`); 2 stays bad input
 

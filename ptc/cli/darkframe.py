@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import click
 
-from ptc.atomic import write_atomically
-from ptc.calibrate import write_master
+from ptc.astro.calibrate import write_master
+from ptc.astro.combine import METHODS, CombineParameters
+from ptc.astro.library import open_library, plan_darks, store_master
+from ptc.astro.masters import build_master
 from ptc.cli.common import handle_errors, override_options, overrides_from, progress_bar
-from ptc.combine import METHODS, CombineParameters
-from ptc.darks import build_master
-from ptc.defects import DefectParameters, defect_table, defects_text, find_defects
-from ptc.errors import InputError
-from ptc.library import open_library, plan_darks, store_master
+from ptc.core.atomic import write_atomically
+from ptc.core.errors import InputError
+from ptc.estimate.defects import DefectParameters, defect_table, defects_text, find_defects
 
 
 def summary(master, defects) -> str:

@@ -9,12 +9,18 @@ from pathlib import Path
 
 import click
 
-from ptc.atomic import write_atomically
 from ptc.cli.common import handle_errors
 from ptc.cli.report import read_result_file
-from ptc.errors import InputError
-from ptc.report.export import (darktable_document, darktable_json, darktable_profile, merge_darktable, points_csv,
-                               summary_csv)
+from ptc.core.atomic import write_atomically
+from ptc.core.errors import InputError
+from ptc.report.export import (
+    darktable_document,
+    darktable_json,
+    darktable_profile,
+    merge_darktable,
+    points_csv,
+    summary_csv,
+)
 
 
 @contextlib.contextmanager

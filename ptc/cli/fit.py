@@ -6,15 +6,15 @@ import sys
 
 import click
 
-from ptc.atomic import check_target, write_atomically
-from ptc.calsets import CalsetParameters
+from ptc.characterize.burst import CalibrationInputs, Parameters, characterize_with_sets
+from ptc.characterize.calsets import CalsetParameters
+from ptc.characterize.series import SeriesParameters
 from ptc.cli.common import GreedyOption, expand_paths, handle_errors, override_options, overrides_from, progress_bar
-from ptc.defects import defects_text
-from ptc.estimate import BinningParameters
-from ptc.fit import FitParameters
-from ptc.pipeline import CalibrationInputs, Parameters, characterize_with_sets
-from ptc.series import SeriesParameters
-from ptc.report.pixels import PixelData, PixelSampler, maps_from_burst
+from ptc.core.atomic import check_target, write_atomically
+from ptc.estimate.bins import BinningParameters
+from ptc.estimate.defects import defects_text
+from ptc.estimate.fit import FitParameters
+from ptc.estimate.pixel_maps import PixelData, PixelSampler, maps_from_burst
 from ptc.report.text import full_report
 
 

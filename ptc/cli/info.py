@@ -10,7 +10,7 @@ import sys
 import click
 
 from ptc.cli.common import EXIT_BAD_INPUT, handle_errors, override_options, overrides_from
-from ptc.errors import InputError
+from ptc.core.errors import InputError
 from ptc.ingest import FrameInfo, read_info
 
 

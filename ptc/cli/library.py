@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import click
 
+from ptc.astro.library import Master, open_library, save_index
 from ptc.cli.common import handle_errors
-from ptc.errors import InputError
-from ptc.library import Master, open_library, save_index
+from ptc.core.errors import InputError
 from ptc.report.text import align_rows
 
 

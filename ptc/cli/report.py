@@ -9,10 +9,10 @@ from typing import Any
 import click
 
 from ptc.cli.common import handle_errors
-from ptc.errors import InputError
+from ptc.core.errors import InputError
+from ptc.core.results import SCHEMA, load_result
 from ptc.report.html import write_report
 from ptc.report.plots import FORMATS
-from ptc.results import SCHEMA, load_result
 
 #: What a report reads from a result; a document without them cannot be drawn.
 REQUIRED_KEYS = ("summary", "channels", "inputs", "parameters", "stages")

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import click
 
-from ptc.atomic import write_atomically
 from ptc.cli.common import handle_errors, progress_bar
-from ptc.errors import InputError
+from ptc.core.atomic import write_atomically
+from ptc.core.errors import InputError
 from ptc.simulate import SCENES, load_profile, simulate_burst, write_dng
 from ptc.simulate.profiles import resized
 

@@ -3,7 +3,7 @@
 :func:`read_info` and :func:`read_frame` pick the reader by the file's content (magic bytes), with
 the extension as a hint only where content cannot decide (a plain TIFF versus a TIFF-based raw,
 unrecognised content), then apply command-line :class:`Overrides` and check the levels. Every
-failure is an :class:`~ptc.errors.InputError` naming the file and the reason.
+failure is an :class:`~ptc.core.errors.InputError` naming the file and the reason.
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ptc.errors import InputError
-from ptc.ingest.frame import Frame, FrameInfo, bayer_layout, mono_layout
+from ptc.core.errors import InputError
+from ptc.core.frame import Frame, FrameInfo, bayer_layout, mono_layout
 from ptc.ingest.metadata import apply_overrides, check_levels
 
 

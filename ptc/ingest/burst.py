@@ -8,14 +8,14 @@ readers (:func:`ptc.ingest.read_frame`).
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
-from typing import Callable, Iterator
 
 import numpy as np
 
-from ptc.errors import InputError
+from ptc.core.buffers import BufferPool
+from ptc.core.errors import InputError
 from ptc.ingest import Frame, Overrides, read_frame
-from ptc.ingest.buffers import BufferPool
 from ptc.ingest.dng_strips import read_visible, strip_layout
 from ptc.ingest.isolate import IsolatedReader
 
@@ -79,7 +79,7 @@ def pool_capacity(threads: int) -> int:
 def strip_reader(first: Frame, overrides: Overrides, buffers: BufferPool) -> Callable[[str], Frame] | None:
     """A fast reader for files laid out like ``first``'s DNG, or None when that path is not exact.
 
-    Frames are read into reused ``buffers`` (:class:`~ptc.ingest.buffers.BufferPool`).
+    Frames are read into reused ``buffers`` (:class:`~ptc.core.buffers.BufferPool`).
 
     The strips of the first file must reproduce LibRaw's pixels exactly. A later file whose layout
     signature differs (other size, levels, CFA, camera or settings) falls back to ``read_frame``, so

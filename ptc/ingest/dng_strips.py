@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import tifffile
 
-from ptc.ingest.buffers import BufferPool
+from ptc.core.buffers import BufferPool
 
 PHOTOMETRIC_CFA = 32803
 ACTIVE_AREA = 50829

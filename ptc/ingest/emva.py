@@ -22,7 +22,7 @@ from pathlib import Path, PureWindowsPath
 
 import numpy as np
 
-from ptc.errors import InputError
+from ptc.core.errors import InputError
 from ptc.ingest import Overrides, looks_like_text, read_frame
 
 #: Seconds per unit of the descriptor's exposure column.

@@ -29,8 +29,8 @@ from contextlib import contextmanager
 import numpy as np
 from astropy.io import fits
 
-from ptc.errors import InputError
-from ptc.ingest.frame import FrameInfo
+from ptc.core.errors import InputError
+from ptc.core.frame import FrameInfo
 from ptc.ingest.metadata import known_number, known_positive, layout_for, one_line, uniform_black
 
 #: Header keywords in order of preference, per quantity.

@@ -1,6 +1,6 @@
 """Row bands of uncompressed FITS images read straight from the file: no astropy, no whole-frame copy.
 
-A master dark needs rows ``[r0, r1)`` of every frame at a time (:mod:`ptc.darks`). For an
+A master dark needs rows ``[r0, r1)`` of every frame at a time (:mod:`ptc.astro.masters`). For an
 uncompressed image HDU whose values need no scaling beyond the unsigned-integer offsets, those rows
 are one contiguous run of bytes, so each band of each file is read once with ``preadv`` into the
 caller's array and converted in place: big-endian to native order, and for ``BZERO = 2^(BITPIX-1)``
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from astropy.io import fits
 
-from ptc.errors import InputError
+from ptc.core.errors import InputError
 from ptc.ingest import FITS_MAGIC
 from ptc.ingest.fits import opened, quiet_astropy, scan_hdus
 

@@ -16,8 +16,8 @@ from contextlib import contextmanager
 import numpy as np
 import OpenImageIO as oiio
 
-from ptc.errors import InputError
-from ptc.ingest.frame import FrameInfo, mono_layout
+from ptc.core.errors import InputError
+from ptc.core.frame import FrameInfo, mono_layout
 from ptc.ingest.metadata import one_line
 
 #: OpenImageIO sample type → (type to read as, numpy dtype returned).

@@ -9,11 +9,11 @@ next file. The cost is one process start per run (~1 s) and a copy of each frame
 from __future__ import annotations
 
 import multiprocessing
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from typing import Callable
 
-from ptc.errors import InputError
+from ptc.core.errors import InputError
 from ptc.ingest import Frame, Overrides, read_frame
 
 

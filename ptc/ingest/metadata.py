@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import logging
 import math
+
 import exifread
 import numpy as np
 
-from ptc.errors import InputError
-from ptc.ingest.frame import BAYER_PATTERNS, FrameInfo, bayer_layout, mono_layout
+from ptc.core.errors import InputError
+from ptc.core.frame import BAYER_PATTERNS, FrameInfo, bayer_layout, mono_layout
 
 # exifread logs "File format not recognized." for every raw it cannot parse; that is an
 # expected outcome here (we fall back to LibRaw's values), not something to show the user.

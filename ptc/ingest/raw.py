@@ -19,8 +19,8 @@ from datetime import datetime
 import numpy as np
 import rawpy
 
-from ptc.errors import InputError
-from ptc.ingest.frame import BAYER_PATTERNS, FrameInfo, bayer_layout, mono_layout
+from ptc.core.errors import InputError
+from ptc.core.frame import BAYER_PATTERNS, FrameInfo, bayer_layout, mono_layout
 from ptc.ingest.metadata import exif_settings, known_positive, one_line
 
 # tifffile logs a WARNING for every odd tag of a damaged file; with no handler configured Python

@@ -19,12 +19,12 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from ptc import __version__
-from ptc.errors import InputError
-from ptc.quantities import QUANTITIES
+from ptc.core.errors import InputError
+from ptc.core.quantities import QUANTITIES
+from ptc.core.results import json_safe
+from ptc.core.version import __version__
 from ptc.report.plots import DPI, FIGURE_SIZE_IN, figure_bytes
 from ptc.report.text import align_rows
-from ptc.results import json_safe
 
 SCHEMA = "ptc.budget/1"
 ELECTRONS = QUANTITIES["read_noise_e"].unit

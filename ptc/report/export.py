@@ -18,11 +18,12 @@ import csv
 import io
 import json
 import math
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
-from ptc import __version__
-from ptc.errors import InputError
-from ptc.quantities import SUMMARY_KEYS
+from ptc.core.errors import InputError
+from ptc.core.quantities import SUMMARY_KEYS
+from ptc.core.version import __version__
 
 #: darktable's channels, and the ptc channels averaged into each.
 DARKTABLE_CHANNELS = (("R", ("R",)), ("G", ("Gr", "Gb")), ("B", ("B",)))

@@ -10,20 +10,21 @@ from __future__ import annotations
 import base64
 import html
 import os
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
-from ptc import __version__
-from ptc.atomic import write_atomically
-from ptc.errors import InputError
-from ptc.quantities import QUANTITIES, REPORT_KEYS
+from ptc.core.atomic import write_atomically
+from ptc.core.errors import InputError
+from ptc.core.quantities import QUANTITIES, REPORT_KEYS
+from ptc.core.results import Estimate
+from ptc.core.version import __version__
+from ptc.estimate.pixel_maps import PixelData
 from ptc.report.budget import budget_figure, budget_lines, level_header, level_rows, noise_budget, spec_from_result
 from ptc.report.maps import PIXEL_PLOTS, render_pixel_plots
-from ptc.report.pixels import PixelData
 from ptc.report.plots import PLOTS, channel_colour, figure_bytes, render_plots
 from ptc.report.series_plots import RESULT_PLOTS, render_result_plots
 from ptc.report.text import format_value
-from ptc.results import Estimate
 
 INDEX = "index.html"
 MIME_TYPES = {"png": "image/png", "svg": "image/svg+xml"}

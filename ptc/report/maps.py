@@ -2,24 +2,24 @@
 SNR over the scene; a few pixels' values across the frames with a fitted Gaussian; hot and dead pixels;
 the PRNU of a flat field over the sensor.
 
-The arrays come from :mod:`ptc.report.pixels` (block maps of a burst, a few pixels' samples, flat-field
+The arrays come from :mod:`ptc.estimate.pixel_maps` (block maps of a burst, a few pixels' samples, flat-field
 maps) and the dark/flat sets (defect mask). :func:`render_pixel_plots` draws whatever a
-:class:`~ptc.report.pixels.PixelData` holds and says why it skipped the rest. Figures are built without pyplot and encoded
+:class:`~ptc.estimate.pixel_maps.PixelData` holds and says why it skipped the rest. Figures are built without pyplot and encoded
 by :func:`ptc.report.plots.figure_bytes` (same input, same bytes).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import matplotlib
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from ptc.defects import DEAD, HOT
-from ptc.report.pixels import PixelData
+from ptc.estimate.defects import DEAD, HOT
+from ptc.estimate.pixel_maps import PixelData
 from ptc.report.plots import DN, MODEL_COLOUR, _new_figure, channel_colour, figure_bytes
 
 MAP_FIGURE_SIZE_IN = (12.0, 4.2)

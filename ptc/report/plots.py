@@ -1,6 +1,6 @@
 """Figures of a ``ptc.fit/1`` result: the photon transfer curve, variance vs mean, and SNR vs signal.
 
-Every figure function takes the plain result dict (as :func:`ptc.results.load_result` returns it) and
+Every figure function takes the plain result dict (as :func:`ptc.core.results.load_result` returns it) and
 returns a :class:`matplotlib.figure.Figure`; :func:`render_plots` turns them all into PNG or SVG bytes
 under deterministic file names. Figures are built without pyplot (no global state) and drawn by the
 Agg canvas. Labels and units come from the quantity registry; each CFA channel keeps one colour.
@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import io
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import matplotlib
 import numpy as np
@@ -18,9 +19,9 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from ptc.quantities import QUANTITIES
+from ptc.core.quantities import QUANTITIES
+from ptc.core.results import Estimate
 from ptc.report.text import format_value
-from ptc.results import Estimate
 
 DN = QUANTITIES["read_noise_dn"].unit
 ELECTRONS = QUANTITIES["read_noise_e"].unit

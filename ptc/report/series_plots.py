@@ -12,19 +12,32 @@ built without pyplot and encoded by :func:`ptc.report.plots.figure_bytes` (same 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from ptc.fit import weighted_line
-from ptc.report.plots import (DN, ELECTRONS, FIGURE_SIZE_IN, MODEL_COLOUR, MODEL_SAMPLES, OTHER_COLOUR,
-                              TALL_FIGURE_SIZE_IN, _new_figure, channel_colour, figure_bytes, figure_title,
-                              quantity_text, summary_value)
-from ptc.series import SeriesParameters
+from ptc.characterize.series import SeriesParameters
+from ptc.estimate.fit import weighted_line
+from ptc.report.plots import (
+    DN,
+    ELECTRONS,
+    FIGURE_SIZE_IN,
+    MODEL_COLOUR,
+    MODEL_SAMPLES,
+    OTHER_COLOUR,
+    TALL_FIGURE_SIZE_IN,
+    _new_figure,
+    channel_colour,
+    figure_bytes,
+    figure_title,
+    quantity_text,
+    summary_value,
+)
 
 #: Linearity fit range as fractions of saturation when the result does not record one (EMVA: 5–95 %).
 DEFAULT_LINEARITY_RANGE = SeriesParameters().linearity_range

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 
-from ptc.quantities import QUANTITIES, REPORT_KEYS
-from ptc.results import Estimate, FitResult
+from ptc.core.quantities import QUANTITIES, REPORT_KEYS
+from ptc.core.results import Estimate, FitResult
 
 
 def format_value(estimate: Estimate, digits: int = 4) -> str:

@@ -25,8 +25,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ptc.errors import InputError
-from ptc.ingest.frame import Frame, FrameInfo
+from ptc.core.errors import InputError
+from ptc.core.frame import Frame, FrameInfo
 from ptc.simulate import profiles as pr
 from ptc.simulate.scene import scene_electrons
 

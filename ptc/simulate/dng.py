@@ -22,9 +22,9 @@ from fractions import Fraction
 import numpy as np
 import tifffile
 
-from ptc import __version__
-from ptc.atomic import write_atomically
-from ptc.ingest.frame import FrameInfo
+from ptc.core.atomic import write_atomically
+from ptc.core.frame import FrameInfo
+from ptc.core.version import __version__
 
 CFA_PHOTOMETRIC, LINEAR_RAW_PHOTOMETRIC, MINISBLACK_PHOTOMETRIC = 32803, 34892, 1
 PHOTOMETRIC_TAG, EXIF_IFD_TAG = 262, 34665

@@ -23,11 +23,20 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import erf
 
-from ptc.errors import InputError
-from ptc.ingest.frame import Frame
+from ptc.core.errors import InputError
+from ptc.core.frame import Frame
 from ptc.simulate import profiles as pr
-from ptc.simulate.capture import (NOISE_STREAM, Truth, burst_truth, capture, dark_electrons, frame_info,
-                                  illumination_factors, sensor_pattern, stream_rng)
+from ptc.simulate.capture import (
+    NOISE_STREAM,
+    Truth,
+    burst_truth,
+    capture,
+    dark_electrons,
+    frame_info,
+    illumination_factors,
+    sensor_pattern,
+    stream_rng,
+)
 
 MOTION_STREAM, SCENE_STREAM = 3, 4
 SCENE_NAME = "handheld-chart"

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ptc.errors import InputError
-from ptc.ingest.frame import BAYER_PATTERNS, bayer_layout, mono_layout
+from ptc.core.errors import InputError
+from ptc.core.frame import BAYER_PATTERNS, bayer_layout, mono_layout
 
 MONO = "mono"
 QUANTIZATION_VARIANCE_DN2 = 1.0 / 12.0
@@ -100,7 +100,7 @@ class Profile:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Profile":
+    def from_dict(cls, data: dict) -> Profile:
         """A profile from :meth:`to_dict`'s shape; unknown or missing keys raise ``TypeError``."""
         return cls(**data)
 

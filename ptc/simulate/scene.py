@@ -12,7 +12,7 @@ import inspect
 
 import numpy as np
 
-from ptc.errors import InputError
+from ptc.core.errors import InputError
 
 RAMP_PEAK_LEVEL = 1.15
 FLAT_LEVEL = 0.5

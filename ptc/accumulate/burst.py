@@ -1,0 +1,309 @@
+"""Accumulate a burst: per-pixel temporal moments plus per-frame, per-channel mean signal.
+
+Frames arrive one at a time (any order); memory stays O(one frame). The per-frame means, taken over
+fixed tiles of a sampled set of pixels, measure illumination drift (flicker) across the burst. Which
+tiles count (the well-exposed ones) is decided from the burst's mean when the statistics are taken,
+not from any one frame, so the result does not depend on the order of the frames.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ptc.accumulate.group import group_key
+from ptc.accumulate.moments import (
+    QUANTIZATION_VARIANCE_DN2,
+    ExactMoments,
+    FloatMoments,
+    moments_for,
+    quantization_variance_dn2,
+)
+from ptc.core.cfa import channel_positions
+from ptc.core.errors import InputError
+from ptc.core.frame import Frame, FrameInfo
+
+# The drift reference keeps the tiles whose sampled pixels lie, in the burst's mean, between these
+# fractions of the range (at least REFERENCE_TILE_SHARE of them), unless those tiles hold fewer than
+# REFERENCE_MIN_SHARE of the sampled pixels (a dark scene with a few bright objects, e.g. stars, which
+# would make the reference track the objects rather than the light): then every tile counts.
+REFERENCE_LOW_FRACTION = 0.02
+REFERENCE_HIGH_FRACTION = 0.90
+REFERENCE_TILE_SHARE = 0.99
+REFERENCE_MIN_SHARE = 0.25
+# The reference uses every k-th row of each CFA plane, k chosen to keep about this many pixels:
+# plenty for a mean whose noise is far below any measurable drift.
+REFERENCE_TARGET_PIXELS = 1_000_000
+# Each channel's reference is split into up to REFERENCE_GRID × REFERENCE_GRID tiles of at least
+# REFERENCE_TILE_PIXELS sampled pixels; the illumination factor of a frame is the median over tiles
+# of its tile means relative to theirs over the burst, so a moving object, a star or a passing
+# cloud in a few tiles does not pass for flicker.
+REFERENCE_GRID = 16
+REFERENCE_TILE_PIXELS = 1024
+# A frame whose illumination is outside [1/ILLUMINATION_RATIO, ILLUMINATION_RATIO] × the first
+# frame's is not part of the burst (a lens-cap frame, a saturated or mis-exposed one).
+ILLUMINATION_RATIO = 2.0
+
+
+class MixedSettings(InputError):
+    """A frame's capture settings (camera, size, CFA, ISO, exposure) differ from the first frame's."""
+
+
+@dataclass
+class BurstStatistics:
+    """What the estimate stage needs from a burst.
+
+    info : FrameInfo of the first frame (all frames were checked to agree with it).
+    moments : per-pixel temporal moments.
+    frame_signal_dn : array (n_frames, n_channels, n_tiles), mean black-subtracted signal of each
+        frame per channel and reference tile, in DN (NaN for a tile without reference pixels), in the
+        order the frames arrived.
+    reference_pixels : number of pixels in the drift reference.
+    paths : source of each frame, in arrival order.
+    quantization_variance_dn2 : what rounding to whole DN adds to each value's variance (1/12 DN² for
+        integer data, 0 for continuous float data; :func:`ptc.accumulate.moments.quantization_variance_dn2`).
+    """
+
+    info: FrameInfo
+    moments: ExactMoments | FloatMoments
+    frame_signal_dn: np.ndarray
+    reference_pixels: int
+    paths: list[str]
+    quantization_variance_dn2: float = QUANTIZATION_VARIANCE_DN2
+
+    @property
+    def n_frames(self) -> int:
+        return self.moments.n_frames
+
+
+@dataclass
+class DriftReference:
+    """Per channel, the sampled CFA-plane pixels whose mean tracks the illumination, in tiles.
+
+    planes[channel] is a list of (row, col, labels, counts, black_dn): CFA tile position; for each
+    pixel of that plane's sampled rows, its tile (``n_tiles`` for a pixel left out); the number of
+    sampled pixels per tile; and the position's black level.
+    first_share : fraction of the first frame's sampled pixels within the well-exposed range (0–1),
+        for planning only (how many pixels a precision target can count on).
+    """
+
+    row_step: int
+    n_tiles: int
+    planes: list[list[tuple[int, int, np.ndarray, np.ndarray, float]]]
+    first_share: float
+
+    def index(self, r: int, c: int, period: tuple[int, int]) -> tuple[slice, slice]:
+        """Where the sampled pixels of CFA position (r, c) lie in a frame (or its per-pixel sums)."""
+        return sample_index(r, c, period, self.row_step)
+
+
+def sample_index(r: int, c: int, period: tuple[int, int], row_step: int) -> tuple[slice, slice]:
+    """The sampled pixels of CFA position (r, c): every ``row_step``-th row of its plane."""
+    return np.s_[r::period[0] * row_step, c::period[1]]
+
+
+class BurstAccumulator:
+    """Frames in, :class:`BurstStatistics` out, one frame at a time (so a caller may stop early).
+
+    The accumulator keeps a reference to the pixels of the first frame and of up to one more, so
+    frames given to it must not be modified afterwards.
+
+    A frame is refused (InputError naming it) when its settings differ from the first frame's
+    (MixedSettings), its levels or pixel type differ, its illumination is far from the first frame's,
+    or (first frame) it is saturated everywhere. With ``on_reject`` such a frame is handed to it and
+    left out instead; otherwise the error is raised.
+    """
+
+    def __init__(self, on_frame: Callable[[Frame], None] | None = None,
+                 on_reject: Callable[[InputError], None] | None = None):
+        self.on_frame, self.on_reject = on_frame, on_reject
+        self.first: Frame | None = None
+        self.moments = self.reference = self.first_signal = None
+        self.held: np.ndarray | None = None  # pixels of an accepted frame not yet in the moments
+        self.signals: list[list[np.ndarray]] = []
+        self.paths: list[str] = []
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.paths)
+
+    @property
+    def reference_share(self) -> float:
+        """Fraction of the first frame's pixels inside the drift reference range (well exposed), 0–1."""
+        return 0.0 if self.reference is None else self.reference.first_share
+
+    def add(self, frame: Frame) -> bool:
+        """Add one frame; returns False when it was refused and handed to ``on_reject``."""
+        try:
+            if self.first is None:
+                _check_not_all_saturated(frame)
+                self.reference = drift_reference(frame)
+                signal = self.first_signal = channel_signal(frame, self.reference)
+                self.moments = moments_for(frame.pixels)
+                self.first = frame
+            else:
+                check_compatible(self.first, frame)
+                signal = channel_signal(frame, self.reference)
+                check_illumination(frame, signal, self.first, self.first_signal)
+        except InputError as err:
+            if self.on_reject is None:
+                raise
+            self.on_reject(err)
+            return False
+        self._add_pixels(frame.pixels)
+        self.signals.append(signal)
+        self.paths.append(frame.info.path)
+        if self.on_frame is not None:
+            self.on_frame(frame)
+        return True
+
+    def _add_pixels(self, pixels: np.ndarray) -> None:
+        """Fold frames into the moments two at a time (half the passes over the frame-sized sums):
+        the first of a pair waits in ``held`` until the second arrives or the statistics are taken."""
+        if self.held is None and isinstance(self.moments, ExactMoments):
+            self.held = pixels
+            return
+        self.moments.add(*([] if self.held is None else [self.held]), pixels)
+        self.held = None
+
+    def statistics(self) -> BurstStatistics:
+        """The burst so far. It shares the accumulator's sums, which estimating only reads, so more frames
+        may be added afterwards and the statistics taken again."""
+        if self.first is None:
+            raise InputError(None, "no usable frames given")
+        if self.held is not None:
+            self.moments.add(self.held)
+            self.held = None
+        usable, n_pixels = well_exposed_tiles(self.reference, self.moments, self.first.info)
+        signals = np.asarray(self.signals, dtype=np.float64)
+        signals[:, ~usable] = np.nan
+        return BurstStatistics(self.first.info, self.moments, signals, n_pixels, list(self.paths),
+                               quantization_variance_dn2(self.first.pixels))
+
+
+def accumulate(frames: Iterable[Frame], on_frame: Callable[[Frame], None] | None = None,
+               on_reject: Callable[[InputError], None] | None = None) -> BurstStatistics:
+    """Stream ``frames`` into per-pixel moments and per-frame channel means (see :class:`BurstAccumulator`)."""
+    accumulator = BurstAccumulator(on_frame, on_reject)
+    for frame in frames:
+        accumulator.add(frame)
+    return accumulator.statistics()
+
+
+def check_illumination(frame: Frame, signal: list[np.ndarray], first: Frame, first_signal: list[np.ndarray]) -> None:
+    """Raise InputError when ``frame``'s light differs from the first frame's by more than ILLUMINATION_RATIO.
+
+    The ratio is the median over channels and reference tiles (with signal > 1 DN in the first frame).
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratios = np.concatenate([np.where(f > 1.0, s / f, np.nan) for s, f in zip(signal, first_signal)])
+    if not np.isfinite(ratios).any():
+        return  # no light in the first frame: nothing to compare
+    ratio = float(np.nanmedian(ratios))
+    if not 1.0 / ILLUMINATION_RATIO <= ratio <= ILLUMINATION_RATIO:
+        raise InputError(frame.info.path, f"illumination {ratio:.3g}× the first frame's ({first.info.path}): "
+                                          f"a black, saturated or mis-exposed frame does not belong in the burst")
+
+
+def check_compatible(first: Frame, frame: Frame) -> None:
+    """Raise unless ``frame`` has the settings, levels and pixel type of ``first``."""
+    mine, theirs = frame.info, first.info
+    if group_key(mine) != group_key(theirs):
+        raise MixedSettings(mine.path, f"settings differ from the first frame's ({theirs.path})")
+    checks = (
+        (mine.black_level_dn, theirs.black_level_dn, "black level", lambda v: str(np.asarray(v).tolist())),
+        (mine.white_level_dn, theirs.white_level_dn, "white level", str),
+        (frame.pixels.dtype, first.pixels.dtype, "pixel type", str),
+    )
+    for value, expected, what, show in checks:
+        if value != expected:
+            raise InputError(mine.path, f"{what} {show(value)} differs from the first frame's "
+                                        f"{show(expected)} ({theirs.path})")
+
+
+def in_range(values: np.ndarray, black_dn: float, white_dn: float) -> np.ndarray:
+    """Values (DN, black included) well inside the range: above REFERENCE_LOW_FRACTION and below
+    REFERENCE_HIGH_FRACTION of it."""
+    span = white_dn - black_dn
+    with np.errstate(invalid="ignore"):
+        return (values > black_dn + REFERENCE_LOW_FRACTION * span) & (values < black_dn + REFERENCE_HIGH_FRACTION * span)
+
+
+def drift_reference(frame: Frame) -> DriftReference:
+    """The sampled pixels of each CFA plane of ``frame`` (every k-th row, about REFERENCE_TARGET_PIXELS in
+    all), in up to REFERENCE_GRID × REFERENCE_GRID tiles per channel: geometry only, so any first frame
+    gives the same reference (a float frame's non-finite values are left out frame by frame, in
+    :func:`channel_signal`)."""
+    info = frame.info
+    step = max(1, int(frame.pixels.size // REFERENCE_TARGET_PIXELS))
+    positions = channel_positions(info)
+    planes = {(r, c): frame.pixels[sample_index(r, c, info.period, step)] for channel in positions for r, c in channel}
+    smallest = min(p.size for p in planes.values())
+    grid = int(max(1, min(REFERENCE_GRID, np.sqrt(smallest / REFERENCE_TILE_PIXELS))))
+    n_tiles = grid * grid
+
+    def labelled(plane: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rows_idx = np.arange(plane.shape[0]) * grid // plane.shape[0]
+        cols_idx = np.arange(plane.shape[1]) * grid // plane.shape[1]
+        labels = (rows_idx[:, None] * grid + cols_idx[None, :]).astype(np.intp).reshape(-1)
+        return labels, np.bincount(labels, minlength=n_tiles + 1)[:n_tiles]
+
+    exposed = sum(int(np.count_nonzero(in_range(p, info.black_level_dn[r][c], info.white_level_dn)))
+                  for (r, c), p in planes.items())
+    return DriftReference(step, n_tiles, [[(r, c, *labelled(planes[r, c]), info.black_level_dn[r][c])
+                                           for r, c in channel] for channel in positions],
+                          exposed / max(sum(p.size for p in planes.values()), 1))
+
+
+def well_exposed_tiles(reference: DriftReference, moments: ExactMoments | FloatMoments, info: FrameInfo
+                       ) -> tuple[np.ndarray, int]:
+    """Which reference tiles count for drift, (n_channels, n_tiles) bool, and how many sampled pixels
+    they hold: the tiles with at least REFERENCE_TILE_SHARE of their pixels well exposed in the burst's
+    per-pixel temporal mean (of the sampled pixels only) — or, when those hold fewer than
+    REFERENCE_MIN_SHARE of all sampled pixels, every tile. Depends on the burst's sums only, not on the
+    order of its frames."""
+    usable = np.zeros((len(reference.planes), reference.n_tiles), dtype=bool)
+    totals = np.zeros_like(usable, dtype=np.int64)
+    for channel, planes in enumerate(reference.planes):
+        good = np.zeros(reference.n_tiles + 1, dtype=np.int64)
+        for r, c, labels, counts, black in planes:
+            sampled_mean = moments.subset(reference.index(r, c, info.period)).mean().reshape(-1)
+            exposed = in_range(sampled_mean, black, info.white_level_dn)
+            good += np.bincount(labels[exposed], minlength=reference.n_tiles + 1)
+            totals[channel] += counts
+        usable[channel] = good[:reference.n_tiles] >= REFERENCE_TILE_SHARE * np.maximum(totals[channel], 1)
+    if totals[usable].sum() < REFERENCE_MIN_SHARE * totals.sum():
+        usable[:] = totals > 0
+    return usable, int(totals[usable].sum())
+
+
+def channel_signal(frame: Frame, reference: DriftReference) -> list[np.ndarray]:
+    """Per channel, the mean black-subtracted signal (DN) of each reference tile of ``frame`` (NaN if empty)."""
+    rows, cols = frame.info.period
+    out = []
+    for channel in reference.planes:
+        total = np.zeros(reference.n_tiles)
+        count = np.zeros(reference.n_tiles)
+        for r, c, labels, counts, black in channel:
+            values = frame.pixels[reference.index(r, c, (rows, cols))].reshape(-1)
+            if values.dtype.kind == "f":
+                finite = np.isfinite(values)
+                labels = np.where(finite, labels, reference.n_tiles)
+                values = np.where(finite, values, 0.0)
+                counts = np.bincount(labels, minlength=reference.n_tiles + 1)[:reference.n_tiles]
+            total += np.bincount(labels, weights=values, minlength=reference.n_tiles + 1)[:reference.n_tiles]
+            total -= black * counts
+            count += counts
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out.append(np.where(count > 0, total / count, np.nan))
+    return out
+
+
+def _check_not_all_saturated(frame: Frame) -> None:
+    pixels = frame.pixels
+    finite_min = np.nanmin(pixels) if pixels.dtype.kind == "f" else pixels.min()
+    if finite_min >= frame.info.white_level_dn:
+        raise InputError(frame.info.path, f"every pixel is saturated (at or above the white level "
+                                          f"{frame.info.white_level_dn:g} DN)")

@@ -1,0 +1,279 @@
+"""Streaming per-pixel temporal statistics: memory O(one frame) whatever the number of frames.
+
+Two accumulators with one interface (``add``, ``merge``, ``mean``, ``variance``):
+
+* :class:`ExactMoments` for uint8/uint16 data: integer sums of x and x², exact (uint32 where they
+  cannot overflow, uint64 beyond). x² is formed in uint32 (``x*x`` on uint16 wraps).
+* :class:`FloatMoments` for float (or wide integer) data: Chan/Welford in float64 around a shift
+  (the first frame), with a per-pixel count so NaN/Inf pixels are skipped, not propagated.
+
+Partial accumulators merge exactly, so frames may be decoded and accumulated in parallel.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Pixels per tile: the inner loop works on tiles that stay in cache (x, x², two sums).
+TILE_PIXELS = 1 << 16
+# The variance rounding to whole DN adds to integer data (a uniform error over one DN), DN².
+QUANTIZATION_VARIANCE_DN2 = 1.0 / 12.0
+# Values of a float frame checked for whole numbers (a regular sample).
+QUANTIZATION_SAMPLE = 100_000
+
+
+class ExactMoments:
+    """Exact per-pixel sums of x and x² over frames of unsigned integer data (≤ 16 bits).
+
+    Σx is kept in uint32 (half the memory traffic of int64) while it cannot overflow, i.e. while
+    frames · 65535 < 2³², and promoted to uint64 once before it could. Σx² is the sum of a uint32
+    *block* and a uint64 total: squares go into the block while the sum of the frames' peak² since
+    the last flush stays below 2³² (16 frames of 14-bit data, 256 of 12-bit), then the block is added
+    to the uint64 total (allocated at the first flush) and emptied. So the frame-sized sums a frame
+    touches are two uint32 arrays, not a uint32 and a uint64 one. Frames whose peak² exceeds 2³¹
+    (values above 46 340 DN) add their squares to the uint64 total directly.
+    """
+
+    def __init__(self, shape: tuple[int, int]):
+        self.shape = tuple(shape)
+        self.n_frames = 0
+        self.sum_x = np.zeros(self.shape, dtype=np.uint32)
+        self._block_x2 = np.zeros(self.shape, dtype=np.uint32)
+        self._block_load = 0  # Σ peak² of the frames in the block: an upper bound of its largest value
+        self._total_x2: np.ndarray | None = None  # uint64, flushed blocks
+        self.max_value = 0  # the largest value seen, DN
+
+    @property
+    def sum_x2(self) -> np.ndarray:
+        """Per-pixel Σx², uint64 (a new array)."""
+        total = self._block_x2.astype(np.uint64)
+        if self._total_x2 is not None:
+            total += self._total_x2
+        return total
+
+    @sum_x2.setter
+    def sum_x2(self, value: np.ndarray) -> None:
+        self._total_x2 = np.asarray(value, dtype=np.uint64)
+        self._block_x2 = np.zeros(self._total_x2.shape, dtype=np.uint32)
+        self._block_load = 0
+
+    def subset(self, index) -> ExactMoments:
+        """The moments of a part of the frame (e.g. one CFA plane ``np.s_[r::2, c::2]``), as views."""
+        part = ExactMoments.__new__(ExactMoments)
+        part.sum_x, part._block_x2 = self.sum_x[index], self._block_x2[index]
+        part._total_x2 = None if self._total_x2 is None else self._total_x2[index]
+        part.shape, part.n_frames, part.max_value = part.sum_x.shape, self.n_frames, self.max_value
+        part._block_load = self._block_load
+        return part
+
+    def add(self, *frames: np.ndarray) -> None:
+        """Add one or more frames (uint8 or uint16, same shape) to the sums.
+
+        Frames given together are summed tile by tile in cache first, so the frame-sized sums are
+        read and written once per call: two frames per call move ~40 % less memory than two calls.
+        """
+        for pixels in frames:
+            _check_frame(pixels, self.shape)
+        peaks = [int(pixels.max()) if pixels.size else 0 for pixels in frames]
+        load = sum(peak * peak for peak in peaks)
+        if len(frames) > 1 and load >= 2 ** 32:  # their squares' sum could overflow a uint32 tile
+            for pixels in frames:
+                self.add(pixels)
+            return
+        direct = load >= 2 ** 31  # the block would need a flush every frame: add squares to the total
+        if direct and self._total_x2 is None:
+            self._total_x2 = np.zeros(self.shape, dtype=np.uint64)
+        elif not direct and self._block_load + load >= 2 ** 32:
+            self._flush_block()
+        if self.sum_x.dtype == np.uint32 and (self.n_frames + len(frames)) * 65535 >= 2 ** 32:
+            self.sum_x = self.sum_x.astype(np.uint64)
+        flats = [np.ascontiguousarray(pixels).reshape(-1) for pixels in frames]
+        sum_x = self.sum_x.reshape(-1)
+        squares = (self._total_x2 if direct else self._block_x2).reshape(-1)
+        scratch = [np.empty(min(TILE_PIXELS, sum_x.size), dtype=np.uint32) for _ in range(3)]
+        for start in range(0, sum_x.size, TILE_PIXELS):
+            stop = min(start + TILE_PIXELS, sum_x.size)
+            tile_x, tile_x2 = _tile_sums([flat[start:stop] for flat in flats], *(a[:stop - start] for a in scratch))
+            sum_x[start:stop] += tile_x
+            squares[start:stop] += tile_x2
+        if not direct:
+            self._block_load += load
+        self.n_frames += len(frames)
+        self.max_value = max([self.max_value] + peaks)
+
+    def _flush_block(self) -> None:
+        """Move the uint32 block of squares into the uint64 total."""
+        if self._total_x2 is None:
+            self._total_x2 = self._block_x2.astype(np.uint64)
+        else:
+            self._total_x2 += self._block_x2
+        self._block_x2.fill(0)
+        self._block_load = 0
+
+    def _sum_x2_int64(self) -> np.ndarray:
+        """Per-pixel Σx² as a new int64 array (Σx² < 2⁶³ for any N below ~2·10⁹ frames)."""
+        total = self._block_x2.astype(np.int64)
+        if self._total_x2 is not None:
+            total += self._total_x2.view(np.int64)
+        return total
+
+    def merge(self, other: ExactMoments) -> ExactMoments:
+        """Fold another accumulator of the same shape into this one (exact); returns self."""
+        if other.shape != self.shape:
+            raise ValueError(f"cannot merge moments of shape {other.shape} into {self.shape}")
+        if self.sum_x.dtype == np.uint32 and (self.n_frames + other.n_frames) * 65535 >= 2 ** 32:
+            self.sum_x = self.sum_x.astype(np.uint64)
+        self.sum_x += other.sum_x
+        self._flush_block()
+        self._total_x2 += other.sum_x2
+        self.n_frames += other.n_frames
+        self.max_value = max(self.max_value, other.max_value)
+        return self
+
+    def count(self) -> np.ndarray | int:
+        """Frames contributing to each pixel (the same for all pixels here)."""
+        return self.n_frames
+
+    def mean(self) -> np.ndarray:
+        """Per-pixel temporal mean, float64, in DN."""
+        return self.sum_x / float(self.n_frames)
+
+    def variance(self) -> np.ndarray:
+        """Per-pixel unbiased temporal variance (ddof = 1), float64, in DN², to float64 precision.
+
+        Exact integers throughout: N·Σx² − (Σx)² in int64 while it fits (N < 32,768 frames of 16-bit
+        data); beyond, with Σx = q·N + r, Σ(x − mean)² = Σx² − q·(Σx + r) − r²/N, whose integer part is
+        exact in int64 for any N below ~2·10⁹ frames (Σx² < 2⁶³). Nothing cancels in floating point.
+        """
+        n = self.n_frames
+        if n < 2:
+            raise ValueError("the variance needs at least 2 frames")
+        s1 = self.sum_x.astype(np.int64)
+        if float(n) * float(n) * float(self.max_value) ** 2 < 2.0 ** 62:  # N·Σx² − (Σx)² fits int64: faster
+            numerator = self._sum_x2_int64()
+            numerator *= n
+            numerator -= np.multiply(s1, s1, out=s1)
+            return numerator / float(n * (n - 1))
+        q, r = np.divmod(s1, n)
+        s1 += r
+        s1 *= q
+        deviations = self._sum_x2_int64()
+        deviations -= s1
+        return (deviations - (r * r) / n) / (n - 1)
+
+
+class FloatMoments:
+    """Per-pixel mean and M2 in float64 by Chan/Welford updates around a shift; skips non-finite values."""
+
+    def __init__(self, shape: tuple[int, int]):
+        self.shape = tuple(shape)
+        self.n_frames = 0
+        self.shift: np.ndarray | None = None
+        self.n = np.zeros(self.shape, dtype=np.int64)
+        self.mean_dev = np.zeros(self.shape, dtype=np.float64)  # mean of (x − shift)
+        self.m2 = np.zeros(self.shape, dtype=np.float64)
+        self.n_nonfinite = 0
+
+    def subset(self, index) -> FloatMoments:
+        """The moments of a part of the frame (e.g. one CFA plane ``np.s_[r::2, c::2]``), as views."""
+        part = FloatMoments.__new__(FloatMoments)
+        part.n, part.mean_dev, part.m2 = self.n[index], self.mean_dev[index], self.m2[index]
+        part.shift = None if self.shift is None else self.shift[index]
+        part.shape, part.n_frames, part.n_nonfinite = part.n.shape, self.n_frames, self.n_nonfinite
+        return part
+
+    def add(self, *frames: np.ndarray) -> None:
+        """Add frames (any real dtype, same shape) one by one; NaN/Inf pixels are counted and skipped."""
+        for pixels in frames:
+            self._add_one(pixels)
+
+    def _add_one(self, pixels: np.ndarray) -> None:
+        _check_frame(pixels, self.shape)
+        x = pixels.astype(np.float64, copy=False)
+        finite = np.isfinite(x)
+        self.n_nonfinite += int(finite.size - np.count_nonzero(finite))
+        if self.shift is None:
+            self.shift = np.where(finite, x, 0.0)
+        dev = np.where(finite, x - self.shift, 0.0)
+        self.n += finite
+        delta = dev - self.mean_dev
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self.mean_dev += np.where(finite, delta / np.maximum(self.n, 1), 0.0)
+        self.m2 += np.where(finite, delta * (dev - self.mean_dev), 0.0)
+        self.n_frames += 1
+
+    def merge(self, other: FloatMoments) -> FloatMoments:
+        """Fold another accumulator into this one with Chan's parallel formula; returns self."""
+        if other.shape != self.shape:
+            raise ValueError(f"cannot merge moments of shape {other.shape} into {self.shape}")
+        if other.shift is None:
+            return self
+        if self.shift is None:
+            self.__dict__.update({k: (v.copy() if isinstance(v, np.ndarray) else v)
+                                  for k, v in other.__dict__.items()})
+            return self
+        other_mean = other.mean_dev + (other.shift - self.shift)
+        n = self.n + other.n
+        delta = other_mean - self.mean_dev
+        with np.errstate(invalid="ignore", divide="ignore"):
+            frac = np.where(n > 0, other.n / np.maximum(n, 1), 0.0)
+        self.mean_dev = self.mean_dev + delta * frac
+        self.m2 = self.m2 + other.m2 + delta * delta * self.n * frac
+        self.n = n
+        self.n_frames += other.n_frames
+        self.n_nonfinite += other.n_nonfinite
+        return self
+
+    def count(self) -> np.ndarray:
+        """Finite values seen per pixel."""
+        return self.n
+
+    def mean(self) -> np.ndarray:
+        """Per-pixel temporal mean, float64 (NaN where no finite value was seen)."""
+        with np.errstate(invalid="ignore"):
+            return np.where(self.n > 0, self.mean_dev + self.shift, np.nan)
+
+    def variance(self) -> np.ndarray:
+        """Per-pixel unbiased temporal variance (ddof = 1), float64 (NaN where fewer than 2 values)."""
+        if self.n_frames < 2:
+            raise ValueError("the variance needs at least 2 frames")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(self.n > 1, self.m2 / (self.n - 1), np.nan)
+
+
+def _tile_sums(tiles: list[np.ndarray], tile_x: np.ndarray, tile_x2: np.ndarray, square: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Σx and Σx² over same-size tiles of several frames, in the uint32 scratch arrays given (or the
+    tile itself for one frame); x*x on uint16 would wrap, so squares are formed in uint32."""
+    np.multiply(tiles[0], tiles[0], out=tile_x2, dtype=np.uint32)
+    if len(tiles) == 1:
+        return tiles[0], tile_x2
+    np.copyto(tile_x, tiles[0])
+    for tile in tiles[1:]:
+        np.multiply(tile, tile, out=square, dtype=np.uint32)
+        tile_x += tile
+        tile_x2 += square
+    return tile_x, tile_x2
+
+
+def quantization_variance_dn2(pixels: np.ndarray) -> float:
+    """The variance (DN²) rounding adds to frames like ``pixels``: 1/12 for integer data, and for float
+    data holding only whole numbers (integer DN stored as float, e.g. BITPIX −32 FITS); 0 for
+    continuous float data, whose rounding error (~2⁻²⁴ of the value) is negligible."""
+    if pixels.dtype.kind in "ui":
+        return QUANTIZATION_VARIANCE_DN2
+    sample = pixels.reshape(-1)[::max(1, pixels.size // QUANTIZATION_SAMPLE)]
+    sample = sample[np.isfinite(sample)]
+    return QUANTIZATION_VARIANCE_DN2 if sample.size and np.array_equal(sample, np.round(sample)) else 0.0
+
+
+def moments_for(pixels: np.ndarray) -> ExactMoments | FloatMoments:
+    """The right (empty) accumulator for frames like ``pixels``: exact for ≤16-bit unsigned ints."""
+    if pixels.dtype in (np.uint8, np.uint16):
+        return ExactMoments(pixels.shape)
+    return FloatMoments(pixels.shape)
+
+
+def _check_frame(pixels: np.ndarray, shape: tuple[int, ...]) -> None:
+    if pixels.shape != shape:
+        raise ValueError(f"frame of shape {pixels.shape} does not match {shape}")

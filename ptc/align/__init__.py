@@ -1,0 +1,1 @@
+"""Handheld bursts: the shift measurement, whole-CFA-period shifts, misalignment and motion masks."""

@@ -1,0 +1,1 @@
+"""Master frames for astro calibration: combining darks, calibrating lights, the master library."""

@@ -1,0 +1,354 @@
+"""The ``ptc fit`` data flow: ingest → group → accumulate → estimate → fit → result.
+
+Each stage is a module of its own; this one only connects them and records what ran.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from ptc.accumulate.burst import BurstAccumulator, BurstStatistics, MixedSettings, accumulate
+from ptc.accumulate.group import check_distinct_files, single_group
+from ptc.align.shift import AlignParameters, FrameAlignment, ShiftMeter, apply_shifts, burst_crop
+from ptc.characterize.calsets import CalibrationSets, CalsetParameters, characterize_sets, merge_into
+from ptc.characterize.handheld import Alignment, assess, burst_moved
+from ptc.characterize.series import SeriesParameters, characterize_series
+from ptc.core.buffers import BufferPool
+from ptc.core.errors import InputError
+from ptc.core.results import Estimate, FitResult
+from ptc.core.version import __version__
+from ptc.estimate.bins import BinningParameters, channel_points, drift_variance, illumination_factors
+from ptc.estimate.fit import (
+    FitError,
+    FitParameters,
+    combine_fits,
+    combined_signal2_term,
+    derived_estimates,
+    fit_channel,
+)
+from ptc.estimate.precision import frames_needed, more_frames, read_frames
+from ptc.ingest import Frame, Overrides, read_info
+from ptc.ingest.burst import pool_capacity, read_burst
+from ptc.ingest.emva import is_emva_descriptor, read_descriptor
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """Everything that shapes a result; recorded in the JSON under ``parameters``.
+
+    correct_drift : remove the variance added by frame-to-frame illumination drift.
+    threads : frames decoded in parallel (LibRaw releases the GIL).
+    align_mode : ``"auto"`` measures each frame's shift, aligns a burst that moved (whole CFA periods)
+        and masks what alignment leaves; ``"off"`` treats the burst as static without looking.
+    align : alignment thresholds.
+    precision : target relative standard error of the gain (e.g. 0.005); frames are read only until it
+        is reached (None: read every frame).
+    """
+
+    binning: BinningParameters = field(default_factory=BinningParameters)
+    fit: FitParameters = field(default_factory=FitParameters)
+    correct_drift: bool = True
+    threads: int = 2
+    align_mode: str = "auto"
+    align: AlignParameters = field(default_factory=AlignParameters)
+    precision: float | None = None
+
+
+@dataclass(frozen=True)
+class CalibrationInputs:
+    """Dark, flat and bias files given with a burst, and how to analyse them (:mod:`ptc.characterize.calsets`)."""
+
+    darks: list[str] = field(default_factory=list)
+    flats: list[str] = field(default_factory=list)
+    bias: list[str] = field(default_factory=list)
+    params: CalsetParameters = field(default_factory=CalsetParameters)
+
+    def __bool__(self) -> bool:
+        return bool(self.darks or self.flats or self.bias)
+
+
+def characterize(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
+                 on_frame: Callable[[Frame], None] | None = None, series: SeriesParameters | None = None,
+                 exposure_unit: str = "auto", skip_bad: bool = False, isolate: bool = False,
+                 sets: CalibrationInputs = CalibrationInputs()) -> FitResult:
+    """Characterize a sensor from files: one EMVA 1288 descriptor (a flat/dark series), or a burst,
+    with optional dark, flat and bias sets."""
+    return characterize_with_sets(paths, overrides, params, on_frame, series, exposure_unit, skip_bad, isolate,
+                                  sets)[0]
+
+
+def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
+                           on_frame: Callable[[Frame], None] | None = None, series: SeriesParameters | None = None,
+                           exposure_unit: str = "auto", skip_bad: bool = False, isolate: bool = False,
+                           sets: CalibrationInputs = CalibrationInputs(),
+                           on_burst: Callable[[BurstStatistics], None] | None = None
+                           ) -> tuple[FitResult, CalibrationSets | None]:
+    """As :func:`characterize`, also returning the dark/flat/bias record (defects, PRNU maps) when sets
+    were given; ``on_burst`` receives the burst's final per-pixel statistics (e.g. for report maps)."""
+    if len(paths) == 1 and is_emva_descriptor(paths[0]):
+        if sets:
+            raise InputError(paths[0], "an EMVA 1288 descriptor names its own darks: --dark/--flat/--bias do not apply")
+        series = series or SeriesParameters(fit=params.fit)
+        return characterize_series(read_descriptor(paths[0], exposure_unit), series), None
+    return with_sets(characterize_files(paths, overrides, params, on_frame, skip_bad, isolate, on_burst), sets,
+                     overrides)
+
+
+def with_sets(result: FitResult, sets: CalibrationInputs, overrides: Overrides = Overrides()
+              ) -> tuple[FitResult, CalibrationSets | None]:
+    """Analyse the dark/flat/bias sets with the burst's gain and merge them into ``result``.
+
+    Returns the result and the sets' own record (defect list and mask, which stay out of the JSON).
+    """
+    if not sets:
+        return result, None
+    analysed = characterize_sets(sets.darks, sets.flats, sets.bias, result.summary["gain_e_per_dn"], overrides,
+                                 sets.params, burst=result)
+    return merge_into(result, analysed), analysed
+
+
+def characterize_files(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
+                       on_frame: Callable[[Frame], None] | None = None, skip_bad: bool = False,
+                       isolate: bool = False, on_burst: Callable[[BurstStatistics], None] | None = None
+                       ) -> FitResult:
+    """Read a burst of files, check they form one group, and characterize the sensor.
+
+    Each file is decoded once; settings are checked frame by frame as they stream in. When a frame's
+    settings differ, every file's metadata is read to name all the groups in the error. With
+    ``skip_bad`` a file that cannot be read or does not belong (other settings, levels, light) is
+    left out and listed in ``inputs.skipped`` instead. With ``isolate`` files are decoded in a child
+    process, so a decoder crash is reported as that file's error.
+    """
+    check_distinct_files(paths)
+    if len(paths) < 2:
+        raise InputError(paths[0] if paths else None,
+                         "only 1 frame: a burst needs at least 2 frames of the same scene")
+    skipped: dict[str, str] = {}
+
+    def skip(err: InputError) -> None:
+        skipped.setdefault(err.path or "", err.reason)
+
+    on_error = skip if skip_bad else None
+    buffers = BufferPool(max(pool_capacity(params.threads), 3 * params.threads))  # frames, then planes
+    try:
+        result = characterize_source(lambda: read_burst(paths, overrides, params.threads, on_error, isolate, buffers),
+                                     params, on_frame, on_reject=on_error, on_burst=on_burst, workspace=buffers)
+    except MixedSettings:
+        single_group([read_info(p, overrides) for p in paths])
+        raise
+    result.inputs["skipped"] = [{"file": path, "reason": reason} for path, reason in skipped.items()]
+    result.inputs["precision"]["frames_available"] = len(paths)
+    return result
+
+
+def characterize_frames(frames: Iterable[Frame], params: Parameters = Parameters(),
+                        on_frame: Callable[[Frame], None] | None = None) -> FitResult:
+    """Characterize the sensor from in-memory frames (e.g. the simulator's).
+
+    A burst that moved is read twice (measure, then align), so ``frames`` should be a sequence;
+    a one-shot iterator works for static bursts only.
+    """
+    one_shot = iter(frames) is frames
+    return characterize_source(lambda: frames, params, on_frame, one_shot)
+
+
+def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Parameters = Parameters(),
+                        on_frame: Callable[[Frame], None] | None = None, one_shot: bool = False,
+                        on_reject: Callable[[InputError], None] | None = None,
+                        on_burst: Callable[[BurstStatistics], None] | None = None,
+                        workspace: BufferPool | None = None) -> FitResult:
+    """The burst flow for frames that ``open_frames()`` yields, in the same order each time it is called.
+
+    ``workspace`` lends the estimate stage its per-channel buffers (e.g. the pool the frames came in).
+
+    With alignment on, pass 1 accumulates the frames as they are while measuring each one's shift. A
+    static burst (every shift below the threshold) is done after that one pass; a burst that moved is
+    read again (pass 2), each frame cut to its whole-CFA-period aligned view of the common crop.
+    """
+    meter = None if params.align_mode == "off" else ShiftMeter(params.align)
+    frames = iter(open_frames() if meter is None else meter.stream(open_frames()))
+    accumulator = BurstAccumulator(on_frame, on_reject)
+    try:
+        read_frames(frames, accumulator, 1)
+        pixels = accumulator.reference_share * (accumulator.first.pixels.size if accumulator.first else 0)
+        exhausted = not read_frames(frames, accumulator, frames_needed(pixels, params.precision) - 1)
+        if meter is None or not burst_moved(meter.record, params.align):
+            result = characterize_burst(accumulator.statistics(), params, alignment_record(meter), workspace)
+            while not exhausted and precision_short(result, params.precision):
+                achieved = relative_gain_error(result)
+                exhausted = not read_frames(frames, accumulator,
+                                            more_frames(accumulator.n_frames, achieved, params.precision))
+                result = characterize_burst(accumulator.statistics(), params, alignment_record(meter), workspace)
+            if on_burst is not None:
+                on_burst(accumulator.statistics())
+            return with_precision(result, params.precision, exhausted)
+    finally:
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()  # stop the decoding threads of frames not needed
+    if one_shot:
+        raise InputError(None, "the burst moved: aligning it needs frames that can be read twice (a sequence)")
+    info, record = accumulator.statistics().info, meter.record
+    crop = burst_crop((info.height, info.width), record, info.period)
+    burst = accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject)
+    result = characterize_burst(burst, params, record, workspace)
+    if on_burst is not None:
+        on_burst(burst)
+    return with_precision(result, params.precision, exhausted)
+
+
+def alignment_record(meter: ShiftMeter | None) -> list[FrameAlignment] | None:
+    """The shifts measured so far (None with alignment off)."""
+    return None if meter is None else meter.record
+
+
+def relative_gain_error(result: FitResult) -> float:
+    """The summary gain's standard error relative to its value."""
+    gain = result.summary["gain_e_per_dn"]
+    return gain.stderr / gain.value
+
+
+def precision_short(result: FitResult, target: float | None) -> bool:
+    """True when a precision target is set and the gain's relative error is still above it."""
+    return target is not None and relative_gain_error(result) > target
+
+
+def with_precision(result: FitResult, target: float | None, exhausted: bool) -> FitResult:
+    """Record the precision target and what was achieved (``inputs.precision``, a stage entry)."""
+    achieved = relative_gain_error(result)
+    result.inputs["precision"] = {
+        "target_percent": None if target is None else 100.0 * target,
+        "achieved_percent": 100.0 * achieved,
+        "frames_used": result.inputs["n_frames"],
+        "stopped_early": target is not None and not exhausted,
+    }
+    if target is None:
+        result.stages["skipped"].append({"stage": "precision_stop", "reason": "no --precision target: every frame read"})
+    else:
+        result.stages["ran"].append("precision_stop")
+        if achieved > target:
+            result.summary["gain_e_per_dn"].flags.append("precision_target_not_reached")
+    return result
+
+
+def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters(),
+                       record: list[FrameAlignment] | None = None, workspace: BufferPool | None = None
+                       ) -> FitResult:
+    """Estimate photon-transfer points per channel, fit them, and assemble the result.
+
+    ``record`` is what alignment measured per frame (None when alignment was off); ``workspace`` lends
+    the estimate its buffers.
+    """
+    if burst.n_frames < 2:
+        raise InputError(burst.paths[0], "only 1 frame: a burst needs at least 2 frames of the same scene")
+    alignment = None if record is None else assess(burst, record, params.align)
+    moved = alignment is not None and not alignment.static
+    fit_params = replace(params.fit, fixed_pattern_term=True) if moved else params.fit
+    points = channel_points(burst, params.binning, params.correct_drift, params.threads,
+                            drop=alignment.drop if moved else None, workspace=workspace)
+    channels, unfit = fit_channels(points, fit_params)
+    fitted = [p for p in points if p.name in {c.name for c in channels}]
+    theta, cov, flags = combine_fits([c.fit for c in channels], params.fit.misfit_sigma)
+    clip_signal = float(np.mean([p.clip_high_dn for p in fitted]))
+    white_signal = float(np.mean([p.white_dn - p.black_dn for p in fitted]))
+    summary = derived_estimates(theta, cov, clip_signal, white_signal, params.fit,
+                                flags + sorted({f for c in channels for f in c.fit.flags}),
+                                burst.quantization_variance_dn2)
+    inputs = describe_inputs(burst, params)
+    if alignment is not None:
+        inputs["alignment"] = alignment.describe(params.align)
+    if moved:
+        inputs["alignment"]["fixed_pattern"] = fixed_pattern_term([c.fit for c in channels], alignment.kappa)
+    stages = stages_record(burst, params, alignment)
+    stages["skipped"] += [{"stage": f"fit:{name}", "reason": reason} for name, reason in unfit]
+    return FitResult(summary=summary, channels=channels, inputs=inputs, parameters=asdict(params),
+                     stages=stages, ptc_version=__version__)
+
+
+def fit_channels(points: list, fit_params: FitParameters) -> tuple[list, list[tuple[str, str]]]:
+    """Fit every channel that can be fitted; returns (channel results, [(channel, why not)]).
+
+    A channel with too little signal range (e.g. a red channel under blue light) is skipped and said
+    so; only when no channel can be fitted is that an error.
+    """
+    channels, unfit = [], []
+    for p in points:
+        try:
+            channels.append(fit_channel(p, fit_params))
+        except FitError as err:
+            unfit.append((p.name, str(err)))
+    if not channels:
+        raise FitError(unfit[0][1] if len(unfit) == 1 else "; ".join(reason for _, reason in unfit))
+    return channels, unfit
+
+
+def fixed_pattern_term(fits: list, kappa: float) -> dict:
+    """The fitted c·signal² term of an aligned burst and the PRNU it suggests, σ_p = √(c/κ).
+
+    Indicative only: c also takes up whatever misalignment the masks left, which its standard error
+    (statistical only) does not cover; flat fields measure PRNU properly.
+    """
+    c, c_se = combined_signal2_term(fits)
+    prnu = 100.0 * math.sqrt(c / kappa) if kappa > 0 and c > 0 else None
+    return {"signal2_coefficient": c, "signal2_coefficient_stderr": c_se, "prnu_percent_indicative": prnu,
+            "note": "c·signal² absorbs PRNU seen through the frame shifts (κ·σ_p²) and any unmasked "
+                    "misalignment; use flat fields for a PRNU measurement"}
+
+
+def describe_inputs(burst: BurstStatistics, params: Parameters) -> dict:
+    """The inputs section of the result: files, settings, levels, illumination drift."""
+    info = burst.info
+    factors = illumination_factors(burst.frame_signal_dn)
+    drift = math.sqrt(float(np.mean(drift_variance(factors))))
+    n = burst.n_frames
+    return {
+        "files": burst.paths,
+        "n_frames": n,
+        "camera": info.camera,
+        "format": info.format,
+        "width": info.width,
+        "height": info.height,
+        "cfa_pattern": info.cfa_pattern,
+        "channel_names": list(info.channel_names),
+        "iso": info.iso,
+        "exposure_s": info.exposure_s,
+        "temperature_c": info.temperature_c,
+        "black_level_dn": [list(row) for row in info.black_level_dn],
+        "white_level_dn": info.white_level_dn,
+        "bits_per_sample": info.bits_per_sample,
+        "illumination": {
+            "drift_percent": Estimate(100.0 * drift, 100.0 * drift / math.sqrt(2.0 * max(n - 1, 1)), "%",
+                                      [] if params.correct_drift else ["not_corrected"]).to_dict(),
+            "frame_factors": np.mean(factors, axis=1).tolist(),
+            "reference_pixels": burst.reference_pixels,
+        },
+        "nonfinite_values": int(getattr(burst.moments, "n_nonfinite", 0)),
+    }
+
+
+def stages_record(burst: BurstStatistics, params: Parameters, alignment: Alignment | None = None) -> dict:
+    """Which stages ran and which were skipped, with the reason."""
+    ran = ["ingest", "group", "accumulate", "estimate", "fit"]
+    skipped = [
+        {"stage": "dark_current", "reason": "no dark frames given"},
+        {"stage": "prnu", "reason": "no flat fields given"},
+    ]
+    if params.correct_drift:
+        ran.insert(3, "drift_correction")
+    else:
+        skipped.insert(0, {"stage": "drift_correction", "reason": "disabled by the user"})
+    if alignment is None:
+        skipped.insert(0, {"stage": "align", "reason": "disabled by the user (--align off): burst treated as static"})
+    elif alignment.unmatched:
+        skipped.insert(0, {"stage": "align", "reason": "no structure to measure shifts on (flat or dark scene): "
+                                                       "treated as static"})
+    elif alignment.static:
+        skipped.insert(0, {"stage": "align", "reason": f"static burst: largest shift {alignment.largest_shift_px:.3f} px, "
+                                                       f"below the {params.align.static_threshold_px:g} px threshold"})
+    else:
+        ran[3:3] = ["align", "misalignment_mask", "motion_mask"]
+    return {"ran": ran, "skipped": skipped}

@@ -1,0 +1,46 @@
+"""Precision-targeted reading: read only as many frames as the requested gain precision needs.
+
+The relative standard error of the gain from N frames of P usable pixels is close to the bound
+√(2/((N−1)·P)) (measured 1.04–1.14× it, see docs/numerics.md). So after the first frame, whose
+well-exposed pixel count is known, the frames a target needs follow; after a fit, if the achieved
+error is still above the target, the shortfall says how many more to read.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+from ptc.accumulate.burst import BurstAccumulator
+from ptc.core.frame import Frame
+
+# The achieved error is a little above the bound (pixels in clipped/excluded bins, weights): plan for it.
+BOUND_INFLATION = 1.15
+MIN_FRAMES = 2
+
+
+def frames_needed(usable_pixels: float, target_relative_stderr: float | None) -> float:
+    """Frames for the gain's relative standard error to reach the target (inf without a target)."""
+    if target_relative_stderr is None:
+        return math.inf
+    if usable_pixels <= 0:
+        return math.inf
+    n = 1.0 + 2.0 * BOUND_INFLATION ** 2 / (usable_pixels * target_relative_stderr ** 2)
+    return float(max(MIN_FRAMES, math.ceil(n)))
+
+
+def more_frames(n_frames: int, achieved: float, target: float) -> int:
+    """Frames to add when ``n_frames`` gave relative error ``achieved`` but ``target`` was asked (≥ 1)."""
+    wanted = 1.0 + (n_frames - 1) * (achieved / target) ** 2 * 1.05
+    return max(1, math.ceil(wanted) - n_frames)
+
+
+def read_frames(frames: Iterator[Frame], accumulator: BurstAccumulator, count: float) -> bool:
+    """Add up to ``count`` accepted frames from ``frames``; False when the frames ran out first."""
+    while count > 0:
+        frame = next(frames, None)
+        if frame is None:
+            return False
+        if accumulator.add(frame):
+            count -= 1
+    return True
