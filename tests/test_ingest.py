@@ -297,3 +297,43 @@ def test_camera_name_drops_repeated_make():
     assert camera_name("NIKON CORPORATION", "NIKON D70") == "NIKON D70"
     assert camera_name("Panasonic", "DMC-LX3") == "Panasonic DMC-LX3"
     assert camera_name(None, "") is None
+
+
+def _with_raw_cards(path: Path, cards: dict[str, str]) -> Path:
+    """Rewrite the value text of header cards in place, as camera software writes them (not FITS)."""
+    data = bytearray(path.read_bytes())
+    for key, text in cards.items():
+        at = bytes(data[:2880 * 4]).index(f"{key:<8}= ".encode())
+        data[at:at + 80] = f"{key:<8}= {text:>20} / as the camera wrote it".ljust(80).encode()
+    path.write_bytes(bytes(data))
+    return path
+
+
+def test_fits_exposure_with_a_decimal_comma_is_taken_from_expoinus_and_noted(tmp_path):
+    """ZWO ASIImg writes ``EXPTIME = 6,4E-05`` (not FITS) beside a valid EXPOINUS in µs: the valid
+    keyword is used, in its unit, and the note names it and the card passed over."""
+    path = write_fits(tmp_path / "bias.fits", np.zeros((4, 4), np.uint16), EXPTIME=1.0, EXPOSURE=1.0, EXPOINUS=64)
+    info = read_info(_with_raw_cards(path, {"EXPTIME": "6,4E-05", "EXPOSURE": "6,4E-05"}))
+    assert info.exposure_s == pytest.approx(64e-6)
+    note = next(n for n in info.notes if n.startswith("exposure"))
+    assert "EXPOINUS (µs)" in note and "EXPTIME = 6,4E-05 has a decimal comma" in note
+
+
+def test_fits_exposure_with_only_a_decimal_comma_is_read_with_it_and_noted(tmp_path):
+    path = write_fits(tmp_path / "dark.fits", np.zeros((4, 4), np.uint16),
+                      **{"EXPTIME": 1.0, "CCD-TEMP": 1.0})
+    info = read_info(_with_raw_cards(path, {"EXPTIME": "2,5", "CCD-TEMP": "-10,5"}))
+    assert info.exposure_s == 2.5 and info.temperature_c == -10.5
+    assert any("EXPTIME = 2,5 read with a decimal comma" in n for n in info.notes)
+    assert any("CCD-TEMP = -10,5 read with a decimal comma" in n for n in info.notes)
+
+
+def test_fits_expoinus_alone_is_microseconds(tmp_path):
+    info = read_info(write_fits(tmp_path / "flat.fits", np.zeros((4, 4), np.uint16), EXPOINUS=5000))
+    assert info.exposure_s == pytest.approx(0.005) and any("from EXPOINUS (µs)" in n for n in info.notes)
+
+
+@pytest.mark.shared_data
+def test_zwo_bias_exposure_from_expoinus():
+    info = read_info(str(DATA / "zwo-asi120mcs-fits" / "Bias_ASIImg_frame0001.fit"))
+    assert info.exposure_s == pytest.approx(64e-6) and any("EXPOINUS" in n for n in info.notes)

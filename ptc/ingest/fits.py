@@ -14,6 +14,10 @@ Conventions
   level is 0 (noted) and ``--black`` or dark frames should supply it.
 * White level: ``DATAMAX`` or ``SATURATE``, else the largest value the integer type holds; float
   data without either have no known clip level (``inf``, noted).
+* Exposure: ``EXPTIME``, ``EXPOSURE`` (s), ``EXPOINUS`` (µs), ``EXPOINMS`` (ms), the first valid one. A
+  value written with a decimal comma (``EXPTIME = 6,4E-05``, not FITS, as ZWO's ASIImg writes it) is passed
+  over for a later valid keyword, and read with the comma only when there is none; the note says which
+  keyword gave the exposure. Other numeric cards with a decimal comma are read with it (noted).
 * ``GAIN`` is the camera's gain setting; it also serves as ``iso`` unless ``ISOSPEED``/``ISO`` is given.
 """
 
@@ -35,7 +39,7 @@ from ptc.ingest.metadata import known_number, known_positive, layout_for, one_li
 
 #: Header keywords in order of preference, per quantity.
 KEYWORDS = {
-    "exposure_s": ("EXPTIME", "EXPOSURE"),
+    "exposure_s": ("EXPTIME", "EXPOSURE", "EXPOINUS", "EXPOINMS"),
     "temperature_c": ("CCD-TEMP", "CCD_TEMP", "TEMPERAT"),
     "gain_setting": ("GAIN",),
     "iso": ("ISOSPEED", "ISO"),
@@ -44,6 +48,10 @@ KEYWORDS = {
     "camera": ("INSTRUME", "TELESCOP"),
     "timestamp": ("DATE-OBS",),
 }
+#: Seconds per unit of the exposure keywords that are not in seconds (ZWO's ASIImg writes EXPOINUS in µs).
+EXPOSURE_SCALE_S = {"EXPOINUS": 1e-6, "EXPOINMS": 1e-3}
+#: A number written with a decimal comma (``6,4E-05``): not FITS, but what some camera software writes.
+_COMMA_DECIMAL = re.compile(r"^\s*'?\s*([+-]?\d+),(\d*(?:[eE][+-]?\d+)?)\s*'?\s*$")
 #: Every other keyword :func:`describe` reads.
 OTHER_KEYWORDS = ("BITPIX", "NAXIS1", "NAXIS2", "BZERO", "BSCALE", "BAYERPAT", "ROWORDER", "XBAYROFF", "YBAYROFF",
                   "OFFSET")
@@ -207,11 +215,67 @@ def header_cards(hdu, path: str) -> tuple[dict, tuple[str, ...]]:
             except Exception:  # noqa: BLE001 — astropy's VerifyError and friends
                 if key in ("BITPIX", "NAXIS1", "NAXIS2", "BZERO", "BSCALE"):
                     raise InputError(path, f"FITS header card {key} is unparsable") from None
+                raw = raw_card_value(header, key)
+                if comma_decimal(raw) is not None:
+                    values[key] = CommaDecimal(raw, comma_decimal(raw))
+                    if key not in KEYWORDS["exposure_s"]:  # the exposure's note says which keyword was used
+                        notes.append(f"FITS card {key} = {raw} read with a decimal comma (not FITS)")
+                    continue
                 notes.append(f"FITS card {key} is unparsable: ignored")
                 continue
             if value is not None:
                 values[key] = value
     return values, tuple(sorted(notes))
+
+
+class CommaDecimal(str):
+    """A card value written with a decimal comma (``'6,4E-05'``): its text, and ``number`` as read."""
+
+    def __new__(cls, text: str, number: float):
+        self = super().__new__(cls, text)
+        self.number = number
+        return self
+
+
+def raw_card_value(header, key: str) -> str:
+    """The value text of a card as stored (between ``= `` and the comment), without astropy parsing it."""
+    image = getattr(header.cards[key], "_image", None) or ""
+    return image[10:].split("/")[0].strip()
+
+
+def comma_decimal(text: str) -> float | None:
+    """``6,4E-05`` → 6.4e-05: a number with a decimal comma, or None when ``text`` is not one."""
+    match = _COMMA_DECIMAL.match(text or "")
+    return known_number(f"{match.group(1)}.{match.group(2)}") if match else None
+
+
+def header_exposure(header) -> tuple[float | None, tuple[str, ...]]:
+    """Exposure time (s) from the first exposure keyword holding a positive number, and notes on the choice.
+
+    The keywords are tried in :data:`KEYWORDS` order, each in its unit (:data:`EXPOSURE_SCALE_S`; the
+    rest in seconds). A card written with a decimal comma (not FITS) is passed over when a later keyword
+    holds a valid number, and read with the comma as decimal point only when none does; either way the
+    note names the keyword used and the one passed over.
+    """
+    keys = KEYWORDS["exposure_s"]
+    commas = [k for k in keys if isinstance(header.get(k), CommaDecimal)]
+    for keyword in keys:
+        value = header.get(keyword)
+        number = None if isinstance(value, CommaDecimal) else known_positive(value)
+        if number is None:
+            continue
+        number *= EXPOSURE_SCALE_S.get(keyword, 1.0)
+        if not commas and keyword == keys[0]:
+            return number, ()
+        unit = {"EXPOINUS": " (µs)", "EXPOINMS": " (ms)"}.get(keyword, " (s)")
+        passed = "; ".join(f"{k} = {header[k]!s} has a decimal comma (not FITS)" for k in commas)
+        return number, (f"exposure {number:g} s from {keyword}{unit}" + (f": {passed}" if passed else ""),)
+    for keyword in commas:
+        number = known_positive(header[keyword].number)
+        if number is not None:
+            return number, (f"exposure {number:g} s from {keyword} = {header[keyword]!s} read with a decimal comma "
+                            f"(not FITS; no other exposure keyword)",)
+    return None, ()
 
 
 def header_value(header, quantity: str):
@@ -231,7 +295,8 @@ def header_value(header, quantity: str):
 def header_number(header, quantity: str) -> tuple[float | None, str | None]:
     """Return ``(number, keyword)`` like :func:`header_value`, skipping non-numeric values."""
     for keyword in KEYWORDS[quantity]:
-        number = known_number(header.get(keyword))
+        value = header.get(keyword)
+        number = known_number(value.number if isinstance(value, CommaDecimal) else value)
         if number is not None:
             return number, keyword
     return None, None
@@ -317,16 +382,17 @@ def describe(hdu, path: str) -> FrameInfo:
     camera, _ = header_value(header, "camera")
     timestamp, _ = header_value(header, "timestamp")
     gain_notes = ("iso is the GAIN setting (no ISOSPEED/ISO)",) if iso is None and gain is not None else ()
+    exposure_s, exposure_notes = header_exposure(header)
     return FrameInfo(
         path=str(path), format="fits", width=width, height=height,
         cfa_pattern=cfa_pattern, cfa_channels=channels, channel_names=names,
         black_level_dn=uniform_black(black_dn, (len(channels), len(channels[0]))),
         white_level_dn=white_dn, bits_per_sample=bits,
         iso=known_positive(iso if iso is not None else gain),
-        exposure_s=known_positive(header_number(header, "exposure_s")[0]),
+        exposure_s=exposure_s,
         temperature_c=header_number(header, "temperature_c")[0],
         camera=None if camera is None else str(camera), timestamp=None if timestamp is None else str(timestamp),
-        gain_setting=gain, notes=pattern_notes + black_notes + white_notes + gain_notes + card_notes,
+        gain_setting=gain, notes=pattern_notes + black_notes + white_notes + gain_notes + exposure_notes + card_notes,
     )
 
 
