@@ -12,9 +12,10 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from ptc.accumulate.burst import BurstAccumulator, BurstStatistics, MixedSettings, accumulate
-from ptc.accumulate.group import check_distinct_files, single_group
+from ptc.accumulate.group import check_distinct_files, group_infos, single_group
 from ptc.align.shift import AlignParameters, FrameAlignment, ShiftMeter, apply_shifts, burst_crop
 from ptc.characterize.calsets import CalibrationSets, CalsetParameters, characterize_sets, merge_into
+from ptc.characterize.fileseries import ExposureSeries, characterize_file_series, is_exposure_series, refuse_mixed
 from ptc.characterize.handheld import Alignment, assess, burst_moved
 from ptc.characterize.series import SeriesParameters, characterize_series
 from ptc.core.buffers import BufferPool
@@ -94,8 +95,21 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
             raise InputError(paths[0], "an EMVA 1288 descriptor names its own darks: --dark/--flat/--bias do not apply")
         series = series or SeriesParameters(fit=params.fit)
         return characterize_series(read_descriptor(paths[0], exposure_unit), series), None
-    return with_sets(characterize_files(paths, overrides, params, on_frame, skip_bad, isolate, on_burst), sets,
-                     overrides)
+    series = series or SeriesParameters(fit=params.fit)
+    if not paths:
+        if len(group_infos([read_info(p, overrides) for p in sets.flats])) > 1:
+            return characterize_file_series(sets.flats, sets.darks, sets.bias, overrides, series, params.threads), None
+        raise InputError(None, "no files given: give a burst, an EMVA 1288 descriptor, or flats at several "
+                               "exposures (--flat)")
+    try:
+        return with_sets(characterize_files(paths, overrides, params, on_frame, skip_bad, isolate, on_burst), sets,
+                         overrides)
+    except ExposureSeries as found:
+        if sets.flats:
+            raise InputError(None, "the files form a flat-field series: give the flats either as FILES or with "
+                                   "--flat, not both") from None
+        return characterize_file_series([i.path for i in found.infos], sets.darks, sets.bias, overrides, series,
+                                        params.threads, infos=found.infos), None
 
 
 def with_sets(result: FitResult, sets: CalibrationInputs, overrides: Overrides = Overrides()
@@ -138,7 +152,13 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
         result = characterize_source(lambda: read_burst(paths, overrides, params.threads, on_error, isolate, buffers),
                                      params, on_frame, on_reject=on_error, on_burst=on_burst, workspace=buffers)
     except MixedSettings:
-        single_group([read_info(p, overrides) for p in paths])
+        infos = [read_info(p, overrides) for p in paths]
+        if is_exposure_series(infos):
+            raise ExposureSeries(infos) from None
+        groups = group_infos(infos)
+        if len(groups) > 1:
+            refuse_mixed(groups)
+        single_group(infos)
         raise
     result.inputs["skipped"] = [{"file": path, "reason": reason} for path, reason in skipped.items()]
     result.inputs["precision"]["frames_available"] = len(paths)

@@ -33,6 +33,7 @@ from ptc.estimate.bins import ChannelPoints
 from ptc.estimate.fit import (
     QUANTIZATION_VARIANCE_DN2,
     FitParameters,
+    combine_fits,
     derived_estimates,
     fit_points,
     misfit_scale,
@@ -40,6 +41,14 @@ from ptc.estimate.fit import (
     propagate,
     weighted_line,
     weighted_slope_through_origin,
+)
+from ptc.estimate.flicker import (
+    RowBands,
+    RowFlickerParameters,
+    assess_rows,
+    channel_rows,
+    drift_free_variance,
+    frame_row_means,
 )
 from ptc.estimate.nonuniformity import VarianceSplit, split_variance
 
@@ -64,6 +73,8 @@ class SeriesParameters:
     disagreement_sigma : fit intercept and dark-frame variance differing by more than this many
         combined σ flag ``dark_noise_disagrees_with_fit``.
     fit : the affine fit's own thresholds (clip guard, misfit test, quantization limit).
+    row_flicker : the row-band (rolling-shutter flicker) test of the bright steps of raw-file series
+        (:mod:`ptc.estimate.flicker`); EMVA descriptors' steps are corrected for global drift only.
     """
 
     fit_range: tuple[float, float] = (0.0, 0.7)
@@ -75,6 +86,33 @@ class SeriesParameters:
     limit_sigma: float = 2.0
     disagreement_sigma: float = 4.0
     fit: FitParameters = field(default_factory=FitParameters)
+    row_flicker: RowFlickerParameters = field(default_factory=RowFlickerParameters)
+
+
+@dataclass(frozen=True)
+class Planes:
+    """The pixels of each CFA channel: channel names, each channel's tile positions (row, col), the tile
+    period. A channel's image is its positions' planes side by side (:meth:`image`)."""
+
+    names: tuple[str, ...]
+    positions: tuple[tuple[tuple[int, int], ...], ...]
+    period: tuple[int, int]
+
+    @classmethod
+    def of(cls, info) -> Planes:
+        """The planes of a :class:`ptc.core.frame.FrameInfo`'s CFA layout."""
+        from ptc.core.cfa import channel_positions
+
+        return cls(tuple(info.channel_names), tuple(tuple(p) for p in channel_positions(info)), tuple(info.period))
+
+    def image(self, image: np.ndarray, channel: int) -> np.ndarray:
+        """The pixels of one channel as a 2-D array (its CFA planes side by side)."""
+        rows, cols = self.period
+        return np.hstack([image[r::rows, c::cols] for r, c in self.positions[channel]])
+
+
+#: One channel holding every pixel (monochrome sensors, EMVA 1288 data sets).
+MONO = Planes(("mono",), (((0, 0),),), (1, 1))
 
 
 @dataclass(frozen=True)
@@ -97,6 +135,8 @@ class StepStatistics:
     mean_dn : mean over pixels and frames.  variance_dn2 : drift-free temporal variance (module doc).
     drift_variance_dn2 : variance of the frame means beyond what temporal noise explains.
     mean_image, variance_image : per-pixel temporal mean and variance (ddof = 1), or None.
+    row_means : per frame, row and CFA column phase the mean of the row's pixels (N × rows × period),
+        when asked for (:mod:`ptc.estimate.flicker`).  row_bands : the row-band test, when it was made.
     """
 
     n_frames: int
@@ -106,6 +146,8 @@ class StepStatistics:
     drift_variance_dn2: float
     mean_image: np.ndarray | None = None
     variance_image: np.ndarray | None = None
+    row_means: np.ndarray | None = None
+    row_bands: RowBands | None = None
 
 
 @dataclass(frozen=True)
@@ -129,13 +171,18 @@ class Level:
                 + self.dark.variance_dn2 / self.dark.n_frames) / self.bright.n_pixels
 
 
-def step_statistics(frames: Iterable[np.ndarray], keep_images: bool = False) -> StepStatistics:
-    """Statistics of one step's frames (at least 2), accumulated exactly frame by frame (ptc.accumulate.moments)."""
-    moments, frame_means = None, []
+def step_statistics(frames: Iterable[np.ndarray], keep_images: bool = False,
+                    row_period: int | None = None) -> StepStatistics:
+    """Statistics of one step's frames (at least 2), accumulated exactly frame by frame (ptc.accumulate.moments).
+
+    ``row_period`` (the CFA's column period): also keep every frame's row means per column phase."""
+    moments, frame_means, row_means = None, [], []
     for pixels in frames:
         moments = moments or moments_for(pixels)
         moments.add(pixels)
         frame_means.append(float(np.mean(pixels, dtype=np.float64)))
+        if row_period:
+            row_means.append(frame_row_means(pixels, row_period))
     if moments is None or moments.n_frames < 2:
         raise InputError(None, "a step needs at least 2 frames for a temporal variance")
     n, pixels_per_frame = moments.n_frames, int(np.prod(moments.shape))
@@ -146,7 +193,32 @@ def step_statistics(frames: Iterable[np.ndarray], keep_images: bool = False) -> 
     mean_image = moments.mean()
     return StepStatistics(n, pixels_per_frame, float(np.mean(mean_image)), variance,
                           max(frame_mean_variance - variance / pixels_per_frame, 0.0),
-                          mean_image if keep_images else None, variance_image if keep_images else None)
+                          mean_image if keep_images else None, variance_image if keep_images else None,
+                          np.array(row_means) if row_period else None)
+
+
+def channel_statistics(stats: StepStatistics, planes: Planes, channel: int, rows: RowFlickerParameters | None,
+                       keep_images: bool = False) -> StepStatistics:
+    """One channel's statistics from a step's images and row means (``step_statistics(..., True, period)``).
+
+    The illumination's variance is removed by frame (global drift), or by row band when ``rows`` is given
+    and its test detects bands (:mod:`ptc.estimate.flicker`; the test is recorded in ``row_bands``)."""
+    mean_image, variance_image = (planes.image(i, channel) for i in (stats.mean_image, stats.variance_image))
+    n_pixels, width = mean_image.size, mean_image.shape[1] // len(planes.positions[channel])
+    pooled = float(np.mean(variance_image))
+    row_means = channel_rows(stats.row_means, list(planes.positions[channel]), planes.period[0])
+    bands = None if rows is None else assess_rows(row_means, pooled, width, n_pixels, rows)
+    variance, drift = drift_free_variance(pooled, row_means, width, n_pixels,
+                                          bool(bands and bands.detected and rows.correct))
+    return StepStatistics(stats.n_frames, n_pixels, float(np.mean(mean_image)), variance, drift,
+                          mean_image if keep_images else None, variance_image if keep_images else None,
+                          row_means, bands)
+
+
+def constant_dark(black_dn: float, shape: tuple[int, int]) -> StepStatistics:
+    """A stand-in dark when no dark frames were given: the metadata black level, no variance (counted as
+    2 frames so that variance formulas divide by N − 1 = 1, and 0 frames in the record)."""
+    return StepStatistics(2, int(np.prod(shape)), black_dn, 0.0, 0.0, np.full(shape, black_dn), np.zeros(shape))
 
 
 def matching_dark(step: SeriesStep, darks: list[SeriesStep]) -> SeriesStep:
@@ -310,70 +382,194 @@ def series_order(level: Level) -> tuple[float, float, float]:
     return photons, level.step.exposure_s, level.signal_dn
 
 
-def reduce_levels(steps: list[SeriesStep]) -> tuple[list[Level], list[tuple[SeriesStep, StepStatistics]]]:
-    """Every bright step paired with its dark, reduced, in :func:`series_order`; and every dark, reduced."""
+def reduce_step(step: SeriesStep, planes: Planes, rows: RowFlickerParameters | None,
+                keep_images: bool = False) -> list[StepStatistics]:
+    """A step's statistics per channel; monochrome steps without the row-band test as one whole frame."""
+    if planes == MONO and rows is None:
+        return [step_statistics(step.frames(), keep_images)]
+    stats = step_statistics(step.frames(), True, planes.period[1])
+    return [channel_statistics(stats, planes, c, rows, keep_images) for c in range(len(planes.names))]
+
+
+def reduce_levels(steps: list[SeriesStep], planes: Planes = MONO, rows: RowFlickerParameters | None = None,
+                  black_dn: list[float] | None = None
+                  ) -> list[tuple[list[Level], list[tuple[SeriesStep, StepStatistics]]]]:
+    """Per channel: every bright step paired with its dark, reduced, in :func:`series_order`; and every
+    dark, reduced. Without dark steps, ``black_dn`` (per channel) stands in for the dark."""
     darks = [s for s in steps if s.kind == "dark"]
-    dark_stats = {id(d): step_statistics(d.frames()) for d in darks}
-    levels = []
+    dark_stats = {id(d): reduce_step(d, planes, None) for d in darks}
+    levels: list[list[Level]] = [[] for _ in planes.names]
     for step in (s for s in steps if s.kind == "bright"):
-        dark = matching_dark(step, darks)
-        levels.append(Level(step, step_statistics(step.frames()), dark_stats[id(dark)], dark.label))
-    levels.sort(key=series_order)
-    return levels, [(d, dark_stats[id(d)]) for d in darks]
+        stats = reduce_step(step, planes, rows)
+        if darks or black_dn is None:
+            dark = matching_dark(step, darks)
+            dark_of, label = dark_stats[id(dark)], dark.label
+        else:
+            dark_of = [constant_dark(b, (1, st.n_pixels)) for b, st in zip(black_dn, stats)]
+            label = BLACK_FROM_METADATA
+        for c, channel_levels in enumerate(levels):
+            channel_levels.append(Level(step, stats[c], dark_of[c], label))
+    for channel_levels in levels:
+        channel_levels.sort(key=series_order)
+    return [(channel_levels, [(d, dark_stats[id(d)][c]) for d in darks]) for c, channel_levels in enumerate(levels)]
+
+
+#: The dark of a level when no dark frames were given.
+BLACK_FROM_METADATA = "metadata black level"
 
 
 def stack_pair(levels: list[Level], darks: list[tuple[SeriesStep, StepStatistics]], saturation_dn: float):
-    """(flat step, dark step) for PRNU/DSNU: the level with most frames (ties: nearest 50 % of
-    saturation), and the dark with most frames at its exposure."""
+    """(flat step, dark step or None) for PRNU/DSNU: the level with most frames (ties: nearest 50 % of
+    saturation), and the dark with most frames at its exposure (None without darks)."""
     flat = max(levels, key=lambda lv: (lv.bright.n_frames, -abs(lv.signal_dn - 0.5 * saturation_dn))).step
+    if not darks:
+        return flat, None
     same = [d for d in darks if d[0].exposure_s == flat.exposure_s] or darks
     dark = max(same, key=lambda d: (d[1].n_frames, -abs(d[0].exposure_s - flat.exposure_s)))[0]
     return flat, dark
 
 
-def characterize_steps(steps: list[SeriesStep], white_dn: float, params: SeriesParameters = SeriesParameters(),
-                       inputs: dict | None = None) -> FitResult:
-    """Characterize a sensor from a flat/dark series given as in-memory steps.
+@dataclass
+class ChannelSeries:
+    """One channel's series analysed: its levels and darks, saturation, fit and figures."""
 
-    ``white_dn`` is the raw clip level (DN). ``inputs`` is merged into the result's inputs section.
-    Raises InputError when the series cannot support the analysis (no dark, too few levels).
-    """
-    levels, darks = reduce_levels(steps)
-    if len(levels) < params.fit.min_points:
-        raise InputError(None, f"only {len(levels)} bright steps: a series needs at least {params.fit.min_points}")
+    name: str
+    levels: list[Level]
+    darks: list[tuple[SeriesStep, StepStatistics]]
+    saturation: int
+    summary: dict[str, Estimate]
+    result: ChannelResult
+    checks: list[dict]
+
+
+def analyse_channel(name: str, levels: list[Level], darks, white_dn: float, params: SeriesParameters) -> ChannelSeries:
+    """Saturation, the photon-transfer fit, linearity, dark noise and current of one channel's levels."""
     signal = np.array([lv.signal_dn for lv in levels])
     variance = np.array([lv.bright.variance_dn2 for lv in levels])
     sat, collapsed = saturation_index(variance, params.collapse_fraction)
     black_dn = float(np.mean([lv.dark.mean_dn for lv in levels]))
-    fit, used, stderr = fit_points(_channel_points(levels, signal[sat], black_dn, white_dn, params), params.fit)
+    fit, used, stderr = fit_points(_channel_points(levels, signal[sat], black_dn, white_dn, params, name), params.fit)
     theta, cov = np.array([fit.a, fit.b]), np.asarray(fit.cov)
     summary = derived_estimates(theta, cov, float(signal.max()), white_dn - black_dn, params.fit, fit.flags)
     gain = summary["gain_e_per_dn"]
-    summary.update(saturation_estimates(signal, sat, collapsed, gain))
+    summary.update(saturation_estimates(signal, sat, collapsed, gain, _illumination(levels)))
     summary["linearity_error_percent"] = _linearity(levels, signal, signal[sat], params)
-    dark_fig, check = dark_estimates(darks, levels, fit, gain, params)
-    summary.update(dark_fig)
+    checks = []
+    if darks:
+        dark_fig, check = dark_estimates(darks, levels, fit, gain, params)
+        summary.update(dark_fig)
+        checks.append(check)
     photons = np.array([lv.step.photons for lv in levels])
-    skipped = []
-    if np.all(photons[signal <= signal[sat]] > 0):
+    if darks and np.all(photons[signal <= signal[sat]] > 0):
         summary.update(photon_estimates(levels, signal, photons, signal[sat], summary, params))
-    else:
-        skipped.append({"stage": "quantum_efficiency", "reason": "no photon counts in the bright steps"})
-    flat, dark = stack_pair(levels, darks, signal[sat])
-    summary.update(nonuniformity(step_statistics(flat.frames(), True), step_statistics(dark.frames(), True),
-                                 gain, params))
     channel = ChannelResult(
-        name="mono", estimates=dict(summary), black_level_dn=black_dn, clip_level_dn=float(signal.max()) + black_dn,
+        name=name, estimates=summary, black_level_dn=black_dn, clip_level_dn=float(signal.max()) + black_dn,
         n_pixels=levels[0].bright.n_pixels, fit=fit,
         points=[TransferPoint(float(lv.signal_dn), float(lv.bright.variance_dn2), float(s), lv.bright.n_pixels, 0,
                               float(lv.signal_dn), float(lv.signal_dn), bool(u))
                 for lv, s, u in zip(levels, stderr, _used_mask(levels, used, signal[sat], params))])
-    record = describe_series(levels, darks, (flat, dark), black_dn, white_dn, sat, inputs or {})
-    stages = {"ran": ["ingest", "levels", "saturation", "fit", "linearity", "dark_noise",
-                      *(["quantum_efficiency"] if not skipped else []), "nonuniformity"],
-              "skipped": skipped, "checks": [check]}
-    return FitResult(summary=summary, channels=[channel], inputs=record,
+    return ChannelSeries(name, levels, darks, sat, summary, channel, checks)
+
+
+def characterize_steps(steps: list[SeriesStep], white_dn: float, params: SeriesParameters = SeriesParameters(),
+                       inputs: dict | None = None, planes: Planes = MONO, black_dn: list[float] | None = None,
+                       row_test: bool = False) -> FitResult:
+    """Characterize a sensor from a flat/dark series given as in-memory steps.
+
+    ``white_dn`` is the raw clip level (DN). ``inputs`` is merged into the result's inputs section.
+    ``planes``: the CFA channels, each analysed as a series of its own (gain and read noise combined as
+    for a burst, the other figures as inverse-variance weighted means). ``black_dn`` (per channel) stands in
+    for the dark when there are no dark steps. ``row_test``: test the bright steps for row-band flicker
+    and remove it where found (raw-file series).
+    Raises InputError when the series cannot support the analysis (no dark, too few levels).
+    """
+    reduced = reduce_levels(steps, planes, params.row_flicker if row_test else None, black_dn)
+    n_levels = len(reduced[0][0])
+    if n_levels < params.fit.min_points:
+        raise InputError(None, f"only {n_levels} bright steps: a series needs at least {params.fit.min_points}")
+    channels = [analyse_channel(name, levels, darks, white_dn, params)
+                for name, (levels, darks) in zip(planes.names, reduced)]
+    first = channels[0]
+    saturation_dn = first.levels[first.saturation].signal_dn
+    flat, dark = stack_pair(first.levels, first.darks, saturation_dn)
+    bright_stack = reduce_step(flat, planes, params.row_flicker if row_test else None, keep_images=True)
+    dark_stack = (reduce_step(dark, planes, None, keep_images=True) if dark is not None else
+                  [constant_dark(ch.levels[0].dark.mean_dn, b.mean_image.shape) for ch, b in zip(channels, bright_stack)])
+    for ch, b, d in zip(channels, bright_stack, dark_stack):
+        figures = nonuniformity(b, d, ch.summary["gain_e_per_dn"], params)
+        if dark is None:  # no dark frames: no DSNU (the stand-in dark has none)
+            figures = {k: v for k, v in figures.items() if not k.startswith("dsnu")}
+        ch.summary.update(figures)
+    summary = channels[0].summary if len(channels) == 1 else combined_summary(channels, white_dn, params)
+    if row_test:
+        bands = [dict(label=lv.step.label, channel=ch.name, **lv.bright.row_bands.to_dict())
+                 for ch in channels for lv in ch.levels if lv.bright.row_bands is not None]
+        if any(b["detected"] for b in bands):
+            for key in ("gain_e_per_dn", "read_noise_dn", "read_noise_e", "noise_floor_e"):
+                for e in [summary[key]] + [ch.summary[key] for ch in channels]:
+                    if ROW_FLICKER_FLAG not in e.flags:
+                        e.flags.append(ROW_FLICKER_FLAG)
+    skipped = []
+    if "quantum_efficiency" not in summary:
+        skipped.append({"stage": "quantum_efficiency", "reason": "no photon counts in the bright steps"})
+    if not first.darks:
+        skipped += [{"stage": stage, "reason": "no dark frames: the metadata black level stands in for the dark"}
+                    for stage in ("dark_noise", "dsnu")]
+    record = describe_series(first.levels, first.darks, (flat, dark), float(np.mean([c.result.black_level_dn
+                                                                                     for c in channels])),
+                             white_dn, first.saturation, inputs or {})
+    if len(channels) > 1:
+        record["channel_names"] = list(planes.names)
+    if row_test:
+        record["row_flicker"] = {"detected": any(b["detected"] for b in bands), "steps": bands,
+                                 "corrected": params.row_flicker.correct}
+    ran = ["ingest", "levels", "saturation", "fit", "linearity", *(["row_flicker"] if row_test else []),
+           *(["dark_noise"] if first.darks else []), *(["quantum_efficiency"] if "quantum_efficiency" in summary else []),
+           "nonuniformity"]
+    stages = {"ran": ran, "skipped": skipped, "checks": [c for ch in channels for c in ch.checks]}
+    return FitResult(summary=summary, channels=[ch.result for ch in channels], inputs=record,
                      parameters={"series": asdict(params)}, stages=stages, ptc_version=__version__)
+
+
+#: Flag on the gain and noise figures of a series whose flats carried row-band flicker (removed).
+ROW_FLICKER_FLAG = "row_flicker"
+
+
+def combined_summary(channels: list[ChannelSeries], white_dn: float, params: SeriesParameters) -> dict[str, Estimate]:
+    """The summary of several channels: gain and read noise figures from their fits combined
+    (:func:`ptc.estimate.fit.combine_fits`), every other figure their inverse-variance weighted mean."""
+    fits = [ch.result.fit for ch in channels]
+    theta, cov, flags = combine_fits(fits, params.fit.misfit_sigma)
+    clip = float(np.mean([ch.result.clip_level_dn - ch.result.black_level_dn for ch in channels]))
+    black = float(np.mean([ch.result.black_level_dn for ch in channels]))
+    summary = derived_estimates(theta, cov, clip, white_dn - black, params.fit,
+                                flags + sorted({f for fit in fits for f in fit.flags}))
+    for key in channels[0].summary:
+        if key not in summary and all(key in ch.summary for ch in channels):
+            summary[key] = mean_estimate(key, [ch.summary[key] for ch in channels], params.fit.misfit_sigma)
+    return summary
+
+
+def mean_estimate(key: str, estimates: list[Estimate], misfit_sigma: float) -> Estimate:
+    """Inverse-variance weighted mean of per-channel estimates, flags every channel carries kept.
+
+    Its error is the channels' errors averaged alike, as if fully correlated: they share the gain and the
+    levels' grid (saturation), so they do not average down (conservative for what is independent); scaled
+    (and ``channels_disagree`` flagged) when the channels scatter beyond their errors."""
+    values = np.array([e.value for e in estimates])
+    se = np.array([e.stderr for e in estimates])
+    flags = [f for f in estimates[0].flags if all(f in e.flags for e in estimates)]
+    if not np.all(np.isfinite(values)):
+        return estimate(key, math.nan, math.nan, flags or ["not_measured"])
+    if not np.all(np.isfinite(se) & (se > 0)):
+        return estimate(key, float(np.mean(values)), math.nan, flags)
+    w = 1.0 / se ** 2
+    mean = float(np.sum(w * values) / np.sum(w))
+    chi2 = float(np.sum(w * (values - mean) ** 2))
+    scale = misfit_scale(chi2, len(values) - 1, misfit_sigma)
+    if scale > 1.0:
+        flags.append("channels_disagree")
+    return estimate(key, mean, math.sqrt(scale) * float(np.sum(w * se) / np.sum(w)), flags)
 
 
 def _fit_selection(signal: np.ndarray, saturation_dn: float, params: SeriesParameters) -> np.ndarray:
@@ -383,7 +579,7 @@ def _fit_selection(signal: np.ndarray, saturation_dn: float, params: SeriesParam
 
 
 def _channel_points(levels: list[Level], saturation_dn: float, black_dn: float, white_dn: float,
-                    params: SeriesParameters) -> ChannelPoints:
+                    params: SeriesParameters, name: str = "mono") -> ChannelPoints:
     """The levels inside the fit range as photon-transfer points for :func:`ptc.estimate.fit.fit_points`.
 
     Every level is weighted with the fewest frames any level has (conservative for larger steps);
@@ -393,7 +589,7 @@ def _channel_points(levels: list[Level], saturation_dn: float, black_dn: float, 
     chosen = [lv for lv, p in zip(levels, pick) if p]
     x = signal[pick]
     n = np.array([lv.bright.n_pixels for lv in chosen])
-    return ChannelPoints("mono", x, np.array([lv.bright.variance_dn2 for lv in chosen]), n, np.zeros(len(x), int),
+    return ChannelPoints(name, x, np.array([lv.bright.variance_dn2 for lv in chosen]), n, np.zeros(len(x), int),
                          x, x, -black_dn, saturation_dn, black_dn, white_dn,
                          min(lv.bright.n_frames for lv in chosen), int(n[0]))
 
@@ -405,20 +601,34 @@ def _used_mask(levels, used_in_fit: np.ndarray, saturation_dn: float, params: Se
     return mask
 
 
-def saturation_estimates(signal: np.ndarray, sat: int, collapsed: bool, gain: Estimate) -> dict[str, Estimate]:
+def saturation_estimates(signal: np.ndarray, sat: int, collapsed: bool, gain: Estimate,
+                         x: np.ndarray | None = None) -> dict[str, Estimate]:
     """Saturation capacity (e-) and SNR max (dB).
 
-    The standard error combines the gain's with the level spacing: the true peak lies within half
-    a step of its neighbours, taken as uniform (spacing/√12)."""
+    The value is EMVA 1288's: the mean of the level where the variance peaks. The peak of the variance
+    curve itself lies anywhere between the neighbouring levels' illuminations, so the standard error
+    combines the gain's with the rms distance of a point spread uniformly over [signal below, signal
+    above] from the level's signal (levels far apart near saturation widen it honestly). With ``x``
+    (photons or exposure of every level, all positive) the level above counts at the signal its
+    illumination would give unclipped, signal[sat]·x[sat+1]/x[sat]: its measured mean is compressed."""
     below = signal[max(sat - 1, 0)]
     above = signal[min(sat + 1, len(signal) - 1)]
-    spacing_se = 0.5 * (above - below) / math.sqrt(12.0)
+    if x is not None and np.all(x > 0) and sat + 1 < len(signal):
+        above = max(above, signal[sat] * x[sat + 1] / x[sat])
+    low, high = max(signal[sat] - below, 0.0), max(above - signal[sat], 0.0)
+    spacing_se = math.sqrt((low ** 3 + high ** 3) / (3.0 * (low + high))) if low + high > 0 else 0.0
     value, se = propagate(lambda mu, k: mu * k, np.array([signal[sat], gain.value]),
                           np.diag([spacing_se ** 2, gain.stderr ** 2]))
     flags = [] if collapsed else ["lower_limit"]
     snr = 10.0 * math.log10(value)
     return {"saturation_capacity_e": estimate("saturation_capacity_e", value, se, flags),
             "snr_max_db": estimate("snr_max_db", snr, 10.0 / math.log(10.0) * se / value, flags)}
+
+
+def _illumination(levels: list[Level]) -> np.ndarray:
+    """Photons per pixel of every level when all are known, else the exposure times."""
+    photons = np.array([lv.step.photons for lv in levels])
+    return photons if np.all(photons > 0) else np.array([lv.step.exposure_s for lv in levels])
 
 
 def _linearity(levels: list[Level], signal: np.ndarray, saturation_dn: float, params: SeriesParameters) -> Estimate:
@@ -503,7 +713,7 @@ def photon_estimates(levels: list[Level], signal: np.ndarray, photons: np.ndarra
                                                                threshold_se, list(dark.flags))}
 
 
-def describe_series(levels: list[Level], darks, stacks: tuple[SeriesStep, SeriesStep], black_dn: float,
+def describe_series(levels: list[Level], darks, stacks: tuple[SeriesStep, SeriesStep | None], black_dn: float,
                     white_dn: float, sat: int, inputs: dict) -> dict:
     """The inputs section: the ``ptc.fit/1`` input keys, the series' levels and the stacks used."""
     drift = [lv.bright.drift_variance_dn2 / lv.bright.mean_dn ** 2 for lv in levels[:sat + 1] if lv.bright.mean_dn > 0]
@@ -517,9 +727,10 @@ def describe_series(levels: list[Level], darks, stacks: tuple[SeriesStep, Series
                                                    "%").to_dict(), "frame_factors": [], "reference_pixels": 0},
         "nonfinite_values": 0,
         "saturation_level": {"label": levels[sat].step.label, "signal_dn": levels[sat].signal_dn},
-        "nonuniformity_stacks": {"flat": stacks[0].label, "dark": stacks[1].label},
+        "nonuniformity_stacks": {"flat": stacks[0].label,
+                                 "dark": stacks[1].label if stacks[1] is not None else BLACK_FROM_METADATA},
         "levels": [{"label": lv.step.label, "dark": lv.dark_label, "exposure_s": lv.step.exposure_s,
-                    "photons": lv.step.photons, "n_frames": lv.bright.n_frames, "n_dark_frames": lv.dark.n_frames,
+                    "photons": lv.step.photons, "n_frames": lv.bright.n_frames, "n_dark_frames": 0 if lv.dark_label == BLACK_FROM_METADATA else lv.dark.n_frames,
                     "signal_dn": lv.signal_dn, "variance_dn2": lv.bright.variance_dn2,
                     "dark_dn": lv.dark.mean_dn, "dark_variance_dn2": lv.dark.variance_dn2} for lv in levels],
     }

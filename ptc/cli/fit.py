@@ -19,7 +19,7 @@ from ptc.report.text import full_report
 
 
 @click.command("fit")
-@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=True))
+@click.argument("files", nargs=-1, required=False, type=click.Path(dir_okay=True))
 @click.option("--json", "as_json", is_flag=True, help="Print the ptc.fit/1 JSON object on stdout (nothing else).")
 @click.option("-o", "--output", type=click.Path(), default=None, help="Also write the JSON result to this file.")
 @click.option("--report", "report_dir", type=click.Path(), default=None,
@@ -71,9 +71,14 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
             skip_bad, isolate, quiet, verbose):
     """Fit var = a·signal + b per CFA channel and report gain, read noise, full well, DR and SNR.
 
-    FILES is a burst of raw frames of one static scene, or one EMVA 1288 descriptor
-    (EMVA1288_Data.txt) for a flat/dark series.
+    FILES is a burst of raw frames of one static scene, flat fields at several exposure times (a
+    photon-transfer series: pairs or bursts per level), or one EMVA 1288 descriptor (EMVA1288_Data.txt).
+    Without FILES: --flat at several exposures (a series), --flat with --bias or --dark (one level:
+    Janesick's two-flats-two-biases gain), or --dark at several exposures with --bias.
     """
+    if not files and not (darks or flats or biases):
+        raise click.UsageError("give FILES (a burst, a flat-field series or an EMVA 1288 descriptor) or "
+                               "--flat/--dark/--bias sets")
     params = Parameters(
         binning=BinningParameters(n_bins=n_bins, min_pixels_per_bin=min_bin_pixels, max_pixels=max_pixels),
         fit=FitParameters(clip_sigma=clip_sigma),

@@ -50,6 +50,8 @@ def inputs_line(result: FitResult) -> str:
         parts.append(f"ISO {i['iso']:g}")
     if i.get("exposure_s"):
         parts.append(f"{i['exposure_s']:g} s")
+    if i.get("format") == "raw_series":
+        parts.insert(0, f"photon-transfer series of {len(i.get('levels', []))} levels (flats at several exposures)")
     drift = i["illumination"]["drift_percent"]
     parts.append(f"illumination drift {drift['value']:.3f} % (corrected)" if drift["value"] is not None else "")
     return ", ".join(p for p in parts if p)
@@ -58,8 +60,21 @@ def inputs_line(result: FitResult) -> str:
 def full_report(result: FitResult) -> str:
     """Inputs line, summary table and channel table, ready to print."""
     skipped = "; ".join(f"{s['stage']}: {s['reason']}" for s in result.stages["skipped"]) or "nothing"
-    return "\n".join([inputs_line(result), "", summary_table(result), "", channel_table(result), "",
-                      f"skipped — {skipped}"]) + "\n"
+    return "\n".join([inputs_line(result), *method_lines(result), "", summary_table(result), "",
+                      channel_table(result), "", f"skipped — {skipped}"]) + "\n"
+
+
+def method_lines(result: FitResult) -> list[str]:
+    """One line per figure whose method the result names (``inputs.method``), and the row-flicker finding."""
+    lines = [f"method: {key} — {text}" for key, text in result.inputs.get("method", {}).items()]
+    flicker = result.inputs.get("row_flicker") or {}
+    if flicker.get("detected"):
+        found = [s for s in flicker["steps"] if s["detected"]]
+        low, high = min(s["ratio_min"] for s in found), max(s["ratio_max"] for s in found)
+        lines.append(f"row_flicker: rolling-shutter flicker bands in {len(found)} of {len(flicker['steps'])} "
+                     f"step channels (row-wise frame ratios {low:.3f}–{high:.3f})"
+                     + ("; removed per row band before the variance" if flicker.get("corrected") else ""))
+    return lines
 
 
 def align_rows(rows: list[tuple[str, ...]]) -> str:
