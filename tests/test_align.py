@@ -12,6 +12,7 @@ from ptc.accumulate.moments import ExactMoments
 from ptc.align import shift as al
 from ptc.characterize.handheld import robust_model
 from ptc.core.frame import bayer_layout
+from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
 from ptc.estimate.bins import BinningParameters, channel_points
 from ptc.estimate.fit import FitParameters, combine_fits, fit_points
 from ptc.simulate import load_profile
@@ -130,7 +131,7 @@ def test_misalignment_variance_is_exact_on_a_linear_ramp_and_masks_edges():
     assert np.allclose(predicted, expected, rtol=1e-12)
     edge = np.where(x < 30, 100.0, 4000.0)  # a step between two flat areas
     extra = al.misalignment_variance(edge, (2, 2), residuals)
-    mask = al.misalignment_mask(extra, al.model_variance(edge, 1 / 6, 1.0), 0.05)
+    mask = al.misalignment_mask(extra, al.model_variance(edge, 1 / 6, 1.0, QUANTIZATION_VARIANCE_DN2), 0.05)
     assert mask[:, 28:32].all() and not mask[:, :26].any() and not mask[:, 34:].any()
 
 
@@ -180,11 +181,12 @@ def alignment_masks(moments, info, record, iterations: int = 3):
                                 PARAMS.misalignment_fraction)
     for _ in range(iterations):
         a, b, _ = robust_model(signal, variance, drop, info, moments.n_frames)
-        model = al.model_variance(signal, a, b)
+        model = al.model_variance(signal, a, b, QUANTIZATION_VARIANCE_DN2)
         extra = al.misalignment_variance(mean, info.period, residuals, model / moments.n_frames)
         misaligned = al.misalignment_mask(extra, model, PARAMS.misalignment_fraction)
         moving = al.motion_mask(signal, variance, moments.n_frames, a, b, PARAMS.motion_tail_probability,
-                                PARAMS.motion_dilation_px, np.maximum(extra, 0.0))
+                                PARAMS.motion_dilation_px, np.maximum(extra, 0.0),
+                                floor_dn2=QUANTIZATION_VARIANCE_DN2)
         drop = misaligned | moving
     return misaligned, moving
 

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from astropy.io import fits
 from click.testing import CliRunner
+from shared import SHARED_DATA as SHARED
 
 from ptc.cli import main
 from ptc.core.errors import InputError
@@ -26,9 +27,7 @@ from ptc.ingest import read_frame, read_info
 from ptc.simulate import dng_bytes, load_profile, simulate_burst, write_dng
 from ptc.simulate.profiles import resized
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 STUBS = sorted((SHARED / "exiftool-stubs").glob("*"))
-needs_data = pytest.mark.skipif(not SHARED.is_dir(), reason="shared real-data folder not present")
 CLI = [sys.executable, "-c", "from ptc.cli import main; main()"]
 
 
@@ -204,14 +203,14 @@ def test_absurd_dng_through_the_cli(tmp_path):
 
 # --- real files LibRaw cannot use ------------------------------------------------------------
 
-@needs_data
+@pytest.mark.shared_data
 def test_gopro_gpr_in_a_real_process(tmp_path):
     path = SHARED / "single-raws" / "imagemeta_Hero8.GPR"
     good = _burst(tmp_path, n=1)[0]
     _fit([good, path], tmp_path / "out.json", expect=(f"{path}: ", "LibRaw"), subprocess_run=True)
 
 
-@needs_data
+@pytest.mark.shared_data
 def test_every_exiftool_stub_fails_clearly_or_reads(tmp_path):
     good = _burst(tmp_path, n=1)[0]
     for stub in STUBS:

@@ -1,9 +1,9 @@
 """Reading a burst: the uncompressed-DNG strip path is bit-exact and falls back whenever it must."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
+from shared import SHARED_DATA as SHARED
 
 from ptc.accumulate.burst import MixedSettings, accumulate
 from ptc.core.buffers import BufferPool
@@ -13,8 +13,6 @@ from ptc.ingest.burst import read_burst, strip_reader
 from ptc.ingest.dng_strips import read_visible, strip_layout
 from ptc.simulate import load_profile, simulate_burst, write_dng
 from ptc.simulate.profiles import resized
-
-SHARED = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
 
 
 def _dngs(folder, n=3, profile="fullframe-high-iso", prefix="f", **changes):
@@ -51,6 +49,7 @@ def test_a_file_with_other_settings_falls_back_and_is_caught(tmp_path):
         accumulate(iter(frames))
 
 
+@pytest.mark.shared_data
 def test_packed_or_compressed_raws_are_not_strip_readable():
     assert strip_layout(str(SHARED / "single-raws" / "tinydng_colorchart.dng")) is None  # 14-bit packed
     assert strip_layout(str(SHARED / "single-raws" / "imagemeta_CRW.CRW")) is None

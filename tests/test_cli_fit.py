@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from shared import SHARED_DATA
 
 from ptc.cli import main
 from ptc.simulate import load_profile, simulate_burst, write_dng
@@ -103,9 +104,10 @@ def test_bad_input_is_one_line_exit_2_and_no_output(tmp_path, case):
     assert "Traceback" not in result.stderr and result.stdout == "" and not out.exists()
 
 
-SHARED = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+SHARED = SHARED_DATA
 
 
+@pytest.mark.shared_data
 @pytest.mark.parametrize("name", ["exiftool-stubs/Nikon.nef", "exiftool-stubs/FujiFilm.raf",
                                   "exiftool-stubs/CanonRaw.cr2", "single-raws/imagemeta_Hero8.GPR"])
 def test_real_undecodable_raw_gives_exactly_one_stderr_line(name):

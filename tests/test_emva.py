@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 import pytest
+from shared import SHARED_DATA
 
 from ptc.characterize.series import characterize_series
 from ptc.core.errors import InputError
@@ -13,7 +14,7 @@ from ptc.core.quantities import PRNU_SPLIT_KEYS
 from ptc.ingest.emva import infer_exposure_unit, is_emva_descriptor, read_descriptor, step_frames
 from ptc.simulate import load_profile, simulate_burst
 
-REFERENCE_SET = Path(__file__).resolve().parents[2] / "shared" / "data" / "emva1288-ref001-ccd12" / "EMVA1288_Data.txt"
+REFERENCE_SET = SHARED_DATA / "emva1288-ref001-ccd12" / "EMVA1288_Data.txt"
 
 
 def _write_png(path: Path, pixels: np.ndarray) -> None:
@@ -106,7 +107,7 @@ def test_a_simulated_series_on_disk_runs_end_to_end(tmp_path):
     assert "nonuniformity" in result["stages"]["ran"]
 
 
-@pytest.mark.skipif(not REFERENCE_SET.is_file(), reason="EMVA 1288 reference data set 001 not available")
+@pytest.mark.shared_data
 def test_reference_set_001_matches_its_sanity_range():
     data = read_descriptor(REFERENCE_SET)
     assert (data.bits, data.width, data.height, len(data.steps), data.exposure_unit) == (12, 640, 480, 102, "ns")

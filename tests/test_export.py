@@ -7,10 +7,10 @@ import hashlib
 import io
 import json
 import math
-from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from shared import SHARED_DATA
 
 from ptc.characterize.burst import characterize_frames
 from ptc.cli.export import command
@@ -31,7 +31,7 @@ from ptc.report.export import (
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
 
-REAL_FILE = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "noise-profiles" / \
+REAL_FILE = SHARED_DATA / "noise-profiles" / \
     "darktable-noiseprofiles-4.2.1.json"
 SIGMAS = 4.0
 
@@ -49,8 +49,6 @@ def result(simulated):
 
 @pytest.fixture(scope="module")
 def real_document():
-    if not REAL_FILE.exists():
-        pytest.skip(f"{REAL_FILE} not found")
     return json.loads(REAL_FILE.read_text(encoding="utf-8"))
 
 
@@ -98,12 +96,14 @@ def _shape(node):
             "coefficients": {(len(profile[k]), type(profile[k][0])) for k in ("a", "b")}}
 
 
+@pytest.mark.shared_data
 def test_exported_document_has_the_real_files_keys_and_types(result, real_document):
     exported = json.loads(darktable_json(darktable_document(darktable_profile(result))))
     assert _shape(exported) == _shape(real_document)
     assert list(exported["noiseprofiles"][0]["models"][0]) == list(real_document["noiseprofiles"][0]["models"][0])
 
 
+@pytest.mark.shared_data
 def test_layout_reproduces_the_real_file_line_for_line(real_document):
     written = darktable_json(real_document).splitlines()
     original = REAL_FILE.read_text(encoding="utf-8").splitlines()
@@ -115,6 +115,7 @@ def test_layout_reproduces_the_real_file_line_for_line(real_document):
             assert ours.strip() == theirs.strip()
 
 
+@pytest.mark.shared_data
 def test_merge_adds_then_replaces_and_leaves_the_input_alone(result, real_document):
     before = json.dumps(real_document)
     entry = darktable_profile(result)
@@ -163,6 +164,7 @@ def result_file(result, tmp_path):
     return path
 
 
+@pytest.mark.shared_data
 def test_cli_writes_each_format(result_file, tmp_path, real_document):
     runner = CliRunner()
     for flag, name in (("--darktable", "profile.json"), ("--csv", "points.csv"), ("--summary-csv", "summary.csv")):

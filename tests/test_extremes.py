@@ -258,7 +258,7 @@ def _tiny_float_burst(n_frames=8, gain_e_per_dn=7e4, read_e=3.0, black=1000.0, s
 
 
 def test_rounding_variance_follows_the_data_not_its_type():
-    from ptc.accumulate.moments import quantization_variance_dn2
+    from ptc.core.quantization import quantization_variance_dn2
 
     whole = np.arange(12.0).reshape(3, 4)
     assert quantization_variance_dn2(whole.astype(np.uint16)) == quantization_variance_dn2(whole) == 1.0 / 12.0

@@ -12,19 +12,18 @@ import pytest
 import rawpy
 import tifffile
 from astropy.io import fits
+from shared import SHARED_DATA as DATA
 
 from ptc.core.errors import InputError
 from ptc.ingest import Overrides, read_frame, read_info
 from ptc.ingest.fits import bayer_on_array
 from ptc.ingest.metadata import camera_name
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 RAWS = DATA / "single-raws"
 STUBS = sorted((DATA / "exiftool-stubs").glob("*"))
 SEESTAR = sorted((DATA / "seestar-s50-fits").glob("*.fit"))
 EMVA_PNG = DATA / "emva1288-ref001-ccd12" / "images" / "b_030_snap_001.png"
 
-needs_data = pytest.mark.skipif(not RAWS.is_dir(), reason="shared real-data folder not present")
 
 
 def write_dng(path: Path, pixels: np.ndarray, cfa: tuple[int, int, int, int], black_per_position,
@@ -75,7 +74,7 @@ def write_image(path: Path, pixels: np.ndarray) -> Path:
 
 # --- real raws -------------------------------------------------------------------------------
 
-@needs_data
+@pytest.mark.shared_data
 def test_tinydng_levels_pattern_and_margins_excluded():
     frame = read_frame(RAWS / "tinydng_colorchart.dng")
     info = frame.info
@@ -91,7 +90,7 @@ def test_tinydng_levels_pattern_and_margins_excluded():
     assert info.camera == "Canon EOS Kiss X4"
 
 
-@needs_data
+@pytest.mark.shared_data
 def test_crw_black_mapped_per_position_through_colour_index():
     info = read_info(RAWS / "imagemeta_CRW.CRW")
     with rawpy.imread(str(RAWS / "imagemeta_CRW.CRW")) as raw:
@@ -103,14 +102,14 @@ def test_crw_black_mapped_per_position_through_colour_index():
     assert info.iso == 100 and any("LibRaw" in note for note in info.notes)
 
 
-@needs_data
+@pytest.mark.shared_data
 def test_gopro_gpr_is_a_clear_input_error():
     with pytest.raises(InputError, match="LibRaw") as caught:
         read_frame(RAWS / "imagemeta_Hero8.GPR")
     assert caught.value.path.endswith("imagemeta_Hero8.GPR")
 
 
-@needs_data
+@pytest.mark.shared_data
 @pytest.mark.parametrize("stub", STUBS, ids=lambda p: p.name)
 def test_exiftool_stub_decodes_or_fails_clearly(stub):
     try:
@@ -185,7 +184,7 @@ def test_bad_pattern_override_and_white_below_black(tmp_path):
 
 # --- FITS ------------------------------------------------------------------------------------
 
-@needs_data
+@pytest.mark.shared_data
 def test_seestar_fits_metadata_and_true_uint16_values():
     frame = read_frame(SEESTAR[0])
     info = frame.info
@@ -233,7 +232,7 @@ def test_fits_cube_is_rejected(tmp_path):
 
 # --- PNG / TIFF via OpenImageIO --------------------------------------------------------------
 
-@needs_data
+@pytest.mark.shared_data
 def test_emva_png_is_mono_uint16_with_12_bit_values():
     frame = read_frame(EMVA_PNG)
     assert frame.info.cfa_pattern == "mono" and frame.info.format == "image"

@@ -56,3 +56,21 @@ def test_the_guard_catches_a_sensor_with_two_percent_less_gain():
     summary = next(c for c in report.comparisons if c.channel is None)
     assert summary.status == "moved" and summary.difference / summary.old.value == pytest.approx(-0.02 / 1.02,
                                                                                                  abs=0.004)
+
+
+#: Result figure → the key of the same figure in the simulator's truth.json. The simulator's full well is
+#: the pixel's; the figure a photon-transfer fit can see is where the ADC clips (saturation capacity).
+TRUTH_KEYS = {"gain_e_per_dn": "gain_e_per_dn", "read_noise_e": "read_noise_e", "read_noise_dn": "read_noise_dn",
+              "noise_floor_e": "noise_floor_e", "full_well_e": "saturation_capacity_e",
+              "dynamic_range_stops": "dynamic_range_stops"}
+
+
+def test_fit_recovers_the_simulators_truth(fitted):
+    """Independent of any regenerated baseline: each figure within 4 of its own standard errors of the
+    truth the simulator wrote beside the frames."""
+    name, result = fitted
+    truth = json.loads((FIXTURES / name / "truth.json").read_text())
+    for key, truth_key in TRUTH_KEYS.items():
+        figure = result["summary"][key]
+        z = (figure["value"] - truth[truth_key]) / figure["stderr"]
+        assert abs(z) <= 4.0, f"{name} {key}: {figure['value']:.6g} ± {figure['stderr']:.2g}, truth {truth[truth_key]:.6g}"

@@ -15,15 +15,14 @@ import numpy as np
 
 from ptc.accumulate.group import group_key
 from ptc.accumulate.moments import (
-    QUANTIZATION_VARIANCE_DN2,
     ExactMoments,
     FloatMoments,
     moments_for,
-    quantization_variance_dn2,
 )
 from ptc.core.cfa import channel_positions
 from ptc.core.errors import InputError
 from ptc.core.frame import Frame, FrameInfo
+from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2, quantization_variance_dn2
 
 # The drift reference keeps the tiles whose sampled pixels lie, in the burst's mean, between these
 # fractions of the range (at least REFERENCE_TILE_SHARE of them), unless those tiles hold fewer than
@@ -63,7 +62,7 @@ class BurstStatistics:
     reference_pixels : number of pixels in the drift reference.
     paths : source of each frame, in arrival order.
     quantization_variance_dn2 : what rounding to whole DN adds to each value's variance (1/12 DN² for
-        integer data, 0 for continuous float data; :func:`ptc.accumulate.moments.quantization_variance_dn2`).
+        integer data, 0 for continuous float data; :func:`ptc.core.quantization.quantization_variance_dn2`).
     """
 
     info: FrameInfo

@@ -16,10 +16,6 @@ import numpy as np
 
 # Pixels per tile: the inner loop works on tiles that stay in cache (x, x², two sums).
 TILE_PIXELS = 1 << 16
-# The variance rounding to whole DN adds to integer data (a uniform error over one DN), DN².
-QUANTIZATION_VARIANCE_DN2 = 1.0 / 12.0
-# Values of a float frame checked for whole numbers (a regular sample).
-QUANTIZATION_SAMPLE = 100_000
 
 
 class ExactMoments:
@@ -255,16 +251,6 @@ def _tile_sums(tiles: list[np.ndarray], tile_x: np.ndarray, tile_x2: np.ndarray,
         tile_x2 += square
     return tile_x, tile_x2
 
-
-def quantization_variance_dn2(pixels: np.ndarray) -> float:
-    """The variance (DN²) rounding adds to frames like ``pixels``: 1/12 for integer data, and for float
-    data holding only whole numbers (integer DN stored as float, e.g. BITPIX −32 FITS); 0 for
-    continuous float data, whose rounding error (~2⁻²⁴ of the value) is negligible."""
-    if pixels.dtype.kind in "ui":
-        return QUANTIZATION_VARIANCE_DN2
-    sample = pixels.reshape(-1)[::max(1, pixels.size // QUANTIZATION_SAMPLE)]
-    sample = sample[np.isfinite(sample)]
-    return QUANTIZATION_VARIANCE_DN2 if sample.size and np.array_equal(sample, np.round(sample)) else 0.0
 
 
 def moments_for(pixels: np.ndarray) -> ExactMoments | FloatMoments:

@@ -41,7 +41,6 @@ from ptc.core.cfa import channel_positions
 from ptc.core.frame import Frame, FrameInfo
 from ptc.estimate.bins import outlier_ratios
 
-QUANTIZATION_VARIANCE_DN2 = 1.0 / 12.0
 GREEN_CHANNELS = ("Gr", "Gb")
 TAPER = 0.25  # Tukey taper of the detection planes: the outer 12.5 % of each side
 SIGNAL_GRID = 64  # signal levels at which the motion test's non-Gaussian threshold is computed
@@ -511,9 +510,16 @@ def misalignment_variance(mean_dn: np.ndarray, period: tuple[int, int], residual
     return out
 
 
-def model_variance(signal_dn: np.ndarray, a: float, b: float) -> np.ndarray:
-    """Shot + read variance a·signal + b (DN²) of a preliminary fit, floored at 1/12 DN²."""
-    return np.maximum(a * signal_dn + b, QUANTIZATION_VARIANCE_DN2)
+def model_variance(signal_dn: np.ndarray, a: float, b: float, floor_dn2: float) -> np.ndarray:
+    """Shot + read variance a·signal + b (DN²) of a preliminary fit, floored at the data's quantization
+    variance ``floor_dn2`` (:func:`ptc.core.quantization.quantization_variance_dn2`; kept above zero)."""
+    return np.maximum(a * signal_dn + b, positive_floor(floor_dn2))
+
+
+def positive_floor(floor_dn2: float) -> float:
+    """The variance floor (DN²), kept above zero so that ratios to the model stay finite (continuous
+    float data has no quantization variance)."""
+    return max(floor_dn2, np.finfo(np.float64).tiny)
 
 
 def misalignment_mask(extra_variance_dn2: np.ndarray, model_variance_dn2: np.ndarray,
@@ -524,7 +530,7 @@ def misalignment_mask(extra_variance_dn2: np.ndarray, model_variance_dn2: np.nda
 
 def motion_mask(signal_dn: np.ndarray, variance_dn2: np.ndarray, n_frames: int, a: float, b: float,
                 tail_probability: float = 1e-6, dilation_px: int = 3,
-                extra_variance_dn2: np.ndarray | float = 0.0) -> np.ndarray:
+                extra_variance_dn2: np.ndarray | float = 0.0, *, floor_dn2: float) -> np.ndarray:
     """True where a pixel's temporal variance is too large for the model: local motion, grown by dilation.
 
     Parameters
@@ -540,12 +546,13 @@ def motion_mask(signal_dn: np.ndarray, variance_dn2: np.ndarray, n_frames: int, 
     dilation_px : the flagged set is grown by a disk of this radius, full-resolution pixels.
     extra_variance_dn2 : variance the model should include besides shot and read noise (e.g. the
         predicted misalignment or fixed-pattern variance), DN².
+    floor_dn2 : the data's quantization variance, DN² (the model's floor; see :func:`model_variance`).
     """
-    expected = np.maximum(a * signal_dn + b + extra_variance_dn2, QUANTIZATION_VARIANCE_DN2)
+    expected = np.maximum(a * signal_dn + b + extra_variance_dn2, positive_floor(floor_dn2))
     # the threshold ratio is smooth in the signal: computed on a grid of the model, interpolated (the
     # extra variance, Gaussian, only lowers the values' kurtosis: leaving it out errs towards leniency)
     grid = np.linspace(0.0, max(float(np.nanmax(signal_dn, initial=0.0)), 1e-9), SIGNAL_GRID)
-    model = np.maximum(a * grid + b, QUANTIZATION_VARIANCE_DN2)
+    model = model_variance(grid, a, b, floor_dn2)
     ratio = np.interp(signal_dn, grid, outlier_ratios(n_frames, tail_probability, a, grid, model))
     with np.errstate(invalid="ignore"):
         flagged = variance_dn2 > expected * ratio

@@ -58,9 +58,10 @@ from ptc.core.cfa import channel_positions
 from ptc.core.errors import InputError
 from ptc.core.frame import FrameInfo
 from ptc.core.quantities import DSNU_SPLIT_KEYS, PRNU_SPLIT_KEYS
+from ptc.core.quantization import noise_without_quantization_dn
 from ptc.core.results import Estimate, FitResult, estimate
 from ptc.estimate.defects import DEAD, GOOD, HOT, DefectParameters, Defects, defect_table, find_defects
-from ptc.estimate.fit import QUANTIZATION_VARIANCE_DN2, misfit_scale, point_variance, propagate, weighted_line
+from ptc.estimate.fit import misfit_scale, point_variance, propagate, weighted_line
 from ptc.estimate.nonuniformity import VarianceSplit, pooled, split_variance
 from ptc.estimate.pixel_maps import prnu_maps
 from ptc.ingest import Overrides, read_info
@@ -305,9 +306,11 @@ def with_gain(key: str, value_dn: float, stderr_dn: float, gain: Estimate, flags
     return estimate(key, value, se, flags)
 
 
-def read_noise(variance_dn2: float, variance_se: float, gain: Estimate, flags: list[str]) -> dict[str, Estimate]:
-    """Read noise √(σ² − 1/12) in DN and e- from a temporal variance (DN²) and its error."""
-    dn = math.sqrt(max(variance_dn2 - QUANTIZATION_VARIANCE_DN2, 0.0))
+def read_noise(variance_dn2: float, variance_se: float, gain: Estimate, flags: list[str],
+               quantization_dn2: float) -> dict[str, Estimate]:
+    """Read noise √(σ² − q) in DN and e- from a temporal variance (DN²) and its error, q the frames' own
+    quantization variance (DN²)."""
+    dn = noise_without_quantization_dn(variance_dn2, quantization_dn2)
     flags = flags + (["quantization_limited"] if dn < QUANTIZATION_LIMIT_DN else [])
     se = variance_se / (2.0 * dn) if dn > 0 else math.nan
     return {"dark_read_noise_dn": estimate("dark_read_noise_dn", dn, se, flags),
@@ -668,9 +671,11 @@ def read_noise_stage(record: _Record, bias: Reduced | None, main: list[Reduced],
     flags = ["from_bias"] if bias else (["extrapolated_to_zero_exposure"] if len(exposures) > 1
                                         else ["from_shortest_darks", "includes_dark_shot_noise"])
     channels, total = zero_exposure_variance(points, keep, slices, params.series.fit.misfit_sigma)
-    figures = read_noise(*total, gain, flags)
+    quantization_dn2 = max(r.stats.quantization_variance_dn2 for r in points)
+    figures = read_noise(*total, gain, flags, quantization_dn2)
     for key, combined in figures.items():
-        record.put(key, combined, {n: read_noise(*c, gain, flags)[key] for n, c in zip(record.channels, channels)})
+        record.put(key, combined, {n: read_noise(*c, gain, flags, quantization_dn2)[key]
+                                   for n, c in zip(record.channels, channels)})
     record.ran.append("dark_read_noise")
     record.inputs["read_noise_from"] = [r.group.label for r in points]
     if burst is not None and "read_noise_dn" in burst.summary:

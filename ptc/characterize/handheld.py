@@ -138,11 +138,12 @@ def assess(burst: BurstStatistics, record: list[FrameAlignment], align: AlignPar
                              align.misalignment_fraction)
     for _ in range(MASK_ITERATIONS):
         a, b, c = robust_model(signal, variance, drop, info, n)
-        model = model_variance(signal, a, b) + c * signal * signal
+        model = model_variance(signal, a, b, burst.quantization_variance_dn2) + c * signal * signal
         extra = misalignment_variance(mean, info.period, residuals, model / n)
         misaligned = misalignment_mask(extra, model, align.misalignment_fraction)
         moving = motion_mask(signal, variance, n, a, b, align.motion_tail_probability, align.motion_dilation_px,
-                             extra_variance_dn2=np.maximum(extra, 0.0) + c * signal * signal)
+                             extra_variance_dn2=np.maximum(extra, 0.0) + c * signal * signal,
+                             floor_dn2=burst.quantization_variance_dn2)
         drop = misaligned | moving
     removed = {"misalignment": int(np.count_nonzero(misaligned)), "motion": int(np.count_nonzero(moving)),
                "both": int(np.count_nonzero(misaligned & moving))}

@@ -27,11 +27,15 @@ import numpy as np
 from ptc.accumulate.moments import moments_for
 from ptc.core.errors import InputError
 from ptc.core.quantities import DSNU_SPLIT_KEYS, PRNU_SPLIT_KEYS
+from ptc.core.quantization import (
+    QUANTIZATION_VARIANCE_DN2,
+    noise_without_quantization_dn,
+    quantization_variance_dn2,
+)
 from ptc.core.results import ChannelResult, Estimate, FitResult, TransferPoint, estimate
 from ptc.core.version import __version__
 from ptc.estimate.bins import ChannelPoints
 from ptc.estimate.fit import (
-    QUANTIZATION_VARIANCE_DN2,
     FitParameters,
     combine_fits,
     derived_estimates,
@@ -137,6 +141,8 @@ class StepStatistics:
     mean_image, variance_image : per-pixel temporal mean and variance (ddof = 1), or None.
     row_means : per frame, row and CFA column phase the mean of the row's pixels (N × rows × period),
         when asked for (:mod:`ptc.estimate.flicker`).  row_bands : the row-band test, when it was made.
+    quantization_variance_dn2 : what rounding adds to each value's variance, from the frames themselves
+        (:func:`ptc.core.quantization.quantization_variance_dn2`).
     """
 
     n_frames: int
@@ -148,6 +154,7 @@ class StepStatistics:
     variance_image: np.ndarray | None = None
     row_means: np.ndarray | None = None
     row_bands: RowBands | None = None
+    quantization_variance_dn2: float = QUANTIZATION_VARIANCE_DN2
 
 
 @dataclass(frozen=True)
@@ -176,9 +183,10 @@ def step_statistics(frames: Iterable[np.ndarray], keep_images: bool = False,
     """Statistics of one step's frames (at least 2), accumulated exactly frame by frame (ptc.accumulate.moments).
 
     ``row_period`` (the CFA's column period): also keep every frame's row means per column phase."""
-    moments, frame_means, row_means = None, [], []
+    moments, frame_means, row_means, quantization_dn2 = None, [], [], QUANTIZATION_VARIANCE_DN2
     for pixels in frames:
-        moments = moments or moments_for(pixels)
+        if moments is None:
+            moments, quantization_dn2 = moments_for(pixels), quantization_variance_dn2(pixels)
         moments.add(pixels)
         frame_means.append(float(np.mean(pixels, dtype=np.float64)))
         if row_period:
@@ -194,7 +202,7 @@ def step_statistics(frames: Iterable[np.ndarray], keep_images: bool = False,
     return StepStatistics(n, pixels_per_frame, float(np.mean(mean_image)), variance,
                           max(frame_mean_variance - variance / pixels_per_frame, 0.0),
                           mean_image if keep_images else None, variance_image if keep_images else None,
-                          np.array(row_means) if row_period else None)
+                          np.array(row_means) if row_period else None, quantization_variance_dn2=quantization_dn2)
 
 
 def channel_statistics(stats: StepStatistics, planes: Planes, channel: int, rows: RowFlickerParameters | None,
@@ -212,7 +220,7 @@ def channel_statistics(stats: StepStatistics, planes: Planes, channel: int, rows
                                           bool(bands and bands.detected and rows.correct))
     return StepStatistics(stats.n_frames, n_pixels, float(np.mean(mean_image)), variance, drift,
                           mean_image if keep_images else None, variance_image if keep_images else None,
-                          row_means, bands)
+                          row_means, bands, quantization_variance_dn2=stats.quantization_variance_dn2)
 
 
 def constant_dark(black_dn: float, shape: tuple[int, int]) -> StepStatistics:
@@ -654,7 +662,8 @@ def dark_estimates(darks, levels: list[Level], fit, gain: Estimate, params: Seri
     flags = []
     if v0 < EMVA_DARK_VARIANCE_FLOOR_DN2:
         v0, flags = EMVA_DARK_VARIANCE_FLOOR_DN2, ["quantization_limited", "upper_limit"]
-    noise_e, noise_e_se = propagate(lambda v, k: math.sqrt(max(v - QUANTIZATION_VARIANCE_DN2, 0.0)) * k,
+    quantization_dn2 = max(s.quantization_variance_dn2 for s in stats)
+    noise_e, noise_e_se = propagate(lambda v, k: noise_without_quantization_dn(v, quantization_dn2) * k,
                                     np.array([v0, gain.value]), np.diag([v0_se ** 2, gain.stderr ** 2]))
     out = {"dark_noise_dn": estimate("dark_noise_dn", math.sqrt(v0), v0_se / (2.0 * math.sqrt(v0)), flags),
            "dark_noise_e": estimate("dark_noise_e", noise_e, noise_e_se, list(flags)),

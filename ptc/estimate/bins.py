@@ -21,9 +21,9 @@ import numpy as np
 from scipy import special
 
 from ptc.accumulate.burst import BurstStatistics
-from ptc.accumulate.moments import QUANTIZATION_VARIANCE_DN2
 from ptc.core.buffers import BufferPool
 from ptc.core.cfa import channel_positions, mean_channel_black_dn
+from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
 
 
 @dataclass(frozen=True)

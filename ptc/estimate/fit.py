@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ptc.accumulate.moments import QUANTIZATION_VARIANCE_DN2
 from ptc.core.errors import PtcError
+from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2, noise_without_quantization_dn
 from ptc.core.results import AffineFit, ChannelResult, Estimate, TransferPoint, estimate
 from ptc.estimate.bins import ChannelPoints
 
@@ -223,7 +223,7 @@ def derived_estimates(theta: np.ndarray, cov: np.ndarray, clip_signal_dn: float,
     only data with rounding can be ``quantization_limited``.
     """
     def read_dn(a, b):
-        return math.sqrt(max(b - quantization_dn2, 0.0))
+        return noise_without_quantization_dn(b, quantization_dn2)
 
     def floor_e(a, b):
         return math.sqrt(max(b, 0.0)) / a

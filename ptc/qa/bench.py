@@ -50,10 +50,11 @@ from matplotlib.ticker import NullFormatter
 from ptc.characterize.burst import Parameters, characterize_frames
 from ptc.characterize.series import characterize_series
 from ptc.core.frame import Frame
+from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2, noise_without_quantization_dn
 from ptc.ingest.emva import read_descriptor
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.capture import dark_electrons, sensor_pattern
-from ptc.simulate.profiles import QUANTIZATION_VARIANCE_DN2, Profile, resized, saturation_capacity_e
+from ptc.simulate.profiles import Profile, resized, saturation_capacity_e
 
 MIB = 2.0 ** 20
 #: Naive approach: equal-width bins of the pixel's own mean, up to this fraction of the highest mean
@@ -189,7 +190,7 @@ def naive_estimates(frames: list[Frame]) -> dict[str, float]:
     x, y = binned_means(signal, variance, NAIVE_FIT_FRACTION * float(signal.max()))
     a, b = np.polyfit(x, y, 1)
     gain = 1.0 / a
-    return {"gain_e_per_dn": gain, "read_noise_e": math.sqrt(max(b - QUANTIZATION_VARIANCE_DN2, 0.0)) * gain,
+    return {"gain_e_per_dn": gain, "read_noise_e": noise_without_quantization_dn(b, QUANTIZATION_VARIANCE_DN2) * gain,
             "full_well_e": float(signal.max()) * gain}
 
 

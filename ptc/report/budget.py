@@ -21,6 +21,7 @@ from matplotlib.figure import Figure
 
 from ptc.core.errors import InputError
 from ptc.core.quantities import QUANTITIES
+from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
 from ptc.core.results import json_safe
 from ptc.core.version import __version__
 from ptc.report.plots import DPI, FIGURE_SIZE_IN, figure_bytes
@@ -31,7 +32,7 @@ ELECTRONS = QUANTITIES["read_noise_e"].unit
 DN = QUANTITIES["read_noise_dn"].unit
 DB = QUANTITIES["dynamic_range_db"].unit
 STOPS = QUANTITIES["dynamic_range_stops"].unit
-QUANTIZATION_VARIANCE_DN2 = 1.0 / 12.0
+
 #: Where the budget is evaluated, as fractions of the saturation signal.
 LEVELS = (("black", 0.0), ("grey_18pct", 0.18), ("saturation", 1.0))
 LEVEL_LABELS = {"black": "black", "grey_18pct": "18 % grey", "saturation": "saturation"}

@@ -23,13 +23,14 @@ from typing import Any
 
 from ptc.core.errors import InputError
 from ptc.core.quantities import SUMMARY_KEYS
+from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2, noise_without_quantization_dn
 from ptc.core.version import __version__
 
 #: darktable's channels, and the ptc channels averaged into each.
 DARKTABLE_CHANNELS = (("R", ("R",)), ("G", ("Gr", "Gb")), ("B", ("B",)))
 MONO = "mono"
 DARKTABLE_VERSION = 0  # the ``version`` of darktable's noiseprofiles.json
-QUANTIZATION_VARIANCE_DN2 = 1.0 / 12.0
+
 POINT_COLUMNS = ("channel", "signal_dn", "variance_dn2", "variance_stderr_dn2", "noise_dn", "snr", "n_pixels",
                  "n_rejected", "used", "bin_low_dn", "bin_high_dn")
 
@@ -184,7 +185,7 @@ def gain_and_read_noise(a: float, b: float, range_dn: float) -> tuple[float, flo
     K = 1/(a·range); read noise = √(b·range² − 1/12)·K (quantization removed, as ``ptc fit`` does).
     """
     gain = 1.0 / (a * range_dn)
-    return gain, math.sqrt(max(b * range_dn ** 2 - QUANTIZATION_VARIANCE_DN2, 0.0)) * gain
+    return gain, noise_without_quantization_dn(b * range_dn ** 2, QUANTIZATION_VARIANCE_DN2) * gain
 
 
 def point_rows(result: dict[str, Any]) -> Iterable[dict[str, Any]]:

@@ -27,6 +27,7 @@ import numpy as np
 
 from ptc.core.errors import InputError
 from ptc.core.frame import Frame, FrameInfo
+from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
 from ptc.simulate import profiles as pr
 from ptc.simulate.scene import scene_electrons
 
@@ -231,7 +232,7 @@ def burst_truth(profile: pr.Profile, scene: str, scene_params: dict, seed: int, 
         gain_e_per_dn=profile.gain_e_per_dn,
         read_noise_e=profile.read_noise_e,
         read_noise_dn=profile.read_noise_e / profile.gain_e_per_dn,
-        quantization_variance_dn2=pr.QUANTIZATION_VARIANCE_DN2,
+        quantization_variance_dn2=QUANTIZATION_VARIANCE_DN2,
         full_well_e=profile.full_well_e,
         saturation_dn=tuple(tuple(float(v) for v in row) for row in pr.saturation_dn(profile)),
         saturation_capacity_e=pr.saturation_capacity_e(profile),

@@ -19,9 +19,9 @@ import numpy as np
 
 from ptc.core.errors import InputError
 from ptc.core.frame import BAYER_PATTERNS, bayer_layout, mono_layout
+from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
 
 MONO = "mono"
-QUANTIZATION_VARIANCE_DN2 = 1.0 / 12.0
 
 
 @dataclass(frozen=True)
