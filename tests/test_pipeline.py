@@ -181,3 +181,25 @@ def test_high_iso_read_noise_does_not_move_with_the_outlier_cut(seed):
                                                       align_mode="off")).summary["read_noise_e"]
                for tail in (1e-6, 1e-30)]
     assert abs(results[0].value - results[1].value) < 0.3 * results[0].stderr
+
+
+def test_drift_thresholds_are_parameters_recorded_in_the_json():
+    """The drift reference's thresholds are fields of DriftParameters, recorded under parameters.drift,
+    and they act: a frame at 1.6× the first one's light is part of the burst at the default ratio (2)
+    and refused at 1.5."""
+    from ptc.accumulate.burst import DriftParameters, accumulate
+    from ptc.core.frame import Frame
+
+    result, _ = _fit("phone-base", n_frames=4)
+    assert result.to_dict()["parameters"]["drift"] == {
+        "low_fraction": 0.02, "high_fraction": 0.9, "tile_share": 0.99, "min_share": 0.25,
+        "target_pixels": 1_000_000, "grid": 16, "tile_pixels": 1024, "illumination_ratio": 2.0}
+    frames, _ = simulate_burst(load_profile("phone-base"), "flat", n_frames=3, seed=3, level=0.3)
+    frames = list(frames)
+    black = frames[2].info.black_frame()
+    brighter = Frame(frames[2].info, np.rint(black + (frames[2].pixels - black) * 1.6).astype(frames[2].pixels.dtype))
+    assert accumulate([frames[0], frames[1], brighter]).n_frames == 3
+    with pytest.raises(InputError, match="illumination|light"):
+        accumulate([frames[0], frames[1], brighter], params=DriftParameters(illumination_ratio=1.5))
+    with pytest.raises(ValueError):
+        DriftParameters(low_fraction=0.5, high_fraction=0.4)

@@ -24,26 +24,44 @@ from ptc.core.errors import InputError
 from ptc.core.frame import Frame, FrameInfo
 from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2, quantization_variance_dn2
 
-# The drift reference keeps the tiles whose sampled pixels lie, in the burst's mean, between these
-# fractions of the range (at least REFERENCE_TILE_SHARE of them), unless those tiles hold fewer than
-# REFERENCE_MIN_SHARE of the sampled pixels (a dark scene with a few bright objects, e.g. stars, which
-# would make the reference track the objects rather than the light): then every tile counts.
-REFERENCE_LOW_FRACTION = 0.02
-REFERENCE_HIGH_FRACTION = 0.90
-REFERENCE_TILE_SHARE = 0.99
-REFERENCE_MIN_SHARE = 0.25
-# The reference uses every k-th row of each CFA plane, k chosen to keep about this many pixels:
-# plenty for a mean whose noise is far below any measurable drift.
-REFERENCE_TARGET_PIXELS = 1_000_000
-# Each channel's reference is split into up to REFERENCE_GRID × REFERENCE_GRID tiles of at least
-# REFERENCE_TILE_PIXELS sampled pixels; the illumination factor of a frame is the median over tiles
-# of its tile means relative to theirs over the burst, so a moving object, a star or a passing
-# cloud in a few tiles does not pass for flicker.
-REFERENCE_GRID = 16
-REFERENCE_TILE_PIXELS = 1024
-# A frame whose illumination is outside [1/ILLUMINATION_RATIO, ILLUMINATION_RATIO] × the first
-# frame's is not part of the burst (a lens-cap frame, a saturated or mis-exposed one).
-ILLUMINATION_RATIO = 2.0
+
+@dataclass(frozen=True)
+class DriftParameters:
+    """How the per-frame illumination (drift) reference is built, and which frames are not of the burst.
+
+    low_fraction, high_fraction : a sampled pixel is well exposed when its value lies between these
+        fractions of the range (black to white) — 0.02 and 0.90.
+    tile_share : a reference tile counts when at least this share of its sampled pixels is well exposed
+        in the burst's mean (0.99) ...
+    min_share : ... unless the tiles that count hold fewer than this share of all sampled pixels (0.25;
+        a dark scene with a few bright objects, e.g. stars, whose tiles would make the reference track
+        the objects rather than the light): then every tile counts.
+    target_pixels : the reference uses every k-th row of each CFA plane, k chosen to keep about this many
+        pixels (1,000,000): a mean whose noise is far below any measurable drift.
+    grid, tile_pixels : each channel's reference is split into up to grid × grid tiles (16 × 16) of at
+        least tile_pixels sampled pixels (1024); a frame's illumination factor is the median over tiles
+        of its tile means relative to theirs over the burst, so a moving object, a star or a passing
+        cloud in a few tiles does not pass for flicker.
+    illumination_ratio : a frame whose illumination is outside [1/r, r] × the first frame's (r = 2) is
+        not part of the burst (a lens-cap frame, a saturated or mis-exposed one).
+    """
+
+    low_fraction: float = 0.02
+    high_fraction: float = 0.90
+    tile_share: float = 0.99
+    min_share: float = 0.25
+    target_pixels: int = 1_000_000
+    grid: int = 16
+    tile_pixels: int = 1024
+    illumination_ratio: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.low_fraction < self.high_fraction <= 1.0:
+            raise ValueError("drift reference: need 0 <= low_fraction < high_fraction <= 1")
+        if not (0.0 < self.tile_share <= 1.0 and 0.0 <= self.min_share <= 1.0):
+            raise ValueError("drift reference: tile_share must be in (0, 1], min_share in [0, 1]")
+        if self.target_pixels < 1 or self.grid < 1 or self.tile_pixels < 1 or self.illumination_ratio <= 1.0:
+            raise ValueError("drift reference: target_pixels, grid, tile_pixels >= 1 and illumination_ratio > 1")
 
 
 class MixedSettings(InputError):
@@ -116,8 +134,8 @@ class BurstAccumulator:
     """
 
     def __init__(self, on_frame: Callable[[Frame], None] | None = None,
-                 on_reject: Callable[[InputError], None] | None = None):
-        self.on_frame, self.on_reject = on_frame, on_reject
+                 on_reject: Callable[[InputError], None] | None = None, params: DriftParameters = DriftParameters()):
+        self.on_frame, self.on_reject, self.params = on_frame, on_reject, params
         self.first: Frame | None = None
         self.moments = self.reference = self.first_signal = None
         self.held: np.ndarray | None = None  # pixels of an accepted frame not yet in the moments
@@ -138,14 +156,14 @@ class BurstAccumulator:
         try:
             if self.first is None:
                 _check_not_all_saturated(frame)
-                self.reference = drift_reference(frame)
+                self.reference = drift_reference(frame, self.params)
                 signal = self.first_signal = channel_signal(frame, self.reference)
                 self.moments = moments_for(frame.pixels)
                 self.first = frame
             else:
                 check_compatible(self.first, frame)
                 signal = channel_signal(frame, self.reference)
-                check_illumination(frame, signal, self.first, self.first_signal)
+                check_illumination(frame, signal, self.first, self.first_signal, self.params.illumination_ratio)
         except InputError as err:
             if self.on_reject is None:
                 raise
@@ -175,7 +193,7 @@ class BurstAccumulator:
         if self.held is not None:
             self.moments.add(self.held)
             self.held = None
-        usable, n_pixels = well_exposed_tiles(self.reference, self.moments, self.first.info)
+        usable, n_pixels = well_exposed_tiles(self.reference, self.moments, self.first.info, self.params)
         signals = np.asarray(self.signals, dtype=np.float64)
         signals[:, ~usable] = np.nan
         return BurstStatistics(self.first.info, self.moments, signals, n_pixels, list(self.paths),
@@ -183,16 +201,18 @@ class BurstAccumulator:
 
 
 def accumulate(frames: Iterable[Frame], on_frame: Callable[[Frame], None] | None = None,
-               on_reject: Callable[[InputError], None] | None = None) -> BurstStatistics:
+               on_reject: Callable[[InputError], None] | None = None,
+               params: DriftParameters = DriftParameters()) -> BurstStatistics:
     """Stream ``frames`` into per-pixel moments and per-frame channel means (see :class:`BurstAccumulator`)."""
-    accumulator = BurstAccumulator(on_frame, on_reject)
+    accumulator = BurstAccumulator(on_frame, on_reject, params)
     for frame in frames:
         accumulator.add(frame)
     return accumulator.statistics()
 
 
-def check_illumination(frame: Frame, signal: list[np.ndarray], first: Frame, first_signal: list[np.ndarray]) -> None:
-    """Raise InputError when ``frame``'s light differs from the first frame's by more than ILLUMINATION_RATIO.
+def check_illumination(frame: Frame, signal: list[np.ndarray], first: Frame, first_signal: list[np.ndarray],
+                       illumination_ratio: float) -> None:
+    """Raise InputError when ``frame``'s light differs from the first frame's by more than ``illumination_ratio``.
 
     The ratio is the median over channels and reference tiles (with signal > 1 DN in the first frame).
     """
@@ -201,7 +221,7 @@ def check_illumination(frame: Frame, signal: list[np.ndarray], first: Frame, fir
     if not np.isfinite(ratios).any():
         return  # no light in the first frame: nothing to compare
     ratio = float(np.nanmedian(ratios))
-    if not 1.0 / ILLUMINATION_RATIO <= ratio <= ILLUMINATION_RATIO:
+    if not 1.0 / illumination_ratio <= ratio <= illumination_ratio:
         raise InputError(frame.info.path, f"illumination {ratio:.3g}× the first frame's ({first.info.path}): "
                                           f"a black, saturated or mis-exposed frame does not belong in the burst")
 
@@ -222,25 +242,25 @@ def check_compatible(first: Frame, frame: Frame) -> None:
                                         f"{show(expected)} ({theirs.path})")
 
 
-def in_range(values: np.ndarray, black_dn: float, white_dn: float) -> np.ndarray:
-    """Values (DN, black included) well inside the range: above REFERENCE_LOW_FRACTION and below
-    REFERENCE_HIGH_FRACTION of it."""
+def in_range(values: np.ndarray, black_dn: float, white_dn: float, params: DriftParameters) -> np.ndarray:
+    """Values (DN, black included) well inside the range: above ``params.low_fraction`` and below
+    ``params.high_fraction`` of it."""
     span = white_dn - black_dn
     with np.errstate(invalid="ignore"):
-        return (values > black_dn + REFERENCE_LOW_FRACTION * span) & (values < black_dn + REFERENCE_HIGH_FRACTION * span)
+        return (values > black_dn + params.low_fraction * span) & (values < black_dn + params.high_fraction * span)
 
 
-def drift_reference(frame: Frame) -> DriftReference:
-    """The sampled pixels of each CFA plane of ``frame`` (every k-th row, about REFERENCE_TARGET_PIXELS in
-    all), in up to REFERENCE_GRID × REFERENCE_GRID tiles per channel: geometry only, so any first frame
+def drift_reference(frame: Frame, params: DriftParameters) -> DriftReference:
+    """The sampled pixels of each CFA plane of ``frame`` (every k-th row, about ``params.target_pixels`` in
+    all), in up to ``params.grid`` × ``params.grid`` tiles per channel: geometry only, so any first frame
     gives the same reference (a float frame's non-finite values are left out frame by frame, in
     :func:`channel_signal`)."""
     info = frame.info
-    step = max(1, int(frame.pixels.size // REFERENCE_TARGET_PIXELS))
+    step = max(1, int(frame.pixels.size // params.target_pixels))
     positions = channel_positions(info)
     planes = {(r, c): frame.pixels[sample_index(r, c, info.period, step)] for channel in positions for r, c in channel}
     smallest = min(p.size for p in planes.values())
-    grid = int(max(1, min(REFERENCE_GRID, np.sqrt(smallest / REFERENCE_TILE_PIXELS))))
+    grid = int(max(1, min(params.grid, np.sqrt(smallest / params.tile_pixels))))
     n_tiles = grid * grid
 
     def labelled(plane: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -249,19 +269,19 @@ def drift_reference(frame: Frame) -> DriftReference:
         labels = (rows_idx[:, None] * grid + cols_idx[None, :]).astype(np.intp).reshape(-1)
         return labels, np.bincount(labels, minlength=n_tiles + 1)[:n_tiles]
 
-    exposed = sum(int(np.count_nonzero(in_range(p, info.black_level_dn[r][c], info.white_level_dn)))
+    exposed = sum(int(np.count_nonzero(in_range(p, info.black_level_dn[r][c], info.white_level_dn, params)))
                   for (r, c), p in planes.items())
     return DriftReference(step, n_tiles, [[(r, c, *labelled(planes[r, c]), info.black_level_dn[r][c])
                                            for r, c in channel] for channel in positions],
                           exposed / max(sum(p.size for p in planes.values()), 1))
 
 
-def well_exposed_tiles(reference: DriftReference, moments: ExactMoments | FloatMoments, info: FrameInfo
-                       ) -> tuple[np.ndarray, int]:
+def well_exposed_tiles(reference: DriftReference, moments: ExactMoments | FloatMoments, info: FrameInfo,
+                       params: DriftParameters) -> tuple[np.ndarray, int]:
     """Which reference tiles count for drift, (n_channels, n_tiles) bool, and how many sampled pixels
-    they hold: the tiles with at least REFERENCE_TILE_SHARE of their pixels well exposed in the burst's
+    they hold: the tiles with at least ``params.tile_share`` of their pixels well exposed in the burst's
     per-pixel temporal mean (of the sampled pixels only) — or, when those hold fewer than
-    REFERENCE_MIN_SHARE of all sampled pixels, every tile. Depends on the burst's sums only, not on the
+    ``params.min_share`` of all sampled pixels, every tile. Depends on the burst's sums only, not on the
     order of its frames."""
     usable = np.zeros((len(reference.planes), reference.n_tiles), dtype=bool)
     totals = np.zeros_like(usable, dtype=np.int64)
@@ -269,11 +289,11 @@ def well_exposed_tiles(reference: DriftReference, moments: ExactMoments | FloatM
         good = np.zeros(reference.n_tiles + 1, dtype=np.int64)
         for r, c, labels, counts, black in planes:
             sampled_mean = moments.subset(reference.index(r, c, info.period)).mean().reshape(-1)
-            exposed = in_range(sampled_mean, black, info.white_level_dn)
+            exposed = in_range(sampled_mean, black, info.white_level_dn, params)
             good += np.bincount(labels[exposed], minlength=reference.n_tiles + 1)
             totals[channel] += counts
-        usable[channel] = good[:reference.n_tiles] >= REFERENCE_TILE_SHARE * np.maximum(totals[channel], 1)
-    if totals[usable].sum() < REFERENCE_MIN_SHARE * totals.sum():
+        usable[channel] = good[:reference.n_tiles] >= params.tile_share * np.maximum(totals[channel], 1)
+    if totals[usable].sum() < params.min_share * totals.sum():
         usable[:] = totals > 0
     return usable, int(totals[usable].sum())
 

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from ptc.accumulate.burst import BurstAccumulator, BurstStatistics, MixedSettings, accumulate
+from ptc.accumulate.burst import BurstAccumulator, BurstStatistics, DriftParameters, MixedSettings, accumulate
 from ptc.accumulate.group import check_distinct_files, group_infos, single_group
 from ptc.align.shift import AlignParameters, FrameAlignment, ShiftMeter, apply_shifts, burst_crop
 from ptc.characterize.calsets import CalibrationSets, CalsetParameters, characterize_sets, merge_into
@@ -42,6 +42,7 @@ class Parameters:
     """Everything that shapes a result; recorded in the JSON under ``parameters``.
 
     correct_drift : remove the variance added by frame-to-frame illumination drift.
+    drift : how the drift reference is built and which frames are too far from the first one's light.
     threads : frames decoded in parallel (LibRaw releases the GIL).
     align_mode : ``"auto"`` measures each frame's shift, aligns a burst that moved (whole CFA periods)
         and masks what alignment leaves; ``"off"`` treats the burst as static without looking.
@@ -53,6 +54,7 @@ class Parameters:
     binning: BinningParameters = field(default_factory=BinningParameters)
     fit: FitParameters = field(default_factory=FitParameters)
     correct_drift: bool = True
+    drift: DriftParameters = field(default_factory=DriftParameters)
     threads: int = 2
     align_mode: str = "auto"
     align: AlignParameters = field(default_factory=AlignParameters)
@@ -191,7 +193,7 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
     """
     meter = None if params.align_mode == "off" else ShiftMeter(params.align)
     frames = iter(open_frames() if meter is None else meter.stream(open_frames()))
-    accumulator = BurstAccumulator(on_frame, on_reject)
+    accumulator = BurstAccumulator(on_frame, on_reject, params.drift)
     try:
         read_frames(frames, accumulator, 1)
         pixels = accumulator.reference_share * (accumulator.first.pixels.size if accumulator.first else 0)
@@ -214,7 +216,7 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
         raise InputError(None, "the burst moved: aligning it needs frames that can be read twice (a sequence)")
     info, record = accumulator.statistics().info, meter.record
     crop = burst_crop((info.height, info.width), record, info.period)
-    burst = accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject)
+    burst = accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject, params=params.drift)
     result = characterize_burst(burst, params, record, workspace)
     if on_burst is not None:
         on_burst(burst)
