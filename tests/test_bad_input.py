@@ -441,10 +441,13 @@ def test_unusable_output_is_reported_before_any_frame_is_read(tmp_path):
 
 def test_ctrl_c_during_start_up_is_one_line_too(tmp_path):
     """The console script guards the (slow) imports: an early Ctrl-C is exit 130 with one line, no traceback."""
-    proc = subprocess.Popen([sys.executable, "-c", "from ptc.entry import run; run()", "--help"],
-                            preexec_fn=_default_sigint,
+    # the child says when the interpreter is up, so that on a loaded machine the signal cannot arrive
+    # before the console script's guard (an interpreter still starting is not ptc's start-up)
+    child = "import sys; sys.stderr.write('started\\n'); sys.stderr.flush(); from ptc.entry import run; run()"
+    proc = subprocess.Popen([sys.executable, "-c", child, "--help"], preexec_fn=_default_sigint,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(0.15)  # well inside the imports of numpy/scipy/astropy/matplotlib/rawpy
+    assert proc.stderr.readline() == "started\n"
+    time.sleep(0.05)  # well inside the imports of numpy/scipy/astropy/matplotlib/rawpy
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=30)
     if proc.returncode == 0:

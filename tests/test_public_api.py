@@ -4,7 +4,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import ptc
 from ptc.core.results import FitResult, load_result
 
 DEMO = sorted((Path(__file__).resolve().parent.parent / "fixtures" / "demo").glob("*.dng"))
@@ -16,9 +15,11 @@ def test_import_ptc_loads_no_analysis_code():
     assert loaded.strip() == "['ptc.core', 'ptc.core.version']"
 
 
-def test_characterize_is_the_documented_entry_point():
-    result = ptc.characterize([str(p) for p in DEMO])
+def test_fit_is_the_documented_entry_point():
+    import ptc.characterize.burst  # noqa: F401  (the package of flows must not shadow the entry point)
+
+    result = ptc.fit([str(p) for p in DEMO])
     assert isinstance(result, ptc.FitResult) and ptc.FitResult is FitResult
     text = result.to_json()
     assert ptc.load_result(text) == load_result(text) and ptc.load_result(text)["schema"] == "ptc.fit/1"
-    assert set(ptc.__all__) == {"characterize", "FitResult", "load_result", "__version__"}
+    assert set(ptc.__all__) == {"fit", "FitResult", "load_result", "__version__"}
