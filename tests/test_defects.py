@@ -113,3 +113,34 @@ def test_thresholds_and_table():
     assert records[(3, 4)]["kind"] == "hot" and records[(5, 6)]["kind"] == "dead"
     for r in records.values():
         assert abs(r["z"]) >= level.k - 1e-6  # z is in units of the side's (threshold − centre)/k
+
+
+def _dark_sets():
+    """Every dark set in ../shared/data: the ZWO ASI120MC-S darks per exposure, the EMVA set's dark stack."""
+    from pathlib import Path
+
+    data = Path(__file__).resolve().parents[2] / "shared" / "data"
+    zwo = sorted((data / "zwo-asi120mcs-fits").glob("Dark_*.fit"))
+    assert zwo, f"shared data missing: {data}"
+    sets = {}
+    for path in zwo:
+        sets.setdefault(path.name.split("_frame")[0], []).append(str(path))
+    sets["emva-dark-stack"] = sorted(str(p) for p in (data / "emva1288-ref001-ccd12" / "images").glob("d_s_000_snap_*.png"))[:16]
+    return sets
+
+
+@pytest.mark.shared_data
+def test_hot_and_dead_thresholds_lie_inside_the_data_range_on_every_real_dark_set():
+    """A warm CMOS's long tail of warm pixels once put the ZWO 100 s hot cut at 306 377 DN for 16-bit data."""
+    from ptc.ingest import read_frame
+
+    for name, paths in _dark_sets().items():
+        frames = [read_frame(p) for p in paths]
+        master = np.mean([f.pixels.astype(np.float64) for f in frames], axis=0)
+        found = find_defects(master, frames[0].info)
+        reach = DefectParameters().max_extrapolation
+        for level in found.levels:
+            c = level.centre_dn
+            assert 0 <= level.hot_threshold_dn <= frames[0].info.white_level_dn, (name, level)
+            assert c - reach * (c - master.min()) <= level.dead_threshold_dn <= c, (name, level)
+            assert c <= level.hot_threshold_dn <= c + reach * (master.max() - c), (name, level)

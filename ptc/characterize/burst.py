@@ -101,8 +101,9 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
     if not paths:
         if len(group_infos([read_info(p, overrides) for p in sets.flats])) > 1:
             return characterize_file_series(sets.flats, sets.darks, sets.bias, overrides, series, params.threads), None
-        raise InputError(None, "no files given: give a burst, an EMVA 1288 descriptor, or flats at several "
-                               "exposures (--flat)")
+        from ptc.characterize.twolevel import characterize_without_burst
+
+        return characterize_without_burst(sets.darks, sets.flats, sets.bias, overrides, sets.params)
     try:
         return with_sets(characterize_files(paths, overrides, params, on_frame, skip_bad, isolate, on_burst), sets,
                          overrides)

@@ -199,7 +199,7 @@ def reduce_group(group: FrameGroup) -> Reduced:
     if len(group.infos) < 2:
         raise InputError(group.infos[0].path, f"only 1 frame in {group.label}: each exposure group needs at "
                                               f"least 2 frames for a temporal variance")
-    stats = step_statistics(group.frames(), keep_images=True)
+    stats = step_statistics(group.frames(), keep_images=True, row_period=group.infos[0].period[1])
     return Reduced(group, replace(stats, mean_image=stats.mean_image.astype(np.float32),
                                   variance_image=stats.variance_image.astype(np.float32)))
 
@@ -558,6 +558,15 @@ def characterize_sets(darks: list[str], flats: list[str], bias: list[str], gain:
     read noise the darks are compared with. Raises InputError for unreadable files, mixed camera/size/CFA/
     ISO, a file given twice, or a group of one frame.
     """
+    return characterize_sets_with(darks, flats, bias, gain, overrides, params, burst)
+
+
+def characterize_sets_with(darks: list[str], flats: list[str], bias: list[str],
+                           gain: Estimate | Callable[[list[Reduced], list[Reduced], list[Reduced]], Estimate],
+                           overrides: Overrides = Overrides(), params: CalsetParameters = CalsetParameters(),
+                           burst: FitResult | None = None) -> CalibrationSets:
+    """As :func:`characterize_sets`; ``gain`` may also be a function of the reduced dark, flat and bias
+    groups (a gain measured from the sets themselves, :mod:`ptc.characterize.twolevel`)."""
     from ptc.ingest.burst import read_burst
 
     sets = {"dark": [str(p) for p in darks], "flat": [str(p) for p in flats], "bias": [str(p) for p in bias]}
@@ -571,16 +580,20 @@ def characterize_sets(darks: list[str], flats: list[str], bias: list[str], gain:
     return characterize_groups(groups["dark"], groups["flat"], groups["bias"], gain, params, burst)
 
 
-def characterize_groups(darks: list[FrameGroup], flats: list[FrameGroup], bias: list[FrameGroup], gain: Estimate,
+def characterize_groups(darks: list[FrameGroup], flats: list[FrameGroup], bias: list[FrameGroup], gain,
                         params: CalsetParameters = CalsetParameters(),
                         burst: FitResult | None = None) -> CalibrationSets:
-    """Characterize already grouped dark, flat and bias frames (e.g. the simulator's); see the module."""
+    """Characterize already grouped dark, flat and bias frames (e.g. the simulator's); see the module.
+
+    ``gain``: an Estimate (e-/DN), or a function of the reduced dark, flat and bias groups giving one."""
     everything = darks + flats + bias
     if not everything:
         raise InputError(None, "no dark, flat or bias frames given")
     check_shared_settings(everything, burst)
     info = everything[0].infos[0]
     dark_r, flat_r, bias_r = ([reduce_group(g) for g in groups] for groups in (darks, flats, bias))
+    if callable(gain):
+        gain = gain(dark_r, flat_r, bias_r)
     record = _Record(info.channel_names)
     record.inputs["groups"] = [describe_group(r) for r in dark_r + flat_r + bias_r]
     clusters, main = main_cluster(dark_r, params.temperature_spread_c)

@@ -21,6 +21,13 @@ is fitted exactly, a Gaussian gives g ≈ 0 (the MAD cut), a gamma spread (whose
 the log-normal its core suggests) a slightly high cut: fewer chance hits than FA (0.5–0.95 × FA in a
 Monte Carlo, docs/darks-and-flats.md). A tail is never taken lighter than Gaussian (g ≥ 0). Non-finite
 pixels of the master are dead.
+
+The cut always lies inside the data range: a tail model whose cut lies more than ``max_extrapolation``
+times as far from the centre as the channel's farthest value on that side (a warm CMOS's long continuum
+of warm pixels, which a log-normal of large g extrapolates far beyond any value the sensor can give: the
+ZWO ASI120MC-S 100 s darks had a hot cut at 306 377 DN for 16-bit data) is not supported by the data;
+that side then falls back to the core's Gaussian cut (the same quantile fit with g = 0), and the level
+records it (``hot_fallback``/``dead_fallback``).
 """
 
 from __future__ import annotations
@@ -49,11 +56,14 @@ class DefectParameters:
     tail_fit_z : first pass: each side's tail model is fitted to the quantiles at Φ(z), 0 ≤ z ≤ tail_fit_z
         (normal units; at 2.5 the top 0.62 % of a side, where a defect share of 0.05 % barely counts).
     tail_refit_z : second pass, on the pixels inside the first pass's cuts (the defects set aside): the
-        fit reaches min(tail_refit_z, k − 1), nearer the cut k it extrapolates to."""
+        fit reaches min(tail_refit_z, k − 1), nearer the cut k it extrapolates to.
+    max_extrapolation : a side's cut may lie at most this many times as far from the centre as the
+        channel's farthest value on that side; beyond, the core's Gaussian cut (g = 0) is used."""
 
     false_alarm: float = 1.0
     tail_fit_z: float = 2.5
     tail_refit_z: float = 3.5
+    max_extrapolation: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -82,6 +92,8 @@ class ChannelLevels:
     dead_threshold_dn: float
     hot_tail_g: float = 0.0
     dead_tail_g: float = 0.0
+    hot_fallback: bool = False
+    dead_fallback: bool = False
 
     def side_scale_dn(self, hot: bool) -> float:
         """(threshold − centre)/k on one side, DN: the scale in which the cut lies at |z| = k."""
@@ -155,11 +167,24 @@ def fit_tail(ordered: np.ndarray, side: int, fit_z: float, trimmed: float = 0.0)
     return TailModel(float(m), float(s), g)
 
 
-def cuts(ordered: np.ndarray, k: float, fit_z: float, trimmed: float = 0.0) -> tuple[float, float, float, float]:
-    """(hot threshold, dead threshold, hot g, dead g) of ascending values (DN): each side's tail model
-    (:func:`fit_tail`) at z = k."""
-    hot, dead = fit_tail(ordered, 1, fit_z, trimmed), fit_tail(ordered, -1, fit_z, trimmed)
-    return hot.quantile(k), -dead.quantile(k), hot.g, dead.g
+def cuts(ordered: np.ndarray, k: float, fit_z: float, trimmed: float = 0.0,
+         limits: tuple[float, float] = (-math.inf, math.inf)) -> tuple[float, float, float, float, bool, bool]:
+    """(hot threshold, dead threshold, hot g, dead g, hot fallback, dead fallback) of ascending values (DN):
+    each side's tail model (:func:`fit_tail`) at z = k, or the Gaussian (g = 0) fit of the same quantiles
+    when that cut lies beyond ``limits`` (lowest dead, highest hot threshold the data support)."""
+    out = []
+    for side, limit in ((1, limits[1]), (-1, -limits[0])):
+        model = fit_tail(ordered, side, fit_z, trimmed)
+        fallback = model.quantile(k) > limit
+        if fallback:
+            z = np.linspace(0.0, fit_z, TAIL_FIT_POINTS)
+            p = (special.ndtr(z) - trimmed) / (1.0 - 2.0 * trimmed)
+            q = side * sorted_quantiles(ordered, p if side > 0 else 1.0 - p)
+            (m, s_dn), _ = _tail_line(z, q, 0.0)
+            model = TailModel(float(m), float(s_dn), 0.0)
+        out.append((side * model.quantile(k), model.g, fallback))
+    (hot, hot_g, hot_fb), (dead, dead_g, dead_fb) = out
+    return hot, dead, hot_g, dead_g, hot_fb, dead_fb
 
 
 def channel_levels(name: str, values: np.ndarray, k: float, params: DefectParameters) -> ChannelLevels:
@@ -172,11 +197,13 @@ def channel_levels(name: str, values: np.ndarray, k: float, params: DefectParame
     if not ordered.size:
         return ChannelLevels(name, math.nan, math.nan, k, math.nan, math.nan)
     centre, scale = robust_level(ordered)
-    found = cuts(ordered, k, params.tail_fit_z)
+    limits = (centre - params.max_extrapolation * (centre - float(ordered[0])),
+              centre + params.max_extrapolation * (float(ordered[-1]) - centre))
+    found = cuts(ordered, k, params.tail_fit_z, limits=limits)
     refit_z = min(params.tail_refit_z, k - 1.0)
     if refit_z > params.tail_fit_z:
         core = ordered[np.searchsorted(ordered, found[1], "left"):np.searchsorted(ordered, found[0], "right")]
-        found = cuts(core, k, refit_z, float(special.ndtr(-k)))
+        found = cuts(core, k, refit_z, float(special.ndtr(-k)), limits)
     return ChannelLevels(name, centre, scale, k, *found)
 
 

@@ -1,0 +1,96 @@
+"""Gain without a burst (ptc.characterize.twolevel): one flat level + biases (Janesick), darks at several
+exposures + biases (dark-shot transfer curve), row-band flicker in the flats; on simulated truth."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from ptc.cli import main
+from ptc.simulate import load_profile, write_dng
+from ptc.simulate import profiles as pr
+from ptc.simulate.capture import capture, frame_info, sensor_pattern, stream_rng
+
+SENSOR = replace(pr.resized(load_profile("fullframe-base"), 320, 240), read_noise_e=6.0, dark_current_e_per_s=0.0,
+                 dsnu_fraction=0.0, hot_pixel_fraction=0.0, prnu_fraction=0.01)
+LIGHT_E = 20000.0
+
+
+def write_set(folder, kind, profile, n, seed, light_e=0.0, row_flicker=0.0, dark_rate=None):
+    """``n`` DNG frames of one sensor (pattern seed 0): flat light (× 1 + PRNU), optional per-frame row bands
+    (relative sd ``row_flicker`` in bands of 16 rows), dark charge at ``dark_rate`` e-/s × exposure."""
+    pattern = sensor_pattern(profile, 0)
+    shape = (profile.height, profile.width)
+    light = light_e * (1.0 + pattern.prnu)
+    dark = np.full(shape, (dark_rate or 0.0) * profile.exposure_s)
+    paths = []
+    for i in range(n):
+        rng = stream_rng(seed, 2, i)
+        bands = 1.0 + row_flicker * np.repeat(stream_rng(seed, 1, i).standard_normal(shape[0] // 16 + 1), 16)[:shape[0]]
+        pixels = capture(profile, light * bands[:, None] + dark, rng)
+        path = folder / f"{kind}-{profile.exposure_s:g}-{i:02d}.dng"
+        write_dng(path, pixels, frame_info(profile, kind, i))
+        paths.append(str(path))
+    return paths
+
+
+def run_fit(*args):
+    run = CliRunner().invoke(main, ["fit", *map(str, args), "-q", "--json"])
+    assert run.exit_code == 0, run.output
+    return json.loads(run.output)
+
+
+@pytest.fixture(scope="module")
+def bias(tmp_path_factory):
+    return write_set(tmp_path_factory.mktemp("bias"), "bias", replace(SENSOR, exposure_s=1e-4), 8, 30)
+
+
+def z(entry, truth):
+    return (entry["value"] - truth) / entry["stderr"]
+
+
+def test_one_flat_level_and_biases_give_the_gain_within_4_sigma(tmp_path, bias):
+    flats = write_set(tmp_path, "flat", replace(SENSOR, exposure_s=0.01), 8, 20, LIGHT_E)
+    data = run_fit("--flat", *flats, "--bias", *bias)
+    gain = data["summary"]["gain_e_per_dn"]
+    assert abs(z(gain, SENSOR.gain_e_per_dn)) < 4 and gain["stderr"] / gain["value"] < 0.01
+    assert "two_level" in gain["flags"] and data["inputs"]["method"]["gain_e_per_dn"].startswith("two levels")
+    assert abs(z(data["summary"]["dark_read_noise_e"], SENSOR.read_noise_e)) < 4
+    assert abs(z(data["summary"]["prnu_percent"], 100 * SENSOR.prnu_fraction)) < 4
+    assert not data["inputs"]["row_flicker"]["detected"]
+
+
+def test_row_band_flicker_is_named_and_removed(tmp_path, bias):
+    flats = write_set(tmp_path, "flat", replace(SENSOR, exposure_s=0.01), 8, 21, LIGHT_E, row_flicker=0.05)
+    data = run_fit("--flat", *flats, "--bias", *bias)
+    gain = data["summary"]["gain_e_per_dn"]
+    assert abs(gain["value"] / SENSOR.gain_e_per_dn - 1) < 0.02
+    assert "row_flicker" in gain["flags"] and data["inputs"]["row_flicker"]["detected"]
+    run = CliRunner().invoke(main, ["fit", "--flat", *flats, "--bias", *bias, "-q"])
+    assert "row_flicker: rolling-shutter flicker bands" in run.output
+
+
+def test_darks_at_several_exposures_and_biases_give_dark_current_read_noise_and_gain(tmp_path, bias):
+    darks = []
+    for t in (10.0, 40.0, 80.0):
+        darks += write_set(tmp_path, "dark", replace(SENSOR, exposure_s=t), 6, int(t), dark_rate=200.0)
+    data = run_fit("--dark", *darks, "--bias", *bias)
+    s = data["summary"]
+    assert abs(z(s["gain_e_per_dn"], SENSOR.gain_e_per_dn)) < 4
+    assert abs(z(s["dark_current_e_per_s"], 200.0)) < 4 and abs(z(s["dark_read_noise_e"], SENSOR.read_noise_e)) < 4
+    assert data["inputs"]["method"]["gain_e_per_dn"].startswith("dark-shot transfer curve")
+
+
+def test_darks_too_faint_for_a_dark_shot_gain_withhold_it(tmp_path, bias):
+    darks = []
+    for t in (1.0, 2.0):
+        darks += write_set(tmp_path, "dark", replace(SENSOR, exposure_s=t), 4, int(t), dark_rate=0.5)
+    data = run_fit("--dark", *darks, "--bias", *bias)
+    assert data["summary"]["gain_e_per_dn"]["value"] is None
+    assert "not_measured" in data["summary"]["gain_e_per_dn"]["flags"]
+    assert any(s["stage"] == "gain" for s in data["stages"]["skipped"])
+    assert data["summary"]["dark_read_noise_dn"]["value"] > 0
