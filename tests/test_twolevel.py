@@ -94,3 +94,5 @@ def test_darks_too_faint_for_a_dark_shot_gain_withhold_it(tmp_path, bias):
     assert "not_measured" in data["summary"]["gain_e_per_dn"]["flags"]
     assert any(s["stage"] == "gain" for s in data["stages"]["skipped"])
     assert data["summary"]["dark_read_noise_dn"]["value"] > 0
+    text = CliRunner().invoke(main, ["fit", "--dark", *darks, "--bias", *bias, "-q"])
+    assert text.exit_code == 0 and "withheld" in text.output, text.output

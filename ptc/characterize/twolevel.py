@@ -200,11 +200,9 @@ def dark_transfer_result(darks: list[Reduced], bias: Reduced | None, planes: Pla
         fit = AffineFit(a=1.0 / k if withheld is None else math.nan, b=variance,
                         cov=[[(records[c]["gain_stderr"] / k ** 2) ** 2 if withheld is None else math.nan, 0.0],
                              [0.0, 0.0]], chi2=0.0, dof=0, signal_range_dn=(0.0, 0.0), flags=["dark_shot_transfer"])
-        channels.append(ChannelResult(name=name, estimates={"gain_e_per_dn": estimate(
-            "gain_e_per_dn", k if withheld is None else math.nan,
-            records[c]["gain_stderr"] if withheld is None else math.nan, list(gain.flags))},
-            black_level_dn=black, clip_level_dn=white_dn, n_pixels=int(planes.image(reference.stats.mean_image, c).size),
-            fit=fit, points=[]))
+        channels.append(ChannelResult(name=name, estimates=dark_figures(fit, white_dn - black, params, gain.flags),
+                                      black_level_dn=black, clip_level_dn=white_dn,
+                                      n_pixels=int(planes.image(reference.stats.mean_image, c).size), fit=fit, points=[]))
     record = dict(inputs)
     record["method"] = {"gain_e_per_dn": ("dark-shot transfer curve: slope of the dark mean / slope of the dark "
                                           "variance against exposure" if withheld is None else f"withheld: {withheld}"),
@@ -214,11 +212,31 @@ def dark_transfer_result(darks: list[Reduced], bias: Reduced | None, planes: Pla
     skipped = [{"stage": "fit", "reason": "no flats: gain from the darks' shot noise (dark-shot transfer curve)"}]
     if withheld:
         skipped.append({"stage": "gain", "reason": withheld})
-    return FitResult(summary={"gain_e_per_dn": gain}, channels=channels, inputs=record,
+    b = float(np.mean([ch.fit.b for ch in channels]))
+    black = float(np.mean([ch.black_level_dn for ch in channels]))
+    combined = AffineFit(a=1.0 / gain.value, b=b, cov=[[(gain.stderr / gain.value ** 2) ** 2, 0.0], [0.0, 0.0]],
+                         chi2=0.0, dof=0, signal_range_dn=(0.0, 0.0), flags=["dark_shot_transfer"])
+    summary = dark_figures(combined, white_dn - black, params, gain.flags)
+    summary["gain_e_per_dn"] = gain
+    return FitResult(summary=summary, channels=channels, inputs=record,
                      parameters={"two_level": {"min_dark_slope_sigma": params.min_dark_slope_sigma,
                                                "row_flicker": vars(params.row_flicker)}},
                      stages={"ran": ["ingest", "group", "accumulate", *(["dark_shot_gain"] if not withheld else [])],
                              "skipped": skipped, "checks": []}, ptc_version=__version__)
+
+
+def dark_figures(fit: AffineFit, span_dn: float, params: TwoLevelParameters, flags: list[str]) -> dict[str, Estimate]:
+    """The burst figures (gain, read noise, floor, full well, DR, SNR) of a dark-shot (a, b), the read noise
+    from the biases' variance b (no error of its own here: the sets' ``dark_read_noise`` has it); all NaN and
+    ``not_measured`` when the gain is withheld."""
+    from ptc.core.quantities import SUMMARY_KEYS
+
+    if not math.isfinite(fit.a):
+        return {key: estimate(key, math.nan, math.nan, ["not_measured"]) for key in SUMMARY_KEYS}
+    out = derived_estimates(np.array([fit.a, fit.b]), np.asarray(fit.cov), span_dn, span_dn, params.fit, fit.flags,
+                            QUANTIZATION_VARIANCE_DN2)
+    out["gain_e_per_dn"].flags.extend(f for f in flags if f not in out["gain_e_per_dn"].flags)
+    return out
 
 
 def characterize_without_burst(darks: list[str], flats: list[str], bias: list[str], overrides=None,
