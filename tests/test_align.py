@@ -57,6 +57,7 @@ def aligned(handheld):
     return moments, info, record, crop
 
 
+@pytest.mark.slow
 def test_shifts_recovered_within_stated_precision():
     errors = []
     for seed in (1, 2):

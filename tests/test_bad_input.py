@@ -123,6 +123,7 @@ def test_truncated_dng_at_several_points(tmp_path):
         assert "truncated" in line or "LibRaw" in line
 
 
+@pytest.mark.slow
 def test_truncated_dng_in_a_real_process_is_one_line(tmp_path):
     _, data = _dng(tmp_path)
     path = tmp_path / "cut.dng"
@@ -203,6 +204,7 @@ def test_absurd_dng_through_the_cli(tmp_path):
 
 # --- real files LibRaw cannot use ------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.shared_data
 def test_gopro_gpr_in_a_real_process(tmp_path):
     path = SHARED / "single-raws" / "imagemeta_Hero8.GPR"
@@ -288,6 +290,7 @@ def test_bad_fits_through_the_cli(tmp_path):
 
 # --- sets of frames --------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_two_cameras_are_refused_naming_both_groups(tmp_path):
     a = _burst(tmp_path, n=2, prefix="a")
     b = _burst(tmp_path, n=2, prefix="b", camera_model="Other Cam")
@@ -327,6 +330,7 @@ def test_fifo_is_refused_by_the_reader_without_opening_it(tmp_path):
             read(fifo)
 
 
+@pytest.mark.slow
 def test_fifo_in_a_burst_is_refused_without_opening_it(tmp_path):
     import threading
 
@@ -385,6 +389,7 @@ def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+@pytest.mark.slow
 def test_ctrl_c_while_reading_exits_130_one_line_no_output(tmp_path):
     paths = _burst(tmp_path, n=16, width=512, height=384)
     out = tmp_path / "out.json"

@@ -33,6 +33,7 @@ def quick_run(tmp_path_factory):
     return folder, result
 
 
+@pytest.mark.slow
 def test_quick_run_succeeds_and_prints_the_tables(quick_run):
     _, result = quick_run
     assert result.exit_code == 0

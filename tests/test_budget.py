@@ -152,6 +152,7 @@ def test_figure_has_a_bar_per_level_and_source_and_is_deterministic(result):
     assert Image.open(io.BytesIO(first)).size == (880, 550)
 
 
+@pytest.mark.slow
 def test_report_has_budget_tables_and_figure_or_says_why_not(result, tmp_path):
     section = html_budget_section(result)
     assert "<table>" in section and "18 % grey" in section

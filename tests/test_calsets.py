@@ -185,6 +185,7 @@ def test_files_grouped_by_exposure_and_merged_into_a_burst(tmp_path):
     assert "dsnu_e" in data["channels"][0] and data["inputs"]["calibration_sets"]["prnu_from"]
 
 
+@pytest.mark.slow
 def test_hot_pixels_and_dsnu_on_a_skewed_dark_current():
     """fullframe-base's 40 % gamma DSNU (a long right tail of ordinary pixels) with 0.05 % hot pixels:
     recall and precision ≥ 99 % (1 MP: 500 hot pixels, so ≤ 5 chance hits, P(Poisson(1) > 5) < 1e-3), and
@@ -205,6 +206,7 @@ def test_hot_pixels_and_dsnu_on_a_skewed_dark_current():
         assert within(figures["dsnu_e"], float(np.std(plane[keep], ddof=1))), name
 
 
+@pytest.mark.slow
 def test_row_column_and_pixel_parts_of_dsnu_and_prnu():
     """EMVA 1288 Release 4 split on a sensor with row and column patterns in its dark current and its
     sensitivity: each part, per channel and combined, within 4 standard errors of the population value."""

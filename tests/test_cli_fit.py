@@ -110,6 +110,7 @@ SHARED = SHARED_DATA
 @pytest.mark.shared_data
 @pytest.mark.parametrize("name", ["exiftool-stubs/Nikon.nef", "exiftool-stubs/FujiFilm.raf",
                                   "exiftool-stubs/CanonRaw.cr2", "single-raws/imagemeta_Hero8.GPR"])
+@pytest.mark.slow
 def test_real_undecodable_raw_gives_exactly_one_stderr_line(name):
     """In a real process LibRaw's own C-level messages are silenced: one line, ours."""
     import subprocess
@@ -125,6 +126,7 @@ def test_real_undecodable_raw_gives_exactly_one_stderr_line(name):
     assert proc.stdout == ""
 
 
+@pytest.mark.slow
 def test_report_option_writes_the_page_and_keeps_json_alone_on_stdout(tmp_path):
     paths, _ = _write_burst(tmp_path, n=3)
     folder = tmp_path / "report"

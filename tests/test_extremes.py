@@ -153,6 +153,7 @@ def many_small_frames():
     return burst, totals, peak
 
 
+@pytest.mark.slow
 def test_ten_thousand_small_frames_accumulate_exactly_in_bounded_memory(many_small_frames):
     burst, (sum_x, sum_x2), peak = many_small_frames
     m = burst.moments

@@ -41,6 +41,7 @@ def test_channels_and_black_levels_follow_the_cfa():
     assert black == {"R": r, "Gr": gr, "Gb": gb, "B": b}
 
 
+@pytest.mark.slow
 def test_standard_errors_are_honest_over_seeds():
     """Spread of estimates over seeds matches the reported standard error within ±30 %."""
     profile = load_profile("phone-base")

@@ -151,6 +151,7 @@ def result_file(result, tmp_path):
     return path
 
 
+@pytest.mark.slow
 def test_cli_writes_the_report_then_refuses_the_non_empty_folder_unless_forced(result_file, tmp_path):
     out = tmp_path / "new" / "report"
     run = _run(result_file, "-o", out)
@@ -169,6 +170,7 @@ def test_cli_writes_the_report_then_refuses_the_non_empty_folder_unless_forced(r
     assert (out / "notes.txt").read_text() == "mine"
 
 
+@pytest.mark.slow
 def test_cli_svg_format_writes_svg_files_and_embeds_them(result_file, tmp_path):
     run = _run(result_file, "-o", tmp_path / "svg", "--format", "svg")
     assert run.exit_code == 0, run.output

@@ -232,6 +232,7 @@ def test_every_pixel_figure_renders_valid_png_in_the_channel_colours(pixel_data,
     assert int(np.count_nonzero(pixel_data.defect_mask == 1)) > 0
 
 
+@pytest.mark.slow
 def test_pixel_figures_give_the_same_bytes_twice(pixel_data, pixel_images):
     assert maps.render_pixel_plots(pixel_data)[0] == pixel_images[0]
 

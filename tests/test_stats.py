@@ -75,6 +75,7 @@ def test_frame_order_does_not_change_exact_results(order):
 @settings(max_examples=25, deadline=None)
 @given(st.lists(st.tuples(st.integers(1, 4), st.sampled_from([255, 4095, 16383, 46340, 46341, 65535])),
                 min_size=1, max_size=40))
+@pytest.mark.slow
 def test_sums_are_exact_however_frames_are_grouped_and_whatever_their_peaks(calls):
     """Frames added singly or several per call, with peaks that fill the uint32 block of squares at
     different rates (12/14-bit: many frames per block; > 46 340 DN: straight to the uint64 total),
