@@ -204,3 +204,16 @@ def test_drift_thresholds_are_parameters_recorded_in_the_json():
         accumulate([frames[0], frames[1], brighter], params=DriftParameters(illumination_ratio=1.5))
     with pytest.raises(ValueError):
         DriftParameters(low_fraction=0.5, high_fraction=0.4)
+
+
+def test_precision_planning_is_a_recorded_parameter_that_acts():
+    """A larger bound inflation plans more frames for the same target; the factors are in the JSON."""
+    from ptc.estimate.precision import PrecisionParameters, frames_needed
+
+    assert frames_needed(1e5, 0.005, PrecisionParameters(bound_inflation=1.5)) > frames_needed(1e5, 0.005)
+    assert frames_needed(10.0, 0.5, PrecisionParameters(min_frames=5)) == 5
+    result, _ = _fit("phone-base", n_frames=4)
+    assert result.to_dict()["parameters"]["precision_planning"] == {
+        "bound_inflation": 1.15, "top_up_margin": 1.05, "min_frames": 2}
+    with pytest.raises(ValueError):
+        PrecisionParameters(min_frames=1)

@@ -31,7 +31,7 @@ from ptc.estimate.fit import (
     derived_estimates,
     fit_channel,
 )
-from ptc.estimate.precision import frames_needed, more_frames, read_frames
+from ptc.estimate.precision import PrecisionParameters, frames_needed, more_frames, read_frames
 from ptc.ingest import Frame, Overrides, read_info
 from ptc.ingest.burst import pool_capacity, read_burst
 from ptc.ingest.emva import is_emva_descriptor, read_descriptor
@@ -49,6 +49,7 @@ class Parameters:
     align : alignment thresholds.
     precision : target relative standard error of the gain (e.g. 0.005); frames are read only until it
         is reached (None: read every frame).
+    precision_planning : how many frames a precision target is planned to need.
     """
 
     binning: BinningParameters = field(default_factory=BinningParameters)
@@ -59,6 +60,7 @@ class Parameters:
     align_mode: str = "auto"
     align: AlignParameters = field(default_factory=AlignParameters)
     precision: float | None = None
+    precision_planning: PrecisionParameters = field(default_factory=PrecisionParameters)
 
 
 @dataclass(frozen=True)
@@ -198,13 +200,15 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
     try:
         read_frames(frames, accumulator, 1)
         pixels = accumulator.reference_share * (accumulator.first.pixels.size if accumulator.first else 0)
-        exhausted = not read_frames(frames, accumulator, frames_needed(pixels, params.precision) - 1)
+        needed = frames_needed(pixels, params.precision, params.precision_planning)
+        exhausted = not read_frames(frames, accumulator, needed - 1)
         if meter is None or not burst_moved(meter.record, params.align):
             result = characterize_burst(accumulator.statistics(), params, alignment_record(meter), workspace)
             while not exhausted and precision_short(result, params.precision):
                 achieved = relative_gain_error(result)
                 exhausted = not read_frames(frames, accumulator,
-                                            more_frames(accumulator.n_frames, achieved, params.precision))
+                                            more_frames(accumulator.n_frames, achieved, params.precision,
+                                                        params.precision_planning))
                 result = characterize_burst(accumulator.statistics(), params, alignment_record(meter), workspace)
             if on_burst is not None:
                 on_burst(accumulator.statistics())

@@ -10,28 +10,47 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 from ptc.accumulate.burst import BurstAccumulator
 from ptc.core.frame import Frame
 
-# The achieved error is a little above the bound (pixels in clipped/excluded bins, weights): plan for it.
-BOUND_INFLATION = 1.15
-MIN_FRAMES = 2
+
+@dataclass(frozen=True)
+class PrecisionParameters:
+    """How a precision target is planned (recorded in the JSON under ``parameters.precision_planning``).
+
+    bound_inflation : the achieved gain error is a little above the bound (pixels in clipped or excluded
+        bins, weights): the first plan assumes this factor times the bound (1.15; measured 1.04–1.14).
+    top_up_margin : when a fit falls short, the frames added assume the error falls as 1/√(N−1), times
+        this margin (1.05) so that one top-up usually suffices.
+    min_frames : never fewer frames than this (2: a temporal variance needs two).
+    """
+
+    bound_inflation: float = 1.15
+    top_up_margin: float = 1.05
+    min_frames: int = 2
+
+    def __post_init__(self) -> None:
+        if self.bound_inflation < 1.0 or self.top_up_margin < 1.0 or self.min_frames < 2:
+            raise ValueError("precision planning: bound_inflation, top_up_margin >= 1 and min_frames >= 2")
 
 
-def frames_needed(usable_pixels: float, target_relative_stderr: float | None) -> float:
+def frames_needed(usable_pixels: float, target_relative_stderr: float | None,
+                  params: PrecisionParameters = PrecisionParameters()) -> float:
     """Frames for the gain's relative standard error to reach the target (inf without a target)."""
     if target_relative_stderr is None:
         return math.inf
     if usable_pixels <= 0:
         return math.inf
-    n = 1.0 + 2.0 * BOUND_INFLATION ** 2 / (usable_pixels * target_relative_stderr ** 2)
-    return float(max(MIN_FRAMES, math.ceil(n)))
+    n = 1.0 + 2.0 * params.bound_inflation ** 2 / (usable_pixels * target_relative_stderr ** 2)
+    return float(max(params.min_frames, math.ceil(n)))
 
 
-def more_frames(n_frames: int, achieved: float, target: float) -> int:
+def more_frames(n_frames: int, achieved: float, target: float,
+                params: PrecisionParameters = PrecisionParameters()) -> int:
     """Frames to add when ``n_frames`` gave relative error ``achieved`` but ``target`` was asked (≥ 1)."""
-    wanted = 1.0 + (n_frames - 1) * (achieved / target) ** 2 * 1.05
+    wanted = 1.0 + (n_frames - 1) * (achieved / target) ** 2 * params.top_up_margin
     return max(1, math.ceil(wanted) - n_frames)
 
 
