@@ -210,7 +210,7 @@ def test_precision_planning_is_a_recorded_parameter_that_acts():
     """A larger bound inflation plans more frames for the same target; the factors are in the JSON."""
     from ptc.estimate.precision import PrecisionParameters, frames_needed
 
-    assert frames_needed(1e5, 0.005, PrecisionParameters(bound_inflation=1.5)) > frames_needed(1e5, 0.005)
+    assert frames_needed(1e4, 0.005, PrecisionParameters(bound_inflation=1.5)) > frames_needed(1e4, 0.005)
     assert frames_needed(10.0, 0.5, PrecisionParameters(min_frames=5)) == 5
     result, _ = _fit("phone-base", n_frames=4)
     assert result.to_dict()["parameters"]["precision_planning"] == {
