@@ -10,7 +10,8 @@ from ptc.characterize.burst import CalibrationInputs, Parameters, characterize_w
 from ptc.characterize.calsets import CalsetParameters
 from ptc.characterize.series import SeriesParameters
 from ptc.cli.common import GreedyOption, expand_paths, handle_errors, override_options, overrides_from, progress_bar
-from ptc.core.atomic import check_target, write_atomically
+from ptc.cli.options import check_outputs, progress_options, result_outputs
+from ptc.core.atomic import write_atomically
 from ptc.estimate.bins import BinningParameters
 from ptc.estimate.defects import defects_text
 from ptc.estimate.fit import FitParameters
@@ -20,11 +21,7 @@ from ptc.report.text import full_report
 
 @click.command("fit")
 @click.argument("files", nargs=-1, required=False, type=click.Path(dir_okay=True))
-@click.option("--json", "as_json", is_flag=True, help="Print the ptc.fit/1 JSON object on stdout (nothing else).")
-@click.option("-o", "--output", type=click.Path(), default=None, help="Also write the JSON result to this file.")
-@click.option("--report", "report_dir", type=click.Path(), default=None,
-              help="Also write plots and a self-contained HTML report into this folder.")
-@click.option("--force", is_flag=True, help="Overwrite an existing output file (or reuse a non-empty report folder).")
+@result_outputs("ptc.fit/1")
 @override_options
 @click.option("--bins", "n_bins", type=click.IntRange(8, 1000), default=BinningParameters.n_bins, show_default=True,
               help="Photon-transfer bins, spaced evenly in √signal.")
@@ -62,8 +59,7 @@ from ptc.report.text import full_report
 @click.option("--isolate", is_flag=True,
               help="Decode each file in a separate process: a decoder crash on a hostile file becomes that "
                    "file's error instead of ending the run (slower).")
-@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-@click.option("-v", "--verbose", is_flag=True, help="One line per stage on stderr: what ran, what was skipped and why.")
+@progress_options
 @handle_errors
 def command(files, as_json, output, report_dir, force, darks, flats, biases, prnu_highpass, defect_false_alarm,
             defects_csv, black_dn, white_dn, pattern, exposure_s, n_bins, min_bin_pixels,
@@ -88,13 +84,7 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
         precision=parse_fraction(precision, "--precision"),
     )
     overrides = overrides_from(black_dn, white_dn, pattern, exposure_s)
-    if output:
-        check_target(output, force)
-    if report_dir:
-        from ptc.report.html import check_folder  # matplotlib only when a report is wanted
-        check_folder(report_dir, force)
-    if defects_csv:
-        check_target(defects_csv, force)
+    check_outputs(output, report_dir, force, defects_csv)
     sets = CalibrationInputs(expand_paths(darks), expand_paths(flats), expand_paths(biases),
                              CalsetParameters(prnu_highpass_px=prnu_highpass, false_alarm=defect_false_alarm,
                                               threads=threads))
