@@ -121,6 +121,45 @@ def sample_index(r: int, c: int, period: tuple[int, int], row_step: int) -> tupl
     return np.s_[r::period[0] * row_step, c::period[1]]
 
 
+@dataclass
+class BurstHead:
+    """What every frame of a burst is checked and measured against: the first frame, its drift reference,
+    its per-tile signal (DN) and the drift parameters they were made with. Parts of one burst accumulated
+    apart share it (:meth:`BurstAccumulator.following`)."""
+
+    first: Frame
+    reference: DriftReference
+    first_signal: list[np.ndarray]
+    params: DriftParameters
+
+
+@dataclass
+class BurstPart:
+    """Consecutive frames of a burst accumulated on their own (e.g. by one task on a cluster).
+
+    moments : their per-pixel sums (merge only exact ones: float moments do not merge bit-exactly).
+    signals, paths : per frame, in arrival order, as in :class:`BurstAccumulator`.
+
+    Parts merged in frame order give the burst's statistics bit for bit, whatever the split: the sums
+    are exact integers and the per-frame lists are concatenated in order.
+    """
+
+    moments: ExactMoments | FloatMoments
+    signals: list[list[np.ndarray]]
+    paths: list[str]
+
+    def merge(self, later: BurstPart) -> BurstPart:
+        """Fold the part of the frames that follow this one's into it (exact); returns self.
+
+        Raises ValueError for float data: Chan's merge of float moments is not the one-pass sum bit for bit."""
+        if not isinstance(self.moments, ExactMoments) or not isinstance(later.moments, ExactMoments):
+            raise ValueError("only exact (integer) moments merge bit-exactly")
+        self.moments.merge(later.moments)
+        self.signals += later.signals
+        self.paths += later.paths
+        return self
+
+
 class BurstAccumulator:
     """Frames in, :class:`BurstStatistics` out, one frame at a time (so a caller may stop early).
 
@@ -141,6 +180,26 @@ class BurstAccumulator:
         self.held: np.ndarray | None = None  # pixels of an accepted frame not yet in the moments
         self.signals: list[list[np.ndarray]] = []
         self.paths: list[str] = []
+
+    @classmethod
+    def following(cls, head: BurstHead, with_first: bool = False, on_frame: Callable[[Frame], None] | None = None,
+                  on_reject: Callable[[InputError], None] | None = None) -> BurstAccumulator:
+        """An accumulator for one part of a burst accumulated in parts: its frames are checked against
+        ``head``'s first frame as if it had been added; with ``with_first`` that frame is this part's first
+        (summed and listed, as :meth:`add` would), otherwise it belongs to another part."""
+        accumulator = cls(on_frame, on_reject, head.params)
+        accumulator.first, accumulator.reference, accumulator.first_signal = head.first, head.reference, head.first_signal
+        accumulator.moments = moments_for(head.first.pixels)
+        if with_first:
+            accumulator._add_pixels(head.first.pixels)
+            accumulator.signals.append(head.first_signal)
+            accumulator.paths.append(head.first.info.path)
+        return accumulator
+
+    @property
+    def head(self) -> BurstHead:
+        """The first frame and what was derived from it (after at least one frame was added)."""
+        return BurstHead(self.first, self.reference, self.first_signal, self.params)
 
     @property
     def n_frames(self) -> int:
@@ -190,14 +249,26 @@ class BurstAccumulator:
         may be added afterwards and the statistics taken again."""
         if self.first is None:
             raise InputError(None, "no usable frames given")
+        return burst_statistics(self.head, self.part())
+
+    def part(self) -> BurstPart:
+        """The frames added so far as a :class:`BurstPart` (sharing this accumulator's sums)."""
         if self.held is not None:
             self.moments.add(self.held)
             self.held = None
-        usable, n_pixels = well_exposed_tiles(self.reference, self.moments, self.first.info, self.params)
-        signals = np.asarray(self.signals, dtype=np.float64)
-        signals[:, ~usable] = np.nan
-        return BurstStatistics(self.first.info, self.moments, signals, n_pixels, list(self.paths),
-                               quantization_variance_dn2(self.first.pixels))
+        return BurstPart(self.moments, self.signals, self.paths)
+
+
+def burst_statistics(head: BurstHead, part: BurstPart) -> BurstStatistics:
+    """The statistics of a burst from its head and all its frames' part (one, or several merged in order).
+    A part with no frames (every frame refused) is an InputError."""
+    if not part.paths:
+        raise InputError(None, "no usable frames given")
+    usable, n_pixels = well_exposed_tiles(head.reference, part.moments, head.first.info, head.params)
+    signals = np.asarray(part.signals, dtype=np.float64)
+    signals[:, ~usable] = np.nan
+    return BurstStatistics(head.first.info, part.moments, signals, n_pixels, list(part.paths),
+                           quantization_variance_dn2(head.first.pixels))
 
 
 def accumulate(frames: Iterable[Frame], on_frame: Callable[[Frame], None] | None = None,

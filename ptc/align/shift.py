@@ -391,6 +391,15 @@ class FrameAlignment:
     measured: bool = True
 
 
+@dataclass(frozen=True)
+class MeterHead:
+    """What shift measurement keeps of a burst's first frame: its :class:`Reference`, pixel shape and CFA period."""
+
+    reference: Reference
+    shape: tuple[int, int]
+    period: tuple[int, int]
+
+
 class ShiftMeter:
     """Pass 1's shift measurement, in a worker thread beside the accumulation.
 
@@ -400,10 +409,13 @@ class ShiftMeter:
     pending estimates and returns one :class:`FrameAlignment` per measured frame, in arrival order.
     Frames whose shift exceeds ``params.max_shift_px`` are marked unused; frames of another size or
     CFA period are passed on unmeasured (the accumulation that consumes them names the mismatch).
+
+    With ``head`` (another meter's :attr:`head`) the frames are the later ones of a burst measured in
+    parts: each is measured against that first frame, and the record holds only these frames.
     """
 
-    def __init__(self, params: AlignParameters, max_pending: int = 2):
-        self.params, self.max_pending = params, max_pending
+    def __init__(self, params: AlignParameters, max_pending: int = 2, head: MeterHead | None = None):
+        self.params, self.max_pending, self.head = params, max_pending, head
         self._record: list[FrameAlignment] = []
         self._pending: deque = deque()  # (frame info, future of its Shift)
 
@@ -415,20 +427,20 @@ class ShiftMeter:
         return self._record
 
     def stream(self, frames: Iterable[Frame]) -> Iterator[Frame]:
-        reference = first = None
         # The refinement's small matrix products (scikit-image's upsampled DFT) gain nothing from BLAS
         # threads, whose spin-waiting took ~15 % of the CPU beside the accumulation: one thread.
         with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(max_workers=1) as worker:
             for frame in frames:
-                if reference is None:
-                    reference, first = make_reference(frame.pixels, frame.info, self.params), frame
+                if self.head is None:
+                    self.head = MeterHead(make_reference(frame.pixels, frame.info, self.params), frame.pixels.shape,
+                                          frame.info.period)
                     self._record.append(self._entry(frame.info, Shift(0.0, 0.0, 0.0)))
-                elif frame.pixels.shape != first.pixels.shape or frame.info.period != first.info.period:
+                elif frame.pixels.shape != self.head.shape or frame.info.period != self.head.period:
                     yield frame
                     continue
                 else:
                     self._pending.append((frame.info, worker.submit(
-                        estimate_shift, reference, frame.pixels, frame.info, self.params.upsample_factor)))
+                        estimate_shift, self.head.reference, frame.pixels, frame.info, self.params.upsample_factor)))
                     while len(self._pending) > self.max_pending:
                         self._settle_oldest()
                 yield frame

@@ -20,6 +20,7 @@ from ptc.characterize.handheld import Alignment, assess, burst_moved
 from ptc.characterize.series import SeriesParameters, characterize_series
 from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError
+from ptc.core.frame import FrameInfo
 from ptc.core.results import Estimate, FitResult
 from ptc.core.version import __version__
 from ptc.estimate.bins import BinningParameters, channel_points, drift_variance, illumination_factors
@@ -142,10 +143,7 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
     left out and listed in ``inputs.skipped`` instead. With ``isolate`` files are decoded in a child
     process, so a decoder crash is reported as that file's error.
     """
-    check_distinct_files(paths)
-    if len(paths) < 2:
-        raise InputError(paths[0] if paths else None,
-                         "only 1 frame: a burst needs at least 2 frames of the same scene")
+    check_burst_files(paths)
     skipped: dict[str, str] = {}
 
     def skip(err: InputError) -> None:
@@ -165,8 +163,21 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
             refuse_mixed(groups)
         single_group(infos)
         raise
+    return record_files(result, skipped, len(paths))
+
+
+def check_burst_files(paths: list[str]) -> None:
+    """Raise InputError unless ``paths`` are at least 2 distinct files."""
+    check_distinct_files(paths)
+    if len(paths) < 2:
+        raise InputError(paths[0] if paths else None,
+                         "only 1 frame: a burst needs at least 2 frames of the same scene")
+
+
+def record_files(result: FitResult, skipped: dict[str, str], n_files: int) -> FitResult:
+    """Record in ``result.inputs`` the files left out (file → reason) and how many were given."""
     result.inputs["skipped"] = [{"file": path, "reason": reason} for path, reason in skipped.items()]
-    result.inputs["precision"]["frames_available"] = len(paths)
+    result.inputs["precision"]["frames_available"] = n_files
     return result
 
 
@@ -219,13 +230,22 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
             close()  # stop the decoding threads of frames not needed
     if one_shot:
         raise InputError(None, "the burst moved: aligning it needs frames that can be read twice (a sequence)")
-    info, record = accumulator.statistics().info, meter.record
-    crop = burst_crop((info.height, info.width), record, info.period)
-    burst = accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject, params=params.drift)
-    result = characterize_burst(burst, params, record, workspace)
+    result, burst = aligned_pass(open_frames, accumulator.statistics().info, meter.record, params, on_reject,
+                                 workspace)
     if on_burst is not None:
         on_burst(burst)
     return with_precision(result, params.precision, exhausted)
+
+
+def aligned_pass(open_frames: Callable[[], Iterable[Frame]], info: FrameInfo, record: list[FrameAlignment],
+                 params: Parameters = Parameters(), on_reject: Callable[[InputError], None] | None = None,
+                 workspace: BufferPool | None = None) -> tuple[FitResult, BurstStatistics]:
+    """Pass 2 of a burst that moved: the frames again, each cut to its whole-CFA-period aligned view of the
+    common crop (``record`` is pass 1's alignment, ``info`` the first frame's), accumulated and characterized.
+    Returns the result (before the precision record) and the aligned burst's statistics."""
+    crop = burst_crop((info.height, info.width), record, info.period)
+    burst = accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject, params=params.drift)
+    return characterize_burst(burst, params, record, workspace), burst
 
 
 def alignment_record(meter: ShiftMeter | None) -> list[FrameAlignment] | None:

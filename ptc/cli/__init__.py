@@ -13,7 +13,7 @@ from ptc.interrupt import exit_interrupted
 #: matplotlib or the benchmark code).
 COMMANDS = {name: f"ptc.cli.{name}" for name in
             ("fit", "info", "simulate", "compare", "report", "budget", "export", "darkframe", "calibrate",
-             "library", "bench")}
+             "library", "bench", "fleet")}
 
 
 class LazyGroup(click.Group):

@@ -15,8 +15,9 @@ import numpy as np
 
 from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError
+from ptc.core.frame import FrameInfo
 from ptc.ingest import Frame, Overrides, read_frame
-from ptc.ingest.dng_strips import read_visible, strip_layout
+from ptc.ingest.dng_strips import StripLayout, read_visible, strip_layout
 from ptc.ingest.isolate import IsolatedReader
 
 # Frames a consumer holds besides those in flight: the accumulator's pending half-pair, the shift
@@ -81,13 +82,27 @@ def strip_reader(first: Frame, overrides: Overrides, buffers: BufferPool) -> Cal
 
     Frames are read into reused ``buffers`` (:class:`~ptc.core.buffers.BufferPool`).
 
-    The strips of the first file must reproduce LibRaw's pixels exactly. A later file whose layout
-    signature differs (other size, levels, CFA, camera or settings) falls back to ``read_frame``, so
-    its own metadata is read and checked as usual.
+    The strips of the first file must reproduce LibRaw's pixels exactly (:func:`exact_strip_layout`);
+    then see :func:`layout_reader`.
     """
+    layout = exact_strip_layout(first)
+    return None if layout is None else layout_reader(first.info, layout, overrides, buffers)
+
+
+def exact_strip_layout(first: Frame) -> StripLayout | None:
+    """The strip layout of ``first``'s file when reading its strips reproduces its decoded pixels exactly."""
     layout = strip_layout(first.info.path)
     if layout is None or not np.array_equal(read_visible(first.info.path, layout), first.pixels):
         return None
+    return layout
+
+
+def layout_reader(first_info: FrameInfo, layout: StripLayout, overrides: Overrides, buffers: BufferPool
+                  ) -> Callable[[str], Frame]:
+    """A reader of files whose strips are laid out as ``layout`` (the first file's, checked exact): their
+    pixels straight from the strips, their info the first file's with their path. A file whose layout
+    signature differs (other size, levels, CFA, camera or settings) falls back to ``read_frame``, so its
+    own metadata is read and checked as usual."""
 
     def read(path: str) -> Frame:
         mine = strip_layout(path)
@@ -97,7 +112,7 @@ def strip_reader(first: Frame, overrides: Overrides, buffers: BufferPool) -> Cal
             pixels = read_visible(path, mine, buffers)
         except OSError:
             return read_frame(path, overrides)  # let the normal reader name the problem
-        return Frame(first.info.with_changes(path=path, timestamp=None), pixels)
+        return Frame(first_info.with_changes(path=path, timestamp=None), pixels)
 
     return read
 
