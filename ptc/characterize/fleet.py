@@ -451,17 +451,18 @@ def run_fleet(client, units: list[Unit], overrides: Overrides = Overrides(), par
     for future in pending:
         kind, index, n_frames = role.pop(future)
         if kind == "chunk":
-            progress.frames_done += n_frames if future.status == "finished" else 0
+            progress.frames_done += 0 if future.status == "error" else n_frames
             report()
         elif kind == "result":
             left[index] -= 1
             if not left[index]:
                 finish(index, *unit_outcome(results.pop(index)))
-        elif future.status != "finished":
-            finish(index, [], internal_error(future))
         else:
-            plan = plans[index] = future.result()
-            if plan.failure is not None:
+            plan = plans[index] = outcome(future)
+            if isinstance(plan, str):
+                plans[index] = Plan()
+                finish(index, [], plan)
+            elif plan.failure is not None:
                 finish(index, [], plan.failure.message)
                 continue
             results[index] = submit_unit(client, plan, overrides, params, index, role, pending)
@@ -491,21 +492,22 @@ def submit_unit(client, plan: Plan, overrides: Overrides, params: FleetParameter
     return futures
 
 
-def internal_error(future) -> str:
-    """A failed task's exception in one line (a bug, or a worker lost more often than Dask retries)."""
-    err = future.exception()
-    return f"internal error: {type(err).__name__}: {err}"
+def outcome(future) -> Any:
+    """A task's value (waiting for it, and for its recomputation if a lost worker held it), or for a task
+    that raised — a bug, or a worker lost more often than Dask retries — the error in one line."""
+    try:
+        return future.result()
+    except Exception as err:
+        return f"internal error: {type(err).__name__}: {err}"
 
 
 def unit_outcome(futures: list) -> tuple[list[dict], str | None]:
     """A unit's results and its first error (bad input as ``ptc fit`` words it, else the internal error)."""
     values, errors = [], []
-    for future in futures:
-        if future.status != "finished":
-            errors.append(internal_error(future))
-            continue
-        value = future.result()
-        if isinstance(value, Failure):
+    for value in map(outcome, futures):
+        if isinstance(value, str):
+            errors.append(value)
+        elif isinstance(value, Failure):
             errors.append(value.message)
         else:
             values.append(value)
