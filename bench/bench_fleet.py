@@ -1,0 +1,140 @@
+"""Benchmark ``ptc fleet`` against the local thread pool on the same cores: 4 units × 16 frames × 4 MP.
+
+Not a test (speed is measured here, never in tests). Run: ``.venv/bin/python bench/bench_fleet.py``.
+
+Four units (fullframe-base, fullframe-high-iso, phone-base, phone-high-iso, each resized to 2448×1632 =
+4.0 MP, ramp scene, 16 frames) are simulated once into ``--workdir``. Then, in ``--repeat`` interleaved
+rounds, wall time of:
+
+* ``local``      — the units one after another in this process, as ``ptc fit`` runs them: its own
+  thread pool (``characterize_files``, default 2 threads: decode, shift measurement, estimate);
+* ``fleet``      — ``run_fleet`` on a ``LocalCluster`` of 2 worker processes × 1 thread started before
+  the round (the cluster's start and the workers' imports are not counted: measured separately);
+* ``fleet_cold`` — ``ptc fleet --workers 2 --json`` end to end in a subprocess (cluster start, imports);
+  ``local_cli`` — ``ptc fit --json`` on each unit, end to end in subprocesses, for the same comparison.
+
+Every round first reads all files once (page cache). The load average (``uptime``) is printed before and
+after: the machine is shared, so medians over interleaved rounds are the figures to quote.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+PROFILES = ("fullframe-base", "fullframe-high-iso", "phone-base", "phone-high-iso")
+WIDTH, HEIGHT, N_FRAMES = 2448, 1632, 16
+
+
+def make_units(workdir: Path) -> list[Path]:
+    """Simulate the four units once (reused while each folder holds its 16 frames)."""
+    from ptc.simulate import load_profile, simulate_burst, write_dng
+    from ptc.simulate.profiles import resized
+
+    folders = []
+    for seed, profile in enumerate(PROFILES):
+        folder = workdir / profile
+        folders.append(folder)
+        if len(list(folder.glob("*.dng"))) == N_FRAMES:
+            continue
+        folder.mkdir(parents=True, exist_ok=True)
+        frames, _ = simulate_burst(resized(load_profile(profile), WIDTH, HEIGHT), "ramp", N_FRAMES, seed, 0.0)
+        for i, frame in enumerate(frames):
+            write_dng(folder / f"frame_{i:04d}.dng", frame.pixels, frame.info, force=True)
+    return folders
+
+
+def warm(folders: list[Path]) -> None:
+    for folder in folders:
+        for path in sorted(folder.glob("*.dng")):
+            path.read_bytes()
+
+
+def files(folder: Path) -> list[str]:
+    return [str(p) for p in sorted(folder.glob("*.dng"))]
+
+
+def run_local(folders: list[Path]) -> tuple[float, list[dict]]:
+    from ptc.characterize.burst import characterize_files
+
+    start = time.perf_counter()
+    results = [characterize_files(files(f)).to_dict() for f in folders]
+    return time.perf_counter() - start, results
+
+
+def run_fleet_on(client, folders: list[Path], frames_per_task: int) -> tuple[float, list[dict]]:
+    from ptc.characterize.fleet import FleetParameters, run_fleet, units_from
+
+    start = time.perf_counter()
+    records = run_fleet(client, units_from([str(f) for f in folders]), params=FleetParameters(frames_per_task))
+    elapsed = time.perf_counter() - start
+    assert all(r.error is None for r in records), [r.error for r in records]
+    return elapsed, [r.results[0] for r in records]
+
+
+def run_cli(args: list[str]) -> float:
+    start = time.perf_counter()
+    subprocess.run(args, check=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def uptime() -> str:
+    return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--workdir", type=Path, default=Path("/tmp/ptc-bench-fleet"))
+    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--frames-per-task", type=int, nargs="+", default=[4])
+    parser.add_argument("--cold", action="store_true", help="Also time the CLIs end to end (cluster start).")
+    args = parser.parse_args()
+    from distributed import Client, LocalCluster
+
+    folders = make_units(args.workdir)
+    ptc = str(Path(sys.executable).with_name("ptc"))
+    print(f"# before: {uptime()}")
+    times: dict[str, list[float]] = {}
+    start = time.perf_counter()
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    client = Client(cluster)
+    client.run(lambda: __import__("ptc.characterize.fleet"))  # the workers' imports, once
+    print(f"# LocalCluster(2 × 1 thread) start + worker imports: {time.perf_counter() - start:.2f} s")
+    reference = None
+    for round_ in range(args.repeat):
+        warm(folders)
+        elapsed, local = run_local(folders)
+        times.setdefault("local", []).append(elapsed)
+        reference = reference or local
+        assert local == reference
+        for per_task in args.frames_per_task:
+            warm(folders)
+            elapsed, results = run_fleet_on(client, folders, per_task)
+            assert results == reference, "fleet results differ from ptc fit's"
+            times.setdefault(f"fleet_{per_task}", []).append(elapsed)
+        if args.cold:
+            warm(folders)
+            times.setdefault("local_cli", []).append(
+                sum(run_cli([ptc, "fit", "--json", "-q", *files(f)]) for f in folders))
+            times.setdefault("fleet_cold", []).append(
+                run_cli([ptc, "fleet", "--workers", "2", "--json", "-q", *map(str, folders)]))
+        print(f"# round {round_ + 1}: " + ", ".join(f"{k} {v[-1]:.2f} s" for k, v in times.items()), flush=True)
+    client.close()
+    cluster.close()
+    print(f"# after: {uptime()}")
+    base = statistics.median(times["local"])
+    print("\n| run | median s | min s | max s | vs local |\n|---|---|---|---|---|")
+    for name, values in times.items():
+        reference_time = statistics.median(times["local_cli"]) if name == "fleet_cold" else base
+        print(f"| {name} | {statistics.median(values):.2f} | {min(values):.2f} | {max(values):.2f} | "
+              f"{statistics.median(values) / reference_time - 1:+.1%} |")
+
+
+if __name__ == "__main__":
+    main()
