@@ -1,6 +1,7 @@
 """ptc fleet: units on a real Dask cluster give `ptc fit`'s results bit for bit; mergeable burst parts;
 manifests; the fleet summary; a bad unit fails alone; a killed worker costs a retry; Dask stays optional."""
 
+import dataclasses
 import json
 import logging
 import os
@@ -39,8 +40,9 @@ def _write(folder: Path, frames, prefix="frame") -> list[str]:
     return paths
 
 
-def _static(profile: str, seed: int, width=128, height=96, n=N_FRAMES):
-    frames, _ = simulate_burst(resized(load_profile(profile), width, height), "ramp", n, seed, 0.0)
+def _static(profile: str, seed: int, width=128, height=96, n=N_FRAMES, **changes):
+    sensor = dataclasses.replace(resized(load_profile(profile), width, height), **changes)
+    frames, _ = simulate_burst(sensor, "ramp", n, seed, 0.0)
     return list(frames)
 
 
@@ -61,7 +63,7 @@ def units(tmp_path_factory):
         "fullframe100": [_write(root / "fullframe100", _static("fullframe-base", 2))],
         "fullframe6400": [_write(root / "fullframe6400", _static("fullframe-high-iso", 3))],
     }
-    burst, _ = handheld_burst(resized(load_profile("fullframe-base"), 192, 128), n_frames=6, seed=4, max_shift=5.0,
+    burst, _ = handheld_burst(resized(load_profile("fullframe-base"), 320, 240), n_frames=6, seed=4, max_shift=5.0,
                               object_fraction=0.0)
     groups["handheld"] = [_write(root / "handheld", [burst[i] for i in range(6)])]
     groups["two-iso"] = [_write(root / "two-iso", _static("phone-base", 5, n=5), "a"),
@@ -175,6 +177,9 @@ def test_plan_groups_by_settings_ignores_notes_and_fails_on_a_stranger(tmp_path)
     plan = fleet.plan_unit(fleet.units_from([str(tmp_path / "u")])[0])
     assert plan.failure is None and plan.ignored == (str(tmp_path / "u" / "truth.json"),)
     assert [job.paths for job in plan.jobs] == [tuple(a), tuple(b)]
+    c = _write(tmp_path / "u", _static("phone-base", 3, n=2, exposure_s=0.02), "c")  # a's settings, another exposure
+    series = fleet.plan_unit(fleet.units_from([str(tmp_path / "u")])[0])
+    assert [(job.kind, job.paths) for job in series.jobs] == [("whole", tuple(a + c)), ("burst", tuple(b))]
     (tmp_path / "u" / "stray.bin").write_bytes(b"\0" * 100)
     failed = fleet.plan_unit(fleet.units_from([str(tmp_path / "u")])[0])
     assert failed.jobs == () and "stray.bin" in failed.failure.message
@@ -253,26 +258,28 @@ main(["fleet", {str(tmp_path)!r}])
 
 # --- on a real cluster ----------------------------------------------------------------------------------
 
+@pytest.fixture(scope="module")
+def references(units):
+    """`ptc fit --json` on each group of each unit, alone, in this process."""
+    _, groups, _ = units
+    return {name: [_fit_json(paths) for paths in files] for name, files in groups.items()}
+
+
 @pytest.mark.slow
-def test_fleet_on_a_cluster_is_ptc_fit_bit_for_bit_and_a_bad_unit_fails_alone(units, cluster, tmp_path):
+def test_fleet_on_a_cluster_is_ptc_fit_bit_for_bit_and_a_bad_unit_fails_alone(units, references, cluster, tmp_path):
     root, groups, bad = units
     folders = [root / name for name in groups] + [root / "broken"]
-    outputs = {}
-    for per_task in (1, 3):
-        run = _invoke_fleet("--scheduler", cluster.scheduler_address, "--json", "--frames-per-task", per_task,
-                            "-o", tmp_path / f"fleet{per_task}.json", *folders)
-        assert run.exit_code == 2, run.output  # one unit failed
-        outputs[per_task] = json.loads(run.stdout)
-        assert json.loads((tmp_path / f"fleet{per_task}.json").read_text()) == outputs[per_task]
-    document = outputs[1]
+    json_run = _invoke_fleet("--scheduler", cluster.scheduler_address, "--json", "--frames-per-task", 1,
+                             "--report", tmp_path / "report", *folders)
+    assert json_run.exit_code == 2, json_run.output  # one unit failed
+    document = json.loads(json_run.stdout)
     assert document["schema"] == "ptc.fleet/1"
     assert document["engine"]["name"] == "dask" and document["engine"]["workers"] == 2
     assert document["engine"]["scheduler"] == cluster.scheduler_address
     by_name = {u["unit"]: u for u in document["units"]}
-    for name, paths in groups.items():
-        unit = by_name[name]
-        assert unit["error"] is None
-        assert unit["results"] == [_fit_json(p) for p in paths], name  # bit-identical to ptc fit alone
+    for name in groups:
+        assert by_name[name]["error"] is None
+        assert by_name[name]["results"] == references[name], name  # bit-identical to ptc fit alone
     assert by_name["handheld"]["results"][0]["inputs"]["alignment"]["static"] is False  # the aligned path ran
     assert by_name["phone50"]["ignored"] == [str(root / "phone50" / "truth.json")]
     broken = by_name["broken"]
@@ -281,14 +288,27 @@ def test_fleet_on_a_cluster_is_ptc_fit_bit_for_bit_and_a_bad_unit_fails_alone(un
     assert broken["error"] == fit.stderr.strip().removeprefix("ptc: error: ")  # the file and reason ptc fit gives
     assert bad[3] in broken["error"]
     assert document["summary"]["units_failed"] == ["broken"]
-    # another split of the frames into tasks, other completion orders: the same units
-    assert outputs[3]["units"] == document["units"]
+
+    # another split of the frames into tasks, other completion orders: the same units; the console view
+    text_run = _invoke_fleet("--scheduler", cluster.scheduler_address, "--frames-per-task", 3,
+                             "-o", tmp_path / "fleet.json", *folders)
+    assert text_run.exit_code == 2
+    assert json.loads((tmp_path / "fleet.json").read_text())["units"] == document["units"]
+    assert f"{len(folders) - 1} of {len(folders)} units characterized; failed: broken" in text_run.stdout
+    assert f"{len(folders)}/{len(folders)} units" in text_run.stderr and "broken failed:" in text_run.stderr
+
+    page = (tmp_path / "report" / "index.html").read_text()
+    for name in groups:
+        assert f'href="units/{name}/0/index.html"' in page
+        assert (tmp_path / "report" / "units" / name / "0" / "index.html").is_file()
+    assert (tmp_path / "report" / "units" / "two-iso" / "1" / "index.html").is_file()
+    assert "Distributions" in page and "broken" in page and "data:image/png;base64," in page
 
 
 @pytest.mark.slow
-def test_a_worker_killed_mid_run_costs_only_a_retry(units, cluster):
+def test_a_worker_killed_mid_run_costs_only_a_retry(units, references, cluster):
     distributed = pytest.importorskip("distributed")
-    root, groups, _ = units
+    root, _, _ = units
     names = ["phone50", "fullframe100", "fullframe6400", "two-iso"]
     killed = []
     with distributed.Client(cluster.scheduler_address, set_as_default=False) as client:
@@ -309,27 +329,13 @@ def test_a_worker_killed_mid_run_costs_only_a_retry(units, cluster):
     assert pids[killed[0][0]] not in after.values()  # that process is gone (the nanny started another)
     for record, name in zip(records, names):
         assert record.error is None
-        assert record.results == [_fit_json(p) for p in groups[name]]
+        assert record.results == references[name]
 
 
-@pytest.mark.slow
-def test_fleet_cli_report_and_text(units, cluster, tmp_path):
-    root, groups, _ = units
-    folders = [root / name for name in ("phone50", "fullframe100", "fullframe6400", "broken")]
-    run = _invoke_fleet("--scheduler", cluster.scheduler_address, "--report", tmp_path / "report", *folders)
-    assert run.exit_code == 2
-    assert "3 of 4 units characterized; failed: broken" in run.stdout
-    assert "4/4 units" in run.stderr and "broken failed:" in run.stderr
-    page = (tmp_path / "report" / "index.html").read_text()
-    for name in ("phone50", "fullframe100", "fullframe6400"):
-        assert f'href="units/{name}/0/index.html"' in page
-        assert (tmp_path / "report" / "units" / name / "0" / "index.html").is_file()
-    assert "Distributions" in page and "broken" in page and "data:image/png;base64," in page
-
-
-@pytest.mark.slow
-def test_an_unreachable_scheduler_is_one_line_exit_2():
+def test_an_unreachable_scheduler_is_one_line_exit_2(monkeypatch):
     pytest.importorskip("distributed")
+    import ptc.cli.fleet
+    monkeypatch.setattr(ptc.cli.fleet, "CONNECT_TIMEOUT_S", 1.0)
     run = _invoke_fleet("--scheduler", "tcp://127.0.0.1:9", ".")
     assert run.exit_code == 2 and run.stderr.startswith("ptc: error: tcp://127.0.0.1:9: cannot reach")
     assert len(run.stderr.strip().splitlines()) == 1

@@ -41,13 +41,13 @@ from ptc.characterize.burst import (
     Parameters,
     aligned_pass,
     characterize_burst,
-    characterize_files,
+    characterize_with_sets,
     check_burst_files,
     record_files,
     with_precision,
 )
+from ptc.characterize.fileseries import SERIES_FIELDS
 from ptc.characterize.handheld import burst_moved
-from ptc.characterize.series import SeriesParameters, characterize_series
 from ptc.core.errors import InputError, PtcError
 from ptc.core.frame import Frame
 from ptc.core.results import json_safe
@@ -104,8 +104,8 @@ class Failure:
 
 @dataclass(frozen=True)
 class Job:
-    """One settings group of a unit: a burst (``kind="burst"``, its files in order) or an EMVA 1288
-    descriptor (``kind="series"``)."""
+    """One ``ptc fit`` of a unit: a burst spread over tasks (``kind="burst"``, its files in order), or
+    files analysed in one task (``kind="whole"``: an EMVA 1288 descriptor, an exposure series)."""
 
     kind: str
     paths: tuple[str, ...]
@@ -242,28 +242,38 @@ def unit_files(unit: Unit) -> list[str]:
 # --- tasks (run on the workers; pure functions of their arguments) ---------------------------------------
 
 def plan_unit(unit: Unit, overrides: Overrides = Overrides()) -> Plan:
-    """Sort a unit's files into jobs: EMVA descriptors (series; the image files they name are theirs),
-    then one burst per settings group (:func:`ptc.accumulate.group.group_infos`, in order of first
-    appearance). A file that is neither a frame nor a note fails the unit."""
+    """Sort a unit's files into jobs, as ``ptc fit`` would take them: each EMVA descriptor (the image files
+    it names are its own) and each photon-transfer series (groups that differ only in exposure time) is a
+    ``whole`` job, run in one task; every other settings group (:func:`ptc.accumulate.group.group_infos`,
+    in order of first appearance) is a ``burst``, spread over tasks. A file that is neither a frame nor a
+    note fails the unit."""
     try:
         files = unit_files(unit)
-        series = [p for p in files if os.path.isfile(p) and is_emva_descriptor(p)]
-        taken = {os.path.realpath(f) for p in series for step in read_descriptor(p).steps for f in step.paths}
+        descriptors = [p for p in files if os.path.isfile(p) and is_emva_descriptor(p)]
+        taken = {os.path.realpath(f) for p in descriptors for step in read_descriptor(p).steps for f in step.paths}
         frames, ignored = [], []
         for path in files:
-            if path in series or os.path.realpath(path) in taken:
+            if path in descriptors or os.path.realpath(path) in taken:
                 continue
             if path.lower().endswith(IGNORED_SUFFIXES):
                 ignored.append(path)
             else:
                 frames.append(read_info(path, overrides))
-        if not series and not frames:
+        if not descriptors and not frames:
             raise InputError(unit.path, "no frames or EMVA 1288 descriptors in this unit")
-        bursts = [tuple(info.path for info in group.infos) for group in group_infos(frames)]
-        for paths in bursts:
+        jobs = [Job("whole", (p,)) for p in descriptors]
+        series: dict[tuple, list] = {}
+        for group in group_infos(frames):
+            series.setdefault(tuple(getattr(group.infos[0], f) for f in SERIES_FIELDS), []).append(group)
+        for groups in series.values():
+            if len(groups) > 1:  # an exposure series: ptc fit analyses all its files together
+                members = {info.path for group in groups for info in group.infos}
+                jobs.append(Job("whole", tuple(info.path for info in frames if info.path in members)))
+                continue
+            paths = tuple(info.path for info in groups[0].infos)
             check_burst_files(list(paths))
-        return Plan(tuple(Job("series", (p,)) for p in series) + tuple(Job("burst", p) for p in bursts),
-                    tuple(ignored))
+            jobs.append(Job("burst", paths))
+        return Plan(tuple(jobs), tuple(ignored))
     except PtcError as err:
         return Plan(failure=Failure(str(err)))
 
@@ -342,7 +352,7 @@ def fit_burst(merged: Chunk | Failure | None, head: UnitHead | Failure, paths: t
         return head
     try:
         if merged is None:
-            return characterize_files(list(paths), overrides, params).to_dict()
+            return fit_whole(paths, overrides, params)
         burst = burst_statistics(head.burst, merged.part)
         record = merged.alignment
         if record is None or not burst_moved(record, params.align):
@@ -355,10 +365,11 @@ def fit_burst(merged: Chunk | Failure | None, head: UnitHead | Failure, paths: t
         return Failure(str(err))
 
 
-def fit_series(path: str, params: Parameters) -> dict | Failure:
-    """The ``ptc.fit/1`` result of an EMVA 1288 descriptor, as ``ptc fit DESCRIPTOR`` gives it."""
+def fit_whole(paths: tuple[str, ...], overrides: Overrides, params: Parameters) -> dict | Failure:
+    """The ``ptc.fit/1`` result of ``ptc fit PATHS``, computed in this one task (an EMVA descriptor, a
+    photon-transfer series of raw files, float frames)."""
     try:
-        return characterize_series(read_descriptor(path, "auto"), SeriesParameters(fit=params.fit)).to_dict()
+        return characterize_with_sets(list(paths), overrides, params)[0].to_dict()
     except PtcError as err:
         return Failure(str(err))
 
@@ -478,8 +489,8 @@ def submit_unit(client, plan: Plan, overrides: Overrides, params: FleetParameter
     in ``role`` and added to ``pending``)."""
     futures = []
     for job in plan.jobs:
-        if job.kind == "series":
-            futures.append(client.submit(fit_series, job.paths[0], params.fit, pure=False))
+        if job.kind == "whole":
+            futures.append(client.submit(fit_whole, job.paths, overrides, params.fit, pure=False))
             continue
         fit, chunks = submit_burst(client, job, overrides, params)
         futures.append(fit)

@@ -17,6 +17,8 @@ from ptc.cli.common import EXIT_BAD_INPUT, fail, handle_errors, override_options
 from ptc.core.atomic import check_target, write_atomically
 from ptc.core.errors import InputError
 
+#: How long to try reaching an existing scheduler before giving up, seconds.
+CONNECT_TIMEOUT_S = 20.0
 INSTALL_HINT = ("ptc fleet needs Dask distributed, which is not installed: pip install 'ptc[fleet]' "
                 "(or pip install 'dask[distributed]')")
 
@@ -89,7 +91,7 @@ def cluster_client(scheduler: str | None, workers: int):
 
     if scheduler is not None:
         try:
-            return Client(scheduler, timeout="20s", set_as_default=False)
+            return Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
         except (OSError, TimeoutError) as err:
             raise InputError(scheduler, f"cannot reach the Dask scheduler: {err}") from None
     dashboard = ":0" if find_spec("bokeh") is not None else None

@@ -21,7 +21,7 @@ from ptc.report.html import INDEX, STYLE, _e, _table, prepare_folder, write_repo
 from ptc.report.plots import DPI, figure_bytes
 from ptc.report.text import align_rows
 
-#: Figures drawn on the page (all figures are in the table), in this order.
+#: Figures drawn on the page when at least two units have them at one ISO (every figure is in the table).
 PLOTTED = ("gain_e_per_dn", "read_noise_e", "full_well_e", "dynamic_range_stops")
 UNITS_FOLDER = "units"
 
@@ -91,7 +91,8 @@ def write_fleet_report(document: dict[str, Any], folder: str | os.PathLike, forc
             links.setdefault(unit["unit"], []).append(
                 (settings_label(inputs.get("iso"), inputs.get("exposure_s")), page.relative_to(target).as_posix()))
     images = {f"{entry['figure']}-{k}": figure_bytes(distribution_figure(entry, document))
-              for k, entry in enumerate(document["summary"]["figures"]) if entry["figure"] in PLOTTED}
+              for k, entry in enumerate(document["summary"]["figures"])
+              if entry["figure"] in PLOTTED and entry["n_units"] > 1}
     write_atomically(target / INDEX, render_fleet_html(document, images, links), force=True)
     return target / INDEX
 

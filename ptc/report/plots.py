@@ -275,7 +275,7 @@ def snr_db(snr: np.ndarray) -> np.ndarray:
 def _snr_model(ax: Axes, result: dict[str, Any]) -> list[Line2D]:
     """Model and ideal SNR curves, the dynamic-range arrow and the 18 % point; their legend handles."""
     floor_e, full_well_e = summary_value(result, "noise_floor_e"), summary_value(result, "full_well_e")
-    if floor_e is None or full_well_e is None:
+    if floor_e is None or full_well_e is None or floor_e <= 0:  # a floor clamped at zero has no model curve
         return []
     s = np.geomspace(min(1.0, floor_e / 2.0), full_well_e, MODEL_SAMPLES)
     model = ax.plot(s, snr_db(s / np.sqrt(s + floor_e ** 2)), "-", color=MODEL_COLOUR, lw=1.5, zorder=2,
