@@ -14,7 +14,8 @@ import click
 
 from ptc.characterize.fleet import FleetParameters, Progress, UnitRecord, fleet_document, run_fleet, units_from
 from ptc.cli.common import EXIT_BAD_INPUT, fail, handle_errors, override_options, overrides_from, progress_bar
-from ptc.core.atomic import check_target, write_atomically
+from ptc.cli.options import check_outputs, result_outputs
+from ptc.core.atomic import write_atomically
 from ptc.core.errors import InputError
 
 #: How long to try reaching an existing scheduler before giving up, seconds.
@@ -32,11 +33,7 @@ INSTALL_HINT = ("ptc fleet needs Dask distributed, which is not installed: pip i
               help="Without --scheduler: worker processes of a local cluster (one thread each).")
 @click.option("--frames-per-task", type=click.IntRange(1, 4096), default=FleetParameters.frames_per_task,
               show_default=True, help="Frames decoded and accumulated by one task.")
-@click.option("--json", "as_json", is_flag=True, help="Print the ptc.fleet/1 JSON object on stdout (nothing else).")
-@click.option("-o", "--output", type=click.Path(), default=None, help="Also write the JSON result to this file.")
-@click.option("--report", "report_dir", type=click.Path(), default=None,
-              help="Also write the fleet page and each unit's report into this folder.")
-@click.option("--force", is_flag=True, help="Overwrite an existing output file (or reuse a non-empty report folder).")
+@result_outputs("ptc.fleet/1")
 @override_options
 @click.option("-q", "--quiet", is_flag=True, help="No progress lines.")
 @handle_errors
@@ -45,7 +42,8 @@ def command(units, scheduler, workers, frames_per_task, as_json, output, report_
     """Characterize each UNIT as `ptc fit` would, spread over a Dask cluster.
 
     A UNIT is a folder (one camera: its bursts at any settings, EMVA 1288 descriptors; one `ptc fit`
-    result per settings group) or a CSV/JSON manifest of units (docs/fleet.md). Exit code 2 when any
+    result per settings group) or a CSV/JSON manifest of units (docs/fleet.md). --report writes the
+    fleet page and each unit's report. Exit code 2 when any
     unit failed (its error is in the JSON); the others are characterized all the same.
     """
     try:
@@ -54,11 +52,7 @@ def command(units, scheduler, workers, frames_per_task, as_json, output, report_
         fail(INSTALL_HINT, EXIT_BAD_INPUT)
     params = FleetParameters(frames_per_task=frames_per_task)
     overrides = overrides_from(black_dn, white_dn, pattern, exposure_s)
-    if output:
-        check_target(output, force)
-    if report_dir:
-        from ptc.report.html import check_folder
-        check_folder(report_dir, force)
+    check_outputs(output, report_dir, force)
     fleet_units = units_from(list(units))
     with cluster_client(scheduler, workers) as client, progress_bar(0, "frames", enabled=not (as_json or quiet)) as bar:
         say = (lambda text: None) if quiet else (lambda text: bar.write(f"ptc: fleet: {text}", file=sys.stderr))
