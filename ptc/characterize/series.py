@@ -54,6 +54,7 @@ from ptc.estimate.flicker import (
     drift_free_variance,
     frame_row_means,
 )
+from ptc.estimate.linearity import Response, ResponseParameters, fit_response, linear_signal
 from ptc.estimate.nonuniformity import VarianceSplit, split_variance
 
 #: EMVA 1288's floor for the dark variance (DN²): below it quantization dominates.
@@ -79,6 +80,7 @@ class SeriesParameters:
     fit : the affine fit's own thresholds (clip guard, misfit test, quantization limit).
     row_flicker : the row-band (rolling-shutter flicker) test of the bright steps of raw-file series
         (:mod:`ptc.estimate.flicker`); EMVA descriptors' steps are corrected for global drift only.
+    response : the response-curve measurement and correction before the fit (:mod:`ptc.estimate.linearity`).
     """
 
     fit_range: tuple[float, float] = (0.0, 0.7)
@@ -91,6 +93,7 @@ class SeriesParameters:
     disagreement_sigma: float = 4.0
     fit: FitParameters = field(default_factory=FitParameters)
     row_flicker: RowFlickerParameters = field(default_factory=RowFlickerParameters)
+    response: ResponseParameters = field(default_factory=ResponseParameters)
 
 
 @dataclass(frozen=True)
@@ -448,17 +451,32 @@ class ChannelSeries:
     summary: dict[str, Estimate]
     result: ChannelResult
     checks: list[dict]
+    response: Response | None = None
 
 
 def analyse_channel(name: str, levels: list[Level], darks, white_dn: float, params: SeriesParameters) -> ChannelSeries:
-    """Saturation, the photon-transfer fit, linearity, dark noise and current of one channel's levels."""
+    """Saturation, the photon-transfer fit (on the linearized levels when the response curves,
+    :mod:`ptc.estimate.linearity`), linearity, dark noise and current of one channel's levels."""
     signal = np.array([lv.signal_dn for lv in levels])
     variance = np.array([lv.bright.variance_dn2 for lv in levels])
     sat, collapsed = saturation_index(variance, params.collapse_fraction)
     black_dn = float(np.mean([lv.dark.mean_dn for lv in levels]))
-    fit, used, stderr = fit_points(_channel_points(levels, signal[sat], black_dn, white_dn, params, name), params.fit)
+    response = measured_response(levels, signal, sat, params)
+    fit_signal, fit_variance, clip_dn = signal, variance, float(signal.max())
+    if response is not None and response.applied:
+        fit_signal, fit_variance = linearized_levels(response, signal, variance)
+        clip_dn = linear_signal(response, clip_dn)
+    points = _channel_points(levels, fit_signal[sat], black_dn, white_dn, params, name, fit_signal, fit_variance)
+    fit, used, stderr = fit_points(points, params.fit)
     theta, cov = np.array([fit.a, fit.b]), np.asarray(fit.cov)
-    summary = derived_estimates(theta, cov, float(signal.max()), white_dn - black_dn, params.fit, fit.flags)
+    if response is not None and response.applied:
+        cov = cov + response_covariance(response, levels, signal, variance, sat, black_dn, white_dn, params, name)
+        fit.cov = cov.tolist()
+        fit.flags.append("linearized")
+    summary = derived_estimates(theta, cov, clip_dn, white_dn - black_dn, params.fit, fit.flags)
+    if response is not None and response.applied:
+        for key in ("gain_e_per_dn", "read_noise_e", "noise_floor_e", "full_well_e"):
+            summary[key].flags.append("linearized")
     gain = summary["gain_e_per_dn"]
     summary.update(saturation_estimates(signal, sat, collapsed, gain, _illumination(levels)))
     summary["linearity_error_percent"] = _linearity(levels, signal, signal[sat], params)
@@ -473,10 +491,47 @@ def analyse_channel(name: str, levels: list[Level], darks, white_dn: float, para
     channel = ChannelResult(
         name=name, estimates=summary, black_level_dn=black_dn, clip_level_dn=float(signal.max()) + black_dn,
         n_pixels=levels[0].bright.n_pixels, fit=fit,
-        points=[TransferPoint(float(lv.signal_dn), float(lv.bright.variance_dn2), float(s), lv.bright.n_pixels, 0,
-                              float(lv.signal_dn), float(lv.signal_dn), bool(u))
-                for lv, s, u in zip(levels, stderr, _used_mask(levels, used, signal[sat], params))])
-    return ChannelSeries(name, levels, darks, sat, summary, channel, checks)
+        points=[TransferPoint(float(x), float(v), float(s), lv.bright.n_pixels, 0, float(x), float(x), bool(u))
+                for lv, x, v, s, u in zip(levels, fit_signal, fit_variance, stderr,
+                                          _used_mask(levels, used, fit_signal[sat], params, fit_signal))])
+    return ChannelSeries(name, levels, darks, sat, summary, channel, checks, response)
+
+
+def measured_response(levels: list[Level], signal: np.ndarray, sat: int, params: SeriesParameters) -> Response | None:
+    """The response curve over the levels up to ``response.top_fraction`` of saturation (None when the
+    levels' illumination is unknown or too few levels lie below saturation)."""
+    x = _illumination(levels)
+    pick = (np.arange(len(levels)) <= sat) & (signal <= params.response.top_fraction * signal[sat]) & (signal > 0)
+    if not np.all(x > 0) or np.count_nonzero(pick) < 5:
+        return None
+    mean_var = np.array([lv.signal_variance_dn2 for lv in levels])
+    return fit_response(x[pick], signal[pick], mean_var[pick], params.fit.misfit_sigma, params.response)
+
+
+def linearized_levels(response: Response, signal: np.ndarray, variance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every level's signal taken back to the linear response, s = f⁻¹(μ), and its variance var/f'(s)²."""
+    linear = np.array([linear_signal(response, float(mu)) for mu in signal])
+    return linear, variance / response.slope(linear) ** 2
+
+
+def response_covariance(response: Response, levels: list[Level], signal: np.ndarray, variance: np.ndarray, sat: int,
+                        black_dn: float, white_dn: float, params: SeriesParameters, name: str) -> np.ndarray:
+    """The covariance the response coefficients' uncertainty adds to (a, b): numerical Jacobian of the
+    whole fit with respect to (r, c₂, c₃), each moved by its standard error."""
+    from dataclasses import replace as moved
+
+    base = np.asarray(response.cov)
+    jac = np.zeros((2, 3))
+    for i, key in enumerate(("r", "c2", "c3")):
+        h = math.sqrt(base[i, i]) or 1e-9
+        ends = []
+        for sign in (1.0, -1.0):
+            other = moved(response, **{key: getattr(response, key) + sign * h})
+            s, v = linearized_levels(other, signal, variance)
+            fit, _, _ = fit_points(_channel_points(levels, s[sat], black_dn, white_dn, params, name, s, v), params.fit)
+            ends.append(np.array([fit.a, fit.b]))
+        jac[:, i] = (ends[0] - ends[1]) / (2.0 * h)
+    return jac @ base @ jac.T
 
 
 def characterize_steps(steps: list[SeriesStep], white_dn: float, params: SeriesParameters = SeriesParameters(),
@@ -509,6 +564,9 @@ def characterize_steps(steps: list[SeriesStep], white_dn: float, params: SeriesP
             figures = {k: v for k, v in figures.items() if not k.startswith("dsnu")}
         ch.summary.update(figures)
     summary = channels[0].summary if len(channels) == 1 else combined_summary(channels, white_dn, params)
+    if len(channels) > 1 and any(ch.response is not None and ch.response.applied for ch in channels):
+        for key in ("gain_e_per_dn", "read_noise_e", "noise_floor_e", "full_well_e"):
+            summary[key].flags.append("linearized")
     if row_test:
         bands = [dict(label=lv.step.label, channel=ch.name, **lv.bright.row_bands.to_dict())
                  for ch in channels for lv in ch.levels if lv.bright.row_bands is not None]
@@ -528,6 +586,11 @@ def characterize_steps(steps: list[SeriesStep], white_dn: float, params: SeriesP
                              white_dn, first.saturation, inputs or {})
     if len(channels) > 1:
         record["channel_names"] = list(planes.names)
+    responses = {ch.name: ch.response.to_dict() for ch in channels if ch.response is not None}
+    if responses:
+        record["response"] = (responses[planes.names[0]] | {"applied": any(r["applied"] for r in responses.values())}
+                              if len(channels) == 1 else {"applied": any(r["applied"] for r in responses.values()),
+                                                          "channels": responses})
     if row_test:
         record["row_flicker"] = {"detected": any(b["detected"] for b in bands), "steps": bands,
                                  "corrected": params.row_flicker.correct}
@@ -587,25 +650,30 @@ def _fit_selection(signal: np.ndarray, saturation_dn: float, params: SeriesParam
 
 
 def _channel_points(levels: list[Level], saturation_dn: float, black_dn: float, white_dn: float,
-                    params: SeriesParameters, name: str = "mono") -> ChannelPoints:
+                    params: SeriesParameters, name: str = "mono", signal: np.ndarray | None = None,
+                    variance: np.ndarray | None = None) -> ChannelPoints:
     """The levels inside the fit range as photon-transfer points for :func:`ptc.estimate.fit.fit_points`.
 
     Every level is weighted with the fewest frames any level has (conservative for larger steps);
-    the clip points are raw 0 (below the dark) and the saturation signal."""
-    signal = np.array([lv.signal_dn for lv in levels])
+    the clip points are raw 0 (below the dark) and the saturation signal. ``signal``/``variance``: the
+    levels' values to fit instead of the measured ones (linearized, :mod:`ptc.estimate.linearity`)."""
+    signal = np.array([lv.signal_dn for lv in levels]) if signal is None else signal
+    variance = np.array([lv.bright.variance_dn2 for lv in levels]) if variance is None else variance
     pick = _fit_selection(signal, saturation_dn, params)
     chosen = [lv for lv, p in zip(levels, pick) if p]
     x = signal[pick]
     n = np.array([lv.bright.n_pixels for lv in chosen])
-    return ChannelPoints(name, x, np.array([lv.bright.variance_dn2 for lv in chosen]), n, np.zeros(len(x), int),
+    return ChannelPoints(name, x, variance[pick], n, np.zeros(len(x), int),
                          x, x, -black_dn, saturation_dn, black_dn, white_dn,
                          min(lv.bright.n_frames for lv in chosen), int(n[0]))
 
 
-def _used_mask(levels, used_in_fit: np.ndarray, saturation_dn: float, params: SeriesParameters) -> np.ndarray:
+def _used_mask(levels, used_in_fit: np.ndarray, saturation_dn: float, params: SeriesParameters,
+               signal: np.ndarray | None = None) -> np.ndarray:
     """The fit's mask over the selected levels, spread back over all levels."""
     mask = np.zeros(len(levels), bool)
-    mask[np.nonzero(_fit_selection(np.array([lv.signal_dn for lv in levels]), saturation_dn, params))[0]] = used_in_fit
+    signal = np.array([lv.signal_dn for lv in levels]) if signal is None else signal
+    mask[np.nonzero(_fit_selection(signal, saturation_dn, params))[0]] = used_in_fit
     return mask
 
 
