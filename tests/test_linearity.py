@@ -75,3 +75,20 @@ def test_a_linear_sensor_is_left_alone():
     gain = result.summary["gain_e_per_dn"]
     assert not result.inputs["response"]["applied"] and "linearized" not in gain.flags
     assert abs(gain.value - GAIN_E_PER_DN) <= 4 * gain.stderr
+
+
+def test_a_zero_light_step_at_exposure_zero_is_a_level_and_photons_still_count():
+    """A real 8-bit CMOS set starts with a zero-light step (exposure 0, 0 photons): it is a level near zero
+    signal, and the photon counts of the other steps still give the response, QE and saturation."""
+    prnu = 0.005 * np.random.default_rng(5).standard_normal(SHAPE)
+    top = 1.15 * FULL_WELL_E / QE
+    steps = [SeriesStep("dark", 0.0, 0.0, "dark 0", frames_of(0.0, 1, 0.0, prnu)),
+             SeriesStep("dark", 1e-3, 0.0, "dark", frames_of(0.0, 2, 0.0, prnu)),
+             SeriesStep("bright", 0.0, 0.0, "zero-light step", frames_of(0.0, 3, 0.0, prnu))]
+    steps += [SeriesStep("bright", 1e-3, float(p), f"level {i}", frames_of(float(p), 11 + i, 0.0, prnu))
+              for i, p in enumerate(np.linspace(0.02, 1.0, 20) * top)]
+    result = characterize_steps(steps, WHITE_DN, SeriesParameters())
+    assert result.inputs["levels"][0]["label"] == "zero-light step"
+    qe, gain = result.summary["quantum_efficiency"], result.summary["gain_e_per_dn"]
+    assert abs(qe.value - QE) <= 4 * qe.stderr and abs(gain.value - GAIN_E_PER_DN) <= 4 * gain.stderr
+    assert "response" in result.inputs and not result.inputs["response"]["applied"]

@@ -81,6 +81,7 @@ def test_darks_at_several_exposures_and_biases_give_dark_current_read_noise_and_
     data = run_fit("--dark", *darks, "--bias", *bias)
     s = data["summary"]
     assert abs(z(s["gain_e_per_dn"], SENSOR.gain_e_per_dn)) < 4
+    assert abs(z(s["dark_current_dn_per_s"], 200.0 / SENSOR.gain_e_per_dn)) < 4
     assert abs(z(s["dark_current_e_per_s"], 200.0)) < 4 and abs(z(s["dark_read_noise_e"], SENSOR.read_noise_e)) < 4
     assert data["inputs"]["method"]["gain_e_per_dn"].startswith("dark-shot transfer curve")
 
@@ -94,5 +95,6 @@ def test_darks_too_faint_for_a_dark_shot_gain_withhold_it(tmp_path, bias):
     assert "not_measured" in data["summary"]["gain_e_per_dn"]["flags"]
     assert any(s["stage"] == "gain" for s in data["stages"]["skipped"])
     assert data["summary"]["dark_read_noise_dn"]["value"] > 0
+    assert data["summary"]["dark_current_dn_per_s"]["value"] > 0  # in DN/s without a gain
     text = CliRunner().invoke(main, ["fit", "--dark", *darks, "--bias", *bias, "-q"])
     assert text.exit_code == 0 and "withheld" in text.output, text.output

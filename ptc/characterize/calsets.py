@@ -728,6 +728,8 @@ def dark_current_stages(record: _Record, clusters: list[list[Reduced]], main: li
         record.skip("dark_current", "no dark-current slope with one exposure time")
     else:
         record.put("dark_current_e_per_s", main_current)
+        in_dn = mean_slope_dark_current(main, keep, slices, Estimate(1.0, 0.0, "e-/DN"), misfit)
+        record.put("dark_current_dn_per_s", estimate("dark_current_dn_per_s", in_dn.value, in_dn.stderr))
         record.ran.append("dark_current")
         record.checks.append(z_check("dark_current_mean_vs_variance_slope", main_current,
                                      variance_slope_dark_current(main, keep, slices, gain, misfit),

@@ -486,7 +486,7 @@ def analyse_channel(name: str, levels: list[Level], darks, white_dn: float, para
         summary.update(dark_fig)
         checks.append(check)
     photons = np.array([lv.step.photons for lv in levels])
-    if darks and np.all(photons[signal <= signal[sat]] > 0):
+    if darks and photons_known(photons[signal <= signal[sat]]):
         summary.update(photon_estimates(levels, signal, photons, signal[sat], summary, params))
     channel = ChannelResult(
         name=name, estimates=summary, black_level_dn=black_dn, clip_level_dn=float(signal.max()) + black_dn,
@@ -501,8 +501,9 @@ def measured_response(levels: list[Level], signal: np.ndarray, sat: int, params:
     """The response curve over the levels up to ``response.top_fraction`` of saturation (None when the
     levels' illumination is unknown or too few levels lie below saturation)."""
     x = _illumination(levels)
-    pick = (np.arange(len(levels)) <= sat) & (signal <= params.response.top_fraction * signal[sat]) & (signal > 0)
-    if not np.all(x > 0) or np.count_nonzero(pick) < 5:
+    pick = ((np.arange(len(levels)) <= sat) & (signal <= params.response.top_fraction * signal[sat]) & (signal > 0)
+            & (x > 0))
+    if np.count_nonzero(pick) < 6:
         return None
     mean_var = np.array([lv.signal_variance_dn2 for lv in levels])
     return fit_response(x[pick], signal[pick], mean_var[pick], params.fit.misfit_sigma, params.response)
@@ -689,7 +690,7 @@ def saturation_estimates(signal: np.ndarray, sat: int, collapsed: bool, gain: Es
     illumination would give unclipped, signal[sat]·x[sat+1]/x[sat]: its measured mean is compressed."""
     below = signal[max(sat - 1, 0)]
     above = signal[min(sat + 1, len(signal) - 1)]
-    if x is not None and np.all(x > 0) and sat + 1 < len(signal):
+    if x is not None and sat + 1 < len(signal) and x[sat] > 0 and x[sat + 1] > 0:
         above = max(above, signal[sat] * x[sat + 1] / x[sat])
     low, high = max(signal[sat] - below, 0.0), max(above - signal[sat], 0.0)
     spacing_se = math.sqrt((low ** 3 + high ** 3) / (3.0 * (low + high))) if low + high > 0 else 0.0
@@ -701,10 +702,16 @@ def saturation_estimates(signal: np.ndarray, sat: int, collapsed: bool, gain: Es
             "snr_max_db": estimate("snr_max_db", snr, 10.0 / math.log(10.0) * se / value, flags)}
 
 
+def photons_known(photons: np.ndarray) -> bool:
+    """True when every level's photon count is known (finite, ≥ 0: a zero-light step counts) and some
+    level had light."""
+    return bool(photons.size and np.all(np.isfinite(photons)) and np.all(photons >= 0) and np.any(photons > 0))
+
+
 def _illumination(levels: list[Level]) -> np.ndarray:
-    """Photons per pixel of every level when all are known, else the exposure times."""
+    """Photons per pixel of every level when all are known (:func:`photons_known`), else the exposure times."""
     photons = np.array([lv.step.photons for lv in levels])
-    return photons if np.all(photons > 0) else np.array([lv.step.exposure_s for lv in levels])
+    return photons if photons_known(photons) else np.array([lv.step.exposure_s for lv in levels])
 
 
 def _linearity(levels: list[Level], signal: np.ndarray, saturation_dn: float, params: SeriesParameters) -> Estimate:

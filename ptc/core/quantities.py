@@ -74,6 +74,8 @@ QUANTITIES: dict[str, Quantity] = {q.key: q for q in (
              "Photons per pixel giving SNR 1: (σ_y.dark·K + 1/2)/η (EMVA 1288)."),
     Quantity("dark_current_e_per_s", "Dark current", "e-/s",
              "Slope of the mean dark signal vs exposure time, times K; depends on the assumed exposure unit."),
+    Quantity("dark_current_dn_per_s", "Dark current", "DN/s",
+             "Slope of the mean dark signal (good pixels) vs exposure time, in DN: known without a gain."),
     Quantity("dark_current_doubling_c", "Dark current doubling", "°C",
              "Temperature rise that doubles the dark current: ln 2 / slope of ln(dark current) vs temperature."),
     Quantity("dark_temperature_c", "Dark frames' temperature", "°C",
@@ -105,7 +107,7 @@ SERIES_SUMMARY_KEYS = ("saturation_capacity_e", "linearity_error_percent", "prnu
                        "absolute_sensitivity_threshold_photons", "dark_current_e_per_s")
 
 #: Figures of dark/flat/bias sets given with a burst (:mod:`ptc.characterize.calsets`), reported after those.
-CALSET_SUMMARY_KEYS = ("dark_current_doubling_c", "dark_temperature_c", "dark_read_noise_e", "dark_read_noise_dn",
+CALSET_SUMMARY_KEYS = ("dark_current_dn_per_s", "dark_current_doubling_c", "dark_temperature_c", "dark_read_noise_e", "dark_read_noise_dn",
                        "measured_black_level_dn", "hot_pixel_count", "dead_pixel_count")
 
 #: Every summary figure in the order tables and reports show them (each only when present).
