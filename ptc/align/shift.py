@@ -2,9 +2,13 @@
 
 The photon-transfer statistics need every pixel's frames to see the same scene point. This module
 
-1. **detects** the camera's displacement of each frame against the first by phase correlation on a
-   small detection plane (green for Bayer, the pixels themselves for mono, binned), in full-resolution
-   pixels with sub-pixel precision (:func:`detection_plane`, :func:`estimate_shift`, :func:`is_static`);
+1. **detects** the camera's displacement of each frame against the first, with its standard error, by
+   two methods: cross-correlation of binned planes refined on a central full-resolution window (scenes
+   with edges, star fields), and least squares on the image gradient over the whole frame, coarse to
+   fine (smooth scenes: a defocused wall, a diffuser, vignetting). The one that matches the frames
+   better is kept; its standard error comes from the scene's own gradient content and the noise
+   (:func:`gradient_fit`). A shift counts as motion only when it is significant
+   (:func:`detection_plane`, :func:`estimate_shift`, :func:`is_static`);
 2. **aligns** by whole CFA periods only — a crop, never an interpolation, so no pixel's noise is mixed
    with its neighbours' (interpolation shrinks variance) and every pixel keeps its colour
    (:func:`integer_cfa_shift`, :func:`common_crop` / :func:`burst_crop`, :func:`aligned_view`);
@@ -28,7 +32,7 @@ import warnings
 from collections import deque
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -44,6 +48,9 @@ from ptc.estimate.bins import outlier_ratios
 GREEN_CHANNELS = ("Gr", "Gb")
 TAPER = 0.25  # Tukey taper of the detection planes: the outer 12.5 % of each side
 SIGNAL_GRID = 64  # signal levels at which the motion test's non-Gaussian threshold is computed
+# The shift's covariance is cluster-robust over this many × this many tiles of the plane: a misfit that
+# is correlated in space (a moving object, a changing sky) widens it, as independent noise would not.
+COVARIANCE_TILES = 8
 
 
 @dataclass(frozen=True)
@@ -57,14 +64,25 @@ class AlignParameters:
     static_threshold_px : a burst whose every shift component is below this (full-resolution pixels)
         is static (tripod): alignment and the misalignment mask are skipped.
     max_shift_px : largest camera shift accepted (full-resolution pixels); frames beyond it are dropped.
-    max_match_error : a frame whose match error (0 identical … 1 nothing in common) exceeds this is
-        not measurable: a flat or dark scene has nothing to align on.
+    max_match_error : recorded for compatibility only: whether a frame was measured is now decided by
+        its shift's standard error (a star field on a noisy sky has a match error near 0.9 and a shift
+        known to 0.05 px), not by the correlation's match error, which the result still records.
     misalignment_fraction : a pixel is masked where the predicted misalignment variance exceeds this
         fraction of its predicted shot + read variance.
     motion_tail_probability : a pixel is masked as moving where its variance is this improbable
         (χ² upper tail, N−1 degrees of freedom) under the model.
     motion_dilation_px : radius (full-resolution pixels) by which the motion mask is grown, to catch
         the fringes of a moving object whose excess variance is below the threshold.
+    shift_significance_sigma : a shift is motion only where a component exceeds this many of its
+        standard errors (and ``static_threshold_px``); an insignificant shift gets the whole-period shift 0.
+    shift_floor_px : systematic error of either estimate, added in quadrature to its statistical
+        standard error (correlation on sharp edges aliased in the 2-px green plane: rms 0.05 px; the
+        gradient method on smooth scenes: errors to 0.08 px, mean −0.04 px, measured on the simulator).
+    gradient_min_side_px : the gradient method's coarsest plane has about this many pixels on its long side.
+    gradient_iterations : most Gauss–Newton steps per plane of the gradient method.
+    gradient_tolerance : the iteration stops when a step is below this fraction of a plane pixel.
+    gradient_noise_share : a plane is not used when more than this share of its gradient power is noise
+        (the estimate would be dominated by the noise correction).
     """
 
     detection_px: int = 768
@@ -76,23 +94,47 @@ class AlignParameters:
     misalignment_fraction: float = 0.05
     motion_tail_probability: float = 1e-6
     motion_dilation_px: int = 3
+    shift_significance_sigma: float = 4.0
+    shift_floor_px: float = 0.05
+    gradient_min_side_px: int = 24
+    gradient_iterations: int = 12
+    gradient_tolerance: float = 1e-3
+    gradient_noise_share: float = 0.05
 
 
 @dataclass(frozen=True, slots=True)
 class Shift:
-    """The displacement of one frame against the first, from phase correlation.
+    """The displacement of one frame against the first, with its standard error.
 
     dy, dx : full-resolution pixels (sub-pixel).
-    match_error : scikit-image's translation-invariant normalized RMS error of the match
+    match_error : scikit-image's translation-invariant normalized RMS error of the correlation match
         (dimensionless; 0 = identical planes, near 1 = nothing in common).
+    dy_stderr, dx_stderr : standard errors of dy, dx, full-resolution pixels (0 for the reference frame
+        and for shifts given exactly; NaN when the scene holds no information on the shift).
+    method : ``"correlation"`` or ``"gradient"`` (which estimate was kept), ``"reference"`` for the first frame.
     """
 
     dy: float
     dx: float
     match_error: float
+    dy_stderr: float = 0.0
+    dx_stderr: float = 0.0
+    method: str = "correlation"
 
     def as_array(self) -> np.ndarray:
         return np.array([self.dy, self.dx])
+
+    @property
+    def known(self) -> bool:
+        """True when both standard errors are finite (the scene told something about the shift)."""
+        return math.isfinite(self.dy_stderr) and math.isfinite(self.dx_stderr)
+
+    def significant(self, sigma: float) -> bool:
+        """True when a component exceeds ``sigma`` of its standard error (False when not known)."""
+        return self.known and (abs(self.dy) > sigma * self.dy_stderr or abs(self.dx) > sigma * self.dx_stderr)
+
+
+REFERENCE_SHIFT = Shift(0.0, 0.0, 0.0, 0.0, 0.0, "reference")
 
 
 @dataclass(frozen=True)
@@ -146,16 +188,23 @@ def detection_plane(pixels: np.ndarray, info: FrameInfo, bin_px: int) -> np.ndar
     return filled(plane)
 
 
-def coarse_plane(pixels: np.ndarray, info: FrameInfo, bin_px: int) -> np.ndarray:
-    """The coarse detection plane: the green (or every) pixels of one tile per ``bin_px`` block, float32, DN.
+def block_plane(pixels: np.ndarray, bin_px: int) -> np.ndarray:
+    """Mean of every pixel of each ``bin_px × bin_px`` block, float32, DN, shape ``(height // bin_px,
+    width // bin_px)``; non-finite values are filled from their neighbours (:func:`filled`).
 
-    Decimated, not binned: it reads 1/bin_px² of the frame (a few ms at 24 MP), and only has to be
-    right to about one of its pixels — the fine window makes the sub-pixel estimate.
+    ``bin_px`` is a multiple of the CFA period, so every block holds the same CFA positions: a
+    luminance plane whose content moves with the scene (the whole frame's light, stars included). Rows
+    are summed first (contiguous reads), then columns.
     """
     h, w = pixels.shape[0] // bin_px, pixels.shape[1] // bin_px
-    plane = np.zeros((h, w), dtype=np.float32)
-    for r, c in detection_positions(info):
-        plane += finite_or_nan(pixels[r:h * bin_px:bin_px, c:w * bin_px:bin_px])
+    source = finite_or_nan(pixels[:h * bin_px, :w * bin_px])
+    rows = source[0::bin_px].astype(np.float32)
+    for k in range(1, bin_px):
+        rows += source[k::bin_px]
+    plane = rows[:, 0::bin_px].copy()
+    for k in range(1, bin_px):
+        plane += rows[:, k::bin_px]
+    plane /= bin_px * bin_px
     return filled(plane)
 
 
@@ -248,15 +297,217 @@ def correlation_peak(reference_spectrum: np.ndarray, moving_spectrum: np.ndarray
     return np.where(peak > size // 2, peak - size, peak)
 
 
+# --- the gradient method: least squares on the image gradient ----------------------------------------
+
+@dataclass(frozen=True)
+class GradientLevel:
+    """One plane of the reference frame for the gradient method.
+
+    bin_px : full-resolution pixels per plane pixel.
+    plane : the reference plane, float64, DN.
+    gy, gx : its gradient (central differences), DN per plane pixel.
+    """
+
+    bin_px: int
+    plane: np.ndarray
+    gy: np.ndarray
+    gx: np.ndarray
+    _designs: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def design(self, margin: int) -> tuple[np.ndarray, np.ndarray]:
+        """The design matrix of :func:`gradient_fit` as 4 contiguous columns (4, h·w) over the interior
+        ``margin`` plane pixels in from each side, and its normal matrix (4 × 4); computed once per margin."""
+        if margin not in self._designs:
+            inner = (slice(margin, self.plane.shape[0] - margin), slice(margin, self.plane.shape[1] - margin))
+            reference = self.plane[inner]
+            columns = np.stack([self.gy[inner].ravel(), self.gx[inner].ravel(), (reference.mean() - reference).ravel(),
+                                -np.ones(reference.size)])
+            self._designs[margin] = (columns, columns @ columns.T)
+        return self._designs[margin]
+
+
+@dataclass(frozen=True)
+class GradientFit:
+    """A translation from least squares on the gradient of one plane, in that plane's pixels.
+
+    shift : (dy, dx), plane pixels. cov : its 2 × 2 covariance, plane pixels² (cluster-robust over
+    tiles: counts spatially correlated misfit, such as a moving object that pulls a least-squares fit).
+    independent_cov : the same for independent residuals (the precision the scene's gradient content
+    and the noise allow an estimator that is not pulled by the misfit, such as the correlation peak).
+    residual_variance : variance per plane pixel of the frames' difference after the fit, DN².
+    noise_share : the share of the reference gradient's power (smaller eigenvalue) that is noise.
+    mismatch : variance per plane pixel of the frames' difference at ``shift`` itself (only gain and
+        offset fitted), DN²: how well this shift matches the frames.
+    """
+
+    shift: np.ndarray
+    cov: np.ndarray
+    independent_cov: np.ndarray
+    residual_variance: float
+    noise_share: float
+    mismatch: float
+
+
+def gradient_level(plane: np.ndarray, bin_px: int) -> GradientLevel:
+    """A reference plane and its gradient."""
+    plane = np.asarray(plane, dtype=np.float64)
+    gy, gx = np.gradient(plane)
+    return GradientLevel(bin_px, plane, gy, gx)
+
+
+def pyramid(plane: np.ndarray, bin_px: int, min_side_px: int) -> list[tuple[np.ndarray, int]]:
+    """``(plane, bin_px)`` of a plane and its 2 × 2 means, finest first, down to ``min_side_px`` on the long side."""
+    levels = [(np.asarray(plane, dtype=np.float64), bin_px)]
+    while max(levels[-1][0].shape) // 2 >= min_side_px and min(levels[-1][0].shape) // 2 >= 8:
+        top, b = levels[-1]
+        h, w = top.shape[0] // 2, top.shape[1] // 2
+        levels.append((top[:2 * h, :2 * w].reshape(h, 2, w, 2).mean(axis=(1, 3)), 2 * b))
+    return levels
+
+
+def gradient_fit(level: GradientLevel, moving: np.ndarray, start: np.ndarray, iterations: int,
+                 tolerance: float = 1e-3) -> GradientFit | None:
+    """The translation of ``moving``'s content against the reference plane by Gauss–Newton least squares.
+
+    Model: ``moving(x + d) = (1 + α)·reference(x) + β`` over the plane's interior (a gain α and an
+    offset β take up illumination drift, which would otherwise pull the shift of a smooth scene).
+    Each step linearizes in ``d`` with the reference's gradient; ``moving`` is resampled at ``x + d``
+    (:func:`resampled`). The normal matrix is corrected for the noise in the gradient (errors in
+    variables: central differences carry ½ of the plane's noise variance, the noise taken from the
+    median tile's residual variance), so a noisy plane is not pulled towards zero shift. The covariance
+    is the sandwich ``H_c⁻¹ M H_c⁻¹`` with ``M`` the sum over tiles of each tile's score product
+    (cluster-robust: spatially correlated misfit counts), and also with ``M = σ² H`` (independent
+    residuals). ``iterations`` steps are taken from ``start`` (plane pixels; 0: only evaluate there),
+    fewer when a step is below ``tolerance`` plane pixels; the result is evaluated where they end.
+
+    Returns None when the interior is too small for the shift or the plane holds no information on it
+    (the noise-corrected normal matrix is not positive definite).
+    """
+    d = np.asarray(start, dtype=np.float64).copy()
+    moving = np.asarray(moving, dtype=np.float64)
+    for _ in range(iterations):
+        solved = _gradient_step(level, moving, d, final=False)
+        if solved is None:
+            return None
+        d = d + solved[0]
+        if float(np.abs(solved[0]).max()) < tolerance:
+            break
+    solved = _gradient_step(level, moving, d, final=True)
+    if solved is None:
+        return None
+    _, cov, independent, residual, share, mismatch = solved
+    return GradientFit(d, cov, independent, residual, share, mismatch)
+
+
+def _gradient_step(level: GradientLevel, moving: np.ndarray, d: np.ndarray, final: bool
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float] | None:
+    """One linearized solve at ``d``: (step, cluster-robust and independent covariance of d, residual
+    variance, noise share, mismatch). Only the step (and NaN for the rest) unless ``final``."""
+    margin = int(math.ceil(float(np.abs(d).max()))) + 2
+    shape = level.plane.shape
+    if min(shape) - 2 * margin < 2 * COVARIANCE_TILES:
+        return None
+    columns, normal = level.design(margin)
+    inner_shape = (shape[0] - 2 * margin, shape[1] - 2 * margin)
+    e = (resampled(moving, d, margin) - level.plane[margin:shape[0] - margin, margin:shape[1] - margin]).ravel()
+    rhs = columns @ e
+    n = e.size
+    try:
+        first = -np.linalg.solve(normal, rhs)
+    except np.linalg.LinAlgError:
+        return None
+    fitted = e + first @ columns
+    residual = float(fitted @ fitted) / max(n - 4, 1)
+    noise = residual
+    if final:
+        # the noise (≈ 2 σ², both planes) from the median tile: a misfit in a few tiles (a moving object) is no noise
+        square = (fitted * fitted).reshape(inner_shape)
+        noise = float(np.median(tile_sums(square) / tile_sums(np.ones(inner_shape)))) * n / max(n - 4, 1)
+    plane_noise = noise / 2.0
+    corrected = normal - n * np.diag([plane_noise / 2.0, plane_noise / 2.0, plane_noise, 0.0])
+    if not np.all(np.isfinite(corrected)) or np.linalg.eigvalsh(corrected[:2, :2]).min() <= 0:
+        return None
+    try:
+        inverse = np.linalg.inv(corrected)
+    except np.linalg.LinAlgError:
+        return None
+    step = -(inverse @ rhs)[:2]
+    if not final:
+        return step, np.full((2, 2), math.nan), np.full((2, 2), math.nan), residual, math.nan, math.nan
+    at_d = e - np.linalg.solve(normal[2:, 2:], rhs[2:]) @ columns[2:]
+    mismatch = float(at_d @ at_d) / max(n - 2, 1)
+    scores = tile_sums((columns * fitted).T.reshape(*inner_shape, 4))     # per tile Jᵀ·residual
+    g = scores.shape[0]
+    cov = inverse @ (g / (g - 1) * scores.T @ scores) @ inverse
+    independent = inverse @ (noise * normal) @ inverse
+    share = n * plane_noise / 2.0 / max(float(np.linalg.eigvalsh(normal[:2, :2]).min()), 1e-300)
+    return step, cov[:2, :2], independent[:2, :2], residual, min(share, 1.0), mismatch
+
+
+def cubic_weights(t: float) -> tuple[float, float, float, float]:
+    """Keys' cubic convolution weights (a = −½) of the samples at −1, 0, 1, 2 for a point ``t`` ∈ [0, 1)
+    past sample 0: interpolating, exact for quadratics, 4 taps per axis."""
+    t2, t3 = t * t, t * t * t
+    return (-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t, 0.5 * t3 - 0.5 * t2)
+
+
+def resampled(plane: np.ndarray, d: np.ndarray, margin: int) -> np.ndarray:
+    """``plane`` sampled at ``x + d`` (plane pixels) for the ``x`` at least ``margin`` pixels in from
+    each side (``margin`` ≥ ⌈|d|⌉ + 2), by separable cubic convolution (:func:`cubic_weights`)."""
+    wy, wx = (cubic_weights(float(v) - math.floor(v)) for v in d)
+    ky, kx = (math.floor(v) for v in d)
+    h, w = plane.shape[0] - 2 * margin, plane.shape[1] - 2 * margin
+    rows = sum(wj * plane[margin + ky + j:margin + ky + j + h] for j, wj in zip((-1, 0, 1, 2), wy))
+    return sum(wj * rows[:, margin + kx + j:margin + kx + j + w] for j, wj in zip((-1, 0, 1, 2), wx))
+
+
+def tile_sums(values: np.ndarray, tiles: int = COVARIANCE_TILES) -> np.ndarray:
+    """Sums of ``values`` (shape (h, w, ...)) over a ``tiles × tiles`` grid of the plane: (tiles², ...)."""
+    h, w = values.shape[:2]
+    rows = np.add.reduceat(values, np.linspace(0, h, tiles, endpoint=False).astype(np.int64), axis=0)
+    both = np.add.reduceat(rows, np.linspace(0, w, tiles, endpoint=False).astype(np.int64), axis=1)
+    return both.reshape(tiles * tiles, *values.shape[2:])
+
+
+def gradient_shift(levels: list[GradientLevel], planes: list[tuple[np.ndarray, int]], params: AlignParameters
+                   ) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """Shift (full-resolution pixels), its covariance and the index of the plane that gave it, by the
+    gradient method, coarse to fine from 0.
+
+    ``levels`` (the reference's) and ``planes`` (this frame's :func:`pyramid`) are finest first. A plane
+    whose gradient is mostly noise (``params.gradient_noise_share``) or that cannot hold the shift is
+    passed over. The refinement stops at the first finer plane whose estimate disagrees with the coarser
+    one (:func:`agree`): there the sensor's fixed pattern (PRNU), which stays put while the scene moves,
+    pulls the estimate towards zero. None when no plane could be used.
+    """
+    d = np.zeros(2)
+    best = None
+    for index in range(len(levels) - 1, -1, -1):
+        level, plane = levels[index], planes[index][0]
+        fit = gradient_fit(level, plane, d / level.bin_px, params.gradient_iterations, params.gradient_tolerance)
+        if fit is None or fit.noise_share > params.gradient_noise_share:
+            continue
+        estimate = (fit.shift * level.bin_px, fit.cov * level.bin_px ** 2, index)
+        if best is not None and not agree(best[0], best[1], estimate[0], estimate[1], params.shift_significance_sigma):
+            break
+        d, best = estimate[0], estimate
+    return best
+
+
+# --- the correlation method and the choice ---------------------------------------------------------------
+
 @dataclass(frozen=True)
 class Reference:
-    """What shift estimation keeps of the first frame (a few MB whatever the frame size).
+    """What shift estimation keeps of the first frame (some 20 MB whatever the frame size).
 
-    bin_px, spectrum, coarse_shape : the coarse plane's decimation, its :func:`coarse_spectrum` and shape.
+    bin_px, spectrum, coarse_shape : the detection plane's binning (:func:`block_plane`), its
+        :func:`coarse_spectrum` and shape.
     fine_origin, fine_plane : the refinement window — the detection plane at the finest binning
         (one CFA period) of a central region starting at full-resolution pixel ``fine_origin`` —
-        kept as its :func:`plane_spectrum`, computed once.
+        kept as its :func:`plane_spectrum`, computed once; ``fine_level`` the same window for the
+        gradient method (its standard error).
     fine_bin_px : full-resolution pixels per fine-plane pixel.
+    levels : the detection plane and its coarser means for the gradient method, finest first.
     """
 
     bin_px: int
@@ -265,43 +516,92 @@ class Reference:
     fine_origin: tuple[int, int]
     fine_bin_px: int
     fine_plane: np.ndarray
+    fine_level: GradientLevel
+    levels: list[GradientLevel]
 
 
 def make_reference(pixels: np.ndarray, info: FrameInfo, params: AlignParameters) -> Reference:
-    """The first frame's coarse spectrum and central refinement window."""
+    """The first frame's detection planes (correlation spectrum, gradient pyramid) and central refinement window."""
     bin_px = detection_bin_px(pixels.shape, info.period, params.detection_px)
     fine_bin = max(info.period)
     margin = 2 * math.ceil(params.max_shift_px + bin_px)  # room for the displaced window of any accepted frame
     size = [_round_down(min(params.fine_window_px * fine_bin, n - margin), fine_bin) for n in pixels.shape]
     origin = tuple(_round_down((n - s) // 2, fine_bin) for n, s in zip(pixels.shape, size))
-    window = pixels[origin[0]:origin[0] + size[0], origin[1]:origin[1] + size[1]]
-    coarse = coarse_plane(pixels, info, bin_px)
-    return Reference(bin_px, coarse_spectrum(coarse), coarse.shape, origin, fine_bin,
-                     plane_spectrum(detection_plane(window, info, fine_bin)))
+    window = detection_plane(pixels[origin[0]:origin[0] + size[0], origin[1]:origin[1] + size[1]], info, fine_bin)
+    plane = block_plane(pixels, bin_px)
+    levels = [gradient_level(p, b) for p, b in pyramid(plane, bin_px, params.gradient_min_side_px)]
+    return Reference(bin_px, coarse_spectrum(plane), plane.shape, origin, fine_bin, plane_spectrum(window),
+                     gradient_level(window, fine_bin), levels)
 
 
-def estimate_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo, upsample_factor: int = 50) -> Shift:
-    """The displacement (full-resolution pixels) of this frame's content against the reference frame's.
+def correlation_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo, coarse_plane: np.ndarray,
+                      params: AlignParameters) -> tuple[np.ndarray, float, np.ndarray | None]:
+    """The correlation estimate (full-resolution pixels), its match error and covariance (None if unknown).
 
-    Coarse: cross-correlation of the whole decimated planes (:func:`coarse_plane`). Fine: the reference's central
-    window against the same-size window of this frame displaced by the coarse shift (rounded to whole
-    fine-plane pixels), so the two windows hold the same content and the taper cannot pull the
-    estimate towards zero. Falls back to the coarse shift when the displaced window leaves the frame.
+    Coarse: cross-correlation of the whole binned planes. Fine: the reference's central window against
+    the same-size window of this frame displaced by the coarse shift (rounded to whole fine-plane
+    pixels), so the two windows hold the same content and the taper cannot pull the estimate towards
+    zero; its covariance from the gradient method evaluated there (:func:`gradient_fit`, no step; the
+    independent-residual one: the correlation peak is not pulled by a moving object as least squares is).
+    Falls back to the coarse shift when the displaced window leaves the frame.
     """
-    coarse = correlation_peak(reference.spectrum, coarse_spectrum(coarse_plane(pixels, info, reference.bin_px)),
-                              reference.coarse_shape)
+    coarse = correlation_peak(reference.spectrum, coarse_spectrum(coarse_plane), reference.coarse_shape)
     coarse = coarse * reference.bin_px
-    error = math.nan
     step = reference.fine_bin_px
     whole = np.round(coarse / step).astype(np.int64) * step
     top = np.asarray(reference.fine_origin) + whole
     size = np.asarray(reference.fine_plane.shape) * step
     if np.any(top < 0) or np.any(top + size > np.asarray(pixels.shape)):
-        return Shift(float(coarse[0]), float(coarse[1]), error)
-    window = pixels[top[0]:top[0] + size[0], top[1]:top[1] + size[1]]
-    fine, error = correlate(reference.fine_plane, detection_plane(window, info, step), upsample_factor)
-    total = whole + fine * step
-    return Shift(float(total[0]), float(total[1]), error)
+        return coarse, math.nan, None
+    window = detection_plane(pixels[top[0]:top[0] + size[0], top[1]:top[1] + size[1]], info, step)
+    fine, error = correlate(reference.fine_plane, window, params.upsample_factor)
+    fit = gradient_fit(reference.fine_level, window, fine, 0)
+    cov = None if fit is None else fit.independent_cov * step * step
+    return whole + fine * step, error, cov
+
+
+def estimate_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
+                   params: AlignParameters = AlignParameters()) -> Shift:
+    """The displacement (full-resolution pixels) of this frame's content against the reference frame's,
+    with its standard error.
+
+    Two estimates: the correlation one (:func:`correlation_shift`; edges, stars) and the gradient one
+    (:func:`gradient_shift`; smooth scenes). The correlation estimate is kept when it agrees with the
+    gradient one (:func:`agree`) or the gradient method found nothing; when they disagree, the one
+    under which the frames' detection planes differ less; the gradient one when the correlation's
+    standard error is unknown. Both standard errors include ``params.shift_floor_px``.
+    NaN standard errors: the scene told nothing about the shift.
+    """
+    plane = block_plane(pixels, reference.bin_px)
+    planes = pyramid(plane, reference.bin_px, params.gradient_min_side_px)
+    correlated, error, correlated_cov = correlation_shift(reference, pixels, info, plane, params)
+    gradient = gradient_shift(reference.levels, planes, params)
+
+    def mismatch(d: np.ndarray, index: int) -> float:
+        level = reference.levels[index]
+        fit = gradient_fit(level, planes[index][0], d / level.bin_px, 0)
+        return math.inf if fit is None else fit.mismatch
+
+    floor = np.eye(2) * params.shift_floor_px ** 2
+    cov_c = np.full((2, 2), math.nan) if correlated_cov is None else correlated_cov + floor
+    locked = all(abs(v) <= params.shift_significance_sigma * params.shift_floor_px for v in correlated)
+    judge = gradient[2] if gradient is not None and locked else 0
+    use_gradient = gradient is not None and (
+        not np.all(np.isfinite(cov_c))
+        or (not agree(correlated, cov_c, gradient[0], gradient[1] + floor, params.shift_significance_sigma)
+            and mismatch(gradient[0], judge) < mismatch(correlated, judge)))
+    if use_gradient:
+        (dy, dx), cov, method = gradient[0], gradient[1] + floor, "gradient"
+    else:
+        (dy, dx), cov, method = correlated, cov_c, "correlation"
+    se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    return Shift(float(dy), float(dx), error, float(se[0]), float(se[1]), method)
+
+
+def agree(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.ndarray, sigma: float) -> bool:
+    """True when two shift estimates differ by at most ``sigma`` combined standard errors on each axis."""
+    spread = np.sqrt(np.diag(cov_a) + np.diag(cov_b))
+    return bool(np.all(np.abs(np.asarray(a) - np.asarray(b)) <= sigma * spread))
 
 
 def estimate_shifts(frames: Iterable[Frame], params: AlignParameters) -> list[Shift]:
@@ -311,15 +611,17 @@ def estimate_shifts(frames: Iterable[Frame], params: AlignParameters) -> list[Sh
     for frame in frames:
         if reference is None:
             reference = make_reference(frame.pixels, frame.info, params)
-            out.append(Shift(0.0, 0.0, 0.0))
+            out.append(REFERENCE_SHIFT)
         else:
-            out.append(estimate_shift(reference, frame.pixels, frame.info, params.upsample_factor))
+            out.append(estimate_shift(reference, frame.pixels, frame.info, params))
     return out
 
 
-def is_static(shifts: Iterable[Shift], threshold_px: float) -> bool:
-    """True when every shift component is below ``threshold_px`` (full-resolution pixels) in magnitude."""
-    return all(abs(s.dy) < threshold_px and abs(s.dx) < threshold_px for s in shifts)
+def is_static(shifts: Iterable[Shift], threshold_px: float, sigma: float | None = None) -> bool:
+    """True when no shift is motion: every component below ``threshold_px`` (full-resolution pixels) in
+    magnitude, or (with ``sigma``) the shift not significant at ``sigma`` standard errors."""
+    return all((abs(s.dy) < threshold_px and abs(s.dx) < threshold_px)
+               or (sigma is not None and not s.significant(sigma)) for s in shifts)
 
 
 # --- alignment by whole CFA periods ---------------------------------------------------------------------
@@ -380,8 +682,10 @@ def aligned_frame(frame: Frame, crop: Crop, integer_shift: tuple[int, int]) -> F
 class FrameAlignment:
     """What alignment did to one frame: its shift, the whole-period shift applied, whether used.
 
-    ``measured`` is False when the frame could not be matched to the first (no structure to match on,
-    or a match error above ``max_match_error``); its shift is then recorded as 0.
+    ``measured`` is False when the scene told too little about the frame's shift (standard error
+    unknown or above ``max_shift_px``: a flat or dark scene). ``significant``: the shift is motion
+    (:meth:`Shift.significant` at ``shift_significance_sigma``); an insignificant one gets the
+    whole-period shift (0, 0).
     """
 
     path: str
@@ -389,6 +693,7 @@ class FrameAlignment:
     integer_shift: tuple[int, int]
     used: bool
     measured: bool = True
+    significant: bool = True
 
 
 @dataclass(frozen=True)
@@ -434,13 +739,13 @@ class ShiftMeter:
                 if self.head is None:
                     self.head = MeterHead(make_reference(frame.pixels, frame.info, self.params), frame.pixels.shape,
                                           frame.info.period)
-                    self._record.append(self._entry(frame.info, Shift(0.0, 0.0, 0.0)))
+                    self._record.append(self._entry(frame.info, REFERENCE_SHIFT))
                 elif frame.pixels.shape != self.head.shape or frame.info.period != self.head.period:
                     yield frame
                     continue
                 else:
                     self._pending.append((frame.info, worker.submit(
-                        estimate_shift, self.head.reference, frame.pixels, frame.info, self.params.upsample_factor)))
+                        estimate_shift, self.head.reference, frame.pixels, frame.info, self.params)))
                     while len(self._pending) > self.max_pending:
                         self._settle_oldest()
                 yield frame
@@ -450,11 +755,28 @@ class ShiftMeter:
         self._record.append(self._entry(info, future.result()))
 
     def _entry(self, info: FrameInfo, shift: Shift) -> FrameAlignment:
-        measured = shift.match_error <= self.params.max_match_error  # False for NaN too
-        if not measured:
-            shift = Shift(0.0, 0.0, shift.match_error)
-        used = measured and max(abs(shift.dy), abs(shift.dx)) <= self.params.max_shift_px
-        return FrameAlignment(info.path, shift, integer_cfa_shift(shift, info.period), used, measured)
+        return frame_alignment(info, shift, self.params)
+
+
+def frame_alignment(info: FrameInfo, shift: Shift, params: AlignParameters) -> FrameAlignment:
+    """One frame's record: measured, significant, its whole-period shift and whether it is used.
+
+    A frame whose shift is significant and beyond ``max_shift_px`` is left out; an unmeasured frame is
+    not used (unless no frame could be measured: then the burst is taken as static by the caller).
+    """
+    measured = shift.known and max(shift.dy_stderr, shift.dx_stderr) <= params.max_shift_px
+    significant = measured and shift.significant(params.shift_significance_sigma)
+    used = measured and (not significant or max(abs(shift.dy), abs(shift.dx)) <= params.max_shift_px)
+    whole = integer_cfa_shift(shift, info.period) if significant else (0, 0)
+    return FrameAlignment(info.path, shift, whole, used, measured, significant)
+
+
+def needs_second_read(record: list[FrameAlignment]) -> bool:
+    """True when pass 1's statistics are not the aligned ones: a used frame has a whole-period shift,
+    or a frame must be left out. False when nothing could be measured (the burst is taken as static)."""
+    if len(record) > 1 and not any(r.measured for r in record[1:]):
+        return False
+    return any(not r.used or r.integer_shift != (0, 0) for r in record)
 
 
 def burst_crop(shape: tuple[int, int], record: list[FrameAlignment], period: tuple[int, int]) -> Crop:

@@ -13,10 +13,10 @@ import numpy as np
 
 from ptc.accumulate.burst import BurstAccumulator, BurstStatistics, DriftParameters, MixedSettings, accumulate
 from ptc.accumulate.group import check_distinct_files, group_infos, single_group
-from ptc.align.shift import AlignParameters, FrameAlignment, ShiftMeter, apply_shifts, burst_crop
+from ptc.align.shift import AlignParameters, FrameAlignment, ShiftMeter, apply_shifts, burst_crop, needs_second_read
 from ptc.characterize.calsets import CalibrationSets, CalsetParameters, characterize_sets, merge_into
 from ptc.characterize.fileseries import ExposureSeries, characterize_file_series, is_exposure_series, refuse_mixed
-from ptc.characterize.handheld import Alignment, assess, burst_moved
+from ptc.characterize.handheld import Alignment, CorrectedMoments, assess
 from ptc.characterize.series import SeriesParameters, characterize_series
 from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError
@@ -201,9 +201,11 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
 
     ``workspace`` lends the estimate stage its per-channel buffers (e.g. the pool the frames came in).
 
-    With alignment on, pass 1 accumulates the frames as they are while measuring each one's shift. A
-    static burst (every shift below the threshold) is done after that one pass; a burst that moved is
-    read again (pass 2), each frame cut to its whole-CFA-period aligned view of the common crop.
+    With alignment on, pass 1 accumulates the frames as they are while measuring each one's shift. When
+    every whole-period shift is zero and no frame is left out (a static burst, or one that moved by less
+    than a CFA period) pass 1's statistics are the aligned ones: done after that one pass (masks only
+    when it moved). Otherwise the frames are read again (pass 2), each cut to its whole-CFA-period
+    aligned view of the common crop.
     """
     meter = None if params.align_mode == "off" else ShiftMeter(params.align)
     frames = iter(open_frames() if meter is None else meter.stream(open_frames()))
@@ -213,7 +215,7 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
         pixels = accumulator.reference_share * (accumulator.first.pixels.size if accumulator.first else 0)
         needed = frames_needed(pixels, params.precision, params.precision_planning)
         exhausted = not read_frames(frames, accumulator, needed - 1)
-        if meter is None or not burst_moved(meter.record, params.align):
+        if meter is None or not needs_second_read(meter.record):
             result = characterize_burst(accumulator.statistics(), params, alignment_record(meter), workspace)
             while not exhausted and precision_short(result, params.precision):
                 achieved = relative_gain_error(result)
@@ -245,7 +247,7 @@ def aligned_pass(open_frames: Callable[[], Iterable[Frame]], info: FrameInfo, re
     Returns the result (before the precision record) and the aligned burst's statistics."""
     crop = burst_crop((info.height, info.width), record, info.period)
     burst = accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject, params=params.drift)
-    return characterize_burst(burst, params, record, workspace), burst
+    return characterize_burst(burst, params, record, workspace, second_read=True), burst
 
 
 def alignment_record(meter: ShiftMeter | None) -> list[FrameAlignment] | None:
@@ -283,21 +285,28 @@ def with_precision(result: FitResult, target: float | None, exhausted: bool) -> 
 
 
 def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters(),
-                       record: list[FrameAlignment] | None = None, workspace: BufferPool | None = None
-                       ) -> FitResult:
+                       record: list[FrameAlignment] | None = None, workspace: BufferPool | None = None,
+                       second_read: bool = False) -> FitResult:
     """Estimate photon-transfer points per channel, fit them, and assemble the result.
 
     ``record`` is what alignment measured per frame (None when alignment was off); ``workspace`` lends
-    the estimate its buffers.
+    the estimate its buffers; ``second_read``: ``burst`` comes from pass 2 (aligned views).
+    A burst that moved and cannot be fitted after alignment is refused naming the motion.
     """
     if burst.n_frames < 2:
         raise InputError(burst.paths[0], "only 1 frame: a burst needs at least 2 frames of the same scene")
-    alignment = None if record is None else assess(burst, record, params.align)
+    alignment = None if record is None else assess_or_refuse(burst, record, params.align, second_read)
     moved = alignment is not None and not alignment.static
     fit_params = replace(params.fit, fixed_pattern_term=True) if moved else params.fit
-    points = channel_points(burst, params.binning, params.correct_drift, params.threads,
+    corrected = replace(burst, moments=CorrectedMoments(burst.moments, alignment.extra_variance_dn2)) if moved else burst
+    points = channel_points(corrected, params.binning, params.correct_drift, params.threads,
                             drop=alignment.drop if moved else None, workspace=workspace)
-    channels, unfit = fit_channels(points, fit_params)
+    try:
+        channels, unfit = fit_channels(points, fit_params)
+    except FitError as err:
+        if moved:
+            raise FitError(f"{alignment.motion_text()}; after alignment and masking: {err}") from err
+        raise
     fitted = [p for p in points if p.name in {c.name for c in channels}]
     theta, cov, flags = combine_fits([c.fit for c in channels], params.fit.misfit_sigma)
     clip_signal = float(np.mean([p.clip_high_dn for p in fitted]))
@@ -308,12 +317,48 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     inputs = describe_inputs(burst, params)
     if alignment is not None:
         inputs["alignment"] = alignment.describe(params.align)
+    inputs["assumptions"] = assumptions(burst.info)
+    flag_assumptions(summary, inputs["assumptions"], moved)
     if moved:
         inputs["alignment"]["fixed_pattern"] = fixed_pattern_term([c.fit for c in channels], alignment.kappa)
     stages = stages_record(burst, params, alignment)
     stages["skipped"] += [{"stage": f"fit:{name}", "reason": reason} for name, reason in unfit]
     return FitResult(summary=summary, channels=channels, inputs=inputs, parameters=asdict(params),
                      stages=stages, ptc_version=__version__)
+
+
+def assess_or_refuse(burst: BurstStatistics, record: list[FrameAlignment], align: AlignParameters,
+                     second_read: bool) -> Alignment:
+    """:func:`assess`, with a model that cannot be fitted to the aligned burst refused naming the motion."""
+    try:
+        return assess(burst, record, align, second_read)
+    except FitError as err:
+        alignment = Alignment(record, static=False)
+        raise FitError(f"{alignment.motion_text()}; after alignment: {err}") from err
+
+
+#: Figures that depend on the black level (read noise and everything built on it, the full well above black).
+BLACK_DEPENDENT = ("read_noise_e", "read_noise_dn", "noise_floor_e", "full_well_e", "dynamic_range_stops",
+                   "dynamic_range_db", "snr_18pct_db")
+
+
+def assumptions(info: FrameInfo) -> list[str]:
+    """What the reader assumed because the file did not say (its notes that say "assumed"), except an
+    assumed black level that an override replaced."""
+    overridden = any("black level" in note and "from override" in note for note in info.notes)
+    return [note for note in info.notes
+            if "assumed" in note and not (overridden and "black level" in note)]
+
+
+def flag_assumptions(summary: dict[str, Estimate], assumed: list[str], moved: bool) -> None:
+    """Flag the summary figures that rest on an assumption: ``black_level_assumed`` on those that depend
+    on the black level, ``aligned_burst`` on all when the burst moved (measured after alignment and masks)."""
+    black = any("black level" in note for note in assumed)
+    for key, estimate in summary.items():
+        if black and key in BLACK_DEPENDENT:
+            estimate.flags.append("black_level_assumed")
+        if moved:
+            estimate.flags.append("aligned_burst")
 
 
 def fit_channels(points: list, fit_params: FitParameters) -> tuple[list, list[tuple[str, str]]]:
@@ -394,8 +439,13 @@ def stages_record(burst: BurstStatistics, params: Parameters, alignment: Alignme
         skipped.insert(0, {"stage": "align", "reason": "no structure to measure shifts on (flat or dark scene): "
                                                        "treated as static"})
     elif alignment.static:
-        skipped.insert(0, {"stage": "align", "reason": f"static burst: largest shift {alignment.largest_shift_px:.3f} px, "
-                                                       f"below the {params.align.static_threshold_px:g} px threshold"})
+        skipped.insert(0, {"stage": "align", "reason": f"static burst: largest shift {alignment.largest_shift_px:.3f} ± "
+                                                       f"{alignment.largest_shift_stderr_px:.3f} px, not significant "
+                                                       f"({params.align.shift_significance_sigma:g} σ) or below the "
+                                                       f"{params.align.static_threshold_px:g} px threshold"})
     else:
         ran[3:3] = ["align", "misalignment_mask", "motion_mask"]
+        if not alignment.second_read:
+            skipped.insert(0, {"stage": "second_read", "reason": "every whole-period shift is zero: the first pass's "
+                                                                 "statistics are the aligned ones (masks only)"})
     return {"ran": ran, "skipped": skipped}

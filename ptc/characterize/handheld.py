@@ -3,8 +3,10 @@
 Alignment (:mod:`ptc.align.shift`) shifts frames by whole CFA periods, never resampling. Three things remain
 and are handled here, after accumulation:
 
-* residual sub-pixel shifts add (δ·∇I)² of variance at edges: pixels where that predicted term
-  exceeds a fraction of the model variance are dropped (the misalignment mask);
+* residual sub-pixel shifts add (δ·∇I)² of variance where the scene has gradients: pixels where that
+  predicted term exceeds a fraction of the model variance are dropped (the misalignment mask), and
+  where it is below, it is subtracted from the pixel's variance (:class:`CorrectedMoments`) — on a
+  smooth scene every pixel carries a little of it, which masking alone would leave in the gain;
 * local motion (a moving object) makes variance improbably large for the model: dropped (the motion
   mask, dilated);
 * each scene point is seen by different sensor pixels, so their sensitivity spread (PRNU) becomes
@@ -27,7 +29,6 @@ from ptc.align.shift import (
     AlignParameters,
     FrameAlignment,
     fixed_pattern_factor,
-    is_static,
     misalignment_mask,
     misalignment_variance,
     model_variance,
@@ -46,15 +47,22 @@ class Alignment:
     """What alignment found and removed, for the fit and the JSON.
 
     record : one entry per frame (arrival order), used or not.
-    static : every used shift below the static threshold: nothing else to do.
+    static : no frame moved significantly (every shift below the static threshold or within
+        ``shift_significance_sigma`` of its standard error) and none was left out: nothing else to do.
+    second_read : the frames were read again, cut to their whole-period aligned views (False when
+        every whole-period shift is zero: the first pass's statistics were the aligned ones).
     drop : frame-shaped bool mask of pixels left out (None when static).
+    extra_variance_dn2 : frame-shaped predicted misalignment variance of the kept pixels, DN² (None
+        when static), subtracted before binning.
     removed : pixels removed by the misalignment mask, the motion mask, and by both.
     kappa : fixed-pattern factor κ of the whole-period shifts (0 when all frames share one shift).
     """
 
     record: list[FrameAlignment]
     static: bool
+    second_read: bool = False
     drop: np.ndarray | None = None
+    extra_variance_dn2: np.ndarray | None = None
     removed: dict[str, int] | None = None
     kappa: float = 0.0
 
@@ -65,22 +73,60 @@ class Alignment:
 
     @property
     def largest_shift_px(self) -> float:
+        return max((max(abs(r.shift.dy), abs(r.shift.dx)) for r in self.record if r.used), default=0.0)
+
+    @property
+    def largest_shift_stderr_px(self) -> float:
+        """The standard error of the largest used shift's larger component, pixels."""
         used = [r.shift for r in self.record if r.used]
-        return max((max(abs(s.dy), abs(s.dx)) for s in used), default=0.0)
+        if not used:
+            return 0.0
+        s = max(used, key=lambda s: max(abs(s.dy), abs(s.dx)))
+        return s.dy_stderr if abs(s.dy) >= abs(s.dx) else s.dx_stderr
+
+    def motion_text(self) -> str:
+        """One phrase naming the motion, e.g. 'the scene moved by up to 4.1 ± 0.1 px between frames'."""
+        return (f"the scene moved by up to {self.largest_shift_px:.2f} ± {self.largest_shift_stderr_px:.2f} px "
+                f"between frames ({sum(r.significant for r in self.record)} of {len(self.record)} frames "
+                f"moved significantly)")
 
     def describe(self, params: AlignParameters) -> dict:
         """The ``inputs.alignment`` section of the result."""
         return {
             "static": self.static,
             "matchable": not self.unmatched,
+            "second_read": self.second_read,
             "largest_shift_px": self.largest_shift_px,
+            "largest_shift_stderr_px": self.largest_shift_stderr_px,
             "static_threshold_px": params.static_threshold_px,
+            "significance_sigma": params.shift_significance_sigma,
             "fixed_pattern_factor": self.kappa,
             "pixels_removed": self.removed or {"misalignment": 0, "motion": 0, "both": 0},
             "frames": [{"path": r.path, "dy_px": r.shift.dy, "dx_px": r.shift.dx, "match_error": r.shift.match_error,
-                        "whole_period_shift_px": list(r.integer_shift), "used": r.used, "measured": r.measured}
+                        "whole_period_shift_px": list(r.integer_shift), "used": r.used, "measured": r.measured,
+                        "dy_stderr_px": finite_or_none(r.shift.dy_stderr),
+                        "dx_stderr_px": finite_or_none(r.shift.dx_stderr),
+                        "method": r.shift.method, "significant": r.significant}
                        for r in self.record],
         }
+
+
+class CorrectedMoments:
+    """Per-pixel moments with a predicted extra variance (DN², frame-shaped) taken off the variance:
+    what the estimate stage reads (``subset``, ``mean``, ``variance``, ``n_frames``, ``shape``)."""
+
+    def __init__(self, moments, extra_variance_dn2: np.ndarray):
+        self.moments, self.extra = moments, extra_variance_dn2
+        self.n_frames, self.shape = moments.n_frames, moments.shape
+
+    def subset(self, index) -> CorrectedMoments:
+        return CorrectedMoments(self.moments.subset(index), self.extra[index])
+
+    def mean(self) -> np.ndarray:
+        return self.moments.mean()
+
+    def variance(self) -> np.ndarray:
+        return self.moments.variance() - self.extra
 
 
 def robust_model(signal: np.ndarray, variance: np.ndarray, drop: np.ndarray, info, n_frames: int,
@@ -115,18 +161,27 @@ def nothing_to_match(record: list[FrameAlignment]) -> bool:
     return len(record) > 1 and not any(r.measured for r in record[1:])
 
 
+def finite_or_none(value: float) -> float | None:
+    """``value``, or None (JSON null) when it is not finite."""
+    return value if np.isfinite(value) else None
+
+
 def burst_moved(record: list[FrameAlignment], align: AlignParameters) -> bool:
-    """True unless every frame was matched, is usable and has a shift below the static threshold
-    (or no frame could be matched at all: then the burst is taken as static)."""
+    """True when a frame was left out or a frame's shift is motion: significant and at least the static
+    threshold (False when no frame could be matched at all: then the burst is taken as static)."""
     if nothing_to_match(record):
         return False
-    return not (all(r.used for r in record) and is_static([r.shift for r in record], align.static_threshold_px))
+    return any(not r.used or (r.significant and max(abs(r.shift.dy), abs(r.shift.dx)) >= align.static_threshold_px)
+               for r in record)
 
 
-def assess(burst: BurstStatistics, record: list[FrameAlignment], align: AlignParameters) -> Alignment:
-    """For a burst that moved (and was aligned), build the drop mask with the iterated model."""
+def assess(burst: BurstStatistics, record: list[FrameAlignment], align: AlignParameters,
+           second_read: bool = False) -> Alignment:
+    """For a burst that moved, build the drop mask with the iterated model. ``burst`` holds the aligned
+    statistics: from the second read (``second_read``), or from the first when every whole-period
+    shift is zero."""
     if not burst_moved(record, align):
-        return Alignment(record, static=True)
+        return Alignment(record, static=True, second_read=second_read)
     used = [r for r in record if r.used]
     info = burst.info
     residuals = residual_shifts([r.shift for r in used], [r.integer_shift for r in used])
@@ -147,5 +202,6 @@ def assess(burst: BurstStatistics, record: list[FrameAlignment], align: AlignPar
         drop = misaligned | moving
     removed = {"misalignment": int(np.count_nonzero(misaligned)), "motion": int(np.count_nonzero(moving)),
                "both": int(np.count_nonzero(misaligned & moving))}
-    return Alignment(record, static=False, drop=drop, removed=removed,
+    return Alignment(record, static=False, second_read=second_read, drop=drop, extra_variance_dn2=extra,
+                     removed=removed,
                      kappa=fixed_pattern_factor([r.integer_shift for r in used]))

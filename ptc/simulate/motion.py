@@ -1,9 +1,11 @@
 """Handheld bursts: the scene moves against the sensor between frames, and an object moves in it.
 
 Each frame sees the scene displaced by its own shift ``(dy, dx)`` (full-resolution pixels, random
-with sub-pixel parts, up to ``±max_shift``): frame *i* records ``scene(y − dy_i, x − dx_i)``. The scene
-is a chart of flat patches with soft edges under a gentle vignette, plus a disk (``object_fraction`` of
-the frame's area) moving across it at constant speed. Both are *rendered analytically* at the shifted
+with sub-pixel parts, up to ``±max_shift``, or along a straight track): frame *i* records
+``scene(y − dy_i, x − dx_i)``. The scene is a chart of flat patches with soft edges under a gentle
+vignette (``"chart"``), a smooth scene without edges (``"smooth"``, :func:`ptc.simulate.scene.smooth_fraction`)
+or a star field on a flat sky (``"stars"``), plus a disk (``object_fraction`` of the frame's area) moving
+across it at constant speed. All are *rendered analytically* at the shifted
 coordinates, in expected electrons — no noisy data is ever resampled. The fixed pattern (PRNU, DSNU,
 hot pixels) stays with the sensor, and noise, clipping and quantization follow
 :func:`ptc.simulate.capture.capture` exactly as for a static burst.
@@ -37,9 +39,14 @@ from ptc.simulate.capture import (
     sensor_pattern,
     stream_rng,
 )
+from ptc.simulate.scene import smooth_fraction
 
 MOTION_STREAM, SCENE_STREAM = 3, 4
-SCENE_NAME = "handheld-chart"
+HANDHELD_SCENES = ("chart", "smooth", "stars")
+STAR_SIGMA_PX = 1.3          # the stars' Gaussian PSF σ, full-resolution pixels
+STAR_AREA_PX = 2000          # one star per this many pixels of sky
+STAR_PEAKS = (0.01, 1.5)     # faintest and brightest star's peak (log-uniform), fractions of the capacity
+SKY_LEVEL = 0.03             # the sky's level, fraction of the saturation capacity
 EDGE_SIGMA_PX = 0.8          # blur of the patch and object edges (Gaussian σ), full-resolution pixels
 PATCH_PX = 80                # patch pitch of the chart, pixels
 CHART_LEVELS = (0.002, 1.1)  # darkest and brightest patch, fractions of the saturation capacity
@@ -107,6 +114,37 @@ def chart_e(shape: tuple[int, int], shift: np.ndarray, levels: np.ndarray, capac
     return capacity_e * chart * (1.0 - VIGNETTE * radius2)
 
 
+def star_list(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """Stars (n, 3): scene position y, x (pixels, uniform over the frame) and peak (fraction of the capacity)."""
+    n = max(1, round(shape[0] * shape[1] / STAR_AREA_PX))
+    peaks = np.exp(rng.uniform(np.log(STAR_PEAKS[0]), np.log(STAR_PEAKS[1]), n))
+    return np.column_stack([rng.uniform(0, shape[0], n), rng.uniform(0, shape[1], n), peaks])
+
+
+def stars_e(shape: tuple[int, int], shift: np.ndarray, stars: np.ndarray, capacity_e: float) -> np.ndarray:
+    """The star field on its flat sky, seen displaced by ``shift`` (pixels), in e- per pixel: each star a
+    Gaussian of σ ``STAR_SIGMA_PX`` evaluated at the pixel centres within 6 σ."""
+    field = np.full(shape, SKY_LEVEL * capacity_e)
+    reach = int(np.ceil(6 * STAR_SIGMA_PX))
+    for y, x, peak in stars:
+        cy, cx = y + shift[0], x + shift[1]
+        y0, y1 = max(0, int(cy) - reach), min(shape[0], int(cy) + reach + 1)
+        x0, x1 = max(0, int(cx) - reach), min(shape[1], int(cx) + reach + 1)
+        if y0 >= y1 or x0 >= x1:
+            continue
+        gy = np.exp(-0.5 * ((np.arange(y0, y1) - cy) / STAR_SIGMA_PX) ** 2)
+        gx = np.exp(-0.5 * ((np.arange(x0, x1) - cx) / STAR_SIGMA_PX) ** 2)
+        field[y0:y1, x0:x1] += peak * capacity_e * np.outer(gy, gx)
+    return field
+
+
+def smooth_e(shape: tuple[int, int], shift: np.ndarray, capacity_e: float) -> np.ndarray:
+    """The smooth scene (:func:`ptc.simulate.scene.smooth_fraction`) seen displaced by ``shift``, in e-."""
+    y = np.arange(shape[0])[:, None] - shift[0]
+    x = np.arange(shape[1])[None, :] - shift[1]
+    return capacity_e * smooth_fraction(y, x, shape)
+
+
 def disk_cover(shape: tuple[int, int], centre: np.ndarray, radius: float) -> np.ndarray:
     """Soft coverage (0…1) of each pixel by a disk of ``radius`` pixels centred at ``centre`` (y, x)."""
     if radius <= 0:
@@ -132,13 +170,22 @@ def camera_shifts(seed: int, n_frames: int, max_shift: float) -> np.ndarray:
     return np.array([stream_rng(seed, MOTION_STREAM, i).uniform(-max_shift, max_shift, 2) for i in range(n_frames)])
 
 
+def track_shifts(n_frames: int, track_px: tuple[float, float]) -> np.ndarray:
+    """Per-frame displacement (n_frames, 2) along a straight track: 0 at the first frame, ``track_px``
+    (dy, dx, pixels) at the last (an unguided mount's drift)."""
+    steps = np.arange(n_frames, dtype=np.float64) / max(n_frames - 1, 1)
+    return steps[:, None] * np.asarray(track_px, dtype=np.float64)[None, :]
+
+
 class HandheldBurst(Sequence):
     """A handheld burst made on demand, one frame at a time, in any order (like :class:`capture.Burst`)."""
 
     def __init__(self, profile: pr.Profile, seed: int, motion: Motion, levels: np.ndarray,
-                 prnu: np.ndarray, dark_e: np.ndarray, factors: np.ndarray):
-        self.profile, self.seed, self.motion = profile, seed, motion
+                 prnu: np.ndarray, dark_e: np.ndarray, factors: np.ndarray, scene: str = "chart",
+                 stars: np.ndarray | None = None):
+        self.profile, self.seed, self.motion, self.scene = profile, seed, motion, scene
         self._levels, self._prnu, self._dark_e, self._factors = levels, prnu, dark_e, factors
+        self._stars = stars
 
     def __len__(self) -> int:
         return len(self._factors)
@@ -149,19 +196,26 @@ class HandheldBurst(Sequence):
         capacity = pr.saturation_capacity_e(self.profile)
         shift = self.motion.shifts_px[index]
         cover = disk_cover(shape, self.motion.object_centres_px[index] + shift, self.motion.object_radius_px)
-        scene = chart_e(shape, shift, self._levels, capacity) * (1.0 - cover) + OBJECT_LEVEL * capacity * cover
+        if self.scene == "smooth":
+            background = smooth_e(shape, shift, capacity)
+        elif self.scene == "stars":
+            background = stars_e(shape, shift, self._stars, capacity)
+        else:
+            background = chart_e(shape, shift, self._levels, capacity)
+        scene = background * (1.0 - cover) + OBJECT_LEVEL * capacity * cover
         return scene * (1.0 + self._prnu) * self._factors[index]
 
     def __getitem__(self, index: int) -> Frame:
         position = range(len(self))[operator.index(index)]
         expected_e = self.light_e(position) + self._dark_e
         pixels = capture(self.profile, expected_e, stream_rng(self.seed, NOISE_STREAM, position))
-        return Frame(info=frame_info(self.profile, SCENE_NAME, position), pixels=pixels)
+        return Frame(info=frame_info(self.profile, f"handheld-{self.scene}", position), pixels=pixels)
 
 
 def handheld_burst(profile: pr.Profile, n_frames: int = 16, seed: int = 0, max_shift: float = 8.0,
-                   object_fraction: float = 0.05, drift: float = 0.0) -> tuple[HandheldBurst, HandheldTruth]:
-    """A lazily generated handheld burst of a patch chart with a moving object, and its truth.
+                   object_fraction: float = 0.05, drift: float = 0.0, scene: str = "chart",
+                   track_px: tuple[float, float] | None = None) -> tuple[HandheldBurst, HandheldTruth]:
+    """A lazily generated handheld burst of a scene (a patch chart by default) with a moving object, and its truth.
 
     Parameters
     ----------
@@ -171,21 +225,34 @@ def handheld_burst(profile: pr.Profile, n_frames: int = 16, seed: int = 0, max_s
     max_shift : largest camera displacement along each axis, full-resolution pixels (0 = tripod).
     object_fraction : the moving disk's area as a fraction of the frame (0 = no object).
     drift : relative sd of the per-frame illumination factor, as in ``simulate_burst``.
+    scene : ``"chart"`` (patches with soft edges), ``"smooth"`` (no edges) or ``"stars"`` (a star field
+        on a flat sky).
+    track_px : when given, the camera moves along a straight track from 0 to this (dy, dx) in pixels
+        at the last frame instead of at random (``max_shift`` is then not used).
 
     Raises
     ------
-    InputError : n_frames < 1, negative seed, negative max_shift, object_fraction outside [0, 0.5].
+    InputError : n_frames < 1, negative seed, negative max_shift, object_fraction outside [0, 0.5],
+        unknown scene.
     """
     if n_frames < 1 or seed < 0 or max_shift < 0 or not 0 <= object_fraction <= 0.5:
         raise InputError(None, f"need n_frames ≥ 1, seed ≥ 0, max_shift ≥ 0 and 0 ≤ object_fraction ≤ 0.5 "
                                f"(got {n_frames}, {seed}, {max_shift}, {object_fraction})")
+    if scene not in HANDHELD_SCENES:
+        raise InputError(None, f"unknown handheld scene {scene!r} (expected one of {', '.join(HANDHELD_SCENES)})")
     shape = (profile.height, profile.width)
     scene_rng = stream_rng(seed, SCENE_STREAM)
     levels = chart_levels(-(-shape[0] // PATCH_PX), -(-shape[1] // PATCH_PX), scene_rng)
     centres, radius = object_path(shape, n_frames, object_fraction, scene_rng)
-    motion = Motion(camera_shifts(seed, n_frames, max_shift), centres, radius)
+    shifts = camera_shifts(seed, n_frames, max_shift) if track_px is None else track_shifts(n_frames, track_px)
+    motion = Motion(shifts, centres, radius)
+    stars = star_list(shape, scene_rng) if scene == "stars" else None
     pattern = sensor_pattern(profile, seed)
     factors = illumination_factors(seed, n_frames, drift)
-    burst = HandheldBurst(profile, seed, motion, levels, pattern.prnu, dark_electrons(profile, pattern), factors)
+    burst = HandheldBurst(profile, seed, motion, levels, pattern.prnu, dark_electrons(profile, pattern), factors,
+                          scene, stars)
     params = {"max_shift": max_shift, "object_fraction": object_fraction}
-    return burst, HandheldTruth(burst_truth(profile, SCENE_NAME, params, seed, drift, factors, pattern), motion)
+    if scene != "chart" or track_px is not None:
+        params.update(scene=scene, track_px=None if track_px is None else list(track_px))
+    truth = burst_truth(profile, f"handheld-{scene}", params, seed, drift, factors, pattern)
+    return burst, HandheldTruth(truth, motion)

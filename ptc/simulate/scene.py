@@ -16,6 +16,7 @@ from ptc.core.errors import InputError
 
 RAMP_PEAK_LEVEL = 1.15
 FLAT_LEVEL = 0.5
+SMOOTH_PEAK_LEVEL = 1.1
 
 
 def ramp(shape: tuple[int, int], capacity_e: float, level: float = RAMP_PEAK_LEVEL) -> np.ndarray:
@@ -40,7 +41,30 @@ def dark(shape: tuple[int, int], capacity_e: float) -> np.ndarray:
     return np.zeros(shape)
 
 
-SCENES = {"ramp": ramp, "flat": flat, "dark": dark}
+def smooth_fraction(y: np.ndarray, x: np.ndarray, shape: tuple[int, int], level: float = SMOOTH_PEAK_LEVEL
+                    ) -> np.ndarray:
+    """A smooth scene without edges (a defocused wall under a lamp, a diffuser with fall-off), as a
+    fraction of the saturation capacity at positions ``y``, ``x`` (pixels, broadcastable; any real
+    values, so a displaced scene is rendered exactly).
+
+    ``level · t²`` with ``t`` rising across the frame (¾ along x, ¼ along y) plus a low ripple of one
+    period per frame: levels from 0 to ``level`` (the brightest corner clips when ``level`` > 1),
+    evenly spread in √signal like :func:`ramp`; the gradient is a few 10⁻⁴ of the capacity per pixel
+    at 24 MP, ten times that at 0.3 MP.
+    """
+    height, width = shape
+    u, v = (np.asarray(x, dtype=np.float64) + 0.5) / width, (np.asarray(y, dtype=np.float64) + 0.5) / height
+    t = 0.05 + 0.68 * u + 0.22 * v + 0.04 * np.sin(2 * np.pi * (1.3 * u + 0.4)) * np.cos(2 * np.pi * (0.9 * v + 0.2))
+    return level * np.clip(t, 0.0, None) ** 2
+
+
+def smooth(shape: tuple[int, int], capacity_e: float, level: float = SMOOTH_PEAK_LEVEL) -> np.ndarray:
+    """The :func:`smooth_fraction` scene, in e-."""
+    y, x = np.arange(shape[0])[:, None], np.arange(shape[1])[None, :]
+    return capacity_e * smooth_fraction(y, x, shape, level)
+
+
+SCENES = {"ramp": ramp, "flat": flat, "dark": dark, "smooth": smooth}
 
 
 def scene_electrons(name: str, shape: tuple[int, int], capacity_e: float, **params) -> np.ndarray:
