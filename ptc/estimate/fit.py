@@ -208,8 +208,9 @@ def propagate(func: Callable[[float, float], float], theta: np.ndarray, cov: np.
         up[i] += h
         down[i] -= h
         grad[i] = (func(*up) - func(*down)) / (2.0 * h)
-    variance = float(grad @ np.asarray(cov) @ grad)
-    return float(value), math.sqrt(max(variance, 0.0))
+    with np.errstate(invalid="ignore"):  # a figure undefined here (e.g. DR of a clamped read noise): NaN error
+        variance = float(grad @ np.asarray(cov) @ grad)
+    return float(value), math.sqrt(max(variance, 0.0)) if math.isfinite(variance) else math.nan
 
 
 def derived_estimates(theta: np.ndarray, cov: np.ndarray, clip_signal_dn: float, white_signal_dn: float,

@@ -67,8 +67,10 @@ def write_report(result: dict[str, Any], folder: str | os.PathLike, fmt: str = "
     InputError : the folder is a file, is not empty (without ``force``), or cannot be created.
     """
     target = prepare_folder(folder, force)
-    images = render_plots(result, fmt)
+    not_drawn: list[dict[str, str]] = []
+    images = render_plots(result, fmt, not_drawn)
     more, skipped = render_result_plots(result, fmt)
+    skipped = not_drawn + skipped
     images.update(more)
     pixel_images, pixel_skipped = render_pixel_plots(pixels, fmt)
     images.update(pixel_images)

@@ -108,6 +108,8 @@ def _model_curve(ax: Axes, channel: dict[str, Any], x_low_dn: float, transform: 
     fit, colour = channel["fit"], channel_colour(channel["name"])
     lo, hi = fit["signal_range_dn"]
     x_high = max(hi, clip_signal_dn(channel))
+    if not (math.isfinite(x_high) and x_high > x_low_dn):
+        return
     spaced = np.geomspace if geometric else np.linspace
     x = spaced(x_low_dn, x_high, MODEL_SAMPLES)
     inside = (x >= lo) & (x <= hi)
@@ -167,23 +169,43 @@ def ptc_figure(result: dict[str, Any]) -> Figure:
 
 
 def lowest_positive_signal_dn(result: dict[str, Any]) -> float:
-    """The smallest bin signal above zero over all channels, in DN (where a log axis can start)."""
-    signals = np.concatenate([point_column(c, "signal_dn") for c in result["channels"]])
-    return float(np.min(signals[signals > 0]))
+    """The smallest bin signal above zero over all channels, in DN (where a log axis can start; 1 DN
+    when no bin has a positive signal)."""
+    signals = np.concatenate([point_column(c, "signal_dn") for c in result["channels"]] or [np.zeros(0)])
+    positive = signals[np.isfinite(signals) & (signals > 0)]
+    return float(np.min(positive)) if positive.size else 1.0
+
+
+def not_drawn_note(ax: Axes, lines: list[str]) -> None:
+    """Say inside the figure what could not be drawn and why (lower right, small grey text)."""
+    if lines:
+        ax.text(0.99, 0.02, "\n".join(lines), transform=ax.transAxes, ha="right", va="bottom", fontsize=7,
+                color="#a33", zorder=5)
 
 
 def _asymptotes(ax: Axes, result: dict[str, Any], x_low_dn: float) -> list[Line2D]:
     """Read-noise floor (slope 0) and shot-noise (slope ½) asymptotes from the summary; their handles."""
     gain, floor_e = summary_value(result, "gain_e_per_dn"), summary_value(result, "noise_floor_e")
     full_well_e = summary_value(result, "full_well_e")
-    if gain is None or floor_e is None or full_well_e is None:
+    if gain is None or gain <= 0 or full_well_e is None or full_well_e / gain <= x_low_dn:
+        not_drawn_note(ax, ["asymptotes not drawn: no positive gain and full well"])
         return []
     x = np.geomspace(x_low_dn, full_well_e / gain, MODEL_SAMPLES)
-    floor = ax.plot(x, np.full_like(x, floor_e / gain), "--", color="#555555", lw=1.0, zorder=1,
-                    label=f"{QUANTITIES['noise_floor_e'].label} √b = {floor_e / gain:.3g} {DN} (slope 0)")[0]
-    shot = ax.plot(x, np.sqrt(x / gain), "--", color="#b8860b", lw=1.0, zorder=1,
-                   label=f"shot noise √(S/K), K = {gain:.4g} {QUANTITIES['gain_e_per_dn'].unit} (slope ½)")[0]
-    return [floor, shot]
+    handles = []
+    if floor_e is not None and floor_e > 0:
+        handles.append(ax.plot(x, np.full_like(x, floor_e / gain), "--", color="#555555", lw=1.0, zorder=1,
+                               label=f"{QUANTITIES['noise_floor_e'].label} √b = {floor_e / gain:.3g} {DN} (slope 0)")[0])
+    else:
+        not_drawn_note(ax, [f"read-noise floor not drawn: {floor_reason(result)}"])
+    handles.append(ax.plot(x, np.sqrt(x / gain), "--", color="#b8860b", lw=1.0, zorder=1,
+                           label=f"shot noise √(S/K), K = {gain:.4g} {QUANTITIES['gain_e_per_dn'].unit} (slope ½)")[0])
+    return handles
+
+
+def floor_reason(result: dict[str, Any]) -> str:
+    """Why the noise floor has no positive value: its flags (e.g. read noise clamped at 0), or 'not computed'."""
+    flags = result["summary"].get("noise_floor_e", {}).get("flags") or []
+    return ", ".join(flags) if flags else "not computed"
 
 
 def variance_figure(result: dict[str, Any]) -> Figure:
@@ -275,7 +297,9 @@ def snr_db(snr: np.ndarray) -> np.ndarray:
 def _snr_model(ax: Axes, result: dict[str, Any]) -> list[Line2D]:
     """Model and ideal SNR curves, the dynamic-range arrow and the 18 % point; their legend handles."""
     floor_e, full_well_e = summary_value(result, "noise_floor_e"), summary_value(result, "full_well_e")
-    if floor_e is None or full_well_e is None or floor_e <= 0:  # a floor clamped at zero has no model curve
+    if floor_e is None or floor_e <= 0 or full_well_e is None or full_well_e <= min(1.0, floor_e / 2.0):
+        not_drawn_note(ax, [f"SNR model, dynamic range and noise floor not drawn: noise floor {floor_reason(result)}"
+                            if floor_e is None or floor_e <= 0 else "SNR model not drawn: no positive full well"])
         return []
     s = np.geomspace(min(1.0, floor_e / 2.0), full_well_e, MODEL_SAMPLES)
     model = ax.plot(s, snr_db(s / np.sqrt(s + floor_e ** 2)), "-", color=MODEL_COLOUR, lw=1.5, zorder=2,
@@ -322,6 +346,20 @@ def figure_bytes(fig: Figure, fmt: str = "png") -> bytes:
     return buffer.getvalue()
 
 
-def render_plots(result: dict[str, Any], fmt: str = "png") -> dict[str, bytes]:
-    """Every figure of the report encoded as ``fmt``, keyed by its file name (``photon-transfer.png``...)."""
-    return {f"{stem}.{fmt}": figure_bytes(make(result), fmt) for stem, make in PLOTS.items()}
+def render_plots(result: dict[str, Any], fmt: str = "png", not_drawn: list[dict[str, str]] | None = None
+                 ) -> dict[str, bytes]:
+    """Every figure of the report encoded as ``fmt``, keyed by its file name (``photon-transfer.png``...).
+
+    A figure the result's values cannot make (e.g. nothing positive to put on a log axis) is left out
+    and, when ``not_drawn`` is given, recorded there as ``{"figure", "reason"}``; a bad ``fmt`` raises.
+    """
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown figure format {fmt!r} (expected one of {', '.join(FORMATS)})")
+    images = {}
+    for stem, make in PLOTS.items():
+        try:
+            images[f"{stem}.{fmt}"] = figure_bytes(make(result), fmt)
+        except (ValueError, ZeroDivisionError, FloatingPointError, TypeError, KeyError) as err:
+            if not_drawn is not None:
+                not_drawn.append({"figure": stem, "reason": f"could not be drawn from this result: {err}"})
+    return images

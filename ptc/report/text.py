@@ -7,11 +7,14 @@ import math
 from ptc.core.quantities import QUANTITIES, REPORT_KEYS
 from ptc.core.results import Estimate, FitResult
 
+CLAMPED = "read_noise_clamped_at_zero"
+
 
 def format_value(estimate: Estimate, digits: int = 4) -> str:
-    """``value ± stderr`` with the standard error to two significant digits and the value to match."""
+    """``value ± stderr`` with the standard error to two significant digits and the value to match;
+    ``n/a`` when there is no value, or when it is a read noise clamped at 0 (not a measurement)."""
     value, err = estimate.value, estimate.stderr
-    if not math.isfinite(value):
+    if not math.isfinite(value) or (CLAMPED in estimate.flags and value == 0):
         return "n/a"
     if not math.isfinite(err) or err <= 0:
         return f"{value:.{digits}g}"
@@ -57,11 +60,57 @@ def inputs_line(result: FitResult) -> str:
     return ", ".join(p for p in parts if p)
 
 
+def notes(result: FitResult) -> list[str]:
+    """What the reader should know before using the figures, one line each: what was assumed, frames
+    left out and why, motion, and why figures are missing."""
+    lines = [f"assumed: {note}" for note in result.inputs.get("assumptions", [])]
+    left_out = left_out_line(result)
+    if left_out:
+        lines.append(left_out)
+    alignment = result.inputs.get("alignment") or {}
+    if alignment and not alignment.get("static", True):
+        removed = alignment.get("pixels_removed", {})
+        masked = removed.get("misalignment", 0) + removed.get("motion", 0) - removed.get("both", 0)
+        lines.append(f"the scene moved by up to {alignment['largest_shift_px']:.2f} ± "
+                     f"{alignment.get('largest_shift_stderr_px', 0.0):.2f} px between frames: aligned by whole CFA "
+                     f"periods{' (frames read twice)' if alignment.get('second_read') else ''}, {masked} pixels "
+                     f"masked (misaligned or moving); figures flagged aligned_burst")
+    read_noise = result.summary.get("read_noise_e")
+    if read_noise is not None and CLAMPED in read_noise.flags:
+        why = "the fitted intercept (variance at zero signal) is negative"
+        if any("black level" in a for a in result.inputs.get("assumptions", [])):
+            why += ": the assumed black level is probably wrong (give --black, or --bias/--dark frames)"
+        lines.append(f"read noise, noise floor and dynamic range not reported: {why}")
+    return lines
+
+
+def left_out_line(result: FitResult) -> str:
+    """``"7 of 24 frames left out: shift above 16 px (5), unreadable (2)"``, or "" when every frame was used."""
+    reasons: dict[str, int] = {}
+    alignment = result.inputs.get("alignment") or {}
+    frames = alignment.get("frames", []) if alignment.get("matchable", True) else []  # unmatched: all used
+    max_shift = result.parameters.get("align", {}).get("max_shift_px")
+    for frame in frames:
+        if not frame.get("used", True):
+            why = ("shift not measurable (no structure to match)" if not frame.get("measured", True)
+                   else f"shift above {max_shift:g} px" if max_shift is not None else "shift too large")
+            reasons[why] = reasons.get(why, 0) + 1
+    for skipped in result.inputs.get("skipped", []):
+        reasons[skipped["reason"]] = reasons.get(skipped["reason"], 0) + 1
+    if not reasons:
+        return ""
+    total = max(len(frames), result.inputs.get("n_frames", 0)) + len(result.inputs.get("skipped", []))
+    return f"{sum(reasons.values())} of {total} frames left out: " + ", ".join(
+        f"{why} ({n})" if len(reasons) > 1 else why for why, n in reasons.items())
+
+
 def full_report(result: FitResult) -> str:
-    """Inputs line, summary table and channel table, ready to print."""
+    """Inputs line, method lines, summary table, notes, channel table and the skipped stages, ready to print."""
     skipped = "; ".join(f"{s['stage']}: {s['reason']}" for s in result.stages["skipped"]) or "nothing"
-    return "\n".join([inputs_line(result), *method_lines(result), "", summary_table(result), "",
-                      channel_table(result), "", f"skipped — {skipped}"]) + "\n"
+    note_lines = [f"note — {line}" for line in notes(result)]
+    return "\n".join([inputs_line(result), *method_lines(result), "", summary_table(result),
+                      *([""] + note_lines if note_lines else []), "", channel_table(result), "",
+                      f"skipped — {skipped}"]) + "\n"
 
 
 def method_lines(result: FitResult) -> list[str]:
