@@ -36,7 +36,7 @@ import numpy as np
 from ptc.accumulate.burst import BurstAccumulator, BurstHead, BurstPart, burst_statistics
 from ptc.accumulate.group import group_infos
 from ptc.accumulate.moments import ExactMoments
-from ptc.align.shift import FrameAlignment, MeterHead, ShiftMeter
+from ptc.align.shift import FrameAlignment, MeterHead, ShiftMeter, needs_second_read
 from ptc.characterize.burst import (
     Parameters,
     aligned_pass,
@@ -47,7 +47,6 @@ from ptc.characterize.burst import (
     with_precision,
 )
 from ptc.characterize.fileseries import SERIES_FIELDS
-from ptc.characterize.handheld import burst_moved
 from ptc.core.errors import InputError, PtcError
 from ptc.core.frame import Frame
 from ptc.core.results import json_safe
@@ -355,7 +354,7 @@ def fit_burst(merged: Chunk | Failure | None, head: UnitHead | Failure, paths: t
             return fit_whole(paths, overrides, params)
         burst = burst_statistics(head.burst, merged.part)
         record = merged.alignment
-        if record is None or not burst_moved(record, params.align):
+        if record is None or not needs_second_read(record):
             result = characterize_burst(burst, params, record)
         else:
             result, _ = aligned_pass(lambda: read_burst(list(paths), overrides, params.threads), burst.info, record,
