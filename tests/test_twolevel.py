@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -71,7 +72,7 @@ def test_row_band_flicker_is_named_and_removed(tmp_path, bias):
     assert abs(gain["value"] / SENSOR.gain_e_per_dn - 1) < 0.02
     assert "row_flicker" in gain["flags"] and data["inputs"]["row_flicker"]["detected"]
     run = CliRunner().invoke(main, ["fit", "--flat", *flats, "--bias", *bias, "-q"])
-    assert "row_flicker: rolling-shutter flicker bands" in run.output
+    assert "row_flicker: row bands varying from frame to frame" in run.output
 
 
 def test_darks_at_several_exposures_and_biases_give_dark_current_read_noise_and_gain(tmp_path, bias):
@@ -98,3 +99,36 @@ def test_darks_too_faint_for_a_dark_shot_gain_withhold_it(tmp_path, bias):
     assert data["summary"]["dark_current_dn_per_s"]["value"] > 0  # in DN/s without a gain
     text = CliRunner().invoke(main, ["fit", "--dark", *darks, "--bias", *bias, "-q"])
     assert text.exit_code == 0 and "withheld" in text.output, text.output
+
+
+def test_report_of_darks_whose_gain_is_withheld_draws_what_it_can(tmp_path, bias):
+    darks = []
+    for t in (1.0, 2.0):
+        darks += write_set(tmp_path, "dark", replace(SENSOR, exposure_s=t), 3, 10 + int(t), dark_rate=0.5)
+    run = CliRunner().invoke(main, ["fit", "--dark", *darks, "--bias", *bias, "-q", "--report", str(tmp_path / "r")])
+    assert run.exit_code == 0, run.output
+    assert (tmp_path / "r" / "index.html").is_file()
+
+
+ZWO = Path(__file__).resolve().parents[2] / "shared" / "data" / "zwo-asi120mcs-fits"
+
+
+@pytest.mark.shared_data
+def test_real_zwo_flats_carry_row_bands_named_and_removed():
+    """The shared ASI120MC-S flats under mains light: row-wise frame ratios ~0.77–1.25. Without the
+    row-band correction the two-level gain is > 50× too low (the issue's "150×"); with it, 0.2–0.3 e-/DN
+    (3–5 e- per 12-bit DN, stored ×16), and the banding is named."""
+    from ptc.characterize.twolevel import TwoLevelParameters, characterize_without_burst
+    from ptc.estimate.flicker import RowFlickerParameters
+
+    flats, biases = sorted(map(str, ZWO.glob("Flat_*.fit"))), sorted(map(str, ZWO.glob("Bias_*.fit")))
+    assert flats and biases, f"shared data missing: {ZWO}"
+    result, _ = characterize_without_burst([], flats, biases)
+    found = result.inputs["row_flicker"]
+    assert found["detected"] and all(s["detected"] for s in found["steps"])
+    assert min(s["ratio_min"] for s in found["steps"]) < 0.85 and max(s["ratio_max"] for s in found["steps"]) > 1.15
+    gain = result.summary["gain_e_per_dn"]
+    assert "row_flicker" in gain.flags and 0.2 < gain.value < 0.3
+    uncorrected, _ = characterize_without_burst(
+        [], flats, biases, params=TwoLevelParameters(row_flicker=RowFlickerParameters(correct=False)))
+    assert gain.value > 50 * uncorrected.summary["gain_e_per_dn"].value

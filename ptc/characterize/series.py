@@ -53,6 +53,7 @@ from ptc.estimate.flicker import (
     channel_rows,
     drift_free_variance,
     frame_row_means,
+    row_spread_factors,
 )
 from ptc.estimate.linearity import Response, ResponseParameters, fit_response, linear_signal
 from ptc.estimate.nonuniformity import VarianceSplit, split_variance
@@ -209,18 +210,21 @@ def step_statistics(frames: Iterable[np.ndarray], keep_images: bool = False,
 
 
 def channel_statistics(stats: StepStatistics, planes: Planes, channel: int, rows: RowFlickerParameters | None,
-                       keep_images: bool = False) -> StepStatistics:
+                       keep_images: bool = False, black_dn: float | None = None) -> StepStatistics:
     """One channel's statistics from a step's images and row means (``step_statistics(..., True, period)``).
 
     The illumination's variance is removed by frame (global drift), or by row band when ``rows`` is given
-    and its test detects bands (:mod:`ptc.estimate.flicker`; the test is recorded in ``row_bands``)."""
+    and its test detects bands (:mod:`ptc.estimate.flicker`; the test is recorded in ``row_bands``);
+    ``black_dn`` (the dark under the light) for the rows' spread factors of the row-band correction."""
     mean_image, variance_image = (planes.image(i, channel) for i in (stats.mean_image, stats.variance_image))
     n_pixels, width = mean_image.size, mean_image.shape[1] // len(planes.positions[channel])
     pooled = float(np.mean(variance_image))
     row_means = channel_rows(stats.row_means, list(planes.positions[channel]), planes.period[0])
     bands = None if rows is None else assess_rows(row_means, pooled, width, n_pixels, rows)
-    variance, drift = drift_free_variance(pooled, row_means, width, n_pixels,
-                                          bool(bands and bands.detected and rows.correct))
+    by_rows = bool(bands and bands.detected and rows.correct)
+    factors = (row_spread_factors(stats.mean_image, list(planes.positions[channel]), planes.period, black_dn)
+               if by_rows and black_dn is not None else None)
+    variance, drift = drift_free_variance(pooled, row_means, width, n_pixels, by_rows, factors)
     return StepStatistics(stats.n_frames, n_pixels, float(np.mean(mean_image)), variance, drift,
                           mean_image if keep_images else None, variance_image if keep_images else None,
                           row_means, bands, quantization_variance_dn2=stats.quantization_variance_dn2)
@@ -394,12 +398,14 @@ def series_order(level: Level) -> tuple[float, float, float]:
 
 
 def reduce_step(step: SeriesStep, planes: Planes, rows: RowFlickerParameters | None,
-                keep_images: bool = False) -> list[StepStatistics]:
-    """A step's statistics per channel; monochrome steps without the row-band test as one whole frame."""
+                keep_images: bool = False, black_dn: list[float] | None = None) -> list[StepStatistics]:
+    """A step's statistics per channel; monochrome steps without the row-band test as one whole frame.
+    ``black_dn``: the dark level per channel under the step's light (for the row-band correction)."""
     if planes == MONO and rows is None:
         return [step_statistics(step.frames(), keep_images)]
     stats = step_statistics(step.frames(), True, planes.period[1])
-    return [channel_statistics(stats, planes, c, rows, keep_images) for c in range(len(planes.names))]
+    return [channel_statistics(stats, planes, c, rows, keep_images, None if black_dn is None else black_dn[c])
+            for c in range(len(planes.names))]
 
 
 def reduce_levels(steps: list[SeriesStep], planes: Planes = MONO, rows: RowFlickerParameters | None = None,
@@ -411,11 +417,12 @@ def reduce_levels(steps: list[SeriesStep], planes: Planes = MONO, rows: RowFlick
     dark_stats = {id(d): reduce_step(d, planes, None) for d in darks}
     levels: list[list[Level]] = [[] for _ in planes.names]
     for step in (s for s in steps if s.kind == "bright"):
-        stats = reduce_step(step, planes, rows)
         if darks or black_dn is None:
             dark = matching_dark(step, darks)
             dark_of, label = dark_stats[id(dark)], dark.label
+            stats = reduce_step(step, planes, rows, black_dn=[d.mean_dn for d in dark_of])
         else:
+            stats = reduce_step(step, planes, rows, black_dn=black_dn)
             dark_of = [constant_dark(b, (1, st.n_pixels)) for b, st in zip(black_dn, stats)]
             label = BLACK_FROM_METADATA
         for c, channel_levels in enumerate(levels):
@@ -556,7 +563,8 @@ def characterize_steps(steps: list[SeriesStep], white_dn: float, params: SeriesP
     first = channels[0]
     saturation_dn = first.levels[first.saturation].signal_dn
     flat, dark = stack_pair(first.levels, first.darks, saturation_dn)
-    bright_stack = reduce_step(flat, planes, params.row_flicker if row_test else None, keep_images=True)
+    bright_stack = reduce_step(flat, planes, params.row_flicker if row_test else None, keep_images=True,
+                               black_dn=[ch.levels[0].dark.mean_dn for ch in channels])
     dark_stack = (reduce_step(dark, planes, None, keep_images=True) if dark is not None else
                   [constant_dark(ch.levels[0].dark.mean_dn, b.mean_image.shape) for ch, b in zip(channels, bright_stack)])
     for ch, b, d in zip(channels, bright_stack, dark_stack):

@@ -71,14 +71,14 @@ class ChannelLevels:
 def channel_levels(flat: Reduced, ref: Reduced, planes: Planes, channel: int,
                    params: TwoLevelParameters) -> ChannelLevels:
     """Flat and reference statistics of one channel, the illumination's variance removed (module doc)."""
-    f = channel_statistics(flat.stats, planes, channel, params.row_flicker)
+    ref_mean = float(np.mean(planes.image(ref.stats.mean_image, channel), dtype=np.float64))
+    f = channel_statistics(flat.stats, planes, channel, params.row_flicker, black_dn=ref_mean)
     by_rows = bool(f.row_bands and f.row_bands.detected and params.row_flicker.correct)
     ref_image = planes.image(ref.stats.variance_image, channel)
     ref_rows = channel_rows(ref.stats.row_means, list(planes.positions[channel]), planes.period[0])
     width = ref_image.shape[1] // len(planes.positions[channel])
     ref_var, _ = drift_free_variance(float(np.mean(ref_image, dtype=np.float64)), ref_rows, width, ref_image.size,
                                      by_rows)
-    ref_mean = float(np.mean(planes.image(ref.stats.mean_image, channel), dtype=np.float64))
     return ChannelLevels(f.mean_dn, f.variance_dn2, ref_mean, ref_var, f.n_pixels, f.n_frames, ref.stats.n_frames,
                          f.row_bands.to_dict() if f.row_bands else None)
 
@@ -171,7 +171,10 @@ def dark_transfer_gain(darks: list[Reduced], planes: Planes, params: TwoLevelPar
         k_se = abs(k) * math.hypot(mse / ms, vse / vs) if vs != 0 and ms != 0 else math.nan
         records.append({"channel": name, "mean_slope_dn_per_s": ms, "mean_slope_stderr": mse,
                         "variance_slope_dn2_per_s": vs, "variance_slope_stderr": vse,
-                        "gain_e_per_dn": k, "gain_stderr": k_se})
+                        "gain_e_per_dn": k, "gain_stderr": k_se,
+                        "points": [{"exposure_s": float(t), "mean_dn": m, "variance_dn2": v,
+                                    "variance_stderr_dn2": math.sqrt(e), "n_pixels": n}
+                                   for t, m, v, e in zip(exposure, means, variances, var_v)]})
         if vs > params.min_dark_slope_sigma * vse and ms > 0:
             values.append(k)
             errors.append(k_se)
@@ -197,12 +200,17 @@ def dark_transfer_result(darks: list[Reduced], bias: Reduced | None, planes: Pla
         k = records[c]["gain_e_per_dn"]
         variance = float(np.mean(planes.image(reference.stats.variance_image, c), dtype=np.float64))
         black = float(np.mean(planes.image(reference.stats.mean_image, c), dtype=np.float64))
+        span = max((p["mean_dn"] - black for p in records[c]["points"]), default=0.0)
         fit = AffineFit(a=1.0 / k if withheld is None else math.nan, b=variance,
                         cov=[[(records[c]["gain_stderr"] / k ** 2) ** 2 if withheld is None else math.nan, 0.0],
-                             [0.0, 0.0]], chi2=0.0, dof=0, signal_range_dn=(0.0, 0.0), flags=["dark_shot_transfer"])
+                             [0.0, 0.0]], chi2=0.0, dof=0, signal_range_dn=(0.0, float(span)),
+                        flags=["dark_shot_transfer"])
+        points = [TransferPoint(p["mean_dn"] - black, p["variance_dn2"], p["variance_stderr_dn2"], p["n_pixels"], 0,
+                                p["mean_dn"] - black, p["mean_dn"] - black, True) for p in records[c]["points"]]
         channels.append(ChannelResult(name=name, estimates=dark_figures(fit, white_dn - black, params, gain.flags),
                                       black_level_dn=black, clip_level_dn=white_dn,
-                                      n_pixels=int(planes.image(reference.stats.mean_image, c).size), fit=fit, points=[]))
+                                      n_pixels=int(planes.image(reference.stats.mean_image, c).size), fit=fit,
+                                      points=points))
     record = dict(inputs)
     record["method"] = {"gain_e_per_dn": ("dark-shot transfer curve: slope of the dark mean / slope of the dark "
                                           "variance against exposure" if withheld is None else f"withheld: {withheld}"),

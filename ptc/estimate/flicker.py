@@ -15,6 +15,12 @@ Per frame *i*, row *y* and CFA column phase *p* the mean of the row's pixels r_i
   factor's variance (and the noise of a mean of W pixels): s² = (s²_pooled − v_r)·W/(W − 1). It removes the
   global drift too, and any row-wise temporal noise of the sensor with it (documented where used).
 
+The row factor multiplies the light of every pixel of the row, so a pixel's share is (μ − black)²·Var(f):
+averaged over the row that is the row mean's (m − black)²·Var(f) times 1 + (spatial variance of the row's
+light)/(its mean light)², the PRNU (and colour) spread along the row. That factor, from the per-pixel mean
+image, multiplies each row's variance before it is subtracted (:func:`row_spread_factors`); without it a
+1 % PRNU under 5 % row flicker left 0.5 % of the variance in (a gain 3–4 σ low).
+
 Detection: without row bands v_r − v_f is the noise of W-pixel means beyond that of P-pixel means,
 s²_pooled·(1/W − 1/P), with standard error ≈ (s²_pooled/W)·√(2/((N − 1)·H)); the excess in units of that
 error is ``z``, and row bands are named (``row_flicker``) when z exceeds ``detect_sigma``.
@@ -74,10 +80,27 @@ def channel_rows(row_means: np.ndarray, positions: list[tuple[int, int]], period
     return np.concatenate([row_means[:, r::period_rows, c] for r, c in positions], axis=1)
 
 
-def row_band_variance(rows: np.ndarray) -> tuple[float, float]:
-    """Average over rows of the variance (ddof = 1) of a row's mean over the frames, and the variance of
-    the frame means (both DN²), from an (N frames × rows) array of row means of equal-width rows."""
-    return float(np.mean(np.var(rows, axis=0, ddof=1))), float(np.var(rows.mean(axis=1), ddof=1))
+def row_spread_factors(mean_image: np.ndarray, positions: list[tuple[int, int]], period: tuple[int, int],
+                       black_dn: float) -> np.ndarray:
+    """Per row of one channel (in :func:`channel_rows` order): 1 + spatial variance / mean² of the row's
+    light (temporal mean image − ``black_dn``), 1 where the row has no light."""
+    factors = []
+    for r, c in positions:
+        light = mean_image[r::period[0], c::period[1]].astype(np.float64) - black_dn
+        mean = light.mean(axis=1)
+        spread = light.var(axis=1)
+        factors.append(np.where(mean > 0, 1.0 + spread / np.where(mean > 0, mean, 1.0) ** 2, 1.0))
+    return np.concatenate(factors)
+
+
+def row_band_variance(rows: np.ndarray, factors: np.ndarray | None = None) -> tuple[float, float]:
+    """Average over rows of the variance (ddof = 1) of a row's mean over the frames (each times its row's
+    spread factor, when given), and the variance of the frame means (both DN²), from an (N frames × rows)
+    array of row means of equal-width rows."""
+    per_row = np.var(rows, axis=0, ddof=1)
+    if factors is not None:
+        per_row = per_row * factors
+    return float(np.mean(per_row)), float(np.var(rows.mean(axis=1), ddof=1))
 
 
 def assess_rows(rows: np.ndarray, pooled_dn2: float, width: int, n_pixels: int,
@@ -97,10 +120,11 @@ def assess_rows(rows: np.ndarray, pooled_dn2: float, width: int, n_pixels: int,
 
 
 def drift_free_variance(pooled_dn2: float, rows: np.ndarray, width: int, n_pixels: int,
-                        by_rows: bool) -> tuple[float, float]:
+                        by_rows: bool, factors: np.ndarray | None = None) -> tuple[float, float]:
     """The pooled temporal variance (DN²) with the illumination's part removed, by frame (global drift) or
-    by row band (module doc); and the variance of the frame means beyond pixel noise (DN², the drift)."""
-    row_var, frame_var = row_band_variance(rows)
+    by row band (module doc; ``factors`` from :func:`row_spread_factors`); and the variance of the frame
+    means beyond pixel noise (DN², the drift)."""
+    row_var, frame_var = row_band_variance(rows, factors)
     if by_rows:
         variance = (pooled_dn2 - row_var) * width / (width - 1)
     else:

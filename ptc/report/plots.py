@@ -59,7 +59,10 @@ def used_mask(channel: dict[str, Any]) -> np.ndarray:
 
 
 def model_variance_dn2(fit: dict[str, Any], signal_dn: np.ndarray) -> np.ndarray:
-    """The fitted affine model a·signal + b, in DN², at ``signal_dn`` (DN above black)."""
+    """The fitted affine model a·signal + b, in DN², at ``signal_dn`` (DN above black); NaN (nothing drawn)
+    when the result withheld the model (``a`` or ``b`` null, e.g. a dark-shot gain not measured)."""
+    if fit["a"] is None or fit["b"] is None:
+        return np.full(np.shape(signal_dn), np.nan)
     return fit["a"] * np.asarray(signal_dn, dtype=float) + fit["b"]
 
 

@@ -120,8 +120,8 @@ def method_lines(result: FitResult) -> list[str]:
     if flicker.get("detected"):
         found = [s for s in flicker["steps"] if s["detected"]]
         low, high = min(s["ratio_min"] for s in found), max(s["ratio_max"] for s in found)
-        lines.append(f"row_flicker: rolling-shutter flicker bands in {len(found)} of {len(flicker['steps'])} "
-                     f"step channels (row-wise frame ratios {low:.3f}–{high:.3f})"
+        lines.append(f"row_flicker: row bands varying from frame to frame (rolling-shutter flicker or row noise) in "
+                     f"{len(found)} of {len(flicker['steps'])} step channels (row-wise frame ratios {low:.3f}–{high:.3f})"
                      + ("; removed per row band before the variance" if flicker.get("corrected") else ""))
     return lines
 
