@@ -12,7 +12,7 @@ from ptc.interrupt import exit_interrupted
 #: Subcommand name → module (imported only when that subcommand runs, so ``ptc fit`` does not load
 #: matplotlib or the benchmark code).
 COMMANDS = {name: f"ptc.cli.{name}" for name in
-            ("fit", "info", "simulate", "compare", "report", "budget", "export", "darkframe", "calibrate",
+            ("fit", "sweep", "info", "simulate", "compare", "report", "budget", "export", "darkframe", "calibrate",
              "library", "bench", "fleet")}
 
 

@@ -21,6 +21,7 @@ from ptc.report.export import (
     points_csv,
     summary_csv,
 )
+from ptc.report.sweep import DARKTABLE_CAVEAT, darktable_sweep_document, read_sweep_file
 
 
 @contextlib.contextmanager
@@ -61,6 +62,22 @@ def same_file(a: str, b: str) -> bool:
     return False
 
 
+def sweep_export(sweep: dict, path: str, fmt: str, merge_into: str | None, maker, model, iso) -> str:
+    """A sweep's export: darktable profiles for every ISO of the camera (the domain caveat printed)."""
+    if fmt != "darktable":
+        raise InputError(path, "a ptc.sweep/1 result exports as --darktable (one profile per ISO); "
+                               "export one ISO's ptc.fit/1 result for CSV")
+    if iso is not None:
+        raise InputError(None, "--iso does not apply to a sweep: every ISO of it is exported")
+    into = None
+    if merge_into is not None:
+        into = read_json_file(merge_into)
+    with naming(path):
+        document = darktable_sweep_document(sweep, maker, model, into)
+    click.echo(DARKTABLE_CAVEAT, err=True)
+    return darktable_json(document)
+
+
 @click.command("export")
 @click.argument("result_json", type=click.Path())
 @click.option("--darktable", "fmt", flag_value="darktable",
@@ -85,7 +102,10 @@ def command(result_json, fmt, output, force, merge_into, maker, model, iso):
         raise InputError(None, "--merge, --maker, --model and --iso go with --darktable only")
     if output is not None and merge_into is not None and same_file(output, merge_into):
         raise InputError(output, "is the --merge input; write the merged copy elsewhere")
-    if fmt == "darktable":
+    sweep = read_sweep_file(result_json)
+    if sweep is not None:
+        text = sweep_export(sweep, result_json, fmt, merge_into, maker, model, iso)
+    elif fmt == "darktable":
         text = darktable_text(result_json, merge_into, maker, model, iso)
     else:
         result = read_result_file(result_json)

@@ -61,6 +61,13 @@ def missing_keys(result: dict[str, Any]) -> list[str]:
 @click.option("--force", is_flag=True, help="Write into a non-empty folder, replacing the report's files.")
 @handle_errors
 def command(result_json, folder, fmt, force):
-    """Draw the photon transfer curve, variance vs mean and SNR, and write one HTML page, from RESULT_JSON."""
-    index = write_report(read_result_file(result_json), folder, fmt, force)
+    """Draw the photon transfer curve, variance vs mean and SNR, and write one HTML page, from RESULT_JSON
+    (a ptc.fit/1 result; a ptc.sweep/1 result gets the sweep report)."""
+    from ptc.report.sweep import read_sweep_file, write_sweep_report
+
+    sweep = read_sweep_file(result_json)
+    if sweep is not None:
+        index = write_sweep_report(sweep, folder, fmt, force)
+    else:
+        index = write_report(read_result_file(result_json), folder, fmt, force)
     click.echo(str(index))

@@ -13,6 +13,17 @@ from ptc.simulate import SCENES, load_profile, simulate_burst, write_dng
 from ptc.simulate.profiles import resized
 
 FRAME_NAME = "frame_{:04d}.dng"
+
+
+def parse_isos(text: str) -> tuple[float, ...]:
+    """``"100,200,400"`` → (100.0, 200.0, 400.0), sorted; anything else is a usage error."""
+    try:
+        isos = tuple(sorted({float(word) for word in text.split(",") if word.strip()}))
+    except ValueError:
+        raise click.BadParameter(f"{text!r} is not a comma-separated list of ISOs", param_hint="--isos") from None
+    if len(isos) < 2 or min(isos) <= 0:
+        raise click.BadParameter("give at least two positive ISOs", param_hint="--isos")
+    return isos
 TRUTH_NAME = "truth.json"
 
 
@@ -50,10 +61,25 @@ def remove_stale_frames(folder: Path, n_frames: int) -> None:
 @click.option("--drift", type=float, default=0.0, show_default=True,
               help="Relative sd of the per-frame illumination (flicker), recorded in truth.json.")
 @click.option("--force", is_flag=True, help="Write into a non-empty folder, replacing earlier frames.")
+@click.option("--sweep", is_flag=True,
+              help="An ISO sweep of a camera built on PROFILE (analog gain, a conversion-gain switch at ISO 800, "
+                   "digital ISOs above 6400): one burst per ISO in FOLDER/isoNNNNN/, truth.json in each and "
+                   "the sweep's in FOLDER (see docs/sweep.md).")
+@click.option("--isos", default=None, callback=lambda ctx, p, v: parse_isos(v) if v else None, help="With --sweep: comma-separated ISOs [default: 100,200,400,640,800,"
+                                            "1600,3200,6400,12800,25600].")
 @handle_errors
-def command(profile, folder, scene, n_frames, seed, width, height, level, drift, force):
+def command(profile, folder, scene, n_frames, seed, width, height, level, drift, force, sweep, isos):
     """Simulate a raw burst of PROFILE (a shipped name or a JSON file) into a folder of DNGs."""
     sensor = resized(load_profile(profile), width, height)
+    if sweep:
+        from ptc.cli.simulate_sweep import write_sweep
+        from ptc.simulate.sweep import SWEEP_ISOS
+        chosen = isos or SWEEP_ISOS
+        prepare_folder(folder, force)
+        with progress_bar(n_frames * len(chosen), "frame") as bar:
+            written = write_sweep(sensor, folder, n_frames, seed, chosen, force, bar)
+        click.echo(f"wrote {written} frames of an ISO sweep ({len(chosen)} ISOs) and truth.json to {folder}")
+        return
     scene_params = {} if level is None else {"level": level}
     frames, truth = simulate_burst(sensor, scene, n_frames, seed, drift, **scene_params)
     prepare_folder(folder, force)
