@@ -238,7 +238,8 @@ def test_cli_sweep_bad_input_one_line(tmp_path):
     assert bad.exit_code == 2
 
 
-def test_one_iso_with_two_exposures_is_refused(tmp_path):
+def test_one_iso_with_two_exposures_is_one_group(tmp_path):
+    """An exposure series at one ISO stays one group (fitted as ptc fit fits a series)."""
     from dataclasses import replace
 
     from ptc.simulate import simulate_burst, write_dng
@@ -250,5 +251,7 @@ def test_one_iso_with_two_exposures_is_refused(tmp_path):
             path = tmp_path / f"e{k}_{i}.dng"
             write_dng(path, frame.pixels, frame.info)
             paths.append(str(path))
-    with pytest.raises(InputError, match="exposure times"):
-        group_by_iso(paths)
+    groups = group_by_iso(paths)
+    assert [(g.iso, len(g.paths)) for g in groups] == [(100.0, 4)]
+    with pytest.raises(InputError, match="the only frame at ISO"):
+        group_by_iso(paths[:1])

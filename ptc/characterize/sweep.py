@@ -1,8 +1,10 @@
-"""The ``ptc sweep`` data flow: files → groups by ISO → one ``ptc fit`` burst analysis each → sweep model.
+"""The ``ptc sweep`` data flow: files → groups by ISO → one ``ptc fit`` analysis each → sweep model.
 
-Each ISO's group goes through :func:`ptc.characterize.burst.characterize_files`, the same code as
-``ptc fit``, so every setting carries a complete ``ptc.fit/1`` result. While its frames stream in,
-the codes they use are counted (one 65 536-bin histogram, exact integers) for the digital-ISO test.
+Each ISO's group goes through :func:`ptc.characterize.burst.characterize_with_sets`, the same code as
+``ptc fit`` (a burst, or a photon-transfer series when the ISO's files differ in exposure time), so
+every setting carries a complete ``ptc.fit/1`` result. While a burst's frames stream in, the codes
+they use are counted (exact integer histograms) for the digital-ISO test; a series' frames are read by
+the series code, so its ISO has no code step.
 The model across ISOs is :mod:`ptc.estimate.sweep_model`; the JSON is ``ptc.sweep/1`` (docs/schema.md).
 """
 
@@ -16,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from ptc.accumulate.group import Group, check_distinct_files, group_infos
-from ptc.characterize.burst import Parameters, characterize_files
+from ptc.accumulate.group import check_distinct_files, group_infos
+from ptc.characterize.burst import Parameters, characterize_with_sets
 from ptc.core.errors import InputError, PtcError
 from ptc.core.frame import Frame
 from ptc.core.results import FitResult
@@ -59,8 +61,9 @@ class SweepGroup:
 def group_by_iso(paths: list[str], overrides: Overrides = Overrides()) -> list[SweepGroup]:
     """One group per ISO, by increasing ISO; InputError when the files are not one camera's sweep.
 
-    Raises InputError for: no files, a file with no ISO, more than one camera/size/CFA, several
-    exposure times at one ISO (an exposure series per ISO is not a burst), or an ISO with one frame.
+    The files of one ISO may be one burst or a photon-transfer series (several exposure times; fitted
+    as ``ptc fit`` fits a series). Raises InputError for: no files, a file with no ISO, more than one
+    camera/size/CFA, or an ISO with one frame.
     """
     check_distinct_files(paths)
     if not paths:
@@ -73,17 +76,12 @@ def group_by_iso(paths: list[str], overrides: Overrides = Overrides()) -> list[S
     if len(cameras) > 1:
         listing = "; ".join(g.describe() for g in group_infos(infos))
         raise InputError(None, f"a sweep is one camera at one frame size, these frames are several: {listing}")
-    by_iso: dict[float, list[Group]] = {}
-    for group in group_infos(infos):
-        by_iso.setdefault(float(group.infos[0].iso), []).append(group)
+    by_iso: dict[float, list[str]] = {}
+    for info in infos:
+        by_iso.setdefault(float(info.iso), []).append(info.path)
     out = []
     for iso in sorted(by_iso):
-        groups = by_iso[iso]
-        if len(groups) > 1:
-            listing = "; ".join(g.describe() for g in groups)
-            raise InputError(None, f"ISO {iso:g} has {len(groups)} exposure times, a sweep needs one burst per ISO: "
-                                   f"{listing}")
-        files = [i.path for i in groups[0].infos]
+        files = by_iso[iso]
         if len(files) < 2:
             raise InputError(files[0], f"the only frame at ISO {iso:g}: a burst needs at least 2 frames")
         out.append(SweepGroup(iso, files))
@@ -214,7 +212,7 @@ def characterize_sweep(paths: list[str], overrides: Overrides = Overrides(), par
             progress.frame_read(frame)
 
         try:
-            result = characterize_files(group.paths, overrides, params, on_frame)
+            result = characterize_with_sets(group.paths, overrides, params, on_frame)[0]
         except PtcError as err:
             failed.append({"iso": group.iso, "files": group.paths, "reason": str(err)})
             progress.group_done(group, None, str(err))
