@@ -19,6 +19,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
 
 from ptc.core.atomic import write_atomically
 from ptc.core.errors import InputError
@@ -43,6 +44,7 @@ DR_KEYS = (("engineering_dr_stops", "engineering (full well / read noise)"),
            ("screen_dr_stops", "screen, DxO-style (SNR = 1)"),
            ("print_dr_stops", "print, DxO-style (8 MP)"),
            ("photographic_dr_stops", "photographic, PhotonsToPhotos-style (assumed formula)"))
+SWEEP_STYLE = "td.kind { white-space: nowrap; }\n"
 #: The darktable export's caveat, printed with every export of a sweep (docs/budget-and-exports.md).
 DARKTABLE_CAVEAT = ("ptc: note: the darktable a, b are raw-domain (before white balance); if darktable's own "
                     "profiles are measured after white balance, R and B need the camera's multipliers w "
@@ -134,10 +136,20 @@ def _new(size: tuple[float, float] = FIGURE_SIZE_IN) -> Figure:
     return Figure(figsize=size, layout="constrained")
 
 
-def _log2_axes(ax: Axes, ylabel: str) -> None:
-    ax.set_xscale("log", base=2)
+def _iso_axis(ax: Axes, sweep: dict[str, Any], base: float = 2) -> None:
+    """A log ISO axis ticked at the swept ISOs, labelled in plain numbers."""
+    ax.set_xscale("log", base=base)
+    ax.xaxis.set_major_locator(FixedLocator([s["iso"] for s in sweep["settings"]]))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_locator(NullLocator())
+    ax.tick_params(axis="x", labelsize=8)
+    ax.set_xlabel("ISO (log₂ axis)" if base == 2 else "ISO (log axis)")
+
+
+def _log2_axes(ax: Axes, sweep: dict[str, Any], ylabel: str) -> None:
+    _iso_axis(ax, sweep)
     ax.set_yscale("log", base=2)
-    ax.set_xlabel("ISO (log₂ axis: one stop per step)")
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     ax.set_ylabel(ylabel)
     ax.grid(True, which="major", alpha=0.3)
 
@@ -215,7 +227,7 @@ def read_noise_figure(sweep: dict[str, Any]) -> Figure:
     top, bottom = fig.subplots(2, 1, sharex=True)
     for ax, key, unit, electrons in ((top, "read_noise_dn", "read noise (DN, log₂)", False),
                                      (bottom, "read_noise_e", "read noise (e-, log₂)", True)):
-        _log2_axes(ax, unit)
+        _log2_axes(ax, sweep, unit)
         _points(ax, sweep, _summary(key))
         lines = _segment_lines(ax, sweep, electrons) + _switches(ax, sweep)
     _legend(top, sweep, lines)
@@ -227,7 +239,7 @@ def gain_figure(sweep: dict[str, Any]) -> Figure:
     """Conversion gain (e-/DN) against ISO on log₂ axes; the unity-gain ISO marked."""
     fig = _new()
     ax = fig.subplots()
-    _log2_axes(ax, "gain (e-/DN, log₂)")
+    _log2_axes(ax, sweep, "gain (e-/DN, log₂)")
     _points(ax, sweep, _summary("gain_e_per_dn"))
     extra = _switches(ax, sweep)
     ax.axhline(1.0, color="#999999", lw=0.8, ls=":")
@@ -246,8 +258,7 @@ def dynamic_range_figure(sweep: dict[str, Any]) -> Figure:
     PhotonsToPhotos-style photographic DR (an assumed formula; needs the sensor size)."""
     fig = _new()
     ax = fig.subplots()
-    ax.set_xscale("log", base=2)
-    ax.set_xlabel("ISO (log₂ axis)")
+    _iso_axis(ax, sweep)
     ax.set_ylabel("dynamic range (stops)")
     ax.grid(True, alpha=0.3)
     per_iso = sweep["model"]["per_iso"]
@@ -259,7 +270,7 @@ def dynamic_range_figure(sweep: dict[str, Any]) -> Figure:
             ax.errorbar(iso, value, yerr=err, fmt="o-", color=colour, ms=4, capsize=2, lw=1, label=label)
     for iso in sweep["findings"]["conversion_gain_switch_isos"]:
         ax.axvline(iso, color="#444444", ls="--", lw=1)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="lower left")
     ax.set_title("Dynamic range against ISO")
     return fig
 
@@ -283,12 +294,12 @@ def darktable_points(row: dict[str, Any]) -> tuple[float, float, float, float] |
 def darktable_figure(sweep: dict[str, Any]) -> Figure:
     """darktable's noise-profile coefficients a (shot noise) and b (read noise), G channel, against
     ISO on log–log axes, as darktable's maintainers compare profiles."""
-    fig = _new()
+    fig = _new((9.0, 4.5))
     left, right = fig.subplots(1, 2)
     for ax, index, label in ((left, 0, "a (normalized signal)"), (right, 2, "b (normalized signal²)")):
-        ax.set_xscale("log")
+        _iso_axis(ax, sweep, base=10)
+        ax.tick_params(axis="x", labelrotation=60)
         ax.set_yscale("log")
-        ax.set_xlabel("ISO")
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
 
@@ -327,7 +338,7 @@ def render_sweep_html(sweep: dict[str, Any], images: dict[str, bytes]) -> str:
         f'{_e(sweep.get("ptc_version") or __version__)}, schema <code>{_e(sweep["schema"])}</code></p>',
         "<h2>Findings</h2>", "<ul>" + "".join(f"<li>{_e(line)}</li>" for line in findings_lines(sweep)) + "</ul>",
         "<h2>Per ISO</h2>",
-        _table(list(TABLE_HEADER), table_rows(sweep), ["num", "", "num", "num", "num", "num", "num", "num", "num",
+        _table(list(TABLE_HEADER), table_rows(sweep), ["num", "kind", "num", "num", "num", "num", "num", "num", "num",
                                                        "num", "flags"]),
         '<p class="sub">Dynamic ranges in stops. DR photo is a PhotonsToPhotos-style photographic DR: SNR 20 '
         "over a square circle of confusion of side diagonal/1500 — an assumed formula, reverse-engineered "
@@ -338,7 +349,7 @@ def render_sweep_html(sweep: dict[str, Any], images: dict[str, bytes]) -> str:
     return (f'<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
             f'<meta name="viewport" content="width=device-width, initial-scale=1">\n'
             f"<title>{_e('ISO sweep report — ' + camera)}</title>\n"
-            f"<style>{STYLE}</style>\n</head>\n<body>\n{body}\n</body>\n</html>\n")
+            f"<style>{STYLE}{SWEEP_STYLE}</style>\n</head>\n<body>\n{body}\n</body>\n</html>\n")
 
 
 def write_sweep_report(sweep: dict[str, Any], folder: str | os.PathLike, fmt: str = "png",
