@@ -23,10 +23,10 @@ from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
 
 from ptc.core.atomic import write_atomically
 from ptc.core.errors import InputError
+from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
 from ptc.core.results import Estimate
 from ptc.core.version import __version__
 from ptc.report.export import (
-    QUANTIZATION_VARIANCE_DN2,
     darktable_coefficients,
     darktable_document,
     darktable_profile,
