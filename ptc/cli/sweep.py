@@ -10,7 +10,8 @@ import click
 from ptc.characterize.burst import Parameters
 from ptc.characterize.sweep import SweepProgress, characterize_sweep, sweep_files
 from ptc.cli.common import expand_paths, handle_errors, override_options, overrides_from, progress_bar
-from ptc.core.atomic import check_target, write_atomically
+from ptc.cli.options import check_outputs, progress_options, result_outputs
+from ptc.core.atomic import write_atomically
 from ptc.estimate.sweep_model import SweepParameters
 
 
@@ -31,19 +32,14 @@ def parse_pair(text: str | None, option: str, kind: type) -> tuple | None:
 
 @click.command("sweep")
 @click.argument("files", nargs=-1, required=True)
-@click.option("--json", "as_json", is_flag=True, help="Print the ptc.sweep/1 JSON on stdout instead of the table.")
-@click.option("-o", "--output", type=click.Path(), default=None, help="Also write the JSON to this file (atomically).")
-@click.option("--report", "report_dir", type=click.Path(), default=None,
-              help="Write the sweep report (figures, table, index.html) into this folder.")
-@click.option("--force", is_flag=True, help="Overwrite the output file / write into a non-empty report folder.")
+@result_outputs("ptc.sweep/1")
 @override_options
 @click.option("--sensor-size", default=None, callback=lambda ctx, p, v: parse_pair(v, "--sensor-size", float),
               help="Sensor size in mm, WIDTHxHEIGHT (e.g. 35.9x23.9): needed for the photographic DR.")
 @click.option("--sensor-pixels", default=None, callback=lambda ctx, p, v: parse_pair(v, "--sensor-pixels", int),
               help="The sensor's full size in pixels, WIDTHxHEIGHT, when the files are crops [default: the files'].")
 @click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="Frames decoded in parallel.")
-@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-@click.option("-v", "--verbose", is_flag=True, help="One line per ISO group on stderr.")
+@progress_options
 @handle_errors
 def command(files, as_json, output, report_dir, force, black_dn, white_dn, pattern, exposure_s, sensor_size,
             sensor_pixels, threads, quiet, verbose):
@@ -53,11 +49,7 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
     dynamic range per ISO (docs/sweep.md)."""
 
     size_mm, pixels = sensor_size, sensor_pixels
-    if output:
-        check_target(output, force)
-    if report_dir:
-        from ptc.report.html import check_folder
-        check_folder(report_dir, force)
+    check_outputs(output, report_dir, force)
     paths = sweep_files([p for value in files for p in ([value] if os.path.isdir(value) else expand_paths((value,)))])
     with progress_bar(len(paths), "frames", enabled=not (as_json or quiet)) as bar:
         def started(index, total, group):
