@@ -197,6 +197,7 @@ def test_figures_withheld_with_reasons():
     reasons = {w["figure"]: w["reason"] for w in findings["withheld"]}
     assert "photographic_dr_stops" in reasons and "--sensor-size" in reasons["photographic_dr_stops"]
     assert "iso_invariant_from" in reasons
+    assert "treated as analog" in reasons["digital_isos"]  # no code usage measured
     assert model["per_iso"][0]["photographic_dr_stops"] is None
     assert findings["conversion_gain_switch_iso"] is None
 
@@ -227,6 +228,8 @@ def test_cli_sweep_json_verbose_and_report(sweep_folder, tmp_path):
     models = document["noiseprofiles"][0]["models"]
     assert len(models) == 1
     assert [p["iso"] for p in models[0]["profiles"]] == [round(i) for i in SWEEP_ISOS]
+    as_csv = runner.invoke(main, ["export", str(out), "--csv"])
+    assert as_csv.exit_code == 2 and "--darktable" in as_csv.stderr and as_csv.stdout == ""
 
 
 def test_cli_sweep_bad_input_one_line(tmp_path):
@@ -255,3 +258,32 @@ def test_one_iso_with_two_exposures_is_one_group(tmp_path):
     assert [(g.iso, len(g.paths)) for g in groups] == [(100.0, 4)]
     with pytest.raises(InputError, match="the only frame at ISO"):
         group_by_iso(paths[:1])
+
+
+@pytest.mark.slow
+def test_report_marks_findings_and_lists_failed_groups(swept, tmp_path):
+    import copy
+
+    from ptc.report.sweep import read_noise_figure, sweep_text, write_sweep_report
+    sweep = copy.deepcopy(swept[0])
+    sweep["settings"][2]["result"]["inputs"]["findings"] = [
+        {"code": "noise_filtered", "message": "spatially correlated temporal noise", "evidence": {}}]
+    sweep["findings"]["failed_groups"] = [{"iso": 51200.0, "files": ["x.dng"], "reason": "x.dng: too dark"}]
+    text = sweep_text(sweep)
+    assert "noise_filtered" in text and "not fitted ISO 51200: x.dng: too dark" in text
+    figure = read_noise_figure(sweep)
+    labels = [t.get_text() for t in figure.axes[0].get_legend().get_texts()]
+    assert "ISO with findings" in labels and "digital ISO" in labels and "conversion-gain switch" in labels
+    index = write_sweep_report(sweep, tmp_path / "rep")
+    assert "noise_filtered" in index.read_text()
+
+
+def test_sweep_json_errors_name_the_file(tmp_path):
+    runner = CliRunner()
+    broken = tmp_path / "sweep.json"
+    broken.write_text(json.dumps({"schema": "ptc.sweep/1", "settings": [{"iso": 100}]}))
+    result = runner.invoke(main, ["report", str(broken), "-o", str(tmp_path / "rep")])
+    assert result.exit_code == 2 and "sweep.json" in result.stderr and "incomplete ptc.sweep/1" in result.stderr
+    assert not (tmp_path / "rep").exists()
+    csv = runner.invoke(main, ["export", str(broken), "--darktable"])
+    assert csv.exit_code == 2 and "incomplete ptc.sweep/1" in csv.stderr and csv.stdout == ""

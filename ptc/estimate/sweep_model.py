@@ -400,6 +400,12 @@ def sweep_model(points: Sequence[IsoPoint], geometry: SensorGeometry,
         why = "the top analog segment has no two-stage fit"
     if why:
         withheld.append({"figure": "iso_invariant_from", "reason": why})
+    unmeasured = [p.iso for p in ordered if p.code_step is None]
+    if unmeasured:
+        withheld.append({"figure": "digital_isos",
+                         "reason": "no code step at ISO " + ", ".join(f"{i:g}" for i in unmeasured)
+                                   + " (float data, a series, or too few well-used codes): whether these are "
+                                     "digital is not known; they are treated as analog"})
     if geometry.size_mm is None:
         withheld.append({"figure": "photographic_dr_stops",
                          "reason": "the sensor size is unknown (give --sensor-size WxH in mm)"})
