@@ -40,6 +40,8 @@ def test_seestar_burst_says_what_is_wrong_and_its_report_is_written(tmp_path):
     data = json.loads(out.read_text())
     alignment = data["inputs"]["alignment"]
     assert not alignment["static"] and alignment["largest_shift_px"] > 3.0     # the stars drift ~4 px
+    if alignment["rigid"] is False:   # the quadrants disagree (field rotation of an alt-az mount?)
+        assert "do not move as one translation" in run.output
     assert any("black level 0 DN assumed" in a for a in data["inputs"]["assumptions"])
     summary = data["summary"]
     assert "aligned_burst" in summary["gain_e_per_dn"]["flags"]

@@ -104,3 +104,27 @@ def test_drifting_star_field_is_aligned_right_or_refused_naming_the_motion():
     assert not result.inputs["alignment"]["static"]
     gain = result.summary["gain_e_per_dn"]
     assert abs(gain.value / truth.sensor.gain_e_per_dn - 1) < 0.03
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("profile, scene, seed, max_shift, object_fraction", [
+    ("fullframe-base", "smooth", 7, 6.0, 0.0),   # misaligned by a little everywhere, PRNU seen through the shifts
+    ("fullframe-base", "chart", 3, 8.0, 0.05),   # sharp edges and a moving object
+])
+def test_under_model_misfit_the_error_covers_the_error_made_or_the_figure_is_withheld(
+        profile, scene, seed, max_shift, object_fraction):
+    burst, truth = _frames(profile, 16, seed, scene, max_shift=max_shift, object_fraction=object_fraction)
+    result = characterize_frames([burst[i] for i in range(16)])
+    misfit = False
+    for key, true in (("gain_e_per_dn", truth.sensor.gain_e_per_dn), ("read_noise_e", truth.sensor.read_noise_e)):
+        estimate = result.summary[key]
+        if "model_misfit" not in estimate.flags:
+            continue
+        misfit = True
+        if "withheld_model_misfit" in estimate.flags:
+            assert not np.isfinite(estimate.value) and key in result.inputs["misfit"]["withheld"]
+        else:
+            print(f"{key}: {estimate.value:.4f} ± {estimate.stderr:.4f}, truth {true}")
+            assert abs(estimate.value - true) <= 3 * estimate.stderr
+            assert "misfit_range_spread" in estimate.flags
+    assert misfit and np.isfinite(result.summary["gain_e_per_dn"].value)   # the gain is bounded, not withheld

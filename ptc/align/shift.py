@@ -32,7 +32,7 @@ import warnings
 from collections import deque
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -83,6 +83,8 @@ class AlignParameters:
     gradient_tolerance : the iteration stops when a step is below this fraction of a plane pixel.
     gradient_noise_share : a plane is not used when more than this share of its gradient power is noise
         (the estimate would be dominated by the noise correction).
+    rigid_tolerance_px : a burst that moved is reported as not moving as one translation (rotation,
+        distortion, or too little to align on) when a moved frame's shift has a standard error above this.
     """
 
     detection_px: int = 768
@@ -100,6 +102,7 @@ class AlignParameters:
     gradient_iterations: int = 12
     gradient_tolerance: float = 1e-3
     gradient_noise_share: float = 0.05
+    rigid_tolerance_px: float = 0.25
 
 
 @dataclass(frozen=True, slots=True)
@@ -541,8 +544,9 @@ def correlation_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
     Coarse: cross-correlation of the whole binned planes. Fine: the reference's central window against
     the same-size window of this frame displaced by the coarse shift (rounded to whole fine-plane
     pixels), so the two windows hold the same content and the taper cannot pull the estimate towards
-    zero; its covariance from the gradient method evaluated there (:func:`gradient_fit`, no step; the
-    independent-residual one: the correlation peak is not pulled by a moving object as least squares is).
+    zero. Its variance per axis is the larger of the gradient method's evaluated there (:func:`gradient_fit`,
+    no step; the independent-residual one: the correlation peak is not pulled by a moving object as least
+    squares is) and the estimate's scatter over the window's quadrants (:func:`quadrant_spread`).
     Falls back to the coarse shift when the displaced window leaves the frame.
     """
     coarse = correlation_peak(reference.spectrum, coarse_spectrum(coarse_plane), reference.coarse_shape)
@@ -556,8 +560,23 @@ def correlation_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
     window = detection_plane(pixels[top[0]:top[0] + size[0], top[1]:top[1] + size[1]], info, step)
     fine, error = correlate(reference.fine_plane, window, params.upsample_factor)
     fit = gradient_fit(reference.fine_level, window, fine, 0)
-    cov = None if fit is None else fit.independent_cov * step * step
-    return whole + fine * step, error, cov
+    if fit is None:
+        return whole + fine * step, error, None
+    spread = quadrant_spread(reference.fine_level.plane, window, params.upsample_factor)
+    cov = fit.independent_cov + np.diag(np.maximum(spread - np.diag(fit.independent_cov), 0.0))
+    return whole + fine * step, error, cov * step * step
+
+
+def quadrant_spread(reference_plane: np.ndarray, moving_plane: np.ndarray, upsample_factor: int) -> np.ndarray:
+    """Variance (per axis, plane pixels²) of the correlation estimate from its scatter over the four
+    quadrants of the window: the sample variance of the four quadrant estimates divided by 4. It sees
+    what the gradient formula cannot: a peak placed by noise along a direction the scene does not
+    constrain (a ramp along one axis), one pulled by fixed-pattern spikes (hot pixels), or frames that do
+    not move as one translation (field rotation)."""
+    h, w = reference_plane.shape[0] // 2, reference_plane.shape[1] // 2
+    estimates = [correlate(reference_plane[r:r + h, c:c + w], moving_plane[r:r + h, c:c + w], upsample_factor)[0]
+                 for r in (0, h) for c in (0, w)]
+    return np.var(np.array(estimates), axis=0, ddof=1) / len(estimates)
 
 
 def estimate_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
@@ -726,10 +745,10 @@ class ShiftMeter:
 
     @property
     def record(self) -> list[FrameAlignment]:
-        """The alignment of every frame streamed so far (waits for the worker)."""
+        """The alignment of every frame streamed so far (waits for the worker), :func:`settled`."""
         while self._pending:
             self._settle_oldest()
-        return self._record
+        return self._record if self.head is None else settled(self._record, self.head.period, self.params)
 
     def stream(self, frames: Iterable[Frame]) -> Iterator[Frame]:
         # The refinement's small matrix products (scikit-image's upsampled DFT) gain nothing from BLAS
@@ -769,6 +788,22 @@ def frame_alignment(info: FrameInfo, shift: Shift, params: AlignParameters) -> F
     used = measured and (not significant or max(abs(shift.dy), abs(shift.dx)) <= params.max_shift_px)
     whole = integer_cfa_shift(shift, info.period) if significant else (0, 0)
     return FrameAlignment(info.path, shift, whole, used, measured, significant)
+
+
+def settled(record: list[FrameAlignment], period: tuple[int, int], params: AlignParameters) -> list[FrameAlignment]:
+    """The burst's record with the whole-period shifts decided for the burst as a whole.
+
+    When some frame moved (significant and at least ``static_threshold_px``), every measured frame takes
+    the whole-period shift nearest its measured shift, whether or not it is significant on its own (the
+    first frames of a slow drift are not), and is used when within ``max_shift_px``; otherwise every
+    frame keeps (0, 0). Idempotent, so records of parts of a burst can be merged and settled again.
+    """
+    if not any(r.significant and max(abs(r.shift.dy), abs(r.shift.dx)) >= params.static_threshold_px
+               for r in record):
+        return record
+    return [replace(r, integer_shift=integer_cfa_shift(r.shift, period),
+                    used=max(abs(r.shift.dy), abs(r.shift.dx)) <= params.max_shift_px) if r.measured else r
+            for r in record]
 
 
 def needs_second_read(record: list[FrameAlignment]) -> bool:

@@ -31,6 +31,7 @@ from ptc.estimate.fit import (
     combined_signal2_term,
     derived_estimates,
     fit_channel,
+    fit_points,
 )
 from ptc.estimate.precision import PrecisionParameters, frames_needed, more_frames, read_frames
 from ptc.ingest import Frame, Overrides, read_info
@@ -50,6 +51,8 @@ class Parameters:
     align : alignment thresholds.
     precision : target relative standard error of the gain (e.g. 0.005); frames are read only until it
         is reached (None: read every frame).
+    misfit_withhold_fraction : under ``model_misfit``, a figure whose model error (half the spread between
+        fits of the lower and upper half of the bins) exceeds this fraction of its value is withheld.
     precision_planning : how many frames a precision target is planned to need.
     """
 
@@ -62,6 +65,7 @@ class Parameters:
     align: AlignParameters = field(default_factory=AlignParameters)
     precision: float | None = None
     precision_planning: PrecisionParameters = field(default_factory=PrecisionParameters)
+    misfit_withhold_fraction: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -314,10 +318,16 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     summary = derived_estimates(theta, cov, clip_signal, white_signal, params.fit,
                                 flags + sorted({f for c in channels for f in c.fit.flags}),
                                 burst.quantization_variance_dn2)
+    misfit = None
+    if any("model_misfit" in e.flags for e in summary.values()):
+        spread = range_spread(fitted, channels, fit_params, clip_signal, white_signal, burst.quantization_variance_dn2)
+        misfit = widen_for_misfit(summary, spread, params.misfit_withhold_fraction)
     inputs = describe_inputs(burst, params)
     if alignment is not None:
         inputs["alignment"] = alignment.describe(params.align)
     inputs["assumptions"] = assumptions(burst.info)
+    if misfit is not None:
+        inputs["misfit"] = misfit
     flag_assumptions(summary, inputs["assumptions"], moved)
     if moved:
         inputs["alignment"]["fixed_pattern"] = fixed_pattern_term([c.fit for c in channels], alignment.kappa)
@@ -335,6 +345,64 @@ def assess_or_refuse(burst: BurstStatistics, record: list[FrameAlignment], align
     except FitError as err:
         alignment = Alignment(record, static=False)
         raise FitError(f"{alignment.motion_text()}; after alignment: {err}") from err
+
+
+def range_spread(points: list, channels: list, fit_params: FitParameters, clip_signal_dn: float,
+                 white_signal_dn: float, quantization_dn2: float) -> dict[str, float] | None:
+    """Half the difference of each summary figure between a fit of the lower and one of the upper half
+    (by signal) of every channel's bins used: the model error a misfit leaves, which the √(χ²/dof)
+    scaling of a statistical error does not cover (units of each figure). None when a half is too
+    small to fit."""
+    halves = []
+    fit_half = replace(fit_params, preliminary_range=(0.0, 1.0))  # a half is its own preliminary range
+    for lower in (True, False):
+        fits = []
+        for p, c in zip(points, channels):
+            used = np.flatnonzero([tp.used for tp in c.points])
+            if used.size < 2 * fit_params.min_points:
+                return None
+            keep = np.zeros(len(c.points), dtype=bool)
+            keep[used[:used.size // 2] if lower else used[used.size // 2:]] = True
+            try:
+                fits.append(fit_points(bins_subset(p, keep), fit_half)[0])
+            except FitError:
+                return None
+        theta, cov, _ = combine_fits(fits, fit_params.misfit_sigma)
+        halves.append(derived_estimates(theta, cov, clip_signal_dn, white_signal_dn, fit_params, [], quantization_dn2))
+    low, high = halves
+    return {key: abs(low[key].value - high[key].value) / 2.0 for key in low
+            if key in high and math.isfinite(low[key].value) and math.isfinite(high[key].value)}
+
+
+def bins_subset(points, keep: np.ndarray):
+    """The channel's points with only the bins ``keep`` marks (every per-bin array cut alike)."""
+    n = len(keep)
+    return replace(points, **{name: value[keep] for name, value in vars(points).items()
+                              if isinstance(value, np.ndarray) and value.shape[:1] == (n,)})
+
+
+def widen_for_misfit(summary: dict[str, Estimate], spread: dict[str, float] | None, withhold_fraction: float) -> dict:
+    """Under ``model_misfit``: add the range spread to each figure's standard error in quadrature (flag
+    ``misfit_range_spread``), and withhold (value and error NaN, flag ``withheld_model_misfit``) a figure
+    whose spread exceeds ``withhold_fraction`` of its value, one clamped at zero, or every misfit figure
+    when the spread could not be measured. Returns the ``inputs.misfit`` record."""
+    withheld = []
+    for key, estimate in summary.items():
+        if "model_misfit" not in estimate.flags or not math.isfinite(estimate.value):
+            continue
+        s = None if spread is None else spread.get(key)
+        clamped = "read_noise_clamped_at_zero" in estimate.flags  # 0 is no measurement: nothing to widen
+        if s is None or clamped or s > withhold_fraction * abs(estimate.value):
+            estimate.value, estimate.stderr = math.nan, math.nan
+            estimate.flags.append("withheld_model_misfit")
+            withheld.append(key)
+        else:
+            estimate.stderr = math.hypot(estimate.stderr, s)
+            estimate.flags.append("misfit_range_spread")
+    return {"range_spread": spread, "withheld": withheld, "withhold_fraction": withhold_fraction,
+            "note": "the model does not fit (χ²/dof too large): each figure's error includes half the difference "
+                    "between fits of the lower and upper half of the bins; figures whose model error exceeds "
+                    "the withhold fraction of their value are withheld"}
 
 
 #: Figures that depend on the black level (read noise and everything built on it, the full well above black).

@@ -36,7 +36,7 @@ import numpy as np
 from ptc.accumulate.burst import BurstAccumulator, BurstHead, BurstPart, burst_statistics
 from ptc.accumulate.group import group_infos
 from ptc.accumulate.moments import ExactMoments
-from ptc.align.shift import FrameAlignment, MeterHead, ShiftMeter, needs_second_read
+from ptc.align.shift import FrameAlignment, MeterHead, ShiftMeter, needs_second_read, settled
 from ptc.characterize.burst import (
     Parameters,
     aligned_pass,
@@ -353,7 +353,7 @@ def fit_burst(merged: Chunk | Failure | None, head: UnitHead | Failure, paths: t
         if merged is None:
             return fit_whole(paths, overrides, params)
         burst = burst_statistics(head.burst, merged.part)
-        record = merged.alignment
+        record = None if merged.alignment is None else settled(merged.alignment, burst.info.period, params.align)
         if record is None or not needs_second_read(record):
             result = characterize_burst(burst, params, record)
         else:

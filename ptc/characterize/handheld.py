@@ -84,6 +84,13 @@ class Alignment:
         s = max(used, key=lambda s: max(abs(s.dy), abs(s.dx)))
         return s.dy_stderr if abs(s.dy) >= abs(s.dx) else s.dx_stderr
 
+    def rigid(self, params: AlignParameters) -> bool:
+        """False when a significantly moved frame's shift is known to worse than ``rigid_tolerance_px``:
+        the frames do not move as one translation (the correlation's quadrants disagree: field rotation,
+        distortion) or hold little to align on, and whole-period alignment leaves misalignment."""
+        return all(max(r.shift.dy_stderr, r.shift.dx_stderr) <= params.rigid_tolerance_px
+                   for r in self.record if r.significant)
+
     def motion_text(self) -> str:
         """One phrase naming the motion, e.g. 'the scene moved by up to 4.1 ± 0.1 px between frames'."""
         return (f"the scene moved by up to {self.largest_shift_px:.2f} ± {self.largest_shift_stderr_px:.2f} px "
@@ -100,6 +107,7 @@ class Alignment:
             "largest_shift_stderr_px": self.largest_shift_stderr_px,
             "static_threshold_px": params.static_threshold_px,
             "significance_sigma": params.shift_significance_sigma,
+            "rigid": self.rigid(params),
             "fixed_pattern_factor": self.kappa,
             "pixels_removed": self.removed or {"misalignment": 0, "motion": 0, "both": 0},
             "frames": [{"path": r.path, "dy_px": r.shift.dy, "dx_px": r.shift.dx, "match_error": r.shift.match_error,

@@ -75,6 +75,10 @@ def notes(result: FitResult) -> list[str]:
                      f"{alignment.get('largest_shift_stderr_px', 0.0):.2f} px between frames: aligned by whole CFA "
                      f"periods{' (frames read twice)' if alignment.get('second_read') else ''}, {masked} pixels "
                      f"masked (misaligned or moving); figures flagged aligned_burst")
+        if alignment.get("rigid") is False:
+            lines.append("the frames do not move as one translation (shift errors up to "
+                         f"{alignment.get('largest_shift_stderr_px', 0.0):.2f} px: rotation, distortion or little "
+                         "to align on): whole-period alignment leaves misalignment the masks may not catch")
     read_noise = result.summary.get("read_noise_e")
     if read_noise is not None and CLAMPED in read_noise.flags:
         why = "the fitted intercept (variance at zero signal) is negative"
