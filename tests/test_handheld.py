@@ -44,7 +44,11 @@ def test_handheld_agrees_with_tripod_and_truth(handheld, tripod):
 def test_naive_unaligned_estimate_is_biased(handheld):
     frames, truth, _ = handheld
     naive = characterize_frames(frames, Parameters(align_mode="off")).summary["gain_e_per_dn"]
-    assert abs(naive.value - truth.sensor.gain_e_per_dn) > 10 * naive.stderr
+    # unaligned, the model cannot fit: the gain is withheld (issue 12), or, were it given, far off
+    if "withheld_model_misfit" in naive.flags:
+        assert "model_misfit" in naive.flags and math.isnan(naive.value)
+    else:
+        assert abs(naive.value - truth.sensor.gain_e_per_dn) > 10 * naive.stderr
 
 
 def test_shifts_and_masks_are_recorded(handheld):

@@ -349,10 +349,10 @@ def assess_or_refuse(burst: BurstStatistics, record: list[FrameAlignment], align
 
 def range_spread(points: list, channels: list, fit_params: FitParameters, clip_signal_dn: float,
                  white_signal_dn: float, quantization_dn2: float) -> dict[str, float] | None:
-    """Half the difference of each summary figure between a fit of the lower and one of the upper half
-    (by signal) of every channel's bins used: the model error a misfit leaves, which the √(χ²/dof)
-    scaling of a statistical error does not cover (units of each figure). None when a half is too
-    small to fit."""
+    """The model error of each summary figure from a fit of the lower and one of the upper half (by
+    signal) of every channel's bins used (:func:`model_error`): what a misfit leaves, which the √(χ²/dof)
+    scaling of a statistical error does not cover (units of each figure). None when a half is too small
+    to fit."""
     halves = []
     fit_half = replace(fit_params, preliminary_range=(0.0, 1.0))  # a half is its own preliminary range
     for lower in (True, False):
@@ -370,8 +370,15 @@ def range_spread(points: list, channels: list, fit_params: FitParameters, clip_s
         theta, cov, _ = combine_fits(fits, fit_params.misfit_sigma)
         halves.append(derived_estimates(theta, cov, clip_signal_dn, white_signal_dn, fit_params, [], quantization_dn2))
     low, high = halves
-    return {key: abs(low[key].value - high[key].value) / 2.0 for key in low
+    return {key: model_error(low[key], high[key]) for key in low
             if key in high and math.isfinite(low[key].value) and math.isfinite(high[key].value)}
+
+
+def model_error(low: Estimate, high: Estimate) -> float:
+    """Half the difference of the two fits' values (the model error a misfit makes shows as a dependence
+    on the range fitted; their statistical errors are not subtracted: the misfit test already says the
+    scatter is more than statistical)."""
+    return abs(low.value - high.value) / 2.0
 
 
 def bins_subset(points, keep: np.ndarray):
@@ -381,14 +388,20 @@ def bins_subset(points, keep: np.ndarray):
                               if isinstance(value, np.ndarray) and value.shape[:1] == (n,)})
 
 
+#: The figures whose error under misfit is bounded by the range spread: the gain (the half fits' read-noise
+#: intercepts are extrapolations too poor to bound the read noise's; those keep the √(χ²/dof) scaling).
+MISFIT_BOUNDED = ("gain_e_per_dn",)
+
+
 def widen_for_misfit(summary: dict[str, Estimate], spread: dict[str, float] | None, withhold_fraction: float) -> dict:
-    """Under ``model_misfit``: add the range spread to each figure's standard error in quadrature (flag
+    """Under ``model_misfit``: add the range spread to the standard error of each figure of ``MISFIT_BOUNDED``
+    in quadrature (flag
     ``misfit_range_spread``), and withhold (value and error NaN, flag ``withheld_model_misfit``) a figure
     whose spread exceeds ``withhold_fraction`` of its value, one clamped at zero, or every misfit figure
     when the spread could not be measured. Returns the ``inputs.misfit`` record."""
     withheld = []
     for key, estimate in summary.items():
-        if "model_misfit" not in estimate.flags or not math.isfinite(estimate.value):
+        if key not in MISFIT_BOUNDED or "model_misfit" not in estimate.flags or not math.isfinite(estimate.value):
             continue
         s = None if spread is None else spread.get(key)
         clamped = "read_noise_clamped_at_zero" in estimate.flags  # 0 is no measurement: nothing to widen
