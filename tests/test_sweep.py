@@ -287,3 +287,19 @@ def test_sweep_json_errors_name_the_file(tmp_path):
     assert not (tmp_path / "rep").exists()
     csv = runner.invoke(main, ["export", str(broken), "--darktable"])
     assert csv.exit_code == 2 and "incomplete ptc.sweep/1" in csv.stderr and csv.stdout == ""
+
+
+def test_simulate_sweep_options(tmp_path):
+    runner = CliRunner()
+    refused = runner.invoke(main, ["simulate", "fullframe-base", "--sweep", "--level", "0.5", "-o", str(tmp_path / "a")])
+    assert refused.exit_code == 2 and "--sweep" in refused.stderr and not (tmp_path / "a").exists()
+    bad = runner.invoke(main, ["simulate", "fullframe-base", "--sweep", "--isos", "100,x", "-o", str(tmp_path / "b")])
+    assert bad.exit_code == 2
+    made = runner.invoke(main, ["simulate", "fullframe-base", "--sweep", "--isos", "100,12800", "--frames", "2",
+                                "--width", "32", "--height", "24", "--seed", "1", "-o", str(tmp_path / "c")])
+    assert made.exit_code == 0, made.output
+    truth = json.loads((tmp_path / "c" / "truth.json").read_text())
+    assert truth["digital_isos"] == {"12800": 2.0} and truth["conversion_gain_switch_isos"] == []
+    per_iso = json.loads((tmp_path / "c" / "iso12800" / "truth.json").read_text())
+    assert per_iso["digital_multiplier"] == 2.0 and per_iso["analog_iso"] == 6400.0
+    assert len(list((tmp_path / "c" / "iso00100").glob("frame_*.dng"))) == 2

@@ -72,6 +72,9 @@ def command(profile, folder, scene, n_frames, seed, width, height, level, drift,
     """Simulate a raw burst of PROFILE (a shipped name or a JSON file) into a folder of DNGs."""
     sensor = resized(load_profile(profile), width, height)
     if sweep:
+        if scene != "ramp" or level is not None or drift:
+            raise InputError(None, "--scene, --level and --drift do not apply to --sweep (its scene is the sweep "
+                                   "chart, exposed for each ISO, under steady light)")
         from ptc.cli.simulate_sweep import write_sweep
         from ptc.simulate.sweep import SWEEP_ISOS
         chosen = isos or SWEEP_ISOS
