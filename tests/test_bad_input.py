@@ -316,7 +316,8 @@ def test_directory_missing_path_fifo_and_unreadable_file(tmp_path):
     good = _burst(tmp_path, n=1)[0]
     folder = tmp_path / "folder"
     folder.mkdir()
-    _fit([good, folder], tmp_path / "out.json", expect=(f"{folder}: is a directory",))
+    # a folder is expanded to its frames (issue 13): an empty one holds none
+    _fit([good, folder], tmp_path / "out.json", expect=(f"{folder}: folder holds no frame files",))
     _fit([good, tmp_path / "nope.dng"], tmp_path / "out.json", expect=("nope.dng: no such file",))
     # /proc/self/mem is a regular file that fails to read at offset 0 (EIO), even for root
     _fit([good, "/proc/self/mem"], tmp_path / "out.json", expect=("/proc/self/mem: cannot read (Input/output error)",))

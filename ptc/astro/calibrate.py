@@ -75,9 +75,10 @@ def master_bytes(master: MasterDark, defects: Defects | None) -> bytes:
     return out.getvalue()
 
 
-def write_master(path: str, master: MasterDark, defects: Defects | None, force: bool = False) -> None:
-    """Write a master dark FITS atomically (refuses to overwrite unless ``force``)."""
-    write_atomically(path, master_bytes(master, defects), force)
+def write_master(path: str, master: MasterDark, defects: Defects | None, force: bool = False,
+                 inputs: tuple[str, ...] | list[str] = ()) -> None:
+    """Write a master dark FITS atomically (refuses to overwrite unless ``force``, and never one of ``inputs``)."""
+    write_atomically(path, master_bytes(master, defects), force, inputs)
 
 
 @dataclass

@@ -37,6 +37,7 @@ from ptc.estimate.precision import PrecisionParameters, frames_needed, more_fram
 from ptc.ingest import Frame, Overrides, read_info
 from ptc.ingest.burst import pool_capacity, read_burst
 from ptc.ingest.emva import is_emva_descriptor, read_descriptor
+from ptc.ingest.isolate import read_infos
 
 
 @dataclass(frozen=True)
@@ -159,13 +160,17 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
         result = characterize_source(lambda: read_burst(paths, overrides, params.threads, on_error, isolate, buffers),
                                      params, on_frame, on_reject=on_error, on_burst=on_burst, workspace=buffers)
     except MixedSettings:
-        infos = [read_info(p, overrides) for p in paths]
+        infos = read_infos(paths, overrides, isolate)
         if is_exposure_series(infos):
             raise ExposureSeries(infos) from None
         groups = group_infos(infos)
         if len(groups) > 1:
             refuse_mixed(groups)
         single_group(infos)
+        raise
+    except InputError as err:
+        if skipped and err.path is None:  # every file was left out: say which and why
+            raise InputError(None, f"{err.reason}: {skipped_listing(skipped)}") from None
         raise
     return record_files(result, skipped, len(paths))
 
@@ -183,6 +188,13 @@ def record_files(result: FitResult, skipped: dict[str, str], n_files: int) -> Fi
     result.inputs["skipped"] = [{"file": path, "reason": reason} for path, reason in skipped.items()]
     result.inputs["precision"]["frames_available"] = n_files
     return result
+
+
+def skipped_listing(skipped: dict[str, str], shown: int = 5) -> str:
+    """``a.dng: reason; b.dng: reason … and N more`` for a message."""
+    items = [f"{path}: {reason}" for path, reason in skipped.items()]
+    more = f" … and {len(items) - shown} more" if len(items) > shown else ""
+    return f"all {len(items)} files left out by --skip-bad ({'; '.join(items[:shown])}{more})"
 
 
 def characterize_frames(frames: Iterable[Frame], params: Parameters = Parameters(),

@@ -1,18 +1,30 @@
-"""Shared CLI plumbing: error → exit code mapping, options defined once, the progress bar."""
+"""Shared CLI plumbing: error → exit code mapping, file arguments, options defined once, the
+progress bar, and the one way to print for a person (control characters escaped)."""
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import functools
+import glob
 import io
+import math
 import os
+import stat
 import sys
+import warnings
+from collections.abc import Iterable
+from pathlib import Path
 from typing import NoReturn
 
 import click
 
-from ptc.core.errors import PtcError
-from ptc.ingest import Overrides
+from ptc.core.errors import InputError, PtcError
+from ptc.core.printable import printable
+from ptc.ingest import DEFAULT_MAX_FRAME_PIXELS, Overrides, is_frame_candidate
+from ptc.interrupt import describe as describe_interrupt
+from ptc.interrupt import exit_code as interrupt_exit_code
+from ptc.interrupt import terminating_signals_raise
 
 EXIT_OK = 0
 EXIT_INTERNAL = 1
@@ -20,10 +32,27 @@ EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 
 
+#: errno values that are the run's environment, not a bug: a full disk or quota, a read-only file
+#: system, a permission, too many open files. Reported in one line with exit 2 (like bad input).
+ENVIRONMENT_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM,
+                                errno.EMFILE, errno.ENFILE, errno.EIO, errno.ENOMEM, errno.EFBIG})
+
+
 def fail(message: str, code: int) -> NoReturn:
-    """Print one line ``ptc: error: <message>`` on stderr and exit with ``code``."""
-    click.echo(f"ptc: error: {message}", err=True)
+    """Print one line ``ptc: error: <message>`` on stderr (control characters escaped) and exit with ``code``."""
+    click.echo(f"ptc: error: {printable(message)}", err=True)
     sys.exit(code)
+
+
+def warn(message: str) -> None:
+    """Print one line ``ptc: warning: <message>`` on stderr, control characters escaped."""
+    click.echo(f"ptc: warning: {printable(message)}", err=True)
+
+
+def say(text: str, err: bool = False, nl: bool = True) -> None:
+    """Print text for a person: line breaks kept, every other control character escaped (values that
+    may hold line breaks of their own, such as file names, are escaped where the text is built)."""
+    click.echo(printable(text, keep_newlines=True), err=err, nl=nl)
 
 
 @contextlib.contextmanager
@@ -65,14 +94,34 @@ def handle_errors(command):
     def wrapper(*args, **kwargs):
         debug = bool(click.get_current_context().find_root().params.get("debug"))
         try:
-            with native_stderr_silenced(enabled=not debug and _stderr_is_a_real_file()):
+            with native_stderr_silenced(enabled=not debug and _stderr_is_a_real_file()), \
+                    terminating_signals_raise(), warnings.catch_warnings():
+                if not debug:  # Python's warning text (source paths, code lines) is not ptc's output
+                    warnings.simplefilter("ignore")
                 return command(*args, **kwargs)
         except PtcError as err:  # InputError and the other typed errors: bad input
             if debug:
                 raise
             fail(str(err), EXIT_BAD_INPUT)
-        except KeyboardInterrupt:
-            fail("interrupted", EXIT_INTERRUPTED)
+        except KeyboardInterrupt as err:  # Ctrl-C (130), SIGTERM/SIGHUP (128 + N)
+            fail(describe_interrupt(err), interrupt_exit_code(err))
+        except MemoryError:
+            if debug:
+                raise
+            fail("out of memory: the run needs more memory than this process may use (fewer --threads, "
+                 "--max-pixels, or a machine with more memory)", EXIT_BAD_INPUT)
+        except RecursionError:
+            if debug:
+                raise
+            fail("input nested too deeply to be read", EXIT_BAD_INPUT)
+        except OSError as err:
+            if debug:
+                raise
+            if err.errno in ENVIRONMENT_ERRNOS:
+                where = f"{err.filename}: " if err.filename else ""
+                fail(f"{where}{err.strerror or err}", EXIT_BAD_INPUT)
+            fail(f"internal error: {type(err).__name__}: {err} (rerun with --debug for the traceback)",
+                 EXIT_INTERNAL)
         except Exception as err:  # a bug: say so in one line unless --debug
             if debug:
                 raise
@@ -83,11 +132,12 @@ def handle_errors(command):
 
 
 class GreedyOption(click.Option):
-    """A repeatable option that also takes the values after it, up to the next option.
+    """A repeatable option that also takes the values after it, up to the next option or folder change.
 
     So ``--dark darks/*.dng`` (expanded by the shell into many words) gives all the darks to
-    ``--dark`` rather than the first to ``--dark`` and the rest to the burst. Values before the next
-    ``-x``/``--x`` word (or ``--``) belong to the option.
+    ``--dark`` rather than the first to ``--dark`` and the rest to the burst. The values after the
+    first belong to the option while they are not an option (``-x``, ``--x``, ``--``) and lie in the
+    same folder as the first: ``--dark darks/*.dng burst/*.dng`` leaves the burst to the burst.
     """
 
     def add_to_parser(self, parser, ctx):
@@ -102,27 +152,111 @@ class GreedyOption(click.Option):
     def _greedy(process):
         def take_all(value, state):
             values = [value]
-            while state.rargs and not state.rargs[0].startswith("-"):
+            folder = _folder_of(value)
+            while state.rargs and not state.rargs[0].startswith("-") and _folder_of(state.rargs[0]) == folder:
                 values.append(state.rargs.pop(0))
             for one in values:
                 process(one, state)
         return take_all
 
 
-def expand_paths(values: tuple[str, ...]) -> list[str]:
-    """Files from option values that may be files, folders (their files, sorted) or quoted globs."""
-    import glob
-    import os
+def _folder_of(value: str) -> str:
+    """The folder a file argument lies in (a folder argument is its own), for :class:`GreedyOption`."""
+    path = Path(value)
+    return os.path.normpath(path if path.is_dir() else path.parent)
 
+
+GLOB_CHARACTERS = "*?["
+
+
+def expand_paths(values: Iterable[str], what: str = "file") -> list[str]:
+    """The files named by command-line values: files, folders or quoted globs, the same for every
+    file argument of every command.
+
+    A folder gives its files that can be frames, sorted (:func:`ptc.ingest.is_frame_candidate`: not
+    hidden, not text such as a simulator's ``truth.json`` or a sidecar, not a JPEG preview); a quoted
+    glob its matches, sorted. Raises InputError, naming the value, for a missing file, a glob that
+    matches nothing, a folder without frames, and anything that is not a regular file (a FIFO would
+    block the run forever, a device is not a frame).
+    """
     out: list[str] = []
     for value in values:
         if os.path.isdir(value):
-            out += sorted(os.path.join(value, f) for f in os.listdir(value) if not f.startswith("."))
-        elif any(ch in value for ch in "*?[") and not os.path.exists(value):
-            out += sorted(glob.glob(value)) or [value]
+            found = [str(p) for p in sorted(Path(value).iterdir())
+                     if not p.name.startswith(".") and is_frame_candidate(p)]
+            if not found:
+                raise InputError(value, f"folder holds no {what}s ptc can read")
+            out += found
+        elif any(ch in value for ch in GLOB_CHARACTERS) and not os.path.lexists(value):
+            matches = sorted(glob.glob(value))
+            if not matches:
+                raise InputError(value, f"no {what} matches this pattern")
+            out += expand_paths(matches, what)
         else:
-            out.append(value)
+            out.append(check_regular_file(value, what))
     return out
+
+
+def check_regular_file(path: str, what: str = "file") -> str:
+    """``path`` if it names an existing regular file (through links); InputError saying what it is otherwise."""
+    from ptc.core.atomic import file_kind
+
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise InputError(path, "no such file") from None
+    except OSError as err:
+        raise InputError(path, f"cannot read ({err.strerror or err})") from None
+    if stat.S_ISDIR(mode):
+        raise InputError(path, f"is a directory, expected a {what}")
+    if not stat.S_ISREG(mode):
+        raise InputError(path, f"is not a regular file (a {file_kind(mode)}), expected a {what}")
+    return path
+
+
+#: Largest JSON document read (bytes); a ptc.fit/1 result is a few hundred kB.
+MAX_JSON_BYTES = 256 * 2 ** 20
+
+
+def read_json_file(path: str, what: str = "JSON file", not_json: str = "not JSON"):
+    """The JSON document in the regular file ``path``; InputError naming the file when it is not one, is
+    unreadable, not UTF-8, too large, not JSON (``not_json`` says so), or nested too deeply for the parser."""
+    import json
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as err:
+        raise InputError(path, f"cannot read ({err.strerror or err})") from None
+    if stat.S_ISDIR(mode):
+        raise InputError(path, f"cannot read ({os.strerror(errno.EISDIR)})")
+    check_regular_file(path, what)
+    try:
+        if os.path.getsize(path) > MAX_JSON_BYTES:
+            raise InputError(path, f"is larger than {MAX_JSON_BYTES // 2 ** 20} MiB, not a {what}")
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise InputError(path, f"cannot read ({err.strerror or err})") from None
+    except UnicodeDecodeError:
+        raise InputError(path, f"not UTF-8 text, expected a {what}") from None
+    try:
+        return json.loads(text, parse_constant=_not_a_json_number, parse_float=_finite_float)
+    except json.JSONDecodeError as err:
+        raise InputError(path, f"{not_json} ({err.msg} at line {err.lineno})") from None
+    except ValueError as err:  # NaN, Infinity, 1e999: not JSON numbers
+        raise InputError(path, f"{not_json} ({err})") from None
+    except RecursionError:
+        raise InputError(path, "JSON nested too deeply to be read") from None
+
+
+def _not_a_json_number(name: str):
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"{text} is beyond the range of a number")
+    return value
 
 
 def _stderr_is_a_real_file() -> bool:
@@ -133,27 +267,54 @@ def _stderr_is_a_real_file() -> bool:
         return False
 
 
+class FiniteFloat(click.ParamType):
+    """A finite number, at least ``low`` (or above it, when ``low_open``): ``nan``, ``inf`` and
+    out-of-range values are usage errors, never recorded."""
+
+    name = "number"
+
+    def __init__(self, low: float | None = None, low_open: bool = False):
+        self.low, self.low_open = low, low_open
+
+    def convert(self, value, param, ctx):
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        if self.low is not None and (number <= self.low if self.low_open else number < self.low):
+            self.fail(f"{value!r} must be {'above' if self.low_open else 'at least'} {self.low:g}", param, ctx)
+        return number
+
+
 def override_options(command):
-    """Options that supply metadata a file lacks: --black, --white, --pattern, --exposure."""
-    command = click.option("--exposure", "exposure_s", type=float, default=None,
+    """Options that supply metadata a file lacks: --black, --white, --pattern, --exposure, and the
+    frame-size guard --max-frame-pixels."""
+    command = click.option("--max-frame-pixels", "max_frame_pixels", type=click.IntRange(min=1),
+                           default=DEFAULT_MAX_FRAME_PIXELS, show_default=True,
+                           help="Refuse frames whose header claims more pixels than this (a decompression-bomb "
+                                "guard, far above any real sensor).")(command)
+    command = click.option("--exposure", "exposure_s", type=FiniteFloat(0, low_open=True), default=None,
                            help="Exposure time in seconds, for files that lack it.")(command)
     command = click.option("--pattern", type=str, default=None,
                            help="CFA pattern (RGGB, BGGR, GRBG, GBRG or mono), for files that lack it.")(command)
-    command = click.option("--white", "white_dn", type=float, default=None,
+    command = click.option("--white", "white_dn", type=FiniteFloat(0, low_open=True), default=None,
                            help="White (clip) level in DN, overriding the file's.")(command)
-    command = click.option("--black", "black_dn", type=float, default=None,
+    command = click.option("--black", "black_dn", type=FiniteFloat(0), default=None,
                            help="Black level in DN (all channels), overriding the file's.")(command)
     return command
 
 
-def overrides_from(black_dn, white_dn, pattern, exposure_s) -> Overrides:
+def overrides_from(black_dn, white_dn, pattern, exposure_s, max_frame_pixels=DEFAULT_MAX_FRAME_PIXELS) -> Overrides:
     """Build the ingest Overrides from the shared CLI options."""
-    return Overrides(black_dn=black_dn, white_dn=white_dn, pattern=pattern, exposure_s=exposure_s)
+    return Overrides(black_dn=black_dn, white_dn=white_dn, pattern=pattern, exposure_s=exposure_s,
+                     max_frame_pixels=max_frame_pixels)
 
 
-def progress_bar(total: int, unit: str, enabled: bool = True):
-    """A tqdm bar on stderr, shown only when enabled and stderr is a terminal."""
+def progress_bar(total: int, unit: str, enabled: bool = True, label: str = "reading"):
+    """A tqdm bar on stderr labelled with what is being done, shown only when enabled and stderr is a terminal."""
     from tqdm import tqdm
 
-    return tqdm(total=total, unit=f" {unit}", file=sys.stderr, leave=False,
+    return tqdm(total=total, unit=f" {unit}", desc=label, file=sys.stderr, leave=False,
                 disable=not (enabled and sys.stderr.isatty()))

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 import click
 
-from ptc.cli.common import handle_errors
+from ptc.cli.common import handle_errors, read_json_file, say
 from ptc.core.errors import InputError
-from ptc.core.results import Estimate, load_result
+from ptc.core.results import MAX_DEPTH, SCHEMA, Estimate, nesting_depth
 from ptc.qa.compare import (
     DEFAULT_SIGMA,
     Comparison,
@@ -48,29 +47,32 @@ def command(baseline, result, sigma, rtol, keys, as_json):
     old, new = read_figures(baseline), read_figures(result)
     wanted = parse_keys(keys, old, new)
     report = compare_figures(old, new, Tolerance(sigma, rtol), wanted)
+    if not report.comparisons:
+        raise InputError(None, f"{baseline} and {result} have no figure in common: nothing was compared")
     if as_json:
         document = {**report.to_dict(), "inputs": {"baseline": baseline, "result": result}}
         sys.stdout.write(json.dumps(document, indent=2, allow_nan=False) + "\n")
     else:
-        click.echo(text_report(report), nl=False)
+        say(text_report(report), nl=False)
     if not report.passed:
         sys.exit(EXIT_MOVED)
 
 
 def read_figures(path: str) -> dict[Location, Estimate]:
-    """The figures of the ``ptc.fit/1`` file at ``path``; InputError naming the file if it cannot be used."""
+    """The figures of the ``ptc.fit/1`` file at ``path``; InputError naming the file if it cannot be used
+    or holds no figure at all (a comparison of nothing must not pass)."""
+    document = read_json_file(path, "ptc.fit/1 JSON file", not_json="not valid JSON")
+    if not isinstance(document, dict) or document.get("schema") != SCHEMA:
+        raise InputError(path, f"not a {SCHEMA} document")
+    if nesting_depth(document) > MAX_DEPTH:
+        raise InputError(path, f"nested more than {MAX_DEPTH} levels deep, not a {SCHEMA} result")
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as err:
-        raise InputError(path, f"cannot read ({err.strerror or err})") from None
-    except UnicodeDecodeError:
-        raise InputError(path, "not UTF-8 text, expected a ptc.fit/1 JSON file") from None
-    try:
-        return figures(load_result(text))
-    except json.JSONDecodeError as err:
-        raise InputError(path, f"not valid JSON ({err.msg} at line {err.lineno})") from None
-    except ValueError as err:  # wrong schema tag or a malformed section
+        found = figures(document)
+    except ValueError as err:  # a malformed section
         raise InputError(path, str(err)) from None
+    if not found:
+        raise InputError(path, "holds no {value, stderr, unit} figure: nothing to compare")
+    return found
 
 
 def parse_keys(keys: str | None, old: dict[Location, Estimate], new: dict[Location, Estimate]) -> list[str] | None:

@@ -8,9 +8,10 @@ from ptc.astro.calibrate import write_master
 from ptc.astro.combine import METHODS, CombineParameters
 from ptc.astro.library import open_library, plan_darks, store_master
 from ptc.astro.masters import build_master
-from ptc.cli.common import handle_errors, override_options, overrides_from, progress_bar
-from ptc.core.atomic import write_atomically
+from ptc.cli.common import expand_paths, handle_errors, override_options, overrides_from, progress_bar, say
+from ptc.core.atomic import check_targets, write_atomically
 from ptc.core.errors import InputError
+from ptc.core.printable import printable
 from ptc.estimate.defects import DefectParameters, defect_table, defects_text, find_defects
 
 
@@ -32,13 +33,14 @@ def summary(master, defects) -> str:
 
 
 @click.command("darkframe")
-@click.argument("darks", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("darks", nargs=-1, required=True)
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
               help="Master dark FITS to write (darks of one group of settings).")
 @click.option("--library", "library_dir", type=click.Path(file_okay=False), default=None,
               help="Master library folder: one master per group of settings, named from them and indexed.")
-@click.option("--bias", "bias", multiple=True, type=click.Path(dir_okay=False),
-              help="Bias frame(s); their combination is subtracted (BIASSUB=T). Repeat the option per file.")
+@click.option("--bias", "bias", multiple=True,
+              help="Bias frame(s), a folder or a quoted glob; their combination is subtracted (BIASSUB=T). "
+                   "Repeat the option per value.")
 @click.option("--method", type=click.Choice(METHODS), default=CombineParameters.method, show_default=True,
               help="How each pixel's values are combined.")
 @click.option("--sigma", type=click.FloatRange(min=0, min_open=True), default=CombineParameters.sigma_high,
@@ -56,7 +58,7 @@ def summary(master, defects) -> str:
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar, no summary.")
 @handle_errors
 def command(darks, output, library_dir, bias, method, sigma, false_alarm, hot_pixels, max_memory, scratch_dir, force,
-            black_dn, white_dn, pattern, exposure_s, threads, quiet):
+            black_dn, white_dn, pattern, exposure_s, max_frame_pixels, threads, quiet):
     """Combine DARKS into a master dark (float32 FITS with BADPIX and NREJECT extensions).
 
     With --library DIR: one master per group of settings (camera, size, CFA, gain/ISO, offset, exposure,
@@ -67,7 +69,9 @@ def command(darks, output, library_dir, bias, method, sigma, false_alarm, hot_pi
     if library_dir is not None and hot_pixels:
         raise InputError(None, "--hot-pixels needs -o FILE (one master)")
     params = CombineParameters(method=method, sigma_low=sigma, sigma_high=sigma)
-    overrides = overrides_from(black_dn, white_dn, pattern, exposure_s)
+    overrides = overrides_from(black_dn, white_dn, pattern, exposure_s, max_frame_pixels)
+    darks, bias = expand_paths(darks, "dark frame"), expand_paths(bias, "bias frame")
+    check_targets([output, hot_pixels], force, [*darks, *bias])
     if library_dir is None:
         groups = [(None, list(darks), list(bias))]
     else:
@@ -79,13 +83,15 @@ def command(darks, output, library_dir, bias, method, sigma, false_alarm, hot_pi
                                   scratch_dir, on_frames=bar.update)
             defects = find_defects(master.data, master.info, DefectParameters(false_alarm=false_alarm))
             if plan is None:
-                write_master(output, master, defects, force)
+                write_master(output, master, defects, force, [*darks, *bias])
                 if hot_pixels:
                     records = defect_table(defects, master.data, master.info)
-                    write_atomically(hot_pixels, defects_text(records, hot_pixels.lower().endswith(".json")), force)
+                    write_atomically(hot_pixels, defects_text(records, hot_pixels.lower().endswith(".json")), force,
+                                     [*darks, *bias])
                 heading = ""
             else:
                 library, entry = store_master(library, plan, master, defects)
-                heading = library.path(entry) + (f" (replaces {plan.replaces.file})" if plan.replaces else "") + "\n"
+                heading = printable(library.path(entry)) + (f" (replaces {printable(plan.replaces.file)})"
+                                                             if plan.replaces else "") + "\n"
             if not quiet:
-                click.echo(heading + summary(master, defects), nl=False)
+                say(heading + summary(master, defects), nl=False)

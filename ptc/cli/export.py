@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import contextlib
-import json
 import os
-from pathlib import Path
 
 import click
 
-from ptc.cli.common import handle_errors
+from ptc.cli.common import handle_errors, read_json_file
 from ptc.cli.report import read_result_file
 from ptc.core.atomic import write_atomically
 from ptc.core.errors import InputError
@@ -35,16 +33,6 @@ def naming(path: str):
         raise InputError(path, err.reason) from None
 
 
-def read_json_file(path: str):
-    """The JSON document in ``path``; InputError naming the file when it is unreadable or not JSON."""
-    try:
-        return json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(path, f"cannot read: {getattr(err, 'strerror', None) or err}") from None
-    except json.JSONDecodeError as err:
-        raise InputError(path, f"not JSON ({err.msg} at line {err.lineno})") from None
-
-
 def darktable_text(result_json: str, merge_into: str | None, maker, model, iso) -> str:
     """The darktable document: the result's one entry, or ``merge_into``'s profiles with it added."""
     with naming(result_json):
@@ -52,7 +40,7 @@ def darktable_text(result_json: str, merge_into: str | None, maker, model, iso) 
     if merge_into is None:
         return darktable_json(darktable_document(entry))
     with naming(merge_into):
-        return darktable_json(merge_darktable(read_json_file(merge_into), entry))
+        return darktable_json(merge_darktable(read_json_file(merge_into, "darktable noiseprofiles.json"), entry))
 
 
 def same_file(a: str, b: str) -> bool:
@@ -113,4 +101,4 @@ def command(result_json, fmt, output, force, merge_into, maker, model, iso):
     if output is None:
         click.echo(text, nl=False)
     else:
-        write_atomically(output, text, force)
+        write_atomically(output, text, force, [result_json, *([merge_into] if merge_into else [])])

@@ -9,9 +9,19 @@ import click
 from ptc.characterize.burst import CalibrationInputs, Parameters, characterize_with_sets
 from ptc.characterize.calsets import CalsetParameters
 from ptc.characterize.series import SeriesParameters
-from ptc.cli.common import GreedyOption, expand_paths, handle_errors, override_options, overrides_from, progress_bar
+from ptc.cli.common import (
+    GreedyOption,
+    expand_paths,
+    handle_errors,
+    override_options,
+    overrides_from,
+    progress_bar,
+    say,
+    warn,
+)
 from ptc.cli.options import check_outputs, progress_options, result_outputs
 from ptc.core.atomic import write_atomically
+from ptc.core.printable import printable
 from ptc.estimate.bins import BinningParameters
 from ptc.estimate.defects import defects_text
 from ptc.estimate.fit import FitParameters
@@ -20,7 +30,7 @@ from ptc.report.text import full_report
 
 
 @click.command("fit")
-@click.argument("files", nargs=-1, required=False, type=click.Path(dir_okay=True))
+@click.argument("files", nargs=-1, required=False)
 @result_outputs("ptc.fit/1")
 @override_options
 @click.option("--bins", "n_bins", type=click.IntRange(8, 1000), default=BinningParameters.n_bins, show_default=True,
@@ -62,13 +72,14 @@ from ptc.report.text import full_report
 @progress_options
 @handle_errors
 def command(files, as_json, output, report_dir, force, darks, flats, biases, prnu_highpass, defect_false_alarm,
-            defects_csv, black_dn, white_dn, pattern, exposure_s, n_bins, min_bin_pixels,
+            defects_csv, black_dn, white_dn, pattern, exposure_s, max_frame_pixels, n_bins, min_bin_pixels,
             clip_sigma, exposure_unit, fit_range, align_mode, no_drift_correction, threads, precision, max_pixels,
             skip_bad, isolate, quiet, verbose):
     """Fit var = a·signal + b per CFA channel and report gain, read noise, full well, DR and SNR.
 
-    FILES is a burst of raw frames of one static scene, flat fields at several exposure times (a
-    photon-transfer series: pairs or bursts per level), or one EMVA 1288 descriptor (EMVA1288_Data.txt).
+    FILES (files, folders or quoted globs) is a burst of raw frames of one static scene, flat fields at
+    several exposure times (a photon-transfer series: pairs or bursts per level), or one EMVA 1288
+    descriptor (EMVA1288_Data.txt).
     Without FILES: --flat at several exposures (a series), --flat with --bias or --dark (one level:
     Janesick's two-flats-two-biases gain), or --dark at several exposures with --bias.
     """
@@ -83,11 +94,15 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
         align_mode=align_mode,
         precision=parse_fraction(precision, "--precision"),
     )
-    overrides = overrides_from(black_dn, white_dn, pattern, exposure_s)
-    check_outputs(output, report_dir, force, defects_csv)
-    sets = CalibrationInputs(expand_paths(darks), expand_paths(flats), expand_paths(biases),
+    overrides = overrides_from(black_dn, white_dn, pattern, exposure_s, max_frame_pixels)
+    check_outputs(output, report_dir, force, defects_csv)  # before anything is read
+    files = expand_paths(files, "frame file")
+    sets = CalibrationInputs(expand_paths(darks, "dark frame"), expand_paths(flats, "flat field"),
+                             expand_paths(biases, "bias frame"),
                              CalsetParameters(prnu_highpass_px=prnu_highpass, false_alarm=defect_false_alarm,
                                               threads=threads))
+    inputs = [*files, *sets.darks, *sets.flats, *sets.bias]
+    check_outputs(output, report_dir, force, defects_csv, inputs=inputs)
     series = SeriesParameters(fit=params.fit, fit_range=(fit_range[0] / 100.0, fit_range[1] / 100.0))
     sampler, grabbed = PixelSampler(), {}
 
@@ -102,28 +117,33 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
             skip_bad=skip_bad, isolate=isolate, sets=sets,
             on_burst=(lambda burst: grabbed.update(maps=maps_from_burst(burst))) if report_dir else None)
     for skipped in result.inputs.get("skipped", []):
-        click.echo(f"ptc: warning: {skipped['file']}: {skipped['reason']} (skipped)", err=True)
+        warn(f"{skipped['file']}: {skipped['reason']} (skipped)")
     if verbose:
         for stage in result.stages["ran"]:
-            click.echo(f"ptc: stage {stage}: ran", err=True)
+            say(f"ptc: stage {printable(stage)}: ran", err=True)
         for stage in result.stages["skipped"]:
-            click.echo(f"ptc: stage {stage['stage']}: skipped — {stage['reason']}", err=True)
+            say(f"ptc: stage {printable(stage['stage'])}: skipped — {printable(stage['reason'])}", err=True)
     text = result.to_json()
     if output:
-        write_atomically(output, text, force)
+        write_atomically(output, text, force, inputs)
     if defects_csv:
-        write_atomically(defects_csv, defects_text(analysed.defects if analysed else [], as_json=False), force)
+        write_atomically(defects_csv, defects_text(analysed.defects if analysed else [], as_json=False), force, inputs)
     if report_dir:
         from ptc.report.html import write_report
+        if not (as_json or quiet):
+            say(f"writing the report to {printable(report_dir)} …", err=True)
         static = result.inputs.get("alignment", {}).get("static", True)
-        write_report(result.to_dict(), report_dir, force=force,
-                     pixels=PixelData(grabbed.get("maps"), sampler if static and sampler.positions is not None else None,
-                                      analysed.defect_mask if analysed else None,
-                                      analysed.prnu_maps if analysed else None))
+        index = write_report(result.to_dict(), report_dir, force=force,
+                             pixels=PixelData(grabbed.get("maps"),
+                                              sampler if static and sampler.positions is not None else None,
+                                              analysed.defect_mask if analysed else None,
+                                              analysed.prnu_maps if analysed else None))
+        if not (as_json or quiet):
+            say(f"report: {printable(index)}", err=True)
     if as_json:
         sys.stdout.write(text)
     else:
-        click.echo(full_report(result), nl=False)
+        say(full_report(result), nl=False)
 
 
 def parse_fraction(text: str | None, option: str) -> float | None:

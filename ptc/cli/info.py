@@ -9,8 +9,9 @@ import sys
 
 import click
 
-from ptc.cli.common import EXIT_BAD_INPUT, handle_errors, override_options, overrides_from
+from ptc.cli.common import EXIT_BAD_INPUT, expand_paths, handle_errors, override_options, overrides_from, say
 from ptc.core.errors import InputError
+from ptc.core.printable import printable
 from ptc.ingest import FrameInfo, read_info
 
 
@@ -33,7 +34,7 @@ def _number(value: float | None, unit: str = "") -> str:
 
 def _text(value: str | None) -> str:
     """A text value for the table, ``-`` when unknown."""
-    return value if value else "-"
+    return printable(value) if value else "-"
 
 
 #: The rows of one file's block: label and how to show it.
@@ -57,8 +58,8 @@ ROWS = (
 def format_block(info: FrameInfo) -> str:
     """Return one file's description as an indented block of ``label  value`` lines."""
     width = max(len(label) for label, _ in ROWS)
-    lines = [info.path] + [f"  {label:<{width}}  {show(info)}" for label, show in ROWS]
-    lines += [f"  {'note':<{width}}  {note}" for note in info.notes]
+    lines = [printable(info.path)] + [f"  {label:<{width}}  {show(info)}" for label, show in ROWS]
+    lines += [f"  {'note':<{width}}  {printable(note)}" for note in info.notes]
     return "\n".join(lines)
 
 
@@ -70,27 +71,41 @@ def as_plain(info: FrameInfo) -> dict:
 
 
 @click.command("info")
-@click.argument("files", nargs=-1, required=True, type=click.Path())
+@click.argument("files", nargs=-1, required=True)
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list with one object per file.")
 @override_options
 @handle_errors
-def command(files, as_json, black_dn, white_dn, pattern, exposure_s):
+def command(files, as_json, black_dn, white_dn, pattern, exposure_s, max_frame_pixels):
     """Show what ptc reads from each FILE: size, CFA pattern, levels and capture settings.
 
     Bad files are reported one per line on stderr; the others are still shown, and the exit
     code is 2 if any file was bad.
     """
-    overrides = overrides_from(black_dn, white_dn, pattern, exposure_s)
+    overrides = overrides_from(black_dn, white_dn, pattern, exposure_s, max_frame_pixels)
     infos, bad = [], 0
-    for path in files:
+    for path in expand_each(files):
         try:
+            if isinstance(path, InputError):
+                raise path
             infos.append(read_info(path, overrides))
         except InputError as err:
             bad += 1
-            click.echo(f"ptc: error: {err}", err=True)
+            say(f"ptc: error: {printable(err)}", err=True)
     if as_json:
         click.echo(json.dumps([as_plain(info) for info in infos], indent=2))
     elif infos:
-        click.echo("\n\n".join(format_block(info) for info in infos))
+        say("\n\n".join(format_block(info) for info in infos))
     if bad:
         sys.exit(EXIT_BAD_INPUT)
+
+
+def expand_each(values) -> list:
+    """Every value's files (:func:`expand_paths`), or its InputError in its place, so that one bad
+    argument is reported and the others are still shown."""
+    out: list = []
+    for value in values:
+        try:
+            out += expand_paths([value], "frame file")
+        except InputError as err:
+            out.append(err)
+    return out

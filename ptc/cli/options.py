@@ -3,11 +3,11 @@ the same flags, names and help to every command that produces that kind of outpu
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 import click
 
-from ptc.core.atomic import check_target
+from ptc.core.atomic import check_targets
 
 
 def result_outputs(schema: str) -> Callable:
@@ -37,12 +37,13 @@ def progress_options(command: Callable) -> Callable:
     return click.option("-q", "--quiet", is_flag=True, help="No progress bar.")(command)
 
 
-def check_outputs(output: str | None, report_dir: str | None, force: bool, *files: str | None) -> None:
+def check_outputs(output: str | None, report_dir: str | None, force: bool, *files: str | None,
+                  inputs: Iterable[str] = ()) -> None:
     """Refuse, before any work, an output file, report folder or extra file that exists without
-    ``force`` (or cannot be a target): the run must not end with nowhere to put its result."""
-    for path in (output, *files):
-        if path:
-            check_target(path, force)
+    ``force``, cannot be a target (not a regular file, an unwritable folder), is one of ``inputs`` or
+    shares its name with another output: the run must not end with nowhere to put its result."""
+    inputs = list(inputs)
+    check_targets([output, *files], force, inputs)
     if report_dir:
         from ptc.report.html import check_folder  # matplotlib only when a report is wanted
-        check_folder(report_dir, force)
+        check_folder(report_dir, force, inputs)

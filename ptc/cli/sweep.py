@@ -41,8 +41,8 @@ def parse_pair(text: str | None, option: str, kind: type) -> tuple | None:
 @click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="Frames decoded in parallel.")
 @progress_options
 @handle_errors
-def command(files, as_json, output, report_dir, force, black_dn, white_dn, pattern, exposure_s, sensor_size,
-            sensor_pixels, threads, quiet, verbose):
+def command(files, as_json, output, report_dir, force, black_dn, white_dn, pattern, exposure_s, max_frame_pixels,
+            sensor_size, sensor_pixels, threads, quiet, verbose):
     """Characterize a camera across its ISOs: FILES (frames, folders walked recursively, quoted globs) are
     grouped by ISO, each group is fitted as `ptc fit` fits a burst, and the sweep is modelled: two-stage
     read noise per conversion-gain segment, the switch ISO, digital ISOs, ISO invariance, unity gain and
@@ -66,7 +66,7 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
                        f"{s['gain_e_per_dn'].stderr:.2g} e-/DN, read noise {s['read_noise_e'].value:.4g} ± "
                        f"{s['read_noise_e'].stderr:.2g} e- ({s['read_noise_dn'].value:.4g} DN)", err=True)
 
-        result = characterize_sweep(paths, overrides_from(black_dn, white_dn, pattern, exposure_s),
+        result = characterize_sweep(paths, overrides_from(black_dn, white_dn, pattern, exposure_s, max_frame_pixels),
                                     Parameters(threads=threads), SweepParameters(), pixels, size_mm,
                                     SweepProgress(started, lambda frame: bar.update(1), done))
     data = result.to_dict()

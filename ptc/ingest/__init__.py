@@ -13,6 +13,7 @@ from pathlib import Path
 
 from ptc.core.errors import InputError
 from ptc.core.frame import Frame, FrameInfo, bayer_layout, mono_layout
+from ptc.ingest.limits import DEFAULT_MAX_FRAME_PIXELS
 from ptc.ingest.metadata import apply_overrides, check_levels
 
 
@@ -24,12 +25,14 @@ class Overrides:
     white_dn : white (clip) level in DN.
     pattern : CFA pattern, ``RGGB``/``BGGR``/``GRBG``/``GBRG``/``mono``.
     exposure_s : exposure time in seconds.
+    max_frame_pixels : the frame-size cap (pixels) a header may claim (:mod:`ptc.ingest.limits`).
     """
 
     black_dn: float | None = None
     white_dn: float | None = None
     pattern: str | None = None
     exposure_s: float | None = None
+    max_frame_pixels: int = DEFAULT_MAX_FRAME_PIXELS
 
 
 FITS_EXTENSIONS = {".fits", ".fit", ".fts"}
@@ -61,6 +64,19 @@ def _head(path: str, size: int = 512) -> bytes:
     return head
 
 
+def is_frame_candidate(path) -> bool:
+    """Whether a file found in a folder may be a frame: a regular file that is empty (reported as such
+    when read) or neither text (a ``truth.json``, a sidecar, a descriptor) nor a JPEG preview."""
+    try:
+        if not Path(path).is_file():
+            return False
+        with open(path, "rb") as handle:
+            head = handle.read(512)
+    except OSError:
+        return True  # let the reader name the problem
+    return not head or not (looks_like_text(head) or head.startswith(JPEG_MAGIC))
+
+
 def looks_like_text(head: bytes) -> bool:
     """Whether a file's first bytes are all printable ASCII or line breaks/tabs.
 
@@ -84,7 +100,9 @@ def _is_dng(path: str) -> bool:
 def _reader(path: str):
     """The reader module (``raw``, ``fits`` or ``image``) for ``path``, chosen by content first.
 
-    Every reader module offers ``opened(path)`` (a context manager yielding an open handle),
+    Every reader module offers ``opened(path, max_pixels)`` (a context manager yielding an open handle;
+    it refuses, before decoding, a frame whose header claims more than ``max_pixels`` or more memory
+    than the process may use: :func:`ptc.ingest.limits.check_frame_size`),
     ``describe(handle, path) -> FrameInfo`` and ``pixels(handle, info) -> ndarray``.
     """
     from ptc.ingest import fits, image, raw  # rawpy/astropy/OIIO load on first use: `ptc --help` stays fast
@@ -112,7 +130,7 @@ def read_info(path, overrides: Overrides = Overrides()) -> FrameInfo:
     """
     path = str(path)
     reader = _reader(path)
-    with reader.opened(path) as handle:
+    with reader.opened(path, overrides.max_frame_pixels) as handle:
         info = reader.describe(handle, path)
     return check_levels(apply_overrides(info, overrides))
 
@@ -124,7 +142,7 @@ def read_frame(path, overrides: Overrides = Overrides()) -> Frame:
     """
     path = str(path)
     reader = _reader(path)
-    with reader.opened(path) as handle:
+    with reader.opened(path, overrides.max_frame_pixels) as handle:
         info = reader.describe(handle, path)
         pixels = reader.pixels(handle, info)
     info = check_levels(apply_overrides(info, overrides))
@@ -133,4 +151,5 @@ def read_frame(path, overrides: Overrides = Overrides()) -> Frame:
     return Frame(info=info, pixels=pixels)
 
 
-__all__ = ["Frame", "FrameInfo", "Overrides", "bayer_layout", "mono_layout", "read_info", "read_frame"]
+__all__ = ["DEFAULT_MAX_FRAME_PIXELS", "Frame", "FrameInfo", "Overrides", "bayer_layout", "is_frame_candidate",
+           "mono_layout", "read_info", "read_frame"]

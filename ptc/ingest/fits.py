@@ -35,6 +35,7 @@ from astropy.io import fits
 
 from ptc.core.errors import InputError
 from ptc.core.frame import FrameInfo
+from ptc.ingest.limits import DEFAULT_MAX_FRAME_PIXELS, check_frame_size
 from ptc.ingest.metadata import known_number, known_positive, layout_for, one_line, uniform_black
 
 #: Header keywords in order of preference, per quantity.
@@ -59,7 +60,6 @@ OTHER_KEYWORDS = ("BITPIX", "NAXIS1", "NAXIS2", "BZERO", "BSCALE", "BAYERPAT", "
 BLOCK, CARD = 2880, 80
 BITPIX_VALUES = (8, 16, 32, 64, -32, -64)
 MAX_AXES = 999  # the FITS standard's limit
-MAX_PIXELS = 2 ** 31  # a larger frame is a damaged header, not a sensor
 MAX_HDUS = 1000
 _STRUCTURAL = re.compile(r"^(SIMPLE|XTENSION|BITPIX|NAXIS\d*|PCOUNT|GCOUNT|ZIMAGE|ZBITPIX|ZNAXIS\d*|BZERO|BSCALE)$")
 _INTEGER = re.compile(r"^\s*([+-]?\d+)\s*(/.*)?$")
@@ -151,7 +151,7 @@ def scan_hdus(path: str) -> list[dict]:
                     raise InputError(path, f"FITS ZNAXIS = {znaxis} is not a number of axes (1–{MAX_AXES})")
                 axes = [_card_integer(cards, f"ZNAXIS{n}", path, index) for n in range(1, znaxis + 1)]
                 is_image = all(a > 0 for a in axes)
-            hdus.append({"index": index, "image_axes": len(axes) if is_image else 0,
+            hdus.append({"index": index, "image_axes": len(axes) if is_image else 0, "bitpix_bytes": abs(bitpix) // 8,
                          "shape": tuple(reversed(axes)), "data_start": offset, "data_bytes": data_bytes})
             if offset + data_bytes > size:
                 raise InputError(path, f"truncated FITS: HDU {index} declares {data_bytes} bytes of data, "
@@ -163,8 +163,11 @@ def scan_hdus(path: str) -> list[dict]:
 
 
 @contextmanager
-def opened(path: str):
-    """Yield the first 2-D image HDU of ``path`` (data not yet read); astropy's failures become InputError."""
+def opened(path: str, max_pixels: int = DEFAULT_MAX_FRAME_PIXELS):
+    """Yield the first 2-D image HDU of ``path`` (data not yet read); astropy's failures become InputError.
+
+    A frame above ``max_pixels`` or the memory at hand is refused from the header (:func:`check_frame_size`).
+    """
     hdus = scan_hdus(path)
     images = [h for h in hdus if h["image_axes"]]
     if not images:
@@ -173,8 +176,7 @@ def opened(path: str):
     if image["image_axes"] != 2:
         raise InputError(path, f"FITS image has {image['image_axes']} axes {image['shape']}; expected a 2-D "
                                "single-channel frame")
-    if math.prod(image["shape"]) > MAX_PIXELS:
-        raise InputError(path, f"FITS image of {image['shape'][1]}×{image['shape'][0]} px is implausibly large")
+    check_frame_size(path, image["shape"][1], image["shape"][0], max(image["bitpix_bytes"], 4), max_pixels)
     try:
         with quiet_astropy():
             hdulist = fits.open(path, memmap=False, lazy_load_hdus=True)

@@ -18,6 +18,7 @@ import OpenImageIO as oiio
 
 from ptc.core.errors import InputError
 from ptc.core.frame import FrameInfo, mono_layout
+from ptc.ingest.limits import DEFAULT_MAX_FRAME_PIXELS, check_frame_size
 from ptc.ingest.metadata import one_line
 
 #: OpenImageIO sample type → (type to read as, numpy dtype returned).
@@ -32,12 +33,16 @@ SAMPLE_TYPES = {
 
 
 @contextmanager
-def opened(path: str):
-    """Yield an open ImageInput; OpenImageIO failures become InputError."""
+def opened(path: str, max_pixels: int = DEFAULT_MAX_FRAME_PIXELS):
+    """Yield an open ImageInput; OpenImageIO failures become InputError, and so does a header that
+    claims a frame above ``max_pixels`` or the memory at hand (:func:`check_frame_size`)."""
     image = oiio.ImageInput.open(str(path))
     if image is None:
         raise InputError(path, one_line(f"cannot read image ({oiio.geterror() or 'OpenImageIO failed'})"))
     try:
+        spec = image.spec()
+        check_frame_size(path, spec.width, spec.height, max(spec.format.size(), 1) * max(spec.nchannels, 1),
+                         max_pixels)
         yield image
     finally:
         image.close()

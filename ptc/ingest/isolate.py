@@ -14,17 +14,19 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
 from ptc.core.errors import InputError
-from ptc.ingest import Frame, Overrides, read_frame
+from ptc.ingest import Frame, FrameInfo, Overrides, read_frame, read_info
 
 
 class IsolatedReader:
-    """A callable ``path -> Frame`` that runs ``read(path, overrides)`` in a child process."""
+    """A callable ``path -> Frame`` (or FrameInfo, with ``read=read_info``) that runs ``read(path,
+    overrides)`` in a child process."""
 
-    def __init__(self, overrides: Overrides = Overrides(), read: Callable[[str, Overrides], Frame] = read_frame):
+    def __init__(self, overrides: Overrides = Overrides(),
+                 read: Callable[[str, Overrides], Frame | FrameInfo] = read_frame):
         self.overrides, self.read = overrides, read
         self._pool: ProcessPoolExecutor | None = None
 
-    def __call__(self, path: str) -> Frame:
+    def __call__(self, path: str):
         if self._pool is None:
             self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
         try:
@@ -35,7 +37,26 @@ class IsolatedReader:
                                    "the run goes on without it only with --skip-bad)") from None
 
     def close(self) -> None:
-        """Stop the child process."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
+        """Stop the child process now (also mid-decode, e.g. on Ctrl-C or SIGTERM): a decoder left
+        running would outlive the run, and so would the resource tracker it holds open."""
+        if self._pool is None:
+            return
+        pool, self._pool = self._pool, None
+        workers = list((getattr(pool, "_processes", None) or {}).values())
+        for worker in workers:
+            worker.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        for worker in workers:
+            worker.join(timeout=5)
+
+
+def read_infos(paths: list[str], overrides: Overrides = Overrides(), isolate: bool = False) -> list[FrameInfo]:
+    """The FrameInfo of every file; with ``isolate`` each is read in a child process (metadata is
+    decoded by the same C libraries as pixels, so ``--isolate`` must cover it too)."""
+    if not isolate:
+        return [read_info(p, overrides) for p in paths]
+    reader = IsolatedReader(overrides, read_info)
+    try:
+        return [reader(p) for p in paths]
+    finally:
+        reader.close()

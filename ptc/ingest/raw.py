@@ -21,12 +21,15 @@ import rawpy
 
 from ptc.core.errors import InputError
 from ptc.core.frame import BAYER_PATTERNS, FrameInfo, bayer_layout, mono_layout
+from ptc.ingest.limits import DEFAULT_MAX_FRAME_PIXELS, check_frame_size
 from ptc.ingest.metadata import exif_settings, known_positive, one_line
 
 # tifffile logs a WARNING for every odd tag of a damaged file; with no handler configured Python
 # would print it on stderr next to ptc's one-line message. What matters is reported by dng_problem.
 logging.getLogger("tifffile").addHandler(logging.NullHandler())
 
+#: Bytes per pixel LibRaw holds for a CFA raw (16-bit samples).
+RAW_BYTES_PER_PIXEL = 2
 #: Order in which non-Bayer CFA colours are numbered as channels.
 COLOUR_ORDER = "RGBCMYEW"
 
@@ -161,15 +164,18 @@ def _show(values: list[float]) -> str:
 
 
 @contextmanager
-def opened(path: str):
-    """Yield an open, unpacked RawPy for ``path``; absurd DNG tags and LibRaw failures become InputError."""
+def opened(path: str, max_pixels: int = DEFAULT_MAX_FRAME_PIXELS):
+    """Yield an open, unpacked RawPy for ``path``; absurd DNG tags and LibRaw failures become InputError,
+    and so does a frame above ``max_pixels`` or the memory at hand (checked before LibRaw unpacks it)."""
     tags = dng_raw_tags(path)
     if tags is not None:
         problem = dng_problem(tags, os.path.getsize(path))
         if problem:
             raise InputError(path, problem)
+        check_frame_size(path, int(tags[WIDTH][0]), int(tags[HEIGHT][0]), RAW_BYTES_PER_PIXEL, max_pixels)
     try:
         with rawpy.imread(path) as raw:
+            check_frame_size(path, raw.sizes.raw_width, raw.sizes.raw_height, RAW_BYTES_PER_PIXEL, max_pixels)
             raw.unpack()
             if raw.raw_type != rawpy.RawType.Flat:
                 raise InputError(path, "LibRaw decodes it as full-colour data (Foveon, sRAW or linear DNG), "

@@ -179,6 +179,8 @@ def _section_figures(channel: str | None, section: dict[str, Any]) -> dict[Locat
     for key, entry in section.items():
         if isinstance(entry, dict) and all(f in entry for f in FIGURE_FIELDS):
             found[(channel, key)] = _estimate(entry, location_name((channel, key)))
+        elif isinstance(entry, dict) and "value" in entry:  # a figure with a field missing must not drop out
+            raise ValueError(f"{location_name((channel, key))} is not a {{value, stderr, unit, flags}} figure")
     return found
 
 

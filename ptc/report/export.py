@@ -219,13 +219,31 @@ def summary_columns() -> tuple[str, ...]:
     return ("channel",) + tuple(c for key in SUMMARY_KEYS for c in (key, f"{key}_stderr")) + ("flags",)
 
 
+#: First characters that make a spreadsheet read a cell as a formula (``=cmd|' /C calc'!A0``), or
+#: that some spreadsheets strip before doing so.
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r", "\n", "\uff1d", "\uff0b", "\uff0d", "\uff20")
+
+
+def csv_cell(value: Any) -> Any:
+    """A value as a CSV cell: None empty, floats in full precision, and text that a spreadsheet would
+    run as a formula (a channel name or flag from a result file) neutralised with a leading ``'``.
+    Numbers are never changed (a negative number stays a number)."""
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str) and value.lstrip(" ").startswith(FORMULA_STARTS):
+        return "'" + value
+    return value
+
+
 def csv_text(columns: tuple[str, ...], rows: Iterable[dict[str, Any]]) -> str:
-    """Rows as CSV text with a header line; None is an empty cell, floats are written in full precision."""
+    """Rows as CSV text with a header line (cells by :func:`csv_cell`)."""
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n", extrasaction="ignore")
     writer.writeheader()
     for row in rows:
-        writer.writerow({k: "" if v is None else (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+        writer.writerow({k: csv_cell(v) for k, v in row.items()})
     return buffer.getvalue()
 
 

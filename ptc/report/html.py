@@ -10,11 +10,13 @@ from __future__ import annotations
 import base64
 import html
 import os
+import shutil
+import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from ptc.core.atomic import write_atomically
+from ptc.core.atomic import check_target, current_umask, probe_folder, temp_prefix, write_atomically
 from ptc.core.errors import InputError
 from ptc.core.quantities import QUANTITIES, REPORT_KEYS
 from ptc.core.results import Estimate
@@ -53,20 +55,24 @@ BUDGET_STEM = "noise-budget"
 
 
 def write_report(result: dict[str, Any], folder: str | os.PathLike, fmt: str = "png", force: bool = False,
-                 pixels: PixelData | None = None) -> Path:
+                 pixels: PixelData | None = None, inputs: Iterable[str | os.PathLike] = ()) -> Path:
     """Write the figures (``fmt``: ``"png"`` or ``"svg"``) and ``index.html`` into ``folder``; return the page's path.
 
     ``result`` is the plain ``ptc.fit/1`` dict (``load_result`` or ``FitResult.to_dict()``); ``pixels``
     the per-pixel data the JSON does not hold (maps, sampled pixels, defect and PRNU maps), when the
-    report is written by the run itself. Figures without their data are listed with the reason. The
-    folder is created if needed; an existing non-empty one is refused unless ``force`` (then the report's
-    files are replaced, other files are left alone). Every file is written atomically.
+    report is written by the run itself. Figures without their data are listed with the reason.
+
+    Everything is drawn first and written into a temporary folder beside ``folder``, which then
+    takes its place (:func:`place_files`): a report that fails half-way leaves nothing behind. An
+    existing non-empty folder is refused unless ``force`` (then the report's files are replaced,
+    other files are left alone); none of ``inputs`` is ever replaced.
 
     Raises
     ------
     InputError : the folder is a file, is not empty (without ``force``), or cannot be created.
     """
-    target = prepare_folder(folder, force)
+    inputs = list(inputs)
+    target = check_folder(folder, force, inputs)
     not_drawn: list[dict[str, str]] = []
     images = render_plots(result, fmt, not_drawn)
     more, skipped = render_result_plots(result, fmt)
@@ -77,29 +83,54 @@ def write_report(result: dict[str, Any], folder: str | os.PathLike, fmt: str = "
     budget = budget_or_none(result)
     if budget is not None:
         images[f"{BUDGET_STEM}.{fmt}"] = figure_bytes(budget_figure(budget), fmt)
-    for name, data in images.items():
-        write_atomically(target / name, data, force)
-    write_atomically(target / INDEX, render_html(result, images, skipped + pixel_skipped), force)
+    page = render_html(result, images, skipped + pixel_skipped).encode("utf-8")
+    place_files(target, {**images, INDEX: page}, force, inputs)
     return target / INDEX
 
 
-def prepare_folder(folder: str | os.PathLike, force: bool = False) -> Path:
-    """The report folder, created if missing; refuses a file, or a non-empty folder unless ``force``."""
-    target = check_folder(folder, force)
+def place_files(target: Path, files: dict[str, bytes], force: bool = False,
+                inputs: Iterable[str | os.PathLike] = ()) -> None:
+    """Write ``files`` (name → bytes) into a temporary folder beside ``target``, then rename it to
+    ``target`` (absent or empty), or move each file into ``target`` (non-empty, with ``force``).
+
+    The temporary folder is removed whatever happens (an error, Ctrl-C, SIGTERM).
+    """
     try:
-        target.mkdir(parents=True, exist_ok=True)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=temp_prefix(target.name), suffix=".tmp", dir=target.parent))
     except OSError as err:
-        raise InputError(str(target), f"cannot create the folder: {err.strerror}") from None
-    return target
+        raise InputError(str(target), f"cannot create the folder: {err.strerror or err}") from None
+    try:
+        for name, data in files.items():
+            write_atomically(staging / name, data)
+        if target.is_dir() and not any(target.iterdir()):
+            target.rmdir()
+        if not target.exists():
+            os.chmod(staging, 0o777 & ~current_umask())
+            os.rename(staging, target)
+            return
+        for name in files:
+            check_target(target / name, force, inputs, probe=False)
+            os.replace(staging / name, target / name)
+    except OSError as err:
+        raise InputError(str(target), f"cannot write the report: {err.strerror or err}") from None
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
-def check_folder(folder: str | os.PathLike, force: bool = False) -> Path:
-    """Raise InputError unless ``folder`` can take a report: not a file, empty or absent (or ``force``)."""
+def check_folder(folder: str | os.PathLike, force: bool = False, inputs: Iterable[str | os.PathLike] = ()) -> Path:
+    """Raise InputError unless ``folder`` can take a report: not a file, empty or absent (or ``force``),
+    no input among the report's file names, and in a folder where files can be created."""
     target = Path(folder)
     if target.exists() and not target.is_dir():
         raise InputError(str(target), "is a file, expected a folder for the report")
     if target.is_dir() and any(target.iterdir()) and not force:
         raise InputError(str(target), "is not empty (use --force to write the report into it)")
+    if target.is_dir():
+        check_target(target / INDEX, True, inputs)
+    else:
+        existing = next((p for p in target.parents if p.is_dir()), Path("."))
+        probe_folder(existing / target.name)
     return target
 
 
