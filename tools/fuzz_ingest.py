@@ -8,6 +8,17 @@ and format-aware ones — a TIFF IFD entry's type/count/value (DNG tags such as 
 WhiteLevel, ImageWidth, BitsPerSample, StripByteCounts) or a FITS header card's value (BITPIX,
 NAXISn, BZERO, BSCALE, EXPTIME, BAYERPAT, ...) set to an absurd one.
 
+Two more kinds of input (issue 13): **EMVA 1288 descriptors** — a valid descriptor over small TIFF
+images in the worker's folder, mutated line by line (absurd numbers: ``inf``, ``1e308``, ``-0``, ``nan``;
+image lines reaching outside: ``..``, absolute, ``..\\..\\``, a symbolic link out of the folder; a line
+repeated, dropped or swapped; a BOM, CRLF, Latin-1 and UTF-8 text, comment headers over 4 kB) and read with
+``read_descriptor`` and the first step's ``step_frames``; an invariant is that no image path leaves the
+folder. **Result JSON** — a real ``ptc.fit/1`` result with nodes retyped (number ↔ text ↔ list ↔ object ↔
+null), deleted, set to NaN/1e999, or nested thousands deep; it must be refused by
+``ptc.core.results.result_problem`` (an InputError in the CLI) or go through every view that reads
+results without another exception: the noise budget, the comparison, the CSV and darktable exports, the
+HTML page (and, for one input in ten, the plots).
+
 Each input is decoded in a worker *process* (LibRaw, OpenImageIO and cfitsio-free astropy still
 run C code: a segfault must become a finding, not end the run). The parent writes the input to a
 file, tells the worker its path on a pipe and waits at most ``--timeout`` seconds for the verdict;
@@ -88,7 +99,53 @@ def seeds() -> dict[str, tuple[str, bytes]]:
     tifffile.imwrite(buffer, (values >> 4), photometric="minisblack", compression=None)
     out["u16_tiff"] = (".tif", buffer.getvalue())
     out["u16_png"] = (".png", _png_bytes(values))
+    out["descriptor"] = (".txt", DESCRIPTOR.encode("utf-8"))
+    out["result"] = (".json", _result_bytes())
     return out
+
+
+#: A valid descriptor over the images :func:`descriptor_images` writes into the worker's folder.
+DESCRIPTOR = """# EMVA 1288 data set — fuzz seed (Müller, µs)
+v 3.0
+n 12 32 24
+d 0
+i img/d0a.tif
+i img/d0b.tif
+b 1000 10
+i img/b1a.tif
+i img/b1b.tif
+b 2000 20
+i img/b2a.tif
+i img/b2b.tif
+d 2000
+i img/d2a.tif
+i img/d2b.tif
+"""
+DESCRIPTOR_IMAGES = ("d0a", "d0b", "b1a", "b1b", "b2a", "b2b", "d2a", "d2b")
+
+
+def descriptor_images(folder: Path) -> None:
+    """12-bit 32×24 TIFFs named in :data:`DESCRIPTOR` under ``folder/img``, a secret image outside the
+    folder (``folder/../secret.tif``) and a symbolic link to it inside (``img/escape.tif``)."""
+    import numpy as np
+    import tifffile
+
+    (folder / "img").mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(3)
+    for name in DESCRIPTOR_IMAGES:
+        level = 200 if name.startswith("d") else 800 * int(name[1])
+        data = rng.normal(level, 10 + level ** 0.5, (24, 32)).clip(0, 4095).astype(np.uint16)
+        tifffile.imwrite(folder / "img" / f"{name}.tif", data, photometric="minisblack")
+    secret = folder.parent / "secret.tif"
+    tifffile.imwrite(secret, np.full((24, 32), 7, dtype=np.uint16), photometric="minisblack")
+    link = folder / "img" / "escape.tif"
+    if not link.is_symlink():
+        link.symlink_to(secret)
+
+
+def _result_bytes() -> bytes:
+    """A real ptc.fit/1 result: the demo baseline shipped with the project."""
+    return (Path(__file__).resolve().parents[1] / "fixtures" / "baselines" / "demo.json").read_bytes()
 
 
 def _png_bytes(values) -> bytes:
@@ -225,8 +282,86 @@ def _position(data: bytearray, rng: random.Random) -> int:
     return rng.randrange(min(len(data), 1024)) if rng.random() < 0.7 else rng.randrange(len(data))
 
 
+ABSURD_NUMBERS = ("inf", "-inf", "nan", "1e308", "-1e308", "1e999", "0", "-0", "-1", "1e-320", "0x10", "1,5",
+                  "99999999999999999999", "", "1 2", "٣")
+ESCAPES = ("../secret.tif", "img/../../secret.tif", "..\\secret.tif", "img\\..\\..\\secret.tif",
+           "/etc/passwd", "C:\\Windows\\win.ini", "img/escape.tif", "img/./d0a.tif", "img//b1a.tif",
+           "img/missing.tif", "img", ".", "img/d0a.tif\x00x", "../" * 40 + "etc/hostname")
+
+
+def _mutate_descriptor(data: bytearray, rng: random.Random) -> None:
+    """One line-level change of a descriptor (see the module docstring)."""
+    text = data.decode("utf-8", "replace")
+    lines = text.splitlines()
+    choice = rng.randrange(9)
+    at = rng.randrange(len(lines)) if lines else 0
+    if choice == 0 and lines:  # an absurd number in a b/d/n line
+        fields = lines[at].split()
+        if fields and fields[0] in ("b", "d", "n") and len(fields) > 1:
+            fields[rng.randrange(1, len(fields))] = rng.choice(ABSURD_NUMBERS)
+            lines[at] = " ".join(fields)
+    elif choice == 1:  # an image line reaching elsewhere
+        lines.insert(at, f"i {rng.choice(ESCAPES)}")
+    elif choice == 2 and lines:  # a line repeated (an image listed twice)
+        lines.insert(at, lines[rng.randrange(len(lines))])
+    elif choice == 3 and lines:
+        del lines[at]
+    elif choice == 4 and len(lines) > 1:
+        other = rng.randrange(len(lines))
+        lines[at], lines[other] = lines[other], lines[at]
+    elif choice == 5:  # a long comment header
+        lines[0:0] = ["# " + "ä" * rng.choice([100, 3000, 9000])] * rng.choice([1, 3])
+    elif choice == 6:  # another tag, or an extra field
+        lines.insert(at, rng.choice(["x 1 2", "n 8 32 24", "n 16 64 48", "v", "b", "d", "i", "b 1 2 3", "d 1 2",
+                                     "n 0 32 24", "n 12 0 24", "n 99 32 24"]))
+    text = "\n".join(lines) + "\n"
+    if choice == 7:
+        text = text.replace("\n", "\r\n")
+    encoded = text.encode("utf-8")
+    if choice == 8:
+        encoded = rng.choice([b"\xef\xbb\xbf" + encoded, text.encode("latin-1", "replace"), encoded + b"\x00"])
+    data[:] = encoded
+
+
+def _mutate_json(data: bytearray, rng: random.Random) -> None:
+    """One structural change of a result JSON (see the module docstring)."""
+    document = json.loads(bytes(data))
+    nodes = []
+
+    def walk(node, parent, key):
+        nodes.append((parent, key))
+        if isinstance(node, dict):
+            for k, v in node.items():
+                walk(v, node, k)
+        elif isinstance(node, list):
+            for i, v in enumerate(node[:20]):
+                walk(v, node, i)
+
+    walk(document, None, None)
+    choice = rng.randrange(6)
+    if choice == 5:  # deep nesting somewhere
+        depth = rng.choice([40, 900, 5000, 200_000])
+        text = json.dumps(document)
+        cut = text.find('"parameters": ') + len('"parameters": ')
+        data[:] = (text[:cut] + "[" * depth + "]" * depth + ", \"x\": " + text[cut:]).encode()
+        return
+    parent, key = rng.choice(nodes[1:])
+    if choice == 0:
+        parent[key] = rng.choice(["text", 1, -1, 0, 1.5, True, None, [], {}, [1, 2], {"value": 1}, "=cmd|x"])
+    elif choice == 1 and isinstance(parent, dict):
+        del parent[key]
+    elif choice == 2:
+        parent[key] = float(rng.choice(["nan", "inf", "-inf"]))
+    elif choice == 3:
+        parent[key] = rng.choice([1e308, -1e308, 2 ** 64, -(2 ** 63), 1e-320, 0])
+    else:
+        parent[key] = "\x1b]0;pwned\x07\n" + "x" * rng.choice([1, 10000])
+    data[:] = json.dumps(document).encode()
+
+
 MUTATIONS = {"flip": _flip, "overwrite": _overwrite, "truncate": _truncate, "insert": _insert,
-             "delete": _delete, "tiff_entry": _mutate_tiff_entry, "fits_card": _mutate_fits_card}
+             "delete": _delete, "tiff_entry": _mutate_tiff_entry, "fits_card": _mutate_fits_card,
+             "descriptor_line": _mutate_descriptor, "json_node": _mutate_json}
 
 
 def mutate(seed: bytes, ext: str, rng: random.Random) -> tuple[bytes, list[str]]:
@@ -235,8 +370,15 @@ def mutate(seed: bytes, ext: str, rng: random.Random) -> tuple[bytes, list[str]]
     for _ in range(rng.choice([1, 1, 1, 2, 3])):
         if not data:
             break
-        pool = ["flip", "overwrite", "truncate", "insert", "delete"]
-        pool += ["tiff_entry"] * 4 if ext in (".dng", ".tif") else ["fits_card"] * 4 if ext == ".fits" else []
+        if ext == ".txt":
+            pool = ["descriptor_line"] * 8 + ["flip", "truncate", "insert", "delete"]
+        elif ext == ".json":
+            pool = ["json_node"] * 10 + ["truncate", "flip"]
+            if names and names[-1] != "json_node":
+                break  # a byte-level change made it unparsable: a JSON mutation would not apply
+        else:
+            pool = ["flip", "overwrite", "truncate", "insert", "delete"]
+            pool += ["tiff_entry"] * 4 if ext in (".dng", ".tif") else ["fits_card"] * 4 if ext == ".fits" else []
         name = rng.choice(pool)
         MUTATIONS[name](data, rng)
         names.append(name)
@@ -259,7 +401,6 @@ def worker(memory_mb: int) -> None:
     import numpy as np
 
     from ptc.core.errors import InputError
-    from ptc.ingest import read_frame
 
     logged: list[str] = []
 
@@ -277,17 +418,9 @@ def worker(memory_mb: int) -> None:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
-                frame = read_frame(path)
-                info = frame.info
-                problems = []
-                if frame.pixels.shape != (info.height, info.width):
-                    problems.append(f"pixels {frame.pixels.shape} vs info {info.height}×{info.width}")
-                if not info.white_level_dn > info.black_map().max():
-                    problems.append("white level not above black")
-                if frame.pixels.ndim != 2 or not np.issubdtype(frame.pixels.dtype, np.number):
-                    problems.append(f"pixels {frame.pixels.dtype} ndim {frame.pixels.ndim}")
+                problems = check_one(path, np)
                 verdict = {"outcome": "bug", "type": "InvariantBroken", "text": "; ".join(problems),
-                           "where": "read_frame"} if problems else {"outcome": "frame"}
+                           "where": Path(path).suffix} if problems else {"outcome": "frame"}
             except InputError as err:
                 verdict = {"outcome": "input_error", "text": err.reason}
                 if "\n" in str(err) or "\r" in str(err):  # the CLI promises one line
@@ -308,6 +441,75 @@ def worker(memory_mb: int) -> None:
             verdict["warnings"] = sorted(noise)
         out.write(json.dumps(verdict) + "\n")
         out.flush()
+
+
+def check_one(path: str, np) -> list[str]:
+    """Read one input by its kind; the invariants it broke (empty: fine). InputError passes through."""
+    suffix = Path(path).suffix
+    if suffix == ".txt":
+        return check_descriptor(path)
+    if suffix == ".json":
+        return check_result(path)
+    from ptc.ingest import read_frame
+
+    frame = read_frame(path)
+    info, problems = frame.info, []
+    if frame.pixels.shape != (info.height, info.width):
+        problems.append(f"pixels {frame.pixels.shape} vs info {info.height}×{info.width}")
+    if not info.white_level_dn > info.black_map().max():
+        problems.append("white level not above black")
+    if frame.pixels.ndim != 2 or not np.issubdtype(frame.pixels.dtype, np.number):
+        problems.append(f"pixels {frame.pixels.dtype} ndim {frame.pixels.ndim}")
+    return problems
+
+
+def check_descriptor(path: str) -> list[str]:
+    """Parse a descriptor and decode its first step; every image must lie inside the descriptor's folder."""
+    import math
+
+    from ptc.ingest.emva import read_descriptor, step_frames
+
+    dataset = read_descriptor(path)
+    folder = Path(path).resolve().parent
+    problems = [f"image {p} outside {folder}" for s in dataset.steps for p in s.paths
+                if not Path(os.path.realpath(p)).is_relative_to(folder)]
+    problems += [f"step line {s.line}: exposure {s.exposure_s} s or photons {s.photons} not finite"
+                 for s in dataset.steps if not (math.isfinite(s.exposure_s) and math.isfinite(s.photons))]
+    for _ in step_frames(dataset, dataset.steps[0]):
+        pass
+    return problems
+
+
+def check_result(path: str) -> list[str]:
+    """A result JSON through the CLI's reader, then every view that reads results."""
+    import contextlib
+    import random as random_module
+
+    from ptc.cli.compare import read_figures
+    from ptc.cli.report import read_result_file
+    from ptc.core.errors import InputError
+    from ptc.qa.compare import compare_figures
+    from ptc.report.budget import budget_report, noise_budget, spec_from_result
+    from ptc.report.export import darktable_profile, points_csv, summary_csv
+    from ptc.report.html import budget_or_none, render_html
+
+    result = read_result_file(path)
+    figures = read_figures(path)
+    compare_figures(figures, figures)
+    with contextlib.suppress(InputError):  # a result may lack what a budget needs: that is said so
+        budget_report(noise_budget(spec_from_result(result, path)))
+    points_csv(result)
+    summary_csv(result)
+    with contextlib.suppress(InputError):
+        darktable_profile(result, None, None, None)
+    budget_or_none(result)
+    images = {}
+    if random_module.random() < 0.1:
+        from ptc.report.plots import render_plots
+
+        images = render_plots(result, "svg")
+    render_html(result, images)
+    return []
 
 
 class Worker:
@@ -366,6 +568,8 @@ def fuzz(args) -> dict:
     seed_files = seeds()
     for name, (ext, data) in seed_files.items():
         (findings / f"seed-{name}{ext}").write_bytes(data)
+    descriptor_images(workdir)
+    descriptor_images(findings)  # so that a saved descriptor finding replays from the findings folder
     rng = random.Random(args.seed)
     workers = [Worker(i, workdir, args.memory_mb) for i in range(args.workers)]
     stats = {"command": " ".join([Path(sys.executable).name, *sys.argv]), "started": time.strftime("%Y-%m-%d %H:%M:%S"),
@@ -441,10 +645,9 @@ def record(stats, findings: Path, name, ext, data, names, verdict) -> None:
 
 
 def replay(path: str) -> None:
-    from ptc.ingest import read_frame
+    import numpy as np
 
-    frame = read_frame(path)
-    print(frame.info)
+    print(check_one(path, np) or "no invariant broken")
 
 
 def main() -> None:

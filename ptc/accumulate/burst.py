@@ -8,7 +8,7 @@ not from any one frame, so the result does not depend on the order of the frames
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -158,6 +158,22 @@ class BurstPart:
         self.signals += later.signals
         self.paths += later.paths
         return self
+
+
+#: Smallest frame side (px) a burst is analysed on: the shift measurement needs a 16-px window inside
+#: 16-px margins, and the photon-transfer bins need thousands of pixels per channel.
+MIN_BURST_SIDE_PX = 48
+
+
+def of_burst_size(frames: Iterable[Frame]) -> Iterator[Frame]:
+    """``frames``, after an InputError naming the first when it is too small (or too thin) for a burst
+    analysis: under :data:`MIN_BURST_SIDE_PX` a side (checked before the shift measurement sees it)."""
+    for index, frame in enumerate(frames):
+        info = frame.info
+        if index == 0 and min(info.width, info.height) < MIN_BURST_SIDE_PX:
+            raise InputError(info.path, f"frame is {info.width}×{info.height} px: a burst analysis needs at least "
+                                        f"{MIN_BURST_SIDE_PX} px on each side")
+        yield frame
 
 
 class BurstAccumulator:

@@ -41,13 +41,19 @@ def group_infos(infos: list[FrameInfo]) -> list[Group]:
 
 
 def check_distinct_files(paths: list[str]) -> None:
-    """Raise InputError when the same file is given twice (it would fake a zero-noise pair)."""
-    seen: dict[str, str] = {}
+    """Raise InputError when the same file is given twice (it would fake a zero-noise pair): the same
+    device and inode, so that another spelling, a symbolic link or a hard link is caught (a copy under
+    another name is caught when decoded: :mod:`ptc.ingest.duplicates`)."""
+    seen: dict[object, str] = {}
     for path in paths:
-        real = os.path.realpath(path)
-        if real in seen:
-            raise InputError(path, f"given twice (also as {seen[real]})")
-        seen[real] = path
+        try:
+            info = os.stat(path)
+            key: object = (info.st_dev, info.st_ino)
+        except OSError:  # missing or unreadable: the reader names the problem
+            key = os.path.realpath(path)
+        if key in seen:
+            raise InputError(path, f"given twice (also as {seen[key]})")
+        seen[key] = path
 
 
 def single_group(infos: list[FrameInfo], minimum_frames: int = 2) -> Group:

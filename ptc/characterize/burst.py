@@ -11,7 +11,14 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from ptc.accumulate.burst import BurstAccumulator, BurstStatistics, DriftParameters, MixedSettings, accumulate
+from ptc.accumulate.burst import (
+    BurstAccumulator,
+    BurstStatistics,
+    DriftParameters,
+    MixedSettings,
+    accumulate,
+    of_burst_size,
+)
 from ptc.accumulate.group import check_distinct_files, group_infos, single_group
 from ptc.align.shift import AlignParameters, FrameAlignment, ShiftMeter, apply_shifts, burst_crop, needs_second_read
 from ptc.characterize.calsets import CalibrationSets, CalsetParameters, characterize_sets, merge_into
@@ -224,7 +231,7 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
     aligned view of the common crop.
     """
     meter = None if params.align_mode == "off" else ShiftMeter(params.align)
-    frames = iter(open_frames() if meter is None else meter.stream(open_frames()))
+    frames = iter(of_burst_size(open_frames()) if meter is None else meter.stream(of_burst_size(open_frames())))
     accumulator = BurstAccumulator(on_frame, on_reject, params.drift)
     try:
         read_frames(frames, accumulator, 1)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from ptc.cli.common import handle_errors
+from ptc.cli.common import handle_errors, say
 from ptc.cli.report import read_result_file
 from ptc.core.atomic import write_atomically
 from ptc.core.errors import InputError
@@ -51,7 +51,8 @@ def build_spec(result_json: str | None, given: dict) -> SensorSpec:
     """The spec of the result file (when given) with every option that was given replacing its value."""
     given = {k: v for k, v in given.items() if v is not None}
     if result_json is not None:
-        return dataclasses.replace(spec_from_result(read_result_file(result_json), result_json), **given)
+        spec = spec_from_result(read_result_file(result_json), result_json, given.get("exposure_s"))
+        return dataclasses.replace(spec, **given)
     if "read_noise_e" not in given:
         raise InputError(None, "give a ptc.fit/1 RESULT_JSON, or at least --read-noise-e and --full-well-e")
     return SensorSpec(**{"full_well_e": None, "bits": DEFAULT_BITS, **given})
@@ -84,4 +85,4 @@ def command(result_json, min_snr_db, as_json, figure_path, force, **given):
         document = {**budget.to_dict(), "inputs": {"result": result_json}}
         sys.stdout.write(json.dumps(document, indent=2, allow_nan=False, ensure_ascii=False) + "\n")
     else:
-        click.echo(budget_report(budget), nl=False)
+        say(budget_report(budget), nl=False)

@@ -6,13 +6,17 @@ from pathlib import Path
 
 import click
 
-from ptc.cli.common import handle_errors, progress_bar
+from ptc.cli.common import handle_errors, progress_bar, say
 from ptc.core.atomic import write_atomically
 from ptc.core.errors import InputError
+from ptc.core.printable import printable
 from ptc.simulate import SCENES, load_profile, simulate_burst, write_dng
 from ptc.simulate.profiles import resized
 
 FRAME_NAME = "frame_{:04d}.dng"
+#: LibRaw refuses raws of fewer pixels a side than this ("not a raw format LibRaw can decode").
+MIN_DNG_SIDE_PX = 22
+TRUTH_NAME = "truth.json"
 
 
 def parse_isos(text: str) -> tuple[float, ...]:
@@ -24,7 +28,6 @@ def parse_isos(text: str) -> tuple[float, ...]:
     if len(isos) < 2 or min(isos) <= 0:
         raise click.BadParameter("give at least two positive ISOs", param_hint="--isos")
     return isos
-TRUTH_NAME = "truth.json"
 
 
 def prepare_folder(folder: Path, force: bool) -> None:
@@ -70,6 +73,10 @@ def remove_stale_frames(folder: Path, n_frames: int) -> None:
 @handle_errors
 def command(profile, folder, scene, n_frames, seed, width, height, level, drift, force, sweep, isos):
     """Simulate a raw burst of PROFILE (a shipped name or a JSON file) into a folder of DNGs."""
+    for option, value in (("--width", width), ("--height", height)):
+        if value is not None and value < MIN_DNG_SIDE_PX:
+            raise InputError(None, f"{option} {value}: LibRaw (and so ptc fit) reads no DNG under {MIN_DNG_SIDE_PX} px "
+                                   f"a side; give at least {MIN_DNG_SIDE_PX} (a burst analysis wants 48 or more)")
     sensor = resized(load_profile(profile), width, height)
     if sweep:
         if scene != "ramp" or level is not None or drift:
@@ -79,17 +86,17 @@ def command(profile, folder, scene, n_frames, seed, width, height, level, drift,
         from ptc.simulate.sweep import SWEEP_ISOS
         chosen = isos or SWEEP_ISOS
         prepare_folder(folder, force)
-        with progress_bar(n_frames * len(chosen), "frame") as bar:
+        with progress_bar(n_frames * len(chosen), "frame", label="writing") as bar:
             written = write_sweep(sensor, folder, n_frames, seed, chosen, force, bar)
         click.echo(f"wrote {written} frames of an ISO sweep ({len(chosen)} ISOs) and truth.json to {folder}")
         return
     scene_params = {} if level is None else {"level": level}
     frames, truth = simulate_burst(sensor, scene, n_frames, seed, drift, **scene_params)
     prepare_folder(folder, force)
-    with progress_bar(n_frames, "frame") as bar:
+    with progress_bar(n_frames, "frame", label="writing") as bar:
         for index, frame in enumerate(frames):
             write_dng(folder / FRAME_NAME.format(index), frame.pixels, frame.info, force=force)
             bar.update()
     remove_stale_frames(folder, n_frames)
     write_atomically(folder / TRUTH_NAME, truth.to_json(), force=force)
-    click.echo(f"wrote {n_frames} {scene} frames of {sensor.name} and {TRUTH_NAME} to {folder}")
+    say(f"wrote {n_frames} {scene} frames of {printable(sensor.name)} and {TRUTH_NAME} to {printable(folder)}")

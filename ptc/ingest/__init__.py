@@ -74,7 +74,9 @@ def is_frame_candidate(path) -> bool:
             head = handle.read(512)
     except OSError:
         return True  # let the reader name the problem
-    return not head or not (looks_like_text(head) or head.startswith(JPEG_MAGIC))
+    if not head or head.startswith(FITS_MAGIC):  # FITS headers are text-like cards
+        return True
+    return not (looks_like_text(head) or head.startswith(JPEG_MAGIC))
 
 
 def looks_like_text(head: bytes) -> bool:

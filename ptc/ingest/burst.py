@@ -18,6 +18,7 @@ from ptc.core.errors import InputError
 from ptc.core.frame import FrameInfo
 from ptc.ingest import Frame, Overrides, read_frame
 from ptc.ingest.dng_strips import StripLayout, read_visible, strip_layout
+from ptc.ingest.duplicates import Fingerprints
 from ptc.ingest.isolate import IsolatedReader
 
 # Frames a consumer holds besides those in flight: the accumulator's pending half-pair, the shift
@@ -30,13 +31,33 @@ def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: in
                buffers: BufferPool | None = None) -> Iterator[Frame]:
     """Yield the frames of ``paths`` in order, with at most ``threads + 1`` decoded frames in flight.
 
+    A frame whose pixels repeat an earlier one's (a copy under another name, :mod:`ptc.ingest.duplicates`)
+    is an InputError like an unreadable file.
+
     A file that cannot be read raises its InputError, or, with ``on_error``, is handed to it and skipped.
     With ``isolate`` every file is decoded in a child process, one at a time (:mod:`ptc.ingest.isolate`).
     Fast-path frames are read into ``buffers`` (a pool of its own when None; see :func:`strip_reader`).
     """
+    copies = Fingerprints()
+    for frame in _read_burst(paths, overrides, threads, on_error, isolate, buffers):
+        try:
+            copies.check(frame.info.path, frame.pixels)
+        except InputError as err:
+            if on_error is None:
+                raise
+            on_error(err)
+            continue
+        yield frame
+
+
+def _read_burst(paths: list[str], overrides: Overrides, threads: int,
+                on_error: Callable[[InputError], None] | None, isolate: bool,
+                buffers: BufferPool | None) -> Iterator[Frame]:
+    """:func:`read_burst` without the duplicate and size checks."""
     if isolate:
         yield from read_isolated(paths, overrides, on_error)
         return
+
     def tolerant(read: Callable[[str], Frame]) -> Callable[[str], Frame | None]:
         def attempt(path: str) -> Frame | None:
             try:

@@ -12,10 +12,23 @@ Format (EMVA 1288 reference data sets, e.g. ``EMVA1288_Data.txt``)::
 Exposure units are not consistent across data sets: the standard's reference code reads
 nanoseconds, some sets write microseconds. :func:`infer_exposure_unit` decides by plausibility and
 says why; the choice only affects figures per second (dark current), never the photon transfer.
+An exposure of 0 is allowed (a zero-light step of a real set carries no exposure time).
+
+Descriptors are read as found in the wild: UTF-8 (with or without a BOM) or, failing that, Latin-1
+(an author's name with an umlaut, ``µs``), CRLF line ends, comment headers of any length. The whole
+descriptor is validated before any image is decoded (:func:`read_descriptor`): every number finite
+and within what a camera can do, every step with at least 2 images, no image listed twice in a step
+(by path or by device and inode; a copy under another name is refused when decoded), and every image inside the descriptor's folder — an ``i``
+line that reaches outside (``..``, an absolute path, ``..\\..\\``, a symbolic link out of the folder)
+is refused naming the line, before the file is looked at, so a message never tells whether an
+arbitrary path exists.
 """
 
 from __future__ import annotations
 
+import math
+import os
+import stat
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path, PureWindowsPath
@@ -23,13 +36,23 @@ from pathlib import Path, PureWindowsPath
 import numpy as np
 
 from ptc.core.errors import InputError
-from ptc.ingest import Overrides, looks_like_text, read_frame
+from ptc.ingest import Overrides, read_frame
+from ptc.ingest.duplicates import Fingerprints
 
 #: Seconds per unit of the descriptor's exposure column.
 EXPOSURE_UNITS = {"ns": 1e-9, "us": 1e-6}
 #: Exposures a camera plausibly uses, in seconds: 1 µs to 1 hour.
 PLAUSIBLE_EXPOSURE_S = (1e-6, 3600.0)
-HEAD_BYTES = 4096
+#: Largest exposure accepted in the descriptor's own unit: 1e15 ns is 11.6 days, 1e15 µs 32 years.
+MAX_EXPOSURE = 1e15
+#: Largest mean photon count per pixel accepted for a step: a thousand times the largest full wells.
+MAX_PHOTONS = 1e12
+#: Bytes read to recognise a descriptor: its first statement may follow a long comment header.
+HEAD_BYTES = 1 << 20
+#: Largest descriptor read (bytes); a real one is a few kB, a million-image one about 40 MB.
+MAX_DESCRIPTOR_BYTES = 64 << 20
+#: Control characters a text file never holds (all but tab, line feed, carriage return, form feed).
+BINARY_BYTES = bytes(c for c in range(32) if c not in b"\t\n\r\f") + b"\x7f"
 
 
 @dataclass(frozen=True)
@@ -85,17 +108,32 @@ class EmvaDataset:
         return Overrides(white_dn=self.white_dn, exposure_s=step.exposure_s)
 
 
-def is_emva_descriptor(path) -> bool:
-    """Whether ``path`` is a text file whose first statement is an EMVA 1288 ``n bits width height`` line."""
+def decode_text(data: bytes) -> str | None:
+    """Descriptor bytes as text: UTF-8 (a BOM dropped), else Latin-1; None for binary data (NULs or
+    other control bytes, as every image format has in its first bytes)."""
+    if len(data.translate(None, BINARY_BYTES)) != len(data):
+        return None
     try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        return data.decode("latin-1")
+
+
+def is_emva_descriptor(path) -> bool:
+    """Whether ``path`` is a regular text file whose first statement is an EMVA 1288 ``n bits width height``
+    line (after any number of comment lines; UTF-8 or Latin-1, CRLF or LF)."""
+    try:
+        if not stat.S_ISREG(os.stat(path).st_mode):  # a FIFO would block the read forever
+            return False
         with open(path, "rb") as handle:
             head = handle.read(HEAD_BYTES)
     except OSError:
         return False
-    if not head or not looks_like_text(head):
+    text = decode_text(head) if head else None
+    if text is None:
         return False
-    for text in head.decode("ascii").splitlines():
-        fields = text.split()
+    for line in text.splitlines():
+        fields = line.split()
         if not fields or fields[0].startswith("#") or fields[0] == "v":
             continue
         return fields[0] == "n" and len(fields) == 4 and all(f.isdigit() for f in fields[1:])
@@ -112,34 +150,67 @@ def read_descriptor(path, exposure_unit: str = "auto") -> EmvaDataset:
 
     Raises
     ------
-    InputError : unreadable file, a malformed line (named by number), a missing image, no bright step.
+    InputError : unreadable file, a malformed line (named by number), an image outside the folder, missing
+        or listed twice in a step, a step of fewer than 2 images, no bright step. Everything is checked
+        here, before any image is decoded.
     """
     path = str(path)
     if exposure_unit not in ("auto", *EXPOSURE_UNITS):
         raise InputError(path, f"exposure unit {exposure_unit!r} is not auto, ns or us")
-    try:
-        text = Path(path).read_text(encoding="ascii", errors="strict")
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(path, f"cannot read EMVA descriptor ({err})") from None
+    text = _read_text(path)
     version, geometry, raw_steps = _parse_lines(path, text.splitlines())
     if geometry is None:
         raise InputError(path, "no 'n bits width height' line: not an EMVA 1288 descriptor")
     if not any(kind == "bright" for kind, *_ in raw_steps):
         raise InputError(path, "no bright ('b') step: a photon transfer series needs flat fields")
+    _check_images(path, raw_steps)
     if exposure_unit == "auto":
         exposure_unit, reason = infer_exposure_unit([s[1] for s in raw_steps])
     else:
         reason = "given by the user"
     scale = EXPOSURE_UNITS[exposure_unit]
-    steps = tuple(EmvaStep(kind, exposure, exposure * scale, photons, paths, line)
+    steps = tuple(EmvaStep(kind, exposure, exposure * scale, photons, tuple(p for p, _ in paths), line)
                   for kind, exposure, photons, paths, line in raw_steps)
     bits, width, height = geometry
     return EmvaDataset(path, version, bits, width, height, steps, exposure_unit, reason)
 
 
+def _read_text(path: str) -> str:
+    """The descriptor's text (see :func:`decode_text`); InputError for a non-regular, huge or binary file."""
+    try:
+        mode = os.stat(path).st_mode
+        if not stat.S_ISREG(mode):
+            raise InputError(path, "is not a regular file, expected an EMVA 1288 descriptor")
+        if os.path.getsize(path) > MAX_DESCRIPTOR_BYTES:
+            raise InputError(path, f"EMVA descriptor larger than {MAX_DESCRIPTOR_BYTES >> 20} MiB")
+        data = Path(path).read_bytes()
+    except OSError as err:
+        raise InputError(path, f"cannot read EMVA descriptor ({err.strerror or err})") from None
+    text = decode_text(data)
+    if text is None:
+        raise InputError(path, "EMVA descriptor holds binary data (NUL or control bytes)")
+    return text
+
+
+def _check_images(path: str, steps: list) -> None:
+    """Every step has at least 2 images, none listed twice in it (the same file by path, link or inode)."""
+    for kind, _, _, paths, number in steps:
+        if len(paths) < 2:
+            raise InputError(path, f"line {number}: {kind} step with {len(paths)} image: a temporal variance "
+                                   "needs at least 2 frames per step")
+        seen: dict[tuple[int, int], int] = {}
+        for image, image_line in paths:
+            info = os.stat(image)
+            key = (info.st_dev, info.st_ino)
+            if key in seen:
+                raise InputError(path, f"line {image_line}: image '{image}' is the file of line {seen[key]} "
+                                       "(an image listed twice would fake a noise-free pair)")
+            seen[key] = image_line
+
+
 def _parse_lines(path: str, lines: list[str]):
     """(version, (bits, width, height) or None, [(kind, exposure, photons, paths, line), ...])."""
-    folder = Path(path).parent
+    folder = Path(path).resolve().parent
     version, geometry, steps = None, None, []
     for number, text in enumerate(lines, start=1):
         fields = text.split(maxsplit=1 if text.lstrip().startswith("i") else -1)
@@ -160,13 +231,13 @@ def _parse_lines(path: str, lines: list[str]):
         elif tag == "i" and len(fields) == 2:
             if not steps:
                 raise InputError(path, f"line {number}: image line before any 'b' or 'd' step")
-            steps[-1][3].append(_image_path(path, folder, number, fields[1].strip()))
+            steps[-1][3].append((_image_path(path, folder, number, fields[1].strip()), number))
         else:
             raise InputError(path, f"line {number}: cannot parse {text.strip()!r}")
     for kind, _, _, paths, number in steps:
         if not paths:
             raise InputError(path, f"line {number}: {kind} step without 'i' image lines")
-    return version, geometry, [(k, e, p, tuple(i), n) for k, e, p, i, n in steps]
+    return version, geometry, [(k, e, p, i, n) for k, e, p, i, n in steps]
 
 
 def _geometry(path: str, number: int, fields: list[str]) -> tuple[int, int, int]:
@@ -190,17 +261,35 @@ def _step_numbers(path: str, number: int, fields: list[str]) -> tuple[float, flo
     except ValueError:
         form = "'b exposure photons'" if fields[0] == "b" else "'d exposure'"
         raise InputError(path, f"line {number}: expected {form}") from None
-    if not values[0] > 0 or (len(values) == 2 and values[1] < 0):
-        raise InputError(path, f"line {number}: exposure must be positive and photons non-negative")
+    if not all(math.isfinite(v) for v in values):
+        raise InputError(path, f"line {number}: exposure and photons must be finite numbers")
+    if not 0 <= values[0] <= MAX_EXPOSURE:
+        raise InputError(path, f"line {number}: exposure {values[0]:g} is outside 0 … {MAX_EXPOSURE:g} "
+                               "(in the descriptor's unit)")
+    if len(values) == 2 and not 0 <= values[1] <= MAX_PHOTONS:
+        raise InputError(path, f"line {number}: photons {values[1]:g} per pixel is outside 0 … {MAX_PHOTONS:g}")
     return values[0], (values[1] if len(values) == 2 else 0.0)
 
 
 def _image_path(path: str, folder: Path, number: int, relative: str) -> str:
-    """The absolute path of an ``i`` line's image (``\\`` separators allowed); it must exist."""
-    parts = PureWindowsPath(relative).parts if "\\" in relative else Path(relative).parts
+    """The absolute path of an ``i`` line's image (``\\`` separators allowed).
+
+    It must lie inside the descriptor's (resolved) folder once ``..`` and symbolic links are resolved;
+    that is checked before anything else, so the message never says whether a path outside exists.
+    The image must then be an existing regular file.
+    """
+    windows = PureWindowsPath(relative)
+    parts = windows.parts if "\\" in relative else Path(relative).parts
+    if Path(relative).is_absolute() or windows.drive or windows.root:
+        raise InputError(path, f"line {number}: image '{relative}' is an absolute path; image lines must name "
+                               "files inside the descriptor's folder")
     image = folder.joinpath(*parts)
-    if not image.is_file():
-        raise InputError(path, f"line {number}: image '{relative}' not found (looked for {image})")
+    resolved = Path(os.path.realpath(image))
+    if not resolved.is_relative_to(folder):
+        raise InputError(path, f"line {number}: image '{relative}' lies outside the descriptor's folder "
+                               "(image lines must name files inside it)")
+    if not resolved.is_file():
+        raise InputError(path, f"line {number}: image '{relative}' not found in the descriptor's folder")
     return str(image)
 
 
@@ -209,8 +298,10 @@ def infer_exposure_unit(exposures: list[float]) -> tuple[str, str]:
 
     Nanoseconds (the EMVA 1288 reference code's unit) are assumed when they put every exposure within
     1 µs … 1 h; otherwise microseconds when those do; otherwise nanoseconds, said to be implausible.
+    Exposures of 0 (zero-light steps) carry no unit and are left out of the decision.
     """
-    low, high = min(exposures), max(exposures)
+    timed = [e for e in exposures if e > 0] or [0.0]
+    low, high = min(timed), max(timed)
 
     def span(unit: str) -> str:
         scale = EXPOSURE_UNITS[unit]
@@ -229,14 +320,22 @@ def infer_exposure_unit(exposures: list[float]) -> tuple[str, str]:
 
 
 def step_frames(dataset: EmvaDataset, step: EmvaStep) -> Iterator[np.ndarray]:
-    """The pixels of a step's images, one frame at a time, checked against the descriptor's size.
+    """The pixels of a step's images, one frame at a time, checked against the descriptor.
 
-    Raises InputError for an unreadable image or one of another size than the ``n`` line says.
+    Raises InputError for an unreadable image, one of another size than the ``n`` line says, one with
+    values above the ``n`` line's bit depth (``n 8`` over 12-bit data), or one whose pixels repeat
+    another image of the step (a copy under another name).
     """
     overrides = dataset.overrides(step)
+    copies = Fingerprints()
     for image in step.paths:
         pixels = read_frame(image, overrides).pixels
         if pixels.shape != (dataset.height, dataset.width):
             raise InputError(image, f"image is {pixels.shape[1]}×{pixels.shape[0]}, the descriptor says "
                                     f"{dataset.width}×{dataset.height}")
+        highest = float(np.nanmax(pixels)) if pixels.size else 0.0
+        if highest > dataset.white_dn:
+            raise InputError(image, f"holds values up to {highest:g} DN, above what the descriptor's "
+                                    f"{dataset.bits} bits hold ({dataset.white_dn:g} DN): the 'n' line is wrong")
+        copies.check(image, pixels)
         yield pixels

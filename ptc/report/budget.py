@@ -275,11 +275,13 @@ def noise_budget(spec: SensorSpec, min_snr_db: float = DEFAULT_MIN_SNR_DB) -> No
                        dynamic_range(saturation, floor_variance, min_snr_db))
 
 
-def spec_from_result(result: dict[str, Any], source: str | None = None) -> SensorSpec:
+def spec_from_result(result: dict[str, Any], source: str | None = None, exposure_s: float | None = None) -> SensorSpec:
     """A SensorSpec from a ``ptc.fit/1`` result: gain, read noise and full well from its summary; bits,
     exposure and camera from its inputs; the dark current when the summary has one.
 
     The full well is the measured saturation capacity (clip level × K), so the ISO gain is 1.
+    ``exposure_s`` replaces the result's exposure; a result without one (an EMVA 1288 series spans many
+    exposures) has its dark current left out of the budget, which needs an exposure to turn it into charge.
 
     Raises
     ------
@@ -290,10 +292,11 @@ def spec_from_result(result: dict[str, Any], source: str | None = None) -> Senso
     missing = [key for key, value in values.items() if value is None]
     if missing:
         raise InputError(source, f"the result has no {', '.join(missing)} (null or absent), no budget can be made")
+    exposure = exposure_s if exposure_s is not None else inputs.get("exposure_s")
+    dark_current = _summary_value(summary, "dark_current_e_per_s") or 0.0
     return SensorSpec(full_well_e=values["full_well_e"], read_noise_e=values["read_noise_e"],
                       gain_e_per_dn=values["gain_e_per_dn"], bits=inputs.get("bits_per_sample"),
-                      exposure_s=inputs.get("exposure_s"),
-                      dark_current_e_per_s=_summary_value(summary, "dark_current_e_per_s") or 0.0,
+                      exposure_s=exposure, dark_current_e_per_s=dark_current if exposure is not None else 0.0,
                       camera=inputs.get("camera"))
 
 

@@ -144,7 +144,7 @@ def render_html(result: dict[str, Any], images: dict[str, bytes], not_drawn: lis
         f'ptc {_e(result.get("ptc_version") or __version__)}, schema <code>{_e(result["schema"])}</code></p>',
         "<h2>Summary</h2>", summary_table(result),
         "<h2>Figures</h2>", figures(images), not_drawn_table(not_drawn),
-        "<h2>Channels</h2>", channel_table(result),
+        "<h2>Channels</h2>", channel_table(result), flags_section(result),
         "<h2>Noise budget</h2>", budget_section(result),
         "<h2>Inputs</h2>", inputs_table(inputs), files_list(inputs["files"]),
         "<h2>Stages</h2>", stages_section(result["stages"]),
@@ -211,12 +211,56 @@ def inputs_table(inputs: dict[str, Any]) -> str:
         ["black level", " / ".join(", ".join(f"{v:g}" for v in row) for row in inputs["black_level_dn"]) + " DN"],
         ["white level", _known(inputs.get("white_level_dn"), "DN")],
         ["bits per sample", _known(inputs.get("bits_per_sample"))],
-        [f"{drift_q.label}", f"{_value(drift, 'illumination_drift_percent')} {drift_q.unit}"
-                             f"{' (' + ', '.join(drift['flags']) + ')' if drift['flags'] else ' (corrected)'}"
-                             f" over {inputs['illumination']['reference_pixels']} reference pixels"],
+        [f"{drift_q.label}", drift_text(drift, inputs["illumination"].get("reference_pixels", 0), drift_q.unit)],
         ["non-finite values", f"{inputs.get('nonfinite_values', 0)}"],
     ]
     return _table(["input", "value"], rows)
+
+
+def drift_text(drift: dict[str, Any], reference_pixels: int, unit: str) -> str:
+    """The drift figure and how it was measured; "not measured" when no reference pixel carried it
+    (a series, or a scene without well-exposed tiles)."""
+    if not reference_pixels:
+        return "not measured (no reference pixels: a series has no burst to track)"
+    flags = f" ({', '.join(drift['flags'])})" if drift["flags"] else " (corrected)"
+    return f"{_value(drift, 'illumination_drift_percent')} {unit}{flags} over {reference_pixels} reference pixels"
+
+
+#: What each flag of a result means, for the report's glossary (the table in docs/schema.md).
+FLAG_MEANINGS = {
+    "model_misfit": "the fit's χ²/dof is significantly above 1: the model does not describe the points within their "
+                    "errors (nonlinearity, fixed pattern, clipping); standard errors were scaled by √(χ²/dof)",
+    "channels_disagree": "the CFA channels' fits differ beyond their errors: the summary's errors were scaled",
+    "read_noise_clamped_at_zero": "the fitted intercept came out negative and was clamped: the read noise is not "
+                                  "measured, only bounded",
+    "quantization_limited": "the read noise is below the quantization step (0.5 DN): not a reliable analog read noise",
+    "from_white_level": "the full well comes from the file's white level",
+    "from_highest_signal": "the full well comes from the highest signal measured (the clip point)",
+    "precision_target_not_reached": "--precision was set and the frames ran out before the target was reached",
+    "not_corrected": "illumination drift was measured but not removed (--no-drift-correction)",
+    "upper_limit": "an upper limit, not a measurement",
+    "lower_limit": "a lower limit, not a measurement",
+    "not_measured": "the data cannot support this figure: withheld",
+    "row_flicker": "rolling-shutter flicker bands were found and removed per row band",
+    "two_level": "gain from one flat level against bias frames (Janesick), not a fitted curve",
+    "dark_shot_transfer": "gain from the darks' mean and variance slopes against exposure",
+}
+
+
+def flags_section(result: dict[str, Any]) -> str:
+    """A glossary of the flags that appear in the result ("" when none does)."""
+    found = sorted({f for e in _estimates(result) for f in e.get("flags", []) if isinstance(f, str)}
+                   | {f for c in result["channels"] for f in c["fit"].get("flags", [])})
+    if not found:
+        return ""
+    rows = [[f"<code>{_e(f)}</code>", _e(FLAG_MEANINGS.get(f, "see docs/schema.md (Flags)"))] for f in found]
+    return "<h2>Flags</h2>\n" + _table(["flag", "meaning"], rows)
+
+
+def _estimates(result: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every {value, stderr, unit, flags} entry of the summary and the channels."""
+    sections = [result["summary"], *result["channels"]]
+    return [e for s in sections for e in s.values() if isinstance(e, dict) and "value" in e]
 
 
 def files_list(files: list[str]) -> str:
@@ -256,18 +300,27 @@ def not_drawn_table(not_drawn: list[dict]) -> str:
 
 
 def budget_or_none(result: dict[str, Any]):
-    """The noise budget of a result, or None when the result lacks gain or full well."""
+    """The noise budget of a result, or None when it cannot be made (:func:`budget_problem` says why)."""
     try:
         return noise_budget(spec_from_result(result))
     except InputError:
         return None
 
 
+def budget_problem(result: dict[str, Any]) -> str:
+    """Why a result has no noise budget (the reason :func:`spec_from_result` or the budget gave)."""
+    try:
+        noise_budget(spec_from_result(result))
+    except InputError as err:
+        return err.reason
+    return ""
+
+
 def budget_section(result: dict[str, Any]) -> str:
     """The noise budget tables (levels; model and dynamic range), or a one-line note when there is none."""
     budget = budget_or_none(result)
     if budget is None:
-        return "<p>No noise budget: the result has no gain or full well.</p>"
+        return f"<p>No noise budget: {_e(budget_problem(result))}.</p>"
     header = level_header()
     return "\n".join([_table(header, level_rows(budget), classes=[""] + ["num"] * (len(header) - 1)),
                       _table(["quantity", "value", "unit"], [list(r) for r in budget_lines(budget)],

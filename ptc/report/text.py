@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import textwrap
 
+from ptc.core.printable import printable
 from ptc.core.quantities import QUANTITIES, REPORT_KEYS
 from ptc.core.results import Estimate, FitResult
 
@@ -108,13 +110,25 @@ def left_out_line(result: FitResult) -> str:
         f"{why} ({n})" if len(reasons) > 1 else why for why, n in reasons.items())
 
 
+#: Width the text report's prose lines are wrapped to (tables are as wide as their columns).
+TEXT_WIDTH = 100
+
+
 def full_report(result: FitResult) -> str:
-    """Inputs line, method lines, summary table, notes, channel table and the skipped stages, ready to print."""
-    skipped = "; ".join(f"{s['stage']}: {s['reason']}" for s in result.stages["skipped"]) or "nothing"
-    note_lines = [f"note — {line}" for line in notes(result)]
-    return "\n".join([inputs_line(result), *method_lines(result), "", summary_table(result),
-                      *([""] + note_lines if note_lines else []), "", channel_table(result), "",
-                      f"skipped — {skipped}"]) + "\n"
+    """Inputs line, method lines, summary table, notes, channel table and the skipped stages (one per
+    line), ready to print: prose wrapped to :data:`TEXT_WIDTH` columns, control characters escaped."""
+    skipped = [f"{s['stage']}: {s['reason']}" for s in result.stages["skipped"]] or ["nothing"]
+    return "\n".join([*wrap([inputs_line(result), *method_lines(result)]), "", summary_table(result),
+                      *([""] + wrap([f"note — {line}" for line in notes(result)]) if notes(result) else []), "",
+                      channel_table(result), "", "skipped:", *wrap(skipped, indent="  ")]) + "\n"
+
+
+def wrap(lines: list[str], indent: str = "") -> list[str]:
+    """Each line escaped (:func:`ptc.core.printable.printable`) and wrapped to :data:`TEXT_WIDTH` columns,
+    its continuation indented by two more spaces."""
+    return [part for line in lines
+            for part in textwrap.wrap(printable(line), TEXT_WIDTH, initial_indent=indent,
+                                      subsequent_indent=indent + "  ") or [indent]]
 
 
 def method_lines(result: FitResult) -> list[str]:
