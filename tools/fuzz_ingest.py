@@ -325,7 +325,10 @@ def _mutate_descriptor(data: bytearray, rng: random.Random) -> None:
 
 def _mutate_json(data: bytearray, rng: random.Random) -> None:
     """One structural change of a result JSON (see the module docstring)."""
-    document = json.loads(bytes(data))
+    try:
+        document = json.loads(bytes(data))
+    except (ValueError, RecursionError):  # an earlier mutation made it unparsable or too deep
+        return _flip(data, rng)
     nodes = []
 
     def walk(node, parent, key):

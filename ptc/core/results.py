@@ -159,22 +159,22 @@ MAX_DEPTH = 32
 NUMBER, OPTIONAL_NUMBER, TEXT, OPTIONAL_TEXT, INTEGER, OPTIONAL_INTEGER, BOOLEAN = (
     "number", "number or null", "text", "text or null", "integer", "integer or null", "true/false")
 #: What every read-back key must be: a type name, a nested spec (dict), or ``[spec]`` for a list of them.
-ESTIMATE_SPEC = {"value": OPTIONAL_NUMBER, "stderr": OPTIONAL_NUMBER, "unit": TEXT, "flags?": [TEXT]}
+ESTIMATE_SPEC = {"value": OPTIONAL_NUMBER, "stderr": OPTIONAL_NUMBER, "unit": TEXT, "flags": [TEXT]}
 FIT_SPEC = {"a": OPTIONAL_NUMBER, "b": OPTIONAL_NUMBER, "cov": [[OPTIONAL_NUMBER]], "chi2": OPTIONAL_NUMBER,
-            "dof": INTEGER, "signal_range_dn": [OPTIONAL_NUMBER], "flags?": [TEXT], "c?": OPTIONAL_NUMBER,
+            "dof": INTEGER, "signal_range_dn": [OPTIONAL_NUMBER], "flags": [TEXT], "c?": OPTIONAL_NUMBER,
             "c_stderr?": OPTIONAL_NUMBER}
 POINT_SPEC = {"signal_dn": OPTIONAL_NUMBER, "variance_dn2": OPTIONAL_NUMBER, "variance_stderr_dn2": OPTIONAL_NUMBER,
               "n_pixels": INTEGER, "n_rejected?": INTEGER, "bin_low_dn?": OPTIONAL_NUMBER,
               "bin_high_dn?": OPTIONAL_NUMBER, "used": BOOLEAN}
 CHANNEL_SPEC = {"name": TEXT, "black_level_dn": NUMBER, "clip_level_dn": NUMBER, "n_pixels?": INTEGER,
                 "fit": FIT_SPEC, "points": [POINT_SPEC]}
-INPUTS_SPEC = {"files?": [TEXT], "n_frames?": INTEGER, "camera?": OPTIONAL_TEXT, "format?": OPTIONAL_TEXT,
-               "width?": INTEGER, "height?": INTEGER, "cfa_pattern?": TEXT, "channel_names?": [TEXT],
+INPUTS_SPEC = {"files": [TEXT], "n_frames": INTEGER, "camera?": OPTIONAL_TEXT, "format?": OPTIONAL_TEXT,
+               "width": INTEGER, "height": INTEGER, "cfa_pattern": TEXT, "channel_names": [TEXT],
                "iso?": OPTIONAL_NUMBER, "exposure_s?": OPTIONAL_NUMBER, "temperature_c?": OPTIONAL_NUMBER,
-               "black_level_dn?": [[NUMBER]], "white_level_dn?": OPTIONAL_NUMBER, "bits_per_sample?": OPTIONAL_INTEGER,
+               "black_level_dn": [[NUMBER]], "white_level_dn?": OPTIONAL_NUMBER, "bits_per_sample?": OPTIONAL_INTEGER,
                "nonfinite_values?": INTEGER,
-               "illumination?": {"drift_percent": ESTIMATE_SPEC, "frame_factors?": [OPTIONAL_NUMBER],
-                                 "reference_pixels?": INTEGER},
+               "illumination": {"drift_percent": ESTIMATE_SPEC, "frame_factors?": [OPTIONAL_NUMBER],
+                                "reference_pixels?": INTEGER},
                "skipped?": [{"file": TEXT, "reason": TEXT}]}
 STAGES_SPEC = {"ran": [TEXT], "skipped": [{"stage": TEXT, "reason": TEXT}]}
 
@@ -183,7 +183,8 @@ def result_problem(document: Any) -> str | None:
     """What makes a parsed ``ptc.fit/1`` document unusable by the views, or None.
 
     Checks the nesting depth, the schema tag, and the type of every key the report, the budget, the
-    comparison and the exports read (summary and channel figures as ``{value, stderr, unit}``,
+    comparison and the exports read (summary and channel figures as ``{value, stderr, unit}``: every
+    summary entry, and every channel entry named like a registered quantity,
     fit and points, the inputs' levels and sizes, the stages); unknown keys are allowed (the
     contract only adds keys). A number must be finite (JSON's ``NaN``/``Infinity`` extensions are not).
     """
@@ -208,7 +209,7 @@ def result_problem(document: Any) -> str | None:
         if problem:
             return problem
         for key, entry in channel.items():
-            if isinstance(entry, dict) and "value" in entry:
+            if key in QUANTITIES or (isinstance(entry, dict) and "value" in entry):
                 problem = _shape(entry, ESTIMATE_SPEC, f"channels[{i}].{key}")
                 if problem:
                     return problem

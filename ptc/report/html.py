@@ -170,7 +170,8 @@ def summary_table(result: dict[str, Any]) -> str:
 def channel_table(result: dict[str, Any]) -> str:
     """One column per CFA channel: its figures ± stderr, levels, bins used and fit quality."""
     channels = result["channels"]
-    rows = [[QUANTITIES[k].label, QUANTITIES[k].unit] + [_value(c[k], k) for c in channels] for k in CHANNEL_KEYS]
+    rows = [[QUANTITIES[k].label, QUANTITIES[k].unit] + [_value(c[k], k) if k in c else "n/a" for c in channels]
+            for k in CHANNEL_KEYS]
     rows += [[label, unit] + [show(c) for c in channels] for label, unit, show in CHANNEL_ROWS]
     names = [c["name"] for c in channels]
     return _table(["quantity", "unit"] + names, rows, classes=["", ""] + ["num"] * len(names),
@@ -179,7 +180,7 @@ def channel_table(result: dict[str, Any]) -> str:
 
 def _channel_flags(channel: dict[str, Any]) -> str:
     """The flags of a channel's figures and of its fit, each once."""
-    flags = {f for k in CHANNEL_KEYS for f in channel[k]["flags"]} | set(channel["fit"]["flags"])
+    flags = {f for k in CHANNEL_KEYS for f in (channel.get(k) or {}).get("flags", [])} | set(channel["fit"]["flags"])
     return ", ".join(sorted(flags)) or "none"
 
 

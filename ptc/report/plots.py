@@ -274,7 +274,7 @@ def snr_figure(result: dict[str, Any]) -> Figure:
     ax = fig.add_subplot()
     ax.set_xscale("log")
     for channel in result["channels"]:
-        gain = channel["gain_e_per_dn"]["value"]
+        gain = (channel.get("gain_e_per_dn") or {}).get("value")
         signal, variance = point_column(channel, "signal_dn"), point_column(channel, "variance_dn2")
         shown = (signal > 0) & (variance > 0)
         if gain is not None:
