@@ -38,7 +38,7 @@ INSTALL_HINT = ("ptc fleet needs Dask distributed, which is not installed: pip i
 @click.option("-q", "--quiet", is_flag=True, help="No progress lines.")
 @handle_errors
 def command(units, scheduler, workers, frames_per_task, as_json, output, report_dir, force, black_dn, white_dn,
-            pattern, exposure_s, quiet):
+            pattern, exposure_s, max_frame_pixels, quiet):
     """Characterize each UNIT as `ptc fit` would, spread over a Dask cluster.
 
     A UNIT is a folder (one camera: its bursts at any settings, EMVA 1288 descriptors; one `ptc fit`
@@ -51,7 +51,7 @@ def command(units, scheduler, workers, frames_per_task, as_json, output, report_
     except ImportError:
         fail(INSTALL_HINT, EXIT_BAD_INPUT)
     params = FleetParameters(frames_per_task=frames_per_task)
-    overrides = overrides_from(black_dn, white_dn, pattern, exposure_s)
+    overrides = overrides_from(black_dn, white_dn, pattern, exposure_s, max_frame_pixels)
     check_outputs(output, report_dir, force)
     fleet_units = units_from(list(units))
     with cluster_client(scheduler, workers) as client, progress_bar(0, "frames", enabled=not (as_json or quiet)) as bar:

@@ -41,13 +41,19 @@ def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: in
     copies = Fingerprints()
     for frame in _read_burst(paths, overrides, threads, on_error, isolate, buffers):
         try:
-            copies.check(frame.info.path, frame.pixels)
+            copies.check(frame.info.path, frame.pixels, frame_settings(frame.info))
         except InputError as err:
             if on_error is None:
                 raise
             on_error(err)
             continue
         yield frame
+
+
+def frame_settings(info: FrameInfo) -> tuple:
+    """What a copy of a frame shares with it besides the pixels: camera, size, CFA, ISO, exposure, levels."""
+    return (info.camera, info.width, info.height, info.cfa_pattern, info.iso, info.exposure_s,
+            info.black_level_dn, info.white_level_dn)
 
 
 def _read_burst(paths: list[str], overrides: Overrides, threads: int,

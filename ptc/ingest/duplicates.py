@@ -42,11 +42,13 @@ class Fingerprints:
     def __init__(self) -> None:
         self.seen: dict[bytes, str] = {}
 
-    def check(self, path: str, pixels: np.ndarray) -> None:
-        """Raise InputError naming ``path`` when its pixels repeat those of an earlier frame."""
+    def check(self, path: str, pixels: np.ndarray, settings: tuple = ()) -> None:
+        """Raise InputError naming ``path`` when its pixels (and ``settings``, e.g. camera, ISO, exposure)
+        repeat those of an earlier frame; frames of other settings are left to the settings check."""
         key = fingerprint(pixels)
         if key is None:
             return
+        key += repr(settings).encode()
         first = self.seen.setdefault(key, path)
         if first != path:
             raise InputError(path, f"has the same pixels as {first}: a copy of one frame given twice would fake "

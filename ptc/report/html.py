@@ -118,6 +118,17 @@ def place_files(target: Path, files: dict[str, bytes], force: bool = False,
         shutil.rmtree(staging, ignore_errors=True)
 
 
+def prepare_folder(folder: str | os.PathLike, force: bool = False) -> Path:
+    """The folder, created if missing (for pages that write their files one by one, such as the fleet's);
+    refuses a file, or a non-empty folder unless ``force``."""
+    target = check_folder(folder, force)
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(str(target), f"cannot create the folder: {err.strerror or err}") from None
+    return target
+
+
 def check_folder(folder: str | os.PathLike, force: bool = False, inputs: Iterable[str | os.PathLike] = ()) -> Path:
     """Raise InputError unless ``folder`` can take a report: not a file, empty or absent (or ``force``),
     no input among the report's file names, and in a folder where files can be created."""
