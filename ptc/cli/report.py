@@ -42,7 +42,6 @@ def command(result_json, folder, fmt, force):
     (a ptc.fit/1 result; a ptc.sweep/1 result gets the sweep report)."""
     from ptc.report.sweep import read_sweep_file, write_sweep_report
 
-    read_json_file(result_json, "ptc.fit/1 JSON file")  # a FIFO, a folder, NaN, too deep: refused here
     sweep = read_sweep_file(result_json)
     if sweep is not None:
         index = write_sweep_report(sweep, folder, fmt, force)

@@ -382,9 +382,11 @@ def read_sweep_file(path: str) -> dict[str, Any] | None:
 
     Raises InputError when it says ``ptc.sweep/1`` but lacks the keys a report needs.
     """
+    if not Path(path).is_file():  # a FIFO would block the read: the caller's reader names the problem
+        return None
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
         return None
     if not isinstance(data, dict) or data.get("schema") != SWEEP_SCHEMA:
         return None
