@@ -67,7 +67,7 @@ def run_local(folders: list[Path]) -> tuple[float, list[dict]]:
     return time.perf_counter() - start, results
 
 
-def run_fleet_on(client, folders: list[Path], frames_per_task: int) -> tuple[float, list[dict]]:
+def run_fleet_on(client, folders: list[Path], frames_per_task: int | None) -> tuple[float, list[dict]]:
     from ptc.characterize.fleet import FleetParameters, run_fleet, units_from
 
     start = time.perf_counter()
@@ -91,7 +91,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/ptc-bench-fleet"))
     parser.add_argument("--repeat", type=int, default=5)
-    parser.add_argument("--frames-per-task", type=int, nargs="+", default=[4])
+    parser.add_argument("--frames-per-task", type=int, nargs="+", default=[0],
+                        help="Frames per task of the fleet runs (0: auto); several give several rows.")
     parser.add_argument("--cold", action="store_true", help="Also time the CLIs end to end (cluster start).")
     args = parser.parse_args()
     from distributed import Client, LocalCluster
@@ -115,9 +116,9 @@ def main() -> None:
         assert local == reference
         for per_task in args.frames_per_task:
             warm(folders)
-            elapsed, results = run_fleet_on(client, folders, per_task)
+            elapsed, results = run_fleet_on(client, folders, per_task or None)
             assert results == reference, "fleet results differ from ptc fit's"
-            times.setdefault(f"fleet_{per_task}", []).append(elapsed)
+            times.setdefault(f"fleet_{per_task or 'auto'}", []).append(elapsed)
         if args.cold:
             warm(folders)
             times.setdefault("local_cli", []).append(

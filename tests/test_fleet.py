@@ -133,6 +133,14 @@ def test_chunks_cover_every_frame_once_in_order():
         assert all(len(c) == size for c in chunks[1:-1]) and len(chunks[0]) == min(size - 1, 10)
 
 
+def test_auto_split_keeps_the_workers_busy_with_few_tasks():
+    auto, four = fleet.FleetParameters(), fleet.FleetParameters(frames_per_task=4)
+    assert fleet.task_frames(16, 4, 2, auto) == 16  # 4 units on 2 threads: one task per burst
+    assert fleet.task_frames(16, 1, 2, auto) == 8  # 1 unit on 2 threads: two halves
+    assert fleet.task_frames(17, 1, 8, auto) == 3  # 1 unit on 8 threads: chunks of 3 frames
+    assert fleet.task_frames(16, 1, 8, four) == 4  # given: as given
+
+
 # --- units and manifests ---------------------------------------------------------------------------------
 
 def test_folders_and_manifests_give_units(tmp_path):

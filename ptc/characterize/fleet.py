@@ -7,7 +7,7 @@ figure. The work is a map over files plus a tree reduction:
 * ``plan`` (one task per unit): list the unit's files, read their metadata, group them by settings;
 * ``head`` (one per group): decode the first frame — the drift reference, the shift-measurement
   reference and the checks every later frame is held against;
-* ``part`` (one per ``frames_per_task`` frames): decode, check, measure the shift, accumulate exact
+* ``chunk`` (one per ``frames_per_task`` frames): decode, check, measure the shift, accumulate exact
   integer per-pixel sums (:class:`ptc.accumulate.burst.BurstPart`);
 * ``merge``: parts merged pairwise in frame order (a balanced tree), so the merged sums and the per-frame
   lists are those of one sequential pass bit for bit, whatever the worker count or completion order;
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -68,8 +69,10 @@ MAD_TO_SIGMA = 1.4826
 class FleetParameters:
     """How a fleet is run and summarized; recorded in the JSON under ``parameters``.
 
-    frames_per_task : frames decoded and accumulated by one task (1: a task per frame). More frames per
-        task move fewer partial sums (two uint32 frames each) between workers; fewer spread better.
+    frames_per_task : frames decoded and accumulated by one task (1: a task per frame); None (auto):
+        each burst in ``ceil(cluster threads / units)`` tasks, so that the units alone keep the workers
+        busy when there are enough of them and a burst is split only when there are not (each extra task
+        of a burst adds a partial sum, two uint32 frames, to move and merge).
     outlier_sigma : a unit's figure more than this many robust σ (1.4826 · MAD over the units) from the
         fleet median is flagged an outlier.
     min_units : fewest units with a figure for its spread and outliers to be computed (a MAD of fewer
@@ -77,7 +80,7 @@ class FleetParameters:
     fit : what ``ptc fit`` uses (its defaults), for every settings group.
     """
 
-    frames_per_task: int = 4
+    frames_per_task: int | None = None
     outlier_sigma: float = 4.0
     min_units: int = 3
     fit: Parameters = field(default_factory=Parameters)
@@ -418,14 +421,24 @@ def tree_merge(client, futures: list) -> Any:
     return futures[0]
 
 
-def submit_burst(client, job: Job, overrides: Overrides, params: FleetParameters) -> tuple[Any, list]:
-    """Submit one burst's head, chunks, merge tree and fit; returns the fit's future and the chunks'."""
+def task_frames(n_frames: int, n_units: int, threads: int, params: FleetParameters) -> int:
+    """Frames per chunk task of a burst of ``n_frames`` (see :attr:`FleetParameters.frames_per_task`)."""
+    if params.frames_per_task is not None:
+        return params.frames_per_task
+    return math.ceil(n_frames / math.ceil(max(threads, 1) / max(n_units, 1)))
+
+
+def submit_burst(client, job: Job, overrides: Overrides, params: FleetParameters, per_task: int
+                 ) -> tuple[Any, list, list[tuple[str, ...]]]:
+    """Submit one burst's head, chunks of ``per_task`` frames, merge tree and fit; returns the fit's future,
+    the chunks' and their paths."""
     head = client.submit(burst_head, job.paths[0], overrides, params.fit, pure=False)
+    runs = chunks_of(job.paths, per_task)
     chunks = [client.submit(burst_chunk, paths, head, index == 0, overrides, params.fit, pure=False)
-              for index, paths in enumerate(chunks_of(job.paths, params.frames_per_task))]
+              for index, paths in enumerate(runs)]
     fit = client.submit(fit_burst, tree_merge(client, list(chunks)), head, job.paths, overrides, params.fit,
                         pure=False)
-    return fit, chunks
+    return fit, chunks, runs
 
 
 def run_fleet(client, units: list[Unit], overrides: Overrides = Overrides(), params: FleetParameters = FleetParameters(),
@@ -439,6 +452,7 @@ def run_fleet(client, units: list[Unit], overrides: Overrides = Overrides(), par
     from distributed import as_completed
 
     progress = Progress(units_total=len(units))
+    threads = sum(client.nthreads().values())
     role: dict[Any, tuple[str, int, int]] = {}  # future → (plan | chunk | result, unit index, frames)
     for index, unit in enumerate(units):
         role[client.submit(plan_unit, unit, overrides, pure=False)] = ("plan", index, 0)
@@ -475,25 +489,28 @@ def run_fleet(client, units: list[Unit], overrides: Overrides = Overrides(), par
             elif plan.failure is not None:
                 finish(index, [], plan.failure.message)
                 continue
-            results[index] = submit_unit(client, plan, overrides, params, index, role, pending)
+            results[index] = submit_unit(client, plan, overrides, params, (index, len(units), threads), role,
+                                         pending)
             left[index] = len(results[index])
             progress.frames_total += sum(len(job.paths) for job in plan.jobs if job.kind == "burst")
             report()
     return [records[i] for i in range(len(units))]
 
 
-def submit_unit(client, plan: Plan, overrides: Overrides, params: FleetParameters, index: int, role: dict,
-                pending) -> list:
+def submit_unit(client, plan: Plan, overrides: Overrides, params: FleetParameters, where: tuple[int, int, int],
+                role: dict, pending) -> list:
     """Submit a unit's jobs; returns their result futures in job order (each, and each chunk, registered
-    in ``role`` and added to ``pending``)."""
+    in ``role`` and added to ``pending``). ``where`` is (unit index, units, cluster threads)."""
+    index, n_units, threads = where
     futures = []
     for job in plan.jobs:
         if job.kind == "whole":
             futures.append(client.submit(fit_whole, job.paths, overrides, params.fit, pure=False))
             continue
-        fit, chunks = submit_burst(client, job, overrides, params)
+        fit, chunks, runs = submit_burst(client, job, overrides, params,
+                                         task_frames(len(job.paths), n_units, threads, params))
         futures.append(fit)
-        for chunk, paths in zip(chunks, chunks_of(job.paths, params.frames_per_task)):
+        for chunk, paths in zip(chunks, runs):
             role[chunk] = ("chunk", index, len(paths) + int(chunk is chunks[0]))
             pending.add(chunk)
     for future in futures:

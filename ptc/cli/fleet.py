@@ -31,8 +31,9 @@ INSTALL_HINT = ("ptc fleet needs Dask distributed, which is not installed: pip i
                    "under the same paths.")
 @click.option("--workers", type=click.IntRange(1, 256), default=2, show_default=True,
               help="Without --scheduler: worker processes of a local cluster (one thread each).")
-@click.option("--frames-per-task", type=click.IntRange(1, 4096), default=FleetParameters.frames_per_task,
-              show_default=True, help="Frames decoded and accumulated by one task.")
+@click.option("--frames-per-task", type=click.IntRange(1, 4096), default=None,
+              help="Frames decoded and accumulated by one task (default: each burst in ceil(threads / units) "
+                   "tasks).")
 @result_outputs("ptc.fleet/1")
 @override_options
 @click.option("-q", "--quiet", is_flag=True, help="No progress lines.")
