@@ -48,12 +48,13 @@ from ptc.characterize.burst import (
     with_precision,
 )
 from ptc.characterize.fileseries import SERIES_FIELDS
+from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError, PtcError
 from ptc.core.frame import Frame
 from ptc.core.results import json_safe
 from ptc.core.version import __version__
 from ptc.ingest import Overrides, read_frame, read_info
-from ptc.ingest.burst import exact_strip_layout, layout_reader, read_burst
+from ptc.ingest.burst import exact_strip_layout, layout_reader, pool_capacity, read_burst
 from ptc.ingest.dng_strips import StripLayout
 from ptc.ingest.emva import is_emva_descriptor, read_descriptor
 
@@ -311,7 +312,7 @@ def burst_chunk(paths: tuple[str, ...], head: UnitHead | Failure, with_first: bo
     accumulator = BurstAccumulator.following(head.burst, with_first)
     meter = None if head.meter is None else ShiftMeter(params.align, head=head.meter)
     read = (read_frame_with(overrides) if head.layout is None else
-            layout_reader(head.burst.first.info, head.layout, overrides, None))
+            layout_reader(head.burst.first.info, head.layout, overrides, BufferPool(pool_capacity(1))))
     frames = (read(path) for path in paths)
     stream = frames if meter is None else meter.stream(frames)
     try:

@@ -20,6 +20,17 @@ from ptc.core.errors import InputError
 
 #: How long to try reaching an existing scheduler before giving up, seconds.
 CONNECT_TIMEOUT_S = 20.0
+#: The environment a local cluster's worker processes start with (Dask's pre-spawn default, but for
+#: malloc): Dask sets MALLOC_TRIM_THRESHOLD_=65536, which also freezes glibc's mmap threshold at 128 KiB,
+#: so every frame-sized array is a fresh mmap whose pages fault in zeroed — measured +46 % CPU on a
+#: 4 MP unit (docs/fleet.md). Arrays up to 256 MiB come from the heap instead, and up to 512 MiB of freed
+#: heap is kept for the next frame.
+WORKER_ENVIRONMENT = {"MALLOC_MMAP_THRESHOLD_": str(1 << 28), "MALLOC_TRIM_THRESHOLD_": str(1 << 29),
+                      "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+#: Dask configuration of the local cluster: that environment, and no statistical profiler in the workers
+#: (it samples every thread's stack every 10 ms, for the dashboard's profile page).
+LOCAL_CLUSTER_CONFIG = {"distributed.nanny.pre-spawn-environ": WORKER_ENVIRONMENT,
+                        "distributed.worker.profile.enabled": False}
 INSTALL_HINT = ("ptc fleet needs Dask distributed, which is not installed: pip install 'ptc[fleet]' "
                 "(or pip install 'dask[distributed]')")
 
@@ -89,9 +100,12 @@ def cluster_client(scheduler: str | None, workers: int):
             return Client(scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
         except (OSError, TimeoutError) as err:
             raise InputError(scheduler, f"cannot reach the Dask scheduler: {err}") from None
+    import dask
+
     dashboard = ":0" if find_spec("bokeh") is not None else None
-    return Client(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                  dashboard_address=dashboard, silence_logs=logging.ERROR, set_as_default=False)
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
+        return Client(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=dashboard, silence_logs=logging.ERROR, set_as_default=False)
 
 
 def engine_record(client) -> dict:
