@@ -68,10 +68,12 @@ def units(tmp_path_factory):
     groups["handheld"] = [_write(root / "handheld", [burst[i] for i in range(6)])]
     groups["two-iso"] = [_write(root / "two-iso", _static("phone-base", 5, n=5), "a"),
                          _write(root / "two-iso", _static("phone-high-iso", 6, n=5), "b")]
+    sweep = _write(root / "sweep", _static("phone-base", 8, n=5), "a") + \
+        _write(root / "sweep", _static("phone-base", 9, n=5, iso=200, gain_e_per_dn=0.5), "b")
     (root / "phone50" / "truth.json").write_text("{}")  # a note: ignored, not a frame
     bad = _write(root / "broken", _static("phone-base", 7))
     Path(bad[3]).write_bytes(Path(bad[3]).read_bytes()[:3000])
-    return root, groups, bad
+    return root, groups, bad, sweep
 
 
 @pytest.fixture(scope="module")
@@ -269,14 +271,14 @@ main(["fleet", {str(tmp_path)!r}])
 @pytest.fixture(scope="module")
 def references(units):
     """`ptc fit --json` on each group of each unit, alone, in this process."""
-    _, groups, _ = units
+    _, groups, _, _ = units
     return {name: [_fit_json(paths) for paths in files] for name, files in groups.items()}
 
 
 @pytest.mark.slow
 def test_fleet_on_a_cluster_is_ptc_fit_bit_for_bit_and_a_bad_unit_fails_alone(units, references, cluster, tmp_path):
-    root, groups, bad = units
-    folders = [root / name for name in groups] + [root / "broken"]
+    root, groups, bad, sweep = units
+    folders = [root / name for name in groups] + [root / "sweep", root / "broken"]
     json_run = _invoke_fleet("--scheduler", cluster.scheduler_address, "--json", "--frames-per-task", 1,
                              "--report", tmp_path / "report", *folders)
     assert json_run.exit_code == 2, json_run.output  # one unit failed
@@ -290,6 +292,8 @@ def test_fleet_on_a_cluster_is_ptc_fit_bit_for_bit_and_a_bad_unit_fails_alone(un
         assert by_name[name]["results"] == references[name], name  # bit-identical to ptc fit alone
     assert by_name["handheld"]["results"][0]["inputs"]["alignment"]["static"] is False  # the aligned path ran
     assert by_name["phone50"]["ignored"] == [str(root / "phone50" / "truth.json")]
+    sweep_run = CliRunner().invoke(main, ["sweep", "--json", "-q", *sweep], catch_exceptions=False)
+    assert by_name["sweep"]["results"] == [json.loads(sweep_run.stdout)]  # one camera at two ISOs: ptc sweep
     broken = by_name["broken"]
     fit = CliRunner().invoke(main, ["fit", "-q", *bad])
     assert fit.exit_code == 2 and broken["results"] == []
@@ -316,7 +320,7 @@ def test_fleet_on_a_cluster_is_ptc_fit_bit_for_bit_and_a_bad_unit_fails_alone(un
 @pytest.mark.slow
 def test_a_worker_killed_mid_run_costs_only_a_retry(units, references, cluster):
     distributed = pytest.importorskip("distributed")
-    root, _, _ = units
+    root, _, _, _ = units
     names = ["phone50", "fullframe100", "fullframe6400", "two-iso"]
     killed = []
     with distributed.Client(cluster.scheduler_address, set_as_default=False) as client:

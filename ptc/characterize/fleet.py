@@ -48,6 +48,8 @@ from ptc.characterize.burst import (
     with_precision,
 )
 from ptc.characterize.fileseries import SERIES_FIELDS
+from ptc.characterize.sweep import SCHEMA as SWEEP_SCHEMA
+from ptc.characterize.sweep import characterize_sweep, group_by_iso
 from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError, PtcError
 from ptc.core.frame import Frame
@@ -108,7 +110,8 @@ class Failure:
 @dataclass(frozen=True)
 class Job:
     """One ``ptc fit`` of a unit: a burst spread over tasks (``kind="burst"``, its files in order), or
-    files analysed in one task (``kind="whole"``: an EMVA 1288 descriptor, an exposure series)."""
+    files analysed in one task (``kind="whole"``: an EMVA 1288 descriptor, an exposure series), or one
+    ``ptc sweep`` of all the unit's frames in one task (``kind="sweep"``)."""
 
     kind: str
     paths: tuple[str, ...]
@@ -265,6 +268,9 @@ def plan_unit(unit: Unit, overrides: Overrides = Overrides()) -> Plan:
         if not descriptors and not frames:
             raise InputError(unit.path, "no frames or EMVA 1288 descriptors in this unit")
         jobs = [Job("whole", (p,)) for p in descriptors]
+        sweep = sweep_paths(frames, overrides)
+        if sweep is not None:
+            return Plan(tuple(jobs) + (Job("sweep", sweep),), tuple(ignored))
         series: dict[tuple, list] = {}
         for group in group_infos(frames):
             series.setdefault(tuple(getattr(group.infos[0], f) for f in SERIES_FIELDS), []).append(group)
@@ -279,6 +285,19 @@ def plan_unit(unit: Unit, overrides: Overrides = Overrides()) -> Plan:
         return Plan(tuple(jobs), tuple(ignored))
     except PtcError as err:
         return Plan(failure=Failure(str(err)))
+
+
+def sweep_paths(frames: list, overrides: Overrides) -> tuple[str, ...] | None:
+    """The frames' paths when they are one camera's ISO sweep (``ptc sweep`` would take them: at least two
+    ISOs, :func:`ptc.characterize.sweep.group_by_iso`), else None."""
+    if len({info.iso for info in frames}) < 2:
+        return None
+    paths = [info.path for info in frames]
+    try:
+        group_by_iso(paths, overrides)
+    except InputError:
+        return None
+    return tuple(paths)
 
 
 def burst_head(path: str, overrides: Overrides, params: Parameters) -> UnitHead | Failure:
@@ -373,6 +392,14 @@ def fit_whole(paths: tuple[str, ...], overrides: Overrides, params: Parameters) 
     photon-transfer series of raw files, float frames)."""
     try:
         return characterize_with_sets(list(paths), overrides, params)[0].to_dict()
+    except PtcError as err:
+        return Failure(str(err))
+
+
+def sweep_whole(paths: tuple[str, ...], overrides: Overrides, params: Parameters) -> dict | Failure:
+    """The ``ptc.sweep/1`` result of ``ptc sweep PATHS``, computed in this one task."""
+    try:
+        return characterize_sweep(list(paths), overrides, params).to_dict()
     except PtcError as err:
         return Failure(str(err))
 
@@ -505,8 +532,9 @@ def submit_unit(client, plan: Plan, overrides: Overrides, params: FleetParameter
     index, n_units, threads = where
     futures = []
     for job in plan.jobs:
-        if job.kind == "whole":
-            futures.append(client.submit(fit_whole, job.paths, overrides, params.fit, pure=False))
+        if job.kind in ("whole", "sweep"):
+            task = fit_whole if job.kind == "whole" else sweep_whole
+            futures.append(client.submit(task, job.paths, overrides, params.fit, pure=False))
             continue
         fit, chunks, runs = submit_burst(client, job, overrides, params,
                                          task_frames(len(job.paths), n_units, threads, params))
@@ -550,13 +578,20 @@ def result_iso(result: dict):
     return result.get("inputs", {}).get("iso")
 
 
+def fit_results(result: dict) -> list[dict]:
+    """The ``ptc.fit/1`` objects of a result: itself, or a sweep's per-ISO results."""
+    if result.get("schema") == SWEEP_SCHEMA:
+        return [setting["result"] for setting in result.get("settings", [])]
+    return [result]
+
+
 def fleet_summary(records: list[UnitRecord], params: FleetParameters = FleetParameters()) -> dict:
     """Per figure of the results' summaries and per ISO: the distribution over units
     — median, robust spread (1.4826 · MAD), min and max with their unit — and the outlier units, more than
     ``outlier_sigma`` robust σ from the median (only with at least ``min_units`` values and a spread > 0)."""
     values: dict[tuple, list[tuple[str, float, str]]] = {}
     for record in records:
-        for result in record.results:
+        for result in (r for each in record.results for r in fit_results(each)):
             for figure, estimate in result.get("summary", {}).items():
                 if isinstance(estimate, dict) and isinstance(estimate.get("value"), (int, float)):
                     values.setdefault((figure, result_iso(result)), []).append(

@@ -16,9 +16,12 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
+from ptc.characterize.fleet import fit_results
+from ptc.characterize.sweep import SCHEMA as SWEEP_SCHEMA
 from ptc.core.atomic import write_atomically
 from ptc.report.html import INDEX, STYLE, _e, _table, prepare_folder, write_report
 from ptc.report.plots import DPI, figure_bytes
+from ptc.report.sweep import write_sweep_report
 from ptc.report.text import align_rows
 
 #: Figures drawn on the page when at least two units have them at one ISO (every figure is in the table).
@@ -36,7 +39,7 @@ def fleet_text(document: dict[str, Any]) -> str:
     """The console summary: one row per unit and result, then each figure's distribution and the outliers."""
     rows = [("unit", "settings", "gain e-/DN", "read noise e-", "full well e-", "error")]
     for unit in document["units"]:
-        for result in unit["results"]:
+        for result in (r for each in unit["results"] for r in fit_results(each)):
             summary, inputs = result["summary"], result["inputs"]
             rows.append((unit["unit"], settings_label(inputs.get("iso"), inputs.get("exposure_s")),
                          *(_short(summary.get(k)) for k in ("gain_e_per_dn", "read_noise_e", "full_well_e")), ""))
@@ -86,10 +89,13 @@ def write_fleet_report(document: dict[str, Any], folder: str | os.PathLike, forc
     links: dict[str, list[tuple[str, str]]] = {}
     for unit in document["units"]:
         for n, result in enumerate(unit["results"]):
-            page = write_report(result, target / UNITS_FOLDER / unit_folder(unit["unit"]) / str(n), force=True)
-            inputs = result["inputs"]
-            links.setdefault(unit["unit"], []).append(
-                (settings_label(inputs.get("iso"), inputs.get("exposure_s")), page.relative_to(target).as_posix()))
+            folder = target / UNITS_FOLDER / unit_folder(unit["unit"]) / str(n)
+            if result.get("schema") == SWEEP_SCHEMA:
+                page, label = write_sweep_report(result, folder, force=True), f"ISO sweep ({len(result['settings'])} ISOs)"
+            else:
+                page = write_report(result, folder, force=True)
+                label = settings_label(result["inputs"].get("iso"), result["inputs"].get("exposure_s"))
+            links.setdefault(unit["unit"], []).append((label, page.relative_to(target).as_posix()))
     images = {f"{entry['figure']}-{k}": figure_bytes(distribution_figure(entry, document))
               for k, entry in enumerate(document["summary"]["figures"])
               if entry["figure"] in PLOTTED and entry["n_units"] > 1}
@@ -102,7 +108,7 @@ def distribution_figure(entry: dict[str, Any], document: dict[str, Any]) -> Figu
     ±outlier_sigma robust-σ band; outliers in red."""
     points = []
     for unit in document["units"]:
-        for result in unit["results"]:
+        for result in (r for each in unit["results"] for r in fit_results(each)):
             inputs = result["inputs"]
             value = result["summary"].get(entry["figure"])
             if value and value.get("value") is not None and inputs.get("iso") == entry["iso"]:
