@@ -19,6 +19,7 @@ from ptc.accumulate.moments import (
     FloatMoments,
     moments_for,
 )
+from ptc.accumulate.probe import FrameProbe, ProbeRecord, probe_limits
 from ptc.core.cfa import channel_positions
 from ptc.core.errors import InputError
 from ptc.core.frame import Frame, FrameInfo
@@ -81,6 +82,7 @@ class BurstStatistics:
     paths : source of each frame, in arrival order.
     quantization_variance_dn2 : what rounding to whole DN adds to each value's variance (1/12 DN² for
         integer data, 0 for continuous float data; :func:`ptc.core.quantization.quantization_variance_dn2`).
+    probe : what the per-frame firmware probes gathered (:mod:`ptc.accumulate.probe`), None when not taken.
     """
 
     info: FrameInfo
@@ -89,6 +91,7 @@ class BurstStatistics:
     reference_pixels: int
     paths: list[str]
     quantization_variance_dn2: float = QUANTIZATION_VARIANCE_DN2
+    probe: ProbeRecord | None = None
 
     @property
     def n_frames(self) -> int:
@@ -139,6 +142,9 @@ class BurstPart:
 
     moments : their per-pixel sums (merge only exact ones: float moments do not merge bit-exactly).
     signals, paths : per frame, in arrival order, as in :class:`BurstAccumulator`.
+    probe : the camera-raw probes of these frames (:mod:`ptc.accumulate.probe`); parts' probes do not
+        merge (line sums are relative to each part's first frame), so a merged part has none and its
+        result no camera-raw findings.
 
     Parts merged in frame order give the burst's statistics bit for bit, whatever the split: the sums
     are exact integers and the per-frame lists are concatenated in order.
@@ -147,6 +153,7 @@ class BurstPart:
     moments: ExactMoments | FloatMoments
     signals: list[list[np.ndarray]]
     paths: list[str]
+    probe: FrameProbe | None = None
 
     def merge(self, later: BurstPart) -> BurstPart:
         """Fold the part of the frames that follow this one's into it (exact); returns self.
@@ -155,6 +162,7 @@ class BurstPart:
         if not isinstance(self.moments, ExactMoments) or not isinstance(later.moments, ExactMoments):
             raise ValueError("only exact (integer) moments merge bit-exactly")
         self.moments.merge(later.moments)
+        self.probe = None
         self.signals += later.signals
         self.paths += later.paths
         return self
@@ -194,6 +202,7 @@ class BurstAccumulator:
         self.first: Frame | None = None
         self.moments = self.reference = self.first_signal = None
         self.held: np.ndarray | None = None  # pixels of an accepted frame not yet in the moments
+        self.probe: FrameProbe | None = None
         self.signals: list[list[np.ndarray]] = []
         self.paths: list[str] = []
 
@@ -206,8 +215,10 @@ class BurstAccumulator:
         accumulator = cls(on_frame, on_reject, head.params)
         accumulator.first, accumulator.reference, accumulator.first_signal = head.first, head.reference, head.first_signal
         accumulator.moments = moments_for(head.first.pixels)
+        accumulator.probe = new_probe(head.first.info)
         if with_first:
             accumulator._add_pixels(head.first.pixels)
+            accumulator.probe.add(head.first.pixels)
             accumulator.signals.append(head.first_signal)
             accumulator.paths.append(head.first.info.path)
         return accumulator
@@ -234,6 +245,7 @@ class BurstAccumulator:
                 self.reference = drift_reference(frame, self.params)
                 signal = self.first_signal = channel_signal(frame, self.reference)
                 self.moments = moments_for(frame.pixels)
+                self.probe = new_probe(frame.info)
                 self.first = frame
             else:
                 check_compatible(self.first, frame)
@@ -245,6 +257,7 @@ class BurstAccumulator:
             self.on_reject(err)
             return False
         self._add_pixels(frame.pixels)
+        self.probe.add(frame.pixels)
         self.signals.append(signal)
         self.paths.append(frame.info.path)
         if self.on_frame is not None:
@@ -272,7 +285,7 @@ class BurstAccumulator:
         if self.held is not None:
             self.moments.add(self.held)
             self.held = None
-        return BurstPart(self.moments, self.signals, self.paths)
+        return BurstPart(self.moments, self.signals, self.paths, self.probe)
 
 
 def burst_statistics(head: BurstHead, part: BurstPart) -> BurstStatistics:
@@ -284,7 +297,13 @@ def burst_statistics(head: BurstHead, part: BurstPart) -> BurstStatistics:
     signals = np.asarray(part.signals, dtype=np.float64)
     signals[:, ~usable] = np.nan
     return BurstStatistics(head.first.info, part.moments, signals, n_pixels, list(part.paths),
-                           quantization_variance_dn2(head.first.pixels))
+                           quantization_variance_dn2(head.first.pixels),
+                           None if part.probe is None else part.probe.record())
+
+
+def new_probe(info: FrameInfo) -> FrameProbe:
+    """The camera-raw probe of a burst whose first frame is described by ``info``."""
+    return FrameProbe(info.period, probe_limits(float(np.max(info.black_level_dn)), info.white_level_dn))
 
 
 def accumulate(frames: Iterable[Frame], on_frame: Callable[[Frame], None] | None = None,

@@ -5,6 +5,7 @@ Each stage is a module of its own; this one only connects them and records what 
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, replace
@@ -31,6 +32,7 @@ from ptc.core.frame import FrameInfo
 from ptc.core.results import Estimate, FitResult
 from ptc.core.version import __version__
 from ptc.estimate.bins import BinningParameters, channel_points, drift_variance, illumination_factors
+from ptc.estimate.camera import CameraAnalysis, CameraParameters, adjust_points, analyse_camera, line_figures
 from ptc.estimate.fit import (
     FitError,
     FitParameters,
@@ -41,6 +43,7 @@ from ptc.estimate.fit import (
     fit_points,
 )
 from ptc.estimate.precision import PrecisionParameters, frames_needed, more_frames, read_frames
+from ptc.estimate.rowcol import band_finding
 from ptc.ingest import Frame, Overrides, read_info
 from ptc.ingest.burst import pool_capacity, read_burst
 from ptc.ingest.emva import is_emva_descriptor, read_descriptor
@@ -57,6 +60,7 @@ class Parameters:
     align_mode : ``"auto"`` measures each frame's shift, aligns a burst that moved (whole CFA periods)
         and masks what alignment leaves; ``"off"`` treats the burst as static without looking.
     align : alignment thresholds.
+    camera : thresholds of the camera-raw findings (:mod:`ptc.estimate.camera`).
     precision : target relative standard error of the gain (e.g. 0.005); frames are read only until it
         is reached (None: read every frame).
     misfit_withhold_fraction : under ``model_misfit``, a figure whose model error (half the spread between
@@ -74,6 +78,7 @@ class Parameters:
     precision: float | None = None
     precision_planning: PrecisionParameters = field(default_factory=PrecisionParameters)
     misfit_withhold_fraction: float = 1.0
+    camera: CameraParameters = field(default_factory=CameraParameters)
 
 
 @dataclass(frozen=True)
@@ -246,8 +251,15 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
                                             more_frames(accumulator.n_frames, achieved, params.precision,
                                                         params.precision_planning))
                 result = characterize_burst(accumulator.statistics(), params, alignment_record(meter), workspace)
+            burst = accumulator.statistics()
+            bad = inconsistent_paths(result)
+            if bad and not one_shot:  # read again without the frames that disagree (exact sums, no subtraction)
+                kept = (f for f in open_frames() if f.info.path not in bad)
+                burst = accumulate(itertools.islice(kept, burst.n_frames - len(bad)), on_reject=on_reject,
+                                   params=params.drift)
+                result = with_left_out(characterize_burst(burst, params, alignment_record(meter), workspace), result)
             if on_burst is not None:
-                on_burst(accumulator.statistics())
+                on_burst(burst)
             return with_precision(result, params.precision, exhausted)
     finally:
         close = getattr(frames, "close", None)
@@ -271,6 +283,21 @@ def aligned_pass(open_frames: Callable[[], Iterable[Frame]], info: FrameInfo, re
     crop = burst_crop((info.height, info.width), record, info.period)
     burst = accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject, params=params.drift)
     return characterize_burst(burst, params, record, workspace, second_read=True), burst
+
+
+def inconsistent_paths(result: FitResult) -> set[str]:
+    """The files of the frames a ``frame_inconsistent`` finding names."""
+    return {band["path"] for f in result.inputs.get("findings", []) if f["code"] == "frame_inconsistent"
+            for band in f["evidence"]["bands"]}
+
+
+def with_left_out(result: FitResult, before: FitResult) -> FitResult:
+    """``result`` (the burst read again without the disagreeing frames) with the finding of ``before``
+    saying they were left out."""
+    bands = next(f for f in before.inputs["findings"] if f["code"] == "frame_inconsistent")["evidence"]["bands"]
+    result.inputs["findings"].append(band_finding(bands, left_out=True).to_dict())
+    result.stages["ran"].append("leave_out_inconsistent_frames")
+    return result
 
 
 def alignment_record(meter: ShiftMeter | None) -> list[FrameAlignment] | None:
@@ -321,9 +348,11 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     alignment = None if record is None else assess_or_refuse(burst, record, params.align, second_read)
     moved = alignment is not None and not alignment.static
     fit_params = replace(params.fit, fixed_pattern_term=True) if moved else params.fit
+    camera = analyse_camera(burst, params.camera)
     corrected = replace(burst, moments=CorrectedMoments(burst.moments, alignment.extra_variance_dn2)) if moved else burst
-    points = channel_points(corrected, params.binning, params.correct_drift, params.threads,
-                            drop=alignment.drop if moved else None, workspace=workspace)
+    points = adjust_points(channel_points(corrected, params.binning, params.correct_drift, params.threads,
+                                          drop=alignment.drop if moved else None, workspace=workspace),
+                           camera, burst.info)
     try:
         channels, unfit = fit_channels(points, fit_params)
     except FitError as err:
@@ -334,14 +363,15 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     theta, cov, flags = combine_fits([c.fit for c in channels], params.fit.misfit_sigma)
     clip_signal = float(np.mean([p.clip_high_dn for p in fitted]))
     white_signal = float(np.mean([p.white_dn - p.black_dn for p in fitted]))
+    quantization = float(np.mean([p.quantization_variance_dn2 for p in fitted]))  # the ADC step's (codes.py)
     summary = derived_estimates(theta, cov, clip_signal, white_signal, params.fit,
-                                flags + sorted({f for c in channels for f in c.fit.flags}),
-                                burst.quantization_variance_dn2)
+                                flags + sorted({f for c in channels for f in c.fit.flags}), quantization)
     misfit = None
     if any("model_misfit" in e.flags for e in summary.values()):
-        spread = range_spread(fitted, channels, fit_params, clip_signal, white_signal, burst.quantization_variance_dn2)
+        spread = range_spread(fitted, channels, fit_params, clip_signal, white_signal, quantization)
         misfit = widen_for_misfit(summary, spread, params.misfit_withhold_fraction)
     inputs = describe_inputs(burst, params)
+    inputs["findings"] = [f.to_dict() for f in camera_figures(burst, camera, summary, channels, params)]
     if alignment is not None:
         inputs["alignment"] = alignment.describe(params.align)
     inputs["assumptions"] = assumptions(burst.info)
@@ -459,6 +489,50 @@ def flag_assumptions(summary: dict[str, Estimate], assumed: list[str], moved: bo
             estimate.flags.append("black_level_assumed")
         if moved:
             estimate.flags.append("aligned_burst")
+
+
+#: Figures that are not the sensor's when the raw is noise-filtered (flag ``not_sensor_figure``).
+FILTERED_KEYS = ("gain_e_per_dn", "read_noise_e", "read_noise_dn", "noise_floor_e", "full_well_e",
+                 "dynamic_range_stops", "dynamic_range_db", "snr_18pct_db", "gain_e_per_native_dn", "row_noise_e",
+                 "column_noise_e")
+
+
+def camera_figures(burst: BurstStatistics, camera: CameraAnalysis, summary: dict, channels: list,
+                   params: Parameters) -> list:
+    """Add the camera-raw figures to ``summary`` and the channels (row/column noise, native-unit gain),
+    mark or withhold the figures the findings make untrustworthy, and return every finding.
+
+    Noise filtered: the fit's figures are flagged ``not_sensor_figure``. Black clamped: the means are
+    not signal, so the fit's figures are withheld (NaN, flag ``withheld_black_clamped``).
+    """
+    findings = list(camera.findings)
+    if camera.bands:
+        findings.append(band_finding(camera.bands, left_out=False))
+    gain = summary["gain_e_per_dn"]
+    verdict = camera.verdict
+    if verdict is not None and verdict.factor > 1:
+        summary["gain_e_per_native_dn"] = Estimate(gain.value * verdict.factor, gain.stderr * verdict.factor,
+                                                   "e-/native DN", list(gain.flags))
+    lines = line_figures(burst, {c.name: c.estimates["gain_e_per_dn"].value for c in channels}, gain.value,
+                         summary["read_noise_e"].value, params.camera.rowcol)
+    if lines is not None:
+        summary.update(lines.summary)
+        for c in channels:
+            c.estimates.update(lines.channels[c.name])
+        findings += lines.findings
+    tables = [summary] + [c.estimates for c in channels]
+    if camera.has("noise_filtered"):  # filtering makes line noise out of pixel noise: no line findings either
+        findings = [f for f in findings if f.code not in ("row_noise", "column_noise")]
+        for table in tables:
+            for key in FILTERED_KEYS:
+                if key in table:
+                    table[key].flags.append("not_sensor_figure")
+    if camera.has("black_clamped"):
+        for table in tables:
+            for e in table.values():
+                e.value, e.stderr = math.nan, math.nan
+                e.flags.append("withheld_black_clamped")
+    return findings
 
 
 def fit_channels(points: list, fit_params: FitParameters) -> tuple[list, list[tuple[str, str]]]:

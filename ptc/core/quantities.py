@@ -91,6 +91,15 @@ QUANTITIES: dict[str, Quantity] = {q.key: q for q in (
              "Pixels whose dark-current rate lies above the false-alarm threshold of their CFA colour."),
     Quantity("dead_pixel_count", "Dead pixels", "pixels",
              "Pixels of the flat field far below their colour's response (false-alarm threshold and a fraction)."),
+    Quantity("row_noise_e", "Row noise (temporal)", "e-",
+             "Temporal noise common to a row in each frame: sd of the per-frame row offsets (fixed row pattern "
+             "and illumination drift removed, the pixels' own noise subtracted), times K; part of the read noise."),
+    Quantity("column_noise_e", "Column noise (temporal)", "e-",
+             "Temporal noise common to a column in each frame: sd of the per-frame column offsets, times K; "
+             "part of the read noise."),
+    Quantity("gain_e_per_native_dn", "Gain (native ADC units)", "e-/native DN",
+             "Conversion gain per native ADC step when the file stores the data scaled (bit_depth_scaled): "
+             "gain_e_per_dn × the scale factor."),
 )}
 
 SUMMARY_KEYS = ("gain_e_per_dn", "read_noise_e", "read_noise_dn", "noise_floor_e", "full_well_e",
@@ -110,5 +119,8 @@ SERIES_SUMMARY_KEYS = ("saturation_capacity_e", "linearity_error_percent", "prnu
 CALSET_SUMMARY_KEYS = ("dark_current_dn_per_s", "dark_current_doubling_c", "dark_temperature_c", "dark_read_noise_e", "dark_read_noise_dn",
                        "measured_black_level_dn", "hot_pixel_count", "dead_pixel_count")
 
+#: Figures of the camera-raw analysis (:mod:`ptc.estimate.camera`), reported after the main summary.
+CAMERA_SUMMARY_KEYS = ("row_noise_e", "column_noise_e", "gain_e_per_native_dn")
+
 #: Every summary figure in the order tables and reports show them (each only when present).
-REPORT_KEYS = SUMMARY_KEYS + SERIES_SUMMARY_KEYS + CALSET_SUMMARY_KEYS
+REPORT_KEYS = SUMMARY_KEYS + CAMERA_SUMMARY_KEYS + SERIES_SUMMARY_KEYS + CALSET_SUMMARY_KEYS

@@ -20,6 +20,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ptc.core.errors import InputError
+from ptc.core.findings import finding_caveats, finding_lines
 from ptc.core.quantities import QUANTITIES
 from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
 from ptc.core.results import json_safe
@@ -66,6 +67,9 @@ class SensorSpec:
     pixel_pitch_um : pixel pitch, µm (for the full-well estimate and the charge density).
     qe : quantum efficiency in (0, 1], to express the signals in photons.
     camera : a name for titles, when known.
+    row_noise_e, column_noise_e : temporal row and column noise, e- rms — parts of ``read_noise_e``,
+        shown as such (None: not measured).
+    findings : one line per camera-raw finding of the result (:mod:`ptc.core.findings`), shown with the budget.
     """
 
     full_well_e: float | None
@@ -78,6 +82,9 @@ class SensorSpec:
     pixel_pitch_um: float | None = None
     qe: float | None = None
     camera: str | None = None
+    row_noise_e: float | None = None
+    column_noise_e: float | None = None
+    findings: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -297,7 +304,10 @@ def spec_from_result(result: dict[str, Any], source: str | None = None, exposure
     return SensorSpec(full_well_e=values["full_well_e"], read_noise_e=values["read_noise_e"],
                       gain_e_per_dn=values["gain_e_per_dn"], bits=inputs.get("bits_per_sample"),
                       exposure_s=exposure, dark_current_e_per_s=dark_current if exposure is not None else 0.0,
-                      camera=inputs.get("camera"))
+                      camera=inputs.get("camera"), row_noise_e=_summary_value(summary, "row_noise_e"),
+                      column_noise_e=_summary_value(summary, "column_noise_e"),
+                      findings=tuple(finding_lines(inputs.get("findings", [])) +
+                                     [f"NOTE: {text}" for text in finding_caveats(inputs.get("findings", []))]))
 
 
 def _summary_value(summary: dict[str, Any], key: str) -> float | None:
@@ -343,6 +353,9 @@ def budget_lines(budget: NoiseBudget) -> list[tuple[str, str, str]]:
              f"{dr.min_snr_stops:.3f} ({dr.min_snr_range_db:.2f} {DB})", STOPS)]
     if budget.full_well_density_e_per_um2 is not None:
         rows.insert(1, ("Full-well density", f"{budget.full_well_density_e_per_um2:.4g}", f"{ELECTRONS}/µm²"))
+    for key, value in (("row_noise_e", budget.spec.row_noise_e), ("column_noise_e", budget.spec.column_noise_e)):
+        if value is not None:
+            rows.append((f"{QUANTITIES[key].label}, part of read", f"{value:.4g}", QUANTITIES[key].unit))
     return rows
 
 
@@ -350,7 +363,9 @@ def budget_report(budget: NoiseBudget) -> str:
     """The levels table and the other figures, ready to print."""
     title = f"Noise budget — {budget.spec.camera}" if budget.spec.camera else "Noise budget"
     rows = [("quantity", "value", "unit")] + budget_lines(budget)
-    return "\n".join([title, "", budget_table(budget), "", align_rows(rows)]) + "\n"
+    findings = ["", "findings (camera raw):", *(f"  {line}" for line in budget.spec.findings)] if budget.spec.findings \
+        else []
+    return "\n".join([title, "", budget_table(budget), "", align_rows(rows), *findings]) + "\n"
 
 
 def budget_figure(budget: NoiseBudget) -> Figure:

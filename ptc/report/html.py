@@ -18,6 +18,7 @@ from typing import Any
 
 from ptc.core.atomic import check_target, current_umask, probe_folder, temp_prefix, write_atomically
 from ptc.core.errors import InputError
+from ptc.core.findings import FINDING_CODES, finding_caveats
 from ptc.core.quantities import QUANTITIES, REPORT_KEYS
 from ptc.core.results import Estimate
 from ptc.core.version import __version__
@@ -153,7 +154,7 @@ def render_html(result: dict[str, Any], images: dict[str, bytes], not_drawn: lis
         "<h1>Photon transfer report</h1>",
         f'<p class="sub">{_e(inputs.get("camera") or "unknown camera")} — {inputs["n_frames"]} frames; '
         f'ptc {_e(result.get("ptc_version") or __version__)}, schema <code>{_e(result["schema"])}</code></p>',
-        "<h2>Summary</h2>", summary_table(result),
+        "<h2>Summary</h2>", summary_table(result), findings_html(result["inputs"].get("findings", [])),
         "<h2>Figures</h2>", figures(images), not_drawn_table(not_drawn),
         "<h2>Channels</h2>", channel_table(result), flags_section(result),
         "<h2>Noise budget</h2>", budget_section(result),
@@ -176,6 +177,17 @@ def summary_table(result: dict[str, Any]) -> str:
             rows.append([q.label, _value(entry, key), q.unit, ", ".join(entry["flags"]), q.description])
     return _table(["quantity", "value ± stderr", "unit", "flags", "meaning"], rows,
                   classes=["", "num", "", "flags", "note"])
+
+
+def findings_html(findings: list[dict[str, Any]]) -> str:
+    """The camera-raw findings as a table (code, what it is, the message) with the caveats they imply;
+    empty when there are none."""
+    if not findings:
+        return ""
+    rows = [[f["code"], FINDING_CODES[f["code"]].label, f["message"]] for f in findings]
+    notes = "".join(f'<p class="note"><strong>Note:</strong> {_e(text)}</p>' for text in finding_caveats(findings))
+    return "<h3>Findings (camera raw)</h3>" + _table(["code", "finding", "message"], rows,
+                                                     classes=["", "", "note"]) + notes
 
 
 def channel_table(result: dict[str, Any]) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import textwrap
 
+from ptc.core.findings import finding_caveats, finding_lines
 from ptc.core.printable import printable
 from ptc.core.quantities import QUANTITIES, REPORT_KEYS
 from ptc.core.results import Estimate, FitResult
@@ -60,6 +61,14 @@ def inputs_line(result: FitResult) -> str:
     drift = i["illumination"]["drift_percent"]
     parts.append(f"illumination drift {drift['value']:.3f} % (corrected)" if drift["value"] is not None else "")
     return ", ".join(p for p in parts if p)
+
+
+def findings_section(findings: list[dict]) -> list[str]:
+    """The findings as lines (``findings:`` then one per finding), with the caveats they imply; empty when none."""
+    if not findings:
+        return []
+    caveats = [f"NOTE: {text}" for text in finding_caveats(findings)]
+    return ["findings (camera raw):"] + [f"  {line}" for line in finding_lines(findings)] + caveats + [""]
 
 
 def notes(result: FitResult) -> list[str]:
@@ -120,7 +129,8 @@ def full_report(result: FitResult) -> str:
     skipped = [f"{s['stage']}: {s['reason']}" for s in result.stages["skipped"]] or ["nothing"]
     return "\n".join([*wrap([inputs_line(result), *method_lines(result)]), "", summary_table(result),
                       *([""] + wrap([f"note — {line}" for line in notes(result)]) if notes(result) else []), "",
-                      channel_table(result), "", "skipped:", *wrap(skipped, indent="  ")]) + "\n"
+                      channel_table(result), "", *wrap(findings_section(result.inputs.get("findings", []))),
+                      "skipped:", *wrap(skipped, indent="  ")]) + "\n"
 
 
 def wrap(lines: list[str], indent: str = "") -> list[str]:

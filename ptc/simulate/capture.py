@@ -21,7 +21,7 @@ import json
 import math
 import operator
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -29,6 +29,7 @@ from ptc.core.errors import InputError
 from ptc.core.frame import Frame, FrameInfo
 from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
 from ptc.simulate import profiles as pr
+from ptc.simulate.firmware import Firmware, apply_firmware, file_levels
 from ptc.simulate.scene import scene_electrons
 
 PATTERN_STREAM, ILLUMINATION_STREAM, NOISE_STREAM, LINE_PATTERN_STREAM = 0, 1, 2, 3
@@ -96,23 +97,36 @@ def illumination_factors(seed: int, n_frames: int, drift: float) -> np.ndarray:
                      for i in range(n_frames)])
 
 
-def capture(profile: pr.Profile, expected_e: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One raw frame (uint16 DN) from the expected electrons per pixel: steps 2–5 of the module."""
+def capture(profile: pr.Profile, expected_e: np.ndarray, rng: np.random.Generator,
+            firmware: Firmware = Firmware(), dark_mean_e: float = 0.0) -> np.ndarray:
+    """One raw frame (uint16 DN) from the expected electrons per pixel: steps 2–5 of the module, then
+    the firmware's row/column noise (drawn after the pixel noise, so frames without it are unchanged)
+    and its processing (:func:`ptc.simulate.firmware.apply_firmware`; ``dark_mean_e`` is the frame's
+    expected mean dark signal, for black clamping)."""
     electrons = rng.poisson(expected_e).astype(np.float64)
     np.minimum(electrons, profile.full_well_e, out=electrons)
     electrons += rng.normal(0.0, profile.read_noise_e, electrons.shape)
+    if firmware.row_noise_e > 0.0:
+        electrons += rng.normal(0.0, firmware.row_noise_e, (electrons.shape[0], 1))
+    if firmware.column_noise_e > 0.0:
+        electrons += rng.normal(0.0, firmware.column_noise_e, (1, electrons.shape[1]))
     rows, cols = profile.period
     black_dn = np.tile(pr.black_map_dn(profile), (profile.height // rows, profile.width // cols))
     signal_dn = electrons / profile.gain_e_per_dn + black_dn
     np.floor(signal_dn + 0.5, out=signal_dn)
     np.clip(signal_dn, 0, profile.white_level_dn, out=signal_dn)
+    if firmware.active:
+        signal_dn = apply_firmware(signal_dn, firmware, black_dn, profile.period, profile.white_level_dn,
+                                   dark_mean_e / profile.gain_e_per_dn)
     return signal_dn.astype(np.uint16)
 
 
-def frame_info(profile: pr.Profile, scene: str, index: int) -> FrameInfo:
-    """The FrameInfo of frame ``index`` of a burst; frames are one exposure (at least 1 s) apart."""
+def frame_info(profile: pr.Profile, scene: str, index: int, firmware: Firmware = Firmware()) -> FrameInfo:
+    """The FrameInfo of frame ``index`` of a burst; frames are one exposure (at least 1 s) apart. The
+    levels and bit depth are the file's (after ``firmware``)."""
     cfa_channels, channel_names = pr.layout(profile)
     interval_s = max(1, math.ceil(profile.exposure_s))
+    black, white = file_levels(firmware, pr.black_map_dn(profile), float(profile.white_level_dn))
     return FrameInfo(
         path=f"sim:{profile.name}:{scene}#{index}",
         format="sim",
@@ -121,9 +135,9 @@ def frame_info(profile: pr.Profile, scene: str, index: int) -> FrameInfo:
         cfa_pattern=profile.cfa_pattern,
         cfa_channels=cfa_channels,
         channel_names=channel_names,
-        black_level_dn=tuple(tuple(float(v) for v in row) for row in profile.black_level_dn),
-        white_level_dn=float(profile.white_level_dn),
-        bits_per_sample=profile.bits,
+        black_level_dn=tuple(tuple(float(v) for v in row) for row in black),
+        white_level_dn=float(white),
+        bits_per_sample=min(16, profile.bits + int(math.ceil(math.log2(firmware.bit_scale)))),
         iso=float(profile.iso),
         exposure_s=float(profile.exposure_s),
         temperature_c=profile.temperature_c,
@@ -141,9 +155,10 @@ class Burst(Sequence):
     """
 
     def __init__(self, profile: pr.Profile, scene: str, seed: int, light_e: np.ndarray,
-                 dark_e: np.ndarray, factors: np.ndarray):
-        self.profile, self.scene, self.seed = profile, scene, seed
+                 dark_e: np.ndarray, factors: np.ndarray, firmware: Firmware = Firmware()):
+        self.profile, self.scene, self.seed, self.firmware = profile, scene, seed, firmware
         self._light_e, self._dark_e, self._factors = light_e, dark_e, factors
+        self._dark_mean_e = float(np.mean(dark_e))
 
     def __len__(self) -> int:
         return len(self._factors)
@@ -151,8 +166,12 @@ class Burst(Sequence):
     def __getitem__(self, index: int) -> Frame:
         position = range(len(self))[operator.index(index)]
         expected_e = self._light_e * self._factors[position] + self._dark_e
-        pixels = capture(self.profile, expected_e, stream_rng(self.seed, NOISE_STREAM, position))
-        return Frame(info=frame_info(self.profile, self.scene, position), pixels=pixels)
+        if position == self.firmware.dropout_frame:
+            start, stop = self.firmware.dropout_rows
+            expected_e[start:stop] = 0.0
+        pixels = capture(self.profile, expected_e, stream_rng(self.seed, NOISE_STREAM, position), self.firmware,
+                         self._dark_mean_e)
+        return Frame(info=frame_info(self.profile, self.scene, position, self.firmware), pixels=pixels)
 
 
 @dataclass(frozen=True)
@@ -182,6 +201,9 @@ class Truth:
     black_level_dn, white_level_dn, cfa_pattern, exposure_s, iso : as written into every frame.
     scene, scene_params, n_frames, seed : how the burst was made.
     profile : the whole profile.
+    firmware : what the camera's firmware did (:class:`ptc.simulate.firmware.Firmware`, all off by default).
+    file_gain_e_per_dn : electrons per DN of the file, K / (digital gain · bit scale).
+    file_read_noise_dn : read noise in file DN (quantization excluded), before raw NR.
     """
 
     gain_e_per_dn: float
@@ -214,6 +236,9 @@ class Truth:
     n_frames: int
     seed: int
     profile: pr.Profile
+    firmware: Firmware = field(default_factory=Firmware)
+    file_gain_e_per_dn: float = 0.0
+    file_read_noise_dn: float = 0.0
 
     def to_dict(self) -> dict:
         """The truth as plain JSON-ready data (the profile as a nested object)."""
@@ -225,9 +250,10 @@ class Truth:
 
 
 def burst_truth(profile: pr.Profile, scene: str, scene_params: dict, seed: int, drift: float,
-                factors: np.ndarray, pattern: SensorPattern) -> Truth:
+                factors: np.ndarray, pattern: SensorPattern, firmware: Firmware = Firmware()) -> Truth:
     """The :class:`Truth` of a burst made by :func:`simulate_burst`."""
     a, b = pr.normalized_affine(profile)
+    file_gain = profile.gain_e_per_dn / (firmware.digital_gain * firmware.bit_scale)
     return Truth(
         gain_e_per_dn=profile.gain_e_per_dn,
         read_noise_e=profile.read_noise_e,
@@ -259,11 +285,14 @@ def burst_truth(profile: pr.Profile, scene: str, scene_params: dict, seed: int, 
         n_frames=len(factors),
         seed=seed,
         profile=profile,
+        firmware=firmware,
+        file_gain_e_per_dn=file_gain,
+        file_read_noise_dn=profile.read_noise_e / file_gain,
     )
 
 
 def simulate_burst(profile: pr.Profile, scene: str = "ramp", n_frames: int = 16, seed: int = 0,
-                   drift: float = 0.0, **scene_params) -> tuple[Burst, Truth]:
+                   drift: float = 0.0, firmware: Firmware = Firmware(), **scene_params) -> tuple[Burst, Truth]:
     """A lazily generated burst of ``n_frames`` raw frames of a static scene, and its truth.
 
     Parameters
@@ -273,6 +302,7 @@ def simulate_burst(profile: pr.Profile, scene: str = "ramp", n_frames: int = 16,
     n_frames : frames in the burst.
     seed : non-negative integer; the sensor's fixed pattern and every frame derive from it.
     drift : relative sd of the per-frame illumination factor (0 = steady light), at most 0.1.
+    firmware : what the camera does to the ADC's output (:class:`ptc.simulate.firmware.Firmware`).
     **scene_params : passed to the scene, e.g. ``level`` (fraction of the saturation capacity).
 
     Raises
@@ -286,5 +316,5 @@ def simulate_burst(profile: pr.Profile, scene: str = "ramp", n_frames: int = 16,
     pattern = sensor_pattern(profile, seed)
     light_e = scene_electrons(scene, shape, pr.saturation_capacity_e(profile), **scene_params) * (1.0 + pattern.prnu)
     factors = illumination_factors(seed, n_frames, drift)
-    burst = Burst(profile, scene, seed, light_e, dark_electrons(profile, pattern), factors)
-    return burst, burst_truth(profile, scene, scene_params, seed, drift, factors, pattern)
+    burst = Burst(profile, scene, seed, light_e, dark_electrons(profile, pattern), factors, firmware)
+    return burst, burst_truth(profile, scene, scene_params, seed, drift, factors, pattern, firmware)

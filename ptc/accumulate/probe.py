@@ -1,0 +1,290 @@
+"""Per-frame probes of what camera firmware does to a raw, gathered while the frames stream past.
+
+One call per accepted frame (:meth:`FrameProbe.add`, from :class:`ptc.accumulate.burst.BurstAccumulator`),
+vectorised over the frame, memory O(one frame) whatever the number of frames:
+
+* code histograms per CFA position (exact integer counts) of a regular sample of the frame
+  (blocks of whole CFA rows, about ``PROBE_TARGET_PIXELS`` in all): which codes are used;
+* per CFA position, the sums of each plane row and column over ``LINE_SEGMENTS`` segments (exact
+  integers for integer data), taken relative to the first frame's; within cells of consecutive lines
+  and one segment, each frame's mean offset is removed and the residuals' Σ and Σ² over frames kept
+  (float64, a few values per line), with the first frame's sums (to remove illumination drift at the
+  end): temporal row/column noise, measured best in the darker cells of a scene (:mod:`ptc.estimate.rowcol`);
+* the whole-row sums of the first frames (as many as one frame's memory allows,
+  :data:`ROW_RECORD_SHARE`): row bands of a frame that disagree with the rest;
+* for disjoint frame pairs (0, 1), (2, 3), …, per sampled block: sums of the pair difference's square
+  and of its products with same-colour neighbours at lag 1 and at a far lag, along rows and along
+  columns (float64; the difference less its drift, see :func:`pair_products`): the spatial
+  correlation of temporal noise (the fixed pattern cancels in the difference).
+
+The estimate stage turns these into findings (:mod:`ptc.estimate.codes`, :mod:`ptc.estimate.correlation`,
+:mod:`ptc.estimate.rowcol`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Pixels sampled per frame for the code histograms and the neighbour correlations.
+PROBE_TARGET_PIXELS = 1 << 20
+#: Height of a sampled block, in rows of one CFA plane (vertical lags are taken inside a block).
+PROBE_BLOCK_ROWS = 16
+#: The far lag (pixels of one CFA plane) whose correlation is subtracted from the lag-1 one: variance
+#: common to many neighbours (illumination drift on a smooth scene, row or column offsets) is seen at
+#: both lags, a small-kernel filter only at lag 1.
+FAR_LAG = 6
+#: Row sums are kept for this many segments of the row (column sums alike), so row noise can be
+#: measured where the pixels' own noise is least (the darkest part of a scene).
+LINE_SEGMENTS = 8
+#: The per-frame row sums kept (for row bands that disagree) use at most this share of one frame's bytes.
+ROW_RECORD_SHARE = 1.0
+#: The products summed per CFA position: lag 0, then lag 1 and the far lag along rows, then along columns.
+LAGS = ("zero", "row_1", "row_far", "column_1", "column_far")
+
+
+@dataclass
+class ProbeRecord:
+    """What the probes gathered over a burst (plain arrays; see the module).
+
+    period : the CFA period (rows, columns); positions are numbered r·columns + c.
+    histograms : per position, counts of each code (index = code) in the sampled pixels, int64.
+    row_scatter, column_scatter : (n_positions, lines, LINE_SEGMENTS) Σ over frames of the squared
+        deviations of the segment sums' cell residuals from their mean (see the module), rows and
+        columns; row_mean, column_mean : the segment sums' means over frames; segment_pixels : pixels
+        per segment of a row and of a column; n_frames : frames behind them.
+    row_sums : (frames kept, n_positions, plane rows) whole-row sums of the first frames (int64 for
+        integer data); paths of those frames are the burst's first ones.
+    pair_sums : (n_blocks, n_positions, len(LAGS)) products of pair differences summed over pairs and
+        the pixels of each sampled block, and pair_counts the number of products behind each.
+    n_pairs : frame pairs seen.
+    sampled_pixels : pixels in each frame's sample.
+    limits : raw levels (DN) clear of clipping (:func:`probe_limits`).
+    """
+
+    period: tuple[int, int]
+    histograms: list[np.ndarray]
+    row_scatter: np.ndarray
+    column_scatter: np.ndarray
+    row_mean: np.ndarray
+    column_mean: np.ndarray
+    segment_pixels: tuple[int, int]
+    n_frames: int
+    row_sums: np.ndarray
+    pair_sums: np.ndarray
+    pair_counts: np.ndarray
+    n_pairs: int
+    sampled_pixels: int
+    limits: tuple[float, float] = (-np.inf, np.inf)
+
+
+@dataclass
+class FrameProbe:
+    """Accumulates a :class:`ProbeRecord` frame by frame; :meth:`add` is the one per-frame call.
+
+    ``limits`` (DN, raw) bound the pair means whose differences enter the neighbour correlation
+    (:func:`probe_limits`)."""
+
+    period: tuple[int, int]
+    limits: tuple[float, float] = (-np.inf, np.inf)
+    histograms: list[np.ndarray] = field(default_factory=list)
+    lines: LineMoments | None = None
+    rows: list[np.ndarray] = field(default_factory=list)
+    max_rows_kept: int = 0
+    pair_sums: np.ndarray | None = None
+    pair_counts: np.ndarray | None = None
+    n_pairs: int = 0
+    previous: np.ndarray | None = None
+    sampled_pixels: int = 0
+    nonfinite: bool = False
+
+    def add(self, pixels: np.ndarray) -> None:
+        """Probe one frame (2-D, DN). Keeps a reference to every other frame until its pair arrives.
+
+        Float frames with non-finite values end the probing (line sums over missing values would not be
+        comparable between frames): :meth:`record` then returns None."""
+        if self.nonfinite or (pixels.dtype.kind == "f" and not np.isfinite(pixels).all()):
+            self.nonfinite, self.previous = True, None
+            return
+        sample = sampled_blocks(pixels, self.period)
+        self.sampled_pixels = int(sample.size)
+        rows, columns = line_sums(pixels, self.period)
+        if self.lines is None:
+            self.lines = LineMoments(rows, columns)
+            self.max_rows_kept = max(3, int(ROW_RECORD_SHARE * pixels.nbytes // max(rows[..., 0].nbytes, 1)))
+        self.lines.add(rows, columns)
+        if len(self.rows) < self.max_rows_kept:
+            self.rows.append(rows.sum(axis=2))
+        if pixels.dtype.kind in "ui":
+            self._count_codes(sample)
+        if self.previous is None:
+            self.previous = sample
+            return
+        sums, counts = pair_products(sample, self.previous, self.period, self.limits)
+        self.pair_sums = sums if self.pair_sums is None else self.pair_sums + sums
+        self.pair_counts = counts if self.pair_counts is None else self.pair_counts + counts
+        self.n_pairs += 1
+        self.previous = None
+
+    def _count_codes(self, sample: np.ndarray) -> None:
+        rows, cols = self.period
+        for index, (r, c) in enumerate((r, c) for r in range(rows) for c in range(cols)):
+            counts = np.bincount(sample[:, r::rows, c::cols].reshape(-1))
+            if index == len(self.histograms):
+                self.histograms.append(np.zeros(0, dtype=np.int64))
+            total = self.histograms[index]
+            if counts.size > total.size:
+                total = np.concatenate([total, np.zeros(counts.size - total.size, dtype=np.int64)])
+            total[:counts.size] += counts
+            self.histograms[index] = total
+
+    def record(self) -> ProbeRecord | None:
+        """What was gathered so far (None after a float frame with non-finite values)."""
+        if self.nonfinite:
+            return None
+        empty = np.zeros((0, self.period[0] * self.period[1], len(LAGS)))
+        lines = self.lines
+        return ProbeRecord(self.period, list(self.histograms), lines.scatter(0), lines.scatter(1),
+                           lines.mean(0), lines.mean(1), lines.segment_pixels, lines.n_frames, np.asarray(self.rows),
+                           empty if self.pair_sums is None else self.pair_sums,
+                           empty if self.pair_counts is None else self.pair_counts,
+                           self.n_pairs, self.sampled_pixels, self.limits)
+
+
+class LineMoments:
+    """Exact sums over frames of the line sums and of their cell residuals (see the module), rows and columns.
+
+    For integer data everything is integer: a frame's residual in a cell of ``size`` lines is
+    e' = size·D − Σ_cell D with D its line sums less the first frame's, so Σe' and Σe'² are exact
+    int64 (while Σ of each frame's largest e'² stays below 2⁶², else float64 from then on) and the
+    scatter N·Σe'² − (Σe')² is formed in exact integers: the result does not depend on the order of
+    the frames (the first frame's reference cancels exactly).
+    """
+
+    def __init__(self, rows: np.ndarray, columns: np.ndarray):
+        self.first = (rows.copy(), columns.copy())
+        self.integer = rows.dtype.kind in "ui"
+        kind = np.int64 if self.integer else np.float64
+        self.totals = [np.zeros(a.shape, dtype=kind) for a in self.first]
+        shapes = [cell_residuals(np.zeros(a.shape, dtype=kind)).shape for a in self.first]
+        self.sums = [np.zeros(shape, dtype=kind) for shape in shapes]
+        self.squares = [np.zeros(shape, dtype=kind) for shape in shapes]
+        self.load = [0, 0]
+        self.n_frames = 0
+        self.segment_pixels = (columns.shape[1] // LINE_SEGMENTS, rows.shape[1] // LINE_SEGMENTS)
+
+    def add(self, rows: np.ndarray, columns: np.ndarray) -> None:
+        for which, (now, first) in enumerate(zip((rows, columns), self.first)):
+            self.totals[which] += now
+            e = cell_residuals(now - first)
+            self.sums[which] += e
+            if self.integer:
+                peak = int(np.abs(e).max(initial=0)) ** 2
+                self.load[which] += peak
+                if self.load[which] >= 2 ** 62 and self.squares[which].dtype == np.int64:
+                    self.squares[which] = self.squares[which].astype(np.float64)
+                if self.squares[which].dtype == np.float64:
+                    e = e.astype(np.float64)
+            self.squares[which] += e * e
+        self.n_frames += 1
+
+    def scatter(self, which: int) -> np.ndarray:
+        """Per line and segment, Σ over frames of (e − ē)² in (line sum)² units (float64 of exact integers)."""
+        n, sums, squares = self.n_frames, self.sums[which], self.squares[which]
+        size = self.first[which].shape[1] // LINE_SEGMENTS
+        if self.integer and squares.dtype == np.int64:
+            exact = n * squares.astype(object) - sums.astype(object) ** 2
+            return exact.astype(np.float64) / (n * size * size)
+        return (squares - sums.astype(np.float64) ** 2 / n) / (size * size)
+
+    def mean(self, which: int) -> np.ndarray:
+        """The lines' mean sums over frames (float64)."""
+        return self.totals[which] / max(self.n_frames, 1)
+
+
+def cells(lines: np.ndarray) -> np.ndarray:
+    """(positions, lines, segments) → (positions, groups, lines per group, segments), LINE_SEGMENTS groups
+    of consecutive lines (lines beyond the last whole group left out)."""
+    size = lines.shape[1] // LINE_SEGMENTS
+    return lines[:, :size * LINE_SEGMENTS].reshape(lines.shape[0], LINE_SEGMENTS, size, lines.shape[2])
+
+
+def cell_residuals(deviation: np.ndarray) -> np.ndarray:
+    """``size`` × a frame's line sums less the first frame's, less their sum within each cell (size ×
+    the frame's offset removed; integers stay integers); shape (positions, groups·size, segments)."""
+    d = cells(deviation)
+    d = d.shape[2] * d - d.sum(axis=2, keepdims=True)
+    return d.reshape(d.shape[0], -1, d.shape[3])
+
+
+def probe_limits(black_dn: float, white_dn: float) -> tuple[float, float]:
+    """Pair means counted in the neighbour correlation (raw DN): from 2 % of the white level above raw 0
+    (clear of clipping at 0: a pedestal black level lies above it, so darks count) to 90 % of the range
+    above black."""
+    return 0.02 * white_dn, black_dn + 0.9 * (white_dn - black_dn)
+
+
+def sampled_blocks(pixels: np.ndarray, period: tuple[int, int]) -> np.ndarray:
+    """A view (n_blocks, block rows, width) of every k-th block of ``PROBE_BLOCK_ROWS`` CFA rows, k chosen
+    so the blocks hold about ``PROBE_TARGET_PIXELS`` (the whole frame when it is smaller)."""
+    height = PROBE_BLOCK_ROWS * period[0]
+    n_blocks = pixels.shape[0] // height
+    if n_blocks == 0:
+        usable = pixels.shape[0] // period[0] * period[0]
+        return pixels[None, :usable]
+    step = max(1, pixels.size // PROBE_TARGET_PIXELS)
+    return pixels[:n_blocks * height].reshape(n_blocks, height, pixels.shape[1])[::step]
+
+
+def line_sums(pixels: np.ndarray, period: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Per CFA position, the sums of each plane row's and each plane column's ``LINE_SEGMENTS`` segments:
+    arrays (n_positions, plane rows, segments) and (n_positions, plane columns, segments); exact int64 for
+    integer data. Pixels beyond the last whole segment are left out."""
+    rows, cols = period
+    plane_rows, plane_cols = pixels.shape[0] // rows, pixels.shape[1] // cols
+    seg_r, seg_c = plane_rows // LINE_SEGMENTS, plane_cols // LINE_SEGMENTS
+    tiles = pixels[:plane_rows * rows, :plane_cols * cols].reshape(plane_rows, rows, plane_cols, cols)
+    dtype = np.int64 if pixels.dtype.kind in "ui" else np.float64
+    along_rows = tiles[:, :, :seg_c * LINE_SEGMENTS].reshape(plane_rows, rows, LINE_SEGMENTS, seg_c, cols) \
+        .sum(axis=3, dtype=dtype)
+    along_cols = tiles[:seg_r * LINE_SEGMENTS].reshape(LINE_SEGMENTS, seg_r, rows, plane_cols, cols) \
+        .sum(axis=1, dtype=dtype)
+    return (along_rows.transpose(1, 3, 0, 2).reshape(rows * cols, plane_rows, LINE_SEGMENTS),
+            along_cols.transpose(1, 3, 2, 0).reshape(rows * cols, plane_cols, LINE_SEGMENTS))
+
+
+def pair_products(sample: np.ndarray, other: np.ndarray, period: tuple[int, int],
+                  limits: tuple[float, float] = (-np.inf, np.inf)) -> tuple[np.ndarray, np.ndarray]:
+    """Sums per sampled block, CFA position and lag (:data:`LAGS`) of products of the pair difference with
+    itself shifted within the block's plane, and how many products each holds: arrays (n_blocks,
+    n_positions, len(LAGS)).
+
+    Only pixels whose pair mean lies within ``limits`` (DN) count: near a clip point the difference
+    is squeezed, which a drift would turn into a spatial pattern. The difference ``sample − other`` is
+    taken less its block mean and its least-squares line in the pair's sum (illumination drift between
+    the two frames moves each pixel by its signal: on a steep scene that alone would correlate
+    neighbours); the fixed pattern cancels in it.
+    """
+    rows, cols = period
+    shape = (sample.shape[0], rows * cols, len(LAGS))
+    sums, counts = np.zeros(shape), np.zeros(shape)
+    for index, (r, c) in enumerate((r, c) for r in range(rows) for c in range(cols)):
+        a = sample[:, r::rows, c::cols].astype(np.float64)
+        b = other[:, r::rows, c::cols]
+        d, m = a - b, a + b
+        valid = (m > 2.0 * limits[0]) & (m < 2.0 * limits[1])
+        n = np.maximum(valid.sum(axis=(1, 2)), 1)[:, None, None]
+        d = np.where(valid, d - (d * valid).sum(axis=(1, 2), keepdims=True) / n, 0.0)
+        m = np.where(valid, m - (m * valid).sum(axis=(1, 2), keepdims=True) / n, 0.0)
+        norm = np.einsum("ijk,ijk->i", m, m)
+        slope = np.divide(np.einsum("ijk,ijk->i", d, m), norm, out=np.zeros_like(norm), where=norm > 0)
+        d -= slope[:, None, None] * m
+        w = valid.astype(np.float64)
+        pairs = (np.s_[:, :, :], np.s_[:, :, :]), (np.s_[:, :, 1:], np.s_[:, :, :-1]), \
+            (np.s_[:, :, FAR_LAG:], np.s_[:, :, :-FAR_LAG]), (np.s_[:, 1:], np.s_[:, :-1]), \
+            (np.s_[:, FAR_LAG:], np.s_[:, :-FAR_LAG])
+        for lag, (x, y) in enumerate(pairs):
+            sums[:, index, lag] = np.einsum("ijk,ijk->i", d[x], d[y])
+            counts[:, index, lag] = np.einsum("ijk,ijk->i", w[x], w[y])
+    return sums, counts

@@ -1,0 +1,88 @@
+"""Spatially correlated temporal noise: in-camera raw noise reduction and "star eater" filters.
+
+Sensor noise is independent from pixel to pixel. A filter that blends each pixel with its neighbours
+correlates the temporal noise of same-colour neighbours and lowers its variance, which the photon
+transfer method reads as a higher gain. From the pair-difference products of
+:mod:`ptc.accumulate.probe` (the fixed pattern cancels in a difference of two frames):
+
+    excess = ½·[(ρ_row(1) − ρ_row(far)) + (ρ_column(1) − ρ_column(far))]
+
+ρ(lag) the correlation at a lag of same-colour pixels (per sampled block; the median over blocks). Variance common to many neighbours (row or
+column offsets, illumination drift over a smooth scene) correlates the far lag as much as lag 1 and
+cancels; a small-kernel filter correlates lag 1 only. For independent noise the excess is 0 with a
+standard error of about 1/√(products) — the threshold (``min_excess`` and ``z``, both met) was
+calibrated on clean simulated bursts (docs/camera-raws.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ptc.accumulate.probe import FAR_LAG, LAGS, ProbeRecord
+from ptc.core.findings import Finding
+
+
+@dataclass(frozen=True)
+class CorrelationParameters:
+    """Thresholds of the filtered-noise test (recorded in the result).
+
+    min_excess : the neighbour-correlation excess must exceed this …
+    z : … and this many of its standard errors.
+    """
+
+    min_excess: float = 0.02
+    z: float = 6.0
+
+
+@dataclass
+class NeighbourCorrelation:
+    """Per CFA position and over all: the excess neighbour correlation (dimensionless) and its standard error."""
+
+    excess: list[float]
+    stderr: list[float]
+    combined: float
+    combined_stderr: float
+
+
+def neighbour_correlation(probe: ProbeRecord) -> NeighbourCorrelation | None:
+    """The excess correlation of temporal noise between neighbouring same-colour pixels (None without pairs
+    or without temporal noise).
+
+    Computed per sampled block and position; a position's value is the median over its blocks (a
+    frame that differs in a few blocks, e.g. a band without signal, does not pass for filtering), its
+    standard error 1.2533 × the blocks' spread / √blocks (analytic, ≈ 1/√products, with one block).
+    """
+    sums, counts = probe.pair_sums, np.maximum(probe.pair_counts, 1)
+    zero = LAGS.index("zero")
+    if probe.n_pairs == 0 or not np.all(sums[:, :, zero] > 0):
+        return None
+    means = sums / counts
+    rho = means / means[:, :, zero:zero + 1]
+    block = 0.5 * ((rho[..., LAGS.index("row_1")] - rho[..., LAGS.index("row_far")])
+                   + (rho[..., LAGS.index("column_1")] - rho[..., LAGS.index("column_far")]))
+    excess = np.median(block, axis=0)
+    n_blocks = block.shape[0]
+    # each ρ has variance ≈ 1/n for independent noise; the four in the excess are nearly independent
+    analytic = 0.5 * np.sqrt(sum(1.0 / counts[..., LAGS.index(k)].sum(axis=0) for k in LAGS[1:]))
+    spread = 1.2533 * np.std(block, axis=0, ddof=1) / math.sqrt(n_blocks) if n_blocks >= 8 else analytic
+    stderr = np.maximum(spread, analytic)
+    combined = float(np.mean(excess))
+    return NeighbourCorrelation(excess.tolist(), stderr.tolist(), combined,
+                                float(math.sqrt(np.mean(stderr ** 2) / len(stderr))))
+
+
+def filtered_finding(correlation: NeighbourCorrelation | None, params: CorrelationParameters) -> Finding | None:
+    """``noise_filtered`` when the combined excess is above both thresholds, else None."""
+    if correlation is None:
+        return None
+    value, se = correlation.combined, correlation.combined_stderr
+    if value < params.min_excess or value < params.z * se:
+        return None
+    return Finding("noise_filtered",
+                   f"temporal noise of neighbouring same-colour pixels is correlated (excess {value:.3f} ± {se:.3f} "
+                   f"over lag {FAR_LAG}): the raw is noise-filtered; gain and read noise are not sensor figures",
+                   {"excess_correlation": value, "stderr": se, "per_position": correlation.excess,
+                    "threshold": max(params.min_excess, params.z * se)})
