@@ -11,6 +11,7 @@ from ptc.core.atomic import write_atomically
 from ptc.core.errors import InputError
 from ptc.core.printable import printable
 from ptc.simulate import SCENES, load_profile, simulate_burst, write_dng
+from ptc.simulate.firmware import Firmware
 from ptc.simulate.profiles import resized
 
 FRAME_NAME = "frame_{:04d}.dng"
@@ -39,6 +40,19 @@ def prepare_folder(folder: Path, force: bool) -> None:
     folder.mkdir(parents=True, exist_ok=True)
 
 
+def parse_dropout(text: str | None) -> tuple[int | None, tuple[int, int]]:
+    """``FRAME:START:STOP`` as (frame, (start, stop)); (None, (0, 0)) for None."""
+    if text is None:
+        return None, (0, 0)
+    try:
+        frame, start, stop = (int(part) for part in text.split(":"))
+    except ValueError:
+        raise InputError("--dropout", f"{text!r} is not FRAME:START:STOP (three integers)") from None
+    if frame < 0 or not 0 <= start < stop:
+        raise InputError("--dropout", f"{text!r}: need FRAME ≥ 0 and 0 ≤ START < STOP")
+    return frame, (start, stop)
+
+
 def remove_stale_frames(folder: Path, n_frames: int) -> None:
     """Delete ``frame_NNNN.dng`` files an earlier, longer burst left beyond this one's end."""
     for path in folder.glob("frame_[0-9][0-9][0-9][0-9].dng"):
@@ -63,6 +77,24 @@ def remove_stale_frames(folder: Path, n_frames: int) -> None:
                    "(defaults 0.5 and 1.15).")
 @click.option("--drift", type=float, default=0.0, show_default=True,
               help="Relative sd of the per-frame illumination (flicker), recorded in truth.json.")
+@click.option("--black-clip", is_flag=True, help="Camera firmware: subtract black and clip at 0 (black level 0 in the file).")
+@click.option("--lossy", is_flag=True, help="Camera firmware: a lossy tone curve (~700 levels for 14 bits, steps ∝ √level).")
+@click.option("--digital-gain", type=click.FloatRange(min=1.0), default=1.0, show_default=True,
+              help="Camera firmware: multiply the signal above black after the ADC (a digital ISO).")
+@click.option("--raw-nr", type=click.FloatRange(0.0, 1.0), default=0.0, show_default=True,
+              help="Camera firmware: blend each CFA plane with this weight of its 3×3 blur (raw noise reduction).")
+@click.option("--row-noise", type=click.FloatRange(min=0.0), default=0.0, show_default=True,
+              help="Temporal row noise: sd of each row's offset per frame, e-.")
+@click.option("--column-noise", type=click.FloatRange(min=0.0), default=0.0, show_default=True,
+              help="Temporal column noise: sd of each column's offset per frame, e-.")
+@click.option("--bit-scale", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Store the data multiplied by this factor (e.g. 16: 12-bit data in 16 bits).")
+@click.option("--black-clamp", type=click.FloatRange(min=0.0), default=0.0, show_default=True,
+              help="Camera firmware: subtract this fraction of the frame's mean dark signal (re-centred black).")
+@click.option("--white-clip", type=click.IntRange(min=1), default=None,
+              help="Camera firmware: clip the file's values at this DN (below the white level).")
+@click.option("--dropout", default=None, metavar="FRAME:START:STOP",
+              help="In frame FRAME, rows START to STOP (exclusive) carry no signal (only read noise).")
 @click.option("--force", is_flag=True, help="Write into a non-empty folder, replacing earlier frames.")
 @click.option("--sweep", is_flag=True,
               help="An ISO sweep of a camera built on PROFILE (analog gain, a conversion-gain switch at ISO 800, "
@@ -71,8 +103,12 @@ def remove_stale_frames(folder: Path, n_frames: int) -> None:
 @click.option("--isos", default=None, callback=lambda ctx, p, v: parse_isos(v) if v else None, help="With --sweep: comma-separated ISOs [default: 100,200,400,640,800,"
                                             "1600,3200,6400,12800,25600].")
 @handle_errors
-def command(profile, folder, scene, n_frames, seed, width, height, level, drift, force, sweep, isos):
-    """Simulate a raw burst of PROFILE (a shipped name or a JSON file) into a folder of DNGs."""
+def command(profile, folder, scene, n_frames, seed, width, height, level, drift, black_clip, lossy, digital_gain,
+            raw_nr, row_noise, column_noise, bit_scale, black_clamp, white_clip, dropout, force, sweep, isos):
+    """Simulate a raw burst of PROFILE (a shipped name or a JSON file) into a folder of DNGs.
+
+    The firmware options (docs/camera-raws.md) make the raw behave like a camera's; they are recorded
+    in truth.json under ``firmware``."""
     for option, value in (("--width", width), ("--height", height)):
         if value is not None and value < MIN_DNG_SIDE_PX:
             raise InputError(None, f"{option} {value}: LibRaw (and so ptc fit) reads no DNG under {MIN_DNG_SIDE_PX} px "
@@ -91,7 +127,11 @@ def command(profile, folder, scene, n_frames, seed, width, height, level, drift,
         click.echo(f"wrote {written} frames of an ISO sweep ({len(chosen)} ISOs) and truth.json to {folder}")
         return
     scene_params = {} if level is None else {"level": level}
-    frames, truth = simulate_burst(sensor, scene, n_frames, seed, drift, **scene_params)
+    dropout_frame, dropout_rows = parse_dropout(dropout)
+    firmware = Firmware(raw_nr=raw_nr, black_clamp=black_clamp, digital_gain=digital_gain, black_clip=black_clip,
+                        lossy=lossy, bit_scale=bit_scale, white_clip_dn=white_clip, row_noise_e=row_noise,
+                        column_noise_e=column_noise, dropout_frame=dropout_frame, dropout_rows=dropout_rows)
+    frames, truth = simulate_burst(sensor, scene, n_frames, seed, drift, firmware=firmware, **scene_params)
     prepare_folder(folder, force)
     with progress_bar(n_frames, "frame", label="writing") as bar:
         for index, frame in enumerate(frames):

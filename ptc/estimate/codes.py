@@ -224,7 +224,7 @@ def code_verdict(usages: list[CodeUsage], blacks: list[float], white_dn: float, 
         growing += constant
     if multiplier > 1.0:
         findings.append(Finding("digital_gain",
-                                f"only every {multiplier:.4g}th code is used: a digital gain ×{multiplier:.4g} after the "
+                                f"only one code in {multiplier:.4g} is used: a digital gain ×{multiplier:.4g} after the "
                                 f"ADC (gain in file DN is the analog gain's ÷ {multiplier:.4g})",
                                 {"multiplier": multiplier}))
     if growing:
