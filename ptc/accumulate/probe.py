@@ -221,7 +221,9 @@ def cell_residuals(deviation: np.ndarray) -> np.ndarray:
 def probe_limits(black_dn: float, white_dn: float) -> tuple[float, float]:
     """Pair means counted in the neighbour correlation (raw DN): from 2 % of the white level above raw 0
     (clear of clipping at 0: a pedestal black level lies above it, so darks count) to 90 % of the range
-    above black."""
+    above black; unbounded for data without a finite white level (float data)."""
+    if not np.isfinite(white_dn):
+        return -np.inf, np.inf
     return 0.02 * white_dn, black_dn + 0.9 * (white_dn - black_dn)
 
 

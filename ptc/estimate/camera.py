@@ -142,6 +142,8 @@ def line_figures(burst: BurstStatistics, channel_gains: dict[str, float], gain_e
                                 info.period[1])}
     summary, channels, findings = {}, {name: {} for name in channel_gains}, []
     for key, (noise, sharing) in lines.items():
+        if not np.isfinite(noise.variance_dn2).all():
+            continue  # no cell clear of clipping: not measured
         variance = float(np.mean(noise.variance_dn2))
         stderr = float(math.sqrt(np.mean(noise.stderr_dn2 ** 2) / sharing))
         summary[key] = estimate(key, *noise_e(variance, stderr, gain_e_per_dn))
