@@ -142,9 +142,8 @@ class BurstPart:
 
     moments : their per-pixel sums (merge only exact ones: float moments do not merge bit-exactly).
     signals, paths : per frame, in arrival order, as in :class:`BurstAccumulator`.
-    probe : the camera-raw probes of these frames (:mod:`ptc.accumulate.probe`); parts' probes do not
-        merge (line sums are relative to each part's first frame), so a merged part has none and its
-        result no camera-raw findings.
+    probe : the camera-raw probes of these frames (:mod:`ptc.accumulate.probe`), relative to the burst's
+        first frame, so they merge exactly too.
 
     Parts merged in frame order give the burst's statistics bit for bit, whatever the split: the sums
     are exact integers and the per-frame lists are concatenated in order.
@@ -162,7 +161,7 @@ class BurstPart:
         if not isinstance(self.moments, ExactMoments) or not isinstance(later.moments, ExactMoments):
             raise ValueError("only exact (integer) moments merge bit-exactly")
         self.moments.merge(later.moments)
-        self.probe = None
+        self.probe = None if self.probe is None or later.probe is None else self.probe.merge(later.probe)
         self.signals += later.signals
         self.paths += later.paths
         return self
@@ -215,7 +214,7 @@ class BurstAccumulator:
         accumulator = cls(on_frame, on_reject, head.params)
         accumulator.first, accumulator.reference, accumulator.first_signal = head.first, head.reference, head.first_signal
         accumulator.moments = moments_for(head.first.pixels)
-        accumulator.probe = new_probe(head.first.info)
+        accumulator.probe = new_probe(head.first)
         if with_first:
             accumulator._add_pixels(head.first.pixels)
             accumulator.probe.add(head.first.pixels)
@@ -245,7 +244,7 @@ class BurstAccumulator:
                 self.reference = drift_reference(frame, self.params)
                 signal = self.first_signal = channel_signal(frame, self.reference)
                 self.moments = moments_for(frame.pixels)
-                self.probe = new_probe(frame.info)
+                self.probe = new_probe(frame)
                 self.first = frame
             else:
                 check_compatible(self.first, frame)
@@ -301,9 +300,10 @@ def burst_statistics(head: BurstHead, part: BurstPart) -> BurstStatistics:
                            None if part.probe is None else part.probe.record())
 
 
-def new_probe(info: FrameInfo) -> FrameProbe:
-    """The camera-raw probe of a burst whose first frame is described by ``info``."""
-    return FrameProbe(info.period, probe_limits(float(np.max(info.black_level_dn)), info.white_level_dn))
+def new_probe(first: Frame) -> FrameProbe:
+    """The camera-raw probe of a burst whose first frame is ``first``."""
+    info = first.info
+    return FrameProbe(first.pixels, info.period, probe_limits(float(np.max(info.black_level_dn)), info.white_level_dn))
 
 
 def accumulate(frames: Iterable[Frame], on_frame: Callable[[Frame], None] | None = None,

@@ -12,10 +12,10 @@ vectorised over the frame, memory O(one frame) whatever the number of frames:
   end): temporal row/column noise, measured best in the darker cells of a scene (:mod:`ptc.estimate.rowcol`);
 * the whole-row sums of the first frames (as many as one frame's memory allows,
   :data:`ROW_RECORD_SHARE`): row bands of a frame that disagree with the rest;
-* for disjoint frame pairs (0, 1), (2, 3), …, per sampled block: sums of the pair difference's square
-  and of its products with same-colour neighbours at lag 1 and at a far lag, along rows and along
-  columns (float64; the difference less its drift, see :func:`pair_products`): the spatial
-  correlation of temporal noise (the fixed pattern cancels in the difference).
+* for each frame but the first, per sampled block: sums of its difference from the first frame squared
+  and multiplied with same-colour neighbours at lag 1 and at a far lag, along rows and along columns
+  (float64 per frame, summed at the end in frame order; the difference less its drift, see
+  :func:`pair_products`): the spatial correlation of temporal noise (the fixed pattern cancels).
 
 The estimate stage turns these into findings (:mod:`ptc.estimate.codes`, :mod:`ptc.estimate.correlation`,
 :mod:`ptc.estimate.rowcol`).
@@ -23,7 +23,7 @@ The estimate stage turns these into findings (:mod:`ptc.estimate.codes`, :mod:`p
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -56,9 +56,9 @@ class ProbeRecord:
         per segment of a row and of a column; n_frames : frames behind them.
     row_sums : (frames kept, n_positions, plane rows) whole-row sums of the first frames (int64 for
         integer data); paths of those frames are the burst's first ones.
-    pair_sums : (n_blocks, n_positions, len(LAGS)) products of pair differences summed over pairs and
-        the pixels of each sampled block, and pair_counts the number of products behind each.
-    n_pairs : frame pairs seen.
+    pair_sums : (n_blocks, n_positions, len(LAGS)) products of the differences from the first frame,
+        summed over frames and the pixels of each sampled block, and pair_counts the number of products.
+    n_pairs : differences (frames) behind them.
     sampled_pixels : pixels in each frame's sample.
     limits : raw levels (DN) clear of clipping (:func:`probe_limits`).
     """
@@ -79,77 +79,85 @@ class ProbeRecord:
     limits: tuple[float, float] = (-np.inf, np.inf)
 
 
-@dataclass
 class FrameProbe:
     """Accumulates a :class:`ProbeRecord` frame by frame; :meth:`add` is the one per-frame call.
 
+    ``reference`` is the burst's first frame (every part of a burst accumulated apart shares it, so
+    parts :meth:`merge` exactly: integer sums add, per-frame records concatenate in frame order).
     ``limits`` (DN, raw) bound the pair means whose differences enter the neighbour correlation
-    (:func:`probe_limits`)."""
+    (:func:`probe_limits`). The per-frame records (whole-row sums, neighbour products) are kept for the
+    first frames only, as many as one frame's bytes allow (``ROW_RECORD_SHARE``).
+    """
 
-    period: tuple[int, int]
-    limits: tuple[float, float] = (-np.inf, np.inf)
-    histograms: list[np.ndarray] = field(default_factory=list)
-    lines: LineMoments | None = None
-    rows: list[np.ndarray] = field(default_factory=list)
-    max_rows_kept: int = 0
-    pair_sums: np.ndarray | None = None
-    pair_counts: np.ndarray | None = None
-    n_pairs: int = 0
-    previous: np.ndarray | None = None
-    sampled_pixels: int = 0
-    nonfinite: bool = False
+    def __init__(self, reference: np.ndarray, period: tuple[int, int],
+                 limits: tuple[float, float] = (-np.inf, np.inf)):
+        self.period, self.limits = period, limits
+        self.nonfinite = reference.dtype.kind == "f" and not np.isfinite(reference).all()
+        self.reference = reference
+        self.reference_sample = sampled_blocks(reference, period)
+        self.sampled_pixels = int(self.reference_sample.size)
+        self.histograms: list[np.ndarray] = []
+        rows, columns = line_sums(reference, period)
+        self.lines = LineMoments(rows, columns)
+        self.max_records = max(3, int(ROW_RECORD_SHARE * reference.nbytes // max(rows[..., 0].nbytes, 1)))
+        self.rows: list[np.ndarray] = []
+        self.products: list[tuple[np.ndarray, np.ndarray]] = []
 
     def add(self, pixels: np.ndarray) -> None:
-        """Probe one frame (2-D, DN). Keeps a reference to every other frame until its pair arrives.
+        """Probe one frame (2-D, DN).
 
         Float frames with non-finite values end the probing (line sums over missing values would not be
         comparable between frames): :meth:`record` then returns None."""
         if self.nonfinite or (pixels.dtype.kind == "f" and not np.isfinite(pixels).all()):
-            self.nonfinite, self.previous = True, None
+            self.nonfinite = True
             return
         sample = sampled_blocks(pixels, self.period)
-        self.sampled_pixels = int(sample.size)
         rows, columns = line_sums(pixels, self.period)
-        if self.lines is None:
-            self.lines = LineMoments(rows, columns)
-            self.max_rows_kept = max(3, int(ROW_RECORD_SHARE * pixels.nbytes // max(rows[..., 0].nbytes, 1)))
         self.lines.add(rows, columns)
-        if len(self.rows) < self.max_rows_kept:
+        if len(self.rows) < self.max_records:
             self.rows.append(rows.sum(axis=2))
         if pixels.dtype.kind in "ui":
             self._count_codes(sample)
-        if self.previous is None:
-            self.previous = sample
-            return
-        sums, counts = pair_products(sample, self.previous, self.period, self.limits)
-        self.pair_sums = sums if self.pair_sums is None else self.pair_sums + sums
-        self.pair_counts = counts if self.pair_counts is None else self.pair_counts + counts
-        self.n_pairs += 1
-        self.previous = None
+        if pixels is not self.reference and len(self.products) < self.max_records:
+            self.products.append(pair_products(sample, self.reference_sample, self.period, self.limits))
+
+    def merge(self, later: FrameProbe) -> FrameProbe:
+        """Fold the probe of the frames that follow into this one (exact); returns self."""
+        self.nonfinite |= later.nonfinite
+        for index, counts in enumerate(later.histograms):
+            self._add_counts(index, counts)
+        self.lines.merge(later.lines)
+        self.rows = (self.rows + later.rows)[:self.max_records]
+        self.products = (self.products + later.products)[:self.max_records]
+        return self
 
     def _count_codes(self, sample: np.ndarray) -> None:
         rows, cols = self.period
         for index, (r, c) in enumerate((r, c) for r in range(rows) for c in range(cols)):
-            counts = np.bincount(sample[:, r::rows, c::cols].reshape(-1))
-            if index == len(self.histograms):
-                self.histograms.append(np.zeros(0, dtype=np.int64))
-            total = self.histograms[index]
-            if counts.size > total.size:
-                total = np.concatenate([total, np.zeros(counts.size - total.size, dtype=np.int64)])
-            total[:counts.size] += counts
-            self.histograms[index] = total
+            self._add_counts(index, np.bincount(sample[:, r::rows, c::cols].reshape(-1)))
+
+    def _add_counts(self, index: int, counts: np.ndarray) -> None:
+        if index == len(self.histograms):
+            self.histograms.append(np.zeros(0, dtype=np.int64))
+        total = self.histograms[index]
+        if counts.size > total.size:
+            total = np.concatenate([total, np.zeros(counts.size - total.size, dtype=np.int64)])
+        total[:counts.size] += counts
+        self.histograms[index] = total
 
     def record(self) -> ProbeRecord | None:
         """What was gathered so far (None after a float frame with non-finite values)."""
-        if self.nonfinite:
+        if self.nonfinite or self.lines.n_frames == 0:
             return None
-        empty = np.zeros((0, self.period[0] * self.period[1], len(LAGS)))
         lines = self.lines
+        if self.products:
+            sums = np.sum([s for s, _ in self.products], axis=0)
+            counts = np.sum([c for _, c in self.products], axis=0)
+        else:
+            sums = counts = np.zeros((0, self.period[0] * self.period[1], len(LAGS)))
         return ProbeRecord(self.period, list(self.histograms), lines.scatter(0), lines.scatter(1),
                            lines.mean(0), lines.mean(1), lines.segment_pixels, lines.n_frames, np.asarray(self.rows),
-                           empty if self.pair_sums is None else self.pair_sums,
-                           empty if self.pair_counts is None else self.pair_counts,
-                           self.n_pairs, self.sampled_pixels, self.limits)
+                           sums, counts, len(self.products), self.sampled_pixels, self.limits)
 
 
 class LineMoments:
@@ -188,6 +196,17 @@ class LineMoments:
                     e = e.astype(np.float64)
             self.squares[which] += e * e
         self.n_frames += 1
+
+    def merge(self, later: LineMoments) -> None:
+        """Add the sums of a probe sharing this one's reference frame (exact for integer data)."""
+        for which in (0, 1):
+            self.totals[which] += later.totals[which]
+            self.sums[which] += later.sums[which]
+            if later.squares[which].dtype != self.squares[which].dtype:
+                self.squares[which] = self.squares[which].astype(np.float64)
+            self.squares[which] += later.squares[which]
+            self.load[which] += later.load[which]
+        self.n_frames += later.n_frames
 
     def scatter(self, which: int) -> np.ndarray:
         """Per line and segment, Σ over frames of (e − ē)² in (line sum)² units (float64 of exact integers)."""
