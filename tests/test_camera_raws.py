@@ -201,3 +201,56 @@ def test_truth_records_the_firmware():
     data = truth.to_dict()
     assert data["firmware"]["digital_gain"] == 2.0 and data["file_gain_e_per_dn"] == pytest.approx(3.0)
     assert np.isfinite(data["file_read_noise_dn"])
+
+
+# --- dark and bias sets: clipped black, clamped black (ptc.characterize.calsets) ----------------------
+
+def _group(kind, profile, n_frames, seed, firmware):
+    from ptc.characterize.calsets import FrameGroup
+    from ptc.simulate.capture import Burst, dark_electrons, frame_info, sensor_pattern
+    pattern = sensor_pattern(profile, 0)
+    burst = Burst(profile, "dark", seed, np.zeros((profile.height, profile.width)), dark_electrons(profile, pattern),
+                  np.ones(n_frames), firmware)
+    infos = tuple(frame_info(profile, "dark", i, firmware) for i in range(n_frames))
+    return FrameGroup(kind, infos, lambda: (f.pixels for f in burst))
+
+
+@pytest.mark.parametrize("read_noise_e", [3.0, 6.0])
+def test_clipped_black_bias_read_noise_within_5_percent(read_noise_e):
+    from ptc.characterize.calsets import characterize_groups
+    from ptc.core.results import Estimate
+    profile = replace(resized(load_profile("fullframe-base"), 320, 240), read_noise_e=read_noise_e, exposure_s=1e-4)
+    bias = _group("bias", profile, 8, 5, Firmware(black_clip=True))
+    sets = characterize_groups([], [], [bias], Estimate(6.0, 0.006, "e-/DN"))
+    assert "black_clipped" in [f["code"] for f in sets.findings]
+    rn = sets.summary["dark_read_noise_e"]
+    assert _close(rn.value, read_noise_e, 0.05) and "censored_model" in rn.flags
+
+
+def test_clamped_black_over_a_dark_series_is_named_and_no_dark_current_from_means():
+    from ptc.characterize.calsets import characterize_groups
+    from ptc.core.results import Estimate
+    base = replace(resized(load_profile("fullframe-base"), 320, 240), dark_current_e_per_s=20.0, dsnu_fraction=0.1)
+    darks = [_group("dark", replace(base, exposure_s=t), 4, 10 + i, Firmware(black_clamp=1.2))
+             for i, t in enumerate((1.0, 10.0, 30.0))]
+    sets = characterize_groups(darks, [], [], Estimate(6.0, 0.006, "e-/DN"))
+    assert "black_clamped" in [f["code"] for f in sets.findings]
+    current = sets.summary["dark_current_e_per_s"]
+    assert math.isnan(current.value) and "withheld_black_clamped" in current.flags
+    clean = characterize_groups([_group("dark", replace(base, exposure_s=t), 4, 10 + i, Firmware())
+                                 for i, t in enumerate((1.0, 10.0, 30.0))], [], [], Estimate(6.0, 0.006, "e-/DN"))
+    assert clean.findings == [] and _close(clean.summary["dark_current_e_per_s"].value, 20.0, 0.05)
+
+
+def test_band_frames_named_when_most_frames_lack_the_signal():
+    """As in the real ASI120 darks: 3 of 5 frames have bottom rows without dark signal; those are named."""
+    profile = replace(resized(load_profile("fullframe-base"), 320, 240), dark_current_e_per_s=200.0, exposure_s=10.0)
+    frames = []
+    for i in range(5):
+        burst, _ = simulate_burst(profile, "ramp", 5, 7,
+                                  firmware=Firmware(dropout_frame=i if i % 2 == 0 else None, dropout_rows=(200, 240)))
+        frames.append(burst[i])
+    result = characterize_frames(frames, STATIC)
+    finding = _finding(result, "frame_inconsistent")
+    assert sorted(b["frame"] for b in finding["evidence"]["bands"]) == [0, 2, 4]
+    assert result.inputs["n_frames"] == 2

@@ -283,9 +283,9 @@ def pair_products(sample: np.ndarray, other: np.ndarray, period: tuple[int, int]
 
     Only pixels whose pair mean lies within ``limits`` (DN) count: near a clip point the difference
     is squeezed, which a drift would turn into a spatial pattern. The difference ``sample − other`` is
-    taken less its block mean and its least-squares line in the pair's sum (illumination drift between
-    the two frames moves each pixel by its signal: on a steep scene that alone would correlate
-    neighbours); the fixed pattern cancels in it.
+    taken less, row by row, its mean and its least-squares line in the pair's sum (illumination drift
+    between the two frames, and a rolling shutter's flicker bands, move each row by its signal: on a
+    steep scene that alone would correlate neighbours); the fixed pattern cancels in it.
     """
     rows, cols = period
     shape = (sample.shape[0], rows * cols, len(LAGS))
@@ -295,12 +295,16 @@ def pair_products(sample: np.ndarray, other: np.ndarray, period: tuple[int, int]
         b = other[:, r::rows, c::cols]
         d, m = a - b, a + b
         valid = (m > 2.0 * limits[0]) & (m < 2.0 * limits[1])
-        n = np.maximum(valid.sum(axis=(1, 2)), 1)[:, None, None]
-        d = np.where(valid, d - (d * valid).sum(axis=(1, 2), keepdims=True) / n, 0.0)
-        m = np.where(valid, m - (m * valid).sum(axis=(1, 2), keepdims=True) / n, 0.0)
-        norm = np.einsum("ijk,ijk->i", m, m)
-        slope = np.divide(np.einsum("ijk,ijk->i", d, m), norm, out=np.zeros_like(norm), where=norm > 0)
-        d -= slope[:, None, None] * m
+        w = valid.astype(np.float64)
+        d, m = d * w, m * w
+        # per row of each block: the difference less its least-squares line in the pair's sum (drift,
+        # and row-wise flicker bands of a rolling shutter, move a row by its signal)
+        n = np.maximum(w.sum(axis=2, keepdims=True), 1.0)
+        d = np.where(valid, d - d.sum(axis=2, keepdims=True) / n, 0.0)
+        m = np.where(valid, m - m.sum(axis=2, keepdims=True) / n, 0.0)
+        norm = np.sum(m * m, axis=2, keepdims=True)
+        slope = np.divide(np.sum(d * m, axis=2, keepdims=True), norm, out=np.zeros_like(norm), where=norm > 0)
+        d -= slope * m
         w = valid.astype(np.float64)
         pairs = (np.s_[:, :, :], np.s_[:, :, :]), (np.s_[:, :, 1:], np.s_[:, :, :-1]), \
             (np.s_[:, :, FAR_LAG:], np.s_[:, :, :-FAR_LAG]), (np.s_[:, 1:], np.s_[:, :-1]), \

@@ -56,10 +56,12 @@ from ptc.characterize.series import (
 )
 from ptc.core.cfa import channel_positions
 from ptc.core.errors import InputError
+from ptc.core.findings import Finding
 from ptc.core.frame import FrameInfo
 from ptc.core.quantities import DSNU_SPLIT_KEYS, PRNU_SPLIT_KEYS
 from ptc.core.quantization import noise_without_quantization_dn
 from ptc.core.results import Estimate, FitResult, estimate
+from ptc.estimate.censored import latent_normal, latent_variance_slope
 from ptc.estimate.defects import DEAD, GOOD, HOT, DefectParameters, Defects, defect_table, find_defects
 from ptc.estimate.fit import misfit_scale, point_variance, propagate, weighted_line
 from ptc.estimate.nonuniformity import VarianceSplit, pooled, split_variance
@@ -151,6 +153,7 @@ class CalibrationSets:
     defect_mask: np.ndarray | None = None
     defects: list[dict] = field(default_factory=list)
     prnu_maps: dict | None = None  # block maps of the flat's response for the report (ptc.estimate.pixel_maps.prnu_maps)
+    findings: list[dict] = field(default_factory=list)  # camera-raw findings of the sets (inputs.findings)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -521,6 +524,7 @@ class _Record:
         self.checks: list[dict] = []
         self.inputs: dict = {}
         self.prnu_maps: dict | None = None
+        self.findings: list[dict] = []  # camera-raw findings (ptc.core.findings), JSON form
 
     def put(self, key: str, combined: Estimate, per_channel: dict[str, Estimate] | None = None) -> None:
         """Store a figure and, when given, its per-channel values."""
@@ -623,7 +627,7 @@ def characterize_groups(darks: list[FrameGroup], flats: list[FrameGroup], bias: 
     record.inputs["stderr_methods"] = stderr_methods(params.series)
     return CalibrationSets(record.summary, record.channels, record.inputs,
                            {"ran": record.ran, "skipped": record.skipped, "checks": record.checks},
-                           asdict(params), mask if found else None, found, record.prnu_maps)
+                           asdict(params), mask if found else None, found, record.prnu_maps, findings=record.findings)
 
 
 def defect_stages(record: _Record, main: list[Reduced], bias: Reduced | None, flat: Reduced | None,
@@ -685,6 +689,12 @@ def read_noise_stage(record: _Record, bias: Reduced | None, main: list[Reduced],
                                         else ["from_shortest_darks", "includes_dark_shot_noise"])
     channels, total = zero_exposure_variance(points, keep, slices, params.series.fit.misfit_sigma)
     quantization_dn2 = max(r.stats.quantization_variance_dn2 for r in points)
+    clipped = clipped_black(min(points, key=lambda r: r.group.exposure_s), keep, slices, quantization_dn2,
+                            list(record.channels))
+    if clipped is not None:
+        channels, total, finding = clipped
+        flags = flags + ["censored_model"]
+        record.findings.append(finding.to_dict())
     figures = read_noise(*total, gain, flags, quantization_dn2)
     for key, combined in figures.items():
         record.put(key, combined, {n: read_noise(*c, gain, flags, quantization_dn2)[key]
@@ -698,6 +708,48 @@ def read_noise_stage(record: _Record, bias: Reduced | None, main: list[Reduced],
         if not check["agrees"]:
             for e in figures.values():
                 e.flags.append("disagrees_with_burst_intercept")
+
+
+#: A channel whose mean lies within this many temporal σ of a black level of 0 reaches the clip at 0.
+CLIPPED_BLACK_SIGMA = 3.0
+
+
+def clipped_black(reduced: Reduced, keep: np.ndarray, slices, quantization_dn2: float, names: list[str]):
+    """Read-noise variances of frames clipped at black, from a censored-normal model, or None.
+
+    The frames are clipped when their black level is 0 (black subtracted in the camera) and a channel's
+    mean comes within ``CLIPPED_BLACK_SIGMA`` temporal σ of it: the plain variance of max(round(X), 0)
+    is then far below σ² (0.34 σ² at μ = 0). Per channel the mean of the pixel means and the mean
+    variance are solved for the latent (μ, σ) (:func:`ptc.estimate.censored.latent_normal`, rounding
+    steps of √(12 q)); σ² + q replaces the variance (so √(· − q) is σ) and its error is carried
+    through d(σ²)/d(variance). Returns (channels, total, finding) in :func:`zero_exposure_variance`'s shape.
+    """
+    info = reduced.group.infos[0]
+    if max(max(row) for row in info.black_level_dn) > 0.5:
+        return None
+    means, counts = channel_means(reduced.stats.mean_image, keep, slices)
+    variances, _ = pooled_variance(reduced, keep, slices)
+    if not np.any(means < CLIPPED_BLACK_SIGMA * np.sqrt(np.maximum(variances, quantization_dn2))):
+        return None
+    step = math.sqrt(12.0 * quantization_dn2) if quantization_dn2 > 0 else 1.0
+    n = int(np.count_nonzero(keep)) / max(len(means), 1)
+    channels, evidence = [], {"channels": names, "mean_dn": [], "latent_sigma_dn": [], "clipped_share": []}
+    for mean, variance in zip(means, variances):
+        mu, sigma, share = latent_normal(float(mean), float(variance), 0.0, step)
+        se = float(point_variance(np.zeros(1), n, reduced.stats.n_frames, 0.0, float(variance))[0]) ** 0.5
+        slope = latent_variance_slope(float(mean), float(variance), 0.0, step)
+        channels.append((sigma * sigma + quantization_dn2, abs(slope) * se))
+        evidence["mean_dn"].append(float(mean))
+        evidence["latent_sigma_dn"].append(sigma)
+        evidence["clipped_share"].append(share)
+    weights = counts / counts.sum()
+    total = (float(np.sum(weights * [v for v, _ in channels])),
+             float(math.sqrt(np.sum((weights * [e for _, e in channels]) ** 2))))
+    finding = Finding("black_clipped", f"{reduced.group.label}: black level 0 with the channels' means "
+                                       f"{', '.join(f'{m:.2f}' for m in evidence['mean_dn'])} DN, "
+                                       f"{100 * max(evidence['clipped_share']):.3g} % of the values at 0: read noise "
+                                       f"from a censored-normal model", evidence)
+    return channels, total, finding
 
 
 def dark_current_stages(record: _Record, clusters: list[list[Reduced]], main: list[Reduced], bias: Reduced | None,
@@ -727,9 +779,17 @@ def dark_current_stages(record: _Record, clusters: list[list[Reduced]], main: li
     if main_current is None:
         record.skip("dark_current", "no dark-current slope with one exposure time")
     else:
-        record.put("dark_current_e_per_s", main_current)
         in_dn = mean_slope_dark_current(main, keep, slices, Estimate(1.0, 0.0, "e-/DN"), misfit)
-        record.put("dark_current_dn_per_s", estimate("dark_current_dn_per_s", in_dn.value, in_dn.stderr))
+        dn_current = estimate("dark_current_dn_per_s", in_dn.value, in_dn.stderr)
+        variance_dn = variance_slope_dark_current(main, keep, slices, Estimate(1.0, 0.0, "e-/DN"), misfit)
+        clamped = clamped_series(in_dn, variance_dn, params.series.disagreement_sigma)
+        if clamped is not None:
+            record.findings.append(clamped.to_dict())
+            for e in (main_current, dn_current):
+                e.value, e.stderr = math.nan, math.nan
+                e.flags.append("withheld_black_clamped")
+        record.put("dark_current_e_per_s", main_current)
+        record.put("dark_current_dn_per_s", dn_current)
         record.ran.append("dark_current")
         record.checks.append(z_check("dark_current_mean_vs_variance_slope", main_current,
                                      variance_slope_dark_current(main, keep, slices, gain, misfit),
@@ -744,6 +804,19 @@ def dark_current_stages(record: _Record, clusters: list[list[Reduced]], main: li
     record.put("dark_current_doubling_c", doubling_temperature(np.array([t for t, _ in warm]), [c for _, c in warm],
                                                                misfit))
     record.ran.append("dark_current_doubling")
+
+
+def clamped_series(mean_slope: Estimate, variance_slope: Estimate, sigma: float) -> Finding | None:
+    """``black_clamped`` when over the dark series the mean falls (slope below −``sigma`` errors, DN/s)
+    while the variance rises (above +``sigma`` errors, DN²/s): dark current only adds to both, so the
+    camera re-centres black and the means are not signal."""
+    if not (mean_slope.value < -sigma * mean_slope.stderr and variance_slope.value > sigma * variance_slope.stderr):
+        return None
+    return Finding("black_clamped", f"over the darks the mean falls ({mean_slope.value:.3g} ± {mean_slope.stderr:.2g} DN/s) "
+                                    f"while the variance rises ({variance_slope.value:.3g} ± {variance_slope.stderr:.2g} "
+                                    f"DN²/s): the camera clamps black; no dark current from the means",
+                   {"mean_slope_dn_per_s": mean_slope.value, "mean_slope_stderr": mean_slope.stderr,
+                    "variance_slope_dn2_per_s": variance_slope.value, "variance_slope_stderr": variance_slope.stderr})
 
 
 def temperature(cluster: list[Reduced]) -> float | None:
@@ -797,6 +870,7 @@ def merge_into(result: FitResult, sets: CalibrationSets) -> FitResult:
     for channel in result.channels:
         channel.estimates.update(sets.channels.get(channel.name, {}))
     result.inputs["calibration_sets"] = sets.inputs
+    result.inputs.setdefault("findings", []).extend(sets.findings)
     result.parameters["calibration_sets"] = sets.parameters
     mine = set(sets.stages["ran"]) | {s["stage"] for s in sets.stages["skipped"]}
     result.stages["ran"] = result.stages["ran"] + sets.stages["ran"]

@@ -148,7 +148,8 @@ def line_finding(code: str, what: str, variance_dn2: float, stderr_dn2: float, g
 
 def inconsistent_bands(probe: ProbeRecord, paths: list[str], params: RowColumnParameters) -> list[dict]:
     """Row bands of single frames that disagree with the burst: [{frame, path, rows (start, stop),
-    deviation_sigma}], rows in frame coordinates. Looks at the frames whose row sums the probe kept (the
+    deviation_sigma, band_mean_dn, others_mean_dn}], rows in frame coordinates, the band's mean raw level
+    in that frame and in the frames not named (:func:`odd_frames`). Looks at the frames whose row sums the probe kept (the
     first ones, as many as one frame's memory holds)."""
     whole_rows = probe.row_sums
     n_frames = whole_rows.shape[0]
@@ -168,13 +169,31 @@ def inconsistent_bands(probe: ProbeRecord, paths: list[str], params: RowColumnPa
         z /= math.sqrt(whole_rows.shape[1])
         keep = np.abs(z) <= params.band_z
         keep[keep.sum(axis=1) < 3] = True
+    flagged = np.abs(z) > params.band_z
     bands = []
-    for f in range(n_frames):
-        for start, stop in runs(np.abs(z[f]) > params.band_z):
-            if stop - start >= params.band_rows:
-                bands.append({"frame": f, "path": paths[f], "rows": [start * probe.period[0], stop * probe.period[0]],
-                              "deviation_sigma": float(np.mean(z[f, start:stop]))})
+    for start, stop in runs(flagged.any(axis=0)):
+        if stop - start < params.band_rows:
+            continue
+        pixels = (stop - start) * whole_rows.shape[1] * probe.segment_pixels[0] * probe.row_scatter.shape[2]
+        level = whole_rows[:, :, start:stop].sum(axis=(1, 2)).astype(np.float64) / max(pixels, 1)
+        odd = odd_frames(level)
+        others = float(np.mean(np.delete(level, odd)))
+        for f in odd:
+            bands.append({"frame": int(f), "path": paths[f], "rows": [start * probe.period[0], stop * probe.period[0]],
+                          "deviation_sigma": float(np.mean(z[f, start:stop])), "band_mean_dn": float(level[f]),
+                          "others_mean_dn": others})
     return bands
+
+
+def odd_frames(level: np.ndarray) -> list[int]:
+    """Of the frames' levels in a band that disagrees, the frames that are wrong: the frames are split
+    at the largest gap between their sorted levels; the lower group lacks signal (signal only adds: a
+    readout that loses charge or dark signal leaves a deficit) and is named — unless the higher group
+    is a single frame among four or more (one frame's excess: a light leak, a satellite), named instead."""
+    order = np.argsort(level, kind="stable")
+    cut = int(np.argmax(np.diff(level[order]))) + 1
+    low, high = order[:cut], order[cut:]
+    return sorted((high if len(high) == 1 and len(level) >= 4 else low).tolist())
 
 
 def runs(flags: np.ndarray) -> list[tuple[int, int]]:
