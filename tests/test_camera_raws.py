@@ -79,7 +79,7 @@ def test_lossy_curve_gain_within_1_5_percent_and_missing_codes():
     assert 650 <= len(levels) <= 750  # Nikon-style: ~700 codes for 14 bits
     for name, seed in (("fullframe-base", 1), ("phone-base", 2)):
         result, truth = _run(name, Firmware(lossy=True), seed=seed)
-        assert "missing_codes" in _codes(result), name
+        assert "missing_codes" in _codes(result) and "black_clipped" not in _codes(result), name
         steps = _finding(result, "missing_codes")["evidence"]["step_dn"][0]
         assert steps[-1] > 3 * steps[0]  # the step grows with level
         assert _close(result.summary["gain_e_per_dn"].value, truth.gain_e_per_dn, 0.015), name
@@ -116,6 +116,7 @@ def test_bit_depth_scaling_found_gain_in_file_and_native_units(name, factor):
 def test_raw_noise_reduction_is_named_and_figures_disowned(name, weight, n_frames):
     result, _ = _run(name, Firmware(raw_nr=weight), n_frames=n_frames, size=(320, 240))
     assert "noise_filtered" in _codes(result)
+    assert not {"digital_gain", "missing_codes", "black_clipped"} & set(_codes(result))  # filtering is not those
     assert "not_sensor_figure" in result.summary["gain_e_per_dn"].flags
     assert "not_sensor_figure" in result.summary["read_noise_e"].flags
     assert "NOT sensor figures" in full_report(result)

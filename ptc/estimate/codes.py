@@ -34,14 +34,16 @@ class CodeParameters:
         count of the next used code (a normal tail falls towards its end; clipping piles up there).
     lattice_share : the share of values on one residue modulo m for a lattice of step m.
     max_lattice : the largest lattice step tried.
-    dense_count : mean count per code (over ``window_codes``) above which an unused code is missing, not
-        merely unsampled (a Poisson count with that mean is 0 with probability e^−dense_count).
-    window_codes : width of that window, in lattice steps.
+    dense_count : mean count per code (over ``window_codes`` on each side) above which an unused code is
+        missing, not merely unsampled (a Poisson count with that mean is 0 with probability e^−dense_count).
+    window_codes : width of those windows, in lattice steps.
     missing_share : share of unused codes among the dense ones that makes codes missing.
     constant_step_ratio : steps whose largest and smallest level-band means lie within this ratio are
         constant (a digital gain or a pre-scaled channel), otherwise they grow with level (a lossy curve).
     container_bits : a lattice of a power of two in a file of at least this many bits is bit-depth scaling.
     step_bands : level bands (evenly spaced in √level above the lowest dense code) of the step table.
+    min_step : codes are missing (a digital gain, a lossy curve) only when some central band's mean step
+        reaches this many lattice steps; below it the gaps are sparse sampling or filtering.
     """
 
     pileup_ratio: float = 3.0
@@ -55,6 +57,7 @@ class CodeParameters:
     constant_step_ratio: float = 1.25
     container_bits: int = 16
     step_bands: int = 32
+    min_step: float = 1.2
 
 
 @dataclass
@@ -129,12 +132,21 @@ def code_usage(name: str, counts: np.ndarray, params: CodeParameters, black_dn: 
     start = inner.min() if inner.size else used[0]
     first = start + (residue - start) % lattice
     lattice_counts = counts[first:inner.max() + 1 if inner.size else used[-1] + 1:lattice]
-    window = max(1, min(params.window_codes, lattice_counts.size))
-    density = np.convolve(lattice_counts, np.ones(window) / window, mode="same")
-    dense = density >= params.dense_count
+    dense = dense_codes(lattice_counts, params.window_codes, params.dense_count)
     missing = float(np.count_nonzero(dense & (lattice_counts == 0)) / max(np.count_nonzero(dense), 1))
     levels, steps = step_table(lattice_counts, dense, first, lattice, params.step_bands)
     return CodeUsage(name, total, int(used[0]), int(used[-1]), low, high, lattice, residue, missing, levels, steps)
+
+
+def dense_codes(counts: np.ndarray, window: int, dense_count: float) -> np.ndarray:
+    """Codes where an unused code would be missing, not unsampled: the mean count over the ``window``
+    codes on each side (both sides: next to a spike, e.g. a clip, one side is empty) is ≥ ``dense_count``."""
+    total = np.concatenate([[0], np.cumsum(counts, dtype=np.float64)])
+    index = np.arange(counts.size)
+    left_start, right_stop = np.maximum(index - window, 0), np.minimum(index + 1 + window, counts.size)
+    left = (total[index] - total[left_start]) / np.maximum(index - left_start, 1)
+    right = (total[right_stop] - total[index + 1]) / np.maximum(right_stop - index - 1, 1)
+    return np.minimum(left, right) >= dense_count
 
 
 def step_table(lattice_counts: np.ndarray, dense: np.ndarray, first: int, lattice: int,
@@ -211,7 +223,8 @@ def code_verdict(usages: list[CodeUsage], blacks: list[float], white_dn: float, 
                                     {"factor": m, "native_bits": int(bits - np.log2(m)) if bits else None}))
         else:
             multiplier = float(m)
-    gapped = [u for u in usages if u.missing_share >= params.missing_share and u.step_dn]
+    gapped = [u for u in usages if u.missing_share >= params.missing_share and u.central_steps()
+              and max(u.central_steps()) >= params.min_step * u.lattice]
     constant = [u for u in gapped if steps_constant(u, params)]
     growing = [u for u in gapped if not steps_constant(u, params)]
     if len(constant) == len(usages) and constant:

@@ -39,13 +39,18 @@ class RowColumnParameters:
     min_fraction : … and row_noise_e exceeds this fraction of the read noise.
     band_z : a row of a frame disagrees when its residual, combined over CFA positions, exceeds this many
         robust σ (1.4826 × the median absolute residual of all rows and frames) …
-    band_rows : … in at least this many consecutive plane rows (a band).
+    band_rows : … in at least this many consecutive plane rows (a band) …
+    max_band_share : … and at most this share of the rows (more is a whole frame that differs).
+    group_gap : the frames' band levels split into two groups whose gap is at least this many times the
+        larger group's spread (:func:`odd_frames`).
     """
 
     z: float = 5.0
     min_fraction: float = 0.05
     band_z: float = 8.0
     band_rows: int = 4
+    max_band_share: float = 0.5
+    group_gap: float = 3.0
 
 
 @dataclass
@@ -172,11 +177,13 @@ def inconsistent_bands(probe: ProbeRecord, paths: list[str], params: RowColumnPa
     flagged = np.abs(z) > params.band_z
     bands = []
     for start, stop in runs(flagged.any(axis=0)):
-        if stop - start < params.band_rows:
-            continue
+        if not params.band_rows <= stop - start <= params.max_band_share * whole_rows.shape[2]:
+            continue  # too short to be a band, or most of the frame (motion, another exposure)
         pixels = (stop - start) * whole_rows.shape[1] * probe.segment_pixels[0] * probe.row_scatter.shape[2]
         level = whole_rows[:, :, start:stop].sum(axis=(1, 2)).astype(np.float64) / max(pixels, 1)
-        odd = odd_frames(level)
+        odd = odd_frames(level, params.group_gap)
+        if not odd or len(odd) > n_frames - 2:
+            continue  # no two clear groups (a scene that moved), or too few frames would be left
         others = float(np.mean(np.delete(level, odd)))
         for f in odd:
             bands.append({"frame": int(f), "path": paths[f], "rows": [start * probe.period[0], stop * probe.period[0]],
@@ -185,14 +192,20 @@ def inconsistent_bands(probe: ProbeRecord, paths: list[str], params: RowColumnPa
     return bands
 
 
-def odd_frames(level: np.ndarray) -> list[int]:
+def odd_frames(level: np.ndarray, group_gap: float) -> list[int]:
     """Of the frames' levels in a band that disagrees, the frames that are wrong: the frames are split
     at the largest gap between their sorted levels; the lower group lacks signal (signal only adds: a
     readout that loses charge or dark signal leaves a deficit) and is named — unless the higher group
-    is a single frame among four or more (one frame's excess: a light leak, a satellite), named instead."""
+    is a single frame among four or more (one frame's excess: a light leak, a satellite), named instead.
+    No frame is named unless the gap is ``group_gap`` times the larger group's spread (levels that
+    change from frame to frame, as in a scene that moves, are not two groups)."""
     order = np.argsort(level, kind="stable")
-    cut = int(np.argmax(np.diff(level[order]))) + 1
+    gaps = np.diff(level[order])
+    cut = int(np.argmax(gaps)) + 1
     low, high = order[:cut], order[cut:]
+    spread = max(float(np.ptp(level[low])), float(np.ptp(level[high])))
+    if gaps[cut - 1] <= group_gap * spread:
+        return []
     return sorted((high if len(high) == 1 and len(level) >= 4 else low).tolist())
 
 

@@ -134,7 +134,8 @@ def apply_firmware(adc_dn: np.ndarray, firmware: Firmware, black_map_dn: np.ndar
         black = np.zeros_like(black_map_dn)
     if firmware.lossy:
         top = float(black.max())
-        x = black + nearest_level(x - black, np.concatenate([[-top], lossy_levels(int(white_dn - top))]))
+        below = np.arange(-top, 0.0)  # values below black keep their 1-DN steps (the curve starts at black)
+        x = black + nearest_level(x - black, np.concatenate([below, lossy_levels(int(white_dn - top))]))
     x = x * firmware.bit_scale
     if firmware.white_clip_dn is not None:
         np.minimum(x, firmware.white_clip_dn, out=x)
