@@ -255,3 +255,12 @@ def test_band_frames_named_when_most_frames_lack_the_signal():
     finding = _finding(result, "frame_inconsistent")
     assert sorted(b["frame"] for b in finding["evidence"]["bands"]) == [0, 2, 4]
     assert result.inputs["n_frames"] == 2
+
+
+def test_no_filtered_noise_in_a_tiny_drifting_burst():
+    """The worst clean case of the calibration (tools/calibrate_noise_filtered.py): 64×48, 16 frames, 0.3 %
+    drift on the astro profile gave excess 0.046 at z 8 before the lag-2 term."""
+    from ptc.accumulate.burst import accumulate
+    from ptc.estimate.correlation import CorrelationParameters, filtered_finding, neighbour_correlation
+    burst, _ = simulate_burst(resized(load_profile("astro-cooled"), 64, 48), "ramp", 16, 80, drift=0.003)
+    assert filtered_finding(neighbour_correlation(accumulate(burst).probe), CorrelationParameters()) is None

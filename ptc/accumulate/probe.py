@@ -40,8 +40,9 @@ FAR_LAG = 6
 LINE_SEGMENTS = 8
 #: The per-frame row sums kept (for row bands that disagree) use at most this share of one frame's bytes.
 ROW_RECORD_SHARE = 1.0
-#: The products summed per CFA position: lag 0, then lag 1 and the far lag along rows, then along columns.
-LAGS = ("zero", "row_1", "row_far", "column_1", "column_far")
+#: The products summed per CFA position: lag 0, then lag 1 and the far lag along rows, then along columns,
+#: then lag 2 along rows and along columns.
+LAGS = ("zero", "row_1", "row_far", "column_1", "column_far", "row_2", "column_2")
 
 
 @dataclass
@@ -308,7 +309,7 @@ def pair_products(sample: np.ndarray, other: np.ndarray, period: tuple[int, int]
         w = valid.astype(np.float64)
         pairs = (np.s_[:, :, :], np.s_[:, :, :]), (np.s_[:, :, 1:], np.s_[:, :, :-1]), \
             (np.s_[:, :, FAR_LAG:], np.s_[:, :, :-FAR_LAG]), (np.s_[:, 1:], np.s_[:, :-1]), \
-            (np.s_[:, FAR_LAG:], np.s_[:, :-FAR_LAG])
+            (np.s_[:, FAR_LAG:], np.s_[:, :-FAR_LAG]), (np.s_[:, :, 2:], np.s_[:, :, :-2]), (np.s_[:, 2:], np.s_[:, :-2])
         for lag, (x, y) in enumerate(pairs):
             sums[:, index, lag] = np.einsum("ijk,ijk->i", d[x], d[y])
             counts[:, index, lag] = np.einsum("ijk,ijk->i", w[x], w[y])

@@ -61,17 +61,29 @@ def neighbour_correlation(probe: ProbeRecord) -> NeighbourCorrelation | None:
         return None
     means = sums / counts
     rho = means / means[:, :, zero:zero + 1]
-    block = 0.5 * ((rho[..., LAGS.index("row_1")] - rho[..., LAGS.index("row_far")])
-                   + (rho[..., LAGS.index("column_1")] - rho[..., LAGS.index("column_far")]))
+    block = 0.5 * sum(local_excess(rho[..., LAGS.index(f"{axis}_1")], rho[..., LAGS.index(f"{axis}_2")],
+                                   rho[..., LAGS.index(f"{axis}_far")]) for axis in ("row", "column"))
     excess = np.median(block, axis=0)
     n_blocks = block.shape[0]
-    # each ρ has variance ≈ 1/n for independent noise; the four in the excess are nearly independent
-    analytic = 0.5 * np.sqrt(sum(1.0 / counts[..., LAGS.index(k)].sum(axis=0) for k in LAGS[1:]))
+    # each ρ has variance ≈ 1/n for independent noise, nearly independent of each other; weights of the
+    # lags in the excess: 1 (lag 1), (far − 1)/(far − 2) (lag 2), 1 − (far − 1)/(far − 2) (far lag)
+    c = (FAR_LAG - 1) / (FAR_LAG - 2)
+    weight = {"row_1": 1.0, "column_1": 1.0, "row_2": c * c, "column_2": c * c,
+              "row_far": (1 - c) ** 2, "column_far": (1 - c) ** 2}
+    analytic = 0.5 * np.sqrt(sum(w / counts[..., LAGS.index(k)].sum(axis=0) for k, w in weight.items()))
     spread = 1.2533 * np.std(block, axis=0, ddof=1) / math.sqrt(n_blocks) if n_blocks >= 8 else analytic
     stderr = np.maximum(spread, analytic)
     combined = float(np.mean(excess))
     return NeighbourCorrelation(excess.tolist(), stderr.tolist(), combined,
                                 float(math.sqrt(np.mean(stderr ** 2) / len(stderr))))
+
+
+def local_excess(rho_1: np.ndarray, rho_2: np.ndarray, rho_far: np.ndarray) -> np.ndarray:
+    """The correlation at lag 1 beyond what a smooth pattern explains: ρ(1) − ρ(far) less the part that
+    grows linearly with the lag, (far − 1)/(far − 2)·(ρ(2) − ρ(far)). A structure smooth over a few
+    pixels (drift on a steep scene, what is left of it) falls off linearly with the lag and cancels; a
+    3×3 filter correlates lag 1 and barely lag 2 (its kernels shifted by 2 share one column)."""
+    return (rho_1 - rho_far) - (FAR_LAG - 1) / (FAR_LAG - 2) * (rho_2 - rho_far)
 
 
 def filtered_finding(correlation: NeighbourCorrelation | None, params: CorrelationParameters) -> Finding | None:
