@@ -1,8 +1,8 @@
 """Benchmark ``ptc darkframe`` against Siril (``stack … rej s|w 3 3 -nonorm``, median) and ccdproc.combine.
 
 Simulates N uint16 FITS darks (astro-cooled profile resized; kept in ``--cache`` for later runs), then
-runs each tool under /usr/bin/time -v in turn on the same machine (``--repeats`` times each, ccdproc
-once), recording wall time, CPU time, peak RSS and the load average before each run, and compares
+runs each tool under /usr/bin/time -v on the same machine (``--repeats`` interleaved rounds: every ptc and
+Siril command once per round; ccdproc once), recording wall time, CPU time, peak RSS and the load average before each run, and compares
 the masters (ptc against Siril's and ccdproc's, in DN). Results: bench/out/bench_darkframe.json and
 a Markdown table on stdout. Hold the benchmark lock so runs of different benchmarks do not overlap:
 
@@ -34,9 +34,13 @@ files = sorted(glob.glob(sys.argv[1] + '/raw_*.fit'))
 kw = dict(method='median') if sys.argv[2] == 'median' else dict(method='average', sigma_clip=True)
 combine(files, output_file=sys.argv[3], unit='adu', mem_limit=16e9, **kw)
 """
-PTC_METHODS = ("sigma-clip", "median", "winsorized", "mean")
+PTC_METHODS = ("sigma-clip", "median", "winsorized")  # the methods Siril has; ``--with-mean`` adds ptc's mean
 SIRIL_METHODS = {"sigma-clip": "rej s 3 3", "median": "median", "winsorized": "rej w 3 3"}
 SIRIL_SCALE = 65535.0  # Siril writes 16-bit data stacked as float32 in [0, 1]
+#: ptc's wall time over Siril's per method before issue 16 (30 frames, medians; 24 MP: docs/benchmarks.md of
+#: 2026-12-12, 12 MP: issue 16's one run each).
+PREVIOUS_RATIO = {(6000, 4000): {"sigma-clip": 0.93, "median": 0.78, "winsorized": 1.25},
+                  (4000, 3000): {"sigma-clip": 0.94, "median": 1.38, "winsorized": 1.35}}
 
 
 def simulate(folder: Path, width: int, height: int, frames: int) -> list[str]:
@@ -84,9 +88,18 @@ def timed(command: list[str], cwd: str | None = None) -> dict:
             "stderr_tail": result.stderr.splitlines()[-25:-23] if result.returncode else []}
 
 
-def repeated(command: list[str], repeats: int, cwd: str | None = None) -> dict:
-    """:func:`timed` ``repeats`` times: every run, and the median and best wall time."""
-    runs = [timed(command, cwd) for _ in range(repeats)]
+def interleaved(commands: dict[str, list[str]], repeats: int) -> dict[str, dict]:
+    """Each command ``repeats`` times, in rounds (every command once per round, in the given order, so that
+    ptc and Siril see the same machine load): per command every run, the median and best wall time."""
+    runs: dict[str, list[dict]] = {name: [] for name in commands}
+    for _ in range(repeats):
+        for name, command in commands.items():
+            runs[name].append(timed(command))
+    return {name: summary(commands[name], rows) for name, rows in runs.items()}
+
+
+def summary(command: list[str], runs: list[dict]) -> dict:
+    """Every run of a command, its median and best wall time, peak RSS and worst exit code."""
     walls = [r["wall_s"] for r in runs]
     return {"command": " ".join(command), "runs": runs, "wall_median_s": statistics.median(walls),
             "wall_best_s": min(walls), "peak_rss_gib": max(r["peak_rss_gib"] for r in runs),
@@ -116,8 +129,9 @@ def machine() -> dict:
 
 
 def markdown(result: dict) -> str:
-    """The timing table of a result, for the docs."""
-    lines = ["| tool, method | wall s (median of runs) | best s | CPU s | peak RSS GiB | runs | load before |",
+    """The timing table of a result, and ptc's time over Siril's per method (now and before), for the docs."""
+    lines = [f"{result['frames']} × {result['width']}×{result['height']}:", "",
+             "| tool, method | wall s (median of runs) | best s | CPU s | peak RSS GiB | runs | load before |",
              "|---|---:|---:|---:|---:|---:|---|"]
     for name, run in result["runs"].items():
         cpu = statistics.median(r["cpu_s"] for r in run["runs"])
@@ -125,6 +139,14 @@ def markdown(result: dict) -> str:
         failed = f" (exit {run['exit']})" if run["exit"] else ""
         lines.append(f"| {name}{failed} | {run['wall_median_s']:.2f} | {run['wall_best_s']:.2f} | {cpu:.2f} | "
                      f"{run['peak_rss_gib']:.2f} | {len(run['runs'])} | {loads} |")
+    previous = PREVIOUS_RATIO.get((result["width"], result["height"]), {})
+    lines += ["", "| method | ptc ÷ Siril (medians) | target ≤ 1 | before issue 16 |", "|---|---:|---|---:|"]
+    for method in SIRIL_METHODS:
+        ours, theirs = result["runs"].get(f"ptc {method}"), result["runs"].get(f"siril {method}")
+        if ours and theirs:
+            r = ours["wall_median_s"] / theirs["wall_median_s"]
+            before = f"{previous[method]:.2f}" if method in previous else "–"
+            lines.append(f"| {method} | {r:.2f} | {'met' if r <= 1 else 'NOT met'} | {before} |")
     return "\n".join(lines) + "\n"
 
 
@@ -136,6 +158,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="runs of each ptc and Siril row (ccdproc: one)")
     parser.add_argument("--cache", type=Path, default=None, help="folder keeping the simulated darks between runs")
     parser.add_argument("--skip-ccdproc", action="store_true")
+    parser.add_argument("--with-mean", action="store_true", help="time ptc's mean too (Siril has no match)")
     args = parser.parse_args()
     OUT.mkdir(exist_ok=True)
     ptc_darkframe = [sys.executable, "-c", "from ptc.entry import run; run()", "darkframe"]  # what `ptc` runs
@@ -146,21 +169,24 @@ def main() -> None:
         paths = cached_darks(darks, args.width, args.height, args.frames)
         results = work / "results"  # outside the sequence folder: Siril's `link` takes every FITS there
         results.mkdir()
-        runs = {}
-        for method in PTC_METHODS:
-            runs[f"ptc {method}"] = repeated([*ptc_darkframe, *paths, "-o", str(results / f"ptc_{method}.fits"),
-                                              "--method", method, "-q", "--force"], args.repeats)
+        commands = {f"ptc {method}": [*ptc_darkframe, *paths, "-o", str(results / f"ptc_{method}.fits"),
+                                      "--method", method, "-q", "--force"]
+                    for method in PTC_METHODS + (("mean",) if args.with_mean else ())}
         if shutil.which("siril-cli"):
             script = work / "stack.ssf"
             script.write_text(f"requires 1.0.0\ncd {darks}\nlink dark -out={work / 'seq'}\n")  # symlinks: not timed
             subprocess.run(["siril-cli", "-s", str(script), "-d", tmp], capture_output=True)
             for method, rule in SIRIL_METHODS.items():
-                script.write_text(f"requires 1.0.0\ncd seq\nstack dark_ {rule} -nonorm -out={results / f'siril_{method}'}\n")
-                runs[f"siril {method}"] = repeated(["siril-cli", "-s", str(script), "-d", tmp], args.repeats)
+                one = work / f"stack_{method}.ssf"
+                one.write_text(f"requires 1.0.0\ncd seq\nstack dark_ {rule} -nonorm -out={results / f'siril_{method}'}\n")
+                commands[f"siril {method}"] = ["siril-cli", "-s", str(one), "-d", tmp]
+        order = [name for method in (*PTC_METHODS, "mean") for name in (f"ptc {method}", f"siril {method}")
+                 if name in commands]
+        runs = interleaved({name: commands[name] for name in order}, args.repeats)
         if not args.skip_ccdproc:
             for method in ("sigma-clip", "median"):
-                runs[f"ccdproc {method}"] = repeated([sys.executable, "-c", CCDPROC, str(darks), method,
-                                                      str(results / f"cc_{method}.fits")], 1)
+                command = [sys.executable, "-c", CCDPROC, str(darks), method, str(results / f"cc_{method}.fits")]
+                runs[f"ccdproc {method}"] = summary(command, [timed(command)])
         agreement = {f"ptc {m} − siril {m}": difference_dn(results / f"ptc_{m}.fits", results / f"siril_{m}.fit",
                                                            SIRIL_SCALE) for m in SIRIL_METHODS}
         agreement["ptc median − ccdproc median"] = difference_dn(results / "ptc_median.fits", results / "cc_median.fits")
@@ -170,7 +196,7 @@ def main() -> None:
               "started_utc": started.isoformat(timespec="seconds"),
               "finished_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
               "page_cache": "warm: every tool reads the same cached files", "runs": runs, "agreement": agreement}
-    (OUT / "bench_darkframe.json").write_text(json.dumps(result, indent=2) + "\n")
+    (OUT / f"bench_darkframe_{args.width}x{args.height}.json").write_text(json.dumps(result, indent=2) + "\n")
     print(markdown(result))
     for name, diff in agreement.items():
         print(f"{name}: {diff}")

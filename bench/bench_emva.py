@@ -1,11 +1,13 @@
 """ptc against the EMVA 1288 reference implementation (``emva1288`` from PyPI) on reference data set 001.
 
-    python bench/bench_emva.py [DESCRIPTOR]
+    python bench/bench_emva.py [DESCRIPTOR] [--timing N]
 
 Needs ``pip install emva1288`` (not a ptc dependency). emva1288 1.0.2 still calls ``np.asfarray``,
 removed in NumPy 2, so a shim is installed before it is imported. Prints a Markdown table (quantity,
 ptc value ± standard error, reference value, difference in ptc σ) and writes it, with both programs'
-raw numbers, to ``bench/out/bench_emva.json``. Also shows where the gain difference comes from, by
+raw numbers, to ``bench/out/bench_emva.json``. ``--timing N`` then times both programs N times each in
+fresh processes, interleaved (the images read once, untimed, before each run's clock starts; imports
+excluded), and prints the medians and their ratio (``bench/out/bench_emva_timing.json``). Also shows where the gain difference comes from, by
 applying the reference's estimator (unweighted fit through the origin of dark-subtracted variance over
 its 0–70 % levels) to ptc's own level points, and both saturation picks on ptc's level variances.
 """
@@ -81,7 +83,55 @@ def reference_gain_on_ptc_levels(levels: list[dict]) -> float:
     return float(np.sum(signal[keep] ** 2) / np.sum(signal[keep] * y[keep]))
 
 
+#: One timed run in a fresh process: ``{which}`` is ``ptc`` or ``reference``; prints the seconds of the work.
+TIMED_RUN = """
+import sys, time
+from pathlib import Path
+sys.path.insert(0, {here!r})
+import bench_emva as b
+from ptc.ingest.emva import read_descriptor
+descriptor = Path({descriptor!r})
+for path in read_descriptor(descriptor).steps:
+    for image in path.paths:
+        Path(image).read_bytes()
+if {which!r} == "ptc":
+    from ptc.characterize.series import characterize_series
+    characterize_series(read_descriptor(descriptor))  # imports and warms ptc (its first run is discarded)
+    start = time.perf_counter()
+    characterize_series(read_descriptor(descriptor))
+    print(time.perf_counter() - start)
+else:
+    b.reference_results(descriptor)  # imports and warms emva1288 (its first run is discarded)
+    print(b.reference_results(descriptor)[1])
+"""
+
+
+def timing(descriptor: Path, runs: int) -> dict:
+    """Both programs ``runs`` times each in fresh processes, interleaved: every run's seconds, the medians
+    and emva1288's median over ptc's, with the load average before each run."""
+    import os
+    import statistics
+    import subprocess
+
+    seconds: dict[str, list[float]] = {"ptc": [], "reference": []}
+    loads = []
+    for _ in range(runs):
+        for which in seconds:
+            loads.append(os.getloadavg()[0])
+            code = TIMED_RUN.format(here=str(HERE), descriptor=str(descriptor), which=which)
+            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+            seconds[which].append(float(out.strip().splitlines()[-1]))
+    medians = {which: statistics.median(values) for which, values in seconds.items()}
+    return {"runs": seconds, "median_s": medians, "reference_over_ptc": medians["reference"] / medians["ptc"],
+            "load_before_runs": loads}
+
+
 def main(argv: list[str]) -> int:
+    runs = 0
+    if "--timing" in argv:
+        at = argv.index("--timing")
+        runs = int(argv[at + 1])
+        argv = argv[:at] + argv[at + 2:]
     descriptor = Path(argv[1]) if len(argv) > 1 else DEFAULT_SET
     start = time.perf_counter()
     ours = characterize_series(read_descriptor(descriptor))
@@ -112,6 +162,12 @@ def main(argv: list[str]) -> int:
     out = HERE / "out"
     out.mkdir(exist_ok=True)
     (out / "bench_emva.json").write_text(json.dumps({"rows": rows, **extra}, indent=2) + "\n")
+    if runs:
+        timed = timing(descriptor, runs)
+        (out / "bench_emva_timing.json").write_text(json.dumps(timed, indent=2) + "\n")
+        print(f"\ntiming ({runs} interleaved runs each, fresh processes, imports excluded): ptc "
+              f"{timed['median_s']['ptc']:.2f} s, emva1288 {timed['median_s']['reference']:.2f} s: emva1288 takes "
+              f"{timed['reference_over_ptc']:.2f}× ptc's time")
     return 0
 
 

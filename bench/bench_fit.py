@@ -1,34 +1,33 @@
-"""Benchmark ``ptc fit`` on a 32-frame burst of a 24 MP sensor against the floors it cannot beat.
+"""Benchmark ``ptc fit`` on 16-frame bursts of a 24 MP sensor against the floors it cannot beat.
 
 Run by ``make bench`` (``.venv/bin/python bench/bench_fit.py``). Not a test: it measures, prints
 Markdown tables, writes CSVs under ``--out`` and (unless ``--no-docs``) the generated part of
 ``docs/benchmarks.md`` (a hand-written ``## Analysis`` section already there is kept).
 
-What is measured, each in its own subprocess under ``/usr/bin/time -v`` (so the peak RSS, CPU times
-and page faults are that measurement's alone), ``--repeat`` times in interleaved rounds, median wall
-time of the work itself (interpreter start and imports excluded; the CLI row is end to end):
+Two bursts of the same simulated frames (``fullframe-base`` resized to 6000×4000, the smooth scene, seed
+0, static) are written once into ``--workdir``: ``lj92`` (lossless-JPEG tiled DNG, as phones and DNG
+converters write) and ``plain`` (uncompressed DNG). On each, every measurement runs in its own subprocess
+under ``/usr/bin/time -v`` (so the peak RSS, CPU times and page faults are that measurement's alone),
+``--repeat`` times in interleaved rounds, median wall time of the work itself (interpreter start and
+imports excluded; the CLI row is end to end):
 
 * ``read_bytes``   — read every file's bytes into one reused buffer (``readinto``): the I/O floor.
-* ``decode_seq``   — ``rawpy.imread(p).raw_image_visible`` copied to uint16, file after file: the
-  bare LibRaw decode.
+* ``decode_seq``   — (plain) ``rawpy.imread(p).raw_image_visible`` copied to uint16, file after file: LibRaw.
 * ``decode_2t``    — the same from a 2-thread pool (rawpy releases the GIL while decoding).
-* ``strip_read``   — ptc's own fast path for uncompressed DNGs, sequential:
-  ``ptc.ingest.dng_strips.strip_layout`` + ``read_visible`` per file (checked bit-exact against
-  rawpy on every file first).
-* ``ptc_fit_N``    — ``ptc.characterize.burst.characterize_files`` (what ``ptc fit`` runs), default parameters
-  (2 threads, ``--align auto``), at N = 8, 16 and 32 (first N files): memory must be flat in N.
-* ``ptc_fit_32_align_off`` — the same with ``align_mode="off"`` (``ptc fit --align off``): the
-  difference to ``ptc_fit_32`` is the cost of pass 1's shift measurement (``align.ShiftMeter``).
-* ``ptc_cli_32``   — ``ptc fit FILES --json -q`` end to end (startup, imports, JSON included).
-* ``naive_numpy``  — ``np.stack`` of all decoded frames and ``.var(axis=0, ddof=1)``: the approach
-  ptc avoids, for its memory.
+* ``flashraw_2t``  — flashraw (one thread per frame, ptc's options) from a 2-thread pool; checked
+  bit-identical to LibRaw on every file first.
+* ``strip_read``   — (plain) ptc's strip reader for uncompressed DNGs, sequential (checked bit-exact).
+* ``ptc_fit_N``    — ``ptc.characterize.burst.characterize_files`` (what ``ptc fit`` runs), default
+  parameters, at N = 16 (and 8 on lj92: memory must be flat in N).
+* ``ptc_fit_16_align_off`` — the same with ``align_mode="off"``.
+* ``ptc_cli_16``   — (``--only``) ``ptc fit FILES --json -q`` end to end (startup, imports, JSON included).
+* ``accumulate``   — ``ExactMoments.add`` alone, frames two at a time as the burst adds them: ms per frame.
 
 Every process first reads all its files once, untimed, so the timed pass reads from the page cache.
+``ptc --help`` and ``ptc fit --help`` are timed as processes (``--repeat`` + 2 runs each).
 
-One ``profile`` run of ``characterize_files`` with ``threads=1`` and a timer around each stage
-(read, shift measurement, accumulation, drift-reference signal, channel points, fit) shows where
-the time goes. The burst (``fullframe-base`` resized to 6000×4000, ramp scene, seed 0) is simulated
-once into ``--workdir`` and reused while the folder holds the right number of frames and truth.json.
+One ``profile`` run of ``characterize_files`` (LJ92 burst) with ``threads=1`` and a timer around each
+stage shows where the time goes.
 """
 
 from __future__ import annotations
@@ -53,21 +52,29 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 PROFILE = "fullframe-base"
 WIDTH, HEIGHT = 6000, 4000
-N_FRAMES = 32
+N_FRAMES = 16
 SEED = 0
-SCENE = "ramp"
+SCENE = "smooth"
 FRAME_NAME = "frame_{:04d}.dng"
 TIME_BINARY = "/usr/bin/time"
-TARGET_RATIO = 1.3  # the issue's target: ptc within 1.3× bare decode
 FRAME_BYTES = WIDTH * HEIGHT * 2
+#: Burst name → DNG compression (``ptc.simulate.write_dng``).
+BURSTS = {"lj92": "lj92", "plain": None}
+#: Burst → (the floor ptc fit is held against, the target ratio): issue 16's targets.
+TARGETS = {"lj92": ("fastest_2t", 1.5), "plain": ("decode_seq", 1.3)}
+#: The figures before this work (issue 16, 16 × 24 MP smooth scene, one run each, quiet machine).
+PREVIOUS = {"lj92": "ptc fit 22.3 s = 18× flashraw 2-thread decode (1.24 s), 4.4× LibRaw 2-thread (5.05 s); "
+                    "--align off 7.5 s",
+            "plain": "ptc fit 12.5 s, 2.5 GB peak (LibRaw sequential 1.9 s: 6.6×); --align off 2.7 s, 0.7 GB",
+            "help": "ptc --help 1.0–1.5 s, ptc fit --help 0.7 s"}
 
 
 # ----------------------------------------------------------------------------------------------
 # The burst
 
 
-def burst_folder(workdir: Path) -> Path:
-    return workdir / f"{PROFILE}-{WIDTH}x{HEIGHT}-{SCENE}-seed{SEED}"
+def burst_folder(workdir: Path, burst: str) -> Path:
+    return workdir / f"{PROFILE}-{WIDTH}x{HEIGHT}-{SCENE}-{burst}-seed{SEED}"
 
 
 def burst_files(folder: Path, n: int = N_FRAMES) -> list[str]:
@@ -75,37 +82,40 @@ def burst_files(folder: Path, n: int = N_FRAMES) -> list[str]:
 
 
 def burst_is_complete(folder: Path) -> bool:
-    """Whether ``folder`` holds exactly the burst's frames (right count and size) and truth.json."""
+    """Whether ``folder`` holds exactly the burst's frames (right count, non-trivial sizes) and truth.json."""
     frames = sorted(folder.glob("frame_[0-9][0-9][0-9][0-9].dng"))
     if len(frames) != N_FRAMES or not (folder / "truth.json").is_file():
         return False
-    sizes = {f.stat().st_size for f in frames}
-    return len(sizes) == 1 and sizes.pop() > 2 * WIDTH * HEIGHT
+    return all(f.stat().st_size > WIDTH * HEIGHT // 8 for f in frames)
 
 
-def ensure_burst(workdir: Path) -> Path:
-    """Simulate the burst into the work dir unless it is already there; returns its folder.
+def ensure_bursts(workdir: Path) -> dict[str, Path]:
+    """Simulate the bursts into the work dir unless they are already there; returns their folders.
 
-    Frames are drawn and written one at a time, so memory stays O(one frame).
+    Frames are drawn one at a time and each is written in every compression, so memory stays O(one frame).
     """
-    folder = burst_folder(workdir)
-    if burst_is_complete(folder):
-        print(f"burst: reusing {N_FRAMES} frames in {folder}", flush=True)
-        return folder
+    folders = {burst: burst_folder(workdir, burst) for burst in BURSTS}
+    if all(burst_is_complete(folder) for folder in folders.values()):
+        print(f"bursts: reusing {N_FRAMES} frames in " + ", ".join(map(str, folders.values())), flush=True)
+        return folders
     from ptc.simulate import load_profile, simulate_burst, write_dng
     from ptc.simulate.profiles import resized
 
-    folder.mkdir(parents=True, exist_ok=True)
-    for stale in folder.glob("frame_*.dng"):
-        stale.unlink()
+    for folder in folders.values():
+        folder.mkdir(parents=True, exist_ok=True)
+        for stale in folder.glob("frame_*.dng"):
+            stale.unlink()
     sensor = resized(load_profile(PROFILE), WIDTH, HEIGHT)
     frames, truth = simulate_burst(sensor, SCENE, N_FRAMES, SEED)
     start = time.perf_counter()
     for index, frame in enumerate(frames):
-        write_dng(folder / FRAME_NAME.format(index), frame.pixels, frame.info, force=True)
-        print(f"burst: wrote frame {index + 1}/{N_FRAMES} ({time.perf_counter() - start:.0f} s)", flush=True)
-    (folder / "truth.json").write_text(truth.to_json(), encoding="utf-8")
-    return folder
+        for burst, folder in folders.items():
+            write_dng(folder / FRAME_NAME.format(index), frame.pixels, frame.info, force=True,
+                      compression=BURSTS[burst])
+        print(f"bursts: wrote frame {index + 1}/{N_FRAMES} ({time.perf_counter() - start:.0f} s)", flush=True)
+    for folder in folders.values():
+        (folder / "truth.json").write_text(truth.to_json(), encoding="utf-8")
+    return folders
 
 
 # ----------------------------------------------------------------------------------------------
@@ -137,6 +147,17 @@ def decode_strips(path: str):
     if layout is None:
         raise ValueError(f"{path}: not an uncompressed 16-bit CFA DNG")
     return read_visible(path, layout)
+
+
+def decode_flashraw(path: str):
+    """flashraw with ptc's options (``ptc.ingest.decoders.FLASHRAW_OPTIONS``: active area, no opcodes,
+    strict, one thread per frame)."""
+    import flashraw
+
+    from ptc.ingest.decoders import FLASHRAW_OPTIONS
+
+    with flashraw.open(path) as raw:
+        return raw.decode("raw-u16", **FLASHRAW_OPTIONS).array
 
 
 def bounded_pool_map(function, items, threads: int):
@@ -178,12 +199,38 @@ def child_decode(paths: list[str], threads: int, decoder) -> dict:
     return {"seconds": time.perf_counter() - start, "checksum": checksum}
 
 
-def child_verify_strips(paths: list[str]) -> dict:
-    """Whether ptc's strip reader gives exactly rawpy's ``raw_image_visible`` for every file."""
+def child_verify(paths: list[str]) -> dict:
+    """Whether flashraw (and, where it applies, ptc's strip reader) gives exactly rawpy's
+    ``raw_image_visible`` for every file."""
     import numpy as np
 
-    mismatched = [p for p in paths if not np.array_equal(decode_strips(p), decode_rawpy(p))]
-    return {"seconds": 0.0, "files": len(paths), "bit_exact": not mismatched, "mismatched": mismatched}
+    from ptc.ingest.dng_strips import strip_layout
+
+    flashraw_differs, strips_differ, strips = [], [], strip_layout(paths[0]) is not None
+    for p in paths:
+        reference = decode_rawpy(p)
+        if not np.array_equal(decode_flashraw(p), reference):
+            flashraw_differs.append(p)
+        if strips and not np.array_equal(decode_strips(p), reference):
+            strips_differ.append(p)
+    return {"seconds": 0.0, "files": len(paths), "flashraw_bit_exact": not flashraw_differs,
+            "strips_bit_exact": (not strips_differ) if strips else None,
+            "mismatched": flashraw_differs + strips_differ}
+
+
+def child_accumulate(paths: list[str]) -> dict:
+    """``ExactMoments.add`` alone on decoded frames, two at a time (as the burst adds them), the compiled
+    kernel loaded first: seconds for all frames, and whether the compiled kernel ran."""
+    from ptc.accumulate import kernels
+    from ptc.accumulate.moments import ExactMoments
+
+    compiled = kernels.wait_until_loaded()
+    frames = [decode_flashraw(p) for p in paths[:4]]  # 4 distinct frames, reused: the sums do not care
+    moments = ExactMoments(frames[0].shape)
+    start = time.perf_counter()
+    for i in range(0, len(paths), 2):
+        moments.add(frames[i % 4], frames[(i + 1) % 4])
+    return {"seconds": time.perf_counter() - start, "compiled": compiled, "frames": len(paths)}
 
 
 def child_naive(paths: list[str]) -> dict:
@@ -281,8 +328,9 @@ class StageTimer:
 PROFILE_STAGES = [
     ("read: main thread waiting for the next frame (pipeline.read_burst)", "ptc.characterize.burst", "read_burst", True),
     ("read:   first frame, LibRaw (burst.read_frame)", "ptc.ingest.burst", "read_frame", False),
-    ("read:   strip_layout (tifffile parse, reader thread)", "ptc.ingest.burst", "strip_layout", False),
-    ("read:   read_visible (strip bytes, reader thread)", "ptc.ingest.burst", "read_visible", False),
+    ("read:   proof of the fast path on the first frame (decoders.proven)", "ptc.ingest.decoders", "proven", False),
+    ("read:   flashraw layout (metadata, reader thread)", "ptc.ingest.decoders", "FlashrawPath.layout", False),
+    ("read:   flashraw decode (reader thread)", "ptc.ingest.decoders", "FlashrawPath.read", False),
     ("align: make_reference (first frame)", "ptc.align.shift", "make_reference", False),
     ("align: estimate_shift (ShiftMeter worker thread, frames 2…N)", "ptc.align.shift", "estimate_shift", False),
     ("align:   block_plane (binned detection plane)", "ptc.align.shift", "block_plane", False),
@@ -320,7 +368,9 @@ def child_profile(paths: list[str]) -> dict:
         owner = importlib.import_module(module_name)
         *classes, name = attribute.split(".")
         for cls in classes:
-            owner = getattr(owner, cls)
+            owner = getattr(owner, cls, None)
+        if owner is None or not hasattr(owner, name):
+            continue  # a stage renamed since this table was written: left out of the profile
         (timer.wrap_generator if generator else timer.wrap)(owner, name, label)
     params = pipeline.Parameters(threads=1)
     start = time.perf_counter()
@@ -342,10 +392,14 @@ def run_child(args: argparse.Namespace) -> None:
         out = child_decode(paths, 1, decode_rawpy)
     elif kind == "decode_2t":
         out = child_decode(paths, 2, decode_rawpy)
+    elif kind == "flashraw_2t":
+        out = child_decode(paths, 2, decode_flashraw)
     elif kind == "strip_read":
         out = child_decode(paths, 1, decode_strips)
-    elif kind == "verify_strips":
-        out = child_verify_strips(paths)
+    elif kind == "verify":
+        out = child_verify(paths)
+    elif kind == "accumulate":
+        out = child_accumulate(paths)
     elif kind == "naive_numpy":
         out = child_naive(paths)
     elif kind == "ptc_fit":
@@ -363,20 +417,22 @@ def run_child(args: argparse.Namespace) -> None:
 # The parent: run every measurement in its own process under /usr/bin/time -v
 
 
-#: (key, label, child kind, frames)
+#: (key, label, child kind, frames, bursts it runs on)
 MEASUREMENTS = [
-    ("read_bytes", "read bytes (page cache, readinto)", "read_bytes", 32),
-    ("decode_seq", "bare LibRaw decode (rawpy), sequential", "decode_seq", 32),
-    ("decode_2t", "bare LibRaw decode (rawpy), 2 threads", "decode_2t", 32),
-    ("strip_read", "strip read (dng_strips.strip_layout + read_visible), sequential", "strip_read", 32),
-    ("ptc_fit_8", "ptc fit (characterize_files), N = 8", "ptc_fit", 8),
-    ("ptc_fit_16", "ptc fit (characterize_files), N = 16", "ptc_fit", 16),
-    ("ptc_fit_32", "ptc fit (characterize_files), N = 32", "ptc_fit", 32),
-    ("ptc_fit_32_align_off", "ptc fit --align off, N = 32", "ptc_fit_align_off", 32),
-    ("ptc_cli_32", "`ptc fit --json -q` CLI end to end, N = 32", "ptc_cli", 32),
-    ("naive_numpy", "naive np.stack + var(axis=0, ddof=1)", "naive_numpy", 32),
+    ("read_bytes", "read bytes (page cache, readinto)", "read_bytes", 16, ("lj92", "plain")),
+    ("decode_seq", "LibRaw decode (rawpy), sequential", "decode_seq", 16, ("plain",)),
+    ("decode_2t", "LibRaw decode (rawpy), 2 threads", "decode_2t", 16, ("lj92", "plain")),
+    ("flashraw_2t", "flashraw decode, 2 threads", "flashraw_2t", 16, ("lj92", "plain")),
+    ("strip_read", "strip read (dng_strips), sequential", "strip_read", 16, ("plain",)),
+    ("accumulate", "ExactMoments.add alone (pairs)", "accumulate", 16, ("lj92",)),
+    ("ptc_fit_8", "ptc fit (characterize_files), N = 8", "ptc_fit", 8, ("lj92",)),
+    ("ptc_fit_16", "ptc fit (characterize_files), N = 16", "ptc_fit", 16, ("lj92", "plain")),
+    ("ptc_fit_16_align_off", "ptc fit --align off, N = 16", "ptc_fit_align_off", 16, ("lj92", "plain")),
+    # with --only (they cost minutes on the shared machine): the CLI end to end, the naive numpy stack
+    ("ptc_cli_16", "`ptc fit --json -q` CLI end to end, N = 16", "ptc_cli", 16, ()),
+    ("naive_numpy", "naive np.stack + var(axis=0, ddof=1)", "naive_numpy", 16, ()),
 ]
-FLOORS = ("read_bytes", "decode_seq", "decode_2t", "strip_read")
+FLOORS = ("read_bytes", "decode_seq", "decode_2t", "flashraw_2t", "strip_read")
 
 
 def ensure_time_binary() -> None:
@@ -435,6 +491,32 @@ def run_measurement(kind: str, n: int, folder: Path, scratch: Path) -> dict:
     return out
 
 
+def time_help(runs: int) -> dict[str, dict]:
+    """``ptc --help`` and ``ptc fit --help`` as processes: median and range of the wall time, ``runs`` runs each
+    (interleaved), and the CPU time of the median run."""
+    ptc = Path(sys.executable).with_name("ptc")
+    out: dict[str, dict] = {}
+    for _ in range(runs):
+        for name, args in (("ptc --help", ["--help"]), ("ptc fit --help", ["fit", "--help"])):
+            proc = subprocess.run([TIME_BINARY, "-v", str(ptc), *args], capture_output=True, text=True)
+            measured = parse_time_v(proc.stderr)
+            out.setdefault(name, []).append(measured)
+    return {name: {"median_s": median([m["process_wall_s"] for m in rows]),
+                   "min_s": min(m["process_wall_s"] for m in rows), "max_s": max(m["process_wall_s"] for m in rows),
+                   "cpu_s": median([m["user_s"] + m["system_s"] for m in rows]), "runs": len(rows)}
+            for name, rows in out.items()}
+
+
+def help_table(helps: dict[str, dict]) -> str:
+    lines = ["| command | runs | median wall s | min–max s | CPU s (user + sys) |", "|---|---:|---:|---:|---:|"]
+    for name, row in helps.items():
+        lines.append(f"| `{name}` | {row['runs']} | {row['median_s']:.2f} | {row['min_s']:.2f}–{row['max_s']:.2f} "
+                     f"| {row['cpu_s']:.2f} |")
+    lines += ["", f"Target: `ptc --help` under 0.3 s. Before this work: {PREVIOUS['help']}. A bare "
+              "`python -c pass` on the same machine is the floor of any process."]
+    return "\n".join(lines)
+
+
 def machine_info() -> dict:
     import numpy
     import rawpy
@@ -457,8 +539,17 @@ def machine_info() -> dict:
         "numpy": numpy.__version__,
         "rawpy": rawpy.__version__,
         "libraw": ".".join(map(str, rawpy.libraw_version)),
+        "flashraw": optional_version("flashraw"),
+        "numba": optional_version("numba"),
         "commit": git_commit(),
     }
+
+
+def optional_version(module: str) -> str:
+    try:
+        return __import__(module).__version__
+    except Exception:  # noqa: BLE001 — not installed
+        return "not installed"
 
 
 def git_commit() -> str:
@@ -481,12 +572,13 @@ def median(values: list[float]) -> float:
     return statistics.median(values) if values else math.nan
 
 
-def summarize(runs: dict[str, list[dict]]) -> dict[str, dict]:
+def summarize(runs: dict[str, list[dict]], burst: str) -> dict[str, dict]:
+    """Per measurement of ``burst`` (``runs`` keyed ``burst:key``): medians, extremes, peak memory."""
     out = {}
-    for key, label, kind, n in MEASUREMENTS:
-        if key not in runs:
+    for key, label, kind, n, _bursts in MEASUREMENTS:
+        rows = runs.get(f"{burst}:{key}")
+        if not rows:
             continue
-        rows = runs[key]
         seconds = [r["seconds"] for r in rows]
         out[key] = {"label": label, "kind": kind, "n_frames": n, "runs": len(rows),
                     "median_s": median(seconds), "min_s": min(seconds), "max_s": max(seconds),
@@ -496,6 +588,10 @@ def summarize(runs: dict[str, list[dict]]) -> dict[str, dict]:
                     "median_minor_faults": median([r["minor_faults"] for r in rows]),
                     "peak_rss_mb": max(r["max_rss_mb"] for r in rows),
                     "median_rss_mb": median([r["max_rss_mb"] for r in rows])}
+    two_thread = [k for k in ("decode_2t", "flashraw_2t") if k in out]
+    if two_thread:
+        fastest = min(two_thread, key=lambda k: out[k]["median_s"])
+        out["fastest_2t"] = {**out[fastest], "label": f"fastest bit-identical 2-thread decode ({fastest})"}
     return out
 
 
@@ -507,42 +603,49 @@ def ratio(summary: dict, top: str, bottom: str) -> float:
 
 def accuracy_rows(runs: dict[str, list[dict]], truth: dict) -> list[dict]:
     rows = []
-    for key, _label, kind, _n in MEASUREMENTS:
-        if not kind.startswith("ptc_") or key not in runs:
-            continue
-        r = runs[key][0]
-        gain, k_true = r["gain_e_per_dn"], truth["gain_e_per_dn"]
-        noise, noise_true = r["read_noise_e"], truth["read_noise_e"]
-        bound = math.sqrt(2.0 / ((r["n_frames"] - 1) * r["pixels_used"]))
-        rows.append({"key": key, "n_frames": r["n_frames"], "pixels_used": r["pixels_used"],
-                     "gain": gain, "gain_rel_err": gain / k_true - 1, "gain_rel_stderr": r["gain_stderr"] / gain,
-                     "gain_bound": bound, "gain_err_over_bound": (gain / k_true - 1) / bound,
-                     "read_noise": noise, "read_noise_rel_err": noise / noise_true - 1,
-                     "read_noise_rel_stderr": r["read_noise_stderr"] / noise,
-                     "read_noise_err_over_stderr": (noise - noise_true) / r["read_noise_stderr"],
-                     "static": r.get("static"), "largest_shift_px": r.get("largest_shift_px")})
+    for burst in BURSTS:
+        for key, _label, kind, _n, _bursts in MEASUREMENTS:
+            if kind.startswith("ptc_") and runs.get(f"{burst}:{key}"):
+                rows.append(accuracy_row(f"{burst}:{key}", runs[f"{burst}:{key}"][0], truth))
     return rows
+
+
+def accuracy_row(key: str, r: dict, truth: dict) -> dict:
+    """One run's gain and read noise against the truth and the bound √(2/((N−1)P))."""
+    gain, k_true = r["gain_e_per_dn"], truth["gain_e_per_dn"]
+    noise, noise_true = r["read_noise_e"], truth["read_noise_e"]
+    bound = math.sqrt(2.0 / ((r["n_frames"] - 1) * r["pixels_used"]))
+    return {"key": key, "n_frames": r["n_frames"], "pixels_used": r["pixels_used"],
+            "gain": gain, "gain_rel_err": gain / k_true - 1, "gain_rel_stderr": r["gain_stderr"] / gain,
+            "gain_bound": bound, "gain_err_over_bound": (gain / k_true - 1) / bound,
+            "read_noise": noise, "read_noise_rel_err": noise / noise_true - 1,
+            "read_noise_rel_stderr": r["read_noise_stderr"] / noise,
+            "read_noise_err_over_stderr": (noise - noise_true) / r["read_noise_stderr"],
+            "static": r.get("static"), "largest_shift_px": r.get("largest_shift_px")}
 
 
 def fmt(x: float, digits: int = 2) -> str:
     return "–" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{digits}f}"
 
 
-def results_table(summary: dict) -> str:
-    lines = ["| measurement | N | runs | median s | min–max s | × read bytes | × decode seq | × decode 2t "
-             "| × strip read | peak RSS MB | RSS / frame | user s | sys s | minor faults |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+def results_table(summary: dict, burst: str) -> str:
+    floors = [f for f in FLOORS if f in summary]
+    lines = ["| measurement | N | runs | median s | min–max s | " + " | ".join(f"× {f}" for f in floors)
+             + " | peak RSS MB | RSS / frame | user s | sys s | minor faults |",
+             "|---|---:|---:|---:|---:|" + "---:|" * len(floors) + "---:|---:|---:|---:|---:|"]
     for key, row in summary.items():
-        ratios = " | ".join(fmt(ratio(summary, key, floor), 1 if floor == "read_bytes" else 2) for floor in FLOORS)
+        if key == "fastest_2t":
+            continue
+        ratios = " | ".join(fmt(ratio(summary, key, floor), 2) for floor in floors)
         lines.append(
             f"| {row['label']} | {row['n_frames']} | {row['runs']} | {fmt(row['median_s'])} "
             f"| {fmt(row['min_s'])}–{fmt(row['max_s'])} | {ratios} "
             f"| {row['peak_rss_mb']:.0f} | {row['peak_rss_mb'] * 2 ** 20 / FRAME_BYTES:.1f} "
             f"| {row['median_user_s']:.1f} | {row['median_system_s']:.1f} | {row['median_minor_faults']:,.0f} |")
-    lines += ["", f"Frame = {WIDTH}×{HEIGHT} uint16 = {FRAME_BYTES / 2 ** 20:.1f} MiB; 'RSS / frame' = peak RSS "
-              "(max over the runs) in frames; a bare Python + numpy process is included in every peak. "
-              "'user s', 'sys s', 'minor faults': medians for the whole process from `/usr/bin/time -v` "
-              "(imports and the untimed page-cache warm-up included)."]
+    lines += ["", f"Burst `{burst}`: {N_FRAMES} × {WIDTH}×{HEIGHT} uint16 frames of {FRAME_BYTES / 2 ** 20:.1f} MiB "
+              "decoded; 'RSS / frame' = peak RSS (max over the runs) in frames; a bare Python + numpy process is "
+              "included in every peak. 'user s', 'sys s', 'minor faults': medians for the whole process from "
+              "`/usr/bin/time -v` (imports and the untimed page-cache warm-up included)."]
     return "\n".join(lines)
 
 
@@ -561,42 +664,43 @@ def accuracy_table(acc: list[dict], truth: dict) -> str:
     return "\n".join(lines)
 
 
-def ratio_lines(summary: dict) -> str:
+def ratio_lines(summary: dict, burst: str) -> str:
+    """The verdict lines of one burst: ptc fit against its target floor, the align cost, memory in N."""
+    floor, target = TARGETS[burst]
     lines = []
-    if "ptc_fit_32" not in summary:
-        return ""
-    for key in ("ptc_fit_32", "ptc_fit_32_align_off", "ptc_cli_32"):
-        if key in summary:
-            parts = [f"{ratio(summary, key, floor):.2f}× {floor}" for floor in FLOORS if floor in summary]
-            lines.append(f"- {summary[key]['label']}: {summary[key]['median_s']:.2f} s = " + ", ".join(parts)
-                         + f" (target ≤ {TARGET_RATIO}× decode)")
-    if "ptc_fit_32_align_off" in summary:
-        extra = summary["ptc_fit_32"]["median_s"] - summary["ptc_fit_32_align_off"]["median_s"]
-        lines.append(f"- shift measurement (auto − off): {extra:+.2f} s = {1e3 * extra / (N_FRAMES - 1):+.0f} ms "
-                     f"per measured frame")
-    fits = [k for k in ("ptc_fit_8", "ptc_fit_16", "ptc_fit_32") if k in summary]
+    for key in ("ptc_fit_16", "ptc_fit_16_align_off", "ptc_cli_16"):
+        if key in summary and floor in summary:
+            r = ratio(summary, key, floor)
+            verdict = "met" if r <= target else "NOT met"
+            others = ", ".join(f"{ratio(summary, key, f):.2f}× {f}" for f in FLOORS if f in summary)
+            lines.append(f"- {summary[key]['label']}: {summary[key]['median_s']:.2f} s = **{r:.2f}× "
+                         f"{summary[floor]['label']}** (target ≤ {target}×: {verdict}); {others}")
+    if "ptc_fit_16" in summary and "ptc_fit_16_align_off" in summary:
+        extra = summary["ptc_fit_16"]["median_s"] - summary["ptc_fit_16_align_off"]["median_s"]
+        lines.append(f"- default − `--align off`: {extra:+.2f} s = {1e3 * extra / (N_FRAMES - 1):+.0f} ms per frame")
+    fits = [k for k in ("ptc_fit_8", "ptc_fit_16") if k in summary]
     if fits:
         lines.append("- ptc fit peak RSS, N = " + " / ".join(str(summary[k]["n_frames"]) for k in fits) + ": "
                      + " / ".join(f"{summary[k]['peak_rss_mb']:.0f} MB "
                                   f"({summary[k]['peak_rss_mb'] * 2 ** 20 / FRAME_BYTES:.1f} frames)" for k in fits))
-    if "ptc_fit_8" in summary:
-        s8, s32 = summary["ptc_fit_8"]["median_s"], summary["ptc_fit_32"]["median_s"]
-        per_frame = (s32 - s8) / 24
-        lines.append(f"- marginal cost per frame (N = 8 → 32): {1e3 * per_frame:.0f} ms/frame; "
+    if "ptc_fit_8" in summary and "ptc_fit_16" in summary:
+        s8, s16 = summary["ptc_fit_8"]["median_s"], summary["ptc_fit_16"]["median_s"]
+        per_frame = (s16 - s8) / 8
+        lines.append(f"- marginal cost per frame (N = 8 → 16): {1e3 * per_frame:.0f} ms/frame; "
                      f"fixed part (extrapolated to N = 0): {s8 - 8 * per_frame:.2f} s")
-    if "naive_numpy" in summary:
-        lines.append(f"- naive numpy: {summary['naive_numpy']['median_s']:.2f} s, peak RSS "
-                     f"{summary['naive_numpy']['peak_rss_mb']:.0f} MB = "
-                     f"{summary['naive_numpy']['peak_rss_mb'] / summary['ptc_fit_32']['peak_rss_mb']:.1f}× ptc's")
+    if "accumulate" in summary:
+        lines.append(f"- accumulation alone (ExactMoments.add, pairs): "
+                     f"{1e3 * summary['accumulate']['median_s'] / N_FRAMES:.1f} ms per 24 MP frame (target ≤ 15 ms)")
+    lines.append(f"- before this work: {PREVIOUS[burst]}")
     return "\n".join(lines)
 
 
 def profile_table(profile: dict) -> str:
     total, n = profile["seconds"], profile["n_frames"]
     lines = [f"One `characterize_files` run, N = {n}, `Parameters(threads=1)`: **{total:.2f} s** wall. "
-             "The main thread accumulates and estimates; the strip reads run in one reader thread (one "
-             "frame ahead: 'read: main thread waiting' is what it fails to hide) and the shift estimates in "
-             "the ShiftMeter's worker thread, beside the accumulation. Indented rows are part of the row "
+             "Burst `lj92`. The main thread accumulates and estimates; the decodes run in one reader thread "
+             "(one frame ahead: 'read: main thread waiting' is what it fails to hide) and the shift estimates "
+             "in their worker thread, beside the accumulation. Indented rows are part of the row "
              "above; per-call figures are seconds / calls.",
              "", "| stage | seconds | calls | ms per call | share of wall |", "|---|---:|---:|---:|---:|"]
     for label, _module_name, _attribute, _generator in PROFILE_STAGES + [("fit: result.to_json", "", "", False)]:
@@ -609,6 +713,58 @@ def profile_table(profile: dict) -> str:
 
 
 ANALYSIS_HEADING = "## Analysis"
+#: EMVA 1288 before issue 16 (set 001, one run each): ptc 3.5 s, emva1288 3.4 s.
+PREVIOUS_EMVA = "ptc 3.5 s, emva1288 3.4 s (0.97×: equal), one run each"
+
+
+def other_benchmarks(out: Path) -> list[tuple[str, str]]:
+    """The sections of the benchmarks ``make bench`` runs before this one (EMVA 1288 timing, ``ptc darkframe``
+    against Siril, the darkframe methods' MSE), from their JSON in ``out``, each with the time it was written."""
+    sections = []
+    emva = out / "bench_emva_timing.json"
+    if emva.exists():
+        timed = json.loads(emva.read_text(encoding="utf-8"))
+        runs = timed["runs"]
+        sections.append(("EMVA 1288 set 001: ptc against emva1288", "\n".join([
+            f"`bench/bench_emva.py --timing {len(runs['ptc'])}` ({written(emva)}): both programs "
+            f"{len(runs['ptc'])}× each in fresh processes, interleaved, imports and a warm-up run excluded, "
+            f"images in the page cache; load before the runs {min(timed['load_before_runs']):.1f}–"
+            f"{max(timed['load_before_runs']):.1f}.", "",
+            "| program | runs s | median s |", "|---|---|---:|",
+            f"| ptc `characterize_series` | {', '.join(f'{v:.2f}' for v in runs['ptc'])} | {timed['median_s']['ptc']:.2f} |",
+            f"| emva1288 `Results1288` | {', '.join(f'{v:.2f}' for v in runs['reference'])} | "
+            f"{timed['median_s']['reference']:.2f} |", "",
+            f"emva1288 takes **{timed['reference_over_ptc']:.2f}×** ptc's time (target ≥ 2×: "
+            f"{'met' if timed['reference_over_ptc'] >= 2 else 'NOT met'}). Before this work: {PREVIOUS_EMVA}."])))
+    sys.path.insert(0, str(HERE))
+    import bench_darkframe
+
+    for path in sorted(out.glob("bench_darkframe_*x*.json")):
+        result = json.loads(path.read_text(encoding="utf-8"))
+        sections.append((f"`ptc darkframe` against Siril: {result['frames']} × {result['width']}×{result['height']}",
+                         f"`bench/bench_darkframe.py` ({written(path)}; {result['machine'].get('siril') or 'Siril'}); "
+                         "uint16 FITS darks in the page cache, each command under `/usr/bin/time -v`, interleaved "
+                         "rounds.\n\n" + bench_darkframe.markdown(result)))
+    mse = out / "bench_darkframe_mse.json"
+    if mse.exists():
+        data = json.loads(mse.read_text(encoding="utf-8"))
+        methods = [k for k in data["rows"][0] if k not in ("cosmics", "n")]
+        lines = [f"`bench/bench_darkframe_mse.py` ({written(mse)}): simulated astro-cooled darks, {data['size']}² px, "
+                 f"{data['seeds']} seeds; cosmic rays on {100 * data['cosmic_fraction']:.2f} % of each frame's pixels, "
+                 f"{data['cosmic_dn'][0]:.0f}–{data['cosmic_dn'][1]:.0f} DN. MSE of the master against the truth "
+                 "(hot pixels left out) in units of σ²/N (1 = the mean of clean data), mean over seeds (worst):", "",
+                 "| cosmic rays | N | " + " | ".join(methods) + " |", "|---|---:|" + "---:|" * len(methods)]
+        for row in data["rows"]:
+            lines.append(f"| {'yes' if row['cosmics'] else 'no'} | {row['n']} | "
+                         + " | ".join(f"{row[m]['mean']:.3f} ({row[m]['worst']:.3f})" for m in methods) + " |")
+        sections.append(("Darkframe default method: MSE against the truth", "\n".join(lines)))
+    return sections
+
+
+def written(path: Path) -> str:
+    """When a file was written, UTC, to the minute."""
+    moment = dt.datetime.fromtimestamp(path.stat().st_mtime, dt.timezone.utc)
+    return f"written {moment:%Y-%m-%d %H:%M} UTC"
 
 
 def write_docs(path: Path, info: dict, command: str, repeat: int, loads: tuple[str, str], checks: dict,
@@ -621,21 +777,25 @@ def write_docs(path: Path, info: dict, command: str, repeat: int, loads: tuple[s
             analysis = old[old.index(ANALYSIS_HEADING):]
     machine = (f"- machine: {info['nproc']} CPUs available (nproc), {info['ram_gb']} GB RAM, {info['cpu']}, "
                f"Linux {info['kernel']}\n"
-               f"- Python {info['python']}, numpy {info['numpy']}, rawpy {info['rawpy']} (LibRaw {info['libraw']}); "
-               f"ptc at commit {info['commit']} (plus any uncommitted work in the tree)\n"
+               f"- Python {info['python']}, numpy {info['numpy']}, rawpy {info['rawpy']} (LibRaw {info['libraw']}), "
+               f"flashraw {info['flashraw']}, numba {info['numba']}; ptc at commit {info['commit']} "
+               "(plus any uncommitted work in the tree)\n"
                f"- date: {info['date']}\n"
                f"- command: `{command}`\n"
-               f"- load average (1 / 5 / 15 min): {loads[0]} at start, {loads[1]} at end\n"
+               f"- load average (1 / 5 / 15 min, `uptime`): {loads[0]} at start, {loads[1]} at end (the machine's "
+               "2 cores are shared with the other engineers' sessions: absolute times are noisy, the ratios to "
+               "floors measured in the same interleaved rounds are what to read)\n"
                f"- runs: each measurement {repeat}× in a fresh process (rounds interleaved), median wall time of "
                "the work (process start and imports excluded, except the CLI row); peak memory, CPU times and "
                "page faults from `/usr/bin/time -v`.\n"
-               f"- data: {N_FRAMES} uncompressed DNGs, {WIDTH}×{HEIGHT} (24 MP) 14-bit RGGB, simulated from the "
-               f"`{PROFILE}` profile (ramp scene, seed {SEED}, a static burst), {FRAME_BYTES / 1e6:.0f} MB each, "
-               "read from the page cache: every process reads all its files once, untimed, before it starts "
-               "the clock.\n"
-               f"- check: `ptc.ingest.dng_strips` strip reader bit-exact against rawpy on all {N_FRAMES} files: "
-               f"**{checks.get('strips_bit_exact')}**.\n")
-    text = ["# Benchmarks: `ptc fit` on 32 × 24 MP", "",
+               f"- data: two bursts of the same {N_FRAMES} frames, {WIDTH}×{HEIGHT} (24 MP) 14-bit RGGB, simulated "
+               f"from the `{PROFILE}` profile ({SCENE} scene: a smooth field without edges, `ptc.simulate.scene.smooth`, seed {SEED}, a static "
+               "burst): `lj92` = lossless-JPEG tiled DNG (256 × 256 tiles, `ptc simulate --compression lj92`), "
+               "`plain` = uncompressed DNG; read from the page cache (every process reads all its files once, "
+               "untimed, before it starts the clock).\n"
+               f"- checks: flashraw bit-identical to LibRaw on every file: **{checks.get('flashraw')}**; "
+               f"ptc's strip reader bit-exact on every plain file: **{checks.get('strips')}**.\n")
+    text = [f"# Benchmarks: `ptc fit` on {N_FRAMES} × 24 MP, LJ92-compressed and uncompressed DNG", "",
             "Made by `bench/bench_fit.py` (`make bench`); everything above the Analysis section is rewritten "
             "by each run.", "", "## Setup", "", machine]
     for heading, body in tables:
@@ -646,7 +806,7 @@ def write_docs(path: Path, info: dict, command: str, repeat: int, loads: tuple[s
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/ptc-bench"),
-                        help="where the simulated burst is cached (default /tmp/ptc-bench)")
+                        help="where the simulated bursts are cached (default /tmp/ptc-bench)")
     parser.add_argument("--out", type=Path, default=HERE / "out", help="folder for the CSVs (default bench/out/)")
     parser.add_argument("--repeat", type=int, default=3, help="runs of each measurement (default 3)")
     parser.add_argument("--docs", type=Path, default=REPO / "docs" / "benchmarks.md",
@@ -672,47 +832,49 @@ def main(argv: list[str] | None = None) -> None:
     load_start = load_average()
     print(f"load average at start: {load_start}", flush=True)
     ensure_time_binary()
-    folder = ensure_burst(args.workdir)
-    truth = json.loads((folder / "truth.json").read_text(encoding="utf-8"))
+    folders = ensure_bursts(args.workdir)
+    truth = json.loads((folders["lj92"] / "truth.json").read_text(encoding="utf-8"))
     args.out.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix="run-", dir=args.workdir))
-    selected = [m for m in MEASUREMENTS if args.only is None or m[0] in args.only]
+    selected = [(burst, m) for m in MEASUREMENTS for burst in BURSTS
+                if (burst in m[4] and args.only is None) or (args.only is not None and m[0] in args.only
+                                                              and (burst in m[4] or not m[4]))]
 
-    print("check: ptc's strip reader vs rawpy on every frame …", flush=True)
-    verify = run_measurement("verify_strips", N_FRAMES, folder, scratch)
-    checks = {"strips_bit_exact": "yes" if verify["bit_exact"] else f"NO ({len(verify['mismatched'])} files differ)"}
-    print(f"check: strip reader bit-exact: {checks['strips_bit_exact']}", flush=True)
+    print("check: flashraw and ptc's strip reader vs rawpy on every frame …", flush=True)
+    checks = {}
+    for burst, folder in folders.items():
+        verify = run_measurement("verify", N_FRAMES, folder, scratch)
+        checks.setdefault("flashraw", "yes")
+        if not verify["flashraw_bit_exact"]:
+            checks["flashraw"] = f"NO ({burst}: {len(verify['mismatched'])} files differ)"
+        if verify["strips_bit_exact"] is not None:
+            checks["strips"] = "yes" if verify["strips_bit_exact"] else "NO"
+    print(f"checks: {checks}", flush=True)
 
     runs: dict[str, list[dict]] = {}
     for round_ in range(args.repeat):
-        for key, label, kind, n in selected:
-            out = run_measurement(kind, n, folder, scratch)
-            runs.setdefault(key, []).append(out)
-            print(f"[{round_ + 1}/{args.repeat}] {label}: {out['seconds']:.2f} s, peak RSS "
+        for burst, (key, label, kind, n, _bursts) in selected:
+            out = run_measurement(kind, n, folders[burst], scratch)
+            runs.setdefault(f"{burst}:{key}", []).append(out)
+            print(f"[{round_ + 1}/{args.repeat}] {burst}: {label}: {out['seconds']:.2f} s, peak RSS "
                   f"{out['max_rss_mb']:.0f} MB, load {load_average()}", flush=True)
-    profile = None if args.no_profile else run_measurement("profile", N_FRAMES, folder, scratch)
+    helps = time_help(args.repeat + 2)
+    profile = None if args.no_profile else run_measurement("profile", N_FRAMES, folders["lj92"], scratch)
     load_end = load_average()
     print(f"load average at end: {load_end}", flush=True)
 
-    summary = summarize(runs)
+    summaries = {burst: summarize(runs, burst) for burst in BURSTS}
     acc = accuracy_rows(runs, truth)
     with open(args.out / "bench_fit_runs.csv", "w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
-        writer.writerow(["key", "run", "n_frames", "seconds", "process_wall_s", "max_rss_mb", "user_s", "system_s",
+        writer.writerow(["key", "run", "seconds", "process_wall_s", "max_rss_mb", "user_s", "system_s",
                          "minor_faults"])
         for key, rows in runs.items():
-            n = next(m[3] for m in MEASUREMENTS if m[0] == key)
             for i, r in enumerate(rows):
-                writer.writerow([key, i, n, f"{r['seconds']:.4f}", f"{r['process_wall_s']:.2f}",
+                writer.writerow([key, i, f"{r['seconds']:.4f}", f"{r['process_wall_s']:.2f}",
                                  f"{r['max_rss_mb']:.1f}", r["user_s"], r["system_s"], r["minor_faults"]])
-    with open(args.out / "bench_fit_summary.csv", "w", newline="", encoding="utf-8") as handle:
-        fields = ["key", "label", "n_frames", "runs", "median_s", "min_s", "max_s", "median_process_s",
-                  "median_user_s", "median_system_s", "median_minor_faults", "peak_rss_mb",
-                  *(f"ratio_{floor}" for floor in FLOORS)]
-        writer = csv.DictWriter(handle, fieldnames=fields, extrasaction="ignore")
-        writer.writeheader()
-        for key, row in summary.items():
-            writer.writerow({"key": key, **row, **{f"ratio_{f}": ratio(summary, key, f) for f in FLOORS}})
+    (args.out / "bench_fit_summary.json").write_text(json.dumps({"summaries": summaries, "help": helps,
+                                                                 "checks": checks}, indent=2), encoding="utf-8")
     if acc:
         with open(args.out / "bench_fit_accuracy.csv", "w", newline="", encoding="utf-8") as handle:
             writer = csv.DictWriter(handle, fieldnames=list(acc[0]))
@@ -721,7 +883,13 @@ def main(argv: list[str] | None = None) -> None:
     if profile:
         (args.out / "bench_fit_profile.json").write_text(json.dumps(profile, indent=2), encoding="utf-8")
 
-    tables = [("Results", results_table(summary)), ("Ratios", ratio_lines(summary))]
+    tables = []
+    for burst in BURSTS:
+        if summaries[burst]:
+            tables += [(f"Results: `{burst}`", results_table(summaries[burst], burst)),
+                       (f"Ratios: `{burst}`", ratio_lines(summaries[burst], burst))]
+    tables.append(("Start-up: `ptc --help`", help_table(helps)))
+    tables += other_benchmarks(args.out)
     if acc:
         tables.append(("Accuracy", accuracy_table(acc, truth)))
     if profile:

@@ -1,6 +1,6 @@
-"""Benchmark ``ptc fit --precision`` on the 32-frame 24 MP burst: run time against achieved error.
+"""Benchmark ``ptc fit --precision`` on the 16-frame 24 MP burst: run time against achieved error.
 
-Uses the burst that ``bench/bench_fit.py`` simulates into ``--workdir`` (run that first). Each target
+Uses the uncompressed (``plain``) burst that ``bench/bench_fit.py`` simulates into ``--workdir`` (run that first). Each target
 runs in its own process under ``/usr/bin/time -v`` (peak RSS), files already in the page cache.
 Writes a Markdown table to stdout and, with ``--docs``, docs/precision.md.
 """
@@ -16,8 +16,8 @@ import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-FOLDER = "fullframe-base-6000x4000-ramp-seed0"
-TARGETS = (None, 0.001, 0.0002, 0.0001, 0.00007)
+FOLDER = "fullframe-base-6000x4000-smooth-plain-seed0"  # bench_fit.burst_folder(workdir, "plain")
+TARGETS = (None, 0.001, 0.0002, 0.0001)
 
 CHILD = """
 import json, sys, time
@@ -68,7 +68,7 @@ def main() -> None:
     print(text)
     if args.docs:
         with tempfile.NamedTemporaryFile("w", dir=args.docs.parent, delete=False, suffix=".tmp") as handle:
-            handle.write(f"# `ptc fit --precision` on 32 frames × 24 MP\n\nCommand: `python bench/bench_precision.py "
+            handle.write(f"# `ptc fit --precision` on 16 frames × 24 MP (smooth scene, uncompressed DNG)\n\nCommand: `python bench/bench_precision.py "
                          f"--docs {args.docs}` (one run each; same machine and burst as docs/benchmarks.md).\n\n"
                          f"{text}\n\nThe target is the gain's relative standard error. After the first frame ptc predicts "
                          f"the frames it needs from the bound √(2/((N−1)·P)) (P = well-exposed pixels, ×1.15 margin), "

@@ -374,12 +374,12 @@ def test_existing_output_is_not_overwritten_without_force(tmp_path):
 
 # --- Ctrl-C ----------------------------------------------------------------------------------
 
-# A ptc whose frame reading is slowed down (0.2 s a frame, no fast strip path), so that SIGINT
+# A ptc whose frame reading is slowed down (0.2 s a frame, no fast path), so that SIGINT
 # surely lands mid-run however fast the machine is.
 SLOW_CLI = [sys.executable, "-c",
             "import time, ptc.ingest.burst as b; read = b.read_frame; "
             "b.read_frame = lambda *a, **k: (time.sleep(0.2), read(*a, **k))[1]; "
-            "b.strip_reader = lambda *a, **k: None; "
+            "b.fast_reader = lambda *a, **k: None; "
             "from ptc.cli import main; main()"]
 
 
@@ -446,11 +446,13 @@ def test_unusable_output_is_reported_before_any_frame_is_read(tmp_path):
 
 
 def test_ctrl_c_during_start_up_is_one_line_too(tmp_path):
-    """The console script guards the (slow) imports: an early Ctrl-C is exit 130 with one line, no traceback."""
-    # the child says when the interpreter is up, so that on a loaded machine the signal cannot arrive
-    # before the console script's guard (an interpreter still starting is not ptc's start-up)
-    child = "import sys; sys.stderr.write('started\\n'); sys.stderr.flush(); from ptc.entry import run; run()"
-    proc = subprocess.Popen([sys.executable, "-c", child, "--help"], preexec_fn=_default_sigint,
+    """The console script guards the (slow) imports: an early Ctrl-C is exit 130 with one line, no traceback.
+    (``fit --help``: ``ptc --help`` alone imports nothing heavy any more and may finish first.)"""
+    # the child says when the interpreter is up and the console script imported, so that on a loaded
+    # machine the signal cannot arrive before the console script's guard (an interpreter still starting,
+    # or importing the few lines of ptc.entry, is not ptc's start-up)
+    child = "import sys; from ptc.entry import run; sys.stderr.write('started\\n'); sys.stderr.flush(); run()"
+    proc = subprocess.Popen([sys.executable, "-c", child, "fit", "--help"], preexec_fn=_default_sigint,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert proc.stderr.readline() == "started\n"
     time.sleep(0.05)  # well inside the imports of numpy/scipy/astropy/matplotlib/rawpy

@@ -8,8 +8,9 @@ from shared import SHARED_DATA as SHARED
 from ptc.accumulate.burst import MixedSettings, accumulate
 from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError
-from ptc.ingest import Overrides, read_frame
-from ptc.ingest.burst import read_burst, strip_reader
+from ptc.ingest import read_frame
+from ptc.ingest.burst import read_burst
+from ptc.ingest.decoders import fast_reader
 from ptc.ingest.dng_strips import read_visible, strip_layout
 from ptc.simulate import load_profile, simulate_burst, write_dng
 from ptc.simulate.profiles import resized
@@ -32,7 +33,9 @@ def test_strip_path_is_bit_exact_against_libraw(tmp_path):
     paths = _dngs(tmp_path, n=4)
     fast = list(read_burst(paths))
     slow = [read_frame(p) for p in paths]
-    assert strip_reader(slow[0], Overrides(), BufferPool(2)) is not None  # the fast path is really taken
+    compare = {"black": True, "white": True, "pattern": True}
+    chosen = fast_reader(paths[0], slow[0].pixels, slow[0].info, "auto", compare, BufferPool(2))
+    assert chosen is not None and chosen[1] == "strips"  # the fast path is really taken
     for a, b in zip(fast, slow):
         assert a.info.path == b.info.path
         np.testing.assert_array_equal(a.pixels, b.pixels)

@@ -14,8 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-# Pixels per tile: the inner loop works on tiles that stay in cache (x, x², two sums).
-TILE_PIXELS = 1 << 16
+from ptc.accumulate.kernels import frame_sums, start_loading
 
 
 class ExactMoments:
@@ -31,6 +30,7 @@ class ExactMoments:
     """
 
     def __init__(self, shape: tuple[int, int]):
+        start_loading()  # the compiled sums, if numba is installed (:mod:`ptc.accumulate.kernels`)
         self.shape = tuple(shape)
         self.n_frames = 0
         self.sum_x = np.zeros(self.shape, dtype=np.uint32)
@@ -65,8 +65,9 @@ class ExactMoments:
     def add(self, *frames: np.ndarray) -> None:
         """Add one or more frames (uint8 or uint16, same shape) to the sums.
 
-        Frames given together are summed tile by tile in cache first, so the frame-sized sums are
-        read and written once per call: two frames per call move ~40 % less memory than two calls.
+        Frames given together are summed per pixel first (:func:`~ptc.accumulate.kernels.frame_sums`:
+        one fused pass, compiled where numba is installed), so the frame-sized sums are read and written
+        once per call: two frames per call move ~40 % less memory than two calls.
         """
         for pixels in frames:
             _check_frame(pixels, self.shape)
@@ -84,14 +85,8 @@ class ExactMoments:
         if self.sum_x.dtype == np.uint32 and (self.n_frames + len(frames)) * 65535 >= 2 ** 32:
             self.sum_x = self.sum_x.astype(np.uint64)
         flats = [np.ascontiguousarray(pixels).reshape(-1) for pixels in frames]
-        sum_x = self.sum_x.reshape(-1)
-        squares = (self._total_x2 if direct else self._block_x2).reshape(-1)
-        scratch = [np.empty(min(TILE_PIXELS, sum_x.size), dtype=np.uint32) for _ in range(3)]
-        for start in range(0, sum_x.size, TILE_PIXELS):
-            stop = min(start + TILE_PIXELS, sum_x.size)
-            tile_x, tile_x2 = _tile_sums([flat[start:stop] for flat in flats], *(a[:stop - start] for a in scratch))
-            sum_x[start:stop] += tile_x
-            squares[start:stop] += tile_x2
+        squares = self._total_x2 if direct else self._block_x2
+        frame_sums(self.sum_x.reshape(-1), squares.reshape(-1), flats)
         if not direct:
             self._block_load += load
         self.n_frames += len(frames)
@@ -236,20 +231,6 @@ class FloatMoments:
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(self.n > 1, self.m2 / (self.n - 1), np.nan)
 
-
-def _tile_sums(tiles: list[np.ndarray], tile_x: np.ndarray, tile_x2: np.ndarray, square: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """Σx and Σx² over same-size tiles of several frames, in the uint32 scratch arrays given (or the
-    tile itself for one frame); x*x on uint16 would wrap, so squares are formed in uint32."""
-    np.multiply(tiles[0], tiles[0], out=tile_x2, dtype=np.uint32)
-    if len(tiles) == 1:
-        return tiles[0], tile_x2
-    np.copyto(tile_x, tiles[0])
-    for tile in tiles[1:]:
-        np.multiply(tile, tile, out=square, dtype=np.uint32)
-        tile_x += tile
-        tile_x2 += square
-    return tile_x, tile_x2
 
 
 

@@ -57,6 +57,29 @@ IQR_PER_SIGMA = 1.349  # interquartile range of a normal distribution, in σ
 #: a pixel whose scale may lie this close to the one its extremes need runs the full iteration.
 SCREEN_MARGIN = 1e-3
 _BUFFERS = threading.local()  # per-thread work arrays (:func:`_scratch`)
+_KERNELS: dict[str, object] = {}  # "module": ptc.astro.combine_kernels, or None without numba (:func:`kernels`)
+_KERNELS_LOCK = threading.Lock()
+
+
+def kernels():
+    """The compiled kernel module (:mod:`ptc.astro.combine_kernels`: the column sort), or None when numba is
+    not installed; the numpy sort it equals bit for bit is used then."""
+    with _KERNELS_LOCK:
+        if "module" not in _KERNELS:
+            try:
+                import ptc.astro.combine_kernels as module
+            except Exception:  # noqa: BLE001 — numba absent or broken: the numpy path does the work
+                module = None
+            _KERNELS["module"] = module
+        return _KERNELS["module"]
+
+
+def _compiled_for(stack: np.ndarray):
+    """The kernel module if it takes this (N, P) stack (integers, C-contiguous, 2 ≤ N ≤ its limit), else None."""
+    module = kernels()
+    if module is None or stack.dtype.kind not in "ui" or not stack.flags.c_contiguous:
+        return None
+    return module if 2 <= stack.shape[0] <= module.MAX_FRAMES else None
 
 
 @dataclass(frozen=True)
@@ -138,7 +161,11 @@ def _sorted_copy(stack: np.ndarray, overwrite: bool) -> np.ndarray:
         values = stack.astype(np.float32, copy=not overwrite)
     else:
         values = stack if overwrite else stack.copy()
-    values.sort(axis=0)
+    compiled = _compiled_for(values)
+    if compiled is not None:
+        compiled.sort_columns(values)  # numpy sorts each of the P short columns with a per-column overhead
+    else:
+        values.sort(axis=0)
     return values
 
 
@@ -387,6 +414,16 @@ def reject(c: Columns, finite: np.ndarray, centre: np.ndarray, sample_sigma: np.
     return pixels, (lo, hi), part
 
 
+def integer_median(flat: np.ndarray, overwrite: bool = False) -> np.ndarray:
+    """Per column of an (N, P) integer stack, the median as float64 (mean of the two middle values for even N),
+    by selection (numpy's introselect puts the two middle values in place; ~1.5× faster than a sort at N = 30);
+    ``overwrite``: ``flat`` may be reordered."""
+    n = flat.shape[0]
+    values = flat if overwrite else flat.copy()
+    values.partition(sorted({(n - 1) // 2, n // 2}), axis=0)
+    return 0.5 * (values[(n - 1) // 2].astype(np.float64) + values[n // 2])
+
+
 def combine_stack(stack: np.ndarray, params: CombineParameters = CombineParameters(),
                   overwrite: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Combine an (N, ...) stack of frames (or bands) along axis 0.
@@ -402,8 +439,7 @@ def combine_stack(stack: np.ndarray, params: CombineParameters = CombineParamete
         if params.method == "mean":
             value = flat.sum(axis=0, dtype=np.float64) / n
         else:
-            values = _sorted_copy(flat, overwrite)
-            value = 0.5 * (values[(n - 1) // 2].astype(np.float64) + values[n // 2])
+            value = integer_median(flat, overwrite)
         return value.astype(np.float32).reshape(shape), rejected.reshape(shape)
     c, finite = sorted_columns(flat, overwrite)
     lo = np.zeros_like(finite)

@@ -22,6 +22,7 @@ import click
 from ptc.core.errors import InputError, PtcError
 from ptc.core.printable import printable
 from ptc.ingest import DEFAULT_MAX_FRAME_PIXELS, Overrides, is_frame_candidate
+from ptc.ingest.decoders import DECODERS
 from ptc.interrupt import describe as describe_interrupt
 from ptc.interrupt import exit_code as interrupt_exit_code
 from ptc.interrupt import terminating_signals_raise
@@ -288,9 +289,24 @@ class FiniteFloat(click.ParamType):
         return number
 
 
+#: Where ``--decoder`` keeps its value (``click.Context.meta``), for :func:`overrides_from`.
+DECODER_KEY = "ptc.decoder"
+
+
+def _keep_decoder(ctx: click.Context, param: click.Parameter, value: str) -> str:
+    ctx.meta[DECODER_KEY] = value
+    return value
+
+
 def override_options(command):
-    """Options that supply metadata a file lacks: --black, --white, --pattern, --exposure, and the
-    frame-size guard --max-frame-pixels."""
+    """Options that supply metadata a file lacks (--black, --white, --pattern, --exposure), the frame-size
+    guard --max-frame-pixels, and how frames are decoded (--decoder, read back by :func:`overrides_from`)."""
+    command = click.option("--decoder", type=click.Choice(DECODERS), default="auto",
+                           show_default=True, expose_value=False, callback=_keep_decoder,
+                           help="Raw decoder for a burst's frames after the first: flashraw (pip install "
+                                "'ptc[fast]') where it is installed and bit-identical to LibRaw on the first "
+                                "frame (auto), LibRaw always, or flashraw always (an error where it cannot be "
+                                "used). LibRaw decodes the first frame and describes every file.")(command)
     command = click.option("--max-frame-pixels", "max_frame_pixels", type=click.IntRange(min=1),
                            default=DEFAULT_MAX_FRAME_PIXELS, show_default=True,
                            help="Refuse frames whose header claims more pixels than this (a decompression-bomb "
@@ -307,9 +323,11 @@ def override_options(command):
 
 
 def overrides_from(black_dn, white_dn, pattern, exposure_s, max_frame_pixels=DEFAULT_MAX_FRAME_PIXELS) -> Overrides:
-    """Build the ingest Overrides from the shared CLI options."""
+    """Build the ingest Overrides from the shared CLI options (``--decoder`` from the current context)."""
+    context = click.get_current_context(silent=True)
+    decoder = context.meta.get(DECODER_KEY, "auto") if context is not None else "auto"
     return Overrides(black_dn=black_dn, white_dn=white_dn, pattern=pattern, exposure_s=exposure_s,
-                     max_frame_pixels=max_frame_pixels)
+                     max_frame_pixels=max_frame_pixels, decoder=decoder)
 
 
 def progress_bar(total: int, unit: str, enabled: bool = True, label: str = "reading"):

@@ -65,7 +65,11 @@ def remove_stale_frames(folder: Path, n_frames: int) -> None:
 @click.option("-o", "--output", "folder", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Folder to write frame_0000.dng … and truth.json into.")
 @click.option("--scene", type=click.Choice(sorted(SCENES)), default="ramp", show_default=True,
-              help="ramp: shadows to clipped highlights; flat: uniform; dark: no light.")
+              help="ramp: shadows to clipped highlights; smooth: a smooth field without edges (a defocused wall, "
+                   "a diffuser); flat: uniform; dark: no light.")
+@click.option("--compression", type=click.Choice(["none", "lj92"]), default="none", show_default=True,
+              help="How the DNGs store the raw samples: uncompressed strips, or lossless-JPEG (LJ92) tiles "
+                   "of 256 × 256 px, as phones and DNG converters write them.")
 @click.option("--frames", "n_frames", type=click.IntRange(min=1), default=16, show_default=True,
               help="Number of frames in the burst.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
@@ -103,7 +107,7 @@ def remove_stale_frames(folder: Path, n_frames: int) -> None:
 @click.option("--isos", default=None, callback=lambda ctx, p, v: parse_isos(v) if v else None, help="With --sweep: comma-separated ISOs [default: 100,200,400,640,800,"
                                             "1600,3200,6400,12800,25600].")
 @handle_errors
-def command(profile, folder, scene, n_frames, seed, width, height, level, drift, black_clip, lossy, digital_gain,
+def command(profile, folder, scene, compression, n_frames, seed, width, height, level, drift, black_clip, lossy, digital_gain,
             raw_nr, row_noise, column_noise, bit_scale, black_clamp, white_clip, dropout, force, sweep, isos):
     """Simulate a raw burst of PROFILE (a shipped name or a JSON file) into a folder of DNGs.
 
@@ -135,7 +139,8 @@ def command(profile, folder, scene, n_frames, seed, width, height, level, drift,
     prepare_folder(folder, force)
     with progress_bar(n_frames, "frame", label="writing") as bar:
         for index, frame in enumerate(frames):
-            write_dng(folder / FRAME_NAME.format(index), frame.pixels, frame.info, force=force)
+            write_dng(folder / FRAME_NAME.format(index), frame.pixels, frame.info, force=force,
+                      compression=None if compression == "none" else compression)
             bar.update()
     remove_stale_frames(folder, n_frames)
     write_atomically(folder / TRUTH_NAME, truth.to_json(), force=force)

@@ -26,6 +26,8 @@ class Overrides:
     pattern : CFA pattern, ``RGGB``/``BGGR``/``GRBG``/``GBRG``/``mono``.
     exposure_s : exposure time in seconds.
     max_frame_pixels : the frame-size cap (pixels) a header may claim (:mod:`ptc.ingest.limits`).
+    decoder : how a burst's raw frames are decoded, ``auto``, ``libraw`` or ``flashraw``
+        (:mod:`ptc.ingest.decoders`); single files are always described and decoded by LibRaw.
     """
 
     black_dn: float | None = None
@@ -33,6 +35,7 @@ class Overrides:
     pattern: str | None = None
     exposure_s: float | None = None
     max_frame_pixels: int = DEFAULT_MAX_FRAME_PIXELS
+    decoder: str = "auto"
 
 
 FITS_EXTENSIONS = {".fits", ".fit", ".fts"}

@@ -1,8 +1,10 @@
 """Read a burst of files as a stream of Frames: decoded in a thread pool, in order, O(threads) in memory.
 
-For uncompressed 16-bit DNGs the strips are read directly (:mod:`ptc.ingest.dng_strips`) once the
-first frame has shown that path bit-exact against LibRaw; every other file goes through the normal
-readers (:func:`ptc.ingest.read_frame`).
+Every format is decoded ``threads`` frames at a time (LibRaw, flashraw, astropy and Pillow release the
+GIL). The first frame is read by the normal readers (:func:`ptc.ingest.read_frame`: LibRaw for raws);
+the rest of a raw burst goes through a fast path (:mod:`ptc.ingest.decoders`: the strips of an
+uncompressed DNG, or flashraw) once that path has proven bit-identical to LibRaw on the first frame,
+and every file it does not take through the normal readers.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from typing import TypeVar
 
 import numpy as np
 
@@ -17,10 +20,13 @@ from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError
 from ptc.core.frame import FrameInfo
 from ptc.ingest import Frame, Overrides, read_frame
-from ptc.ingest.dng_strips import StripLayout, read_visible, strip_layout
+from ptc.ingest.decoders import FastPath, StripPath, fast_reader, layout_pixels, proven, speculation
+from ptc.ingest.dng_strips import StripLayout
 from ptc.ingest.duplicates import Fingerprints
 from ptc.ingest.isolate import IsolatedReader
 
+T = TypeVar("T")
+R = TypeVar("R")
 # Frames a consumer holds besides those in flight: the accumulator's pending half-pair, the shift
 # measurement's queue (2) and the one being accumulated.
 FRAMES_HELD = 4
@@ -36,7 +42,7 @@ def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: in
 
     A file that cannot be read raises its InputError, or, with ``on_error``, is handed to it and skipped.
     With ``isolate`` every file is decoded in a child process, one at a time (:mod:`ptc.ingest.isolate`).
-    Fast-path frames are read into ``buffers`` (a pool of its own when None; see :func:`strip_reader`).
+    Fast-path frames are read into ``buffers`` (a pool of its own when None; see :func:`burst_reader`).
     """
     copies = Fingerprints()
     for frame in _read_burst(paths, overrides, threads, on_error, isolate, buffers):
@@ -63,39 +69,88 @@ def _read_burst(paths: list[str], overrides: Overrides, threads: int,
     if isolate:
         yield from read_isolated(paths, overrides, on_error)
         return
-
-    def tolerant(read: Callable[[str], Frame]) -> Callable[[str], Frame | None]:
-        def attempt(path: str) -> Frame | None:
-            try:
-                return read(path)
-            except InputError as err:
-                if on_error is None:
-                    raise
-                on_error(err)
-                return None
-        return attempt
-
+    buffers = buffers or BufferPool(pool_capacity(threads))
+    guess = speculation(paths[0], overrides.decoder) if paths else None
+    if guess is not None:
+        yield from read_ahead(paths, overrides, threads, on_error, buffers, guess)
+        return
     remaining = list(paths)
     first = None
     while first is None and remaining:
-        first = tolerant(lambda path: read_frame(path, overrides))(remaining.pop(0))
+        first = tolerant(lambda path: read_frame(path, overrides), on_error)(remaining.pop(0))
     if first is None:
         return
     yield first
-    buffers = buffers or BufferPool(pool_capacity(threads))
-    reader = tolerant(strip_reader(first, overrides, buffers) or (lambda path: read_frame(path, overrides)))
+    reader = tolerant(burst_reader(first, overrides, buffers)[0], on_error)
+    for frame in in_order(reader, remaining, threads):
+        if frame is not None:
+            yield frame
+
+
+def tolerant(read: Callable[[str], Frame], on_error: Callable[[InputError], None] | None
+             ) -> Callable[[str], Frame | None]:
+    """``read``, but a file's InputError goes to ``on_error`` (and the file gives None) when there is one."""
+    def attempt(path: str) -> Frame | None:
+        try:
+            return read(path)
+        except InputError as err:
+            if on_error is None:
+                raise
+            on_error(err)
+            return None
+    return attempt
+
+
+def read_ahead(paths: list[str], overrides: Overrides, threads: int, on_error: Callable[[InputError], None] | None,
+               buffers: BufferPool, guess: tuple[FastPath, object]) -> Iterator[Frame]:
+    """:func:`read_burst` for a burst whose first file a fast path can read (``guess``: the path and its layout
+    of that file, :func:`ptc.ingest.decoders.speculation`): while LibRaw decodes the first frame, the pool's
+    other threads already decode the next frames through that path. Those pixels are used only if the first
+    frame then proves the same path (:func:`burst_reader`); otherwise they are dropped and the files read
+    again as usual. The frames and their order are the same as without reading ahead.
+    """
+    fast, layout = guess
+    ahead = layout_pixels(fast, layout, buffers)
+    first_path, rest = paths[0], paths[1:]
     with ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
-        pending: deque = deque()
-        for path in remaining:
-            pending.append(pool.submit(reader, path))
-            if len(pending) > threads:
-                frame = pending.popleft().result()
-                if frame is not None:
-                    yield frame
+        reference = pool.submit(read_frame, first_path, overrides)
+        pending: deque = deque((path, True, pool.submit(ahead, path)) for path in rest[:threads + 1])
+        first = tolerant(lambda _: reference.result(), on_error)(first_path)
+        if first is None:  # the first file is unusable and on_error took it: start again from the next
+            for _, _, future in pending:
+                future.cancel()
+            yield from _read_burst(rest, overrides, threads, on_error, False, buffers)
+            return
+        yield first
+        reader, proven_path = burst_reader(first, overrides, buffers)
+        attempt, valid = tolerant(reader, on_error), proven_path == fast.name
+        queue = iter(rest[len(pending):])
         while pending:
-            frame = pending.popleft().result()
+            path, guessed, future = pending.popleft()
+            following = next(queue, None)
+            if following is not None:
+                pending.append((following, False, pool.submit(attempt, following)))
+            if not guessed:
+                frame = future.result()
+            else:
+                pixels = future.result() if valid else None
+                frame = attempt(path) if pixels is None else Frame(first.info.with_changes(path=path, timestamp=None),
+                                                                   pixels)
             if frame is not None:
                 yield frame
+
+
+def in_order(read: Callable[[T], R], items: list[T], threads: int) -> Iterator[R]:
+    """``read(item)`` for each item, yielded in order, ``threads`` at a time in a thread pool, with at most
+    ``threads + 1`` results in flight (O(threads) in memory); the first failure raises in its place."""
+    with ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
+        pending: deque = deque()
+        for item in items:
+            pending.append(pool.submit(read, item))
+            if len(pending) > threads:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
 
 
 def pool_capacity(threads: int) -> int:
@@ -104,44 +159,54 @@ def pool_capacity(threads: int) -> int:
     return threads + 1 + FRAMES_HELD
 
 
-def strip_reader(first: Frame, overrides: Overrides, buffers: BufferPool) -> Callable[[str], Frame] | None:
-    """A fast reader for files laid out like ``first``'s DNG, or None when that path is not exact.
-
-    Frames are read into reused ``buffers`` (:class:`~ptc.core.buffers.BufferPool`).
-
-    The strips of the first file must reproduce LibRaw's pixels exactly (:func:`exact_strip_layout`);
-    then see :func:`layout_reader`.
+def burst_reader(first: Frame, overrides: Overrides, buffers: BufferPool) -> tuple[Callable[[str], Frame], str | None]:
+    """The reader of the files after ``first``, and the name of its fast path (None: LibRaw's readers only):
+    the fast path ``overrides.decoder`` allows and the first frame proves (:func:`ptc.ingest.decoders.fast_reader`;
+    its frames read into the reused ``buffers`` where it can), else ``read_frame``. A file the fast path does
+    not take (another layout signature: size, levels, CFA, camera or settings; or a failure) goes to
+    ``read_frame``, so its own metadata is read and checked as usual.
     """
-    layout = exact_strip_layout(first)
-    return None if layout is None else layout_reader(first.info, layout, overrides, buffers)
+    def normal(path: str) -> Frame:
+        return read_frame(path, overrides)
+
+    if first.info.format != "raw":
+        if overrides.decoder == "flashraw":
+            raise InputError(first.info.path, "--decoder flashraw decodes camera raws only")
+        return normal, None
+    compare = {"black": overrides.black_dn is None, "white": overrides.white_dn is None,
+               "pattern": overrides.pattern is None}
+    fast = fast_reader(first.info.path, first.pixels, first.info, overrides.decoder, compare, buffers)
+    return (normal, None) if fast is None else (frames_from(first.info, fast[0], overrides), fast[1])
 
 
-def exact_strip_layout(first: Frame) -> StripLayout | None:
-    """The strip layout of ``first``'s file when reading its strips reproduces its decoded pixels exactly."""
-    layout = strip_layout(first.info.path)
-    if layout is None or not np.array_equal(read_visible(first.info.path, layout), first.pixels):
-        return None
-    return layout
-
-
-def layout_reader(first_info: FrameInfo, layout: StripLayout, overrides: Overrides, buffers: BufferPool
-                  ) -> Callable[[str], Frame]:
-    """A reader of files whose strips are laid out as ``layout`` (the first file's, checked exact): their
-    pixels straight from the strips, their info the first file's with their path. A file whose layout
-    signature differs (other size, levels, CFA, camera or settings) falls back to ``read_frame``, so its
-    own metadata is read and checked as usual."""
-
+def frames_from(first_info: FrameInfo, pixels_of: Callable[[str], np.ndarray | None], overrides: Overrides
+                ) -> Callable[[str], Frame]:
+    """A reader of Frames: the pixels from ``pixels_of`` (a fast path) with the first file's info and their
+    own path, or, for a file it does not take (None), ``read_frame`` with its own metadata."""
     def read(path: str) -> Frame:
-        mine = strip_layout(path)
-        if mine is None or mine.signature != layout.signature:
+        pixels = pixels_of(path)
+        if pixels is None:
             return read_frame(path, overrides)
-        try:
-            pixels = read_visible(path, mine, buffers)
-        except OSError:
-            return read_frame(path, overrides)  # let the normal reader name the problem
         return Frame(first_info.with_changes(path=path, timestamp=None), pixels)
 
     return read
+
+
+def exact_strip_layout(first: Frame) -> StripLayout | None:
+    """The strip layout of ``first``'s file when reading its strips reproduces its decoded pixels exactly
+    (the strips path of :mod:`ptc.ingest.decoders`, proven on that frame; the levels are in its signature)."""
+    layout, _ = proven(StripPath(), first.info.path, first.pixels, first.info,
+                       {"black": False, "white": False, "pattern": False})
+    return layout
+
+
+def layout_reader(first_info: FrameInfo, layout: StripLayout, overrides: Overrides, buffers: BufferPool | None
+                  ) -> Callable[[str], Frame]:
+    """A reader of files whose strips are laid out as ``layout`` (the first file's, checked exact by
+    :func:`exact_strip_layout`): their pixels straight from the strips, their info the first file's with their
+    path; a file of another layout signature (size, levels, CFA, camera or settings) or one the strips fail
+    on goes to ``read_frame``, so its own metadata is read and checked as usual."""
+    return frames_from(first_info, layout_pixels(StripPath(), layout, buffers), overrides)
 
 
 def read_isolated(paths: list[str], overrides: Overrides, on_error: Callable[[InputError], None] | None

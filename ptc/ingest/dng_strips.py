@@ -8,12 +8,17 @@ and only for files whose layout tags (:attr:`StripLayout.signature`) equal the f
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
 import tifffile
 
 from ptc.core.buffers import BufferPool
+
+# tifffile logs a WARNING for every odd tag of a damaged file; with no handler configured Python would
+# print it on stderr next to ptc's one-line message (as in ptc.ingest.raw, which may not be loaded yet).
+logging.getLogger("tifffile").addHandler(logging.NullHandler())
 
 PHOTOMETRIC_CFA = 32803
 ACTIVE_AREA = 50829

@@ -319,20 +319,27 @@ def infer_exposure_unit(exposures: list[float]) -> tuple[str, str]:
     return "ns", f"implausible in both units (as ns {span('ns')}, as µs {span('us')}); ns assumed"
 
 
-def step_frames(dataset: EmvaDataset, step: EmvaStep) -> Iterator[np.ndarray]:
-    """The pixels of a step's images, one frame at a time, checked against the descriptor.
+def step_frames(dataset: EmvaDataset, step: EmvaStep, threads: int = 2) -> Iterator[np.ndarray]:
+    """The pixels of a step's images in order, decoded ``threads`` at a time (OpenImageIO releases the GIL
+    while decoding, so a pair's two images decode at once), checked against the descriptor.
 
     Raises InputError for an unreadable image, one of another size than the ``n`` line says, one with
     values above the ``n`` line's bit depth (``n 8`` over 12-bit data), or one whose pixels repeat
     another image of the step (a copy under another name).
     """
+    from ptc.ingest.burst import in_order
+
     overrides = dataset.overrides(step)
     copies = Fingerprints()
-    for image in step.paths:
+
+    def read(image: str) -> np.ndarray:
         pixels = read_frame(image, overrides).pixels
         if pixels.shape != (dataset.height, dataset.width):
             raise InputError(image, f"image is {pixels.shape[1]}×{pixels.shape[0]}, the descriptor says "
                                     f"{dataset.width}×{dataset.height}")
+        return pixels
+
+    for image, pixels in zip(step.paths, in_order(read, list(step.paths), threads)):
         highest = float(np.nanmax(pixels)) if pixels.size else 0.0
         if highest > dataset.white_dn:
             raise InputError(image, f"holds values up to {highest:g} DN, above what the descriptor's "

@@ -1,4 +1,8 @@
-"""Write simulated frames as uncompressed DNG files that LibRaw (rawpy) reads back bit-exactly.
+"""Write simulated frames as DNG files that LibRaw (rawpy) reads back bit-exactly: uncompressed strips
+(the default) or lossless-JPEG (LJ92, DNG compression 7) tiles of 256 × 256 pixels, as phones and DNG
+converters write them (``compression="lj92"``; each tile one single-component LJ92 image of the tile's
+samples in raster order, predictor 1, edge tiles padded by repeating the last row and column; encoded
+by ``imagecodecs.ljpeg_encode``).
 
 Bayer frames are CFA DNGs (photometric 32803) with the pattern, per-position black levels and
 white level in the DNG tags. Monochrome frames are LinearRaw DNGs (photometric 34892) with one
@@ -34,6 +38,10 @@ DNG_VERSION = (1, 4, 0, 0)
 D65_ILLUMINANT = 21
 CFA_COLOUR_CODES = {"R": 0, "G": 1, "B": 2}
 IDENTITY_COLOR_MATRIX = (1, 1, 0, 1, 0, 1, 0, 1, 1, 1, 0, 1, 0, 1, 0, 1, 1, 1)
+#: How the raw samples may be stored: ``None`` uncompressed strips, ``"lj92"`` lossless-JPEG tiles.
+COMPRESSIONS = (None, "lj92")
+LJ92_COMPRESSION_TAG_VALUE = 7  # DNG/TIFF Compression: JPEG (lossless JPEG in a DNG raw IFD)
+LJ92_TILE = 256  # tile side, px (a multiple of every CFA period ptc writes)
 
 
 def _exif_datetime(info: FrameInfo) -> str:
@@ -112,20 +120,41 @@ def _exif_entries(info: FrameInfo) -> list[tuple[int, int, int, bytes]]:
     ]
 
 
-def dng_bytes(pixels: np.ndarray, info: FrameInfo) -> bytes:
-    """The bytes of an uncompressed DNG holding ``pixels`` (uint16, height × width) and ``info``.
+def lj92_tiles(pixels: np.ndarray, bits: int, tile: int = LJ92_TILE) -> list[bytes]:
+    """``pixels`` (uint16, height × width) as LJ92 images of ``tile`` × ``tile`` samples of ``bits`` bits,
+    in row-major tile order; the edge tiles padded by repeating the last row and column."""
+    import imagecodecs  # only the LJ92 writer needs it
+
+    height, width = pixels.shape
+    padded = np.pad(pixels, ((0, -height % tile), (0, -width % tile)), mode="edge")
+    return [imagecodecs.ljpeg_encode(np.ascontiguousarray(padded[top:top + tile, left:left + tile]),
+                                     bitspersample=bits)
+            for top in range(0, padded.shape[0], tile) for left in range(0, padded.shape[1], tile)]
+
+
+def dng_bytes(pixels: np.ndarray, info: FrameInfo, compression: str | None = None) -> bytes:
+    """The bytes of a DNG holding ``pixels`` (uint16, height × width) and ``info``.
 
     ``info`` must give the CFA pattern (Bayer or ``"mono"``), integer black levels per position,
     the white level, ISO, exposure time and ``camera`` as ``"Make Model"`` (split at the first
-    space).
+    space). ``compression``: one of :data:`COMPRESSIONS` (module docstring); LJ92 samples are
+    ``bits_per_sample`` bits wide (else the white level's bit length).
     """
     if pixels.dtype != np.uint16 or pixels.shape != (info.height, info.width):
         raise ValueError(f"expected uint16 pixels of shape {(info.height, info.width)}, "
                          f"got {pixels.dtype} {pixels.shape}")
+    if compression not in COMPRESSIONS:
+        raise ValueError(f"unknown DNG compression {compression!r} (expected one of {COMPRESSIONS})")
     make, _, model = (info.camera or "ptc simulated").partition(" ")
     mono = info.cfa_pattern == "mono"
+    if compression == "lj92":
+        bits = max(info.bits_per_sample or 0, int(info.white_level_dn).bit_length(), int(pixels.max()).bit_length())
+        layout = {"data": iter(lj92_tiles(pixels, bits)), "shape": pixels.shape, "dtype": np.uint16,
+                  "tile": (LJ92_TILE, LJ92_TILE), "compression": LJ92_COMPRESSION_TAG_VALUE, "bitspersample": bits}
+    else:
+        layout = {"data": pixels, "compression": None}
     buffer = io.BytesIO()
-    tifffile.imwrite(buffer, pixels, byteorder="<", compression=None, metadata=None,
+    tifffile.imwrite(buffer, **layout, byteorder="<", metadata=None,
                      photometric=MINISBLACK_PHOTOMETRIC if mono else CFA_PHOTOMETRIC,
                      software=f"ptc {__version__}", datetime=_exif_datetime(info),
                      extratags=_ifd0_tags(info, make, model, mono))
@@ -139,11 +168,13 @@ def dng_bytes(pixels: np.ndarray, info: FrameInfo) -> bytes:
     return bytes(data)
 
 
-def write_dng(path: str | os.PathLike, pixels: np.ndarray, info: FrameInfo, force: bool = False) -> None:
-    """Write ``pixels`` and ``info`` as a DNG at ``path``, atomically (temporary file + rename).
+def write_dng(path: str | os.PathLike, pixels: np.ndarray, info: FrameInfo, force: bool = False,
+              compression: str | None = None) -> None:
+    """Write ``pixels`` and ``info`` as a DNG at ``path`` (``compression``: :func:`dng_bytes`), atomically
+    (temporary file + rename).
 
     Raises
     ------
     InputError : ``path`` exists and ``force`` is false, or the folder is not writable.
     """
-    write_atomically(path, dng_bytes(pixels, info), force)
+    write_atomically(path, dng_bytes(pixels, info, compression), force)

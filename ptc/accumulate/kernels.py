@@ -1,0 +1,109 @@
+"""The fused per-pixel sums of :class:`~ptc.accumulate.moments.ExactMoments`, compiled (numba) where available.
+
+``frame_sums(sum_x, sum_x2, frames)`` adds Σx and Σx² of one or two same-shape integer frames (more go
+through the numpy path) to two flat
+accumulators in one pass over memory: each pixel's values are read once, summed in registers and
+added to the accumulators, which are read and written once per call. The numpy twin
+(:func:`numpy_frame_sums`) does the same in cache-sized tiles with separate array operations; both
+give identical integers (the caller guarantees no accumulator overflows), and a test holds them
+equal bit for bit.
+
+numba is optional (the extra ``ptc[fast]``). Importing it and loading the compiled kernel from its
+cache costs ~0.2–0.5 s, so :func:`start_loading` does it in a background thread; until the kernel is
+ready (or when numba is absent) the numpy twin runs. Either way the sums, and so every result, are the
+same. Only argument types loaded in the background (:data:`PRELOADED`) take the compiled kernel, so a
+compilation never runs on the caller's thread.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+# Pixels per tile of the numpy path: x, x² and the sums of a tile stay in cache.
+TILE_PIXELS = 1 << 16
+#: (frame dtype, Σx dtype, Σx² dtype, frames per call) loaded in the background: the cases a burst meets.
+PRELOADED = tuple((frame, sx, sx2, k) for frame in ("uint16", "uint8") for sx, sx2 in
+                  (("uint32", "uint32"), ("uint32", "uint64"), ("uint64", "uint32"), ("uint64", "uint64"))
+                  for k in (1, 2))
+
+_lock = threading.Lock()
+_loader: threading.Thread | None = None
+_ready: dict[tuple, object] = {}  # PRELOADED key → compiled kernel
+
+
+def _load() -> None:
+    """Import numba and load (or compile once) the kernel for every :data:`PRELOADED` case."""
+    try:
+        from ptc.accumulate.fused import KERNELS
+
+        for key in PRELOADED:
+            frame, sx, sx2, k = key
+            KERNELS[k](np.zeros(1, sx), np.zeros(1, sx2), *(np.zeros(1, frame) for _ in range(k)))
+            _ready[key] = KERNELS[k]
+    except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy twin does the work
+        return
+
+
+def start_loading() -> None:
+    """Start loading the compiled kernel in a background thread (once per process)."""
+    global _loader
+    with _lock:
+        if _loader is None:
+            _loader = threading.Thread(target=_load, name="ptc-kernels", daemon=True)
+            _loader.start()
+
+
+def wait_until_loaded() -> bool:
+    """Block until the background load has finished; whether the compiled kernel is available (tests, benchmarks)."""
+    start_loading()
+    assert _loader is not None
+    _loader.join()
+    return bool(_ready)
+
+
+def compiled_kernel(sum_x: np.ndarray, sum_x2: np.ndarray, frames: list[np.ndarray]):
+    """The compiled kernel for these argument types if it is loaded, else None."""
+    if len({f.dtype for f in frames}) != 1:
+        return None
+    return _ready.get((frames[0].dtype.name, sum_x.dtype.name, sum_x2.dtype.name, len(frames)))
+
+
+def numpy_frame_sums(sum_x: np.ndarray, sum_x2: np.ndarray, frames: list[np.ndarray]) -> None:
+    """Add Σx and Σx² of flat ``frames`` to flat ``sum_x`` and ``sum_x2`` (in place), tile by tile in cache.
+
+    x*x on uint16 would wrap, so squares are formed in uint32: the caller keeps one call's Σx² per pixel
+    below 2³², and every uint32 accumulator's sums below 2³² (:meth:`ExactMoments.add` does).
+    """
+    scratch = [np.empty(min(TILE_PIXELS, sum_x.size), dtype=np.uint32) for _ in range(3)]
+    for start in range(0, sum_x.size, TILE_PIXELS):
+        stop = min(start + TILE_PIXELS, sum_x.size)
+        tile_x, tile_x2 = _tile_sums([flat[start:stop] for flat in frames], *(a[:stop - start] for a in scratch))
+        sum_x[start:stop] += tile_x
+        sum_x2[start:stop] += tile_x2
+
+
+def _tile_sums(tiles: list[np.ndarray], tile_x: np.ndarray, tile_x2: np.ndarray, square: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Σx and Σx² over same-size tiles of several frames, in the uint32 scratch arrays given (or the
+    tile itself for one frame)."""
+    np.multiply(tiles[0], tiles[0], out=tile_x2, dtype=np.uint32)
+    if len(tiles) == 1:
+        return tiles[0], tile_x2
+    np.copyto(tile_x, tiles[0])
+    for tile in tiles[1:]:
+        np.multiply(tile, tile, out=square, dtype=np.uint32)
+        tile_x += tile
+        tile_x2 += square
+    return tile_x, tile_x2
+
+
+def frame_sums(sum_x: np.ndarray, sum_x2: np.ndarray, frames: list[np.ndarray]) -> None:
+    """Add Σx and Σx² of flat ``frames`` to flat ``sum_x`` and ``sum_x2`` in place: the compiled kernel
+    when it is loaded for these types, else :func:`numpy_frame_sums` (the same integers)."""
+    kernel = compiled_kernel(sum_x, sum_x2, frames)
+    if kernel is None:
+        numpy_frame_sums(sum_x, sum_x2, frames)
+    else:
+        kernel(sum_x, sum_x2, *frames)

@@ -1,0 +1,247 @@
+"""Raw decoder backends behind one interface: LibRaw (the reference) and the fast paths proven against it.
+
+LibRaw, through rawpy (:mod:`ptc.ingest.raw`), is the reference decoder and the fallback: it decodes a
+burst's first frame and every frame no fast path may take, and it alone describes a frame
+(:class:`~ptc.core.frame.FrameInfo`). A *fast path* reads the pixels of later frames laid out like the
+first one:
+
+* ``strips`` (:mod:`ptc.ingest.dng_strips`): the strips of an uncompressed 16-bit CFA DNG, read as bytes.
+* ``flashraw``: the flashraw decoder (Rust, PyPI ``flashraw``, the optional extra ``ptc[fast]``), for every
+  format it reads; called with DNG opcodes off (LibRaw's ``raw_image_visible`` applies none), the strict
+  corruption policy (a truncated or damaged file raises instead of being patched) and one thread per
+  frame (frames are decoded in parallel, one per worker).
+
+A fast path is used for a burst only once it has been *proven* on the burst's first frame: its pixels
+equal LibRaw's bit for bit and its black levels (per CFA position), white level and CFA pattern equal
+the FrameInfo LibRaw gave (levels or pattern given on the command line are not compared). A later file
+goes through it only when its layout signature (size, format, compression, levels, CFA, camera and
+capture settings) equals the first file's; any other file, and any file the fast path fails on, is
+decoded by LibRaw, which names the problem if there is one.
+
+``decoder`` (``--decoder``) chooses: ``auto`` the first of :data:`AUTO_ORDER` that is installed and
+proven, else LibRaw; ``libraw`` LibRaw for every frame; ``flashraw`` flashraw for every frame after the
+first, an error (exit 2) when it is not installed or not proven on the first frame.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from ptc.core.buffers import BufferPool
+from ptc.core.errors import InputError
+from ptc.core.frame import FrameInfo
+
+DECODERS = ("auto", "libraw", "flashraw")
+#: The fast paths ``auto`` tries, cheapest first.
+AUTO_ORDER = ("strips", "flashraw")
+#: flashraw's decode options that make its output LibRaw's ``raw_image_visible`` (module docstring).
+FLASHRAW_OPTIONS = {"crop": "active", "apply_opcodes": False, "corruption_policy": "strict", "threads": 1}
+
+
+class FastPath(Protocol):
+    """A way to read the pixels of frames laid out like a burst's first one, without LibRaw."""
+
+    name: str
+
+    def layout(self, path: str):
+        """What :meth:`read` needs to know about ``path`` (with a ``signature``), or None when this path
+        cannot read it."""
+
+    def read(self, path: str, layout, buffers: BufferPool | None) -> np.ndarray:
+        """The visible raw pixels (uint16, C-contiguous); raises on a file it fails on."""
+
+    def disagreement(self, layout, info: FrameInfo, compare: dict[str, bool]) -> str | None:
+        """Why this path's metadata for a file differs from LibRaw's ``info`` (None: it agrees);
+        ``compare`` says which of ``black``, ``white``, ``pattern`` to compare."""
+
+
+class StripPath:
+    """Uncompressed 16-bit CFA DNG strips (:mod:`ptc.ingest.dng_strips`); its signature holds every tag
+    that decides LibRaw's levels, so a proven first frame vouches for the metadata of the rest."""
+
+    name = "strips"
+
+    def layout(self, path: str):
+        from ptc.ingest.dng_strips import strip_layout
+
+        return strip_layout(path)
+
+    def read(self, path: str, layout, buffers: BufferPool | None) -> np.ndarray:
+        from ptc.ingest.dng_strips import read_visible
+
+        return read_visible(path, layout, buffers)
+
+    def disagreement(self, layout, info: FrameInfo, compare: dict[str, bool]) -> str | None:
+        return None
+
+
+@dataclass(frozen=True)
+class FlashrawLayout:
+    """flashraw's view of a file: the signature of its layout, and its levels and CFA on the visible area.
+
+    black_dn : black level per CFA position of the visible area (rows of the period), DN.
+    white_dn : white level, DN. pattern : CFA letters of the visible area's period (``None``: no CFA).
+    """
+
+    signature: tuple
+    black_dn: tuple[tuple[float, ...], ...]
+    white_dn: float
+    pattern: str | None
+
+
+class FlashrawPath:
+    """The flashraw decoder (module docstring)."""
+
+    name = "flashraw"
+
+    def __init__(self, module):
+        self.flashraw = module
+
+    def layout(self, path: str) -> FlashrawLayout | None:
+        try:
+            with self.flashraw.open(path) as raw:
+                meta, geometry = raw.metadata, raw.frame_info
+        except Exception:  # noqa: BLE001 — flashraw cannot read it: LibRaw decides and reports
+            return None
+        if geometry.black_from_masked or geometry.sample_format != "u16" or geometry.channels != 1:
+            return None  # black measured per frame, float or multi-sample data: LibRaw's path only
+        area = geometry.active_area
+        period = (meta.cfa.height, meta.cfa.width) if meta.cfa else (1, 1)
+        black = tuple(tuple(float(geometry.black_level.at(area.x + x, area.y + y)) for x in range(period[1]))
+                      for y in range(period[0]))
+        pattern = meta.cfa.shifted(area.x, area.y).pattern if meta.cfa else None
+        white = float(max(geometry.white_level)) if geometry.white_level else float("nan")
+        signature = (meta.format, meta.compression, meta.width, meta.height, meta.raw_width, meta.raw_height,
+                     meta.bits_per_sample, meta.cfa, geometry.black_level, geometry.white_level, tuple(area),
+                     tuple(geometry.crop), meta.camera.make, meta.camera.model, meta.exposure.iso,
+                     meta.exposure.exposure_time)
+        return FlashrawLayout(signature, black, white, pattern)
+
+    def read(self, path: str, layout, buffers: BufferPool | None) -> np.ndarray:
+        with self.flashraw.open(path) as raw:
+            frame = raw.decode("raw-u16", **FLASHRAW_OPTIONS)
+            if frame.incomplete or frame.warnings:
+                raise OSError(f"{path}: flashraw decoded it with warnings: {frame.warnings}")
+            pixels = frame.array
+        if pixels.dtype == np.uint16 and pixels.flags.c_contiguous:
+            return pixels
+        out = buffers.take(pixels.shape, np.uint16) if buffers is not None else np.empty(pixels.shape, np.uint16)
+        np.copyto(out, pixels)
+        return out
+
+    def disagreement(self, layout: FlashrawLayout, info: FrameInfo, compare: dict[str, bool]) -> str | None:
+        pattern = layout.pattern or "mono"
+        if compare["pattern"] and pattern != info.cfa_pattern:
+            return f"CFA pattern {pattern}, LibRaw {info.cfa_pattern}"
+        if compare["black"] and compare["pattern"] and layout.black_dn != tuple(map(tuple, info.black_level_dn)):
+            return f"black level {layout.black_dn} DN, LibRaw {info.black_level_dn}"
+        if compare["white"] and layout.white_dn != info.white_level_dn:
+            return f"white level {layout.white_dn:g} DN, LibRaw {info.white_level_dn:g}"
+        return None
+
+
+def flashraw_module():
+    """The flashraw module, or None when it is not installed (or fails to load)."""
+    try:
+        import flashraw
+    except Exception:  # noqa: BLE001 — an optional extra: absent or broken, LibRaw does the work
+        return None
+    return flashraw
+
+
+def flashraw_version() -> str | None:
+    """The installed flashraw's version, or None."""
+    module = flashraw_module()
+    return getattr(module, "__version__", "unknown") if module is not None else None
+
+
+def fast_paths(decoder: str) -> list[FastPath]:
+    """The fast paths ``decoder`` lets a burst try, in order (raises InputError for a forced one missing)."""
+    if decoder not in DECODERS:
+        raise InputError(None, f"unknown decoder {decoder!r} (expected one of {', '.join(DECODERS)})")
+    if decoder == "libraw":
+        return []
+    module = flashraw_module()
+    if decoder == "flashraw":
+        if module is None:
+            raise InputError(None, "--decoder flashraw: flashraw is not installed (pip install 'ptc[fast]')")
+        return [FlashrawPath(module)]
+    paths: list[FastPath] = [StripPath()]
+    return paths + ([FlashrawPath(module)] if module is not None else [])
+
+
+def speculation(first_path: str, decoder: str) -> tuple[FastPath, object] | None:
+    """The fast path a burst would most likely take, and its layout of the first file, from metadata alone
+    (nothing decoded): the first of :func:`fast_paths` that can read it. Its frames may be decoded while
+    LibRaw decodes the first one, to be used only once :func:`fast_reader` proves the same path."""
+    if not regular_file(first_path):
+        return None
+    for path in fast_paths(decoder):
+        layout = path.layout(first_path)
+        if layout is not None:
+            return path, layout
+    return None
+
+
+def regular_file(path: str) -> bool:
+    """Whether ``path`` is a regular file (a fast path never opens a FIFO, socket or device: opening a FIFO
+    blocks; the normal readers refuse them with their own message)."""
+    return os.path.isfile(path)
+
+
+def proven(path: FastPath, first_path: str, first_pixels: np.ndarray, info: FrameInfo,
+           compare: dict[str, bool]) -> tuple[object | None, str | None]:
+    """Whether ``path`` reproduces LibRaw on a burst's first frame: (its layout, None) when it does,
+    (None, the reason) when it does not."""
+    layout = path.layout(first_path)
+    if layout is None:
+        return None, f"{path.name} cannot read it"
+    try:
+        pixels = path.read(first_path, layout, None)
+    except Exception as err:  # noqa: BLE001 — a failed proof only means LibRaw decodes the burst
+        return None, f"{path.name} fails on it ({type(err).__name__}: {err})"
+    if pixels.shape != first_pixels.shape or not np.array_equal(pixels, first_pixels):
+        return None, f"{path.name}'s pixels differ from LibRaw's"
+    reason = path.disagreement(layout, info, compare)
+    return (layout, None) if reason is None else (None, f"{path.name} reads {reason}")
+
+
+def layout_pixels(path: FastPath, layout, buffers: BufferPool | None) -> Callable[[str], np.ndarray | None]:
+    """A reader of the pixels of files laid out as ``layout`` (a proven first file's) through ``path``:
+    None for a file of another layout signature or one the path fails on (LibRaw then reads it)."""
+    def read(file: str) -> np.ndarray | None:
+        if not regular_file(file):
+            return None
+        mine = path.layout(file)
+        if mine is None or mine.signature != layout.signature:
+            return None
+        try:
+            return path.read(file, mine, buffers)
+        except Exception:  # noqa: BLE001 — LibRaw decodes it and names the problem, if any
+            return None
+
+    return read
+
+
+def fast_reader(first_path: str, first_pixels: np.ndarray, info: FrameInfo, decoder: str,
+                compare: dict[str, bool], buffers: BufferPool) -> tuple[Callable[[str], np.ndarray | None], str] | None:
+    """A reader of the pixels of files laid out like the first one, and its fast path's name; None when
+    none is proven (then LibRaw reads every frame). The reader returns None for a file it does not take
+    (another layout, or a failure), which then goes to LibRaw."""
+    reasons = []
+    for path in fast_paths(decoder):
+        layout, reason = proven(path, first_path, first_pixels, info, compare)
+        if layout is None:
+            reasons.append(reason)
+            continue
+
+        return layout_pixels(path, layout, buffers), path.name
+    if decoder == "flashraw":
+        raise InputError(first_path, f"--decoder flashraw: not bit-identical to LibRaw here ({'; '.join(reasons)}); "
+                                     "use --decoder auto or libraw")
+    return None

@@ -1,0 +1,58 @@
+"""The compiled accumulation kernel (numba) gives exactly the numpy path's integers (issue 16)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ptc.accumulate import kernels
+from ptc.accumulate.moments import ExactMoments
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compiled():
+    assert kernels.wait_until_loaded(), "numba is in the test extras: install .[test]"
+
+
+@pytest.mark.parametrize("frame_dtype, sx, sx2, k", kernels.PRELOADED)
+def test_compiled_sums_equal_numpy_bit_for_bit(frame_dtype, sx, sx2, k):
+    rng = np.random.default_rng(hash((frame_dtype, sx, sx2, k)) % 2 ** 32)
+    top = np.iinfo(frame_dtype).max
+    # the contract (ExactMoments.add keeps it): one call's squares sum below 2³² per pixel
+    peak = top if k == 1 else int(np.sqrt((2 ** 32 - 1) / k))
+    size = 3 * kernels.TILE_PIXELS + 17  # several numpy tiles and a ragged end
+    frames = [rng.integers(0, min(peak, top), size, endpoint=True).astype(frame_dtype) for _ in range(k)]
+    frames[0][:3] = [0, min(peak, top), 1]
+    start_x = rng.integers(0, 2 ** 20, size).astype(sx)
+    start_x2 = rng.integers(0, 2 ** 20, size).astype(sx2)
+    ours, theirs = (start_x.copy(), start_x2.copy()), (start_x.copy(), start_x2.copy())
+    kernel = kernels.compiled_kernel(*ours, frames)
+    assert kernel is not None
+    kernel(*ours, *frames)
+    kernels.numpy_frame_sums(*theirs, frames)
+    np.testing.assert_array_equal(ours[0], theirs[0])
+    np.testing.assert_array_equal(ours[1], theirs[1])
+    assert ours[0].dtype == np.dtype(sx) and ours[1].dtype == np.dtype(sx2)
+
+
+@pytest.mark.parametrize("peak", [4095, 16383, 65535])
+def test_exact_moments_are_the_same_with_and_without_the_compiled_kernel(monkeypatch, peak):
+    rng = np.random.default_rng(peak)
+    frames = [rng.integers(0, peak, (61, 67), endpoint=True).astype(np.uint16) for _ in range(21)]
+    frames[3][0, 0] = peak
+    groups = [frames[:2], frames[2:3], frames[3:5], frames[5:6]] + [frames[i:i + 2] for i in range(6, 21, 2)]
+
+    def run() -> ExactMoments:
+        moments = ExactMoments(frames[0].shape)
+        for group in groups:
+            moments.add(*group)
+        return moments
+
+    compiled = run()
+    monkeypatch.setattr(kernels, "_ready", {})
+    plain = run()
+    np.testing.assert_array_equal(compiled.sum_x, plain.sum_x)
+    np.testing.assert_array_equal(compiled.sum_x2, plain.sum_x2)
+    stack = np.stack(frames).astype(np.int64)
+    np.testing.assert_array_equal(plain.sum_x, stack.sum(axis=0))
+    np.testing.assert_array_equal(plain.sum_x2, (stack * stack).sum(axis=0))
