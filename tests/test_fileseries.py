@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from ptc.characterize.burst import characterize_with_sets
+from ptc.characterize.burst import CalibrationInputs, characterize_with_sets
 from ptc.cli import main
 from ptc.core.errors import InputError
 from ptc.simulate import load_profile, write_dng
@@ -91,3 +91,24 @@ def test_iso_groups_still_refused_with_the_groups_and_a_pointer_to_sweep(tmp_pat
     with pytest.raises(InputError, match="ptc sweep") as err:
         characterize_with_sets(paths)
     assert "ISO 100" in str(err.value) and "ISO 400" in str(err.value)
+
+
+def test_series_with_darks_per_level_gives_dark_current_and_dark_noise(tmp_path):
+    """Flat pairs plus a dark pair at every exposure (dark current 2000 e-/s): each level has its own dark."""
+    warm = replace(SENSOR, dark_current_e_per_s=2000.0)
+    flats = flat_pair_series(tmp_path, warm)
+    pattern = sensor_pattern(warm, 0)
+    darks = []
+    for n, level in enumerate(LEVELS):
+        p = replace(warm, exposure_s=round(float(level), 4))
+        burst = Burst(p, "dark", 500 + n, np.zeros((p.height, p.width)), dark_electrons(p, pattern), np.ones(2))
+        for i, frame in enumerate(burst):
+            path = tmp_path / f"dark-{n:02d}-{i}.dng"
+            write_dng(path, frame.pixels, frame.info)
+            darks.append(str(path))
+    result, _ = characterize_with_sets(flats, sets=CalibrationInputs(darks=darks))
+    s = result.summary
+    assert result.inputs["method"]["darks"] == "dark frames matched by exposure"
+    assert abs(s["gain_e_per_dn"].value / warm.gain_e_per_dn - 1) < 0.01
+    assert abs(s["dark_current_e_per_s"].value - 2000.0) < 4 * s["dark_current_e_per_s"].stderr
+    assert "dark_noise" in result.stages["ran"]

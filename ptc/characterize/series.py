@@ -465,7 +465,7 @@ def analyse_channel(name: str, levels: list[Level], darks, white_dn: float, para
     """Saturation, the photon-transfer fit (on the linearized levels when the response curves,
     :mod:`ptc.estimate.linearity`), linearity, dark noise and current of one channel's levels."""
     signal = np.array([lv.signal_dn for lv in levels])
-    variance = np.array([lv.bright.variance_dn2 for lv in levels])
+    variance = np.array([lv.bright.variance_dn2 for lv in levels]) - dark_shot_variance(levels, darks, params)
     sat, collapsed = saturation_index(variance, params.collapse_fraction)
     black_dn = float(np.mean([lv.dark.mean_dn for lv in levels]))
     response = measured_response(levels, signal, sat, params)
@@ -502,6 +502,25 @@ def analyse_channel(name: str, levels: list[Level], darks, white_dn: float, para
                 for lv, x, v, s, u in zip(levels, fit_signal, fit_variance, stderr,
                                           _used_mask(levels, used, fit_signal[sat], params, fit_signal))])
     return ChannelSeries(name, levels, darks, sat, summary, channel, checks, response)
+
+
+def dark_shot_variance(levels: list[Level], darks, params: SeriesParameters) -> np.ndarray:
+    """Per level, the dark signal's shot variance at its dark's exposure (DN²): the slope of the darks'
+    temporal variance against exposure (:func:`dark_variance_at_zero`) times that exposure; 0 with darks
+    at one exposure (or none). The bright variance holds it too while the signal (bright − dark) does not:
+    with dark current growing with exposure it would take the place of light (2000 e-/s of dark current
+    beside 7000 e-/s of light gave a gain 22 % low). EMVA 1288 subtracts the dark variance level by level;
+    the fitted line keeps the read-noise variance in the intercept and adds no noise of its own worth
+    counting."""
+    exposures = np.array([d.exposure_s for d, _ in darks])
+    if exposures.size < 2 or np.ptp(exposures) == 0:
+        return np.zeros(len(levels))
+    stats = [st for _, st in darks]
+    _, _, slope = dark_variance_at_zero(exposures, np.array([st.variance_dn2 for st in stats]),
+                                        np.array([st.n_frames for st in stats]), np.array([st.n_pixels for st in stats]),
+                                        params.fit.misfit_sigma)
+    dark_exposure = {label: d.exposure_s for label, d in ((d.label, d) for d, _ in darks)}
+    return np.array([slope * dark_exposure.get(lv.dark_label, 0.0) for lv in levels])
 
 
 def measured_response(levels: list[Level], signal: np.ndarray, sat: int, params: SeriesParameters) -> Response | None:
@@ -753,15 +772,26 @@ def dark_estimates(darks, levels: list[Level], fit, gain: Estimate, params: Seri
            "dark_current_e_per_s": _dark_current(exposure, np.array([s.mean_dn for s in stats]),
                                                  np.array([s.variance_dn2 / s.n_frames / s.n_pixels for s in stats]),
                                                  gain, params.fit.misfit_sigma)}
-    check = intercept_check(fit, darks, levels, params.disagreement_sigma)
+    check = intercept_check(fit, darks, levels, params.disagreement_sigma, params.fit.misfit_sigma)
     if not check["agrees"]:
         for e in (out["dark_noise_dn"], out["dark_noise_e"]):
             e.flags.append("dark_noise_disagrees_with_fit")
     return out, check
 
 
-def intercept_check(fit, darks, levels: list[Level], disagreement_sigma: float) -> dict:
-    """Compare the fit intercept b (DN²) with the dark frames' temporal variance at the fitted levels."""
+def intercept_check(fit, darks, levels: list[Level], disagreement_sigma: float, misfit_sigma: float) -> dict:
+    """Compare the fit intercept b (DN²) with the dark frames' temporal variance at the fitted levels, or,
+    with darks at several exposures (whose dark shot variance the fit had removed, :func:`dark_shot_variance`),
+    with the darks' variance extrapolated to zero exposure."""
+    exposures = np.array([d.exposure_s for d, _ in darks])
+    if exposures.size >= 2 and np.ptp(exposures) > 0:
+        stats = [s for _, s in darks]
+        dark, dark_se, _ = dark_variance_at_zero(exposures, np.array([s.variance_dn2 for s in stats]),
+                                                 np.array([s.n_frames for s in stats]),
+                                                 np.array([s.n_pixels for s in stats]), misfit_sigma)
+        z = (fit.b - dark) / math.sqrt(fit.cov[1][1] + dark_se ** 2)
+        return {"check": "fit_intercept_vs_dark_variance", "fit_intercept_dn2": fit.b, "dark_variance_dn2": dark,
+                "z": z, "agrees": bool(abs(z) <= disagreement_sigma)}
     used_darks = {lv.dark_label for lv in levels}
     stats = [s for d, s in darks if d.label in used_darks]
     var = np.array([point_variance(np.zeros(1), s.n_pixels, s.n_frames, 0.0, s.variance_dn2)[0] for s in stats])
