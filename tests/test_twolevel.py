@@ -132,3 +132,13 @@ def test_real_zwo_flats_carry_row_bands_named_and_removed():
     uncorrected, _ = characterize_without_burst(
         [], flats, biases, params=TwoLevelParameters(row_flicker=RowFlickerParameters(correct=False)))
     assert gain.value > 50 * uncorrected.summary["gain_e_per_dn"].value
+
+
+def test_flats_given_as_files_with_biases_fall_back_to_the_two_level_gain(tmp_path, bias):
+    """`ptc fit FLATS --bias B`: a burst of flats at one level has no signal range for a curve ("only 0
+    usable photon-transfer points"); with biases given it is Janesick's measurement, and the result says so."""
+    flats = write_set(tmp_path, "flat", replace(SENSOR, exposure_s=0.01), 8, 22, LIGHT_E)
+    data = run_fit(*flats, "--bias", *bias)
+    gain = data["summary"]["gain_e_per_dn"]
+    assert abs(z(gain, SENSOR.gain_e_per_dn)) < 4 and "two_level" in gain["flags"]
+    assert "no signal range for a photon-transfer curve" in data["inputs"]["method"]["burst"]

@@ -127,6 +127,15 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
     try:
         return with_sets(characterize_files(paths, overrides, params, on_frame, skip_bad, isolate, on_burst), sets,
                          overrides)
+    except FitError as err:
+        if sets.flats or not (sets.bias or sets.darks):
+            raise
+        from ptc.characterize.twolevel import characterize_without_burst
+
+        result, analysed = characterize_without_burst(sets.darks, paths, sets.bias, overrides, sets.params)
+        result.inputs["method"]["burst"] = (f"the files as a burst: {err} — no signal range for a photon-transfer "
+                                            f"curve, so they were taken as one flat level against the biases/darks")
+        return result, analysed
     except ExposureSeries as found:
         if sets.flats:
             raise InputError(None, "the files form a flat-field series: give the flats either as FILES or with "
