@@ -19,6 +19,7 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 from astropy.io import fits
+from bursts import write_burst as _burst
 from click.testing import CliRunner
 
 from ptc.cli import main
@@ -43,17 +44,6 @@ def _one_error_line(run, code=2) -> str:
     return lines[0]
 
 
-def _burst(folder: Path, n=4, width=128, height=96, seed=0, prefix="f", **changes) -> list[Path]:
-    folder.mkdir(parents=True, exist_ok=True)
-    profile = resized(load_profile("phone-base"), width, height)
-    if changes:
-        profile = type(profile)(**{**profile.__dict__, **changes})
-    paths = []
-    for i, frame in enumerate(simulate_burst(profile, "ramp", n_frames=n, seed=seed)[0]):
-        path = folder / f"{prefix}{i:02d}.dng"
-        write_dng(path, frame.pixels, frame.info)
-        paths.append(path)
-    return paths
 
 
 def _write_png(path: Path, pixels: np.ndarray) -> None:

@@ -20,29 +20,17 @@ import warnings
 from pathlib import Path
 
 import pytest
+from bursts import write_burst as _burst
 from click.testing import CliRunner
 
 from ptc.cli import main
 from ptc.core.atomic import check_target, temp_prefix, write_atomically
 from ptc.core.errors import InputError
-from ptc.simulate import load_profile, simulate_burst, write_dng
-from ptc.simulate.profiles import resized
 
 CLI = [sys.executable, "-c", "from ptc.cli import main; main()"]
 BASELINE = Path(__file__).resolve().parents[1] / "fixtures" / "baselines" / "demo.json"
 
 
-def _burst(folder: Path, n=4, width=128, height=96, seed=0, prefix="f", **changes) -> list[Path]:
-    folder.mkdir(parents=True, exist_ok=True)
-    profile = resized(load_profile("phone-base"), width, height)
-    if changes:
-        profile = type(profile)(**{**profile.__dict__, **changes})
-    paths = []
-    for i, frame in enumerate(simulate_burst(profile, "ramp", n_frames=n, seed=seed)[0]):
-        path = folder / f"{prefix}{i:02d}.dng"
-        write_dng(path, frame.pixels, frame.info)
-        paths.append(path)
-    return paths
 
 
 def _run(*args):
