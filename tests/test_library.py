@@ -9,9 +9,9 @@ from astropy.io import fits
 from click.testing import CliRunner
 from test_darks import write_fits
 
+from ptc.astro.frametypes import frame_kind
 from ptc.astro.library import (
     INDEX_NAME,
-    frame_kind,
     light_entry,
     master_name,
     open_library,

@@ -36,6 +36,7 @@ from pathlib import Path
 
 from ptc.accumulate.group import check_distinct_files
 from ptc.astro.calibrate import exposure_scale, write_master
+from ptc.astro.frametypes import frame_kind
 from ptc.astro.masters import MAX_TEMPERATURE_SPREAD_C, check_dark_settings, fits_cards
 from ptc.core.atomic import check_target, write_atomically
 from ptc.core.errors import InputError
@@ -142,16 +143,6 @@ def describe_frame(info: FrameInfo, cards: dict, kind: str, bias_subtracted: boo
     filter_name = str(cards.get("FILTER", "")).strip() or None
     return Master(file, kind, settings, info.exposure_s, info.temperature_c, known_number(cards.get("SET-TEMP")),
                   bias_subtracted, None if n_frames is None else int(n_frames), filter_name, info.timestamp)
-
-
-def frame_kind(image_type: str) -> str | None:
-    """``dark``, ``bias`` or ``flat`` from an IMAGETYP value ('Master Dark', 'Bias Frame', 'Offset', ...)."""
-    text = image_type.lower()
-    if any(word in text for word in ("bias", "offset", "zero")):
-        return "bias"
-    if "dark" in text and "flat" in text:  # a dark flat: ptc calibrate has no use for it
-        return None
-    return next((kind for kind in ("flat", "dark") if kind in text), None)
 
 
 def read_master(path: str | Path) -> Master:

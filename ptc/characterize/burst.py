@@ -22,6 +22,7 @@ from ptc.accumulate.burst import (
 )
 from ptc.accumulate.group import check_distinct_files, group_infos, single_group
 from ptc.align.shift import AlignParameters, FrameAlignment, ShiftMeter, apply_shifts, burst_crop, needs_second_read
+from ptc.astro.frametypes import sort_by_frame_type
 from ptc.characterize.calsets import CalibrationSets, CalsetParameters, characterize_sets, merge_into
 from ptc.characterize.fileseries import ExposureSeries, characterize_file_series, is_exposure_series, refuse_mixed
 from ptc.characterize.handheld import Alignment, CorrectedMoments, assess
@@ -117,6 +118,14 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
             raise InputError(paths[0], "an EMVA 1288 descriptor names its own darks: --dark/--flat/--bias do not apply")
         series = series or SeriesParameters(fit=params.fit)
         return characterize_series(read_descriptor(paths[0], exposure_unit), series), None
+    typed = sort_by_frame_type(paths) if len(paths) > 1 else None
+    if typed is not None:  # a folder of mixed calibration frames: FILES sorted into the burst and the sets
+        sets = replace(sets, flats=sets.flats + typed.flats, darks=sets.darks + typed.darks,
+                       bias=sets.bias + typed.bias)
+        result, analysed = characterize_with_sets(typed.lights, overrides, params, on_frame, series, exposure_unit,
+                                                  skip_bad, isolate, sets, on_burst)
+        result.inputs.setdefault("method", {})["frame_types"] = typed.describe()
+        return result, analysed
     series = series or SeriesParameters(fit=params.fit)
     if not paths:
         if len(group_infos([read_info(p, overrides) for p in sets.flats])) > 1:
