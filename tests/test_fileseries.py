@@ -16,6 +16,7 @@ from ptc.core.errors import InputError
 from ptc.simulate import load_profile, write_dng
 from ptc.simulate import profiles as pr
 from ptc.simulate.capture import Burst, dark_electrons, sensor_pattern
+from ptc.simulate.peak import variance_peak_e
 
 #: 12-bit RGGB sensor, K = 2 e-/DN, full well 7000 e- filling before the ADC clips, 1 % PRNU.
 SENSOR = replace(pr.resized(load_profile("fullframe-base"), 192, 128), bits=12, white_level_dn=4095,
@@ -42,6 +43,12 @@ def flat_pair_series(folder, profile=SENSOR, frames=2, seed=0, transform=lambda 
     return paths
 
 
+def true_variance_peak_e(seed: int, profile=SENSOR) -> float:
+    """The mean signal (e-) where this simulated sensor's temporal variance peaks (EMVA's saturation capacity)."""
+    light = 1.0 + sensor_pattern(profile, seed).prnu
+    return variance_peak_e(light, np.zeros_like(light), profile.full_well_e)[1]
+
+
 @pytest.fixture(scope="module")
 def series(tmp_path_factory):
     folder = tmp_path_factory.mktemp("series")
@@ -57,9 +64,14 @@ def test_flat_pair_series_gives_gain_saturation_and_prnu(series):
     assert abs(s["gain_e_per_dn"].value / SENSOR.gain_e_per_dn - 1) < 0.01
     assert abs(s["gain_e_per_dn"].value - SENSOR.gain_e_per_dn) < 4 * s["gain_e_per_dn"].stderr
     # the clip point (full well, from the levels past saturation) within 5 %; EMVA's saturation capacity
-    # (the mean of the level where the variance peaks, on a 10 % grid of levels) within 3 of its σ
+    # (the mean signal where the variance peaks, between the 10 % grid's levels) within 5 % and 3 of its σ
+    # of this sensor's own variance peak (exact, ptc/simulate/peak.py), not of the clip point
     assert abs(s["full_well_e"].value / SENSOR.full_well_e - 1) < 0.05
-    assert abs(s["saturation_capacity_e"].value - SENSOR.full_well_e) < 3 * s["saturation_capacity_e"].stderr
+    capacity = s["saturation_capacity_e"]
+    assert "variance_peak_model" in capacity.flags and result.inputs["saturation_model"]["channels"]
+    peak = true_variance_peak_e(0)
+    assert abs(capacity.value / peak - 1) < 0.05
+    assert abs(capacity.value - peak) < 3 * capacity.stderr
     assert abs(s["prnu_percent"].value / (100 * SENSOR.prnu_fraction) - 1) < 0.10
     assert "linearity_error_percent" in s and "against_exposure" in s["linearity_error_percent"].flags
     assert [c.name for c in result.channels] == ["R", "Gr", "Gb", "B"]
@@ -112,3 +124,23 @@ def test_series_with_darks_per_level_gives_dark_current_and_dark_noise(tmp_path)
     assert abs(s["gain_e_per_dn"].value / warm.gain_e_per_dn - 1) < 0.01
     assert abs(s["dark_current_e_per_s"].value - 2000.0) < 4 * s["dark_current_e_per_s"].stderr
     assert "dark_noise" in result.stages["ran"]
+
+
+@pytest.mark.slow
+def test_saturation_capacity_over_seeds_within_5_percent_and_its_error_matches_the_spread(tmp_path):
+    """Over seeds: every saturation capacity within 5 % and 4 σ of its own sensor's variance peak, the
+    clip point within 4 σ of the full well; the errors' scale matches the spread (rms z of the 4 channels'
+    figures, 24 values, between 0.5 and 1.6), and a clean model fit is not flagged."""
+    z = []
+    for seed in (1, 2, 3, 4, 5, 6):
+        folder = tmp_path / f"seed{seed}"
+        folder.mkdir()
+        result, _ = characterize_with_sets(flat_pair_series(folder, seed=seed))
+        peak = true_variance_peak_e(seed)
+        capacity, full_well = result.summary["saturation_capacity_e"], result.summary["full_well_e"]
+        assert abs(capacity.value / peak - 1) < 0.05 and abs(capacity.value - peak) < 4 * capacity.stderr
+        assert abs(full_well.value - SENSOR.full_well_e) < 4 * full_well.stderr
+        assert "model_misfit" not in capacity.flags
+        z += [(c.estimates["saturation_capacity_e"].value - peak) / c.estimates["saturation_capacity_e"].stderr
+              for c in result.channels]
+    assert 0.5 < float(np.sqrt(np.mean(np.square(z)))) < 1.6, z

@@ -19,6 +19,8 @@ from ptc.characterize.series import (
 from ptc.core.errors import InputError
 from ptc.core.results import Estimate
 from ptc.simulate import load_profile, simulate_burst
+from ptc.simulate.capture import dark_electrons, sensor_pattern
+from ptc.simulate.peak import variance_peak_e
 
 #: Well-filling levels (fractions of the saturation capacity) and post-saturation levels.
 LEVELS = (0.05, 0.15, 0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 0.95, 1.05, 1.15, 1.25)
@@ -77,7 +79,12 @@ def test_nonuniformity_recovered_within_4_sigma(simulated):
 def test_saturation_quantum_efficiency_and_linearity(simulated):
     result, truth = simulated
     assert result.inputs["saturation_level"]["label"] == "level 0.95"
-    assert abs(_z(result, "saturation_capacity_e", truth.saturation_capacity_e)) < 4
+    # EMVA's saturation capacity is the mean signal where the variance peaks (this sensor's, exact:
+    # ptc/simulate/peak.py), below the clip point truth.saturation_capacity_e
+    profile, pattern = _profile(), sensor_pattern(_profile(), 7)
+    _, peak = variance_peak_e(1.0 + pattern.prnu, dark_electrons(profile, pattern), profile.full_well_e)
+    assert abs(_z(result, "saturation_capacity_e", peak)) < 4
+    assert "variance_peak_model" in result.summary["saturation_capacity_e"].flags
     assert abs(_z(result, "quantum_efficiency", 1.0)) < 4  # photons were given as electrons: η = 1
     assert result.summary["linearity_error_percent"].value < 0.2
     assert result.summary["dark_current_e_per_s"].flags == ["not_measured"]  # one exposure only

@@ -43,6 +43,7 @@ from ptc.estimate.fit import (
     misfit_scale,
     point_variance,
     propagate,
+    weighted_design_fit,
     weighted_line,
     weighted_slope_through_origin,
 )
@@ -57,6 +58,7 @@ from ptc.estimate.flicker import (
 )
 from ptc.estimate.linearity import Response, ResponseParameters, fit_response, linear_signal
 from ptc.estimate.nonuniformity import VarianceSplit, split_variance
+from ptc.estimate.saturation import LevelData, SaturationParameters, VariancePeak, variance_peak
 
 #: EMVA 1288's floor for the dark variance (DN²): below it quantization dominates.
 EMVA_DARK_VARIANCE_FLOOR_DN2 = 0.24
@@ -82,6 +84,7 @@ class SeriesParameters:
     row_flicker : the row-band (rolling-shutter flicker) test of the bright steps of raw-file series
         (:mod:`ptc.estimate.flicker`); EMVA descriptors' steps are corrected for global drift only.
     response : the response-curve measurement and correction before the fit (:mod:`ptc.estimate.linearity`).
+    saturation : the model that locates the variance peak between the levels (:mod:`ptc.estimate.saturation`).
     """
 
     fit_range: tuple[float, float] = (0.0, 0.7)
@@ -95,6 +98,7 @@ class SeriesParameters:
     fit: FitParameters = field(default_factory=FitParameters)
     row_flicker: RowFlickerParameters = field(default_factory=RowFlickerParameters)
     response: ResponseParameters = field(default_factory=ResponseParameters)
+    saturation: SaturationParameters = field(default_factory=SaturationParameters)
 
 
 @dataclass(frozen=True)
@@ -252,10 +256,16 @@ def saturation_index(variance: np.ndarray, collapse_fraction: float = 0.5) -> tu
     hot pixels) cannot move it, unlike "the last local maximum". With no collapse, the highest
     variance is returned and ``False``: saturation was not reached (a lower limit).
     """
+    end = collapse_index(variance, collapse_fraction)
+    return int(np.argmax(variance[:end])), end < len(variance)
+
+
+def collapse_index(variance: np.ndarray, collapse_fraction: float = 0.5) -> int:
+    """Index of the first level whose variance falls below ``collapse_fraction`` × the highest variance
+    so far (:func:`saturation_index`); the number of levels when none does."""
     running = np.maximum.accumulate(variance)
     collapsed = np.nonzero(variance < collapse_fraction * running)[0]
-    end = int(collapsed[0]) if collapsed.size else len(variance)
-    return int(np.argmax(variance[:end])), bool(collapsed.size)
+    return int(collapsed[0]) if collapsed.size else len(variance)
 
 
 def last_local_maximum(variance: np.ndarray) -> int:
@@ -459,6 +469,8 @@ class ChannelSeries:
     result: ChannelResult
     checks: list[dict]
     response: Response | None = None
+    saturation_model: dict = field(default_factory=dict)
+    peak: VariancePeak | None = None
 
 
 def analyse_channel(name: str, levels: list[Level], darks, white_dn: float, params: SeriesParameters) -> ChannelSeries:
@@ -485,7 +497,8 @@ def analyse_channel(name: str, levels: list[Level], darks, white_dn: float, para
         for key in ("gain_e_per_dn", "read_noise_e", "noise_floor_e", "full_well_e"):
             summary[key].flags.append("linearized")
     gain = summary["gain_e_per_dn"]
-    summary.update(saturation_estimates(signal, sat, collapsed, gain, _illumination(levels)))
+    peak, peak_how = model_variance_peak(levels, signal, variance, sat, fit, response, params)
+    summary.update(saturation_estimates(signal, sat, collapsed, gain, _illumination(levels), peak))
     summary["linearity_error_percent"] = _linearity(levels, signal, signal[sat], params)
     checks = []
     if darks:
@@ -501,7 +514,9 @@ def analyse_channel(name: str, levels: list[Level], darks, white_dn: float, para
         points=[TransferPoint(float(x), float(v), float(s), lv.bright.n_pixels, 0, float(x), float(x), bool(u))
                 for lv, x, v, s, u in zip(levels, fit_signal, fit_variance, stderr,
                                           _used_mask(levels, used, fit_signal[sat], params, fit_signal))])
-    return ChannelSeries(name, levels, darks, sat, summary, channel, checks, response)
+    model = {"method": "variance_peak_model" if peak is not None else "level_grid", "how": peak_how,
+             **(peak.to_dict() if peak is not None else {})}
+    return ChannelSeries(name, levels, darks, sat, summary, channel, checks, response, model, peak)
 
 
 def dark_shot_variance(levels: list[Level], darks, params: SeriesParameters) -> np.ndarray:
@@ -619,6 +634,8 @@ def characterize_steps(steps: list[SeriesStep], white_dn: float, params: SeriesP
         record["response"] = (responses[planes.names[0]] | {"applied": any(r["applied"] for r in responses.values())}
                               if len(channels) == 1 else {"applied": any(r["applied"] for r in responses.values()),
                                                           "channels": responses})
+    record["saturation_model"] = (channels[0].saturation_model if len(channels) == 1 else
+                                  {"channels": {ch.name: ch.saturation_model for ch in channels}})
     if row_test:
         record["row_flicker"] = {"detected": any(b["detected"] for b in bands), "steps": bands,
                                  "corrected": params.row_flicker.correct}
@@ -643,6 +660,9 @@ def combined_summary(channels: list[ChannelSeries], white_dn: float, params: Ser
     black = float(np.mean([ch.result.black_level_dn for ch in channels]))
     summary = derived_estimates(theta, cov, clip, white_dn - black, params.fit,
                                 flags + sorted({f for fit in fits for f in fit.flags}))
+    if all(ch.peak is not None for ch in channels):
+        summary.update(combined_capacity([ch.peak for ch in channels], summary["gain_e_per_dn"],
+                                         params.fit.misfit_sigma))
     for key in channels[0].summary:
         if key not in summary and all(key in ch.summary for ch in channels):
             summary[key] = mean_estimate(key, [ch.summary[key] for ch in channels], params.fit.misfit_sigma)
@@ -706,27 +726,98 @@ def _used_mask(levels, used_in_fit: np.ndarray, saturation_dn: float, params: Se
 
 
 def saturation_estimates(signal: np.ndarray, sat: int, collapsed: bool, gain: Estimate,
-                         x: np.ndarray | None = None) -> dict[str, Estimate]:
+                         x: np.ndarray | None = None, peak: VariancePeak | None = None) -> dict[str, Estimate]:
     """Saturation capacity (e-) and SNR max (dB).
 
-    The value is EMVA 1288's: the mean of the level where the variance peaks. The peak of the variance
-    curve itself lies anywhere between the neighbouring levels' illuminations, so the standard error
-    combines the gain's with the rms distance of a point spread uniformly over [signal below, signal
+    The value is EMVA 1288's: the mean signal where the variance peaks. With ``peak`` (the clipped-normal
+    model of the levels around it, :func:`model_variance_peak`) it is the model's continuous peak, its
+    error the model's and the gain's. Without it (the model could not be fitted: flagged
+    ``saturation_from_level_grid``) it is the mean of the level where the variance peaks, and the standard
+    error combines the gain's with the rms distance of a point spread uniformly over [signal below, signal
     above] from the level's signal (levels far apart near saturation widen it honestly). With ``x``
     (photons or exposure of every level, all positive) the level above counts at the signal its
     illumination would give unclipped, signal[sat]·x[sat+1]/x[sat]: its measured mean is compressed."""
-    below = signal[max(sat - 1, 0)]
-    above = signal[min(sat + 1, len(signal) - 1)]
-    if x is not None and sat + 1 < len(signal) and x[sat] > 0 and x[sat + 1] > 0:
-        above = max(above, signal[sat] * x[sat + 1] / x[sat])
-    low, high = max(signal[sat] - below, 0.0), max(above - signal[sat], 0.0)
-    spacing_se = math.sqrt((low ** 3 + high ** 3) / (3.0 * (low + high))) if low + high > 0 else 0.0
-    value, se = propagate(lambda mu, k: mu * k, np.array([signal[sat], gain.value]),
-                          np.diag([spacing_se ** 2, gain.stderr ** 2]))
-    flags = [] if collapsed else ["lower_limit"]
+    if peak is not None:
+        mean_dn, mean_var, flags = peak.peak_mean_dn, peak.peak_mean_se_dn ** 2, ["variance_peak_model"]
+        if peak.misfit:
+            flags.append("model_misfit")
+    else:
+        below = signal[max(sat - 1, 0)]
+        above = signal[min(sat + 1, len(signal) - 1)]
+        if x is not None and sat + 1 < len(signal) and x[sat] > 0 and x[sat + 1] > 0:
+            above = max(above, signal[sat] * x[sat + 1] / x[sat])
+        low, high = max(signal[sat] - below, 0.0), max(above - signal[sat], 0.0)
+        spacing_se = math.sqrt((low ** 3 + high ** 3) / (3.0 * (low + high))) if low + high > 0 else 0.0
+        mean_dn, mean_var = signal[sat], spacing_se ** 2
+        flags = ["saturation_from_level_grid"] + ([] if collapsed else ["lower_limit"])
+    return capacity_estimates(float(mean_dn), math.sqrt(mean_var), gain, flags)
+
+
+def capacity_estimates(mean_dn: float, mean_se_dn: float, gain: Estimate, flags: list[str]) -> dict[str, Estimate]:
+    """Saturation capacity (e-) = the mean signal at the variance peak (DN) × K, and SNR max = √capacity (dB),
+    errors from both (independent)."""
+    value, se = propagate(lambda mu, k: mu * k, np.array([mean_dn, gain.value]),
+                          np.diag([mean_se_dn ** 2, gain.stderr ** 2]))
     snr = 10.0 * math.log10(value)
-    return {"saturation_capacity_e": estimate("saturation_capacity_e", value, se, flags),
-            "snr_max_db": estimate("snr_max_db", snr, 10.0 / math.log(10.0) * se / value, flags)}
+    return {"saturation_capacity_e": estimate("saturation_capacity_e", value, se, list(flags)),
+            "snr_max_db": estimate("snr_max_db", snr, 10.0 / math.log(10.0) * se / value, list(flags))}
+
+
+def combined_capacity(peaks: list[VariancePeak], gain: Estimate, misfit_sigma: float) -> dict[str, Estimate]:
+    """Saturation capacity of several channels: their peak means (DN, independent pixels) inverse-variance
+    averaged, times the combined gain; the mean's error scaled (``channels_disagree``) when they scatter
+    beyond their errors."""
+    mean = np.array([p.peak_mean_dn for p in peaks])
+    w = 1.0 / np.array([p.peak_mean_se_dn for p in peaks]) ** 2
+    average = float(np.sum(w * mean) / np.sum(w))
+    scale = misfit_scale(float(np.sum(w * (mean - average) ** 2)), len(peaks) - 1, misfit_sigma)
+    flags = ["variance_peak_model"] + (["model_misfit"] if any(p.misfit for p in peaks) else [])
+    flags += ["channels_disagree"] if scale > 1.0 else []
+    return capacity_estimates(average, math.sqrt(scale / np.sum(w)), gain, flags)
+
+
+def model_variance_peak(levels: list[Level], signal: np.ndarray, variance: np.ndarray, sat: int, fit,
+                        response: Response | None, params: SeriesParameters) -> tuple[VariancePeak | None, str]:
+    """The variance peak located by the clipped-normal model (:mod:`ptc.estimate.saturation`) and how it
+    was found; (None, the reason) when the model is off, saturation was not reached, the illumination
+    cannot predict the levels' unclipped means, or the model does not fit them."""
+    sp = params.saturation
+    end = collapse_index(variance, params.collapse_fraction)
+    if not sp.model:
+        return None, "the variance-peak model is off (parameters.series.saturation.model)"
+    if end >= len(levels):
+        return None, "saturation not reached: no level past the variance peak"
+    window = np.arange(max(sat - sp.levels_below, 0), min(end + sp.levels_past_collapse, len(levels) - 1) + 1)
+    x = _illumination(levels)
+    pick = ((np.arange(len(levels)) <= sat) & (signal <= params.response.top_fraction * signal[sat]) & (signal > 0)
+            & (x > 0))
+    if np.count_nonzero(pick) < 3 or np.any(x[window] <= 0) or np.ptp(x[pick]) == 0:
+        return None, "too few levels below saturation with a known illumination to predict the unclipped means"
+    curved = response is not None and response.applied
+    mean_var = np.array([lv.signal_variance_dn2 for lv in levels])
+
+    def design(xs: np.ndarray) -> np.ndarray:
+        u = xs / (response.x_top if curved else 1.0)
+        return np.column_stack([xs, xs * u, xs * u * u, np.ones_like(xs)] if curved else [xs, np.ones_like(xs)])
+
+    theta, cov, chi2 = weighted_design_fit(design(x[pick]), signal[pick], mean_var[pick])
+    cov = cov * misfit_scale(chi2, int(np.count_nonzero(pick)) - len(theta), params.fit.misfit_sigma)
+    rows = design(x[window])
+    unclipped = rows @ theta
+    linear = theta[0] * x[window]
+    kappa = (linear * response.slope(linear) ** 2 / unclipped) if curved else np.ones(len(window))
+    data = LevelData(signal[window], mean_var[window], variance[window], unclipped,
+                     np.einsum("ij,jk,ik->i", rows, cov, rows), kappa,
+                     np.array([levels[i].bright.n_pixels for i in window], float),
+                     np.array([levels[i].bright.n_frames for i in window], float))
+    try:
+        peak = variance_peak(data, fit.a, float(np.asarray(fit.cov)[0][0]), fit.b, sp, params.fit.misfit_sigma)
+    except (ValueError, np.linalg.LinAlgError, FloatingPointError) as err:
+        return None, f"the variance-peak model could not be used: {err}"
+    if not peak.peak_mean_se_dn <= sp.max_relative_stderr * peak.peak_mean_dn:
+        return None, (f"the variance-peak model is too loosely constrained by the levels "
+                      f"(±{100 * peak.peak_mean_se_dn / peak.peak_mean_dn:.1f} %)")
+    return peak, f"clipped-normal model of levels {int(window[0])}–{int(window[-1])}"
 
 
 def photons_known(photons: np.ndarray) -> bool:
