@@ -7,7 +7,7 @@ removed in NumPy 2, so a shim is installed before it is imported. Prints a Markd
 ptc value ± standard error, reference value, difference in ptc σ) and writes it, with both programs'
 raw numbers, to ``bench/out/bench_emva.json``. ``--timing N`` then times both programs N times each in
 fresh processes, interleaved (the images read once, untimed, before each run's clock starts; imports
-excluded), and prints the medians and their ratio (``bench/out/bench_emva_timing.json``). Also shows where the gain difference comes from, by
+excluded; ptc with the allocator setting the ``ptc`` command makes at start, :mod:`ptc.core.memory`), and prints the medians and their ratio (``bench/out/bench_emva_timing.json``). Also shows where the gain difference comes from, by
 applying the reference's estimator (unweighted fit through the origin of dark-subtracted variance over
 its 0–70 % levels) to ptc's own level points, and both saturation picks on ptc's level variances.
 """
@@ -95,6 +95,8 @@ for path in read_descriptor(descriptor).steps:
     for image in path.paths:
         Path(image).read_bytes()
 if {which!r} == "ptc":
+    from ptc.core.memory import keep_freed_memory
+    keep_freed_memory()  # as the ptc command sets it at start (ptc.entry)
     from ptc.characterize.series import characterize_series
     characterize_series(read_descriptor(descriptor))  # imports and warms ptc (its first run is discarded)
     start = time.perf_counter()

@@ -10,8 +10,11 @@ from ptc.interrupt import exit_interrupted
 
 
 def run() -> None:
-    """Start ``ptc``."""
+    """Start ``ptc`` (with the allocator kept from returning freed memory, :mod:`ptc.core.memory`)."""
     try:
+        from ptc.core.memory import keep_freed_memory
+
+        keep_freed_memory()
         from ptc.cli import main
     except KeyboardInterrupt:
         exit_interrupted()

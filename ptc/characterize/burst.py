@@ -117,7 +117,7 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
         if sets:
             raise InputError(paths[0], "an EMVA 1288 descriptor names its own darks: --dark/--flat/--bias do not apply")
         series = series or SeriesParameters(fit=params.fit)
-        return characterize_series(read_descriptor(paths[0], exposure_unit), series), None
+        return characterize_series(read_descriptor(paths[0], exposure_unit), series, params.threads), None
     typed = sort_by_frame_type(paths) if len(paths) > 1 else None
     if typed is not None:  # a folder of mixed calibration frames: FILES sorted into the burst and the sets
         sets = replace(sets, flats=sets.flats + typed.flats, darks=sets.darks + typed.darks,

@@ -419,20 +419,30 @@ def reduce_step(step: SeriesStep, planes: Planes, rows: RowFlickerParameters | N
 
 
 def reduce_levels(steps: list[SeriesStep], planes: Planes = MONO, rows: RowFlickerParameters | None = None,
-                  black_dn: list[float] | None = None
+                  black_dn: list[float] | None = None, threads: int = 1
                   ) -> list[tuple[list[Level], list[tuple[SeriesStep, StepStatistics]]]]:
     """Per channel: every bright step paired with its dark, reduced, in :func:`series_order`; and every
-    dark, reduced. Without dark steps, ``black_dn`` (per channel) stands in for the dark."""
+    dark, reduced. Without dark steps, ``black_dn`` (per channel) stands in for the dark.
+
+    ``threads`` steps are reduced at a time (decoding and numpy release the GIL; each step's statistics
+    are its own, so the result is the same for any number)."""
+    from ptc.ingest.burst import in_order
+
     darks = [s for s in steps if s.kind == "dark"]
-    dark_stats = {id(d): reduce_step(d, planes, None) for d in darks}
+    dark_stats = dict(zip(map(id, darks), in_order(lambda d: reduce_step(d, planes, None), darks, threads)))
+    brights = [s for s in steps if s.kind == "bright"]
+
+    def bright_stats(step: SeriesStep) -> list[StepStatistics]:
+        if darks or black_dn is None:
+            return reduce_step(step, planes, rows, black_dn=[d.mean_dn for d in dark_stats[id(matching_dark(step, darks))]])
+        return reduce_step(step, planes, rows, black_dn=black_dn)
+
     levels: list[list[Level]] = [[] for _ in planes.names]
-    for step in (s for s in steps if s.kind == "bright"):
+    for step, stats in zip(brights, in_order(bright_stats, brights, threads)):
         if darks or black_dn is None:
             dark = matching_dark(step, darks)
             dark_of, label = dark_stats[id(dark)], dark.label
-            stats = reduce_step(step, planes, rows, black_dn=[d.mean_dn for d in dark_of])
         else:
-            stats = reduce_step(step, planes, rows, black_dn=black_dn)
             dark_of = [constant_dark(b, (1, st.n_pixels)) for b, st in zip(black_dn, stats)]
             label = BLACK_FROM_METADATA
         for c, channel_levels in enumerate(levels):
@@ -578,17 +588,17 @@ def response_covariance(response: Response, levels: list[Level], signal: np.ndar
 
 def characterize_steps(steps: list[SeriesStep], white_dn: float, params: SeriesParameters = SeriesParameters(),
                        inputs: dict | None = None, planes: Planes = MONO, black_dn: list[float] | None = None,
-                       row_test: bool = False) -> FitResult:
+                       row_test: bool = False, threads: int = 1) -> FitResult:
     """Characterize a sensor from a flat/dark series given as in-memory steps.
 
     ``white_dn`` is the raw clip level (DN). ``inputs`` is merged into the result's inputs section.
     ``planes``: the CFA channels, each analysed as a series of its own (gain and read noise combined as
     for a burst, the other figures as inverse-variance weighted means). ``black_dn`` (per channel) stands in
     for the dark when there are no dark steps. ``row_test``: test the bright steps for row-band flicker
-    and remove it where found (raw-file series).
+    and remove it where found (raw-file series). ``threads``: steps reduced at a time (:func:`reduce_levels`).
     Raises InputError when the series cannot support the analysis (no dark, too few levels).
     """
-    reduced = reduce_levels(steps, planes, params.row_flicker if row_test else None, black_dn)
+    reduced = reduce_levels(steps, planes, params.row_flicker if row_test else None, black_dn, threads)
     n_levels = len(reduced[0][0])
     if n_levels < params.fit.min_points:
         raise InputError(None, f"only {n_levels} bright steps: a series needs at least {params.fit.min_points}")
@@ -951,16 +961,18 @@ def describe_series(levels: list[Level], darks, stacks: tuple[SeriesStep, Series
     return record
 
 
-def characterize_series(dataset, params: SeriesParameters = SeriesParameters()) -> FitResult:
+def characterize_series(dataset, params: SeriesParameters = SeriesParameters(), threads: int = 2) -> FitResult:
     """Characterize a sensor from an EMVA 1288 data set (:func:`ptc.ingest.emva.read_descriptor`).
 
+    ``threads`` steps are read and reduced at a time, each step's images decoded in its own thread (the
+    steps are many and small: one step per thread keeps both the decoding and the statistics parallel).
     Returns a ``ptc.fit/1`` result; ``inputs`` describes the data set and the exposure-unit assumption.
     Raises InputError for unreadable images or a series that cannot support the analysis.
     """
     from ptc.ingest.emva import step_frames
 
     steps = [SeriesStep(s.kind, s.exposure_s, s.photons, f"{s.kind} line {s.line}",
-                        (lambda s=s: step_frames(dataset, s))) for s in dataset.steps]
+                        (lambda s=s: step_frames(dataset, s, threads=1))) for s in dataset.steps]
     inputs = {
         "files": [dataset.path] + [p for s in dataset.steps for p in s.paths],
         "format": "emva1288", "width": dataset.width, "height": dataset.height,
@@ -969,7 +981,7 @@ def characterize_series(dataset, params: SeriesParameters = SeriesParameters()) 
                        "exposure_unit": dataset.exposure_unit, "exposure_unit_reason": dataset.exposure_unit_reason},
     }
     try:
-        return characterize_steps(steps, dataset.white_dn, params, inputs)
+        return characterize_steps(steps, dataset.white_dn, params, inputs, threads=threads)
     except InputError as err:
         if err.path is None:
             raise InputError(dataset.path, err.reason) from None

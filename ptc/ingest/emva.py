@@ -38,6 +38,7 @@ import numpy as np
 from ptc.core.errors import InputError
 from ptc.ingest import Overrides, read_frame
 from ptc.ingest.duplicates import Fingerprints
+from ptc.ingest.png import gray_png_pixels
 
 #: Seconds per unit of the descriptor's exposure column.
 EXPOSURE_UNITS = {"ns": 1e-9, "us": 1e-6}
@@ -320,9 +321,12 @@ def infer_exposure_unit(exposures: list[float]) -> tuple[str, str]:
 
 
 def step_frames(dataset: EmvaDataset, step: EmvaStep, threads: int = 2) -> Iterator[np.ndarray]:
-    """The pixels of a step's images in order, decoded ``threads`` at a time (OpenImageIO releases the GIL
-    while decoding, so a pair's two images decode at once), checked against the descriptor.
+    """The pixels of a step's images in order, checked against the descriptor; decoded ``threads`` at a time
+    (both decoders release the GIL), or one after the other in the calling thread with ``threads`` = 1 (when
+    the steps themselves are reduced in parallel, :func:`ptc.characterize.series.reduce_levels`).
 
+    Unfiltered grayscale PNGs are inflated directly (:func:`ptc.ingest.png.gray_png_pixels`, equal to
+    OpenImageIO's samples bit for bit); every other image goes through :func:`ptc.ingest.read_frame`.
     Raises InputError for an unreadable image, one of another size than the ``n`` line says, one with
     values above the ``n`` line's bit depth (``n 8`` over 12-bit data), or one whose pixels repeat
     another image of the step (a copy under another name).
@@ -333,16 +337,20 @@ def step_frames(dataset: EmvaDataset, step: EmvaStep, threads: int = 2) -> Itera
     copies = Fingerprints()
 
     def read(image: str) -> np.ndarray:
-        pixels = read_frame(image, overrides).pixels
+        pixels = gray_png_pixels(image, overrides.max_frame_pixels)
+        if pixels is None:
+            pixels = read_frame(image, overrides).pixels
         if pixels.shape != (dataset.height, dataset.width):
             raise InputError(image, f"image is {pixels.shape[1]}×{pixels.shape[0]}, the descriptor says "
                                     f"{dataset.width}×{dataset.height}")
-        return pixels
-
-    for image, pixels in zip(step.paths, in_order(read, list(step.paths), threads)):
-        highest = float(np.nanmax(pixels)) if pixels.size else 0.0
+        highest = float(pixels.max() if pixels.dtype.kind in "ui" else np.nanmax(pixels)) if pixels.size else 0.0
         if highest > dataset.white_dn:
             raise InputError(image, f"holds values up to {highest:g} DN, above what the descriptor's "
                                     f"{dataset.bits} bits hold ({dataset.white_dn:g} DN): the 'n' line is wrong")
+        return pixels
+
+    paths = list(step.paths)
+    decoded = in_order(read, paths, threads) if threads > 1 else map(read, paths)
+    for image, pixels in zip(paths, decoded):
         copies.check(image, pixels)
         yield pixels
