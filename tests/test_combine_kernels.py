@@ -32,7 +32,20 @@ def test_sort_columns_equals_numpy_sort(compiled):
         np.testing.assert_array_equal(ours, np.sort(stack, axis=0))
 
 
-def test_integer_median_by_selection_equals_the_sorted_median():
+def test_sorting_network_sorts_every_frame_count(compiled):
+    """Every N the kernel takes, on values with many ties, a block boundary inside the columns."""
+    rng = np.random.default_rng(2)
+    for n in range(2, compiled.MAX_FRAMES + 1):
+        stack = rng.integers(0, 7, (n, compiled.BLOCK_PIXELS + 3)).astype(np.uint16)
+        ours = stack.copy()
+        compiled.sort_columns(ours)
+        np.testing.assert_array_equal(ours, np.sort(stack, axis=0))
+
+
+@pytest.mark.parametrize("use_kernel", [True, False])
+def test_integer_median_equals_the_sorted_median(compiled, monkeypatch, use_kernel):
+    if not use_kernel:
+        monkeypatch.setitem(combine._KERNELS, "module", None)
     for stack in _stacks():
         n = stack.shape[0]
         ordered = np.sort(stack, axis=0)

@@ -415,12 +415,17 @@ def reject(c: Columns, finite: np.ndarray, centre: np.ndarray, sample_sigma: np.
 
 
 def integer_median(flat: np.ndarray, overwrite: bool = False) -> np.ndarray:
-    """Per column of an (N, P) integer stack, the median as float64 (mean of the two middle values for even N),
-    by selection (numpy's introselect puts the two middle values in place; ~1.5× faster than a sort at N = 30);
+    """Per column of an (N, P) integer stack, the median as float64 (mean of the two middle values for even N):
+    the columns sorted by the compiled network (:mod:`ptc.astro.combine_kernels`, ~10× faster than numpy's
+    selection at N = 30), else by selection (numpy's introselect puts the two middle values in place);
     ``overwrite``: ``flat`` may be reordered."""
     n = flat.shape[0]
     values = flat if overwrite else flat.copy()
-    values.partition(sorted({(n - 1) // 2, n // 2}), axis=0)
+    compiled = _compiled_for(values)
+    if compiled is not None:
+        compiled.sort_columns(values)
+    else:
+        values.partition(sorted({(n - 1) // 2, n // 2}), axis=0)
     return 0.5 * (values[(n - 1) // 2].astype(np.float64) + values[n // 2])
 
 
