@@ -68,3 +68,43 @@ def test_combine_stack_is_the_same_with_and_without_the_kernels(compiled, monkey
         monkeypatch.setitem(combine._KERNELS, "module", compiled)
         np.testing.assert_array_equal(with_kernels[0], without[0])
         np.testing.assert_array_equal(with_kernels[1], without[1])
+
+
+def _float_columns(rng, n, p, missing):
+    """Sorted float32 columns relative to their middle value, +inf where values are missing (as combine makes)."""
+    stack = rng.normal(500, 3, (n, p)).astype(np.float32)
+    stack[rng.integers(0, n, p // 7), rng.integers(0, p, p // 7)] = 3000.0  # outliers
+    if missing:
+        stack[rng.random((n, p)) < 0.2] = np.nan
+        stack[:, :3] = np.nan  # pixels without a value
+    columns, finite = combine.sorted_columns(stack)
+    return columns.d, finite
+
+
+@pytest.mark.parametrize("missing", [False, True])
+def test_winsorized_kernels_equal_the_numpy_path(compiled, monkeypatch, missing):
+    """One winsorization step and the whole iteration, compiled and in numpy, on sub-intervals, with +inf
+    (missing) values, early stops and non-finite scales: equal bit for bit."""
+    rng = np.random.default_rng(7)
+    for n in (2, 5, 30):
+        d, finite = _float_columns(rng, n, 3001, missing)
+        if n == 5:
+            d = np.asfortranarray(d)  # a column subset d[:, pixels] is column-major
+        p = d.shape[1]
+        lo = rng.integers(0, 2, p).clip(max=np.maximum(finite - 1, 0))
+        hi = np.maximum(finite - rng.integers(0, 2, p), lo)
+        centre = rng.normal(0, 1, p)
+        sigma = np.abs(rng.normal(2, 1, p))
+        sigma[:5] = [np.inf, np.nan, 0.0, 1e-9, 1e9]
+        enough = np.where(rng.random(p) < 0.5, np.abs(rng.normal(2, 1, p)), np.inf)
+        params = CombineParameters()
+        runs = []
+        for module in (compiled, None):
+            monkeypatch.setitem(combine._KERNELS, "module", module)
+            with np.errstate(invalid="ignore"):  # the infinite and NaN scales given
+                runs.append([combine.winsorized_step(d, centre, sigma, np.maximum(hi - lo, 2), 0.29, lo, hi),
+                             combine.winsorized_step(d, centre, sigma, np.full(p, n), 0.29),
+                             combine.winsorized_sigma(d, lo, hi, centre, sigma.copy(), params, 0.29, enough),
+                             combine.winsorized_sigma(d, lo, hi, centre, sigma.copy(), params, 0.29)])
+        for ours, reference in zip(*runs):
+            np.testing.assert_array_equal(ours, reference)

@@ -247,13 +247,30 @@ def _scratch(size: int) -> np.ndarray:
     return buffer[:size]
 
 
+def _compiled_float(d: np.ndarray):
+    """The kernel module if it takes this (N, P) array (float32, any strides: a column subset ``d[:, pixels]``
+    is laid out column-major), else None."""
+    return kernels() if d.dtype == np.float32 and d.ndim == 2 else None
+
+
 def winsorized_step(d: np.ndarray, centre: np.ndarray, sigma: np.ndarray, n: np.ndarray, floor: float,
-                    inside: np.ndarray | None = None) -> np.ndarray:
+                    lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> np.ndarray:
     """max(1.134 · std(ddof = 1) of each column's values clipped at centre ± 1.5·sigma, floor), DN.
 
-    ``inside`` (same shape as ``d``, 1 or 0) marks the values that count (``None``: all); n is their number (≥ 2).
-    The clipped copy goes to the thread's :func:`_scratch` array.
+    Only the values of rows [lo, hi) of each column count (``None``: all); n is their number (≥ 2).
+    Compiled in one pass where numba is installed (:func:`ptc.astro.combine_kernels.winsorized_step`, equal
+    bit for bit); numpy's clipped copy goes to the thread's :func:`_scratch` array.
     """
+    compiled = _compiled_float(d)
+    if compiled is not None:
+        columns = d.shape[1]
+        lo = np.zeros(columns, np.int64) if lo is None else np.asarray(lo, np.int64)
+        hi = np.full(columns, d.shape[0], np.int64) if hi is None else np.asarray(hi, np.int64)
+        return compiled.winsorized_step(d, np.asarray(centre).astype(np.float32),
+                                        np.broadcast_to(np.asarray(sigma, np.float64), (columns,)),
+                                        np.broadcast_to(np.asarray(n, np.int64), (columns,)), float(floor), lo, hi,
+                                        WINSOR_CLIP, WINSOR_CORRECTION)
+    inside = None if lo is None else _inside(d, lo, hi)
     bound = (WINSOR_CLIP * sigma).astype(np.float32)
     centre32 = centre.astype(np.float32)
     # np.clip, ~3× faster as two passes
@@ -282,16 +299,23 @@ def winsorized_sigma(d: np.ndarray, lo, hi, centre, sigma, params: CombineParame
     The columns still iterating are kept compacted: a column leaves the working arrays at the step
     where it converges (or reaches ``enough``), so each step clips and sums only the moving columns.
     """
+    compiled = _compiled_float(d)
+    if compiled is not None:  # each column's whole iteration in one compiled loop, equal bit for bit
+        return compiled.winsorized_iterations(d, np.asarray(lo, np.int64), np.asarray(hi, np.int64),
+                                              centre.astype(np.float32), np.asarray(sigma, np.float64), float(floor),
+                                              np.zeros(0) if enough is None else np.asarray(enough, np.float64),
+                                              enough is not None, params.winsor_steps, WINSOR_TOLERANCE, WINSOR_CLIP,
+                                              WINSOR_CORRECTION)
     sigma = np.maximum(sigma, floor)
     pixels = np.flatnonzero(hi - lo > 1)
     part = d if pixels.size == d.shape[1] else d[:, pixels]
-    inside = _inside(part, lo[pixels], hi[pixels])
-    n, part_centre, old = (hi - lo)[pixels], centre[pixels].astype(np.float32), sigma[pixels]
+    lo, hi = lo[pixels], hi[pixels]
+    n, part_centre, old = hi - lo, centre[pixels].astype(np.float32), sigma[pixels]
     stop = None if enough is None else enough[pixels]
     for _ in range(params.winsor_steps):
         if not pixels.size:
             break
-        new = winsorized_step(part, part_centre, old, n, floor, inside)
+        new = winsorized_step(part, part_centre, old, n, floor, lo, hi)
         sigma[pixels] = new
         moving = np.abs(new - old) > WINSOR_TOLERANCE * old
         if stop is not None:
@@ -300,7 +324,7 @@ def winsorized_sigma(d: np.ndarray, lo, hi, centre, sigma, params: CombineParame
             keep = np.flatnonzero(moving)
             pixels, part, n, part_centre, new = pixels[keep], part[:, keep], n[keep], part_centre[keep], new[keep]
             stop = None if stop is None else stop[keep]
-            inside = None if inside is None else inside[:, keep]
+            lo, hi = lo[keep], hi[keep]
         old = new
     return sigma
 
@@ -358,7 +382,7 @@ def _winsorized_screen(c: Columns, lo, hi, centre, start, params: CombineParamet
     with np.errstate(invalid="ignore"):  # pixels without finite values (never candidates): inf − inf
         need = np.maximum((centre - c.at(lo)) / params.sigma_low,
                           (c.at(np.maximum(hi - 1, lo)) - centre) / params.sigma_high) * (1 + SCREEN_MARGIN)
-        holds = winsorized_step(c.d, centre, need, np.maximum(hi - lo, 2), floor, _inside(c.d, lo, hi))
+        holds = winsorized_step(c.d, centre, need, np.maximum(hi - lo, 2), floor, lo, hi)
         enough = np.where(holds >= need * (1 + SCREEN_MARGIN), need, np.inf)
     return np.maximum(start, floor) >= enough, enough
 

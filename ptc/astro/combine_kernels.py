@@ -12,7 +12,7 @@ equal for every N from 2 to :data:`MAX_FRAMES`).
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import numba
 import numpy as np
@@ -23,7 +23,7 @@ MAX_FRAMES = 64
 BLOCK_PIXELS = 4096
 
 
-@lru_cache(maxsize=None)
+@cache
 def network(n: int) -> np.ndarray:
     """The comparators (i < j) of Batcher's odd–even merge sort for ``n`` values, in order, shape (K, 2):
     the network for the next power of two, with the comparators touching an index ≥ n left out (as if those
@@ -62,3 +62,87 @@ def _network_sort(values, pairs, block):  # pragma: no cover — compiled; teste
                 b = high[q]
                 low[q] = min(a, b)
                 high[q] = max(a, b)
+
+
+@numba.njit(inline="always")
+def _maximum(a, b):  # pragma: no cover — compiled
+    """numpy's ``maximum`` for one pair: ``a`` when ``a ≥ b`` or ``a`` is NaN, else ``b``."""
+    return a if (a >= b or a != a) else b
+
+
+@numba.njit(inline="always")
+def _minimum(a, b):  # pragma: no cover — compiled
+    """numpy's ``minimum`` for one pair: ``a`` when ``a ≤ b`` or ``a`` is NaN, else ``b``."""
+    return a if (a <= b or a != a) else b
+
+
+@numba.njit(inline="always")
+def _scale(sum1, sum2, n, floor, correction):  # pragma: no cover — compiled
+    """max(correction · sqrt(max(Σx² − (Σx)²/n, 0)/(n − 1)), floor), in :func:`ptc.astro.combine.winsorized_step`'s
+    operation order."""
+    return _maximum(correction * np.sqrt(_maximum(sum2 - sum1 * sum1 / n, 0.0) / (n - 1)), floor)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def winsorized_step(d, centre, sigma, n, floor, lo, hi, clip, correction):  # pragma: no cover — compiled
+    """:func:`ptc.astro.combine.winsorized_step` in one pass over the float32 (N, P) ``d``: per column every value
+    clipped at centre ± float32(clip·sigma) (float32 ``centre``) and multiplied by 1 inside rows [lo, hi), 0
+    outside (float32, as numpy's ``clipped *= inside``), their float64 sums taken row by row (numpy's order
+    along axis 0), the scale as :func:`_scale`."""
+    rows, p = d.shape
+    low = np.empty(p, np.float32)
+    high = np.empty(p, np.float32)
+    for q in range(p):
+        bound = np.float32(clip * sigma[q])
+        low[q] = centre[q] - bound
+        high[q] = centre[q] + bound
+    sum1 = np.zeros(p)
+    sum2 = np.zeros(p)
+    for i in range(rows):
+        row = d[i]
+        for q in range(p):
+            inside = np.float32(1.0) if (lo[q] <= i and i < hi[q]) else np.float32(0.0)
+            x = np.float64(_minimum(_maximum(row[q], low[q]), high[q]) * inside)  # as numpy: 0 · ∞ is NaN
+            sum1[q] += x
+            sum2[q] += x * x
+    out = np.empty(p)
+    for q in range(p):
+        out[q] = _scale(sum1[q], sum2[q], n[q], floor, correction)
+    return out
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def winsorized_iterations(d, lo, hi, centre, sigma, floor, stop, use_stop, steps, tolerance, clip,
+                          correction):  # pragma: no cover — compiled
+    """:func:`ptc.astro.combine.winsorized_sigma` column by column: each column's values gathered once (weighted
+    1 inside [lo, hi), 0 outside, as :func:`winsorized_step`), then up to ``steps`` winsorization steps (as :func:`winsorized_step`) until the scale moves by no more
+    than ``tolerance`` relative or (``use_stop``) reaches ``stop``. Returns the scales (float64)."""
+    rows, p = d.shape
+    out = np.empty(p)
+    values = np.empty(rows, np.float32)
+    inside = np.empty(rows, np.float32)
+    for q in range(p):
+        old = _maximum(sigma[q], floor)
+        out[q] = old
+        count = hi[q] - lo[q]
+        if count <= 1:
+            continue
+        for i in range(rows):
+            values[i] = d[i, q]
+            inside[i] = 1.0 if (lo[q] <= i and i < hi[q]) else 0.0
+        for _ in range(steps):
+            bound = np.float32(clip * old)
+            low = centre[q] - bound
+            high = centre[q] + bound
+            sum1 = 0.0
+            sum2 = 0.0
+            for i in range(rows):
+                x = np.float64(_minimum(_maximum(values[i], low), high) * inside[i])
+                sum1 += x
+                sum2 += x * x
+            new = _scale(sum1, sum2, count, floor, correction)
+            out[q] = new
+            if not (abs(new - old) > tolerance * old) or (use_stop and not (new < stop[q])):
+                break
+            old = new
+    return out
