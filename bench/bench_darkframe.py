@@ -41,6 +41,9 @@ SIRIL_SCALE = 65535.0  # Siril writes 16-bit data stacked as float32 in [0, 1]
 #: 2026-12-12, 12 MP: issue 16's one run each).
 PREVIOUS_RATIO = {(6000, 4000): {"sigma-clip": 0.93, "median": 0.78, "winsorized": 1.25},
                   (4000, 3000): {"sigma-clip": 0.94, "median": 1.38, "winsorized": 1.35}}
+#: ptc's wall time over Siril's in the last ``make bench`` pieces (session 3, 2026-12-18 09:42 UTC, load 8–12,
+#: 2 rounds; 24 MP was not measured).
+LAST_RATIO = {(4000, 3000): {"sigma-clip": 1.13, "median": 1.42, "winsorized": 1.57}}
 
 
 def simulate(folder: Path, width: int, height: int, frames: int) -> list[str]:
@@ -139,14 +142,18 @@ def markdown(result: dict) -> str:
         failed = f" (exit {run['exit']})" if run["exit"] else ""
         lines.append(f"| {name}{failed} | {run['wall_median_s']:.2f} | {run['wall_best_s']:.2f} | {cpu:.2f} | "
                      f"{run['peak_rss_gib']:.2f} | {len(run['runs'])} | {loads} |")
-    previous = PREVIOUS_RATIO.get((result["width"], result["height"]), {})
-    lines += ["", "| method | ptc ÷ Siril (medians) | target ≤ 1 | before issue 16 |", "|---|---:|---|---:|"]
+    size = (result["width"], result["height"])
+    previous, last = PREVIOUS_RATIO.get(size, {}), LAST_RATIO.get(size, {})
+    lines += ["", "| method | ptc ÷ Siril, wall (medians) | target ≤ 1 | ptc ÷ Siril, CPU (medians) | "
+                  "last run (session 3, loaded) | before issue 16 |", "|---|---:|---|---:|---:|---:|"]
     for method in SIRIL_METHODS:
         ours, theirs = result["runs"].get(f"ptc {method}"), result["runs"].get(f"siril {method}")
         if ours and theirs:
             r = ours["wall_median_s"] / theirs["wall_median_s"]
-            before = f"{previous[method]:.2f}" if method in previous else "–"
-            lines.append(f"| {method} | {r:.2f} | {'met' if r <= 1 else 'NOT met'} | {before} |")
+            cpu = (statistics.median(x["cpu_s"] for x in ours["runs"])
+                   / statistics.median(x["cpu_s"] for x in theirs["runs"]))
+            before, earlier = (f"{table[method]:.2f}" if method in table else "–" for table in (previous, last))
+            lines.append(f"| {method} | {r:.2f} | {'met' if r <= 1 else 'NOT met'} | {cpu:.2f} | {earlier} | {before} |")
     return "\n".join(lines) + "\n"
 
 

@@ -99,33 +99,43 @@ if {which!r} == "ptc":
     keep_freed_memory()  # as the ptc command sets it at start (ptc.entry)
     from ptc.characterize.series import characterize_series
     characterize_series(read_descriptor(descriptor))  # imports and warms ptc (its first run is discarded)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     characterize_series(read_descriptor(descriptor))
-    print(time.perf_counter() - start)
+    print(time.perf_counter() - start, time.process_time() - cpu)
 else:
     b.reference_results(descriptor)  # imports and warms emva1288 (its first run is discarded)
-    print(b.reference_results(descriptor)[1])
+    cpu = time.process_time()
+    print(b.reference_results(descriptor)[1], time.process_time() - cpu)
 """
+#: emva1288's time over ptc's in earlier runs, for the comparison (set 001, medians).
+PREVIOUS = {"session 3 (2026-12-18 09:33 UTC, load 9–12, 3 runs)": 1.14, "before issue 16 (one run each)": 0.97}
 
 
 def timing(descriptor: Path, runs: int) -> dict:
-    """Both programs ``runs`` times each in fresh processes, interleaved: every run's seconds, the medians
-    and emva1288's median over ptc's, with the load average before each run."""
+    """Both programs ``runs`` times each in fresh processes, interleaved: every run's wall and CPU seconds
+    (process CPU, all threads), the medians and emva1288's median over ptc's (wall and CPU), with the load
+    average before each run (CPU time is what to read on a loaded machine: wall time there is mostly waiting)."""
     import os
     import statistics
     import subprocess
 
     seconds: dict[str, list[float]] = {"ptc": [], "reference": []}
+    cpu: dict[str, list[float]] = {"ptc": [], "reference": []}
     loads = []
     for _ in range(runs):
         for which in seconds:
             loads.append(os.getloadavg()[0])
             code = TIMED_RUN.format(here=str(HERE), descriptor=str(descriptor), which=which)
             out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-            seconds[which].append(float(out.strip().splitlines()[-1]))
+            wall, used = (float(v) for v in out.strip().splitlines()[-1].split())
+            seconds[which].append(wall)
+            cpu[which].append(used)
     medians = {which: statistics.median(values) for which, values in seconds.items()}
+    cpu_medians = {which: statistics.median(values) for which, values in cpu.items()}
     return {"runs": seconds, "median_s": medians, "reference_over_ptc": medians["reference"] / medians["ptc"],
-            "load_before_runs": loads}
+            "cpu_runs": cpu, "cpu_median_s": cpu_medians,
+            "reference_over_ptc_cpu": cpu_medians["reference"] / cpu_medians["ptc"], "load_before_runs": loads,
+            "previous_reference_over_ptc": PREVIOUS}
 
 
 def main(argv: list[str]) -> int:
@@ -169,7 +179,9 @@ def main(argv: list[str]) -> int:
         (out / "bench_emva_timing.json").write_text(json.dumps(timed, indent=2) + "\n")
         print(f"\ntiming ({runs} interleaved runs each, fresh processes, imports excluded): ptc "
               f"{timed['median_s']['ptc']:.2f} s, emva1288 {timed['median_s']['reference']:.2f} s: emva1288 takes "
-              f"{timed['reference_over_ptc']:.2f}× ptc's time")
+              f"{timed['reference_over_ptc']:.2f}× ptc's time (CPU: ptc {timed['cpu_median_s']['ptc']:.2f} s, "
+              f"emva1288 {timed['cpu_median_s']['reference']:.2f} s, {timed['reference_over_ptc_cpu']:.2f}×); before: "
+              + ", ".join(f"{v:.2f}× {k}" for k, v in PREVIOUS.items()))
     return 0
 
 

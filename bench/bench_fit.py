@@ -735,7 +735,12 @@ def other_benchmarks(out: Path) -> list[tuple[str, str]]:
             f"| emva1288 `Results1288` | {', '.join(f'{v:.2f}' for v in runs['reference'])} | "
             f"{timed['median_s']['reference']:.2f} |", "",
             f"emva1288 takes **{timed['reference_over_ptc']:.2f}×** ptc's time (target ≥ 2×: "
-            f"{'met' if timed['reference_over_ptc'] >= 2 else 'NOT met'}). Before this work: {PREVIOUS_EMVA}."])))
+            f"{'met' if timed['reference_over_ptc'] >= 2 else 'NOT met'})"
+            + (f"; CPU time (process, all threads, medians): ptc {timed['cpu_median_s']['ptc']:.2f} s, emva1288 "
+               f"{timed['cpu_median_s']['reference']:.2f} s ({timed['reference_over_ptc_cpu']:.2f}×)"
+               if "cpu_median_s" in timed else "")
+            + ". Before: " + ("; ".join(f"{v:.2f}× {k}" for k, v in timed["previous_reference_over_ptc"].items())
+                              if "previous_reference_over_ptc" in timed else PREVIOUS_EMVA) + "."])))
     sys.path.insert(0, str(HERE))
     import bench_darkframe
 
