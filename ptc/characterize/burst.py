@@ -41,8 +41,8 @@ from ptc.estimate.fit import (
     combined_signal2_term,
     derived_estimates,
     fit_channel,
-    fit_points,
 )
+from ptc.estimate.misfit import range_spread, widen_for_misfit
 from ptc.estimate.precision import PrecisionParameters, frames_needed, more_frames, read_frames
 from ptc.estimate.rowcol import band_finding
 from ptc.ingest import Frame, Overrides, read_info
@@ -386,7 +386,8 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
                                 flags + sorted({f for c in channels for f in c.fit.flags}), quantization)
     misfit = None
     if any("model_misfit" in e.flags for e in summary.values()):
-        spread = range_spread(fitted, channels, fit_params, clip_signal, white_signal, quantization)
+        spread = range_spread(fitted, [np.array([tp.used for tp in c.points]) for c in channels], fit_params,
+                              clip_signal, white_signal, quantization, summary)
         misfit = widen_for_misfit(summary, spread, params.misfit_withhold_fraction)
     inputs = describe_inputs(burst, params)
     inputs["findings"] = [f.to_dict() for f in camera_figures(burst, camera, summary, channels, params)]
@@ -412,77 +413,6 @@ def assess_or_refuse(burst: BurstStatistics, record: list[FrameAlignment], align
     except FitError as err:
         alignment = Alignment(record, static=False)
         raise FitError(f"{alignment.motion_text()}; after alignment: {err}") from err
-
-
-def range_spread(points: list, channels: list, fit_params: FitParameters, clip_signal_dn: float,
-                 white_signal_dn: float, quantization_dn2: float) -> dict[str, float] | None:
-    """The model error of each summary figure from a fit of the lower and one of the upper half (by
-    signal) of every channel's bins used (:func:`model_error`): what a misfit leaves, which the √(χ²/dof)
-    scaling of a statistical error does not cover (units of each figure). None when a half is too small
-    to fit."""
-    halves = []
-    fit_half = replace(fit_params, preliminary_range=(0.0, 1.0))  # a half is its own preliminary range
-    for lower in (True, False):
-        fits = []
-        for p, c in zip(points, channels):
-            used = np.flatnonzero([tp.used for tp in c.points])
-            if used.size < 2 * fit_params.min_points:
-                return None
-            keep = np.zeros(len(c.points), dtype=bool)
-            keep[used[:used.size // 2] if lower else used[used.size // 2:]] = True
-            try:
-                fits.append(fit_points(bins_subset(p, keep), fit_half)[0])
-            except FitError:
-                return None
-        theta, cov, _ = combine_fits(fits, fit_params.misfit_sigma)
-        halves.append(derived_estimates(theta, cov, clip_signal_dn, white_signal_dn, fit_params, [], quantization_dn2))
-    low, high = halves
-    return {key: model_error(low[key], high[key]) for key in low
-            if key in high and math.isfinite(low[key].value) and math.isfinite(high[key].value)}
-
-
-def model_error(low: Estimate, high: Estimate) -> float:
-    """Half the difference of the two fits' values (the model error a misfit makes shows as a dependence
-    on the range fitted; their statistical errors are not subtracted: the misfit test already says the
-    scatter is more than statistical)."""
-    return abs(low.value - high.value) / 2.0
-
-
-def bins_subset(points, keep: np.ndarray):
-    """The channel's points with only the bins ``keep`` marks (every per-bin array cut alike)."""
-    n = len(keep)
-    return replace(points, **{name: value[keep] for name, value in vars(points).items()
-                              if isinstance(value, np.ndarray) and value.shape[:1] == (n,)})
-
-
-#: The figures whose error under misfit is bounded by the range spread: the gain (the half fits' read-noise
-#: intercepts are extrapolations too poor to bound the read noise's; those keep the √(χ²/dof) scaling).
-MISFIT_BOUNDED = ("gain_e_per_dn",)
-
-
-def widen_for_misfit(summary: dict[str, Estimate], spread: dict[str, float] | None, withhold_fraction: float) -> dict:
-    """Under ``model_misfit``: add the range spread to the standard error of each figure of ``MISFIT_BOUNDED``
-    in quadrature (flag
-    ``misfit_range_spread``), and withhold (value and error NaN, flag ``withheld_model_misfit``) a figure
-    whose spread exceeds ``withhold_fraction`` of its value, one clamped at zero, or every misfit figure
-    when the spread could not be measured. Returns the ``inputs.misfit`` record."""
-    withheld = []
-    for key, estimate in summary.items():
-        if key not in MISFIT_BOUNDED or "model_misfit" not in estimate.flags or not math.isfinite(estimate.value):
-            continue
-        s = None if spread is None else spread.get(key)
-        clamped = "read_noise_clamped_at_zero" in estimate.flags  # 0 is no measurement: nothing to widen
-        if s is None or clamped or s > withhold_fraction * abs(estimate.value):
-            estimate.value, estimate.stderr = math.nan, math.nan
-            estimate.flags.append("withheld_model_misfit")
-            withheld.append(key)
-        else:
-            estimate.stderr = math.hypot(estimate.stderr, s)
-            estimate.flags.append("misfit_range_spread")
-    return {"range_spread": spread, "withheld": withheld, "withhold_fraction": withhold_fraction,
-            "note": "the model does not fit (χ²/dof too large): each figure's error includes half the difference "
-                    "between fits of the lower and upper half of the bins; figures whose model error exceeds "
-                    "the withhold fraction of their value are withheld"}
 
 
 #: Figures that depend on the black level (read noise and everything built on it, the full well above black).

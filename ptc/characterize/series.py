@@ -57,6 +57,7 @@ from ptc.estimate.flicker import (
     row_spread_factors,
 )
 from ptc.estimate.linearity import Response, ResponseParameters, fit_response, linear_signal
+from ptc.estimate.misfit import range_spread, widen_for_misfit
 from ptc.estimate.nonuniformity import VarianceSplit, split_variance
 from ptc.estimate.saturation import LevelData, SaturationParameters, VariancePeak, variance_peak
 
@@ -85,6 +86,9 @@ class SeriesParameters:
         (:mod:`ptc.estimate.flicker`); EMVA descriptors' steps are corrected for global drift only.
     response : the response-curve measurement and correction before the fit (:mod:`ptc.estimate.linearity`).
     saturation : the model that locates the variance peak between the levels (:mod:`ptc.estimate.saturation`).
+    misfit_withhold_fraction : under ``model_misfit``, a figure whose model error (half the spread between
+        fits of the lower and upper half of the levels fitted, :mod:`ptc.estimate.misfit`) exceeds this
+        fraction of its value is withheld.
     """
 
     fit_range: tuple[float, float] = (0.0, 0.7)
@@ -99,6 +103,7 @@ class SeriesParameters:
     row_flicker: RowFlickerParameters = field(default_factory=RowFlickerParameters)
     response: ResponseParameters = field(default_factory=ResponseParameters)
     saturation: SaturationParameters = field(default_factory=SaturationParameters)
+    misfit_withhold_fraction: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -481,6 +486,9 @@ class ChannelSeries:
     response: Response | None = None
     saturation_model: dict = field(default_factory=dict)
     peak: VariancePeak | None = None
+    points: ChannelPoints | None = None
+    used: np.ndarray | None = None
+    misfit: dict | None = None
 
 
 def analyse_channel(name: str, levels: list[Level], darks, white_dn: float, params: SeriesParameters) -> ChannelSeries:
@@ -506,6 +514,11 @@ def analyse_channel(name: str, levels: list[Level], darks, white_dn: float, para
     if response is not None and response.applied:
         for key in ("gain_e_per_dn", "read_noise_e", "noise_floor_e", "full_well_e"):
             summary[key].flags.append("linearized")
+    misfit = None
+    if "model_misfit" in fit.flags:
+        spread = range_spread([points], [used], params.fit, clip_dn, white_dn - black_dn, QUANTIZATION_VARIANCE_DN2,
+                              summary)
+        misfit = widen_for_misfit(summary, spread, params.misfit_withhold_fraction)
     gain = summary["gain_e_per_dn"]
     peak, peak_how = model_variance_peak(levels, signal, variance, sat, fit, response, params)
     summary.update(saturation_estimates(signal, sat, collapsed, gain, _illumination(levels), peak))
@@ -526,7 +539,8 @@ def analyse_channel(name: str, levels: list[Level], darks, white_dn: float, para
                                           _used_mask(levels, used, fit_signal[sat], params, fit_signal))])
     model = {"method": "variance_peak_model" if peak is not None else "level_grid", "how": peak_how,
              **(peak.to_dict() if peak is not None else {})}
-    return ChannelSeries(name, levels, darks, sat, summary, channel, checks, response, model, peak)
+    return ChannelSeries(name, levels, darks, sat, summary, channel, checks, response, model, peak, points, used,
+                         misfit)
 
 
 def dark_shot_variance(levels: list[Level], darks, params: SeriesParameters) -> np.ndarray:
@@ -616,7 +630,8 @@ def characterize_steps(steps: list[SeriesStep], white_dn: float, params: SeriesP
         if dark is None:  # no dark frames: no DSNU (the stand-in dark has none)
             figures = {k: v for k, v in figures.items() if not k.startswith("dsnu")}
         ch.summary.update(figures)
-    summary = channels[0].summary if len(channels) == 1 else combined_summary(channels, white_dn, params)
+    summary, misfit = ((channels[0].summary, channels[0].misfit) if len(channels) == 1
+                       else combined_summary(channels, white_dn, params))
     if len(channels) > 1 and any(ch.response is not None and ch.response.applied for ch in channels):
         for key in ("gain_e_per_dn", "read_noise_e", "noise_floor_e", "full_well_e"):
             summary[key].flags.append("linearized")
@@ -644,6 +659,8 @@ def characterize_steps(steps: list[SeriesStep], white_dn: float, params: SeriesP
         record["response"] = (responses[planes.names[0]] | {"applied": any(r["applied"] for r in responses.values())}
                               if len(channels) == 1 else {"applied": any(r["applied"] for r in responses.values()),
                                                           "channels": responses})
+    if misfit is not None:
+        record["misfit"] = misfit
     record["saturation_model"] = (channels[0].saturation_model if len(channels) == 1 else
                                   {"channels": {ch.name: ch.saturation_model for ch in channels}})
     if row_test:
@@ -661,22 +678,30 @@ def characterize_steps(steps: list[SeriesStep], white_dn: float, params: SeriesP
 ROW_FLICKER_FLAG = "row_flicker"
 
 
-def combined_summary(channels: list[ChannelSeries], white_dn: float, params: SeriesParameters) -> dict[str, Estimate]:
+def combined_summary(channels: list[ChannelSeries], white_dn: float,
+                     params: SeriesParameters) -> tuple[dict[str, Estimate], dict | None]:
     """The summary of several channels: gain and read noise figures from their fits combined
-    (:func:`ptc.estimate.fit.combine_fits`), every other figure their inverse-variance weighted mean."""
+    (:func:`ptc.estimate.fit.combine_fits`; under ``model_misfit`` widened or withheld,
+    :mod:`ptc.estimate.misfit`), every other figure their inverse-variance weighted mean; and the misfit
+    record (None without a misfit)."""
     fits = [ch.result.fit for ch in channels]
     theta, cov, flags = combine_fits(fits, params.fit.misfit_sigma)
     clip = float(np.mean([ch.result.clip_level_dn - ch.result.black_level_dn for ch in channels]))
     black = float(np.mean([ch.result.black_level_dn for ch in channels]))
     summary = derived_estimates(theta, cov, clip, white_dn - black, params.fit,
                                 flags + sorted({f for fit in fits for f in fit.flags}))
+    misfit = None
+    if any("model_misfit" in e.flags for e in summary.values()):
+        spread = range_spread([ch.points for ch in channels], [ch.used for ch in channels], params.fit, clip,
+                              white_dn - black, QUANTIZATION_VARIANCE_DN2, summary)
+        misfit = widen_for_misfit(summary, spread, params.misfit_withhold_fraction)
     if all(ch.peak is not None for ch in channels):
         summary.update(combined_capacity([ch.peak for ch in channels], summary["gain_e_per_dn"],
                                          params.fit.misfit_sigma))
     for key in channels[0].summary:
         if key not in summary and all(key in ch.summary for ch in channels):
             summary[key] = mean_estimate(key, [ch.summary[key] for ch in channels], params.fit.misfit_sigma)
-    return summary
+    return summary, misfit
 
 
 def mean_estimate(key: str, estimates: list[Estimate], misfit_sigma: float) -> Estimate:

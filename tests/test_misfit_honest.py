@@ -1,0 +1,142 @@
+"""Honest uncertainty under misfit (issue 12): on every simulated case of the test suite where the noise model
+does not fit (``model_misfit``), each figure with a known truth is within 3 of its standard errors of the
+truth, or withheld with the reason (ptc.estimate.misfit). Clean fits keep their statistical errors."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ptc.characterize.burst import Parameters, characterize_frames
+from ptc.characterize.series import SeriesParameters, SeriesStep, characterize_steps
+from ptc.core.frame import Frame
+from ptc.estimate.fit import FitParameters, combine_fits, derived_estimates
+from ptc.estimate.linearity import ResponseParameters
+from ptc.simulate import load_profile, simulate_burst
+from ptc.simulate.firmware import Firmware
+from ptc.simulate.motion import handheld_burst
+from ptc.simulate.profiles import resized
+
+STATIC = Parameters(align_mode="off")
+
+
+def burst_truth(truth) -> dict[str, float]:
+    """The figures a burst should give: file gain, read noise (with the dark signal's shot noise), the noise
+    floor (the ADC's rounding at the native gain), the clip point in e- of the file, DR and SNR at 18 %."""
+    k = truth.file_gain_e_per_dn or truth.gain_e_per_dn
+    read = math.sqrt(truth.read_noise_e ** 2 + truth.dark_signal_e)
+    floor = math.sqrt(read ** 2 + truth.gain_e_per_dn ** 2 / 12.0)
+    full = min(truth.saturation_capacity_e, (truth.white_level_dn - float(np.mean(truth.black_level_dn))) * k)
+    s = 0.18 * full
+    return {"gain_e_per_dn": k, "read_noise_e": read, "read_noise_dn": read / k, "noise_floor_e": floor,
+            "full_well_e": full, "dynamic_range_stops": math.log2(full / floor),
+            "snr_18pct_db": 20.0 * math.log10(s / math.sqrt(s + floor ** 2))}
+
+
+def simulated(name="fullframe-base", firmware=Firmware(), n_frames=8, size=(640, 480), seed=1, drift=0.0,
+              params=STATIC, uint8=False, **changes):
+    profile = replace(resized(load_profile(name), *size), **changes)
+    burst, truth = simulate_burst(profile, "ramp", n_frames, seed, drift=drift, firmware=firmware)
+    frames = [burst[i] for i in range(n_frames)]
+    if uint8:
+        frames = [Frame(f.info, f.pixels.astype(np.uint8)) for f in frames]
+    return characterize_frames(frames, params), burst_truth(truth)
+
+
+def handheld(seed, max_shift, object_fraction, scene=None, align=True):
+    kwargs = {"scene": scene} if scene else {}
+    burst, truth = handheld_burst(load_profile("fullframe-base"), n_frames=16, seed=seed, max_shift=max_shift,
+                                  object_fraction=object_fraction, **kwargs)
+    params = Parameters() if align else Parameters(align_mode="off")
+    return characterize_frames([burst[i] for i in range(16)], params), burst_truth(truth.sensor)
+
+
+def unlinearized_series():
+    """tests/test_linearity.py's set with the response correction off: K = 10 e-/DN, 20 e- read noise, 3 %
+    cubic compression at the full well."""
+    import test_linearity as tl
+
+    prnu = 0.005 * np.random.default_rng(1001).standard_normal(tl.SHAPE)
+    top = 1.15 * tl.FULL_WELL_E / tl.QE
+    steps = [SeriesStep("dark", 1e-3, 0.0, "dark", tl.frames_of(0.0, 1, 0.03, prnu))]
+    steps += [SeriesStep("bright", 1e-3, float(p), f"level {i}", tl.frames_of(float(p), 11 + i, 0.03, prnu))
+              for i, p in enumerate(np.linspace(0.02, 1.0, 24) * top)]
+    params = replace(SeriesParameters(), response=ResponseParameters(enabled=False))
+    truth = {"gain_e_per_dn": tl.GAIN_E_PER_DN, "read_noise_e": tl.READ_NOISE_E, "dark_noise_e": tl.READ_NOISE_E}
+    return characterize_steps(steps, tl.WHITE_DN, params), truth
+
+
+#: Every simulated case of the suite where the fit raises model_misfit (found by logging each result's flags
+#: over the whole suite), and the test that makes it.
+CASES = {
+    "offset-phone-6-frames": lambda: simulated("phone-base", n_frames=6, size=(128, 96), params=Parameters()),  # test_properties
+    "lossy-fullframe": lambda: simulated(firmware=Firmware(lossy=True)),  # test_camera_raws
+    "lossy-phone": lambda: simulated("phone-base", Firmware(lossy=True), seed=2),
+    "digital-gain-2.5": lambda: simulated(firmware=Firmware(digital_gain=2.5)),
+    "drift-1-percent-64-frames": lambda: simulated(size=(128, 96), n_frames=64, seed=3, drift=0.01),
+    "8-bit-6e": lambda: simulated("phone-base", size=(256, 192), seed=0, params=Parameters(), uint8=True, bits=8,
+                                  white_level_dn=255, black_level_dn=16, gain_e_per_dn=20.0, read_noise_e=6.0,
+                                  full_well_e=9000),  # test_extremes
+    "8-bit-40e-per-dn": lambda: simulated("phone-base", size=(320, 240), params=Parameters(), bits=8,
+                                          white_level_dn=255, black_level_dn=((16, 16), (16, 16)),
+                                          gain_e_per_dn=40.0, read_noise_e=6.0),  # test_pipeline
+    "drift-0.5-percent": lambda: simulated(n_frames=12, seed=0, drift=0.005, params=Parameters()),  # test_pipeline
+    "drift-0.5-percent-uncorrected": lambda: simulated(n_frames=12, seed=0, drift=0.005,
+                                                       params=Parameters(correct_drift=False)),
+    "handheld-chart": lambda: handheld(3, 8.0, 0.05, "chart"),  # test_shift_uncertainty, test_handheld
+    "handheld-smooth": lambda: handheld(7, 6.0, 0.0, "smooth"),
+    "handheld-unaligned": lambda: handheld(3, 8.0, 0.05, align=False),  # test_handheld (naive)
+    "series-not-linearized": unlinearized_series,  # test_linearity
+}
+
+#: (case, figure) known to fail: the aligned smooth scene never clips (its highest pixel mean, 13 904 DN, is
+#: below the clip, 15 333 DN), so the full well is the highest signal seen, a lower limit given as a figure.
+KNOWN = {("handheld-smooth", "full_well_e")}
+
+
+def checked(case: str, known: bool):
+    result, truth = CASES[case]()
+    assert any("model_misfit" in e.flags for e in result.summary.values()), "the case no longer misfits"
+    misfit = result.inputs["misfit"]
+    out = []
+    for key, true in truth.items():
+        if key not in result.summary or ((case, key) in KNOWN) != known:
+            continue
+        e = result.summary[key]
+        if "withheld_model_misfit" in e.flags:
+            assert math.isnan(e.value) and key in misfit["withheld"] and misfit["reasons"][key], key
+            continue
+        out.append((key, e.value, e.stderr, true))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(CASES))
+def test_under_misfit_every_figure_within_3_sigma_or_withheld_with_the_reason(case):
+    for key, value, stderr, true in checked(case, known=False):
+        assert abs(value - true) <= 3 * stderr, f"{case} {key}: {value:.5g} ± {stderr:.2g}, truth {true:.5g}"
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="full well from the highest signal of a scene that never clips (KNOWN)")
+@pytest.mark.parametrize("case", sorted({c for c, _ in KNOWN}))
+def test_known_failures_under_misfit(case):
+    for key, value, stderr, true in checked(case, known=True):
+        assert abs(value - true) <= 3 * stderr, f"{case} {key}: {value:.5g} ± {stderr:.2g}, truth {true:.5g}"
+
+
+def test_a_clean_fit_keeps_its_statistical_errors():
+    """No misfit: no range spread, nothing withheld, the errors those of the fit (combined over channels)."""
+    result, truth = simulated(size=(320, 240))
+    assert "misfit" not in result.inputs
+    theta, cov, flags = combine_fits([c.fit for c in result.channels], FitParameters().misfit_sigma)
+    clip = float(np.mean([c.clip_level_dn - c.black_level_dn for c in result.channels]))
+    white = truth["full_well_e"] / truth["gain_e_per_dn"]
+    plain = derived_estimates(theta, cov, clip, white, FitParameters(), flags)
+    for key in ("gain_e_per_dn", "read_noise_dn", "full_well_e"):
+        e = result.summary[key]
+        assert "misfit_range_spread" not in e.flags and "model_misfit" not in e.flags
+        assert e.stderr == pytest.approx(plain[key].stderr, rel=1e-9), key
