@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ptc.accumulate import kernels
+from ptc.accumulate import kernels, probe
 from ptc.accumulate.moments import ExactMoments
 
 
@@ -56,3 +56,23 @@ def test_exact_moments_are_the_same_with_and_without_the_compiled_kernel(monkeyp
     stack = np.stack(frames).astype(np.int64)
     np.testing.assert_array_equal(plain.sum_x, stack.sum(axis=0))
     np.testing.assert_array_equal(plain.sum_x2, (stack * stack).sum(axis=0))
+
+
+@pytest.mark.parametrize("dtype", kernels.LINE_SUMS_PRELOADED)
+@pytest.mark.parametrize("shape, period", [((101, 97), (2, 2)), ((64, 48), (2, 2)), ((61, 67), (1, 1)),
+                                           ((37, 71), (6, 6)), ((40, 30), (2, 3)), ((9, 9), (2, 2)), ((3, 200), (2, 2))])
+def test_compiled_line_sums_equal_numpy_bit_for_bit(dtype, shape, period):
+    rng = np.random.default_rng(sum(shape) + period[0])
+    pixels = rng.integers(0, np.iinfo(dtype).max, shape, endpoint=True).astype(dtype)
+    pixels[0, :2] = np.iinfo(dtype).max
+    assert kernels.compiled_line_sums(pixels) is not None
+    for ours, theirs in zip(probe.line_sums(pixels, period), probe.numpy_line_sums(pixels, period)):
+        assert ours.dtype == theirs.dtype == np.int64
+        np.testing.assert_array_equal(ours, theirs)
+
+
+def test_line_sums_of_a_view_take_the_numpy_path():
+    pixels = np.arange(40 * 50, dtype=np.uint16).reshape(40, 50)[2:, 4:]
+    assert kernels.compiled_line_sums(pixels) is None
+    for ours, theirs in zip(probe.line_sums(pixels, (2, 2)), probe.numpy_line_sums(pixels, (2, 2))):
+        np.testing.assert_array_equal(ours, theirs)

@@ -32,3 +32,44 @@ def sums_of_two(sum_x, sum_x2, a, b):  # pragma: no cover — compiled; tested a
 
 #: Kernel by number of frames.
 KERNELS = {1: sums_of_one, 2: sums_of_two}
+
+
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def line_sums_of(pixels, period_rows, period_cols, segments, along_rows, along_cols):  # pragma: no cover — compiled
+    """Add, per CFA position, the exact int64 sums of each plane row's and plane column's ``segments``
+    segments of the integer frame ``pixels`` (2-D, C-contiguous) to ``along_rows`` (positions, plane rows,
+    segments) and to ``along_cols``, laid out (segments, period rows, plane columns · period columns) so
+    that each frame row adds to one contiguous line (:func:`ptc.accumulate.probe.line_sums` reorders it).
+    One pass, rows read in order; pixels beyond the last whole segment are left out as the numpy twin does."""
+    plane_rows = pixels.shape[0] // period_rows
+    plane_cols = pixels.shape[1] // period_cols
+    seg_r = plane_rows // segments
+    seg_c = plane_cols // segments
+    for i in range(plane_rows * period_rows):
+        r = i % period_rows
+        pr = i // period_rows
+        row = pixels[i]
+        if seg_r > 0 and pr < seg_r * segments:
+            column = along_cols[pr // seg_r, r]
+            for j in range(plane_cols * period_cols):
+                column[j] += np.int64(row[j])
+        if period_cols == 2:  # the Bayer case, two running sums in registers
+            for s in range(segments):
+                start = 2 * s * seg_c
+                even = np.int64(0)
+                odd = np.int64(0)
+                for k in range(seg_c):
+                    even += np.int64(row[start + 2 * k])
+                    odd += np.int64(row[start + 2 * k + 1])
+                along_rows[2 * r, pr, s] += even
+                along_rows[2 * r + 1, pr, s] += odd
+        else:
+            for s in range(segments):
+                start = s * seg_c * period_cols
+                for c in range(period_cols):
+                    total = np.int64(0)
+                    for k in range(seg_c):
+                        total += np.int64(row[start + k * period_cols + c])
+                    along_rows[r * period_cols + c, pr, s] += total

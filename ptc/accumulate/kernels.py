@@ -30,18 +30,26 @@ PRELOADED = tuple((frame, sx, sx2, k) for frame in ("uint16", "uint8") for sx, s
 
 _lock = threading.Lock()
 _loader: threading.Thread | None = None
+#: Frame dtypes (2-D, C-contiguous) whose line sums (:func:`ptc.accumulate.probe.line_sums`) are loaded too.
+LINE_SUMS_PRELOADED = ("uint16", "uint8")
 _ready: dict[tuple, object] = {}  # PRELOADED key → compiled kernel
+_line_sums_ready: dict[str, object] = {}  # frame dtype → compiled line sums
 
 
 def _load() -> None:
-    """Import numba and load (or compile once) the kernel for every :data:`PRELOADED` case."""
+    """Import numba and load (or compile once) the kernel for every :data:`PRELOADED` case, then the
+    line sums for every :data:`LINE_SUMS_PRELOADED` dtype."""
     try:
-        from ptc.accumulate.fused import KERNELS
+        from ptc.accumulate.fused import KERNELS, line_sums_of
 
         for key in PRELOADED:
             frame, sx, sx2, k = key
             KERNELS[k](np.zeros(1, sx), np.zeros(1, sx2), *(np.zeros(1, frame) for _ in range(k)))
             _ready[key] = KERNELS[k]
+        for frame in LINE_SUMS_PRELOADED:
+            line_sums_of(np.zeros((2, 2), frame), 2, 2, 1, np.zeros((4, 1, 1), np.int64),
+                         np.zeros((1, 2, 2), np.int64))
+            _line_sums_ready[frame] = line_sums_of
     except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy twin does the work
         return
 
@@ -68,6 +76,14 @@ def compiled_kernel(sum_x: np.ndarray, sum_x2: np.ndarray, frames: list[np.ndarr
     if len({f.dtype for f in frames}) != 1:
         return None
     return _ready.get((frames[0].dtype.name, sum_x.dtype.name, sum_x2.dtype.name, len(frames)))
+
+
+def compiled_line_sums(pixels: np.ndarray):
+    """The compiled line sums (:func:`ptc.accumulate.fused.line_sums_of`) for ``pixels`` if loaded for its
+    type (a 2-D C-contiguous integer frame), else None."""
+    if pixels.ndim != 2 or not pixels.flags.c_contiguous:
+        return None
+    return _line_sums_ready.get(pixels.dtype.name)
 
 
 def numpy_frame_sums(sum_x: np.ndarray, sum_x2: np.ndarray, frames: list[np.ndarray]) -> None:

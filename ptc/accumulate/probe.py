@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ptc.accumulate.kernels import compiled_line_sums
+
 #: Pixels sampled per frame for the code histograms and the neighbour correlations.
 PROBE_TARGET_PIXELS = 1 << 20
 #: Height of a sampled block, in rows of one CFA plane (vertical lags are taken inside a block).
@@ -262,7 +264,24 @@ def sampled_blocks(pixels: np.ndarray, period: tuple[int, int]) -> np.ndarray:
 def line_sums(pixels: np.ndarray, period: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Per CFA position, the sums of each plane row's and each plane column's ``LINE_SEGMENTS`` segments:
     arrays (n_positions, plane rows, segments) and (n_positions, plane columns, segments); exact int64 for
-    integer data. Pixels beyond the last whole segment are left out."""
+    integer data. Pixels beyond the last whole segment are left out.
+
+    One compiled pass over the frame where numba has loaded the kernel for its type
+    (:func:`ptc.accumulate.kernels.compiled_line_sums`), else :func:`numpy_line_sums`: the same integers."""
+    kernel = compiled_line_sums(pixels)
+    if kernel is None:
+        return numpy_line_sums(pixels, period)
+    rows, cols = period
+    plane_rows, plane_cols = pixels.shape[0] // rows, pixels.shape[1] // cols
+    along_rows = np.zeros((rows * cols, plane_rows, LINE_SEGMENTS), dtype=np.int64)
+    along_cols = np.zeros((LINE_SEGMENTS, rows, plane_cols * cols), dtype=np.int64)
+    kernel(pixels, rows, cols, LINE_SEGMENTS, along_rows, along_cols)
+    return along_rows, np.ascontiguousarray(along_cols.reshape(LINE_SEGMENTS, rows, plane_cols, cols)
+                                            .transpose(1, 3, 2, 0).reshape(rows * cols, plane_cols, LINE_SEGMENTS))
+
+
+def numpy_line_sums(pixels: np.ndarray, period: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`line_sums` by numpy reductions (the compiled kernel's twin, and its fallback)."""
     rows, cols = period
     plane_rows, plane_cols = pixels.shape[0] // rows, pixels.shape[1] // cols
     seg_r, seg_c = plane_rows // LINE_SEGMENTS, plane_cols // LINE_SEGMENTS

@@ -38,14 +38,19 @@ def below_black_share(moments, black_dn: list[list[float]], period: tuple[int, i
     below = total = 0
     for r in range(rows):
         for c in range(cols):
-            plane = moments.subset(np.s_[r::rows, c::cols])
-            step = max(1, int(np.prod(plane.shape)) // CLAMP_SAMPLE_PIXELS // max(plane.shape[1], 1))
-            part = moments.subset(np.s_[r::rows * step, c::cols])
+            part = moments.subset(np.s_[r::rows * sample_row_step(moments.shape, period), c::cols])
             mean, variance = part.mean(), part.variance()
             limit = black_dn[r][c] - z * np.sqrt(np.maximum(variance, 1.0 / 12.0) / moments.n_frames)
             below += int(np.count_nonzero(mean < limit))
             total += int(np.count_nonzero(np.isfinite(mean)))
     return below / max(total, 1)
+
+
+def sample_row_step(shape: tuple[int, int], period: tuple[int, int]) -> int:
+    """Every how many plane rows a CFA position's sample takes, so it holds about ``CLAMP_SAMPLE_PIXELS``
+    (1: every row of a plane that holds fewer)."""
+    plane_rows, plane_cols = shape[0] // period[0], max(shape[1] // period[1], 1)
+    return max(1, plane_rows // max(1, -(-CLAMP_SAMPLE_PIXELS // plane_cols)))
 
 
 def clamp_finding(share: float, params: ClampParameters) -> Finding | None:
