@@ -274,19 +274,22 @@ def accuracy(result: dict) -> dict:
 
 
 class StageTimer:
-    """Seconds spent inside wrapped functions, summed per label (thread-safe; a nested call counts in
-    its own label and in its caller's)."""
+    """Wall and CPU seconds (the calling thread's ``time.thread_time``, so other processes' load does not
+    count) spent inside wrapped functions, summed per label (thread-safe; a nested call counts in its own
+    label and in its caller's)."""
 
     def __init__(self):
         import threading
 
         self.seconds: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
         self.calls: dict[str, int] = {}
         self._lock = threading.Lock()
 
-    def record(self, label: str, seconds: float) -> None:
+    def record(self, label: str, seconds: float, cpu: float = 0.0) -> None:
         with self._lock:
             self.seconds[label] = self.seconds.get(label, 0.0) + seconds
+            self.cpu[label] = self.cpu.get(label, 0.0) + cpu
             self.calls[label] = self.calls.get(label, 0) + 1
 
     def wrap(self, owner, name: str, label: str) -> None:
@@ -296,11 +299,11 @@ class StageTimer:
 
         @functools.wraps(function)
         def timed(*args, **kwargs):
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.thread_time()
             try:
                 return function(*args, **kwargs)
             finally:
-                self.record(label, time.perf_counter() - start)
+                self.record(label, time.perf_counter() - start, time.thread_time() - cpu)
 
         setattr(owner, name, timed)
 
@@ -311,13 +314,13 @@ class StageTimer:
         def timed(*args, **kwargs):
             iterator = iter(function(*args, **kwargs))
             while True:
-                start = time.perf_counter()
+                start, cpu = time.perf_counter(), time.thread_time()
                 try:
                     item = next(iterator)
                 except StopIteration:
-                    self.record(label, time.perf_counter() - start)
+                    self.record(label, time.perf_counter() - start, time.thread_time() - cpu)
                     return
-                self.record(label, time.perf_counter() - start)
+                self.record(label, time.perf_counter() - start, time.thread_time() - cpu)
                 yield item
 
         setattr(owner, name, timed)
@@ -331,35 +334,43 @@ PROFILE_STAGES = [
     ("read:   proof of the fast path on the first frame (decoders.proven)", "ptc.ingest.decoders", "proven", False),
     ("read:   flashraw layout (metadata, reader thread)", "ptc.ingest.decoders", "FlashrawPath.layout", False),
     ("read:   flashraw decode (reader thread)", "ptc.ingest.decoders", "FlashrawPath.read", False),
+    ("read:   strip read (reader thread)", "ptc.ingest.decoders", "StripPath.read", False),
+    ("read:   duplicate fingerprint", "ptc.ingest.duplicates", "fingerprint", False),
     ("align: make_reference (first frame)", "ptc.align.shift", "make_reference", False),
     ("align: estimate_shift (ShiftMeter worker thread, frames 2…N)", "ptc.align.shift", "estimate_shift", False),
     ("align:   block_plane (binned detection plane)", "ptc.align.shift", "block_plane", False),
-    ("align:   gradient_fit (gradient method)", "ptc.align.shift", "gradient_fit", False),
-    ("align:   plane_spectrum (FFT)", "ptc.align.shift", "plane_spectrum", False),
-    ("align:   correlation_peak", "ptc.align.shift", "correlation_peak", False),
-    ("align:   detection_plane (fine window)", "ptc.align.shift", "detection_plane", False),
-    ("align:   correlate (phase_cross_correlation, upsampled)", "ptc.align.shift", "correlate", False),
-    ("accumulate: ExactMoments.add", "ptc.accumulate.moments", "ExactMoments.add", False),
-    ("accumulate: drift_reference (first frame)", "ptc.accumulate.burst", "drift_reference", False),
-    ("accumulate: channel_signal", "ptc.accumulate.burst", "channel_signal", False),
-    ("accumulate: check_compatible", "ptc.accumulate.burst", "check_compatible", False),
-    ("accumulate: _check_not_all_saturated", "ptc.accumulate.burst", "_check_not_all_saturated", False),
-    ("estimate: assess (static burst: returns at once)", "ptc.characterize.burst", "assess", False),
-    ("estimate: channel_points (total)", "ptc.characterize.burst", "channel_points", False),
-    ("estimate:   plane_statistics (mean, key, variance per CFA plane)", "ptc.estimate.bins", "plane_statistics", False),
-    ("estimate:     ExactMoments.variance", "ptc.accumulate.moments", "ExactMoments.variance", False),
-    ("estimate:     neighbour_mean", "ptc.estimate.bins", "neighbour_mean", False),
-    ("estimate:   _bin_channel (cut, bins, outliers, bincounts)", "ptc.estimate.bins", "_bin_channel", False),
+    ("align:   gradient_shift (gradient method, coarse to fine)", "ptc.align.shift", "gradient_shift", False),
+    ("align:   correlation_shift (coarse peak, fine window, quadrants)", "ptc.align.shift", "correlation_shift", False),
+    ("align:     quadrant_spread", "ptc.align.shift", "quadrant_spread", False),
+    ("align:   gradient_fit (every call)", "ptc.align.shift", "gradient_fit", False),
+    ("accumulate: BurstAccumulator.add (all per-frame work after decode)", "ptc.accumulate.burst",
+     "BurstAccumulator.add", False),
+    ("accumulate:   ExactMoments.add", "ptc.accumulate.moments", "ExactMoments.add", False),
+    ("accumulate:   FrameProbe.add (issue 14 probe)", "ptc.accumulate.probe", "FrameProbe.add", False),
+    ("accumulate:     line_sums", "ptc.accumulate.probe", "line_sums", False),
+    ("accumulate:     pair_products", "ptc.accumulate.probe", "pair_products", False),
+    ("accumulate:     code histograms", "ptc.accumulate.probe", "FrameProbe._count_codes", False),
+    ("accumulate:   drift_reference (first frame)", "ptc.accumulate.burst", "drift_reference", False),
+    ("accumulate:   channel_signal", "ptc.accumulate.burst", "channel_signal", False),
+    ("estimate: characterize_burst (total)", "ptc.characterize.burst", "characterize_burst", False),
+    ("estimate:   assess (static burst: returns at once)", "ptc.characterize.burst", "assess", False),
+    ("estimate:   analyse_camera (findings before binning)", "ptc.characterize.burst", "analyse_camera", False),
+    ("estimate:     below_black_share", "ptc.estimate.camera", "below_black_share", False),
+    ("estimate:   channel_points (total)", "ptc.characterize.burst", "channel_points", False),
+    ("estimate:     plane_statistics (mean, key, variance per CFA plane)", "ptc.estimate.bins", "plane_statistics", False),
+    ("estimate:     _bin_channel (cut, bins, outliers, bincounts)", "ptc.estimate.bins", "_bin_channel", False),
+    ("estimate:   line_figures (row/column noise)", "ptc.characterize.burst", "line_figures", False),
+    ("estimate:     block_variances", "ptc.estimate.camera", "block_variances", False),
     ("fit: fit_channel", "ptc.characterize.burst", "fit_channel", False),
-    ("fit: combine_fits", "ptc.characterize.burst", "combine_fits", False),
     ("fit: derived_estimates", "ptc.characterize.burst", "derived_estimates", False),
-    ("fit: describe_inputs", "ptc.characterize.burst", "describe_inputs", False),
 ]
 
 
-def child_profile(paths: list[str]) -> dict:
-    """One characterize_files run, threads = 1, with a timer around every stage of PROFILE_STAGES."""
+def child_profile(paths: list[str], threads: int) -> dict:
+    """One characterize_files run with a timer around every stage of PROFILE_STAGES (wall, and CPU of the
+    thread that ran it), and the process's CPU time (user + system) over the run."""
     import importlib
+    import resource
 
     import ptc.characterize.burst as pipeline
 
@@ -372,14 +383,20 @@ def child_profile(paths: list[str]) -> dict:
         if owner is None or not hasattr(owner, name):
             continue  # a stage renamed since this table was written: left out of the profile
         (timer.wrap_generator if generator else timer.wrap)(owner, name, label)
-    params = pipeline.Parameters(threads=1)
-    start = time.perf_counter()
+    params = pipeline.Parameters(threads=threads)
+
+    def process_cpu() -> float:
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        return usage.ru_utime + usage.ru_stime
+
+    start, cpu = time.perf_counter(), process_cpu()
     result = pipeline.characterize_files(paths, params=params)
-    total = time.perf_counter() - start
-    start = time.perf_counter()
+    total, total_cpu = time.perf_counter() - start, process_cpu() - cpu
+    start, cpu = time.perf_counter(), time.thread_time()
     result.to_json()
-    timer.record("fit: result.to_json", time.perf_counter() - start)
-    return {"seconds": total, "n_frames": len(paths), "stages": timer.seconds, "calls": timer.calls}
+    timer.record("fit: result.to_json", time.perf_counter() - start, time.thread_time() - cpu)
+    return {"seconds": total, "cpu_seconds": total_cpu, "threads": threads, "n_frames": len(paths),
+            "stages": timer.seconds, "stage_cpu": timer.cpu, "calls": timer.calls}
 
 
 def run_child(args: argparse.Namespace) -> None:
@@ -407,7 +424,9 @@ def run_child(args: argparse.Namespace) -> None:
     elif kind == "ptc_fit_align_off":
         out = child_ptc_fit(paths, "off", args.result_json)
     elif kind == "profile":
-        out = child_profile(paths)
+        out = child_profile(paths, 1)
+    elif kind == "profile_2t":
+        out = child_profile(paths, 2)
     else:
         raise SystemExit(f"unknown child {kind}")
     Path(args.result).write_text(json.dumps(out), encoding="utf-8")
@@ -696,19 +715,23 @@ def ratio_lines(summary: dict, burst: str) -> str:
 
 
 def profile_table(profile: dict) -> str:
-    total, n = profile["seconds"], profile["n_frames"]
-    lines = [f"One `characterize_files` run, N = {n}, `Parameters(threads=1)`: **{total:.2f} s** wall. "
-             "Burst `lj92`. The main thread accumulates and estimates; the decodes run in one reader thread "
-             "(one frame ahead: 'read: main thread waiting' is what it fails to hide) and the shift estimates "
-             "in their worker thread, beside the accumulation. Indented rows are part of the row "
-             "above; per-call figures are seconds / calls.",
-             "", "| stage | seconds | calls | ms per call | share of wall |", "|---|---:|---:|---:|---:|"]
+    total, n, cpu = profile["seconds"], profile["n_frames"], profile.get("cpu_seconds", math.nan)
+    lines = [f"One `characterize_files` run, N = {n}, `Parameters(threads={profile.get('threads', 1)})`: "
+             f"**{total:.2f} s** wall, **{cpu:.2f} s** CPU (user + system, the whole process). Burst `lj92`. "
+             "The main thread accumulates and estimates; the decodes run in the reader threads and the shift "
+             "estimates in their worker thread, beside the accumulation. 'CPU s' is the CPU time of the thread "
+             "that ran the stage (`time.thread_time`: load from other processes does not inflate it; native "
+             "threads a stage starts, e.g. BLAS, are not in it). Indented rows are part of the row above; "
+             "per-call figures are CPU ms / calls.",
+             "", "| stage | wall s | CPU s | calls | CPU ms per call | CPU share |",
+             "|---|---:|---:|---:|---:|---:|"]
     for label, _module_name, _attribute, _generator in PROFILE_STAGES + [("fit: result.to_json", "", "", False)]:
         if label not in profile["stages"]:
             continue
         seconds, calls = profile["stages"][label], profile["calls"][label]
-        lines.append(f"| {label} | {seconds:.2f} | {calls} | {1e3 * seconds / calls:.1f} "
-                     f"| {100 * seconds / total:.0f} % |")
+        stage_cpu = profile.get("stage_cpu", {}).get(label, math.nan)
+        lines.append(f"| {label} | {seconds:.2f} | {stage_cpu:.2f} | {calls} | {1e3 * stage_cpu / calls:.1f} "
+                     f"| {100 * stage_cpu / cpu:.0f} % |")
     return "\n".join(lines)
 
 
@@ -864,7 +887,7 @@ def main(argv: list[str] | None = None) -> None:
             print(f"[{round_ + 1}/{args.repeat}] {burst}: {label}: {out['seconds']:.2f} s, peak RSS "
                   f"{out['max_rss_mb']:.0f} MB, load {load_average()}", flush=True)
     helps = time_help(args.repeat + 2)
-    profile = None if args.no_profile else run_measurement("profile", N_FRAMES, folders["lj92"], scratch)
+    profile = None if args.no_profile else run_measurement("profile_2t", N_FRAMES, folders["lj92"], scratch)
     load_end = load_average()
     print(f"load average at end: {load_end}", flush=True)
 

@@ -76,3 +76,23 @@ def test_line_sums_of_a_view_take_the_numpy_path():
     assert kernels.compiled_line_sums(pixels) is None
     for ours, theirs in zip(probe.line_sums(pixels, (2, 2)), probe.numpy_line_sums(pixels, (2, 2))):
         np.testing.assert_array_equal(ours, theirs)
+
+
+@pytest.mark.parametrize("peak, n, flush", [(4095, 3, False), (16383, 16, False), (16383, 40, True), (65535, 9, True)])
+def test_compiled_variance_equals_numpy_bit_for_bit(monkeypatch, peak, n, flush):
+    rng = np.random.default_rng(peak + n)
+    moments = ExactMoments((37, 54))
+    for _ in range(n):
+        moments.add(rng.integers(0, peak, (37, 54), endpoint=True).astype(np.uint16))
+    if flush:
+        moments._flush_block()
+        moments.add(rng.integers(0, peak, (37, 54), endpoint=True).astype(np.uint16))
+        moments.add(rng.integers(0, peak, (37, 54), endpoint=True).astype(np.uint16))
+    views = [moments, moments.subset(np.s_[1::2, ::2]), moments.subset(np.s_[3:20, 5:41]), moments.subset(np.s_[3:9])]
+    assert all(kernels.compiled_variance(v.sum_x, v._block_x2, v._total_x2) is not None for v in views)
+    compiled = [v.variance() for v in views]
+    monkeypatch.setattr(kernels, "_variance_ready", {})
+    for ours, view in zip(compiled, views):
+        theirs = view.variance()
+        assert ours.dtype == theirs.dtype == np.float64 and ours.shape == theirs.shape
+        np.testing.assert_array_equal(ours, theirs)

@@ -73,3 +73,19 @@ def line_sums_of(pixels, period_rows, period_cols, segments, along_rows, along_c
                     for k in range(seg_c):
                         total += np.int64(row[start + k * period_cols + c])
                     along_rows[r * period_cols + c, pr, s] += total
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def variance_of(sum_x, block_x2, total_x2, n, out):  # pragma: no cover — compiled; tested against the numpy twin
+    """Per-pixel (N·Σx² − (Σx)²) / (N·(N − 1)) into ``out`` (float64), the integers exact in int64 (the
+    caller checks N²·max² < 2⁶²); Σx² is ``block_x2`` plus ``total_x2`` (the same shape, or 0-by-0 for
+    none). 2-D arrays of any strides (CFA-plane views)."""
+    has_total = total_x2.shape[0] > 0
+    denominator = np.float64(n * (n - 1))
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            s2 = np.int64(block_x2[i, j])
+            if has_total:
+                s2 += np.int64(total_x2[i, j])
+            s1 = np.int64(sum_x[i, j])
+            out[i, j] = np.float64(s2 * n - s1 * s1) / denominator

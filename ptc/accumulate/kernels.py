@@ -34,13 +34,20 @@ _loader: threading.Thread | None = None
 LINE_SUMS_PRELOADED = ("uint16", "uint8")
 _ready: dict[tuple, object] = {}  # PRELOADED key → compiled kernel
 _line_sums_ready: dict[str, object] = {}  # frame dtype → compiled line sums
+#: (Σx dtype, contiguous, with a uint64 Σx² total) of the variance kernel: whole frames and row chunks are
+#: contiguous, CFA planes strided views; the Σx² block and total share Σx's layout.
+VARIANCE_PRELOADED = tuple((sx, contiguous, total) for sx in ("uint32", "uint64") for contiguous in (True, False)
+                           for total in (False, True))
+_variance_ready: dict[tuple, object] = {}
+#: The variance kernel's Σx² total when there is none (an empty contiguous array).
+NO_TOTAL = np.zeros((0, 0), dtype=np.uint64)
 
 
 def _load() -> None:
     """Import numba and load (or compile once) the kernel for every :data:`PRELOADED` case, then the
     line sums for every :data:`LINE_SUMS_PRELOADED` dtype."""
     try:
-        from ptc.accumulate.fused import KERNELS, line_sums_of
+        from ptc.accumulate.fused import KERNELS, line_sums_of, variance_of
 
         for key in PRELOADED:
             frame, sx, sx2, k = key
@@ -50,6 +57,13 @@ def _load() -> None:
             line_sums_of(np.zeros((2, 2), frame), 2, 2, 1, np.zeros((4, 1, 1), np.int64),
                          np.zeros((1, 2, 2), np.int64))
             _line_sums_ready[frame] = line_sums_of
+        for key in VARIANCE_PRELOADED:
+            sx, contiguous, total = key
+            view = np.s_[::1, ::1] if contiguous else np.s_[::2, ::2]  # a strided view: the layout of a CFA plane
+            variance_of(np.zeros((4, 4), sx)[view], np.zeros((4, 4), np.uint32)[view],
+                        np.zeros((4, 4), np.uint64)[view] if total else NO_TOTAL, 2, np.zeros((2, 2)))
+            _variance_ready[key] = variance_of
+        variance_of.disable_compile()  # any other layout takes the numpy twin: never compile on a caller's thread
     except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy twin does the work
         return
 
@@ -84,6 +98,16 @@ def compiled_line_sums(pixels: np.ndarray):
     if pixels.ndim != 2 or not pixels.flags.c_contiguous:
         return None
     return _line_sums_ready.get(pixels.dtype.name)
+
+
+def compiled_variance(sum_x: np.ndarray, block_x2: np.ndarray, total_x2: np.ndarray | None):
+    """The compiled variance (:func:`ptc.accumulate.fused.variance_of`) for these sums if loaded for their
+    types and layouts (:data:`VARIANCE_PRELOADED`; pass :data:`NO_TOTAL` for a missing total), else None."""
+    contiguous = sum_x.flags.c_contiguous
+    if (sum_x.ndim != 2 or block_x2.dtype != np.uint32 or block_x2.flags.c_contiguous != contiguous
+            or (total_x2 is not None and (total_x2.dtype != np.uint64 or total_x2.flags.c_contiguous != contiguous))):
+        return None
+    return _variance_ready.get((sum_x.dtype.name, contiguous, total_x2 is not None))
 
 
 def numpy_frame_sums(sum_x: np.ndarray, sum_x2: np.ndarray, frames: list[np.ndarray]) -> None:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ptc.accumulate.kernels import frame_sums, start_loading
+from ptc.accumulate.kernels import NO_TOTAL, compiled_variance, frame_sums, start_loading
 
 
 class ExactMoments:
@@ -139,8 +139,14 @@ class ExactMoments:
         n = self.n_frames
         if n < 2:
             raise ValueError("the variance needs at least 2 frames")
+        fits = float(n) * float(n) * float(self.max_value) ** 2 < 2.0 ** 62  # N·Σx² − (Σx)² fits int64: faster
+        kernel = compiled_variance(self.sum_x, self._block_x2, self._total_x2) if fits else None
+        if kernel is not None:  # the same integers and the same division, in one pass
+            out = np.empty(self.shape)
+            kernel(self.sum_x, self._block_x2, NO_TOTAL if self._total_x2 is None else self._total_x2, n, out)
+            return out
         s1 = self.sum_x.astype(np.int64)
-        if float(n) * float(n) * float(self.max_value) ** 2 < 2.0 ** 62:  # N·Σx² − (Σx)² fits int64: faster
+        if fits:
             numerator = self._sum_x2_int64()
             numerator *= n
             numerator -= np.multiply(s1, s1, out=s1)
