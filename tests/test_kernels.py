@@ -7,6 +7,7 @@ import pytest
 
 from ptc.accumulate import kernels, probe
 from ptc.accumulate.moments import ExactMoments
+from ptc.estimate import bins
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -96,3 +97,19 @@ def test_compiled_variance_equals_numpy_bit_for_bit(monkeypatch, peak, n, flush)
         theirs = view.variance()
         assert ours.dtype == theirs.dtype == np.float64 and ours.shape == theirs.shape
         np.testing.assert_array_equal(ours, theirs)
+
+
+@pytest.mark.parametrize("n_bins", [7, 200, 300])
+def test_compiled_bin_sums_equal_numpy_bit_for_bit(monkeypatch, n_bins):
+    rng = np.random.default_rng(n_bins)
+    size = 2 * bins.CHUNK_PIXELS + 1234  # several chunks and a ragged end
+    index = rng.integers(0, n_bins, size, endpoint=True).astype(bins.index_dtype(n_bins))
+    weights = [rng.normal(1e3, 300.0, size) for _ in range(3)]
+    weights[2][::7] *= 1e-9  # sums whose order matters
+    assert kernels.compiled_bin_sums(index, tuple(weights)) is not None
+    ours = bins.bin_sums(index, n_bins, *weights)
+    monkeypatch.setattr(kernels, "_bin_sums_ready", {})
+    theirs = bins.bin_sums(index, n_bins, *weights)
+    for a, b in zip(ours, theirs):
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)

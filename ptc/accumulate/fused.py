@@ -89,3 +89,33 @@ def variance_of(sum_x, block_x2, total_x2, n, out):  # pragma: no cover — comp
                 s2 += np.int64(total_x2[i, j])
             s1 = np.int64(sum_x[i, j])
             out[i, j] = np.float64(s2 * n - s1 * s1) / denominator
+
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def bin_sums_of_three(index, chunk, counts, a, b, c, sum_a, sum_b, sum_c):  # pragma: no cover — compiled
+    """Per bin, the count of the pixels of ``index`` and the sums of the weights ``a``, ``b``, ``c``, added to
+    ``counts`` (int64) and ``sum_a``…``sum_c`` as :func:`ptc.estimate.bins.bin_sums` adds them: per ``chunk``
+    of pixels a fresh partial sum, each weight added in pixel order (as ``np.bincount`` does), then the
+    partial added to the total — the same floating-point operations in the same order."""
+    bins = counts.size
+    partial_counts = np.zeros(bins, dtype=np.int64)
+    partial_a = np.zeros(bins)
+    partial_b = np.zeros(bins)
+    partial_c = np.zeros(bins)
+    for start in range(0, index.size, chunk):
+        partial_counts[:] = 0
+        partial_a[:] = 0.0
+        partial_b[:] = 0.0
+        partial_c[:] = 0.0
+        for i in range(start, min(start + chunk, index.size)):
+            k = index[i]
+            partial_counts[k] += 1
+            partial_a[k] += a[i]
+            partial_b[k] += b[i]
+            partial_c[k] += c[i]
+        for k in range(bins):
+            counts[k] += partial_counts[k]
+            sum_a[k] += partial_a[k]
+            sum_b[k] += partial_b[k]
+            sum_c[k] += partial_c[k]

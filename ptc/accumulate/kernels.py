@@ -39,6 +39,9 @@ _line_sums_ready: dict[str, object] = {}  # frame dtype → compiled line sums
 VARIANCE_PRELOADED = tuple((sx, contiguous, total) for sx in ("uint32", "uint64") for contiguous in (True, False)
                            for total in (False, True))
 _variance_ready: dict[tuple, object] = {}
+#: Bin-index dtypes of the bin sums (:func:`ptc.estimate.bins.bin_sums` of three weights), 1-D contiguous.
+BIN_SUMS_PRELOADED = ("uint8", "intp")
+_bin_sums_ready: dict[str, object] = {}
 #: The variance kernel's Σx² total when there is none (an empty contiguous array).
 NO_TOTAL = np.zeros((0, 0), dtype=np.uint64)
 
@@ -47,7 +50,7 @@ def _load() -> None:
     """Import numba and load (or compile once) the kernel for every :data:`PRELOADED` case, then the
     line sums for every :data:`LINE_SUMS_PRELOADED` dtype."""
     try:
-        from ptc.accumulate.fused import KERNELS, line_sums_of, variance_of
+        from ptc.accumulate.fused import KERNELS, bin_sums_of_three, line_sums_of, variance_of
 
         for key in PRELOADED:
             frame, sx, sx2, k = key
@@ -64,6 +67,10 @@ def _load() -> None:
                         np.zeros((4, 4), np.uint64)[view] if total else NO_TOTAL, 2, np.zeros((2, 2)))
             _variance_ready[key] = variance_of
         variance_of.disable_compile()  # any other layout takes the numpy twin: never compile on a caller's thread
+        for index in BIN_SUMS_PRELOADED:
+            bin_sums_of_three(np.zeros(1, index), 1, *(np.zeros(1, np.int64) if i == 0 else np.zeros(1)
+                                                       for i in range(7)))
+            _bin_sums_ready[np.dtype(index).name] = bin_sums_of_three
     except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy twin does the work
         return
 
@@ -108,6 +115,15 @@ def compiled_variance(sum_x: np.ndarray, block_x2: np.ndarray, total_x2: np.ndar
             or (total_x2 is not None and (total_x2.dtype != np.uint64 or total_x2.flags.c_contiguous != contiguous))):
         return None
     return _variance_ready.get((sum_x.dtype.name, contiguous, total_x2 is not None))
+
+
+def compiled_bin_sums(index: np.ndarray, weights: tuple[np.ndarray, ...]):
+    """The compiled bin sums of three weights (:func:`ptc.accumulate.fused.bin_sums_of_three`) for a 1-D
+    contiguous ``index`` of a loaded dtype and three contiguous float64 weights, else None."""
+    if (len(weights) != 3 or index.ndim != 1 or not index.flags.c_contiguous
+            or any(w.dtype != np.float64 or w.ndim != 1 or not w.flags.c_contiguous for w in weights)):
+        return None
+    return _bin_sums_ready.get(index.dtype.name)
 
 
 def numpy_frame_sums(sum_x: np.ndarray, sum_x2: np.ndarray, frames: list[np.ndarray]) -> None:

@@ -21,6 +21,7 @@ import numpy as np
 from scipy import special
 
 from ptc.accumulate.burst import BurstStatistics
+from ptc.accumulate.kernels import compiled_bin_sums
 from ptc.core.buffers import BufferPool
 from ptc.core.cfa import channel_positions, mean_channel_black_dn
 from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
@@ -279,8 +280,16 @@ def outliers(key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.
 
 
 def bin_sums(index: np.ndarray, n_bins: int, *weights: np.ndarray) -> list[np.ndarray]:
-    """Per bin (the trash bin ``n_bins`` left out): the pixel count, then the sum of each of ``weights``."""
+    """Per bin (the trash bin ``n_bins`` left out): the pixel count, then the sum of each of ``weights``.
+
+    Chunk by chunk, each weight summed in pixel order (``np.bincount``); for three weights one compiled
+    pass where numba has loaded it (:func:`ptc.accumulate.kernels.compiled_bin_sums`: the same additions in
+    the same order, so the same floats)."""
     totals = [np.zeros(n_bins + 1, dtype=np.int64)] + [np.zeros(n_bins + 1) for _ in weights]
+    kernel = compiled_bin_sums(index, weights)
+    if kernel is not None and index.size and int(index.max()) <= n_bins:
+        kernel(index, CHUNK_PIXELS, totals[0], *weights, *totals[1:])
+        return [total[:n_bins] for total in totals]
     for part in chunks(index.size):
         which = index[part].astype(np.intp)  # np.bincount would convert it for every call
         totals[0] += np.bincount(which, minlength=n_bins + 1)
