@@ -176,19 +176,27 @@ def bounded_pool_map(function, items, threads: int):
             yield pending.popleft().result()
 
 
+def process_cpu() -> float:
+    """CPU seconds (user + system) of this process so far, every thread included."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 def child_read_bytes(paths: list[str]) -> dict:
     size = max(os.path.getsize(p) for p in paths)
     view = memoryview(bytearray(size))
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), process_cpu()
     total = 0
     for p in paths:
         with open(p, "rb", buffering=0) as handle:
             total += handle.readinto(view)
-    return {"seconds": time.perf_counter() - start, "bytes": total}
+    return {"seconds": time.perf_counter() - start, "cpu_s": process_cpu() - cpu, "bytes": total}
 
 
 def child_decode(paths: list[str], threads: int, decoder) -> dict:
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), process_cpu()
     checksum = 0
     if threads <= 1:
         for p in paths:
@@ -196,7 +204,7 @@ def child_decode(paths: list[str], threads: int, decoder) -> dict:
     else:
         for pixels in bounded_pool_map(decoder, paths, threads):
             checksum += int(pixels[0, 0])
-    return {"seconds": time.perf_counter() - start, "checksum": checksum}
+    return {"seconds": time.perf_counter() - start, "cpu_s": process_cpu() - cpu, "checksum": checksum}
 
 
 def child_verify(paths: list[str]) -> dict:
@@ -227,34 +235,58 @@ def child_accumulate(paths: list[str]) -> dict:
     compiled = kernels.wait_until_loaded()
     frames = [decode_flashraw(p) for p in paths[:4]]  # 4 distinct frames, reused: the sums do not care
     moments = ExactMoments(frames[0].shape)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), process_cpu()
     for i in range(0, len(paths), 2):
         moments.add(frames[i % 4], frames[(i + 1) % 4])
-    return {"seconds": time.perf_counter() - start, "compiled": compiled, "frames": len(paths)}
+    return {"seconds": time.perf_counter() - start, "cpu_s": process_cpu() - cpu, "compiled": compiled,
+            "frames": len(paths)}
+
+
+def child_accumulate_burst(paths: list[str]) -> dict:
+    """``BurstAccumulator.add`` — all the per-frame work after decode: moments, the camera-raw probe, the
+    drift signal and checks — on decoded frames (the first, then 3 others in turn; the sums do not care),
+    the compiled kernels loaded first: seconds for the frames after the first (the first builds the
+    drift reference and the probe's reference)."""
+    from ptc.accumulate import kernels
+    from ptc.accumulate.burst import BurstAccumulator
+    from ptc.ingest import Overrides, read_frame
+
+    compiled = kernels.wait_until_loaded()
+    first = read_frame(paths[0], Overrides())
+    frames = [first] + [type(first)(first.info.with_changes(path=p), decode_flashraw(p)) for p in paths[1:4]]
+    accumulator = BurstAccumulator()
+    accumulator.add(first)
+    start, cpu = time.perf_counter(), process_cpu()
+    for i in range(1, len(paths)):
+        accumulator.add(frames[1 + (i - 1) % 3])
+    accumulator.part()  # the pair still held
+    return {"seconds": time.perf_counter() - start, "cpu_s": process_cpu() - cpu, "compiled": compiled,
+            "frames": len(paths) - 1}
 
 
 def child_naive(paths: list[str]) -> dict:
     import numpy as np
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), process_cpu()
     frames = [decode_rawpy(p) for p in paths]
     stack = np.stack(frames)
     del frames
     variance = stack.var(axis=0, ddof=1)
-    return {"seconds": time.perf_counter() - start, "mean_variance": float(variance.mean())}
+    return {"seconds": time.perf_counter() - start, "cpu_s": process_cpu() - cpu,
+            "mean_variance": float(variance.mean())}
 
 
 def child_ptc_fit(paths: list[str], align_mode: str, result_json: str | None) -> dict:
     from ptc.characterize.burst import Parameters, characterize_files
 
     params = Parameters(align_mode=align_mode)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), process_cpu()
     result = characterize_files(paths, params=params)
-    seconds = time.perf_counter() - start
+    seconds, cpu = time.perf_counter() - start, process_cpu() - cpu
     text = result.to_json()
     if result_json:
         Path(result_json).write_text(text, encoding="utf-8")
-    return {"seconds": seconds, **accuracy(json.loads(text))}
+    return {"seconds": seconds, "cpu_s": cpu, **accuracy(json.loads(text))}
 
 
 def accuracy(result: dict) -> dict:
@@ -370,7 +402,6 @@ def child_profile(paths: list[str], threads: int) -> dict:
     """One characterize_files run with a timer around every stage of PROFILE_STAGES (wall, and CPU of the
     thread that ran it), and the process's CPU time (user + system) over the run."""
     import importlib
-    import resource
 
     import ptc.characterize.burst as pipeline
 
@@ -384,11 +415,6 @@ def child_profile(paths: list[str], threads: int) -> dict:
             continue  # a stage renamed since this table was written: left out of the profile
         (timer.wrap_generator if generator else timer.wrap)(owner, name, label)
     params = pipeline.Parameters(threads=threads)
-
-    def process_cpu() -> float:
-        usage = resource.getrusage(resource.RUSAGE_SELF)
-        return usage.ru_utime + usage.ru_stime
-
     start, cpu = time.perf_counter(), process_cpu()
     result = pipeline.characterize_files(paths, params=params)
     total, total_cpu = time.perf_counter() - start, process_cpu() - cpu
@@ -396,12 +422,20 @@ def child_profile(paths: list[str], threads: int) -> dict:
     result.to_json()
     timer.record("fit: result.to_json", time.perf_counter() - start, time.thread_time() - cpu)
     return {"seconds": total, "cpu_seconds": total_cpu, "threads": threads, "n_frames": len(paths),
+            "burst": Path(paths[0]).parent.name.split("-")[-2],
             "stages": timer.seconds, "stage_cpu": timer.cpu, "calls": timer.calls}
 
 
 def run_child(args: argparse.Namespace) -> None:
     paths = burst_files(Path(args.folder), args.n)
     warm_page_cache(paths)
+    import numpy  # noqa: F401 — the decoders' imports stay outside every timed region
+    import rawpy  # noqa: F401
+
+    from ptc.ingest.decoders import flashraw_module
+
+    flashraw_module()
+
     kind = args.child
     if kind == "read_bytes":
         out = child_read_bytes(paths)
@@ -417,6 +451,8 @@ def run_child(args: argparse.Namespace) -> None:
         out = child_verify(paths)
     elif kind == "accumulate":
         out = child_accumulate(paths)
+    elif kind == "accumulate_burst":
+        out = child_accumulate_burst(paths)
     elif kind == "naive_numpy":
         out = child_naive(paths)
     elif kind == "ptc_fit":
@@ -444,6 +480,8 @@ MEASUREMENTS = [
     ("flashraw_2t", "flashraw decode, 2 threads", "flashraw_2t", 16, ("lj92", "plain")),
     ("strip_read", "strip read (dng_strips), sequential", "strip_read", 16, ("plain",)),
     ("accumulate", "ExactMoments.add alone (pairs)", "accumulate", 16, ("lj92",)),
+    ("accumulate_burst", "BurstAccumulator.add (all per-frame work after decode)", "accumulate_burst", 16,
+     ("lj92",)),
     ("ptc_fit_8", "ptc fit (characterize_files), N = 8", "ptc_fit", 8, ("lj92",)),
     ("ptc_fit_16", "ptc fit (characterize_files), N = 16", "ptc_fit", 16, ("lj92", "plain")),
     ("ptc_fit_16_align_off", "ptc fit --align off, N = 16", "ptc_fit_align_off", 16, ("lj92", "plain")),
@@ -604,6 +642,7 @@ def summarize(runs: dict[str, list[dict]], burst: str) -> dict[str, dict]:
                     "median_process_s": median([r["process_wall_s"] for r in rows]),
                     "median_user_s": median([r["user_s"] for r in rows]),
                     "median_system_s": median([r["system_s"] for r in rows]),
+                    "median_cpu_s": median([r.get("cpu_s", math.nan) for r in rows]),
                     "median_minor_faults": median([r["minor_faults"] for r in rows]),
                     "peak_rss_mb": max(r["max_rss_mb"] for r in rows),
                     "median_rss_mb": median([r["max_rss_mb"] for r in rows])}
@@ -614,9 +653,10 @@ def summarize(runs: dict[str, list[dict]], burst: str) -> dict[str, dict]:
     return out
 
 
-def ratio(summary: dict, top: str, bottom: str) -> float:
-    if top in summary and bottom in summary and summary[bottom]["median_s"] > 0:
-        return summary[top]["median_s"] / summary[bottom]["median_s"]
+def ratio(summary: dict, top: str, bottom: str, field: str = "median_s") -> float:
+    """``top``'s median (wall, or ``field``: ``median_cpu_s`` for the work's CPU) over ``bottom``'s."""
+    if top in summary and bottom in summary and summary[bottom][field] > 0:
+        return summary[top][field] / summary[bottom][field]
     return math.nan
 
 
@@ -650,19 +690,21 @@ def fmt(x: float, digits: int = 2) -> str:
 def results_table(summary: dict, burst: str) -> str:
     floors = [f for f in FLOORS if f in summary]
     lines = ["| measurement | N | runs | median s | min–max s | " + " | ".join(f"× {f}" for f in floors)
-             + " | peak RSS MB | RSS / frame | user s | sys s | minor faults |",
-             "|---|---:|---:|---:|---:|" + "---:|" * len(floors) + "---:|---:|---:|---:|---:|"]
+             + " | work CPU s | peak RSS MB | RSS / frame | user s | sys s | minor faults |",
+             "|---|---:|---:|---:|---:|" + "---:|" * len(floors) + "---:|---:|---:|---:|---:|---:|"]
     for key, row in summary.items():
         if key == "fastest_2t":
             continue
         ratios = " | ".join(fmt(ratio(summary, key, floor), 2) for floor in floors)
         lines.append(
             f"| {row['label']} | {row['n_frames']} | {row['runs']} | {fmt(row['median_s'])} "
-            f"| {fmt(row['min_s'])}–{fmt(row['max_s'])} | {ratios} "
+            f"| {fmt(row['min_s'])}–{fmt(row['max_s'])} | {ratios} | {fmt(row.get('median_cpu_s', math.nan))} "
             f"| {row['peak_rss_mb']:.0f} | {row['peak_rss_mb'] * 2 ** 20 / FRAME_BYTES:.1f} "
             f"| {row['median_user_s']:.1f} | {row['median_system_s']:.1f} | {row['median_minor_faults']:,.0f} |")
     lines += ["", f"Burst `{burst}`: {N_FRAMES} × {WIDTH}×{HEIGHT} uint16 frames of {FRAME_BYTES / 2 ** 20:.1f} MiB "
-              "decoded; 'RSS / frame' = peak RSS (max over the runs) in frames; a bare Python + numpy process is "
+              "decoded; 'work CPU s' = median CPU time (user + system, every thread) of the timed work alone "
+              "(`getrusage`, the same region as the wall time: what the load of other processes does not "
+              "inflate); 'RSS / frame' = peak RSS (max over the runs) in frames; a bare Python + numpy process is "
               "included in every peak. 'user s', 'sys s', 'minor faults': medians for the whole process from "
               "`/usr/bin/time -v` (imports and the untimed page-cache warm-up included)."]
     return "\n".join(lines)
@@ -692,11 +734,22 @@ def ratio_lines(summary: dict, burst: str) -> str:
             r = ratio(summary, key, floor)
             verdict = "met" if r <= target else "NOT met"
             others = ", ".join(f"{ratio(summary, key, f):.2f}× {f}" for f in FLOORS if f in summary)
+            cpu = ratio(summary, key, floor, "median_cpu_s")
             lines.append(f"- {summary[key]['label']}: {summary[key]['median_s']:.2f} s = **{r:.2f}× "
-                         f"{summary[floor]['label']}** (target ≤ {target}×: {verdict}); {others}")
+                         f"{summary[floor]['label']}** (target ≤ {target}×: {verdict}); {others}; work CPU "
+                         f"{fmt(summary[key]['median_cpu_s'])} s = {fmt(cpu)}× the floor's "
+                         f"{fmt(summary[floor]['median_cpu_s'])} s")
     if "ptc_fit_16" in summary and "ptc_fit_16_align_off" in summary:
         extra = summary["ptc_fit_16"]["median_s"] - summary["ptc_fit_16_align_off"]["median_s"]
-        lines.append(f"- default − `--align off`: {extra:+.2f} s = {1e3 * extra / (N_FRAMES - 1):+.0f} ms per frame")
+        extra_cpu = summary["ptc_fit_16"]["median_cpu_s"] - summary["ptc_fit_16_align_off"]["median_cpu_s"]
+        line = (f"- default − `--align off`: {extra:+.2f} s wall = {1e3 * extra / (N_FRAMES - 1):+.0f} ms per frame; "
+                f"{extra_cpu:+.2f} s CPU = {1e3 * extra_cpu / (N_FRAMES - 1):+.0f} ms CPU per frame")
+        decode = next((k for k in ("flashraw_2t", "strip_read") if k in summary), None)
+        if decode is not None:
+            per_frame = summary[decode]["median_cpu_s"] / N_FRAMES
+            line += (f" = {100 * extra_cpu / (N_FRAMES - 1) / per_frame:.0f} % of a frame's decode CPU "
+                     f"({decode}: {1e3 * per_frame:.0f} ms; target < 10 %)")
+        lines.append(line)
     fits = [k for k in ("ptc_fit_8", "ptc_fit_16") if k in summary]
     if fits:
         lines.append("- ptc fit peak RSS, N = " + " / ".join(str(summary[k]["n_frames"]) for k in fits) + ": "
@@ -709,7 +762,13 @@ def ratio_lines(summary: dict, burst: str) -> str:
                      f"fixed part (extrapolated to N = 0): {s8 - 8 * per_frame:.2f} s")
     if "accumulate" in summary:
         lines.append(f"- accumulation alone (ExactMoments.add, pairs): "
-                     f"{1e3 * summary['accumulate']['median_s'] / N_FRAMES:.1f} ms per 24 MP frame (target ≤ 15 ms)")
+                     f"{1e3 * summary['accumulate']['median_s'] / N_FRAMES:.1f} ms wall, "
+                     f"{1e3 * summary['accumulate']['median_cpu_s'] / N_FRAMES:.1f} ms CPU per 24 MP frame")
+    if "accumulate_burst" in summary:
+        row = summary["accumulate_burst"]
+        lines.append(f"- per-frame work after decode (BurstAccumulator.add: moments, probe, drift signal): "
+                     f"{1e3 * row['median_s'] / (N_FRAMES - 1):.1f} ms wall, "
+                     f"{1e3 * row['median_cpu_s'] / (N_FRAMES - 1):.1f} ms CPU per 24 MP frame (target ≤ 15 ms)")
     lines.append(f"- before this work: {PREVIOUS[burst]}")
     return "\n".join(lines)
 
@@ -717,7 +776,7 @@ def ratio_lines(summary: dict, burst: str) -> str:
 def profile_table(profile: dict) -> str:
     total, n, cpu = profile["seconds"], profile["n_frames"], profile.get("cpu_seconds", math.nan)
     lines = [f"One `characterize_files` run, N = {n}, `Parameters(threads={profile.get('threads', 1)})`: "
-             f"**{total:.2f} s** wall, **{cpu:.2f} s** CPU (user + system, the whole process). Burst `lj92`. "
+             f"**{total:.2f} s** wall, **{cpu:.2f} s** CPU (user + system, the whole process). Burst `{profile.get('burst', 'lj92')}`. "
              "The main thread accumulates and estimates; the decodes run in the reader threads and the shift "
              "estimates in their worker thread, beside the accumulation. 'CPU s' is the CPU time of the thread "
              "that ran the stage (`time.thread_time`: load from other processes does not inflate it; native "

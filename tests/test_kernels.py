@@ -7,6 +7,7 @@ import pytest
 
 from ptc.accumulate import kernels, probe
 from ptc.accumulate.moments import ExactMoments
+from ptc.align import shift
 from ptc.estimate import bins
 
 
@@ -113,3 +114,16 @@ def test_compiled_bin_sums_equal_numpy_bit_for_bit(monkeypatch, n_bins):
     for a, b in zip(ours, theirs):
         assert a.dtype == b.dtype
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("dtype", kernels.BLOCK_MEANS_PRELOADED)
+@pytest.mark.parametrize("shape, bin_px", [((64, 96), 8), ((101, 203), 8), ((50, 70), 2), ((130, 260), 16)])
+def test_compiled_block_plane_equals_numpy_bit_for_bit(monkeypatch, dtype, shape, bin_px):
+    rng = np.random.default_rng(shape[0] + bin_px)
+    pixels = rng.integers(0, np.iinfo(dtype).max, shape, endpoint=True).astype(dtype)
+    assert kernels.compiled_block_means(pixels) is not None
+    ours = shift.block_plane(pixels, bin_px)
+    monkeypatch.setattr(kernels, "_block_means_ready", {})
+    theirs = shift.block_plane(pixels, bin_px)
+    assert ours.dtype == theirs.dtype == np.float32
+    np.testing.assert_array_equal(ours, theirs)

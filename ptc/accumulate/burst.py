@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ptc.accumulate.group import group_key
+from ptc.accumulate.kernels import start_loading
 from ptc.accumulate.moments import (
     ExactMoments,
     FloatMoments,
@@ -198,6 +199,7 @@ class BurstAccumulator:
     def __init__(self, on_frame: Callable[[Frame], None] | None = None,
                  on_reject: Callable[[InputError], None] | None = None, params: DriftParameters = DriftParameters()):
         self.on_frame, self.on_reject, self.params = on_frame, on_reject, params
+        start_loading()  # the compiled kernels, while the first frame decodes (:mod:`ptc.accumulate.kernels`)
         self.first: Frame | None = None
         self.moments = self.reference = self.first_signal = None
         self.held: np.ndarray | None = None  # pixels of an accepted frame not yet in the moments

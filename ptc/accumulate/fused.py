@@ -119,3 +119,27 @@ def bin_sums_of_three(index, chunk, counts, a, b, c, sum_a, sum_b, sum_c):  # pr
             sum_a[k] += partial_a[k]
             sum_b[k] += partial_b[k]
             sum_c[k] += partial_c[k]
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def block_means_of(pixels, bin_px, out):  # pragma: no cover — compiled; tested against the numpy twin
+    """The mean of each ``bin_px`` × ``bin_px`` block of the integer frame ``pixels`` into ``out`` (float32,
+    (height // bin_px, width // bin_px)) as :func:`ptc.align.shift.block_plane` forms it: per block row, the
+    frame rows added in order in float32, then the columns of that sum in order, then ÷ bin_px² in float32
+    — the same float32 operations in the same order."""
+    h, w = out.shape
+    rows = np.empty(w * bin_px, dtype=np.float32)
+    scale = np.float32(bin_px * bin_px)
+    for i in range(h):
+        first = pixels[i * bin_px]
+        for j in range(w * bin_px):
+            rows[j] = np.float32(first[j])
+        for k in range(1, bin_px):
+            row = pixels[i * bin_px + k]
+            for j in range(w * bin_px):
+                rows[j] += np.float32(row[j])
+        for j in range(w):
+            total = rows[j * bin_px]
+            for k in range(1, bin_px):
+                total += rows[j * bin_px + k]
+            out[i, j] = total / scale

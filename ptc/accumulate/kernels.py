@@ -42,6 +42,9 @@ _variance_ready: dict[tuple, object] = {}
 #: Bin-index dtypes of the bin sums (:func:`ptc.estimate.bins.bin_sums` of three weights), 1-D contiguous.
 BIN_SUMS_PRELOADED = ("uint8", "intp")
 _bin_sums_ready: dict[str, object] = {}
+#: Frame dtypes (2-D, C-contiguous) of the block means (:func:`ptc.align.shift.block_plane`).
+BLOCK_MEANS_PRELOADED = ("uint16", "uint8")
+_block_means_ready: dict[str, object] = {}
 #: The variance kernel's Σx² total when there is none (an empty contiguous array).
 NO_TOTAL = np.zeros((0, 0), dtype=np.uint64)
 
@@ -50,7 +53,7 @@ def _load() -> None:
     """Import numba and load (or compile once) the kernel for every :data:`PRELOADED` case, then the
     line sums for every :data:`LINE_SUMS_PRELOADED` dtype."""
     try:
-        from ptc.accumulate.fused import KERNELS, bin_sums_of_three, line_sums_of, variance_of
+        from ptc.accumulate.fused import KERNELS, bin_sums_of_three, block_means_of, line_sums_of, variance_of
 
         for key in PRELOADED:
             frame, sx, sx2, k = key
@@ -71,6 +74,9 @@ def _load() -> None:
             bin_sums_of_three(np.zeros(1, index), 1, *(np.zeros(1, np.int64) if i == 0 else np.zeros(1)
                                                        for i in range(7)))
             _bin_sums_ready[np.dtype(index).name] = bin_sums_of_three
+        for frame in BLOCK_MEANS_PRELOADED:
+            block_means_of(np.zeros((2, 2), frame), 2, np.zeros((1, 1), np.float32))
+            _block_means_ready[frame] = block_means_of
     except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy twin does the work
         return
 
@@ -124,6 +130,14 @@ def compiled_bin_sums(index: np.ndarray, weights: tuple[np.ndarray, ...]):
             or any(w.dtype != np.float64 or w.ndim != 1 or not w.flags.c_contiguous for w in weights)):
         return None
     return _bin_sums_ready.get(index.dtype.name)
+
+
+def compiled_block_means(pixels: np.ndarray):
+    """The compiled block means (:func:`ptc.accumulate.fused.block_means_of`) for a 2-D C-contiguous integer
+    frame of a loaded dtype, else None."""
+    if pixels.ndim != 2 or not pixels.flags.c_contiguous:
+        return None
+    return _block_means_ready.get(pixels.dtype.name)
 
 
 def numpy_frame_sums(sum_x: np.ndarray, sum_x2: np.ndarray, frames: list[np.ndarray]) -> None:

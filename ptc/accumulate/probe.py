@@ -310,26 +310,28 @@ def pair_products(sample: np.ndarray, other: np.ndarray, period: tuple[int, int]
     rows, cols = period
     shape = (sample.shape[0], rows * cols, len(LAGS))
     sums, counts = np.zeros(shape), np.zeros(shape)
+    pairs = (np.s_[:, :, :], np.s_[:, :, :]), (np.s_[:, :, 1:], np.s_[:, :, :-1]), \
+        (np.s_[:, :, FAR_LAG:], np.s_[:, :, :-FAR_LAG]), (np.s_[:, 1:], np.s_[:, :-1]), \
+        (np.s_[:, FAR_LAG:], np.s_[:, :-FAR_LAG]), (np.s_[:, :, 2:], np.s_[:, :, :-2]), (np.s_[:, 2:], np.s_[:, :-2])
     for index, (r, c) in enumerate((r, c) for r in range(rows) for c in range(cols)):
         a = sample[:, r::rows, c::cols].astype(np.float64)
         b = other[:, r::rows, c::cols]
         d, m = a - b, a + b
         valid = (m > 2.0 * limits[0]) & (m < 2.0 * limits[1])
-        w = valid.astype(np.float64)
-        d, m = d * w, m * w
+        invalid = ~valid
+        d[invalid] = 0.0  # the pixels outside the limits count nowhere
+        m[invalid] = 0.0
         # per row of each block: the difference less its least-squares line in the pair's sum (drift,
         # and row-wise flicker bands of a rolling shutter, move a row by its signal)
-        n = np.maximum(w.sum(axis=2, keepdims=True), 1.0)
-        d = np.where(valid, d - d.sum(axis=2, keepdims=True) / n, 0.0)
-        m = np.where(valid, m - m.sum(axis=2, keepdims=True) / n, 0.0)
+        n = np.maximum(np.count_nonzero(valid, axis=2, keepdims=True), 1).astype(np.float64)
+        d -= d.sum(axis=2, keepdims=True) / n
+        m -= m.sum(axis=2, keepdims=True) / n
+        d[invalid] = 0.0
+        m[invalid] = 0.0
         norm = np.sum(m * m, axis=2, keepdims=True)
         slope = np.divide(np.sum(d * m, axis=2, keepdims=True), norm, out=np.zeros_like(norm), where=norm > 0)
         d -= slope * m
-        w = valid.astype(np.float64)
-        pairs = (np.s_[:, :, :], np.s_[:, :, :]), (np.s_[:, :, 1:], np.s_[:, :, :-1]), \
-            (np.s_[:, :, FAR_LAG:], np.s_[:, :, :-FAR_LAG]), (np.s_[:, 1:], np.s_[:, :-1]), \
-            (np.s_[:, FAR_LAG:], np.s_[:, :-FAR_LAG]), (np.s_[:, :, 2:], np.s_[:, :, :-2]), (np.s_[:, 2:], np.s_[:, :-2])
         for lag, (x, y) in enumerate(pairs):
             sums[:, index, lag] = np.einsum("ijk,ijk->i", d[x], d[y])
-            counts[:, index, lag] = np.einsum("ijk,ijk->i", w[x], w[y])
+            counts[:, index, lag] = np.count_nonzero(valid[x] & valid[y], axis=(1, 2))  # exact: counts of pairs
     return sums, counts

@@ -41,6 +41,7 @@ from scipy import ndimage
 from skimage.registration import phase_cross_correlation
 from threadpoolctl import threadpool_limits
 
+from ptc.accumulate.kernels import compiled_block_means
 from ptc.core.cfa import channel_positions
 from ptc.core.frame import Frame, FrameInfo
 from ptc.estimate.bins import outlier_ratios
@@ -197,9 +198,15 @@ def block_plane(pixels: np.ndarray, bin_px: int) -> np.ndarray:
 
     ``bin_px`` is a multiple of the CFA period, so every block holds the same CFA positions: a
     luminance plane whose content moves with the scene (the whole frame's light, stars included). Rows
-    are summed first (contiguous reads), then columns.
+    are summed first (contiguous reads), then columns. An integer frame takes one compiled pass where
+    numba has loaded it (:func:`ptc.accumulate.kernels.compiled_block_means`: the same float32 sums).
     """
     h, w = pixels.shape[0] // bin_px, pixels.shape[1] // bin_px
+    kernel = compiled_block_means(pixels)
+    if kernel is not None:
+        plane = np.empty((h, w), dtype=np.float32)
+        kernel(pixels, bin_px, plane)
+        return plane
     source = finite_or_nan(pixels[:h * bin_px, :w * bin_px])
     rows = source[0::bin_px].astype(np.float32)
     for k in range(1, bin_px):
@@ -511,6 +518,8 @@ class Reference:
         gradient method (its standard error).
     fine_bin_px : full-resolution pixels per fine-plane pixel.
     levels : the detection plane and its coarser means for the gradient method, finest first.
+    fine_quadrants : the :func:`plane_spectrum` of each quadrant of the refinement window (:func:`quadrants`),
+        computed once for :func:`quadrant_spread`.
     """
 
     bin_px: int
@@ -521,6 +530,7 @@ class Reference:
     fine_plane: np.ndarray
     fine_level: GradientLevel
     levels: list[GradientLevel]
+    fine_quadrants: tuple[np.ndarray, ...] = ()
 
 
 def make_reference(pixels: np.ndarray, info: FrameInfo, params: AlignParameters) -> Reference:
@@ -533,8 +543,9 @@ def make_reference(pixels: np.ndarray, info: FrameInfo, params: AlignParameters)
     window = detection_plane(pixels[origin[0]:origin[0] + size[0], origin[1]:origin[1] + size[1]], info, fine_bin)
     plane = block_plane(pixels, bin_px)
     levels = [gradient_level(p, b) for p, b in pyramid(plane, bin_px, params.gradient_min_side_px)]
+    fine_level = gradient_level(window, fine_bin)
     return Reference(bin_px, coarse_spectrum(plane), plane.shape, origin, fine_bin, plane_spectrum(window),
-                     gradient_level(window, fine_bin), levels)
+                     fine_level, levels, tuple(plane_spectrum(q) for q in quadrants(fine_level.plane)))
 
 
 def correlation_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo, coarse_plane: np.ndarray,
@@ -562,20 +573,27 @@ def correlation_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
     fit = gradient_fit(reference.fine_level, window, fine, 0)
     if fit is None:
         return whole + fine * step, error, None
-    spread = quadrant_spread(reference.fine_level.plane, window, params.upsample_factor)
+    spread = quadrant_spread(reference.fine_level.plane, window, params.upsample_factor, reference.fine_quadrants)
     cov = fit.independent_cov + np.diag(np.maximum(spread - np.diag(fit.independent_cov), 0.0))
     return whole + fine * step, error, cov * step * step
 
 
-def quadrant_spread(reference_plane: np.ndarray, moving_plane: np.ndarray, upsample_factor: int) -> np.ndarray:
+def quadrants(plane: np.ndarray) -> list[np.ndarray]:
+    """The four quadrants of a plane (views; odd last rows and columns left out), row by row."""
+    h, w = plane.shape[0] // 2, plane.shape[1] // 2
+    return [plane[r:r + h, c:c + w] for r in (0, h) for c in (0, w)]
+
+
+def quadrant_spread(reference_plane: np.ndarray, moving_plane: np.ndarray, upsample_factor: int,
+                    reference_spectra: tuple[np.ndarray, ...] = ()) -> np.ndarray:
     """Variance (per axis, plane pixels²) of the correlation estimate from its scatter over the four
     quadrants of the window: the sample variance of the four quadrant estimates divided by 4. It sees
     what the gradient formula cannot: a peak placed by noise along a direction the scene does not
     constrain (a ramp along one axis), one pulled by fixed-pattern spikes (hot pixels), or frames that do
-    not move as one translation (field rotation)."""
-    h, w = reference_plane.shape[0] // 2, reference_plane.shape[1] // 2
-    estimates = [correlate(reference_plane[r:r + h, c:c + w], moving_plane[r:r + h, c:c + w], upsample_factor)[0]
-                 for r in (0, h) for c in (0, w)]
+    not move as one translation (field rotation). ``reference_spectra``: the reference quadrants'
+    :func:`plane_spectrum` when already computed (:attr:`Reference.fine_quadrants`)."""
+    references = reference_spectra or quadrants(reference_plane)
+    estimates = [correlate(ref, moving, upsample_factor)[0] for ref, moving in zip(references, quadrants(moving_plane))]
     return np.var(np.array(estimates), axis=0, ddof=1) / len(estimates)
 
 

@@ -105,24 +105,28 @@ def read_ahead(paths: list[str], overrides: Overrides, threads: int, on_error: C
                buffers: BufferPool, guess: tuple[FastPath, object]) -> Iterator[Frame]:
     """:func:`read_burst` for a burst whose first file a fast path can read (``guess``: the path and its layout
     of that file, :func:`ptc.ingest.decoders.speculation`): while LibRaw decodes the first frame, the pool's
-    other threads already decode the next frames through that path. Those pixels are used only if the first
-    frame then proves the same path (:func:`burst_reader`); otherwise they are dropped and the files read
-    again as usual. The frames and their order are the same as without reading ahead.
+    other threads decode it through that path too (the proof's other side, compared once LibRaw is done)
+    and already the next frames. Those pixels are used only if the first frame then proves the same path
+    (:func:`burst_reader`); otherwise they are dropped and the files read again as usual. The frames and
+    their order are the same as without reading ahead.
     """
     fast, layout = guess
     ahead = layout_pixels(fast, layout, buffers)
     first_path, rest = paths[0], paths[1:]
     with ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
         reference = pool.submit(read_frame, first_path, overrides)
+        fast_first = pool.submit(layout_pixels(fast, layout, None), first_path)  # the proof's other side
         pending: deque = deque((path, True, pool.submit(ahead, path)) for path in rest[:threads + 1])
         first = tolerant(lambda _: reference.result(), on_error)(first_path)
         if first is None:  # the first file is unusable and on_error took it: start again from the next
-            for _, _, future in pending:
+            for _, _, future in (*pending, (None, None, fast_first)):
                 future.cancel()
             yield from _read_burst(rest, overrides, threads, on_error, False, buffers)
             return
         yield first
-        reader, proven_path = burst_reader(first, overrides, buffers)
+        decoded = fast_first.result()
+        reader, proven_path = burst_reader(first, overrides, buffers,
+                                           None if decoded is None else {fast.name: decoded})
         attempt, valid = tolerant(reader, on_error), proven_path == fast.name
         queue = iter(rest[len(pending):])
         while pending:
@@ -159,12 +163,14 @@ def pool_capacity(threads: int) -> int:
     return threads + 1 + FRAMES_HELD
 
 
-def burst_reader(first: Frame, overrides: Overrides, buffers: BufferPool) -> tuple[Callable[[str], Frame], str | None]:
+def burst_reader(first: Frame, overrides: Overrides, buffers: BufferPool, decoded: dict[str, np.ndarray] | None = None
+                 ) -> tuple[Callable[[str], Frame], str | None]:
     """The reader of the files after ``first``, and the name of its fast path (None: LibRaw's readers only):
     the fast path ``overrides.decoder`` allows and the first frame proves (:func:`ptc.ingest.decoders.fast_reader`;
     its frames read into the reused ``buffers`` where it can), else ``read_frame``. A file the fast path does
     not take (another layout signature: size, levels, CFA, camera or settings; or a failure) goes to
-    ``read_frame``, so its own metadata is read and checked as usual.
+    ``read_frame``, so its own metadata is read and checked as usual. ``decoded``: fast path name → its
+    pixels of the first file, decoded beside LibRaw (:func:`read_ahead`), for the proof.
     """
     def normal(path: str) -> Frame:
         return read_frame(path, overrides)
@@ -175,7 +181,7 @@ def burst_reader(first: Frame, overrides: Overrides, buffers: BufferPool) -> tup
         return normal, None
     compare = {"black": overrides.black_dn is None, "white": overrides.white_dn is None,
                "pattern": overrides.pattern is None}
-    fast = fast_reader(first.info.path, first.pixels, first.info, overrides.decoder, compare, buffers)
+    fast = fast_reader(first.info.path, first.pixels, first.info, overrides.decoder, compare, buffers, decoded)
     return (normal, None) if fast is None else (frames_from(first.info, fast[0], overrides), fast[1])
 
 

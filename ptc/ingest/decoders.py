@@ -195,14 +195,15 @@ def regular_file(path: str) -> bool:
 
 
 def proven(path: FastPath, first_path: str, first_pixels: np.ndarray, info: FrameInfo,
-           compare: dict[str, bool]) -> tuple[object | None, str | None]:
+           compare: dict[str, bool], decoded: np.ndarray | None = None) -> tuple[object | None, str | None]:
     """Whether ``path`` reproduces LibRaw on a burst's first frame: (its layout, None) when it does,
-    (None, the reason) when it does not."""
+    (None, the reason) when it does not. ``decoded``: ``path``'s pixels of the first file when already
+    decoded (while LibRaw decoded it, :func:`ptc.ingest.burst.read_ahead`): compared as they are."""
     layout = path.layout(first_path)
     if layout is None:
         return None, f"{path.name} cannot read it"
     try:
-        pixels = path.read(first_path, layout, None)
+        pixels = path.read(first_path, layout, None) if decoded is None else decoded
     except Exception as err:  # noqa: BLE001 — a failed proof only means LibRaw decodes the burst
         return None, f"{path.name} fails on it ({type(err).__name__}: {err})"
     if pixels.shape != first_pixels.shape or not np.array_equal(pixels, first_pixels):
@@ -229,13 +230,15 @@ def layout_pixels(path: FastPath, layout, buffers: BufferPool | None) -> Callabl
 
 
 def fast_reader(first_path: str, first_pixels: np.ndarray, info: FrameInfo, decoder: str,
-                compare: dict[str, bool], buffers: BufferPool) -> tuple[Callable[[str], np.ndarray | None], str] | None:
+                compare: dict[str, bool], buffers: BufferPool, decoded: dict[str, np.ndarray] | None = None
+                ) -> tuple[Callable[[str], np.ndarray | None], str] | None:
     """A reader of the pixels of files laid out like the first one, and its fast path's name; None when
     none is proven (then LibRaw reads every frame). The reader returns None for a file it does not take
-    (another layout, or a failure), which then goes to LibRaw."""
+    (another layout, or a failure), which then goes to LibRaw. ``decoded``: fast path name → its pixels of
+    the first file, where already decoded (:func:`proven`)."""
     reasons = []
     for path in fast_paths(decoder):
-        layout, reason = proven(path, first_path, first_pixels, info, compare)
+        layout, reason = proven(path, first_path, first_pixels, info, compare, (decoded or {}).get(path.name))
         if layout is None:
             reasons.append(reason)
             continue
