@@ -140,3 +140,28 @@ def test_a_clean_fit_keeps_its_statistical_errors():
         e = result.summary[key]
         assert "misfit_range_spread" not in e.flags and "model_misfit" not in e.flags
         assert e.stderr == pytest.approx(plain[key].stderr, rel=1e-9), key
+
+
+def test_a_series_whose_gain_is_withheld_withholds_every_figure_built_on_it_with_the_reason():
+    """The unlinearized series with a withhold fraction no model error passes: the gain is withheld, and so is
+    every figure in e- or built on K (saturation capacity, dark noise, DSNU, η …), each with its reason; the
+    result stays JSON and the table prints n/a."""
+    import test_linearity as tl
+
+    from ptc.report.text import full_report
+
+    prnu = 0.005 * np.random.default_rng(1001).standard_normal(tl.SHAPE)
+    top = 1.15 * tl.FULL_WELL_E / tl.QE
+    steps = [SeriesStep("dark", 1e-3, 0.0, "dark", tl.frames_of(0.0, 1, 0.03, prnu))]
+    steps += [SeriesStep("bright", 1e-3, float(p), f"level {i}", tl.frames_of(float(p), 11 + i, 0.03, prnu))
+              for i, p in enumerate(np.linspace(0.02, 1.0, 24) * top)]
+    params = replace(SeriesParameters(), response=ResponseParameters(enabled=False), misfit_withhold_fraction=1e-4)
+    result = characterize_steps(steps, tl.WHITE_DN, params)
+    reasons = result.inputs["misfit"]["reasons"]
+    for key in ("gain_e_per_dn", "read_noise_e", "full_well_e", "saturation_capacity_e", "dark_noise_e", "dsnu_e",
+                "quantum_efficiency"):
+        e = result.summary[key]
+        assert math.isnan(e.value) and "withheld_model_misfit" in e.flags and reasons[key], key
+    assert reasons["saturation_capacity_e"] == "built on gain_e_per_dn, withheld"
+    assert math.isfinite(result.summary["prnu_percent"].value)  # relative: not built on K
+    assert result.to_json() and "n/a" in full_report(result)

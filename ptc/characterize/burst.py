@@ -42,7 +42,7 @@ from ptc.estimate.fit import (
     derived_estimates,
     fit_channel,
 )
-from ptc.estimate.misfit import range_spread, widen_for_misfit
+from ptc.estimate.misfit import range_spread, widen_for_misfit, withhold_dependents
 from ptc.estimate.precision import PrecisionParameters, frames_needed, more_frames, read_frames
 from ptc.estimate.rowcol import band_finding
 from ptc.ingest import Frame, Overrides, read_info
@@ -395,6 +395,7 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
         inputs["alignment"] = alignment.describe(params.align)
     inputs["assumptions"] = assumptions(burst.info)
     if misfit is not None:
+        withhold_dependents(summary, misfit)  # figures the camera findings built on a withheld gain
         inputs["misfit"] = misfit
     flag_assumptions(summary, inputs["assumptions"], moved)
     if moved:

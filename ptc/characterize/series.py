@@ -57,7 +57,7 @@ from ptc.estimate.flicker import (
     row_spread_factors,
 )
 from ptc.estimate.linearity import Response, ResponseParameters, fit_response, linear_signal
-from ptc.estimate.misfit import range_spread, widen_for_misfit
+from ptc.estimate.misfit import range_spread, widen_for_misfit, withhold_dependents
 from ptc.estimate.nonuniformity import VarianceSplit, split_variance
 from ptc.estimate.saturation import LevelData, SaturationParameters, VariancePeak, variance_peak
 
@@ -660,6 +660,10 @@ def characterize_steps(steps: list[SeriesStep], white_dn: float, params: SeriesP
                               if len(channels) == 1 else {"applied": any(r["applied"] for r in responses.values()),
                                                           "channels": responses})
     if misfit is not None:
+        withhold_dependents(summary, misfit)
+        for ch in channels:
+            if ch.misfit is not None:
+                withhold_dependents(ch.summary, ch.misfit)
         record["misfit"] = misfit
     record["saturation_model"] = (channels[0].saturation_model if len(channels) == 1 else
                                   {"channels": {ch.name: ch.saturation_model for ch in channels}})

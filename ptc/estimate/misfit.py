@@ -132,3 +132,19 @@ def widen_for_misfit(summary: dict[str, Estimate], spread: dict[str, float] | No
                     "between fits of the lower and upper half of the points; figures whose model error exceeds "
                     "the withhold fraction of their value, that are no measurement, or that are built on a "
                     "withheld figure are withheld"}
+
+
+def withhold_dependents(estimates: dict[str, Estimate], record: dict, basis: str = "gain_e_per_dn") -> None:
+    """After ``basis`` was withheld (:func:`widen_for_misfit`): flag every other figure that became NaN through
+    it (in e-, or built on K: saturation capacity, dark noise, DSNU, quantum efficiency …) as withheld and
+    give the reason in ``record`` (the ``inputs.misfit`` record; in place). Figures not measured keep their
+    own flag."""
+    if basis not in record["reasons"]:
+        return
+    for key, estimate in estimates.items():
+        if (key in record["reasons"] or not math.isnan(estimate.value) or "not_measured" in estimate.flags
+                or "withheld_model_misfit" in estimate.flags):
+            continue
+        estimate.flags.append("withheld_model_misfit")
+        record["reasons"][key] = f"built on {basis}, withheld"
+        record["withheld"].append(key)
