@@ -21,6 +21,8 @@ import numpy as np
 MAX_FRAMES = 64
 #: Columns sorted together: 30 frames × 4096 columns of uint16 are 240 KiB, within a core's L2 cache.
 BLOCK_PIXELS = 4096
+#: Columns winsorized together (:func:`winsorized_iterations`): their values and weights, 30 × 1024 × 8 bytes.
+ITERATION_BLOCK = 1024
 
 
 @cache
@@ -114,35 +116,57 @@ def winsorized_step(d, centre, sigma, n, floor, lo, hi, clip, correction):  # pr
 @numba.njit(cache=True, nogil=True, boundscheck=False)
 def winsorized_iterations(d, lo, hi, centre, sigma, floor, stop, use_stop, steps, tolerance, clip,
                           correction):  # pragma: no cover — compiled
-    """:func:`ptc.astro.combine.winsorized_sigma` column by column: each column's values gathered once (weighted
-    1 inside [lo, hi), 0 outside, as :func:`winsorized_step`), then up to ``steps`` winsorization steps (as :func:`winsorized_step`) until the scale moves by no more
-    than ``tolerance`` relative or (``use_stop``) reaches ``stop``. Returns the scales (float64)."""
+    """:func:`ptc.astro.combine.winsorized_sigma` in blocks of :data:`ITERATION_BLOCK` columns: the block's values
+    gathered once (weighted 1 inside [lo, hi), 0 outside, as :func:`winsorized_step`), then up to ``steps``
+    winsorization steps, all the block's columns together (vectorized across them), each column's scale kept
+    from the step where it moved by no more than ``tolerance`` relative or (``use_stop``) reached ``stop``.
+    Returns the scales (float64)."""
     rows, p = d.shape
+    block = ITERATION_BLOCK
     out = np.empty(p)
-    values = np.empty(rows, np.float32)
-    inside = np.empty(rows, np.float32)
-    for q in range(p):
-        old = _maximum(sigma[q], floor)
-        out[q] = old
-        count = hi[q] - lo[q]
-        if count <= 1:
-            continue
+    values = np.empty((rows, block), np.float32)
+    inside = np.empty((rows, block), np.float32)
+    old = np.empty(block)
+    low = np.empty(block, np.float32)
+    high = np.empty(block, np.float32)
+    active = np.empty(block, np.bool_)
+    sum1 = np.empty(block)
+    sum2 = np.empty(block)
+    for start in range(0, p, block):
+        m = min(block, p - start)
+        moving = 0
+        for k in range(m):
+            old[k] = _maximum(sigma[start + k], floor)
+            out[start + k] = old[k]
+            active[k] = hi[start + k] - lo[start + k] > 1
+            moving += active[k]
         for i in range(rows):
-            values[i] = d[i, q]
-            inside[i] = 1.0 if (lo[q] <= i and i < hi[q]) else 0.0
+            for k in range(m):
+                values[i, k] = d[i, start + k]
+                inside[i, k] = 1.0 if (lo[start + k] <= i and i < hi[start + k]) else 0.0
         for _ in range(steps):
-            bound = np.float32(clip * old)
-            low = centre[q] - bound
-            high = centre[q] + bound
-            sum1 = 0.0
-            sum2 = 0.0
-            for i in range(rows):
-                x = np.float64(_minimum(_maximum(values[i], low), high) * inside[i])
-                sum1 += x
-                sum2 += x * x
-            new = _scale(sum1, sum2, count, floor, correction)
-            out[q] = new
-            if not (abs(new - old) > tolerance * old) or (use_stop and not (new < stop[q])):
+            if moving == 0:
                 break
-            old = new
+            for k in range(m):
+                bound = np.float32(clip * old[k])
+                low[k] = centre[start + k] - bound
+                high[k] = centre[start + k] + bound
+                sum1[k] = 0.0
+                sum2[k] = 0.0
+            for i in range(rows):
+                for k in range(m):
+                    x = np.float64(_minimum(_maximum(values[i, k], low[k]), high[k]) * inside[i, k])
+                    sum1[k] += x
+                    sum2[k] += x * x
+            for k in range(m):
+                if not active[k]:
+                    continue
+                q = start + k
+                new = _scale(sum1[k], sum2[k], hi[q] - lo[q], floor, correction)
+                out[q] = new
+                if not (abs(new - old[k]) > tolerance * old[k]) or (use_stop and not (new < stop[q])):
+                    active[k] = False
+                    moving -= 1
+                else:
+                    old[k] = new
     return out

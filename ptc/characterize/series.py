@@ -433,8 +433,11 @@ def reduce_levels(steps: list[SeriesStep], planes: Planes = MONO, rows: RowFlick
     are its own, so the result is the same for any number)."""
     from ptc.ingest.burst import in_order
 
+    def each(reduce, items):  # one thread: in the caller's (an interrupt stops it at once)
+        return in_order(reduce, items, threads) if threads > 1 else map(reduce, items)
+
     darks = [s for s in steps if s.kind == "dark"]
-    dark_stats = dict(zip(map(id, darks), in_order(lambda d: reduce_step(d, planes, None), darks, threads)))
+    dark_stats = dict(zip(map(id, darks), each(lambda d: reduce_step(d, planes, None), darks)))
     brights = [s for s in steps if s.kind == "bright"]
 
     def bright_stats(step: SeriesStep) -> list[StepStatistics]:
@@ -443,7 +446,7 @@ def reduce_levels(steps: list[SeriesStep], planes: Planes = MONO, rows: RowFlick
         return reduce_step(step, planes, rows, black_dn=black_dn)
 
     levels: list[list[Level]] = [[] for _ in planes.names]
-    for step, stats in zip(brights, in_order(bright_stats, brights, threads)):
+    for step, stats in zip(brights, each(bright_stats, brights)):
         if darks or black_dn is None:
             dark = matching_dark(step, darks)
             dark_of, label = dark_stats[id(dark)], dark.label
