@@ -108,3 +108,22 @@ def test_reference_set_decodes_like_openimageio():
 
 def test_keep_freed_memory_is_idempotent():
     assert keep_freed_memory() == keep_freed_memory()
+
+
+def test_kept_frames_are_decoded_once_and_dropped_after_the_second_read():
+    from ptc.characterize.series import KeptFrames
+
+    calls = []
+
+    def decode():
+        calls.append(1)
+        return iter([np.full((2, 2), i, np.uint16) for i in range(3)])
+
+    kept = KeptFrames(decode, max_bytes=1 << 20)
+    first, second = list(kept()), list(kept())
+    assert len(calls) == 1 and kept.frames is None
+    for a, b in zip(first, second):
+        np.testing.assert_array_equal(a, b)
+    small = KeptFrames(decode, max_bytes=10)  # over budget: streamed, decoded again for the second read
+    assert [int(f[0, 0]) for f in small()] == [0, 1, 2] and [int(f[0, 0]) for f in small()] == [0, 1, 2]
+    assert len(calls) == 3 and small.frames is None

@@ -18,6 +18,7 @@ errors are analytic (sample-variance errors from the rows', columns' and pixels'
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
@@ -993,17 +994,60 @@ def describe_series(levels: list[Level], darks, stacks: tuple[SeriesStep, Series
     return record
 
 
+#: Most decoded frames (bytes) an EMVA series keeps for its non-uniformity stacks' second read (:class:`KeptFrames`).
+KEPT_FRAME_BYTES = 256 << 20
+
+
+class KeptFrames:
+    """A step's frames, decoded once and kept for one later read (the non-uniformity stacks are reduced twice:
+    with the levels, then with their images, :func:`characterize_steps`), then dropped. Frames beyond
+    ``max_bytes`` are not kept: the step is decoded again."""
+
+    def __init__(self, decode: Callable[[], Iterable[np.ndarray]], max_bytes: int):
+        self.decode, self.max_bytes, self.frames = decode, max_bytes, None
+
+    def __call__(self) -> Iterable[np.ndarray]:
+        if self.frames is not None:
+            frames, self.frames = self.frames, None
+            return iter(frames)
+        frames, held, decoding = [], 0, iter(self.decode())
+        for pixels in decoding:
+            frames.append(pixels)
+            held += pixels.nbytes
+            if held > self.max_bytes:  # too large to keep: stream the rest, decode again next time
+                return itertools.chain(frames, decoding)
+        self.frames = frames
+        return iter(frames)
+
+
+def stack_candidates(dataset) -> set[int]:
+    """Descriptor lines of the steps whose frames are worth keeping for the stacks' second read: of each kind,
+    the step with the most images when no other step of its kind has as many (set 001: the 50-image flat and
+    dark; :func:`stack_pair` picks the most frames)."""
+    kept = set()
+    for kind in ("bright", "dark"):
+        counts = [(len(s.paths), s.line) for s in dataset.steps if s.kind == kind]
+        tied = [line for n, line in counts if counts and n == max(counts)[0]]
+        if len(tied) == 1:
+            kept.add(tied[0])
+    return kept
+
+
 def characterize_series(dataset, params: SeriesParameters = SeriesParameters(), threads: int = 2) -> FitResult:
     """Characterize a sensor from an EMVA 1288 data set (:func:`ptc.ingest.emva.read_descriptor`).
 
     ``threads`` steps are read and reduced at a time, each step's images decoded in its own thread (the
-    steps are many and small: one step per thread keeps both the decoding and the statistics parallel).
+    steps are many and small: one step per thread keeps both the decoding and the statistics parallel); the
+    likely non-uniformity stacks' frames are decoded once (:func:`stack_candidates`).
     Returns a ``ptc.fit/1`` result; ``inputs`` describes the data set and the exposure-unit assumption.
     Raises InputError for unreadable images or a series that cannot support the analysis.
     """
     from ptc.ingest.emva import step_frames
 
+    kept = stack_candidates(dataset)
+    share = KEPT_FRAME_BYTES // max(len(kept), 1)
     steps = [SeriesStep(s.kind, s.exposure_s, s.photons, f"{s.kind} line {s.line}",
+                        KeptFrames(lambda s=s: step_frames(dataset, s, threads=1), share) if s.line in kept else
                         (lambda s=s: step_frames(dataset, s, threads=1))) for s in dataset.steps]
     inputs = {
         "files": [dataset.path] + [p for s in dataset.steps for p in s.paths],
