@@ -127,3 +127,15 @@ def test_compiled_block_plane_equals_numpy_bit_for_bit(monkeypatch, dtype, shape
     theirs = shift.block_plane(pixels, bin_px)
     assert ours.dtype == theirs.dtype == np.float32
     np.testing.assert_array_equal(ours, theirs)
+
+
+@pytest.mark.parametrize("shape", [(64, 96), (101, 203), (2000 // 8, 3000 // 8)])
+def test_block_means_equal_nanmean_bit_for_bit(shape):
+    from ptc.estimate.rowcol import block_means
+
+    rng = np.random.default_rng(shape[0])
+    variance = rng.gamma(2.0, 50.0, shape) * rng.uniform(0.5, 1.5, shape)
+    blocks = 8
+    h, w = shape[0] // blocks, shape[1] // blocks
+    cells = variance[:h * blocks, :w * blocks].reshape(blocks, h, blocks, w)
+    np.testing.assert_array_equal(block_means(cells), np.nanmean(cells, axis=(1, 3)))

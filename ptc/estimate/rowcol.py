@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ptc.accumulate.moments import ExactMoments
 from ptc.accumulate.probe import ProbeRecord
 from ptc.core.findings import Finding
 
@@ -124,13 +125,21 @@ def block_variances(moments, period: tuple[int, int], blocks: int) -> np.ndarray
     """Each CFA position's mean temporal pixel variance (DN²) in ``blocks`` × ``blocks`` blocks of its plane
     (row groups × column groups): (positions, blocks, blocks)."""
     rows, cols = period
+    finite = isinstance(moments, ExactMoments)  # integer sums: every variance is finite
     out = []
     for r in range(rows):
         for c in range(cols):
             variance = moments.subset(np.s_[r::rows, c::cols]).variance()
             h, w = variance.shape[0] // blocks, variance.shape[1] // blocks
-            out.append(np.nanmean(variance[:h * blocks, :w * blocks].reshape(blocks, h, blocks, w), axis=(1, 3)))
+            cells = variance[:h * blocks, :w * blocks].reshape(blocks, h, blocks, w)
+            out.append(block_means(cells) if finite else np.nanmean(cells, axis=(1, 3)))
     return np.array(out)
+
+
+def block_means(cells: np.ndarray) -> np.ndarray:
+    """``np.nanmean(cells, axis=(1, 3))`` of finite ``cells`` (blocks, h, blocks, w), the same floats without
+    its NaN mask: the same sum of a contiguous copy (nanmean sums one), over the same count."""
+    return np.sum(np.ascontiguousarray(cells), axis=(1, 3)) / (cells.shape[1] * cells.shape[3])
 
 
 def noise_e(variance_dn2: float, stderr_dn2: float, gain_e_per_dn: float) -> tuple[float, float]:
