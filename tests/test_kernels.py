@@ -139,3 +139,20 @@ def test_block_means_equal_nanmean_bit_for_bit(shape):
     h, w = shape[0] // blocks, shape[1] // blocks
     cells = variance[:h * blocks, :w * blocks].reshape(blocks, h, blocks, w)
     np.testing.assert_array_equal(block_means(cells), np.nanmean(cells, axis=(1, 3)))
+
+
+def test_read_only_arrays_take_the_numpy_path():
+    pixels = np.arange(48 * 64, dtype=np.uint16).reshape(48, 64)
+    pixels.setflags(write=False)  # e.g. a frame over a read-only buffer: no kernel of that type is loaded
+    assert kernels.compiled_line_sums(pixels) is None and kernels.compiled_block_means(pixels) is None
+    assert kernels.compiled_kernel(np.zeros(pixels.size, np.uint32), np.zeros(pixels.size, np.uint32),
+                                   [pixels.reshape(-1)]) is None
+    for ours, theirs in zip(probe.line_sums(pixels, (2, 2)), probe.numpy_line_sums(pixels, (2, 2))):
+        np.testing.assert_array_equal(ours, theirs)
+    moments = ExactMoments(pixels.shape)
+    moments.add(pixels, pixels[::-1].copy())
+    frozen = moments.subset(np.s_[:])
+    frozen.sum_x = frozen.sum_x.copy()
+    frozen.sum_x.setflags(write=False)
+    assert kernels.compiled_variance(frozen.sum_x, frozen._block_x2, frozen._total_x2) is None
+    np.testing.assert_array_equal(frozen.variance(), moments.variance())

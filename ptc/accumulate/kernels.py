@@ -100,15 +100,15 @@ def wait_until_loaded() -> bool:
 
 def compiled_kernel(sum_x: np.ndarray, sum_x2: np.ndarray, frames: list[np.ndarray]):
     """The compiled kernel for these argument types if it is loaded, else None."""
-    if len({f.dtype for f in frames}) != 1:
-        return None
+    if len({f.dtype for f in frames}) != 1 or not all(f.flags.writeable for f in frames):
+        return None  # mixed types, or a read-only frame (numba would compile another specialization)
     return _ready.get((frames[0].dtype.name, sum_x.dtype.name, sum_x2.dtype.name, len(frames)))
 
 
 def compiled_line_sums(pixels: np.ndarray):
     """The compiled line sums (:func:`ptc.accumulate.fused.line_sums_of`) for ``pixels`` if loaded for its
     type (a 2-D C-contiguous integer frame), else None."""
-    if pixels.ndim != 2 or not pixels.flags.c_contiguous:
+    if pixels.ndim != 2 or not pixels.flags.c_contiguous or not pixels.flags.writeable:
         return None
     return _line_sums_ready.get(pixels.dtype.name)
 
@@ -117,6 +117,8 @@ def compiled_variance(sum_x: np.ndarray, block_x2: np.ndarray, total_x2: np.ndar
     """The compiled variance (:func:`ptc.accumulate.fused.variance_of`) for these sums if loaded for their
     types and layouts (:data:`VARIANCE_PRELOADED`; pass :data:`NO_TOTAL` for a missing total), else None."""
     contiguous = sum_x.flags.c_contiguous
+    if not all(a.flags.writeable for a in (sum_x, block_x2) + (() if total_x2 is None else (total_x2,))):
+        return None
     if (sum_x.ndim != 2 or block_x2.dtype != np.uint32 or block_x2.flags.c_contiguous != contiguous
             or (total_x2 is not None and (total_x2.dtype != np.uint64 or total_x2.flags.c_contiguous != contiguous))):
         return None
@@ -126,8 +128,9 @@ def compiled_variance(sum_x: np.ndarray, block_x2: np.ndarray, total_x2: np.ndar
 def compiled_bin_sums(index: np.ndarray, weights: tuple[np.ndarray, ...]):
     """The compiled bin sums of three weights (:func:`ptc.accumulate.fused.bin_sums_of_three`) for a 1-D
     contiguous ``index`` of a loaded dtype and three contiguous float64 weights, else None."""
-    if (len(weights) != 3 or index.ndim != 1 or not index.flags.c_contiguous
-            or any(w.dtype != np.float64 or w.ndim != 1 or not w.flags.c_contiguous for w in weights)):
+    if (len(weights) != 3 or index.ndim != 1 or not index.flags.c_contiguous or not index.flags.writeable
+            or any(w.dtype != np.float64 or w.ndim != 1 or not w.flags.c_contiguous or not w.flags.writeable
+                   for w in weights)):
         return None
     return _bin_sums_ready.get(index.dtype.name)
 
@@ -135,7 +138,7 @@ def compiled_bin_sums(index: np.ndarray, weights: tuple[np.ndarray, ...]):
 def compiled_block_means(pixels: np.ndarray):
     """The compiled block means (:func:`ptc.accumulate.fused.block_means_of`) for a 2-D C-contiguous integer
     frame of a loaded dtype, else None."""
-    if pixels.ndim != 2 or not pixels.flags.c_contiguous:
+    if pixels.ndim != 2 or not pixels.flags.c_contiguous or not pixels.flags.writeable:
         return None
     return _block_means_ready.get(pixels.dtype.name)
 
