@@ -1,6 +1,7 @@
 """Benchmark ``ptc darkframe`` against Siril (``stack … rej s|w 3 3 -nonorm``, median) and ccdproc.combine.
 
-Simulates N uint16 FITS darks (astro-cooled profile resized; kept in ``--cache`` for later runs), then
+Simulates N uint16 FITS darks (astro-cooled profile resized; kept in ``--cache`` for later runs), warms ptc
+up (each method once on small darks, untimed: a fresh install compiles its numba kernels once), then
 runs each tool under /usr/bin/time -v on the same machine (``--repeats`` interleaved rounds: every ptc and
 Siril command once per round; ccdproc once), recording wall time, CPU time, peak RSS and the load average before each run, and compares
 the masters (ptc against Siril's and ccdproc's, in DN). Results: bench/out/bench_darkframe.json and
@@ -76,6 +77,25 @@ def cached_darks(folder: Path, width: int, height: int, frames: int) -> list[str
     for path in paths:
         os.remove(path)
     return simulate(folder, width, height, frames)
+
+
+def warm_up(ptc_darkframe: list[str], work: Path, methods) -> None:
+    """Run each method once on 5 small darks, untimed: the first run after an install compiles ptc's numba kernels
+    into their cache (seconds), which every later run loads; the timed rounds measure those later runs."""
+    from astropy.io import fits
+
+    folder = work / "warm"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    paths = []
+    for i in range(5):
+        paths.append(str(folder / f"warm_{i}.fit"))
+        hdu = fits.PrimaryHDU(rng.integers(400, 600, (64, 96)).astype(np.uint16))
+        hdu.header.update(EXPTIME=120.0, IMAGETYP="Dark")
+        hdu.writeto(paths[-1])
+    for method in methods:
+        subprocess.run([*ptc_darkframe, *paths, "-o", str(folder / f"{method}.fits"), "--method", method, "-q",
+                        "--force"], capture_output=True, check=True)
 
 
 def timed(command: list[str], cwd: str | None = None) -> dict:
@@ -187,6 +207,7 @@ def main() -> None:
                 one = work / f"stack_{method}.ssf"
                 one.write_text(f"requires 1.0.0\ncd seq\nstack dark_ {rule} -nonorm -out={results / f'siril_{method}'}\n")
                 commands[f"siril {method}"] = ["siril-cli", "-s", str(one), "-d", tmp]
+        warm_up(ptc_darkframe, work, PTC_METHODS)
         order = [name for method in (*PTC_METHODS, "mean") for name in (f"ptc {method}", f"siril {method}")
                  if name in commands]
         runs = interleaved({name: commands[name] for name in order}, args.repeats)

@@ -253,6 +253,15 @@ def _compiled_float(d: np.ndarray):
     return kernels() if d.dtype == np.float32 and d.ndim == 2 else None
 
 
+def _per_column(values, columns: int, dtype) -> np.ndarray:
+    """``values`` (a scalar or one per column) as a new writable array of ``columns`` values of ``dtype``: the
+    kernels are compiled for writable contiguous arrays only (a read-only broadcast would compile another
+    specialization)."""
+    out = np.empty(columns, dtype)
+    out[...] = values
+    return out
+
+
 def winsorized_step(d: np.ndarray, centre: np.ndarray, sigma: np.ndarray, n: np.ndarray, floor: float,
                     lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> np.ndarray:
     """max(1.134 · std(ddof = 1) of each column's values clipped at centre ± 1.5·sigma, floor), DN.
@@ -264,12 +273,12 @@ def winsorized_step(d: np.ndarray, centre: np.ndarray, sigma: np.ndarray, n: np.
     compiled = _compiled_float(d)
     if compiled is not None:
         columns = d.shape[1]
-        lo = np.zeros(columns, np.int64) if lo is None else np.asarray(lo, np.int64)
-        hi = np.full(columns, d.shape[0], np.int64) if hi is None else np.asarray(hi, np.int64)
-        return compiled.winsorized_step(d, np.asarray(centre).astype(np.float32),
-                                        np.broadcast_to(np.asarray(sigma, np.float64), (columns,)),
-                                        np.broadcast_to(np.asarray(n, np.int64), (columns,)), float(floor), lo, hi,
-                                        WINSOR_CLIP, WINSOR_CORRECTION)
+        lo = 0 if lo is None else lo
+        hi = d.shape[0] if hi is None else hi
+        return compiled.winsorized_step(d, _per_column(centre, columns, np.float32),
+                                        _per_column(sigma, columns, np.float64), _per_column(n, columns, np.int64),
+                                        float(floor), _per_column(lo, columns, np.int64),
+                                        _per_column(hi, columns, np.int64), WINSOR_CLIP, WINSOR_CORRECTION)
     inside = None if lo is None else _inside(d, lo, hi)
     bound = (WINSOR_CLIP * sigma).astype(np.float32)
     centre32 = centre.astype(np.float32)
@@ -301,9 +310,11 @@ def winsorized_sigma(d: np.ndarray, lo, hi, centre, sigma, params: CombineParame
     """
     compiled = _compiled_float(d)
     if compiled is not None:  # each column's whole iteration in one compiled loop, equal bit for bit
-        return compiled.winsorized_iterations(d, np.asarray(lo, np.int64), np.asarray(hi, np.int64),
-                                              centre.astype(np.float32), np.asarray(sigma, np.float64), float(floor),
-                                              np.zeros(0) if enough is None else np.asarray(enough, np.float64),
+        columns = d.shape[1]
+        return compiled.winsorized_iterations(d, _per_column(lo, columns, np.int64), _per_column(hi, columns, np.int64),
+                                              _per_column(centre, columns, np.float32),
+                                              _per_column(sigma, columns, np.float64), float(floor),
+                                              _per_column(np.inf if enough is None else enough, columns, np.float64),
                                               enough is not None, params.winsor_steps, WINSOR_TOLERANCE, WINSOR_CLIP,
                                               WINSOR_CORRECTION)
     sigma = np.maximum(sigma, floor)
