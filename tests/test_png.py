@@ -61,13 +61,65 @@ def _corrupt_crc(data: bytes) -> bytes:
     return data[:end] + bytes([data[end] ^ 1]) + data[end + 1:]
 
 
-@pytest.mark.parametrize("case", ["filtered", "trns", "rgb", "bad_crc", "truncated", "short_stream", "not_png",
+def _write_oiio(path: Path, pixels: np.ndarray) -> None:
+    """A grayscale PNG by OpenImageIO (libpng: adaptive filters, every filter type on random data)."""
+    import OpenImageIO as oiio
+
+    out = oiio.ImageOutput.create(str(path))
+    out.open(str(path), oiio.ImageSpec(pixels.shape[1], pixels.shape[0], 1,
+                                       oiio.UINT8 if pixels.dtype == np.uint8 else oiio.UINT16))
+    out.write_image(np.ascontiguousarray(pixels[:, :, None]))
+    out.close()
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+@pytest.mark.parametrize("kind", ["random", "smooth"])
+def test_filtered_png_equals_openimageio(tmp_path, dtype, kind):
+    """OpenImageIO's own (filtered) PNGs: the compiled unfiltering gives its samples bit for bit."""
+    rng = np.random.default_rng(4)
+    high = np.iinfo(dtype).max
+    pixels = (rng.integers(0, high + 1, (61, 47)) if kind == "random" else
+              np.add.outer(np.arange(61) * 37, np.arange(47) * 11) % (high + 1)).astype(dtype)
+    path = tmp_path / "frame.png"
+    _write_oiio(path, pixels)
+    stream = b"".join(body for chunk, body in _png_chunks(path.read_bytes()) if chunk == b"IDAT")
+    filters = set(np.frombuffer(zlib.decompress(stream), np.uint8).reshape(61, -1)[:, 0].tolist())
+    assert filters - {0}  # the writer filtered the rows
+    ours = gray_png_pixels(str(path))
+    assert ours is not None
+    np.testing.assert_array_equal(ours, oiio_pixels(path))
+    np.testing.assert_array_equal(ours, pixels)
+
+
+def _png_chunks(data: bytes):
+    at = 8
+    while at < len(data):
+        length, kind = struct.unpack(">I4s", data[at:at + 8])
+        yield kind, data[at + 8:at + 8 + length]
+        at += 12 + length
+
+
+def test_filtered_png_without_numba_is_declined(tmp_path, monkeypatch):
+    from ptc.ingest import png
+
+    _write_oiio(tmp_path / "frame.png", np.random.default_rng(0).integers(0, 4096, (48, 64)).astype(np.uint16))
+    monkeypatch.setattr(png, "_unfilter_kernel", lambda: None)
+    assert gray_png_pixels(str(tmp_path / "frame.png")) is None
+
+
+@pytest.mark.parametrize("case", ["bad_filter", "trns", "rgb", "bad_crc", "truncated", "short_stream", "not_png",
                                   "no_iend"])
 def test_other_pngs_are_declined(tmp_path, case):
     pixels = np.arange(12 * 10, dtype=np.uint16).reshape(10, 12)
     path = tmp_path / "frame.png"
-    if case == "filtered":  # OpenImageIO's writer (libpng) filters the rows adaptively
-        write_png16(path, np.random.default_rng(0).integers(0, 4096, (48, 64)).astype(np.uint16))
+    if case == "bad_filter":  # a filter type above 4
+        height, width = pixels.shape
+        rows = np.hstack([np.full((height, 1), 5, np.uint8), pixels.astype(">u2").view(np.uint8).reshape(height, -1)])
+        data = unfiltered_png(pixels)
+        good = zlib.compress(np.hstack([np.zeros((height, 1), np.uint8), rows[:, 1:]]).tobytes())
+        bad = zlib.compress(rows.tobytes())
+        path.write_bytes(data.replace(_chunk(b"IDAT", good), _chunk(b"IDAT", bad)))
+        assert _chunk(b"IDAT", bad) in path.read_bytes()
     else:
         data = {"trns": lambda: unfiltered_png(pixels, ((b"tRNS", b"\x00\x07"),)),
                 "rgb": lambda: unfiltered_png(pixels, colour=2),
@@ -80,8 +132,8 @@ def test_other_pngs_are_declined(tmp_path, case):
     assert gray_png_pixels(str(path)) is None
 
 
-def test_filtered_series_still_decodes_through_openimageio(tmp_path):
-    """A step of filtered PNGs (the fast path declines them) yields OpenImageIO's pixels."""
+def test_filtered_series_decodes_like_openimageio(tmp_path):
+    """A step of OpenImageIO-written (filtered) PNGs yields their pixels, with one or two threads."""
     rng = np.random.default_rng(1)
     frames = [rng.integers(0, 4096, (24, 32)).astype(np.uint16) for _ in range(2)]
     for i, frame in enumerate(frames):

@@ -1,19 +1,20 @@
-"""A fast path for unfiltered grayscale PNGs (EMVA 1288 series): the pixels OpenImageIO would return, sooner.
+"""A fast path for grayscale PNGs (EMVA 1288 series): the pixels OpenImageIO would return, sooner.
 
 A machine-vision PNG series is hundreds of small frames; decoding them through libpng (OpenImageIO, Pillow)
 costs more than all the statistics after it. Most of that is zlib's inflate: libdeflate (through
-imagecodecs, already a dependency) inflates the same stream 2–3× faster. :func:`gray_png_pixels` takes a
-PNG only when its samples need nothing but the inflate: 8- or 16-bit grayscale, not interlaced, every row
-stored with filter type 0 (None, as EMVA 1288 reference set 001 and fast-compression camera writers store
-them), no transparency chunk, every chunk's CRC right, the inflated size exactly height × (1 + row bytes).
-Anything else — filtered rows (libpng's adaptive filters, OpenImageIO's writer), colour, palettes, a
-damaged file — returns None and the caller decodes the file with OpenImageIO as before, so errors are
-reported exactly as they were. The samples equal OpenImageIO's bit for bit (tests/test_png.py): big-endian
-16-bit samples in native order, no sBIT shift (OpenImageIO ignores sBIT, :mod:`ptc.ingest.image`).
+imagecodecs, already a dependency) inflates the same stream 2–3× faster. :func:`gray_png_pixels` takes an
+8- or 16-bit grayscale PNG, not interlaced, without a transparency chunk, every chunk's CRC right, the
+inflated size exactly height × (1 + row bytes). Rows stored with filter type 0 (None, as EMVA 1288
+reference set 001 stores them) need nothing more; filtered rows (libpng's adaptive filters, OpenImageIO's
+writer) are reconstructed by a compiled kernel where numba is installed (:mod:`ptc.ingest.png_kernels`).
+Anything else — filtered rows without numba, colour, palettes, a damaged file — returns None and the
+caller decodes the file with OpenImageIO as before, so errors are reported exactly as they were. The
+samples equal OpenImageIO's bit for bit (tests/test_png.py): big-endian 16-bit samples in native order, no sBIT shift (OpenImageIO ignores sBIT, :mod:`ptc.ingest.image`).
 """
 
 from __future__ import annotations
 
+import functools
 import struct
 import zlib
 
@@ -29,7 +30,7 @@ SAMPLE_DTYPES = {8: np.dtype(np.uint8), 16: np.dtype(">u2")}
 
 
 def gray_png_pixels(path: str, max_pixels: int = DEFAULT_MAX_FRAME_PIXELS) -> np.ndarray | None:
-    """The (height, width) samples of an unfiltered 8/16-bit grayscale PNG (uint8/uint16, native order), or
+    """The (height, width) samples of an 8/16-bit grayscale PNG (uint8/uint16, native order), or
     None when the file is anything else (module docstring). Raises InputError, as OpenImageIO's path does,
     for a header claiming a frame above ``max_pixels`` or the memory at hand (:func:`check_frame_size`)."""
     with open(path, "rb") as handle:
@@ -53,10 +54,23 @@ def gray_png_pixels(path: str, max_pixels: int = DEFAULT_MAX_FRAME_PIXELS) -> np
     if raw is None:
         return None
     rows = np.frombuffer(raw, np.uint8).reshape(height, row_bytes)
-    if rows[:, 0].any():  # a filtered row: libpng's job
-        return None
+    if rows[:, 0].any():  # filtered rows: undone by the compiled kernel, else libpng's job
+        unfilter = _unfilter_kernel()
+        rows = rows.copy()
+        if unfilter is None or not unfilter(rows, dtype.itemsize):
+            return None
     samples = rows[:, 1:].view(dtype)
     return samples.astype(dtype.newbyteorder("="))  # a contiguous copy in native byte order
+
+
+@functools.cache
+def _unfilter_kernel():
+    """:func:`ptc.ingest.png_kernels.unfilter`, or None when numba is not installed."""
+    try:
+        from ptc.ingest.png_kernels import unfilter
+    except Exception:  # noqa: BLE001 — no numba (or a broken one): OpenImageIO decodes filtered rows
+        return None
+    return unfilter
 
 
 def _chunks(data: bytes) -> list[tuple[bytes, memoryview]] | None:
