@@ -10,7 +10,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from ptc.accumulate.burst import accumulate
+from ptc.accumulate.burst import BurstAccumulator, accumulate
 from ptc.accumulate.moments import ExactMoments, FloatMoments
 from ptc.characterize.burst import Parameters, characterize_burst, characterize_frames
 from ptc.core.errors import InputError, PtcError
@@ -175,6 +175,55 @@ def test_ten_thousand_small_frames_give_the_gain(many_small_frames):
     rejected = sum(p.n_rejected for p in result.channels[0].points)
     assert rejected <= 2 * SMALL_H + 20  # the first/last column (one-sided neighbour key) + a few
     _assert_gain_right(result, SMALL_K)
+
+
+# --- more frames never make the estimator fail (issue 13, problem 12) -----------------------------------
+
+PRNU_SENSOR = dataclasses.replace(resized(load_profile("phone-base"), 96, 96), prnu_fraction=0.01)
+CHECKPOINTS = (2, 4, 16, 256, 1024, 10_000)
+
+
+def _fits_at_checkpoints(profile, checkpoints, seed=1):
+    """One burst of max(checkpoints) frames, fitted after each checkpoint's number of frames:
+    [(n_frames, gain, its stderr, pixels in the fitted points, pixels rejected from them)] and the truth."""
+    burst, truth = simulate_burst(profile, "ramp", n_frames=checkpoints[-1], seed=seed)
+    accumulator, fits = BurstAccumulator(), []
+    for i in range(checkpoints[-1]):
+        accumulator.add(burst[i])
+        if accumulator.n_frames in checkpoints:
+            result = characterize_burst(accumulator.statistics())
+            gain = result.summary["gain_e_per_dn"]
+            used = [p for c in result.channels for p in c.points if p.used]
+            fits.append((accumulator.n_frames, gain.value, gain.stderr, sum(p.n_pixels for p in used),
+                         sum(p.n_rejected for p in used)))
+    return fits, truth
+
+
+@pytest.mark.slow
+def test_more_frames_only_improve_the_fit_of_a_small_sensor_with_prnu():
+    """96×96 px, 1 % PRNU, N = 2 … 10,000: the texture cut used to shrink as 1/√N while PRNU·signal does
+    not average down; from 256 frames on no bin kept enough pixels ('only 2 usable points')."""
+    fits, truth = _fits_at_checkpoints(PRNU_SENSOR, CHECKPOINTS)
+    assert [n for n, *_ in fits] == list(CHECKPOINTS)  # a fit at every N (a FitError would have raised)
+    pixels = PRNU_SENSOR.width * PRNU_SENSOR.height
+    for i, (n, gain, stderr, used, rejected) in enumerate(fits):
+        assert abs(gain - truth.gain_e_per_dn) < 4 * stderr, n
+        assert rejected <= 0.001 * pixels, n  # defects at most, not honest pixels
+        if i:
+            assert stderr <= fits[i - 1][2], n
+            # the bins' edges move by a few pixels as the keys' noise shrinks; nothing more is lost
+            assert used >= max(f[3] for f in fits[:i]) - 0.005 * pixels, n
+    assert fits[-1][3] > 0.8 * pixels
+
+
+def test_a_dark_burst_is_refused_at_every_frame_count():
+    """No light: the points sit within a fraction of a DN of black, and their slope has either sign by
+    chance; a positive one must not pass for a gain (it gave 45.8 e-/DN, exit 0, before the slope had
+    to be significant)."""
+    for n_frames, seed in ((2, 1), (4, 3), (16, 5), (64, 7)):
+        frames, _ = _frames(n_frames=n_frames, scene="dark", seed=seed)
+        with pytest.raises(FitError, match="signal range"):
+            characterize_frames(frames)
 
 
 # --- Σx promotion past 65,537 frames, constructed state (no 65,537 real frames needed) -------------

@@ -8,8 +8,11 @@ the mean where the pixel density is steep (it biased read noise by +0.6 % at 4 f
 neighbours' noise is independent of the pixel's, so the bin's average of the pixel's own mean and
 variance is unbiased. Within a bin, pixels are rejected when their variance is improbably large for
 the bin (chi-square tail probability below ``outlier_tail_probability``: RTS pixels, defects) or when
-their own mean departs from their neighbours' by more than ``texture_sigma`` noise σ (edges, texture:
-their neighbours do not predict them).
+their own mean departs from their neighbours' by more than ``texture_sigma`` σ of that departure (edges,
+texture: their neighbours do not predict them). That σ is the larger of the temporal one, which shrinks as
+1/√N, and the spread the bin's departures show (:func:`departure_spread`): the fixed pattern (PRNU·signal,
+DSNU, the scene's own curvature) that no number of frames averages away. A cut on the temporal σ alone
+rejected ever more honest pixels as frames were added (1 % PRNU, 96×96 px: no fit from 256 frames on).
 """
 
 from __future__ import annotations
@@ -38,7 +41,9 @@ class BinningParameters:
         mean by more than the chi-square(N−1) quantile at this upper-tail probability.
     low_quantile : pixel means below this quantile of a channel are left out (dead pixels).
     texture_sigma : a pixel whose mean differs from its neighbours' by more than this many σ of that
-        difference is left out of its bin.
+        difference (the temporal σ or the bins' fixed-pattern spread, the larger) is left out of its bin.
+    texture_min_sample : a bin sets that spread only when at least this many of its pixels were sampled
+        (:func:`departure_spread`); the median absolute deviation of fewer is too rough a scale.
     max_pixels : when set, each channel keeps at most about this many pixels, drawn with a fixed seed
         and stratified by signal (each bin keeps the same share of its quota), to save time.
     seed : the seed of that subsample.
@@ -49,6 +54,7 @@ class BinningParameters:
     outlier_tail_probability: float = 1e-6
     low_quantile: float = 1e-4
     texture_sigma: float = 6.0
+    texture_min_sample: int = 50
     max_pixels: int | None = None
     seed: int = 0
 
@@ -151,7 +157,8 @@ def channel_points(burst: BurstStatistics, params: BinningParameters, correct_dr
             start = part.stop
         black_mean = mean_channel_black_dn(info, channel)
         return _bin_channel(info.channel_names[channel], key, signal, var, constant, params, burst.n_frames,
-                            black_mean, info.white_level_dn, burst.quantization_variance_dn2)
+                            black_mean, info.white_level_dn, burst.quantization_variance_dn2,
+                            one_sided_positions([plane.shape for plane in planes]))
 
     # numpy releases the GIL in these array passes: two channels at a time use both cores
     with ThreadPoolExecutor(max_workers=threads) as pool:
@@ -196,6 +203,17 @@ def neighbour_mean(plane: np.ndarray, out: np.ndarray | None = None) -> np.ndarr
     return key
 
 
+def one_sided_positions(shapes: list[tuple[int, int]]) -> np.ndarray:
+    """Positions, in the concatenation of planes of ``shapes`` (each flattened row-major), of the pixels
+    whose key is one neighbour (:func:`neighbour_mean`: the first and last column), sorted."""
+    found, start = [], 0
+    for height, width in shapes:
+        rows = start + width * np.arange(height)
+        found += [rows, rows + width - 1]
+        start += height * width
+    return np.unique(np.concatenate(found)) if found else np.zeros(0, dtype=np.intp)
+
+
 def chunks(size: int) -> list[slice]:
     """Consecutive slices of at most ``CHUNK_PIXELS`` covering ``range(size)``."""
     return [np.s_[start:min(start + CHUNK_PIXELS, size)] for start in range(0, size, CHUNK_PIXELS)]
@@ -203,7 +221,8 @@ def chunks(size: int) -> list[slice]:
 
 def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.ndarray,
                  params: BinningParameters, n_frames: int, black_dn: float, white_dn: float,
-                 quantization_dn2: float) -> ChannelPoints:
+                 quantization_dn2: float, one_sided: np.ndarray | None = None) -> ChannelPoints:
+    one_sided = np.zeros(0, dtype=np.intp) if one_sided is None else one_sided
     parts = chunks(key.size)
     finite = np.empty(key.size, dtype=bool)
     for part in parts:
@@ -224,14 +243,17 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
     if params.max_pixels is not None and usable > params.max_pixels:
         subsample(index, n_bins, params.max_pixels, params.seed)
     counts, sum_key, sum_signal, sum_var = bin_sums(index, n_bins, key, signal, var)
-    centre, mean_var = bin_means(counts, sum_key, sum_var)
+    level, mean_var = bin_means(counts, sum_signal, sum_var)
     ratios = np.full(n_bins + 1, np.inf)  # the trash bin's pixels are out already
     ratios[np.flatnonzero(counts > 0)] = outlier_ratios(n_frames, params.outlier_tail_probability,
-                                                        shot_noise_slope(centre, mean_var, high), centre, mean_var)
+                                                        shot_noise_slope(level, mean_var, high), level, mean_var)
+    pattern = departure_spread(index, n_bins, key, signal, one_sided, params.texture_min_sample)
     rejected = [np.zeros(n_bins, dtype=np.int64), np.zeros(n_bins), np.zeros(n_bins)]
     for part in parts:
-        outlier = outliers(key[part], signal[part], var[part], constant[part], centre, mean_var,
-                           ratios[index[part]], n_frames, params, quantization_dn2)
+        first, last = np.searchsorted(one_sided, (part.start, part.stop))
+        outlier = outliers(key[part], signal[part], var[part], constant[part], level, mean_var,
+                           ratios[index[part]], n_frames, params, quantization_dn2, pattern,
+                           one_sided[first:last] - part.start)
         outlier &= index[part] != trash
         for total, part_total in zip(rejected, bin_sums(index[part][outlier], n_bins, signal[part][outlier],
                                                         var[part][outlier])):
@@ -260,23 +282,78 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
     )
 
 
-def outliers(key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.ndarray, centre: np.ndarray,
+def outliers(key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.ndarray, level: np.ndarray,
              mean_var: np.ndarray, ratio: np.ndarray, n_frames: int, params: BinningParameters,
-             quantization_dn2: float) -> np.ndarray:
+             quantization_dn2: float, pattern: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+             one_sided: np.ndarray | None = None) -> np.ndarray:
     """Pixels (of a chunk) to reject from their bins: variance above ``ratio`` (per pixel, its bin's) ×
-    the expected variance, improbably constant, or own mean too far from the neighbours' (texture, edges)."""
-    expected = expected_variance(key, centre, mean_var)
+    the expected variance (the bins' (``level``, ``mean_var``) at the pixel's own mean), improbably
+    constant, or own mean too far from the neighbours' (texture, edges).
+
+    The last test takes the departure (own mean − neighbours') less the bins' median departure against
+    ``texture_sigma`` × the larger of its temporal σ and the bins' robust spread of departures (both
+    interpolated at the key from ``pattern``, :func:`departure_spread`). It spares the ``one_sided``
+    pixels (positions in the chunk): a key of one neighbour carries the scene's gradient, which the bins'
+    spread does not describe (at 10,000 frames of a steep 96-px ramp it rejected the whole first column).
+    """
+    expected = expected_variance(signal, level, mean_var)
     outlier = var > expected * ratio
     outlier |= improbably_constant(constant, expected, n_frames, params.outlier_tail_probability, quantization_dn2)
     # own mean − neighbours' mean has noise variance v/N + v/(2N) = 1.5·v/N (and at least rounding's)
     np.maximum(expected, quantization_dn2, out=expected)
     expected *= 1.5 / n_frames
     np.sqrt(expected, out=expected)
-    expected *= params.texture_sigma
     departure = np.subtract(signal, key)
+    if pattern is not None and pattern[0].size:
+        at, offset, spread = pattern
+        np.maximum(expected, np.interp(key, at, spread), out=expected)
+        departure -= np.interp(key, at, offset)
+    expected *= params.texture_sigma
     np.abs(departure, out=departure)
-    outlier |= departure > expected
+    texture = departure > expected
+    if one_sided is not None:
+        texture[one_sided] = False
+    outlier |= texture
     return outlier
+
+
+#: Normal standard deviation per median absolute deviation.
+MAD_TO_SIGMA = 1.482602218505602
+
+
+def departure_spread(index: np.ndarray, n_bins: int, key: np.ndarray, signal: np.ndarray,
+                     one_sided: np.ndarray | None = None, min_sample: int = 50, max_sample: int = 1_000_000
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fixed pattern of the pixels' departures from their neighbours (``signal − key``, DN), per bin:
+    arrays of the bins' median key (DN), median departure (DN) and its robust standard deviation
+    (MAD_TO_SIGMA · median absolute deviation, DN), for the bins with at least ``min_sample`` pixels in a
+    regular subsample of at most about ``max_sample`` (a cut, not a statistic), without the
+    ``one_sided`` pixels (positions, :func:`one_sided_positions`).
+
+    The spread holds the temporal noise (√(1.5·v/N)) and what frames do not average away: PRNU·signal,
+    DSNU, the scene's curvature over the two-pixel step. The medians keep it to the bulk of each bin,
+    so edges and texture (a minority) stand out against it.
+    """
+    step = max(1, index.size // max_sample)
+    which = index[::step].astype(np.intp)
+    if one_sided is not None:
+        which[one_sided[one_sided % step == 0] // step] = n_bins
+    departure, sampled_key = signal[::step] - key[::step], key[::step]
+    inside = which < n_bins
+    which, departure, sampled_key = which[inside], departure[inside], sampled_key[inside]
+    order = np.lexsort((departure, which))
+    which, departure, sampled_key = which[order], departure[order], sampled_key[order]
+    bounds = np.searchsorted(which, np.arange(n_bins + 1))
+    found = []
+    for b in range(n_bins):
+        values = departure[bounds[b]:bounds[b + 1]]
+        if values.size >= max(min_sample, 1):
+            centre = float(np.median(values))
+            found.append((float(np.median(sampled_key[bounds[b]:bounds[b + 1]])), centre,
+                          MAD_TO_SIGMA * float(np.median(np.abs(values - centre)))))
+    at, offset, spread = (np.array(column, dtype=np.float64) for column in zip(*found)) if found \
+        else (np.zeros(0) for _ in range(3))
+    return at, offset, spread
 
 
 def bin_sums(index: np.ndarray, n_bins: int, *weights: np.ndarray) -> list[np.ndarray]:
@@ -344,15 +421,32 @@ def bin_means(counts: np.ndarray, sum_key: np.ndarray, sum_var: np.ndarray) -> t
     return sum_key[filled] / counts[filled], sum_var[filled] / counts[filled]
 
 
-def expected_variance(key: np.ndarray, centre: np.ndarray, mean_var: np.ndarray) -> np.ndarray:
-    """Each pixel's expected variance (DN²): the bins' mean variance interpolated at the pixel's key.
+def expected_variance(signal: np.ndarray, level: np.ndarray, mean_var: np.ndarray) -> np.ndarray:
+    """Each pixel's expected variance (DN²): the bins' mean variance, made :func:`rising`, interpolated
+    at the pixel's own mean ``signal`` over the bins' mean signal ``level`` (the variance follows the
+    pixel's own signal, which PRNU and the scene's curvature move away from its key).
 
     Interpolating, rather than taking the bin's mean, matters at large N, where the outlier cut sits
-    only a few % above the expected value while the variance changes by more across a wide bin.
+    only a few % above the expected value while the variance changes by more across a wide bin. Temporal
+    variance rises with signal until the data clip, and clipping only lowers it: a partly clipped top bin
+    must not pull the expectation of the unclipped pixels below it down (at 10,000 frames that rejected a
+    third of the last unclipped bin, whose variance was right).
     """
-    if centre.size == 0:
-        return np.zeros_like(key)
-    return np.interp(key, centre, mean_var)
+    if level.size == 0:
+        return np.zeros_like(signal)
+    return np.interp(signal, level, rising(level, mean_var))
+
+
+def rising(centre: np.ndarray, mean_var: np.ndarray) -> np.ndarray:
+    """The bins' mean variance (DN²) where it rises with the bins' ``centre`` (DN); a bin whose variance
+    falls below the one before (clipping) takes the line through the two bins before it instead (at
+    least level), so the expectation keeps rising into the clipped region."""
+    out = np.array(mean_var, dtype=np.float64)
+    for i in range(1, out.size):
+        if out[i] < out[i - 1]:
+            slope = (out[i - 1] - out[i - 2]) / (centre[i - 1] - centre[i - 2]) if i >= 2 else 0.0
+            out[i] = out[i - 1] + max(slope, 0.0) * (centre[i] - centre[i - 1])
+    return out
 
 
 def improbably_constant(constant: np.ndarray, expected: np.ndarray, n_frames: int,

@@ -46,6 +46,9 @@ class FitParameters:
     fixed_pattern_term : also fit c·signal² (var = a·signal + b + c·signal²): after aligning a
         handheld burst, each scene point is seen by different sensor pixels, so their sensitivity
         spread (PRNU) becomes temporal variance proportional to signal².
+    min_slope_sigma : the shot-noise slope a must exceed this many of its standard errors, else the
+        channel has too little signal range to measure gain (a dark burst's points, all within a
+        fraction of a DN of black, give a slope of either sign by chance).
     """
 
     clip_sigma: float = 4.0
@@ -56,6 +59,7 @@ class FitParameters:
     misfit_sigma: float = 3.0
     snr_reference_fraction: float = 0.18
     fixed_pattern_term: bool = False
+    min_slope_sigma: float = 3.0
 
 
 def point_variance(x: np.ndarray, n_pixels: np.ndarray, n_frames: int, a: float, b: float,
@@ -114,9 +118,13 @@ def fit_points(points: ChannelPoints, params: FitParameters) -> tuple[AffineFit,
     if a <= 0.0:
         raise FitError(f"channel {points.name}: too little signal range to measure gain: no positive "
                        f"shot-noise slope (a = {a:.3g} DN per e-, {_signal_span(points)})")
+    scale = misfit_scale(chi2, int(np.count_nonzero(used)) - len(theta), params.misfit_sigma)
+    if a <= params.min_slope_sigma * math.sqrt(cov[0, 0] * scale):
+        raise FitError(f"channel {points.name}: too little signal range to measure gain: the shot-noise slope "
+                       f"a = {a:.3g} ± {math.sqrt(cov[0, 0] * scale):.2g} DN per e- is not "
+                       f"{params.min_slope_sigma:g} standard errors above 0 ({_signal_span(points)})")
     dof = int(np.count_nonzero(used)) - len(theta)
     flags: list[str] = []
-    scale = misfit_scale(chi2, dof, params.misfit_sigma)
     if scale > 1.0:
         flags.append("model_misfit")
         cov = cov * scale
