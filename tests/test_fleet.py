@@ -222,6 +222,40 @@ def test_identical_units_have_no_outliers():
     assert summary["figures"][0]["robust_sigma"] == 0 and summary["figures"][0]["outliers"] == []
 
 
+HOSTILE = "unit\x1b]0;owned\x07\x1b[31m\nptc: error: forged\r\u202e"
+
+
+def _assert_escaped(text: str) -> None:
+    assert not any(c in text for c in "\x1b\x07\r\u202e"), repr(text)
+    assert "\nptc: error: forged" not in text and "\\x1b]0;owned\\x07" in text
+
+
+def test_fleet_console_table_and_progress_escape_unit_names_and_errors():
+    """Control characters in unit names (folders, manifest entries) and in errors (file names): escaped in
+    the console table and the progress lines (issue 13, problem 4); the JSON keeps them exactly."""
+    from ptc.cli.fleet import progress_printer
+    from ptc.report.fleet import fleet_text
+
+    records = [_record(f"{HOSTILE}{i}", g) for i, g in enumerate([2.0, 2.01, 1.99, 2.0, 2.6])]
+    records.append(_record(f"bad{HOSTILE}", 0, error=f"{HOSTILE}.dng: not a raw file"))
+    document = fleet.fleet_document(records, {"name": "dask", "workers": 1})
+    text = fleet_text(document)
+    _assert_escaped(text)
+    assert "(+" in text and "σ)" in text  # the outlier (a hostile name) is listed, escaped
+    assert json.loads(json.dumps(document))["units"][0]["unit"] == f"{HOSTILE}0"
+
+    class Bar:
+        total = n = 0
+
+        def set_postfix_str(self, text):
+            pass
+
+    lines: list[str] = []
+    progress_printer(lines.append, Bar())(fleet.Progress(6, 6, 60, 60), records[-1])
+    assert len(lines) == 1
+    _assert_escaped(lines[0])
+
+
 # --- Dask is optional -----------------------------------------------------------------------------------
 
 def _python(code: str) -> subprocess.CompletedProcess:

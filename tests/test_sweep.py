@@ -303,3 +303,61 @@ def test_simulate_sweep_options(tmp_path):
     per_iso = json.loads((tmp_path / "c" / "iso12800" / "truth.json").read_text())
     assert per_iso["digital_multiplier"] == 2.0 and per_iso["analog_iso"] == 6400.0
     assert len(list((tmp_path / "c" / "iso00100").glob("frame_*.dng"))) == 2
+
+
+# --- control characters in names (issue 13, problem 4) -------------------------------------------------
+
+HOSTILE = "Cam\x1b]0;owned\x07\x1b[31m\nptc: error: forged\r\u202e"
+
+
+def _assert_escaped(text: str) -> None:
+    assert not any(c in text for c in "\x1b\x07\r\u202e"), repr(text)
+    assert "\nptc: error: forged" not in text and "\\x1b]0;owned\\x07" in text
+
+
+def _hostile_sweep(swept):
+    import copy
+    sweep = copy.deepcopy(swept[0])
+    sweep["camera"] = HOSTILE
+    sweep["findings"]["failed_groups"] = [{"iso": 51200.0, "files": [f"{HOSTILE}.dng"],
+                                           "reason": f"{HOSTILE}.dng: too dark"}]
+    sweep["findings"]["withheld"] = sweep["findings"]["withheld"] + [{"figure": "unity_gain_iso", "reason": HOSTILE}]
+    return sweep
+
+
+def test_sweep_text_escapes_camera_names_file_names_and_reasons(swept):
+    from ptc.report.sweep import sweep_text
+    text = sweep_text(_hostile_sweep(swept))
+    _assert_escaped(text)
+    assert text.splitlines()[0].startswith("Cam\\x1b]0;owned\\x07\\x1b[31m\\x0aptc: error: forged\\x0d")
+
+
+def test_cli_sweep_screen_is_escaped_and_json_exact(swept, monkeypatch, tmp_path):
+    """The CLI layer only (characterize_sweep stubbed): the verbose lines and the table on screen are
+    escaped, the JSON keeps the exact strings."""
+    import ptc.cli.sweep as cli_sweep
+    from ptc.characterize.sweep import SweepGroup
+
+    sweep = _hostile_sweep(swept)
+
+    class Result:
+        def to_dict(self):
+            return sweep
+
+        def to_json(self):
+            return json.dumps(sweep)
+
+    def fake_sweep(paths, overrides, params, sweep_params, pixels, size_mm, progress):
+        group = SweepGroup(iso=51200.0, paths=[f"{HOSTILE}.dng"])
+        progress.group_started(0, 1, group)
+        progress.group_done(group, None, f"{HOSTILE}.dng: too dark")
+        return Result()
+
+    monkeypatch.setattr(cli_sweep, "characterize_sweep", fake_sweep)
+    monkeypatch.setattr(cli_sweep, "sweep_files", lambda paths: [])
+    (tmp_path / "d").mkdir()
+    run = CliRunner().invoke(main, ["sweep", str(tmp_path / "d"), "-v", "-q", "-o", str(tmp_path / "s.json")])
+    assert run.exit_code == 0, run.output
+    _assert_escaped(run.stdout)
+    _assert_escaped(run.stderr)
+    assert json.loads((tmp_path / "s.json").read_text())["camera"] == HOSTILE

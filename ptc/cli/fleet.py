@@ -13,10 +13,11 @@ from importlib.util import find_spec
 import click
 
 from ptc.characterize.fleet import FleetParameters, Progress, UnitRecord, fleet_document, run_fleet, units_from
-from ptc.cli.common import EXIT_BAD_INPUT, fail, handle_errors, override_options, overrides_from, progress_bar
+from ptc.cli.common import EXIT_BAD_INPUT, fail, handle_errors, override_options, overrides_from, progress_bar, say
 from ptc.cli.options import check_outputs, result_outputs
 from ptc.core.atomic import write_atomically
 from ptc.core.errors import InputError
+from ptc.core.printable import printable
 
 #: How long to try reaching an existing scheduler before giving up, seconds.
 CONNECT_TIMEOUT_S = 20.0
@@ -67,12 +68,13 @@ def command(units, scheduler, workers, frames_per_task, as_json, output, report_
     check_outputs(output, report_dir, force)
     fleet_units = units_from(list(units))
     with cluster_client(scheduler, workers) as client, progress_bar(0, "frames", enabled=not (as_json or quiet)) as bar:
-        say = (lambda text: None) if quiet else (lambda text: bar.write(f"ptc: fleet: {text}", file=sys.stderr))
+        note = (lambda text: None) if quiet else (lambda text: bar.write(f"ptc: fleet: {printable(text)}",
+                                                                         file=sys.stderr))
         engine = engine_record(client)
-        say(f"{engine['workers']} workers at {engine['scheduler']}")
+        note(f"{engine['workers']} workers at {engine['scheduler']}")
         if engine.get("dashboard"):
-            say(f"Dask dashboard: {engine['dashboard']}")
-        records = run_fleet(client, fleet_units, overrides, params, on_progress=progress_printer(say, bar))
+            note(f"Dask dashboard: {engine['dashboard']}")
+        records = run_fleet(client, fleet_units, overrides, params, on_progress=progress_printer(note, bar))
     document = fleet_document(records, engine, params)
     text = json.dumps(document, indent=2, allow_nan=False) + "\n"
     if output:
@@ -84,7 +86,7 @@ def command(units, scheduler, workers, frames_per_task, as_json, output, report_
         sys.stdout.write(text)
     else:
         from ptc.report.fleet import fleet_text
-        click.echo(fleet_text(document), nl=False)
+        say(fleet_text(document), nl=False)
     if document["summary"]["units_failed"]:
         sys.exit(EXIT_BAD_INPUT)
 
@@ -123,17 +125,17 @@ def engine_record(client) -> dict:
     return record
 
 
-def progress_printer(say, bar):
+def progress_printer(note, bar):
     """An ``on_progress`` that moves the frames bar (units in its postfix) and prints a line per finished
-    unit (units done/total, frames done/total)."""
+    unit (units done/total, frames done/total) through ``note``, unit name and error escaped."""
 
     def show(progress: Progress, record: UnitRecord | None) -> None:
         bar.total, bar.n = progress.frames_total, progress.frames_done
         bar.set_postfix_str(f"{progress.units_done}/{progress.units_total} units")
         if record is None:
             return
-        status = "done" if record.error is None else f"failed: {record.error}"
-        say(f"{progress.units_done}/{progress.units_total} units, {progress.frames_done}/{progress.frames_total} "
-            f"frames — {record.unit} {status}")
+        status = "done" if record.error is None else f"failed: {printable(record.error)}"
+        note(f"{progress.units_done}/{progress.units_total} units, {progress.frames_done}/{progress.frames_total} "
+             f"frames — {printable(record.unit)} {status}")
 
     return show

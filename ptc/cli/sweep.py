@@ -9,9 +9,10 @@ import click
 
 from ptc.characterize.burst import Parameters
 from ptc.characterize.sweep import SweepProgress, characterize_sweep, sweep_files
-from ptc.cli.common import expand_paths, handle_errors, override_options, overrides_from, progress_bar
+from ptc.cli.common import expand_paths, handle_errors, override_options, overrides_from, progress_bar, say
 from ptc.cli.options import check_outputs, progress_options, result_outputs
 from ptc.core.atomic import write_atomically
+from ptc.core.printable import printable
 from ptc.estimate.sweep_model import SweepParameters
 
 
@@ -59,10 +60,10 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
             if not verbose:
                 return
             if setting is None:
-                click.echo(f"ptc: ISO {group.iso:g}: {len(group.paths)} frames — not fitted: {reason}", err=True)
+                say(f"ptc: ISO {group.iso:g}: {len(group.paths)} frames — not fitted: {printable(reason)}", err=True)
                 return
             s = setting.result.summary
-            click.echo(f"ptc: ISO {group.iso:g}: {len(group.paths)} frames, gain {s['gain_e_per_dn'].value:.4g} ± "
+            say(f"ptc: ISO {group.iso:g}: {len(group.paths)} frames, gain {s['gain_e_per_dn'].value:.4g} ± "
                        f"{s['gain_e_per_dn'].stderr:.2g} e-/DN, read noise {s['read_noise_e'].value:.4g} ± "
                        f"{s['read_noise_e'].stderr:.2g} e- ({s['read_noise_dn'].value:.4g} DN)", err=True)
 
@@ -80,4 +81,4 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
         sys.stdout.write(text)
     else:
         from ptc.report.sweep import sweep_text
-        click.echo(sweep_text(data), nl=False)
+        say(sweep_text(data), nl=False)

@@ -437,15 +437,18 @@ def expected_variance(signal: np.ndarray, level: np.ndarray, mean_var: np.ndarra
     return np.interp(signal, level, rising(level, mean_var))
 
 
-def rising(centre: np.ndarray, mean_var: np.ndarray) -> np.ndarray:
-    """The bins' mean variance (DN²) where it rises with the bins' ``centre`` (DN); a bin whose variance
-    falls below the one before (clipping) takes the line through the two bins before it instead (at
-    least level), so the expectation keeps rising into the clipped region."""
+def rising(level: np.ndarray, mean_var: np.ndarray) -> np.ndarray:
+    """The bins' mean variance (DN²) against their mean signal ``level`` (DN), continued past its peak
+    along the line through the peak bin and the one before it (at least level): temporal variance rises
+    with signal until the data clip, and only clipping makes it fall at the top, so the bins beyond the
+    peak (partly clipped) do not pull the expectation of the pixels below them down. Dips below the
+    peak are kept (motion or texture raises some bins: their neighbours must not inherit it)."""
     out = np.array(mean_var, dtype=np.float64)
-    for i in range(1, out.size):
-        if out[i] < out[i - 1]:
-            slope = (out[i - 1] - out[i - 2]) / (centre[i - 1] - centre[i - 2]) if i >= 2 else 0.0
-            out[i] = out[i - 1] + max(slope, 0.0) * (centre[i] - centre[i - 1])
+    if out.size < 2:
+        return out
+    peak = int(np.argmax(out))
+    slope = max((out[peak] - out[peak - 1]) / (level[peak] - level[peak - 1]), 0.0) if peak >= 1 else 0.0
+    out[peak + 1:] = out[peak] + slope * (level[peak + 1:] - level[peak])
     return out
 
 

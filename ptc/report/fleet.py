@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 from ptc.characterize.fleet import fit_results
 from ptc.characterize.sweep import SCHEMA as SWEEP_SCHEMA
 from ptc.core.atomic import write_atomically
+from ptc.core.printable import printable
 from ptc.report.html import INDEX, STYLE, _e, _table, prepare_folder, write_report
 from ptc.report.plots import DPI, figure_bytes
 from ptc.report.sweep import write_sweep_report
@@ -36,7 +37,8 @@ def settings_label(iso, exposure_s) -> str:
 
 
 def fleet_text(document: dict[str, Any]) -> str:
-    """The console summary: one row per unit and result, then each figure's distribution and the outliers."""
+    """The console summary: one row per unit and result, then each figure's distribution and the outliers
+    (unit names and errors escaped: :func:`ptc.report.text.align_rows`)."""
     rows = [("unit", "settings", "gain e-/DN", "read noise e-", "full well e-", "error")]
     for unit in document["units"]:
         for result in (r for each in unit["results"] for r in fit_results(each)):
@@ -51,7 +53,7 @@ def fleet_text(document: dict[str, Any]) -> str:
         lines += [align_rows([DISTRIBUTION_HEADER] + distribution), ""]
     failed = document["summary"]["units_failed"]
     lines.append(f"{len(document['units']) - len(failed)} of {len(document['units'])} units characterized"
-                 + (f"; failed: {', '.join(failed)}" if failed else ""))
+                 + (f"; failed: {', '.join(printable(unit) for unit in failed)}" if failed else ""))
     return "\n".join(lines) + "\n"
 
 

@@ -23,6 +23,7 @@ from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
 
 from ptc.core.atomic import write_atomically
 from ptc.core.errors import InputError
+from ptc.core.printable import printable
 from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
 from ptc.core.results import Estimate
 from ptc.core.version import __version__
@@ -123,11 +124,11 @@ def table_rows(sweep: dict[str, Any]) -> list[list[str]]:
 
 
 def sweep_text(sweep: dict[str, Any]) -> str:
-    """The per-ISO table and the findings, ready to print."""
-    camera = sweep.get("camera") or "unknown camera"
+    """The per-ISO table and the findings, ready to print (names and reasons escaped, one line each)."""
+    camera = printable(sweep.get("camera") or "unknown camera")
     head = f"{camera}: {len(sweep['settings'])} ISOs (DR in stops; photographic DR: assumed formula, docs/sweep.md)"
     return "\n".join([head, align_rows([TABLE_HEADER] + [tuple(r) for r in table_rows(sweep)]), ""]
-                     + findings_lines(sweep)) + "\n"
+                     + [printable(line) for line in findings_lines(sweep)]) + "\n"
 
 
 # --- figures ------------------------------------------------------------------------------------------

@@ -155,7 +155,9 @@ def method_lines(result: FitResult) -> list[str]:
 
 
 def align_rows(rows: list[tuple[str, ...]]) -> str:
-    """Rows of cells as left-aligned columns, a dashed rule under the header row."""
+    """Rows of cells as left-aligned columns, a dashed rule under the header row; each cell escaped
+    (:func:`ptc.core.printable.printable`: a file name, unit or camera name in a cell stays one cell)."""
+    rows = [tuple(printable(cell) for cell in row) for row in rows]
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
