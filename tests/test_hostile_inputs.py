@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from dataclasses import replace
@@ -153,6 +154,24 @@ def test_a_descriptor_step_with_a_copy_under_another_name_is_refused(tmp_path):
     data = read_descriptor(path)
     with pytest.raises(InputError, match="has the same pixels as"):
         list(step_frames(data, data.steps[0]))
+
+
+def test_an_image_reused_in_another_descriptor_step_is_refused_naming_both_lines(tmp_path):
+    """The same file (by name or a hard link) in two steps is refused before decoding; a byte-identical
+    copy in another step when decoded, by the CLI as one line naming both descriptor lines."""
+    path = _small_descriptor(tmp_path, "n 12 8 6\nb 1000 10\ni img/a.png\ni img/b.png\nd 1000\ni img/c.png\n"
+                                       "i img/a.png\n")
+    with pytest.raises(InputError, match="line 7: image .* is the file of line 3"):
+        read_descriptor(path)
+    os.link(tmp_path / "img" / "b.png", tmp_path / "img" / "hard.png")
+    path.write_text("n 12 8 6\nb 1000 10\ni img/a.png\ni img/b.png\nd 1000\ni img/c.png\ni img/hard.png\n")
+    with pytest.raises(InputError, match="line 7: image .* is the file of line 4"):
+        read_descriptor(path)
+    (tmp_path / "img" / "copy.png").write_bytes((tmp_path / "img" / "a.png").read_bytes())
+    path.write_text("n 12 8 6\nb 1000 10\ni img/a.png\ni img/b.png\nd 1000\ni img/c.png\ni img/copy.png\n")
+    line = _one_error_line(_run("fit", path, "-q"))
+    assert "has the same pixels as the image" in line and "a.png" in line and "copy.png" in line
+    assert {"line 3", "line 7"} <= set(re.findall(r"line \d+", line))  # both, in the order the steps are read
 
 
 # --- 13. descriptor numbers validated whole, before decoding -------------------------------------

@@ -1042,13 +1042,16 @@ def characterize_series(dataset, params: SeriesParameters = SeriesParameters(), 
     Returns a ``ptc.fit/1`` result; ``inputs`` describes the data set and the exposure-unit assumption.
     Raises InputError for unreadable images or a series that cannot support the analysis.
     """
+    from ptc.ingest.duplicates import Fingerprints
     from ptc.ingest.emva import step_frames
 
+    copies = Fingerprints()  # one for the whole descriptor: an image copied into another step is refused too
     kept = stack_candidates(dataset)
     share = KEPT_FRAME_BYTES // max(len(kept), 1)
     steps = [SeriesStep(s.kind, s.exposure_s, s.photons, f"{s.kind} line {s.line}",
-                        KeptFrames(lambda s=s: step_frames(dataset, s, threads=1), share) if s.line in kept else
-                        (lambda s=s: step_frames(dataset, s, threads=1))) for s in dataset.steps]
+                        KeptFrames(lambda s=s: step_frames(dataset, s, threads=1, copies=copies), share)
+                        if s.line in kept else (lambda s=s: step_frames(dataset, s, threads=1, copies=copies)))
+             for s in dataset.steps]
     inputs = {
         "files": [dataset.path] + [p for s in dataset.steps for p in s.paths],
         "format": "emva1288", "width": dataset.width, "height": dataset.height,

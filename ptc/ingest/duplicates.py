@@ -42,14 +42,20 @@ class Fingerprints:
     def __init__(self) -> None:
         self.seen: dict[bytes, str] = {}
 
+    def repeated(self, label: str, pixels: np.ndarray, settings: tuple = ()) -> str | None:
+        """The label of an earlier frame whose pixels (and ``settings``) ``pixels`` repeat, or None (and this
+        frame is remembered as ``label``: a path, or a path and where it was listed)."""
+        key = fingerprint(pixels)
+        if key is None:
+            return None
+        key += repr(settings).encode()
+        first = self.seen.setdefault(key, label)
+        return None if first == label else first
+
     def check(self, path: str, pixels: np.ndarray, settings: tuple = ()) -> None:
         """Raise InputError naming ``path`` when its pixels (and ``settings``, e.g. camera, ISO, exposure)
         repeat those of an earlier frame; frames of other settings are left to the settings check."""
-        key = fingerprint(pixels)
-        if key is None:
-            return
-        key += repr(settings).encode()
-        first = self.seen.setdefault(key, path)
-        if first != path:
+        first = self.repeated(path, pixels, settings)
+        if first is not None:
             raise InputError(path, f"has the same pixels as {first}: a copy of one frame given twice would fake "
                                    "a noise-free pair (give each frame once)")

@@ -67,6 +67,7 @@ class EmvaStep:
         gives none).
     paths : the step's image files (absolute).
     line : line number of the step in the descriptor (for messages).
+    image_lines : line number of each image (for messages; empty: the step's line stands for them).
     """
 
     kind: str
@@ -75,6 +76,7 @@ class EmvaStep:
     photons: float
     paths: tuple[str, ...]
     line: int
+    image_lines: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -170,7 +172,8 @@ def read_descriptor(path, exposure_unit: str = "auto") -> EmvaDataset:
     else:
         reason = "given by the user"
     scale = EXPOSURE_UNITS[exposure_unit]
-    steps = tuple(EmvaStep(kind, exposure, exposure * scale, photons, tuple(p for p, _ in paths), line)
+    steps = tuple(EmvaStep(kind, exposure, exposure * scale, photons, tuple(p for p, _ in paths), line,
+                           tuple(n for _, n in paths))
                   for kind, exposure, photons, paths, line in raw_steps)
     bits, width, height = geometry
     return EmvaDataset(path, version, bits, width, height, steps, exposure_unit, reason)
@@ -194,12 +197,14 @@ def _read_text(path: str) -> str:
 
 
 def _check_images(path: str, steps: list) -> None:
-    """Every step has at least 2 images, none listed twice in it (the same file by path, link or inode)."""
+    """Every step has at least 2 images, and no image is listed twice, in one step or in two (the same file
+    by path, link or inode: within a step it fakes a noise-free pair, across steps one exposure's frames
+    stand for another's)."""
+    seen: dict[tuple[int, int], int] = {}
     for kind, _, _, paths, number in steps:
         if len(paths) < 2:
             raise InputError(path, f"line {number}: {kind} step with {len(paths)} image: a temporal variance "
                                    "needs at least 2 frames per step")
-        seen: dict[tuple[int, int], int] = {}
         for image, image_line in paths:
             info = os.stat(image)
             key = (info.st_dev, info.st_ino)
@@ -320,7 +325,8 @@ def infer_exposure_unit(exposures: list[float]) -> tuple[str, str]:
     return "ns", f"implausible in both units (as ns {span('ns')}, as µs {span('us')}); ns assumed"
 
 
-def step_frames(dataset: EmvaDataset, step: EmvaStep, threads: int = 2) -> Iterator[np.ndarray]:
+def step_frames(dataset: EmvaDataset, step: EmvaStep, threads: int = 2,
+                copies: Fingerprints | None = None) -> Iterator[np.ndarray]:
     """The pixels of a step's images in order, checked against the descriptor; decoded ``threads`` at a time
     (both decoders release the GIL), or one after the other in the calling thread with ``threads`` = 1 (when
     the steps themselves are reduced in parallel, :func:`ptc.characterize.series.reduce_levels`).
@@ -329,12 +335,14 @@ def step_frames(dataset: EmvaDataset, step: EmvaStep, threads: int = 2) -> Itera
     OpenImageIO's samples bit for bit); every other image goes through :func:`ptc.ingest.read_frame`.
     Raises InputError for an unreadable image, one of another size than the ``n`` line says, one with
     values above the ``n`` line's bit depth (``n 8`` over 12-bit data), or one whose pixels repeat
-    another image of the step (a copy under another name).
+    another image of the step, or of any step read with the same ``copies`` (a copy under another name;
+    the descriptor's two lines are named).
     """
     from ptc.ingest.burst import in_order
 
     overrides = dataset.overrides(step)
-    copies = Fingerprints()
+    copies = Fingerprints() if copies is None else copies
+    lines = step.image_lines or (step.line,) * len(step.paths)
 
     def read(image: str) -> np.ndarray:
         pixels = gray_png_pixels(image, overrides.max_frame_pixels)
@@ -351,6 +359,9 @@ def step_frames(dataset: EmvaDataset, step: EmvaStep, threads: int = 2) -> Itera
 
     paths = list(step.paths)
     decoded = in_order(read, paths, threads) if threads > 1 else map(read, paths)
-    for image, pixels in zip(paths, decoded):
-        copies.check(image, pixels)
+    for image, line, pixels in zip(paths, lines, decoded):
+        first = copies.repeated(f"image '{image}' of line {line}", pixels)
+        if first is not None:
+            raise InputError(dataset.path, f"line {line}: image '{image}' has the same pixels as the {first}: "
+                                           "an image listed twice would fake a noise-free pair (give each once)")
         yield pixels
