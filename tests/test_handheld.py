@@ -70,3 +70,35 @@ def test_tripod_burst_skips_alignment_and_keeps_every_pixel(tripod):
     skipped = {s["stage"]: s["reason"] for s in tripod.stages["skipped"]}
     assert "static burst" in skipped["align"]
     assert tripod.inputs["width"] == load_profile("fullframe-base").width
+
+
+def test_the_second_aligned_pass_has_its_own_labelled_progress(handheld):
+    """The frames bar used to stall at the end of a handheld burst while pass 2 re-read every frame
+    (issue 13): the re-read is announced with its label and frame count, and its frames are counted."""
+    import io
+
+    from tqdm import tqdm
+
+    from ptc.characterize.burst import characterize_source
+    from ptc.cli.fit import next_pass
+
+    frames, _, _ = handheld
+    first, passes = [], []
+
+    def on_reread(label, n_frames):
+        passes.append([label, n_frames, 0])
+
+        def seen(frame):
+            passes[-1][2] += 1
+        return seen
+
+    characterize_source(lambda: frames, Parameters(), on_frame=first.append, on_reread=on_reread)
+    assert len(first) == N_FRAMES
+    assert passes == [["aligning (pass 2)", N_FRAMES, N_FRAMES]]  # every frame used, each counted once
+    with tqdm(total=N_FRAMES, desc="reading", file=io.StringIO()) as bar:  # the fit command's bar, drawn
+        bar.update(N_FRAMES)
+        count = next_pass(bar, "aligning (pass 2)", N_FRAMES)
+        assert (bar.n, bar.total) == (0, N_FRAMES) and bar.desc.startswith("aligning (pass 2)")
+        for frame in frames:
+            count(frame)
+        assert bar.n == N_FRAMES

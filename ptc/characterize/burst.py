@@ -105,14 +105,19 @@ def characterize(paths: list[str], overrides: Overrides = Overrides(), params: P
                                   sets)[0]
 
 
+#: Told before the frames are read again (label, frames): returns the per-frame callback of that pass, or None.
+OnReread = Callable[[str, int], Callable[[Frame], None] | None]
+
+
 def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
                            on_frame: Callable[[Frame], None] | None = None, series: SeriesParameters | None = None,
                            exposure_unit: str = "auto", skip_bad: bool = False, isolate: bool = False,
                            sets: CalibrationInputs = CalibrationInputs(),
-                           on_burst: Callable[[BurstStatistics], None] | None = None
-                           ) -> tuple[FitResult, CalibrationSets | None]:
+                           on_burst: Callable[[BurstStatistics], None] | None = None,
+                           on_reread: OnReread | None = None) -> tuple[FitResult, CalibrationSets | None]:
     """As :func:`characterize`, also returning the dark/flat/bias record (defects, PRNU maps) when sets
-    were given; ``on_burst`` receives the burst's final per-pixel statistics (e.g. for report maps)."""
+    were given; ``on_burst`` receives the burst's final per-pixel statistics (e.g. for report maps);
+    ``on_reread`` is told of a second pass over the frames (:func:`characterize_source`)."""
     if len(paths) == 1 and is_emva_descriptor(paths[0]):
         if sets:
             raise InputError(paths[0], "an EMVA 1288 descriptor names its own darks: --dark/--flat/--bias do not apply")
@@ -123,7 +128,7 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
         sets = replace(sets, flats=sets.flats + typed.flats, darks=sets.darks + typed.darks,
                        bias=sets.bias + typed.bias)
         result, analysed = characterize_with_sets(typed.lights, overrides, params, on_frame, series, exposure_unit,
-                                                  skip_bad, isolate, sets, on_burst)
+                                                  skip_bad, isolate, sets, on_burst, on_reread)
         result.inputs.setdefault("method", {})["frame_types"] = typed.describe()
         return result, analysed
     series = series or SeriesParameters(fit=params.fit)
@@ -134,7 +139,8 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
 
         return characterize_without_burst(sets.darks, sets.flats, sets.bias, overrides, sets.params)
     try:
-        return with_sets(characterize_files(paths, overrides, params, on_frame, skip_bad, isolate, on_burst), sets,
+        return with_sets(characterize_files(paths, overrides, params, on_frame, skip_bad, isolate, on_burst, on_reread),
+                         sets,
                          overrides)
     except FitError as err:
         if sets.flats or not (sets.bias or sets.darks):
@@ -168,8 +174,8 @@ def with_sets(result: FitResult, sets: CalibrationInputs, overrides: Overrides =
 
 def characterize_files(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
                        on_frame: Callable[[Frame], None] | None = None, skip_bad: bool = False,
-                       isolate: bool = False, on_burst: Callable[[BurstStatistics], None] | None = None
-                       ) -> FitResult:
+                       isolate: bool = False, on_burst: Callable[[BurstStatistics], None] | None = None,
+                       on_reread: OnReread | None = None) -> FitResult:
     """Read a burst of files, check they form one group, and characterize the sensor.
 
     Each file is decoded once; settings are checked frame by frame as they stream in. When a frame's
@@ -188,7 +194,8 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
     buffers = BufferPool(max(pool_capacity(params.threads), 3 * params.threads))  # frames, then planes
     try:
         result = characterize_source(lambda: read_burst(paths, overrides, params.threads, on_error, isolate, buffers),
-                                     params, on_frame, on_reject=on_error, on_burst=on_burst, workspace=buffers)
+                                     params, on_frame, on_reject=on_error, on_burst=on_burst, workspace=buffers,
+                                     on_reread=on_reread)
     except MixedSettings:
         infos = read_infos(paths, overrides, isolate)
         if is_exposure_series(infos):
@@ -242,10 +249,13 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
                         on_frame: Callable[[Frame], None] | None = None, one_shot: bool = False,
                         on_reject: Callable[[InputError], None] | None = None,
                         on_burst: Callable[[BurstStatistics], None] | None = None,
-                        workspace: BufferPool | None = None) -> FitResult:
+                        workspace: BufferPool | None = None, on_reread: OnReread | None = None) -> FitResult:
     """The burst flow for frames that ``open_frames()`` yields, in the same order each time it is called.
 
     ``workspace`` lends the estimate stage its per-channel buffers (e.g. the pool the frames came in).
+    ``on_frame`` sees each frame of the first pass; before the frames are read again (aligning a burst
+    that moved, or leaving out inconsistent frames) ``on_reread(label, frames)`` is told, and the
+    callback it returns sees each frame of that pass (a progress bar of its own).
 
     With alignment on, pass 1 accumulates the frames as they are while measuring each one's shift. When
     every whole-period shift is zero and no frame is left out (a static burst, or one that moved by less
@@ -273,8 +283,9 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
             bad = inconsistent_paths(result)
             if bad and not one_shot:  # read again without the frames that disagree (exact sums, no subtraction)
                 kept = (f for f in open_frames() if f.info.path not in bad)
-                burst = accumulate(itertools.islice(kept, burst.n_frames - len(bad)), on_reject=on_reject,
-                                   params=params.drift)
+                burst = accumulate(itertools.islice(kept, burst.n_frames - len(bad)),
+                                   reread(on_reread, f"re-reading without {len(bad)} inconsistent frames",
+                                          burst.n_frames - len(bad)), on_reject=on_reject, params=params.drift)
                 result = with_left_out(characterize_burst(burst, params, alignment_record(meter), workspace), result)
             if on_burst is not None:
                 on_burst(burst)
@@ -286,7 +297,7 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
     if one_shot:
         raise InputError(None, "the burst moved: aligning it needs frames that can be read twice (a sequence)")
     result, burst = aligned_pass(open_frames, accumulator.statistics().info, meter.record, params, on_reject,
-                                 workspace)
+                                 workspace, reread(on_reread, "aligning (pass 2)", sum(r.used for r in meter.record)))
     if on_burst is not None:
         on_burst(burst)
     return with_precision(result, params.precision, exhausted)
@@ -294,13 +305,20 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
 
 def aligned_pass(open_frames: Callable[[], Iterable[Frame]], info: FrameInfo, record: list[FrameAlignment],
                  params: Parameters = Parameters(), on_reject: Callable[[InputError], None] | None = None,
-                 workspace: BufferPool | None = None) -> tuple[FitResult, BurstStatistics]:
+                 workspace: BufferPool | None = None, on_frame: Callable[[Frame], None] | None = None
+                 ) -> tuple[FitResult, BurstStatistics]:
     """Pass 2 of a burst that moved: the frames again, each cut to its whole-CFA-period aligned view of the
-    common crop (``record`` is pass 1's alignment, ``info`` the first frame's), accumulated and characterized.
-    Returns the result (before the precision record) and the aligned burst's statistics."""
+    common crop (``record`` is pass 1's alignment, ``info`` the first frame's), accumulated (``on_frame``
+    sees each aligned frame) and characterized. Returns the result (before the precision record) and the
+    aligned burst's statistics."""
     crop = burst_crop((info.height, info.width), record, info.period)
-    burst = accumulate(apply_shifts(open_frames(), record, crop), on_reject=on_reject, params=params.drift)
+    burst = accumulate(apply_shifts(open_frames(), record, crop), on_frame, on_reject=on_reject, params=params.drift)
     return characterize_burst(burst, params, record, workspace, second_read=True), burst
+
+
+def reread(on_reread: OnReread | None, label: str, n_frames: int) -> Callable[[Frame], None] | None:
+    """The per-frame callback of a pass that reads the frames again (None without ``on_reread``)."""
+    return None if on_reread is None else on_reread(label, n_frames)
 
 
 def inconsistent_paths(result: FitResult) -> set[str]:

@@ -115,7 +115,8 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
         result, analysed = characterize_with_sets(
             list(files), overrides, params, on_frame=on_frame, series=series, exposure_unit=exposure_unit,
             skip_bad=skip_bad, isolate=isolate, sets=sets,
-            on_burst=(lambda burst: grabbed.update(maps=maps_from_burst(burst))) if report_dir else None)
+            on_burst=(lambda burst: grabbed.update(maps=maps_from_burst(burst))) if report_dir else None,
+            on_reread=lambda label, n_frames: next_pass(bar, label, n_frames))
     for skipped in result.inputs.get("skipped", []):
         warn(f"{skipped['file']}: {skipped['reason']} (skipped)")
     if verbose:
@@ -144,6 +145,13 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
         sys.stdout.write(text)
     else:
         say(full_report(result), nl=False)
+
+
+def next_pass(bar, label: str, n_frames: int):
+    """Start the bar over for another pass over the frames (``label``: what it does); its per-frame callback."""
+    bar.reset(total=n_frames)
+    bar.set_description(label)
+    return lambda frame: bar.update(1)
 
 
 def parse_fraction(text: str | None, option: str) -> float | None:
