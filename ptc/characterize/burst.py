@@ -26,6 +26,7 @@ from ptc.astro.frametypes import sort_by_frame_type
 from ptc.characterize.calsets import CalibrationSets, CalsetParameters, characterize_sets, merge_into
 from ptc.characterize.fileseries import ExposureSeries, characterize_file_series, is_exposure_series, refuse_mixed
 from ptc.characterize.handheld import Alignment, CorrectedMoments, assess
+from ptc.characterize.memory import burst_run_memory, check_run_memory
 from ptc.characterize.series import SeriesParameters, characterize_series
 from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError
@@ -67,6 +68,8 @@ class Parameters:
     misfit_withhold_fraction : under ``model_misfit``, a figure whose model error (half the spread between
         fits of the lower and upper half of the bins) exceeds this fraction of its value is withheld.
     precision_planning : how many frames a precision target is planned to need.
+    max_memory_bytes : a burst run whose estimated memory (:mod:`ptc.characterize.memory`) exceeds this, or
+        what the process may use when less, is refused before decoding (None: the process's limits only).
     """
 
     binning: BinningParameters = field(default_factory=BinningParameters)
@@ -80,6 +83,7 @@ class Parameters:
     precision_planning: PrecisionParameters = field(default_factory=PrecisionParameters)
     misfit_withhold_fraction: float = 1.0
     camera: CameraParameters = field(default_factory=CameraParameters)
+    max_memory_bytes: int | None = None
 
 
 @dataclass(frozen=True)
@@ -138,6 +142,8 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
         from ptc.characterize.twolevel import characterize_without_burst
 
         return characterize_without_burst(sets.darks, sets.flats, sets.bias, overrides, sets.params)
+    check_burst_memory(paths, overrides, params, isolate, report=on_burst is not None,
+                       n_sets=sum(bool(s) for s in (sets.darks, sets.flats, sets.bias)))
     try:
         return with_sets(characterize_files(paths, overrides, params, on_frame, skip_bad, isolate, on_burst, on_reread),
                          sets,
@@ -157,6 +163,18 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
                                    "--flat, not both") from None
         return characterize_file_series([i.path for i in found.infos], sets.darks, sets.bias, overrides, series,
                                         params.threads, infos=found.infos), None
+
+
+def check_burst_memory(paths: list[str], overrides: Overrides, params: Parameters, isolate: bool, report: bool,
+                       n_sets: int) -> None:
+    """Refuse, from the first file's header, a burst run that would not fit in memory
+    (:mod:`ptc.characterize.memory`); a file whose header cannot be read is left to the reader to name."""
+    try:
+        info = read_infos(paths[:1], overrides, isolate)[0]
+    except InputError:
+        return
+    check_run_memory(paths[0], info, burst_run_memory(info, params.threads, params.align_mode != "off", report,
+                                                      n_sets), params.max_memory_bytes)
 
 
 def with_sets(result: FitResult, sets: CalibrationInputs, overrides: Overrides = Overrides()

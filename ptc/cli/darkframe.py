@@ -9,6 +9,7 @@ from ptc.astro.combine import METHODS, CombineParameters
 from ptc.astro.library import open_library, plan_darks, store_master
 from ptc.astro.masters import build_master
 from ptc.cli.common import expand_paths, handle_errors, override_options, overrides_from, progress_bar, say
+from ptc.cli.options import Size
 from ptc.core.atomic import check_targets, write_atomically
 from ptc.core.errors import InputError
 from ptc.core.printable import printable
@@ -49,8 +50,9 @@ def summary(master, defects) -> str:
               show_default=True, help="Expected number of normal pixels flagged hot (and dead) by chance.")
 @click.option("--hot-pixels", "hot_pixels", type=click.Path(dir_okay=False), default=None,
               help="Also write the hot/dead pixel list (.json, else CSV).")
-@click.option("--max-memory", type=click.IntRange(min=0), default=1024, show_default=True,
-              help="MiB: hold frames that are not uncompressed FITS in memory up to this, else in a scratch file.")
+@click.option("--max-memory", type=Size("M", allow_zero=True), default="1024", show_default=True, metavar="SIZE",
+              help="Hold frames that are not uncompressed FITS in memory up to this (2G, 500M; a bare number is "
+                   "MiB), else in a scratch file.")
 @click.option("--scratch-dir", type=click.Path(file_okay=False), default=None, help="Folder of the scratch file.")
 @click.option("--force", is_flag=True, help="Overwrite existing output files.")
 @override_options
@@ -79,7 +81,7 @@ def command(darks, output, library_dir, bias, method, sigma, false_alarm, hot_pi
         groups = [(plan, plan.darks, plan.biases) for plan in plan_darks(library, darks, bias, overrides, force)]
     with progress_bar(sum(len(d) + len(b) for _, d, b in groups), "frames", enabled=not quiet) as bar:
         for plan, dark_paths, bias_paths in groups:
-            master = build_master(dark_paths, overrides, params, bias_paths, threads, max_memory * 2 ** 20,
+            master = build_master(dark_paths, overrides, params, bias_paths, threads, max_memory,
                                   scratch_dir, on_frames=bar.update)
             defects = find_defects(master.data, master.info, DefectParameters(false_alarm=false_alarm))
             if plan is None:

@@ -19,7 +19,7 @@ from ptc.cli.common import (
     say,
     warn,
 )
-from ptc.cli.options import check_outputs, progress_options, result_outputs
+from ptc.cli.options import check_outputs, max_memory_option, progress_options, result_outputs
 from ptc.core.atomic import write_atomically
 from ptc.core.printable import printable
 from ptc.estimate.bins import BinningParameters
@@ -69,12 +69,13 @@ from ptc.report.text import full_report
 @click.option("--isolate", is_flag=True,
               help="Decode each file in a separate process: a decoder crash on a hostile file becomes that "
                    "file's error instead of ending the run (slower).")
+@max_memory_option
 @progress_options
 @handle_errors
 def command(files, as_json, output, report_dir, force, darks, flats, biases, prnu_highpass, defect_false_alarm,
             defects_csv, black_dn, white_dn, pattern, exposure_s, max_frame_pixels, n_bins, min_bin_pixels,
             clip_sigma, exposure_unit, fit_range, align_mode, no_drift_correction, threads, precision, max_pixels,
-            skip_bad, isolate, quiet, verbose):
+            skip_bad, isolate, max_memory, quiet, verbose):
     """Fit var = a·signal + b per CFA channel and report gain, read noise, full well, DR and SNR.
 
     FILES (files, folders or quoted globs) is a burst of raw frames of one static scene, flat fields at
@@ -93,6 +94,7 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
         threads=threads,
         align_mode=align_mode,
         precision=parse_fraction(precision, "--precision"),
+        max_memory_bytes=max_memory,
     )
     overrides = overrides_from(black_dn, white_dn, pattern, exposure_s, max_frame_pixels)
     check_outputs(output, report_dir, force, defects_csv)  # before anything is read

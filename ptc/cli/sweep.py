@@ -10,7 +10,7 @@ import click
 from ptc.characterize.burst import Parameters
 from ptc.characterize.sweep import SweepProgress, characterize_sweep, sweep_files
 from ptc.cli.common import expand_paths, handle_errors, override_options, overrides_from, progress_bar, say
-from ptc.cli.options import check_outputs, progress_options, result_outputs
+from ptc.cli.options import check_outputs, max_memory_option, progress_options, result_outputs
 from ptc.core.atomic import write_atomically
 from ptc.core.printable import printable
 from ptc.estimate.sweep_model import SweepParameters
@@ -40,10 +40,11 @@ def parse_pair(text: str | None, option: str, kind: type) -> tuple | None:
 @click.option("--sensor-pixels", default=None, callback=lambda ctx, p, v: parse_pair(v, "--sensor-pixels", int),
               help="The sensor's full size in pixels, WIDTHxHEIGHT, when the files are crops [default: the files'].")
 @click.option("--threads", type=click.IntRange(1, 64), default=2, show_default=True, help="Frames decoded in parallel.")
+@max_memory_option
 @progress_options
 @handle_errors
 def command(files, as_json, output, report_dir, force, black_dn, white_dn, pattern, exposure_s, max_frame_pixels,
-            sensor_size, sensor_pixels, threads, quiet, verbose):
+            sensor_size, sensor_pixels, threads, max_memory, quiet, verbose):
     """Characterize a camera across its ISOs: FILES (frames, folders walked recursively, quoted globs) are
     grouped by ISO, each group is fitted as `ptc fit` fits a burst, and the sweep is modelled: two-stage
     read noise per conversion-gain segment, the switch ISO, digital ISOs, ISO invariance, unity gain and
@@ -68,7 +69,8 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
                        f"{s['read_noise_e'].stderr:.2g} e- ({s['read_noise_dn'].value:.4g} DN)", err=True)
 
         result = characterize_sweep(paths, overrides_from(black_dn, white_dn, pattern, exposure_s, max_frame_pixels),
-                                    Parameters(threads=threads), SweepParameters(), pixels, size_mm,
+                                    Parameters(threads=threads, max_memory_bytes=max_memory), SweepParameters(),
+                                    pixels, size_mm,
                                     SweepProgress(started, lambda frame: bar.update(1), done))
     data = result.to_dict()
     text = result.to_json()

@@ -1,0 +1,90 @@
+"""What a whole ``ptc fit`` run of a burst needs in memory, from the first file's header, before decoding.
+
+The per-frame guard (:func:`ptc.ingest.limits.check_frame_size`) asks whether one frame can be decoded;
+a run holds much more: the frames in flight, the exact accumulators, the shift measurement, a second
+(aligned) pass with its masks, the binning buffers, the report's maps, the calibration sets. A run that
+cannot fit is refused before the first frame is decoded, with the figures: what it needs, what it may
+use and what sets that limit (``--max-memory``, the address-space or cgroup limit, the available memory).
+
+The parts are bytes per frame pixel, measured with tracemalloc on simulated 1200×800 bursts of 8
+frames (``fullframe-base``, 16-bit samples; docs/robustness.md):
+
+* statistics (accumulators, camera probe, binning, fit): 75 B/px with ``--align off``;
+* the shift measurement of ``--align auto``: 62 B/px more (137 B/px for a static burst);
+* a burst that moved (second pass: aligned accumulators, misalignment and motion masks, the corrected
+  variance): 64 B/px more (201 B/px). Whether it moved is known only after pass 1, so ``--align auto``
+  counts it;
+* the report's per-pixel maps and samples: 14 B/px;
+* each dark, flat or bias set: taken as one more burst's statistics (75 B/px; not measured apart);
+* the frames in flight: the reader's buffer pool plus the decode copies of one frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ptc.core.errors import InputError
+from ptc.core.frame import FrameInfo
+from ptc.ingest.burst import pool_capacity
+from ptc.ingest.limits import DECODE_COPIES, MIB, memory_available
+
+#: Measured bytes per frame pixel of each part of a burst run (module docstring).
+STATISTICS_BYTES_PER_PIXEL = 75
+ALIGNMENT_BYTES_PER_PIXEL = 62
+SECOND_PASS_BYTES_PER_PIXEL = 64
+REPORT_BYTES_PER_PIXEL = 14
+
+
+@dataclass(frozen=True)
+class RunMemory:
+    """The memory a run needs, by part (bytes)."""
+
+    parts: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def total_bytes(self) -> int:
+        return sum(self.parts.values())
+
+    def text(self) -> str:
+        """``statistics 69 MiB, alignment 57 MiB, ...`` (the non-zero parts)."""
+        return ", ".join(f"{name} {size / MIB:.3g} MiB" for name, size in self.parts.items() if size)
+
+
+def sample_bytes(info: FrameInfo) -> int:
+    """Bytes per decoded sample: 8 for float data (no finite white level), else 2."""
+    return 8 if info.white_level_dn == float("inf") else 2
+
+
+def burst_run_memory(info: FrameInfo, threads: int, align: bool, report: bool = False, n_sets: int = 0) -> RunMemory:
+    """The memory a burst run needs for frames like ``info`` (its width × height), by part.
+
+    ``threads`` frames decoded at once, ``align``: ``--align auto`` (the shift measurement and, in case
+    the burst moved, the second pass), ``report``: the report's maps, ``n_sets``: dark/flat/bias sets given.
+    """
+    pixels = int(info.width) * int(info.height)
+    return RunMemory({
+        "frames in flight": (pool_capacity(threads) + DECODE_COPIES) * pixels * sample_bytes(info),
+        "statistics": STATISTICS_BYTES_PER_PIXEL * pixels,
+        "shift measurement": ALIGNMENT_BYTES_PER_PIXEL * pixels if align else 0,
+        "second (aligned) pass": SECOND_PASS_BYTES_PER_PIXEL * pixels if align else 0,
+        "report": REPORT_BYTES_PER_PIXEL * pixels if report else 0,
+        "calibration sets": n_sets * STATISTICS_BYTES_PER_PIXEL * pixels,
+    })
+
+
+def memory_limit(max_memory_bytes: int | None) -> tuple[int | None, str]:
+    """What the run may use (bytes) and what sets it: ``--max-memory`` or the process's limits
+    (:func:`ptc.ingest.limits.memory_available`), the smaller; (None, "") when nothing is known."""
+    available, source = memory_available()
+    if max_memory_bytes is not None and (available is None or max_memory_bytes <= available):
+        return max_memory_bytes, f"--max-memory {max_memory_bytes / MIB:.3g} MiB"
+    return available, source
+
+
+def check_run_memory(path: str, info: FrameInfo, needed: RunMemory, max_memory_bytes: int | None) -> None:
+    """Raise InputError (one line: needed, allowed, the limit's source, the parts) when the run would not fit."""
+    allowed, source = memory_limit(max_memory_bytes)
+    if allowed is not None and needed.total_bytes > allowed:
+        raise InputError(path, f"the run needs about {needed.total_bytes / MIB:.3g} MiB for {info.width}×{info.height} "
+                               f"px frames ({needed.text()}), more than the {allowed / MIB:.3g} MiB it may use "
+                               f"({source})")
