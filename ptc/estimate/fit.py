@@ -118,13 +118,13 @@ def fit_points(points: ChannelPoints, params: FitParameters) -> tuple[AffineFit,
     if a <= 0.0:
         raise FitError(f"channel {points.name}: too little signal range to measure gain: no positive "
                        f"shot-noise slope (a = {a:.3g} DN per e-, {_signal_span(points)})")
-    scale = misfit_scale(chi2, int(np.count_nonzero(used)) - len(theta), params.misfit_sigma)
-    if a <= params.min_slope_sigma * math.sqrt(cov[0, 0] * scale):
+    if a <= params.min_slope_sigma * math.sqrt(cov[0, 0]):  # the statistical error: misfit is judged below
         raise FitError(f"channel {points.name}: too little signal range to measure gain: the shot-noise slope "
-                       f"a = {a:.3g} ± {math.sqrt(cov[0, 0] * scale):.2g} DN per e- is not "
+                       f"a = {a:.3g} ± {math.sqrt(cov[0, 0]):.2g} DN per e- is not "
                        f"{params.min_slope_sigma:g} standard errors above 0 ({_signal_span(points)})")
     dof = int(np.count_nonzero(used)) - len(theta)
     flags: list[str] = []
+    scale = misfit_scale(chi2, dof, params.misfit_sigma)
     if scale > 1.0:
         flags.append("model_misfit")
         cov = cov * scale
