@@ -200,11 +200,12 @@ def _check_images(path: str, steps: list) -> None:
     """Every step has at least 2 images, and no image is listed twice, in one step or in two (the same file
     by path, link or inode: within a step it fakes a noise-free pair, across steps one exposure's frames
     stand for another's)."""
-    seen: dict[tuple[int, int], int] = {}
-    for kind, _, _, paths, number in steps:
+    for kind, _, _, paths, number in steps:  # every step's count first, then the files
         if len(paths) < 2:
             raise InputError(path, f"line {number}: {kind} step with {len(paths)} image: a temporal variance "
                                    "needs at least 2 frames per step")
+    seen: dict[tuple[int, int], int] = {}
+    for _, _, _, paths, _ in steps:
         for image, image_line in paths:
             info = os.stat(image)
             key = (info.st_dev, info.st_ino)
