@@ -35,7 +35,7 @@ def _descriptor(folder: Path, body: str, images=("a.png", "b.png"), size=(8, 6))
 
 def test_backslash_paths_comments_and_version_are_read(tmp_path):
     path = _descriptor(tmp_path, "# comment\nv 3.0\nn 12 8 6\nb 40000.0 120.0\ni img\\a.png\ni img\\b.png\n"
-                                 "d 40000.0\ni img\\a.png\ni img/b.png\n")
+                                 "d 40000.0\ni img\\c.png\ni img/d.png\n", images=("a.png", "b.png", "c.png", "d.png"))
     data = read_descriptor(path)
     assert (data.version, data.bits, data.width, data.height, data.white_dn) == ("3.0", 12, 8, 6, 4095.0)
     assert [s.kind for s in data.steps] == ["bright", "dark"]
