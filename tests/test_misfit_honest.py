@@ -37,9 +37,10 @@ def burst_truth(truth) -> dict[str, float]:
 
 
 def simulated(name="fullframe-base", firmware=Firmware(), n_frames=8, size=(640, 480), seed=1, drift=0.0,
-              params=STATIC, uint8=False, **changes):
+              params=STATIC, uint8=False, scene_level=None, **changes):
     profile = replace(resized(load_profile(name), *size), **changes)
-    burst, truth = simulate_burst(profile, "ramp", n_frames, seed, drift=drift, firmware=firmware)
+    level = {} if scene_level is None else {"level": scene_level}
+    burst, truth = simulate_burst(profile, "ramp", n_frames, seed, drift=drift, firmware=firmware, **level)
     frames = [burst[i] for i in range(n_frames)]
     if uint8:
         frames = [Frame(f.info, f.pixels.astype(np.uint8)) for f in frames]
@@ -92,18 +93,13 @@ CASES = {
     "series-not-linearized": unlinearized_series,  # test_linearity
 }
 
-#: (case, figure) known to fail: the aligned smooth scene never clips (its highest pixel mean, 13 904 DN, is
-#: below the clip, 15 333 DN), so the full well is the highest signal seen, a lower limit given as a figure.
-KNOWN = {("handheld-smooth", "full_well_e")}
-
-
-def checked(case: str, known: bool):
+def checked(case: str):
     result, truth = CASES[case]()
     assert any("model_misfit" in e.flags for e in result.summary.values()), "the case no longer misfits"
     misfit = result.inputs["misfit"]
     out = []
     for key, true in truth.items():
-        if key not in result.summary or ((case, key) in KNOWN) != known:
+        if key not in result.summary:
             continue
         e = result.summary[key]
         if "withheld_model_misfit" in e.flags:
@@ -116,16 +112,23 @@ def checked(case: str, known: bool):
 @pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_under_misfit_every_figure_within_3_sigma_or_withheld_with_the_reason(case):
-    for key, value, stderr, true in checked(case, known=False):
+    for key, value, stderr, true in checked(case):
         assert abs(value - true) <= 3 * stderr, f"{case} {key}: {value:.5g} ± {stderr:.2g}, truth {true:.5g}"
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="full well from the highest signal of a scene that never clips (KNOWN)")
-@pytest.mark.parametrize("case", sorted({c for c, _ in KNOWN}))
-def test_known_failures_under_misfit(case):
-    for key, value, stderr, true in checked(case, known=True):
-        assert abs(value - true) <= 3 * stderr, f"{case} {key}: {value:.5g} ± {stderr:.2g}, truth {true:.5g}"
+def test_a_scene_that_never_clips_gives_no_full_well_under_misfit_and_a_lower_limit_flag_without():
+    """The aligned smooth handheld burst never reaches the clip (highest pixel mean 13 904 DN above black, the
+    clip 15 333 DN): under misfit its full well (81 240 e- for 92 000, −8.8 σ before) is withheld with the
+    reason; a clean ramp below the clip is flagged ``clip_not_reached``, a ramp that clips is not."""
+    result, _ = CASES["handheld-smooth"]()
+    full = result.summary["full_well_e"]
+    assert math.isnan(full.value) and "clip_not_reached" in full.flags
+    assert "never show the clip" in result.inputs["misfit"]["reasons"]["full_well_e"]
+    dim, _ = simulated(size=(320, 240), scene_level=0.5)
+    assert "clip_not_reached" in dim.summary["full_well_e"].flags and "misfit" not in dim.inputs
+    clipped, truth = simulated(size=(320, 240))
+    assert "clip_not_reached" not in clipped.summary["full_well_e"].flags
+    assert abs(clipped.summary["full_well_e"].value / truth["full_well_e"] - 1) < 0.01
 
 
 def test_a_clean_fit_keeps_its_statistical_errors():

@@ -38,6 +38,7 @@ from ptc.estimate.camera import CameraAnalysis, CameraParameters, adjust_points,
 from ptc.estimate.fit import (
     FitError,
     FitParameters,
+    clip_reached,
     combine_fits,
     combined_signal2_term,
     derived_estimates,
@@ -420,6 +421,10 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     quantization = float(np.mean([p.quantization_variance_dn2 for p in fitted]))  # the ADC step's (codes.py)
     summary = derived_estimates(theta, cov, clip_signal, white_signal, params.fit,
                                 flags + sorted({f for c in channels for f in c.fit.flags}), quantization)
+    if "from_highest_signal" in summary["full_well_e"].flags and not all(
+            clip_reached(p, c.fit, fit_params) for p, c in zip(fitted, channels)):
+        for key in CLIP_FIGURES:
+            summary[key].flags.append("clip_not_reached")
     misfit = None
     if any("model_misfit" in e.flags for e in summary.values()):
         spread = range_spread(fitted, [np.array([tp.used for tp in c.points]) for c in channels], fit_params,
@@ -450,6 +455,11 @@ def assess_or_refuse(burst: BurstStatistics, record: list[FrameAlignment], align
     except FitError as err:
         alignment = Alignment(record, static=False)
         raise FitError(f"{alignment.motion_text()}; after alignment: {err}") from err
+
+
+#: Figures built on the clip level: flagged ``clip_not_reached`` when the data never show it
+#: (:func:`ptc.estimate.fit.clip_reached`; the full well is then the highest signal seen, a lower limit).
+CLIP_FIGURES = ("full_well_e", "dynamic_range_stops", "dynamic_range_db", "snr_18pct_db")
 
 
 #: Figures that depend on the black level (read noise and everything built on it, the full well above black).

@@ -49,6 +49,8 @@ class FitParameters:
     min_slope_sigma : the shot-noise slope a must exceed this many of its standard errors, else the
         channel has too little signal range to measure gain (a dark burst's points, all within a
         fraction of a DN of black, give a slope of either sign by chance).
+    clip_collapse_fraction : the data show their clip (:func:`clip_reached`) when a bin within
+        ``clip_sigma`` temporal σ of the clip level has a variance below this fraction of the model's.
     """
 
     clip_sigma: float = 4.0
@@ -60,6 +62,7 @@ class FitParameters:
     snr_reference_fraction: float = 0.18
     fixed_pattern_term: bool = False
     min_slope_sigma: float = 3.0
+    clip_collapse_fraction: float = 0.5
 
 
 def point_variance(x: np.ndarray, n_pixels: np.ndarray, n_frames: int, a: float, b: float,
@@ -168,6 +171,19 @@ def unclipped_bins(points: ChannelPoints, a: float, b: float, clip_sigma: float,
     low_ok = points.bin_low_dn - clip_sigma * sigma(points.bin_low_dn) > points.clip_low_dn
     high_ok = points.bin_high_dn + clip_sigma * sigma(points.bin_high_dn) < points.clip_high_dn
     return low_ok & high_ok
+
+
+def clip_reached(points: ChannelPoints, fit: AffineFit, params: FitParameters) -> bool:
+    """Whether the channel's data show their clip: some bin within ``clip_sigma`` temporal σ (per frame) of
+    the clip level whose variance collapsed below ``clip_collapse_fraction`` of the fitted model (clipped
+    pixels keep at most the noise added after the clip). When the clip level is only the highest pixel
+    mean seen and no bin collapsed, the scene never reached the clip: the full well is a lower limit."""
+    def model(s: np.ndarray) -> np.ndarray:
+        return np.maximum(fit.a * s + fit.b + fit.c * s * s, points.quantization_variance_dn2)
+
+    top = points.clip_high_dn
+    near = points.bin_high_dn + params.clip_sigma * np.sqrt(model(points.bin_high_dn)) >= top
+    return bool(np.any(near & (points.variance_dn2 < params.clip_collapse_fraction * model(points.signal_dn))))
 
 
 def _irls(x, y, n, n_frames, params: FitParameters, floor_dn2: float):

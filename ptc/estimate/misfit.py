@@ -8,7 +8,8 @@ also derived from a fit of the lower and one of the upper half (by signal) of ea
 lower half's) is added to its error in quadrature (flag ``misfit_range_spread``). A figure is withheld (value and error NaN, flag ``withheld_model_misfit``, listed
 with the reason in ``inputs.misfit``) when that spread exceeds ``withhold_fraction`` of its value, when a
 half cannot be fitted, when it is no measurement (a read noise at 0: clamped, or the intercept below the
-rounding's variance) or when a figure it is built on is withheld (:data:`DEPENDS_ON`).
+rounding's variance), when a full well is only the highest signal of data that never clip
+(``clip_not_reached``), or when a figure it is built on is withheld (:data:`DEPENDS_ON`).
 
 Measured on the simulated cases of the test suite that raise ``model_misfit`` (docs/accuracy.md,
 tests/test_misfit_honest.py).
@@ -116,6 +117,8 @@ def widen_for_misfit(summary: dict[str, Estimate], spread: dict[str, float] | No
             reasons[key] = f"built on {', '.join(built_on)}, withheld"
         elif no_measurement(key, estimate):
             reasons[key] = "read noise at 0 (clamped or below the rounding's variance): no measurement"
+        elif key == "full_well_e" and "clip_not_reached" in estimate.flags:
+            reasons[key] = "the data never show the clip: the highest signal seen is a lower limit"
         elif s is None:
             reasons[key] = "the halves of the range could not be fitted: the model error is unknown"
         elif s > withhold_fraction * abs(estimate.value):
