@@ -195,6 +195,17 @@ def test_plan_groups_by_settings_ignores_notes_and_fails_on_a_stranger(tmp_path)
     assert failed.jobs == () and "stray.bin" in failed.failure.message
 
 
+def test_a_burst_over_the_workers_memory_fails_its_unit_in_the_plan(tmp_path):
+    """--max-memory (or a worker's own limits) below a burst's estimated run fails the unit when it is
+    planned, before a frame is decoded, with the figures (issue 13, problem 8)."""
+    _write(tmp_path / "u", _static("phone-base", 1, n=3), "a")
+    unit = fleet.units_from([str(tmp_path / "u")])[0]
+    assert fleet.plan_unit(unit, params=Parameters(max_memory_bytes=1 << 30)).failure is None
+    failed = fleet.plan_unit(unit, params=Parameters(max_memory_bytes=100_000))
+    assert failed.jobs == () and "needs about" in failed.failure.message
+    assert "(--max-memory 0.0954 MiB)" in failed.failure.message
+
+
 # --- the summary ------------------------------------------------------------------------------------------
 
 def _record(unit, gain, iso=100, error=None):

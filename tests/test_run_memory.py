@@ -82,7 +82,7 @@ def test_fit_within_max_memory_runs_and_records_it(tmp_path):
     assert json.loads(run.stdout)["parameters"]["max_memory_bytes"] == 2 << 30
 
 
-@pytest.mark.parametrize("command", ["fit", "sweep"])
+@pytest.mark.parametrize("command", ["fit", "sweep", "fleet"])
 def test_a_bad_size_is_a_usage_error(tmp_path, command):
     burst = write_burst(tmp_path / "b", n=2)
     run = _run(command, *burst, "--max-memory", "lots")

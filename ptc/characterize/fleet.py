@@ -48,6 +48,7 @@ from ptc.characterize.burst import (
     with_precision,
 )
 from ptc.characterize.fileseries import SERIES_FIELDS
+from ptc.characterize.memory import burst_run_memory, check_run_memory
 from ptc.characterize.sweep import SCHEMA as SWEEP_SCHEMA
 from ptc.characterize.sweep import characterize_sweep, group_by_iso
 from ptc.core.buffers import BufferPool
@@ -247,12 +248,13 @@ def unit_files(unit: Unit) -> list[str]:
 
 # --- tasks (run on the workers; pure functions of their arguments) ---------------------------------------
 
-def plan_unit(unit: Unit, overrides: Overrides = Overrides()) -> Plan:
+def plan_unit(unit: Unit, overrides: Overrides = Overrides(), params: Parameters = Parameters()) -> Plan:
     """Sort a unit's files into jobs, as ``ptc fit`` would take them: each EMVA descriptor (the image files
     it names are its own) and each photon-transfer series (groups that differ only in exposure time) is a
     ``whole`` job, run in one task; every other settings group (:func:`ptc.accumulate.group.group_infos`,
     in order of first appearance) is a ``burst``, spread over tasks. A file that is neither a frame nor a
-    note fails the unit."""
+    note fails the unit, and so does a burst whose run would not fit in the memory a worker may use
+    (``params.max_memory_bytes``, the worker's limits: :mod:`ptc.characterize.memory`)."""
     try:
         files = unit_files(unit)
         descriptors = [p for p in files if os.path.isfile(p) and is_emva_descriptor(p)]
@@ -281,6 +283,9 @@ def plan_unit(unit: Unit, overrides: Overrides = Overrides()) -> Plan:
                 continue
             paths = tuple(info.path for info in groups[0].infos)
             check_burst_files(list(paths))
+            first = groups[0].infos[0]
+            check_run_memory(first.path, first, burst_run_memory(first, params.threads, params.align_mode != "off"),
+                             params.max_memory_bytes)
             jobs.append(Job("burst", paths))
         return Plan(tuple(jobs), tuple(ignored))
     except PtcError as err:
@@ -483,7 +488,7 @@ def run_fleet(client, units: list[Unit], overrides: Overrides = Overrides(), par
     threads = sum(client.nthreads().values())
     role: dict[Any, tuple[str, int, int]] = {}  # future → (plan | chunk | result, unit index, frames)
     for index, unit in enumerate(units):
-        role[client.submit(plan_unit, unit, overrides, pure=False)] = ("plan", index, 0)
+        role[client.submit(plan_unit, unit, overrides, params.fit, pure=False)] = ("plan", index, 0)
     pending = as_completed(list(role), loop=client.loop)
     plans: dict[int, Plan] = {}
     results: dict[int, list] = {}  # unit index → its result futures, in job order

@@ -12,9 +12,10 @@ from importlib.util import find_spec
 
 import click
 
+from ptc.characterize.burst import Parameters
 from ptc.characterize.fleet import FleetParameters, Progress, UnitRecord, fleet_document, run_fleet, units_from
 from ptc.cli.common import EXIT_BAD_INPUT, fail, handle_errors, override_options, overrides_from, progress_bar, say
-from ptc.cli.options import check_outputs, result_outputs
+from ptc.cli.options import check_outputs, max_memory_option, result_outputs
 from ptc.core.atomic import write_atomically
 from ptc.core.errors import InputError
 from ptc.core.printable import printable
@@ -48,10 +49,11 @@ INSTALL_HINT = ("ptc fleet needs Dask distributed, which is not installed: pip i
                    "tasks).")
 @result_outputs("ptc.fleet/1")
 @override_options
+@max_memory_option
 @click.option("-q", "--quiet", is_flag=True, help="No progress lines.")
 @handle_errors
 def command(units, scheduler, workers, frames_per_task, as_json, output, report_dir, force, black_dn, white_dn,
-            pattern, exposure_s, max_frame_pixels, quiet):
+            pattern, exposure_s, max_frame_pixels, max_memory, quiet):
     """Characterize each UNIT as `ptc fit` would, spread over a Dask cluster.
 
     A UNIT is a folder (one camera: its bursts at any settings, EMVA 1288 descriptors; one `ptc fit`
@@ -63,7 +65,7 @@ def command(units, scheduler, workers, frames_per_task, as_json, output, report_
         import distributed  # noqa: F401  (optional: pip install 'ptc[fleet]')
     except ImportError:
         fail(INSTALL_HINT, EXIT_BAD_INPUT)
-    params = FleetParameters(frames_per_task=frames_per_task)
+    params = FleetParameters(frames_per_task=frames_per_task, fit=Parameters(max_memory_bytes=max_memory))
     overrides = overrides_from(black_dn, white_dn, pattern, exposure_s, max_frame_pixels)
     check_outputs(output, report_dir, force)
     fleet_units = units_from(list(units))
