@@ -156,3 +156,18 @@ def test_read_only_arrays_take_the_numpy_path():
     frozen.sum_x.setflags(write=False)
     assert kernels.compiled_variance(frozen.sum_x, frozen._block_x2, frozen._total_x2) is None
     np.testing.assert_array_equal(frozen.variance(), moments.variance())
+
+
+@pytest.mark.parametrize("d", [(0.0, 0.0), (0.37, -1.62), (-2.5, 3.999), (1e-9, -0.5)])
+def test_compiled_resampling_equals_numpy_bit_for_bit(monkeypatch, d):
+    rng = np.random.default_rng(7)
+    plane = rng.normal(1e3, 50.0, (61, 83)) * np.linspace(0.5, 2.0, 83)
+    plane[3, :5] = -0.0
+    margin = int(np.ceil(np.abs(d).max())) + 2
+    assert kernels.compiled_resample(plane) is not None
+    ours = shift.resampled(plane, np.array(d), margin)
+    monkeypatch.setattr(kernels, "_resample_ready", [])
+    theirs = shift.resampled(plane, np.array(d), margin)
+    assert ours.shape == theirs.shape
+    np.testing.assert_array_equal(ours, theirs)
+    assert np.array_equal(np.signbit(ours), np.signbit(theirs))

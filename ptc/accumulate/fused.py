@@ -143,3 +143,24 @@ def block_means_of(pixels, bin_px, out):  # pragma: no cover — compiled; teste
             for k in range(1, bin_px):
                 total += rows[j * bin_px + k]
             out[i, j] = total / scale
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def cubic_resample_of(plane, top, left, wy, wx, out):  # pragma: no cover — compiled; tested against the numpy twin
+    """``out[i, j]`` = Σ_b wx[b]·(Σ_a wy[a]·plane[top + i + a, left + j + b]), a, b = 0…3, each sum started from
+    0 and added term by term in that order, rows first over the whole width — the float64 operations of
+    :func:`ptc.align.shift.resampled` (Python's ``sum`` over numpy arrays) in the same order."""
+    h, w = out.shape
+    width = plane.shape[1]
+    rows = np.empty(width)
+    for i in range(h):
+        for c in range(width):
+            acc = 0.0 + wy[0] * plane[top + i, c]
+            acc = acc + wy[1] * plane[top + i + 1, c]
+            acc = acc + wy[2] * plane[top + i + 2, c]
+            rows[c] = acc + wy[3] * plane[top + i + 3, c]
+        for j in range(w):
+            acc = 0.0 + wx[0] * rows[left + j]
+            acc = acc + wx[1] * rows[left + j + 1]
+            acc = acc + wx[2] * rows[left + j + 2]
+            out[i, j] = acc + wx[3] * rows[left + j + 3]

@@ -45,6 +45,7 @@ _bin_sums_ready: dict[str, object] = {}
 #: Frame dtypes (2-D, C-contiguous) of the block means (:func:`ptc.align.shift.block_plane`).
 BLOCK_MEANS_PRELOADED = ("uint16", "uint8")
 _block_means_ready: dict[str, object] = {}
+_resample_ready: list = []  # the cubic resampling of float64 planes (:func:`ptc.align.shift.resampled`), once loaded
 #: The variance kernel's Σx² total when there is none (an empty contiguous array).
 NO_TOTAL = np.zeros((0, 0), dtype=np.uint64)
 
@@ -53,7 +54,14 @@ def _load() -> None:
     """Import numba and load (or compile once) the kernel for every :data:`PRELOADED` case, then the
     line sums for every :data:`LINE_SUMS_PRELOADED` dtype."""
     try:
-        from ptc.accumulate.fused import KERNELS, bin_sums_of_three, block_means_of, line_sums_of, variance_of
+        from ptc.accumulate.fused import (
+            KERNELS,
+            bin_sums_of_three,
+            block_means_of,
+            cubic_resample_of,
+            line_sums_of,
+            variance_of,
+        )
 
         for key in PRELOADED:
             frame, sx, sx2, k = key
@@ -77,6 +85,8 @@ def _load() -> None:
         for frame in BLOCK_MEANS_PRELOADED:
             block_means_of(np.zeros((2, 2), frame), 2, np.zeros((1, 1), np.float32))
             _block_means_ready[frame] = block_means_of
+        cubic_resample_of(np.zeros((4, 4)), 0, 0, np.zeros(4), np.zeros(4), np.zeros((1, 1)))
+        _resample_ready.append(cubic_resample_of)
     except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy twin does the work
         return
 
@@ -141,6 +151,14 @@ def compiled_block_means(pixels: np.ndarray):
     if pixels.ndim != 2 or not pixels.flags.c_contiguous or not pixels.flags.writeable:
         return None
     return _block_means_ready.get(pixels.dtype.name)
+
+
+def compiled_resample(plane: np.ndarray):
+    """The compiled cubic resampling (:func:`ptc.accumulate.fused.cubic_resample_of`) for a 2-D C-contiguous
+    writeable float64 plane once loaded, else None."""
+    if plane.ndim != 2 or plane.dtype != np.float64 or not plane.flags.c_contiguous or not plane.flags.writeable:
+        return None
+    return _resample_ready[0] if _resample_ready else None
 
 
 def numpy_frame_sums(sum_x: np.ndarray, sum_x2: np.ndarray, frames: list[np.ndarray]) -> None:

@@ -41,7 +41,7 @@ from scipy import ndimage
 from skimage.registration import phase_cross_correlation
 from threadpoolctl import threadpool_limits
 
-from ptc.accumulate.kernels import compiled_block_means
+from ptc.accumulate.kernels import compiled_block_means, compiled_resample
 from ptc.core.cfa import channel_positions
 from ptc.core.frame import Frame, FrameInfo
 from ptc.estimate.bins import outlier_ratios
@@ -467,6 +467,11 @@ def resampled(plane: np.ndarray, d: np.ndarray, margin: int) -> np.ndarray:
     wy, wx = (cubic_weights(float(v) - math.floor(v)) for v in d)
     ky, kx = (math.floor(v) for v in d)
     h, w = plane.shape[0] - 2 * margin, plane.shape[1] - 2 * margin
+    kernel = compiled_resample(plane)
+    if kernel is not None:  # one compiled pass, the same float64 operations in the same order
+        out = np.empty((h, w))
+        kernel(plane, margin + ky - 1, margin + kx - 1, np.array(wy), np.array(wx), out)
+        return out
     rows = sum(wj * plane[margin + ky + j:margin + ky + j + h] for j, wj in zip((-1, 0, 1, 2), wy))
     return sum(wj * rows[:, margin + kx + j:margin + kx + j + w] for j, wj in zip((-1, 0, 1, 2), wx))
 
