@@ -100,3 +100,13 @@ def test_darkframe_max_memory_takes_sizes_and_bare_mib(tmp_path):
         assert out.exists()
     run = _run("darkframe", *darks, "-o", tmp_path / "x.fits", "--max-memory", "-5")
     assert run.exit_code == 2 and "is not a size" in run.stderr
+
+
+def test_sweep_over_max_memory_is_refused_with_each_isos_figures(tmp_path):
+    write_burst(tmp_path / "s", n=3, iso=100, prefix="a")
+    write_burst(tmp_path / "s", n=3, iso=200, prefix="b", gain_e_per_dn=1.0)
+    run = _run("sweep", tmp_path / "s", "--max-memory", "100k", "-q")
+    assert run.exit_code == 2, run.output
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].count("needs about") == 2 and "(--max-memory 0.0977 MiB)" in lines[0]
+    assert _run("sweep", tmp_path / "s", "--max-memory", "2G", "-q").exit_code == 0
