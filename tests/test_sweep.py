@@ -361,3 +361,50 @@ def test_cli_sweep_screen_is_escaped_and_json_exact(swept, monkeypatch, tmp_path
     _assert_escaped(run.stdout)
     _assert_escaped(run.stderr)
     assert json.loads((tmp_path / "s.json").read_text())["camera"] == HOSTILE
+
+
+def test_a_groups_second_pass_extends_the_sweep_bar_with_its_label(tmp_path, monkeypatch):
+    """A handheld ISO group is read twice: the bar's total grows by that pass and its label says so, so the
+    bar ends full instead of stalling (issue 13). The second pass is injected around the real fits."""
+    import contextlib
+
+    from bursts import write_burst
+
+    import ptc.characterize.sweep as sweep_module
+    import ptc.cli.sweep as cli_sweep
+
+    write_burst(tmp_path / "s", n=3, iso=100, prefix="a")
+    write_burst(tmp_path / "s", n=3, iso=200, prefix="b", gain_e_per_dn=1.0)
+    real = sweep_module.characterize_with_sets
+
+    def with_second_pass(paths, overrides, params, on_frame, on_reread=None):
+        result = real(paths, overrides, params, on_frame)
+        count = on_reread("aligning (pass 2)", len(paths))
+        for _ in paths:
+            count(None)
+        return result
+
+    class Bar:
+        def __init__(self, total):
+            self.total, self.n, self.labels = total, 0, []
+
+        def update(self, n=1):
+            self.n += n
+
+        def set_description(self, text):
+            self.labels.append(text)
+
+    bars = []
+
+    @contextlib.contextmanager
+    def recording_bar(total, unit, enabled=True):
+        bars.append(Bar(total))
+        yield bars[-1]
+
+    monkeypatch.setattr(sweep_module, "characterize_with_sets", with_second_pass)
+    monkeypatch.setattr(cli_sweep, "progress_bar", recording_bar)
+    run = CliRunner().invoke(main, ["sweep", str(tmp_path / "s")])
+    assert run.exit_code == 0, run.output
+    (bar,) = bars
+    assert (bar.n, bar.total) == (12, 12)  # 6 frames read once, then again
+    assert "ISO 100: aligning (pass 2)" in bar.labels and "ISO 200: aligning (pass 2)" in bar.labels

@@ -183,12 +183,14 @@ def geometry_of(result: FitResult, sensor_pixels: tuple[int, int] | None,
 
 @dataclass(frozen=True)
 class SweepProgress:
-    """Callbacks of a sweep run: a group starts (index, total, group), a frame is read, a group ends
-    (its setting, or None and the reason it failed)."""
+    """Callbacks of a sweep run: a group starts (index, total, group), a frame is read, a group's frames
+    are read again (label, frames; returns that pass's per-frame callback: aligning a handheld group), a
+    group ends (its setting, or None and the reason it failed)."""
 
     group_started: Callable[[int, int, SweepGroup], None] = lambda i, n, g: None
     frame_read: Callable[[Frame], None] = lambda frame: None
     group_done: Callable[[SweepGroup, SweepSetting | None, str | None], None] = lambda g, s, why: None
+    group_reread: Callable[[str, int], Callable[[Frame], None] | None] = lambda label, n: None
 
 
 def characterize_sweep(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
@@ -212,7 +214,8 @@ def characterize_sweep(paths: list[str], overrides: Overrides = Overrides(), par
             progress.frame_read(frame)
 
         try:
-            result = characterize_with_sets(group.paths, overrides, params, on_frame)[0]
+            result = characterize_with_sets(group.paths, overrides, params, on_frame,
+                                            on_reread=progress.group_reread)[0]
         except PtcError as err:
             failed.append({"iso": group.iso, "files": group.paths, "reason": str(err)})
             progress.group_done(group, None, str(err))

@@ -54,8 +54,11 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
     check_outputs(output, report_dir, force)
     paths = sweep_files([p for value in files for p in ([value] if os.path.isdir(value) else expand_paths((value,)))])
     with progress_bar(len(paths), "frames", enabled=not (as_json or quiet)) as bar:
+        iso = [""]  # the group being read, for the bar's label
+
         def started(index, total, group):
-            bar.set_description(f"ISO {group.iso:g}: group {index + 1}/{total}")
+            iso[0] = f"ISO {group.iso:g}"
+            bar.set_description(f"{iso[0]}: group {index + 1}/{total}")
 
         def done(group, setting, reason):
             if not verbose:
@@ -65,13 +68,18 @@ def command(files, as_json, output, report_dir, force, black_dn, white_dn, patte
                 return
             s = setting.result.summary
             say(f"ptc: ISO {group.iso:g}: {len(group.paths)} frames, gain {s['gain_e_per_dn'].value:.4g} ± "
-                       f"{s['gain_e_per_dn'].stderr:.2g} e-/DN, read noise {s['read_noise_e'].value:.4g} ± "
-                       f"{s['read_noise_e'].stderr:.2g} e- ({s['read_noise_dn'].value:.4g} DN)", err=True)
+                f"{s['gain_e_per_dn'].stderr:.2g} e-/DN, read noise {s['read_noise_e'].value:.4g} ± "
+                f"{s['read_noise_e'].stderr:.2g} e- ({s['read_noise_dn'].value:.4g} DN)", err=True)
+
+        def reread(label, n_frames):
+            bar.total += n_frames  # the group's second pass: more frames to read, said on the bar
+            bar.set_description(f"{iso[0]}: {label}")
+            return lambda frame: bar.update(1)
 
         result = characterize_sweep(paths, overrides_from(black_dn, white_dn, pattern, exposure_s, max_frame_pixels),
                                     Parameters(threads=threads, max_memory_bytes=max_memory), SweepParameters(),
                                     pixels, size_mm,
-                                    SweepProgress(started, lambda frame: bar.update(1), done))
+                                    SweepProgress(started, lambda frame: bar.update(1), done, reread))
     data = result.to_dict()
     text = result.to_json()
     if output:
