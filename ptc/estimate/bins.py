@@ -341,7 +341,9 @@ def departure_spread(index: np.ndarray, n_bins: int, key: np.ndarray, signal: np
     departure, sampled_key = signal[::step] - key[::step], key[::step]
     inside = which < n_bins
     which, departure, sampled_key = which[inside], departure[inside], sampled_key[inside]
-    order = np.lexsort((departure, which))
+    # grouped by bin (a stable radix sort of the small bin numbers): a median, and so each figure, depends
+    # only on the values of its bin, not on their order
+    order = np.argsort(which.astype(np.int16 if n_bins < np.iinfo(np.int16).max else np.intp), kind="stable")
     which, departure, sampled_key = which[order], departure[order], sampled_key[order]
     bounds = np.searchsorted(which, np.arange(n_bins + 1))
     found = []
