@@ -64,8 +64,10 @@ BURSTS = {"lj92": "lj92", "plain": None}
 TARGETS = {"lj92": ("fastest_2t", 1.5), "plain": ("decode_seq", 1.3)}
 #: The figures before this work (issue 16, 16 × 24 MP smooth scene, one run each, quiet machine).
 PREVIOUS = {"lj92": "ptc fit 22.3 s = 18× flashraw 2-thread decode (1.24 s), 4.4× LibRaw 2-thread (5.05 s); "
-                    "--align off 7.5 s",
-            "plain": "ptc fit 12.5 s, 2.5 GB peak (LibRaw sequential 1.9 s: 6.6×); --align off 2.7 s, 0.7 GB",
+                    "--align off 7.5 s; the last run (2026-12-18 09:50 UTC, load 7–9): 5.42× flashraw 2-thread, "
+                    "--align off 4.40×, ExactMoments.add 71.6 ms per frame (wall)",
+            "plain": "ptc fit 12.5 s, 2.5 GB peak (LibRaw sequential 1.9 s: 6.6×); --align off 2.7 s, 0.7 GB; the last "
+                     "run (2026-12-18 09:50 UTC, load 7–9): 2.69× LibRaw sequential, --align off 1.70×, 970 MB",
             "help": "ptc --help 1.0–1.5 s, ptc fit --help 0.7 s"}
 
 
@@ -744,11 +746,11 @@ def ratio_lines(summary: dict, burst: str) -> str:
         extra_cpu = summary["ptc_fit_16"]["median_cpu_s"] - summary["ptc_fit_16_align_off"]["median_cpu_s"]
         line = (f"- default − `--align off`: {extra:+.2f} s wall = {1e3 * extra / (N_FRAMES - 1):+.0f} ms per frame; "
                 f"{extra_cpu:+.2f} s CPU = {1e3 * extra_cpu / (N_FRAMES - 1):+.0f} ms CPU per frame")
-        decode = next((k for k in ("flashraw_2t", "strip_read") if k in summary), None)
-        if decode is not None:
-            per_frame = summary[decode]["median_cpu_s"] / N_FRAMES
-            line += (f" = {100 * extra_cpu / (N_FRAMES - 1) / per_frame:.0f} % of a frame's decode CPU "
-                     f"({decode}: {1e3 * per_frame:.0f} ms; target < 10 %)")
+        shares = [f"{100 * extra_cpu / (N_FRAMES - 1) / (summary[k]['median_cpu_s'] / N_FRAMES):.0f} % of a "
+                  f"frame's {k} CPU ({1e3 * summary[k]['median_cpu_s'] / N_FRAMES:.0f} ms)"
+                  for k in ("flashraw_2t", "strip_read", "decode_seq") if k in summary]
+        if shares:
+            line += " = " + ", ".join(shares) + " (target < 10 % of a frame's decode)"
         lines.append(line)
     fits = [k for k in ("ptc_fit_8", "ptc_fit_16") if k in summary]
     if fits:
