@@ -86,6 +86,11 @@ class AlignParameters:
         (the estimate would be dominated by the noise correction).
     rigid_tolerance_px : a burst that moved is reported as not moving as one translation (rotation,
         distortion, or too little to align on) when a moved frame's shift has a standard error above this.
+    row_gain_sigma : a significant shift is taken for a per-row gain change (rolling-shutter flicker
+        bands, which move from frame to frame like a vertical shift of stripes) when a gain and offset per
+        row match the frame to the first one better than the shift does by more than this many standard
+        errors of the mismatch (:func:`row_gain_explains`); the shift is then measured again on planes
+        whose rows are each divided by their mean (:func:`rows_normalized`).
     """
 
     detection_px: int = 768
@@ -104,6 +109,7 @@ class AlignParameters:
     gradient_tolerance: float = 1e-3
     gradient_noise_share: float = 0.05
     rigid_tolerance_px: float = 0.25
+    row_gain_sigma: float = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,6 +122,8 @@ class Shift:
     dy_stderr, dx_stderr : standard errors of dy, dx, full-resolution pixels (0 for the reference frame
         and for shifts given exactly; NaN when the scene holds no information on the shift).
     method : ``"correlation"`` or ``"gradient"`` (which estimate was kept), ``"reference"`` for the first frame.
+    row_gain : the frame differed from the first by a gain per row (flicker bands), so the shift was
+        measured on planes whose rows are each divided by their mean (:func:`estimate_shift`).
     """
 
     dy: float
@@ -124,6 +132,7 @@ class Shift:
     dy_stderr: float = 0.0
     dx_stderr: float = 0.0
     method: str = "correlation"
+    row_gain: bool = False
 
     def as_array(self) -> np.ndarray:
         return np.array([self.dy, self.dx])
@@ -536,6 +545,17 @@ class Reference:
     fine_level: GradientLevel
     levels: list[GradientLevel]
     fine_quadrants: tuple[np.ndarray, ...] = ()
+    _rows: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def rows_normalized(self, info: FrameInfo, min_side_px: int) -> Reference:
+        """The same reference made from planes whose rows are each divided by their light
+        (:func:`rows_normalized`); computed once."""
+        if not self._rows:
+            self._rows["reference"] = reference_of(
+                rows_normalized(self.levels[0].plane, block_black_dn(info)),
+                rows_normalized(self.fine_level.plane, window_black_dn(info)),
+                self.bin_px, self.fine_origin, self.fine_bin_px, min_side_px)
+        return self._rows["reference"]
 
 
 def make_reference(pixels: np.ndarray, info: FrameInfo, params: AlignParameters) -> Reference:
@@ -546,15 +566,85 @@ def make_reference(pixels: np.ndarray, info: FrameInfo, params: AlignParameters)
     size = [_round_down(min(params.fine_window_px * fine_bin, n - margin), fine_bin) for n in pixels.shape]
     origin = tuple(_round_down((n - s) // 2, fine_bin) for n, s in zip(pixels.shape, size))
     window = detection_plane(pixels[origin[0]:origin[0] + size[0], origin[1]:origin[1] + size[1]], info, fine_bin)
-    plane = block_plane(pixels, bin_px)
-    levels = [gradient_level(p, b) for p, b in pyramid(plane, bin_px, params.gradient_min_side_px)]
-    fine_level = gradient_level(window, fine_bin)
-    return Reference(bin_px, coarse_spectrum(plane), plane.shape, origin, fine_bin, plane_spectrum(window),
+    return reference_of(block_plane(pixels, bin_px), window, bin_px, origin, fine_bin, params.gradient_min_side_px)
+
+
+def reference_of(plane: np.ndarray, window: np.ndarray, bin_px: int, fine_origin: tuple[int, int], fine_bin_px: int,
+                 min_side_px: int) -> Reference:
+    """The :class:`Reference` of a block plane (``bin_px``) and a fine window (``fine_bin_px``, at ``fine_origin``)."""
+    levels = [gradient_level(p, b) for p, b in pyramid(plane, bin_px, min_side_px)]
+    fine_level = gradient_level(window, fine_bin_px)
+    return Reference(bin_px, coarse_spectrum(plane), plane.shape, fine_origin, fine_bin_px, plane_spectrum(window),
                      fine_level, levels, tuple(plane_spectrum(q) for q in quadrants(fine_level.plane)))
 
 
+# --- flicker bands: a gain per row, not a shift ------------------------------------------------------------
+
+def block_black_dn(info: FrameInfo) -> float:
+    """The black level of a :func:`block_plane` (the mean over the CFA positions), DN."""
+    return float(np.mean(info.black_level_dn))
+
+
+def window_black_dn(info: FrameInfo) -> float:
+    """The black level of a :func:`detection_plane` (the sum over the positions it uses), DN."""
+    return float(sum(info.black_level_dn[r][c] for r, c in detection_positions(info)))
+
+
+def rows_normalized(plane: np.ndarray, black_dn: float) -> np.ndarray:
+    """A detection plane with each row's light (above ``black_dn``) divided by its mean over the row, float64:
+    a gain per row (a rolling shutter's flicker bands) cancels; rows without light are left as they are.
+    Clipped highlights follow no gain: the bands stay in them (docs/method.md)."""
+    light = np.asarray(plane, dtype=np.float64) - black_dn
+    mean = light.mean(axis=1, keepdims=True)
+    return light / np.where(mean > 0, mean, 1.0)
+
+
+def affine_residual_variance(values: np.ndarray, regressor: np.ndarray, by_rows: bool) -> float:
+    """Residual variance (per value and degree of freedom) of ``values`` after least squares on
+    ``regressor`` and a constant — one fit for the whole plane, or one per row (``by_rows``) — fitted
+    again without the values beyond 4 robust σ of the first fit (clipped highlights follow no gain) and
+    taken over the values kept."""
+    axis = 1 if by_rows else None
+    keep = np.ones(values.shape, dtype=bool)
+    for _ in range(2):
+        w = keep.astype(np.float64)
+        n = np.maximum(w.sum(axis=axis, keepdims=True), 1.0)
+        x = regressor - (w * regressor).sum(axis=axis, keepdims=True) / n
+        y = values - (w * values).sum(axis=axis, keepdims=True) / n
+        sxx = (w * x * x).sum(axis=axis, keepdims=True)
+        residual = y - (w * x * y).sum(axis=axis, keepdims=True) / np.where(sxx > 0, sxx, 1.0) * x
+        scale = 1.4826 * float(np.median(np.abs(residual[keep])))
+        keep = np.abs(residual) <= 4.0 * scale
+    fitted = 2 * values.shape[0] if by_rows else 4  # gain and offset per row, or with the shift for the plane
+    return float(np.sum(residual[keep] ** 2)) / max(int(keep.sum()) - fitted, 1)
+
+
+def row_gain_explains(reference_plane: np.ndarray, plane: np.ndarray, shift_px: np.ndarray, bin_px: int,
+                      sigma: float) -> bool:
+    """True when ``plane`` differs from ``reference_plane`` (block planes, DN) by a gain and offset per row
+    rather than by the shift ``shift_px`` (full-resolution pixels): the per-row fit of the unshifted planes
+    leaves less residual variance (its noise scaled as resampling scales the shifted plane's) than the
+    shifted one's gain and offset by more than ``sigma`` standard errors (σ²·√(2/n) for n plane pixels;
+    :func:`affine_residual_variance`). False for a shift that is not finite."""
+    d = np.asarray(shift_px, dtype=np.float64) / bin_px
+    if not np.all(np.isfinite(d)):
+        return False
+    margin = int(math.ceil(float(np.abs(d).max()))) + 2
+    if min(plane.shape) - 2 * margin < 2:
+        return False
+    inner = np.s_[margin:plane.shape[0] - margin, margin:plane.shape[1] - margin]
+    reference = np.asarray(reference_plane[inner], dtype=np.float64)
+    moved = affine_residual_variance(resampled(np.asarray(plane, dtype=np.float64), d, margin), reference, False)
+    rows = affine_residual_variance(np.asarray(plane[inner], dtype=np.float64), reference, True)
+    # resampling averages the moving plane's noise (variance × Σw² per axis): the unshifted planes' noise
+    # (both planes' in full) is scaled alike before the comparison
+    shrink = math.prod(sum(w * w for w in cubic_weights(float(v) - math.floor(v))) for v in d)
+    rows *= (1.0 + shrink) / 2.0
+    return rows < moved - sigma * rows * math.sqrt(2.0 / reference.size)
+
+
 def correlation_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo, coarse_plane: np.ndarray,
-                      params: AlignParameters) -> tuple[np.ndarray, float, np.ndarray | None]:
+                      params: AlignParameters, rows: bool = False) -> tuple[np.ndarray, float, np.ndarray | None]:
     """The correlation estimate (full-resolution pixels), its match error and covariance (None if unknown).
 
     Coarse: cross-correlation of the whole binned planes. Fine: the reference's central window against
@@ -563,7 +653,8 @@ def correlation_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
     zero. Its variance per axis is the larger of the gradient method's evaluated there (:func:`gradient_fit`,
     no step; the independent-residual one: the correlation peak is not pulled by a moving object as least
     squares is) and the estimate's scatter over the window's quadrants (:func:`quadrant_spread`).
-    Falls back to the coarse shift when the displaced window leaves the frame.
+    Falls back to the coarse shift when the displaced window leaves the frame. ``rows``: the window's
+    rows are normalized (:func:`rows_normalized`), as the reference's and ``coarse_plane`` are.
     """
     coarse = correlation_peak(reference.spectrum, coarse_spectrum(coarse_plane), reference.coarse_shape)
     coarse = coarse * reference.bin_px
@@ -574,6 +665,8 @@ def correlation_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
     if np.any(top < 0) or np.any(top + size > np.asarray(pixels.shape)):
         return coarse, math.nan, None
     window = detection_plane(pixels[top[0]:top[0] + size[0], top[1]:top[1] + size[1]], info, step)
+    if rows:
+        window = rows_normalized(window, window_black_dn(info))
     fine, error = correlate(reference.fine_plane, window, params.upsample_factor)
     fit = gradient_fit(reference.fine_level, window, fine, 0)
     if fit is None:
@@ -603,7 +696,7 @@ def quadrant_spread(reference_plane: np.ndarray, moving_plane: np.ndarray, upsam
 
 
 def estimate_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
-                   params: AlignParameters = AlignParameters()) -> Shift:
+                   params: AlignParameters = AlignParameters(), rows: bool = False) -> Shift:
     """The displacement (full-resolution pixels) of this frame's content against the reference frame's,
     with its standard error.
 
@@ -613,10 +706,19 @@ def estimate_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
     under which the frames' detection planes differ less; the gradient one when the correlation's
     standard error is unknown. Both standard errors include ``params.shift_floor_px``.
     NaN standard errors: the scene told nothing about the shift.
+
+    Flicker bands: a significant or unknown shift that a gain per row explains better
+    (:func:`row_gain_explains`) is measured again with every plane's rows normalized (``rows``;
+    :func:`rows_normalized`); that estimate (marked ``row_gain``) is kept when it is known and not
+    significant: the frame did not move, its rows changed. Otherwise the first is kept (a smooth scene that
+    moved is close to a gain per row too, and normalized rows measure its shift worse); bands and motion
+    together are measured as motion.
     """
     plane = block_plane(pixels, reference.bin_px)
+    if rows:
+        plane = rows_normalized(plane, block_black_dn(info))
     planes = pyramid(plane, reference.bin_px, params.gradient_min_side_px)
-    correlated, error, correlated_cov = correlation_shift(reference, pixels, info, plane, params)
+    correlated, error, correlated_cov = correlation_shift(reference, pixels, info, plane, params, rows)
     gradient = gradient_shift(reference.levels, planes, params)
 
     def mismatch(d: np.ndarray, index: int) -> float:
@@ -637,7 +739,15 @@ def estimate_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
     else:
         (dy, dx), cov, method = correlated, cov_c, "correlation"
     se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    return Shift(float(dy), float(dx), error, float(se[0]), float(se[1]), method)
+    shift = Shift(float(dy), float(dx), error, float(se[0]), float(se[1]), method, rows)
+    if rows or (shift.known and not shift.significant(params.shift_significance_sigma)) or not row_gain_explains(
+            reference.levels[0].plane, planes[0][0], shift.as_array(), reference.bin_px, params.row_gain_sigma):
+        return shift
+    normalized = estimate_shift(reference.rows_normalized(info, params.gradient_min_side_px), pixels, info, params,
+                                rows=True)
+    if not normalized.known or normalized.significant(params.shift_significance_sigma):
+        return shift  # it moved (a smooth scene shifted is close to a gain per row too; rows normalized, worse)
+    return normalized
 
 
 def agree(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.ndarray, sigma: float) -> bool:

@@ -21,8 +21,10 @@ from ptc.accumulate.burst import (
     of_burst_size,
 )
 from ptc.accumulate.group import check_distinct_files, group_infos, single_group
+from ptc.accumulate.rowbands import RowRegression
 from ptc.align.shift import AlignParameters, FrameAlignment, ShiftMeter, apply_shifts, burst_crop, needs_second_read
 from ptc.astro.frametypes import sort_by_frame_type
+from ptc.characterize.assumed import exposure_assumptions
 from ptc.characterize.calsets import CalibrationSets, CalsetParameters, characterize_sets, merge_into
 from ptc.characterize.fileseries import ExposureSeries, characterize_file_series, is_exposure_series, refuse_mixed
 from ptc.characterize.handheld import Alignment, CorrectedMoments, assess
@@ -44,6 +46,7 @@ from ptc.estimate.fit import (
     derived_estimates,
     fit_channel,
 )
+from ptc.estimate.flicker import BurstRowBands, RowFlickerParameters, burst_row_bands
 from ptc.estimate.misfit import range_spread, widen_for_misfit, withhold_dependents
 from ptc.estimate.precision import PrecisionParameters, frames_needed, more_frames, read_frames
 from ptc.estimate.rowcol import band_finding
@@ -71,6 +74,7 @@ class Parameters:
     precision_planning : how many frames a precision target is planned to need.
     max_memory_bytes : a burst run whose estimated memory (:mod:`ptc.characterize.memory`) exceeds this, or
         what the process may use when less, is refused before decoding (None: the process's limits only).
+    row_flicker : the row-band (rolling-shutter flicker) test and correction (:mod:`ptc.estimate.flicker`).
     """
 
     binning: BinningParameters = field(default_factory=BinningParameters)
@@ -85,6 +89,7 @@ class Parameters:
     misfit_withhold_fraction: float = 1.0
     camera: CameraParameters = field(default_factory=CameraParameters)
     max_memory_bytes: int | None = None
+    row_flicker: RowFlickerParameters = field(default_factory=RowFlickerParameters)
 
 
 @dataclass(frozen=True)
@@ -291,7 +296,18 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
         needed = frames_needed(pixels, params.precision, params.precision_planning)
         exhausted = not read_frames(frames, accumulator, needed - 1)
         if meter is None or not needs_second_read(meter.record):
-            result = characterize_burst(accumulator.statistics(), params, alignment_record(meter), workspace)
+            try:
+                result = characterize_burst(accumulator.statistics(), params, alignment_record(meter), workspace)
+            except RowBandsFound as found:
+                if one_shot:
+                    raise
+                first = accumulator.statistics()
+                result, burst = debanded_pass(open_frames, first, found.bands, alignment_record(meter), params,
+                                              workspace, reread(on_reread, "removing row bands (pass 2)",
+                                                                first.n_frames))
+                if on_burst is not None:
+                    on_burst(burst)
+                return with_precision(result, params.precision, exhausted)
             while not exhausted and precision_short(result, params.precision):
                 achieved = relative_gain_error(result)
                 exhausted = not read_frames(frames, accumulator,
@@ -338,6 +354,27 @@ def aligned_pass(open_frames: Callable[[], Iterable[Frame]], info: FrameInfo, re
 def reread(on_reread: OnReread | None, label: str, n_frames: int) -> Callable[[Frame], None] | None:
     """The per-frame callback of a pass that reads the frames again (None without ``on_reread``)."""
     return None if on_reread is None else on_reread(label, n_frames)
+
+
+def debanded_pass(open_frames: Callable[[], Iterable[Frame]], burst: BurstStatistics, bands: BurstRowBands,
+                  record: list[FrameAlignment] | None, params: Parameters = Parameters(),
+                  workspace: BufferPool | None = None, on_frame: Callable[[Frame], None] | None = None
+                  ) -> tuple[FitResult, BurstStatistics]:
+    """Pass 2 of a static burst with row bands: its frames again (those pass 1 accepted), each pixel's values
+    regressed on its row's mean (:mod:`ptc.accumulate.rowbands`), characterized (``on_frame``: progress).
+    Returns the result (before the precision record) and the burst's statistics with the regressed moments."""
+    accepted = set(burst.paths)
+    regression = RowRegression(burst.info.period[1])
+    for frame in open_frames():
+        if frame.info.path in accepted:
+            regression.add(frame)
+            if on_frame is not None:
+                on_frame(frame)
+    debanded = replace(burst, moments=regression.moments(burst.info.black_frame()), paths=regression.paths)
+    result = characterize_burst(debanded, params, record, workspace, bands=bands)
+    result.inputs["n_frames"] = regression.n_frames
+    result.stages["ran"].append("row_band_regression")
+    return result, debanded
 
 
 def inconsistent_paths(result: FitResult) -> set[str]:
@@ -391,12 +428,14 @@ def with_precision(result: FitResult, target: float | None, exhausted: bool) -> 
 
 def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters(),
                        record: list[FrameAlignment] | None = None, workspace: BufferPool | None = None,
-                       second_read: bool = False) -> FitResult:
+                       second_read: bool = False, bands: BurstRowBands | None = None) -> FitResult:
     """Estimate photon-transfer points per channel, fit them, and assemble the result.
 
     ``record`` is what alignment measured per frame (None when alignment was off); ``workspace`` lends
     the estimate its buffers; ``second_read``: ``burst`` comes from pass 2 (aligned views).
     A burst that moved and cannot be fitted after alignment is refused naming the motion.
+    A static burst with row bands (rolling-shutter flicker) raises :class:`RowBandsFound` (when they are
+    to be corrected) unless ``bands`` says they were: ``burst`` then holds the regressed moments.
     """
     if burst.n_frames < 2:
         raise InputError(burst.paths[0], "only 1 frame: a burst needs at least 2 frames of the same scene")
@@ -405,14 +444,22 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     fit_params = replace(params.fit, fixed_pattern_term=True) if moved else params.fit
     camera = analyse_camera(burst, params.camera)
     corrected = replace(burst, moments=CorrectedMoments(burst.moments, alignment.extra_variance_dn2)) if moved else burst
-    points = adjust_points(channel_points(corrected, params.binning, params.correct_drift, params.threads,
-                                          drop=alignment.drop if moved else None, workspace=workspace),
+    removed = bands is not None
+    if not removed and not moved:  # an aligned burst's rows move: not tested
+        bands = burst_row_bands(burst, params.row_flicker)
+        if bands is not None and bands.detected and not camera.bands and params.row_flicker.correct:
+            raise RowBandsFound(bands)
+    points = adjust_points(channel_points(corrected, params.binning, params.correct_drift and not removed,
+                                          params.threads, drop=alignment.drop if moved else None,
+                                          workspace=workspace),
                            camera, burst.info)
     try:
         channels, unfit = fit_channels(points, fit_params)
     except FitError as err:
         if moved:
             raise FitError(f"{alignment.motion_text()}; after alignment and masking: {err}") from err
+        if removed:
+            raise FitError(f"{bands.text()}, removed per row band; {err}") from err
         raise
     fitted = [p for p in points if p.name in {c.name for c in channels}]
     theta, cov, flags = combine_fits([c.fit for c in channels], params.fit.misfit_sigma)
@@ -434,17 +481,49 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     inputs["findings"] = [f.to_dict() for f in camera_figures(burst, camera, summary, channels, params)]
     if alignment is not None:
         inputs["alignment"] = alignment.describe(params.align)
-    inputs["assumptions"] = assumptions(burst.info)
+    inputs["assumptions"] = assumptions(burst.info) + exposure_assumptions([burst.info])
     if misfit is not None:
         withhold_dependents(summary, misfit)  # figures the camera findings built on a withheld gain
         inputs["misfit"] = misfit
     flag_assumptions(summary, inputs["assumptions"], moved)
+    if bands is not None:
+        record_row_bands(summary, channels, inputs, bands, removed)
     if moved:
         inputs["alignment"]["fixed_pattern"] = fixed_pattern_term([c.fit for c in channels], alignment.kappa)
     stages = stages_record(burst, params, alignment)
     stages["skipped"] += [{"stage": f"fit:{name}", "reason": reason} for name, reason in unfit]
+    if bands is not None:
+        stages["ran"].append("row_flicker")
     return FitResult(summary=summary, channels=channels, inputs=inputs, parameters=asdict(params),
                      stages=stages, ptc_version=__version__)
+
+
+class RowBandsFound(FitError):
+    """A static burst carries row bands (rolling-shutter flicker): read it again with them projected out
+    (:func:`debanded_pass`); a burst that cannot be read twice is refused with this message."""
+
+    def __init__(self, bands: BurstRowBands):
+        super().__init__(f"{bands.text()}, not motion: removing them needs a second read of the frames "
+                         f"(a sequence or files), or give flat frames with --flat and --bias")
+        self.bands = bands
+
+
+#: Figures the row bands touch (flag ``row_flicker``): the fit's, and the row noise, since what the probe
+#: measures as row-to-row variance holds the bands.
+ROW_FLICKER_KEYS = ("gain_e_per_dn", "read_noise_e", "read_noise_dn", "noise_floor_e", "row_noise_e")
+
+
+def record_row_bands(summary: dict[str, Estimate], channels: list, inputs: dict, bands: BurstRowBands,
+                     removed: bool) -> None:
+    """Record the burst's row-band test (``inputs.row_flicker``, ``corrected``: ``removed``) and, when bands
+    were found, flag ``row_flicker`` on the figures they touch (:data:`ROW_FLICKER_KEYS`)."""
+    inputs["row_flicker"] = bands.record(removed)
+    if not bands.detected:
+        return
+    for table in [summary] + [c.estimates for c in channels]:
+        for key in ROW_FLICKER_KEYS:
+            if key in table:
+                table[key].flags.append("row_flicker")
 
 
 def assess_or_refuse(burst: BurstStatistics, record: list[FrameAlignment], align: AlignParameters,

@@ -16,6 +16,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from ptc.accumulate.group import GROUP_FIELDS, Group, check_distinct_files, group_infos
+from ptc.characterize.assumed import exposure_assumptions
 from ptc.characterize.series import Planes, SeriesParameters, SeriesStep, characterize_steps
 from ptc.core.cfa import mean_channel_black_dn
 from ptc.core.errors import InputError
@@ -120,6 +121,7 @@ def characterize_file_series(flats: list[str], darks: list[str] = (), bias: list
                    "darks": darks_from},
         "groups": [{"kind": kind, "exposure_s": g.infos[0].exposure_s, "n_frames": len(g.infos),
                     "files": [i.path for i in g.infos]} for kind, groups in sets.items() for g in groups],
+        "assumptions": exposure_assumptions(i for groups in sets.values() for g in groups for i in g.infos),
     }
     try:
         return characterize_steps(steps, float(info.white_level_dn), params, inputs, planes,

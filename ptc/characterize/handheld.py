@@ -114,7 +114,7 @@ class Alignment:
                         "whole_period_shift_px": list(r.integer_shift), "used": r.used, "measured": r.measured,
                         "dy_stderr_px": finite_or_none(r.shift.dy_stderr),
                         "dx_stderr_px": finite_or_none(r.shift.dx_stderr),
-                        "method": r.shift.method, "significant": r.significant}
+                        "method": r.shift.method, "significant": r.significant, "row_gain": r.shift.row_gain}
                        for r in self.record],
         }
 

@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ptc.accumulate.moments import moments_for
+from ptc.characterize.assumed import descriptor_lines
 from ptc.core.errors import InputError
 from ptc.core.quantities import DSNU_SPLIT_KEYS, PRNU_SPLIT_KEYS
 from ptc.core.quantization import (
@@ -1058,6 +1059,7 @@ def characterize_series(dataset, params: SeriesParameters = SeriesParameters(), 
         "bits_per_sample": dataset.bits, "white_level_dn": dataset.white_dn,
         "descriptor": {"path": dataset.path, "version": dataset.version, "n_steps": len(dataset.steps),
                        "exposure_unit": dataset.exposure_unit, "exposure_unit_reason": dataset.exposure_unit_reason},
+        "assumptions": descriptor_lines(dataset.exposure_unit, dataset.exposure_unit_reason),
     }
     try:
         return characterize_steps(steps, dataset.white_dn, params, inputs, threads=threads)

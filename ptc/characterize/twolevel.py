@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ptc.characterize.assumed import exposure_assumptions
 from ptc.characterize.calsets import Reduced
 from ptc.characterize.series import Planes, channel_statistics
 from ptc.core.results import AffineFit, ChannelResult, Estimate, FitResult, TransferPoint, estimate
@@ -303,4 +304,5 @@ def describe_sets(info, groups: list[Reduced]) -> dict:
             "illumination": {"drift_percent": Estimate(math.nan, math.nan, "%").to_dict(), "frame_factors": [],
                              "reference_pixels": 0},
             "nonfinite_values": 0, "notes": sorted({note for r in groups for i in r.group.infos for note in i.notes
-                                                    if note.startswith("exposure")})}
+                                                    if note.startswith("exposure")}),
+            "assumptions": exposure_assumptions(i for r in groups for i in r.group.infos)}

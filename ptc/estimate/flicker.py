@@ -33,6 +33,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ptc.accumulate.burst import BurstStatistics
+from ptc.accumulate.probe import LINE_SEGMENTS
+from ptc.core.cfa import channel_positions
+
 
 @dataclass(frozen=True)
 class RowFlickerParameters:
@@ -41,10 +45,14 @@ class RowFlickerParameters:
     detect_sigma : row bands are detected (and corrected) when the row means' variance exceeds what
         pixel noise explains by this many standard errors.
     correct : remove the row-band variance when detected (False: only report it).
+    burst_lag_rows : a burst's test takes the covariance of rows this many plane rows apart
+        (:func:`assess_burst_rows`): beyond the reach of a camera's noise filter (which correlates
+        neighbouring rows), within a band (the shared ZWO flats keep 85 % of the variance at lag 3).
     """
 
     detect_sigma: float = 5.0
     correct: bool = True
+    burst_lag_rows: int = 4
 
 
 @dataclass(frozen=True)
@@ -130,3 +138,106 @@ def drift_free_variance(pooled_dn2: float, rows: np.ndarray, width: int, n_pixel
     else:
         variance = (pooled_dn2 - frame_var) * n_pixels / (n_pixels - 1)
     return variance, max(frame_var - variance / n_pixels, 0.0)
+
+
+# --- the burst path: row bands from the probe's per-frame row sums -------------------------------------------
+#
+# Detection must not take a sensor's row noise (an offset per row, independent from row to row) for flicker:
+# it uses the covariance of the relative deviations of rows a few rows apart, with each frame's global factor
+# and vertical jitter removed (:func:`relative_deviations`, :func:`assess_burst_rows`). Pixel noise, white
+# row noise and a noise filter's small kernel have none; flicker bands, which span many rows, keep most of
+# their variance there.
+#
+# A static burst with bands is read again with each pixel regressed on its row's mean
+# (:mod:`ptc.accumulate.rowbands`): subtracting signal²·Var(row factor) from the variance instead leaves each
+# pixel's cross term 2·signal·cov(row factor, its noise), whose scatter (several times the shot variance
+# under strong bands) the bins' one-sided outlier rejection turned into a bias (a gain 2–9 % high).
+
+
+def relative_deviations(rows: np.ndarray, black_dn: float) -> np.ndarray:
+    """(frames, rows) light of each frame's row relative to that row's mean over the frames, less 1, each
+    frame's mean over the rows (its global factor) and its least-squares multiple of the rows' log-light
+    gradient (a vertical sub-pixel jitter of the scene moves a row by that much) removed; rows without
+    light left out (columns dropped)."""
+    light = rows - black_dn
+    mean = light.mean(axis=0)
+    lit = mean > 0
+    e = light[:, lit] / mean[lit] - 1.0
+    e = e - e.mean(axis=1, keepdims=True)
+    if e.shape[1] < 3:
+        return e
+    slope = np.gradient(np.log(mean[lit]))
+    slope -= slope.mean()
+    norm = float(slope @ slope)
+    return e - np.outer(e @ slope / norm, slope) if norm > 0 else e
+
+
+def assess_burst_rows(planes: list[np.ndarray], blacks: list[float], params: RowFlickerParameters) -> RowBands:
+    """The burst's row-band test for one channel: ``planes`` are its CFA positions' (frames, plane rows)
+    row means (DN), ``blacks`` their black levels. The statistic is the mean over pairs of plane rows
+    ``params.burst_lag_rows`` apart of the sample covariance over frames of their relative deviations
+    (:func:`relative_deviations`), in units of its standard error (the spread of the per-row covariances /
+    √rows; under no bands they are uncorrelated with mean 0);
+    ``amplitude_percent`` is its square root (the bands' rms, %)."""
+    products, ratios = [], []
+    for rows, black in zip(planes, blacks):
+        e = relative_deviations(rows, black)
+        lag = params.burst_lag_rows
+        if e.shape[0] < 3 or e.shape[1] < lag + 2:
+            continue
+        products.append(np.sum(e[:, :-lag] * e[:, lag:], axis=0) / (e.shape[0] - 1))
+        light = rows - black
+        mean = light.mean(axis=0)
+        ratios.append((light / np.where(mean > 0, mean, np.nan))[:, mean > 0])
+    if not products:
+        return RowBands(0.0, 0.0, math.nan, math.nan, False)
+    p = np.concatenate(products)
+    se = float(np.std(p, ddof=1)) / math.sqrt(p.size) if p.size > 1 else math.inf
+    mean = float(np.mean(p))
+    z = mean / se if se > 0 else 0.0
+    every = np.concatenate([r.ravel() for r in ratios])
+    return RowBands(float(z), 100.0 * math.sqrt(max(mean, 0.0)), float(np.min(every)), float(np.max(every)),
+                    bool(z > params.detect_sigma))
+
+
+@dataclass(frozen=True)
+class BurstRowBands:
+    """The row-band test of a burst: per channel its :class:`RowBands`; ``n_frames``: frames whose row
+    sums the probe kept (the first ones)."""
+
+    names: list[str]
+    bands: list[RowBands]
+    n_frames: int
+
+    @property
+    def detected(self) -> bool:
+        return any(b.detected for b in self.bands)
+
+    def record(self, corrected: bool) -> dict:
+        """The ``inputs.row_flicker`` section (the same keys as the flat sets')."""
+        return {"detected": self.detected, "corrected": corrected, "frames": self.n_frames,
+                "steps": [{"label": "burst", "channel": n, **b.to_dict()} for n, b in zip(self.names, self.bands)]}
+
+    def text(self) -> str:
+        """One line naming what was found (for messages)."""
+        found = [b for b in self.bands if b.detected]
+        return (f"row bands varying from frame to frame (rolling-shutter flicker) in {len(found)} of {len(self.bands)} "
+                f"channels (row-wise frame ratios {min(b.ratio_min for b in found):.3f}–"
+                f"{max(b.ratio_max for b in found):.3f})")
+
+
+def burst_row_bands(burst: BurstStatistics, params: RowFlickerParameters) -> BurstRowBands | None:
+    """The row-band test of a burst from its probe's whole-row sums (None when the probe kept fewer than 3
+    frames' rows, or none was taken)."""
+    probe = burst.probe
+    if probe is None or probe.row_sums.ndim != 3 or probe.row_sums.shape[0] < 3:
+        return None
+    info = burst.info
+    cols = info.period[1]
+    width = probe.segment_pixels[0] * LINE_SEGMENTS
+    bands = []
+    for positions in channel_positions(info):
+        planes = [probe.row_sums[:, r * cols + c, :].astype(np.float64) / width for r, c in positions]
+        blacks = [float(info.black_level_dn[r][c]) for r, c in positions]
+        bands.append(assess_burst_rows(planes, blacks, params))
+    return BurstRowBands(list(info.channel_names), bands, int(probe.row_sums.shape[0]))

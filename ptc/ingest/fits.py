@@ -256,8 +256,8 @@ def header_exposure(header) -> tuple[float | None, tuple[str, ...]]:
 
     The keywords are tried in :data:`KEYWORDS` order, each in its unit (:data:`EXPOSURE_SCALE_S`; the
     rest in seconds). A card written with a decimal comma (not FITS) is passed over when a later keyword
-    holds a valid number, and read with the comma as decimal point only when none does; either way the
-    note names the keyword used and the one passed over.
+    holds a valid number, and read with the comma as decimal point only when none does. The note always
+    names the keyword used and its unit (and any passed over): results state it (``inputs.assumptions``).
     """
     keys = KEYWORDS["exposure_s"]
     commas = [k for k in keys if isinstance(header.get(k), CommaDecimal)]
@@ -267,8 +267,6 @@ def header_exposure(header) -> tuple[float | None, tuple[str, ...]]:
         if number is None:
             continue
         number *= EXPOSURE_SCALE_S.get(keyword, 1.0)
-        if not commas and keyword == keys[0]:
-            return number, ()
         unit = {"EXPOINUS": " (µs)", "EXPOINMS": " (ms)"}.get(keyword, " (s)")
         passed = "; ".join(f"{k} = {header[k]!s} has a decimal comma (not FITS)" for k in commas)
         return number, (f"exposure {number:g} s from {keyword}{unit}" + (f": {passed}" if passed else ""),)
