@@ -142,3 +142,55 @@ def test_flats_given_as_files_with_biases_fall_back_to_the_two_level_gain(tmp_pa
     gain = data["summary"]["gain_e_per_dn"]
     assert abs(z(gain, SENSOR.gain_e_per_dn)) < 4 and "two_level" in gain["flags"]
     assert "no signal range for a photon-transfer curve" in data["inputs"]["method"]["burst"]
+
+
+def scaled_set(folder, kind, profile, n, seed, light_e=0.0, factor=0.9):
+    """``n`` DNG frames whose R and B channels the camera scaled by ``factor`` (< 1: a white balance
+    applied to the raw) before writing: value → round(black + factor·(value − black))."""
+    pattern = sensor_pattern(profile, 0)
+    shape = (profile.height, profile.width)
+    info = frame_info(profile, kind, 0)
+    black = info.black_frame()
+    scaled = np.zeros(shape, dtype=bool)
+    for r, row in enumerate(info.cfa_channels):
+        for c, channel in enumerate(row):
+            scaled[r::2, c::2] = info.channel_names[channel] in ("R", "B")
+    paths = []
+    for i in range(n):
+        pixels = capture(profile, np.full(shape, light_e) * (1.0 + pattern.prnu), stream_rng(seed, 2, i))
+        pixels = np.where(scaled, np.floor(black + factor * (pixels - black) + 0.5), pixels).astype(np.uint16)
+        path = folder / f"{kind}-scaled-{i:02d}.dng"
+        write_dng(path, pixels, frame_info(profile, kind, i))
+        paths.append(str(path))
+    return paths
+
+
+def test_channels_scaled_in_the_camera_are_named_with_their_gains_before_the_scaling(tmp_path):
+    """The ZWO ASI120MC-S's channels disagree (R 0.248, G 0.223, B 0.251 e-/DN) because R and B were
+    scaled by ≈0.906 in the camera (issue 12): the scaling is found in the code histogram and the gains
+    before it agree."""
+    flats = scaled_set(tmp_path, "flat", replace(SENSOR, exposure_s=0.01), 8, 40, LIGHT_E)
+    bias = scaled_set(tmp_path, "bias", replace(SENSOR, exposure_s=1e-4), 8, 41)
+    data = run_fit("--flat", *flats, "--bias", *bias)
+    gains = {c["name"]: c["gain_e_per_dn"]["value"] for c in data["channels"]}
+    assert gains["R"] / gains["Gr"] == pytest.approx(1 / 0.9, rel=0.02)
+    scaling = data["inputs"]["channel_scaling"]
+    assert scaling["digital_gain"]["R"] == pytest.approx(0.9, abs=0.01) and scaling["digital_gain"]["Gr"] is None
+    for name, value in scaling["gain_e_per_dn_unscaled"].items():
+        assert value == pytest.approx(SENSOR.gain_e_per_dn, rel=0.02), name
+    assert data["inputs"]["method"]["channel_scaling"].startswith("R ×0.") and "B ×0." in data["inputs"]["method"]["channel_scaling"]
+    plain = run_fit("--flat", *write_set(tmp_path, "flat", replace(SENSOR, exposure_s=0.01), 4, 42, LIGHT_E),
+                    "--bias", *bias[:4])
+    assert "channel_scaling" not in plain["inputs"]
+
+
+@pytest.mark.shared_data
+def test_zwo_red_and_blue_are_scaled_in_the_camera():
+    flats = sorted(str(p) for p in ZWO.glob("Flat_*.fit"))
+    data = run_fit("--flat", *flats, "--bias", *sorted(str(p) for p in ZWO.glob("Bias_*.fit")))
+    scaling = data["inputs"]["channel_scaling"]
+    assert scaling["digital_gain"]["R"] == pytest.approx(0.906, abs=0.005)
+    assert scaling["digital_gain"]["B"] == pytest.approx(0.906, abs=0.005)
+    assert scaling["digital_gain"]["Gr"] is None and scaling["digital_gain"]["Gb"] is None
+    unscaled = list(scaling["gain_e_per_dn_unscaled"].values())
+    assert max(unscaled) / min(unscaled) < 1.025  # R 0.2250, Gr 0.2227, Gb 0.2224, B 0.2273 (raw: 0.248/0.223/0.251)

@@ -29,6 +29,7 @@ from ptc.characterize.calsets import Reduced
 from ptc.characterize.series import Planes, channel_statistics
 from ptc.core.results import AffineFit, ChannelResult, Estimate, FitResult, TransferPoint, estimate
 from ptc.core.version import __version__
+from ptc.estimate.codes import doubled_code_gain
 from ptc.estimate.fit import (
     QUANTIZATION_VARIANCE_DN2,
     FitParameters,
@@ -248,6 +249,39 @@ def dark_figures(fit: AffineFit, span_dn: float, params: TwoLevelParameters, fla
     return out
 
 
+def channel_scaling(pixels: np.ndarray, planes: Planes) -> dict[str, float | None]:
+    """Per channel the digital gain below 1 its code histogram in one frame shows (None: none found;
+    :func:`ptc.estimate.codes.doubled_code_gain`; integer data only)."""
+    if pixels.dtype.kind not in "ui":
+        return {name: None for name in planes.names}
+    rows, cols = planes.period
+    found: dict[str, float | None] = {}
+    for name, positions in zip(planes.names, planes.positions):
+        counts = sum(np.bincount(pixels[r::rows, c::cols].ravel()) for r, c in positions)
+        found[name] = doubled_code_gain(np.asarray(counts))
+    return found
+
+
+def record_channel_scaling(result: FitResult, path: str, planes: Planes, overrides) -> None:
+    """When some channels of the first flat frame (``path``) were scaled by a digital gain below 1 in the
+    camera (a white balance applied to the raw: their e-/DN is 1/g times the others'), say so with each
+    channel's gain before that scaling (``inputs.channel_scaling``, a ``method`` line): it explains a
+    ``channels_disagree``."""
+    from ptc.ingest.burst import read_burst
+
+    frame = next(iter(read_burst([path], overrides)))
+    scaling = channel_scaling(frame.pixels, planes)
+    if not any(g is not None for g in scaling.values()):
+        return
+    gains = {c.name: c.estimates["gain_e_per_dn"].value for c in result.channels}
+    unscaled = {name: gains[name] * (g or 1.0) for name, g in scaling.items() if name in gains}
+    result.inputs["channel_scaling"] = {"file": path, "digital_gain": scaling, "gain_e_per_dn_unscaled": unscaled}
+    scaled = ", ".join(f"{name} ×{g:.3f}" for name, g in scaling.items() if g is not None)
+    result.inputs["method"]["channel_scaling"] = (
+        f"{scaled} in the camera (a digital gain below 1: doubly filled codes in {path}'s histogram), so those "
+        f"channels' e-/DN are higher; before it: " + ", ".join(f"{n} {v:.4f}" for n, v in unscaled.items()) + " e-/DN")
+
+
 def characterize_without_burst(darks: list[str], flats: list[str], bias: list[str], overrides=None,
                                calsets=None, params: TwoLevelParameters | None = None):
     """``ptc fit --flat F --bias B`` / ``--dark D --bias B`` without FILES (module doc): the gain from one
@@ -273,6 +307,7 @@ def characterize_without_burst(darks: list[str], flats: list[str], bias: list[st
                 raise InputError(flat.group.infos[0].path, "one flat level needs biases (--bias) or darks at its "
                                                             "exposure (--dark) for a two-level gain")
             result = janesick_result(flat, ref, planes, info.white_level_dn, params, inputs)
+            record_channel_scaling(result, flat.group.infos[0].path, planes, overrides or Overrides())
         elif len({r.group.exposure_s for r in dark_r}) >= 2:
             result = dark_transfer_result(dark_r, bias_one, planes, info.white_level_dn, params, inputs)
         else:

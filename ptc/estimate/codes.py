@@ -44,6 +44,10 @@ class CodeParameters:
     step_bands : level bands (evenly spaced in √level above the lowest dense code) of the step table.
     min_step : codes are missing (a digital gain, a lossy curve) only when some central band's mean step
         reaches this many lattice steps; below it the gaps are sparse sampling or filtering.
+    doubled_ratio : a dense code on the lattice holding more than this many times the local mean count
+        (over ``doubled_window`` lattice codes) is doubly filled (:func:`doubled_code_gain`) …
+    doubled_share : … and a digital gain below 1 is found when between these shares of the dense codes
+        are, and their median count is 1.7–2.3 times the others' (two input codes each).
     """
 
     pileup_ratio: float = 3.0
@@ -58,6 +62,9 @@ class CodeParameters:
     container_bits: int = 16
     step_bands: int = 32
     min_step: float = 1.2
+    doubled_ratio: float = 1.5
+    doubled_window: int = 15
+    doubled_share: tuple[float, float] = (0.02, 0.5)
 
 
 @dataclass
@@ -270,3 +277,35 @@ def quantization_excess_dn2(signal_dn: np.ndarray, black_dn: float, table: tuple
     levels, steps = table
     step = np.interp(np.asarray(signal_dn) + black_dn, levels, steps)
     return np.maximum(step * step / 12.0 - base_dn2, 0.0)
+
+
+def doubled_code_gain(counts: np.ndarray, params: CodeParameters = CodeParameters()) -> float | None:
+    """The digital gain g < 1 a histogram (index = code, file DN) shows, or None.
+
+    Scaling by g < 1 before rounding maps 1/g input codes onto each output code: a share p of the used
+    codes (on the lattice) receives two input codes and holds twice the others' count, so g = 1/(1 + p).
+    No code is missing (that is a gain above 1: :func:`code_usage`). Found when a share of the dense codes
+    within ``params.doubled_share`` holds more than ``doubled_ratio`` × the local mean and the median
+    ratio of those codes to the rest is 1.7–2.3 (a white-balance gain in the camera; the shared ZWO
+    ASI120MC-S flats: R and B 0.906, G none).
+    """
+    used = np.flatnonzero(counts)
+    if used.size < 3 * params.doubled_window:
+        return None
+    lattice, residue = lattice_of(counts, used, params)
+    first = used[0] + (residue - used[0]) % lattice
+    lattice_counts = counts[first:used[-1] + 1:lattice].astype(np.float64)
+    dense = dense_codes(lattice_counts, params.window_codes, params.dense_count)
+    values = lattice_counts[dense]
+    if values.size < 3 * params.doubled_window:
+        return None
+    local = np.convolve(values, np.ones(params.doubled_window) / params.doubled_window, mode="same")
+    inner = np.s_[params.doubled_window:-params.doubled_window]
+    ratio = (values / np.where(local > 0, local, 1.0))[inner]
+    doubled = ratio > params.doubled_ratio
+    share = float(np.mean(doubled))
+    if not params.doubled_share[0] <= share <= params.doubled_share[1] or doubled.all():
+        return None
+    if not 1.7 <= float(np.median(ratio[doubled]) / np.median(ratio[~doubled])) <= 2.3:
+        return None
+    return 1.0 / (1.0 + share)

@@ -254,7 +254,8 @@ def drift_text(drift: dict[str, Any], reference_pixels: int, unit: str) -> str:
 FLAG_MEANINGS = {
     "model_misfit": "the fit's χ²/dof is significantly above 1: the model does not describe the points within their "
                     "errors (nonlinearity, fixed pattern, clipping); standard errors were scaled by √(χ²/dof)",
-    "channels_disagree": "the CFA channels' fits differ beyond their errors: the summary's errors were scaled",
+    "channels_disagree": "the CFA channels' fits differ beyond their errors: the summary's errors were scaled "
+                         "(a camera's digital gain on some channels is named in the method lines)",
     "read_noise_clamped_at_zero": "the fitted intercept came out negative and was clamped: the read noise is not "
                                   "measured, only bounded",
     "quantization_limited": "the read noise is below the quantization step (0.5 DN): not a reliable analog read noise",
