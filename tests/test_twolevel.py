@@ -194,3 +194,31 @@ def test_zwo_red_and_blue_are_scaled_in_the_camera():
     assert scaling["digital_gain"]["Gr"] is None and scaling["digital_gain"]["Gb"] is None
     unscaled = list(scaling["gain_e_per_dn_unscaled"].values())
     assert max(unscaled) / min(unscaled) < 1.025  # R 0.2250, Gr 0.2227, Gb 0.2224, B 0.2273 (raw: 0.248/0.223/0.251)
+
+
+def test_a_set_frame_that_disagrees_in_a_row_band_is_named(tmp_path, bias):
+    """Issue 14's per-frame band check runs on --dark/--flat/--bias sets too (the ZWO darks: frames 1, 3, 5
+    of the 5–100 s groups lack dark signal in rows 780–960)."""
+    darks = []
+    for t in (10.0, 40.0):
+        darks += write_set(tmp_path, "dark", replace(SENSOR, exposure_s=t), 5, 60 + int(t), dark_rate=200.0)
+    odd = Path(darks[-3])  # one 40 s frame without dark signal in rows 100–140 (the black level there)
+    raw = rawpy_pixels(odd)
+    raw[100:140] = np.asarray(SENSOR.black_level_dn, dtype=np.uint16)[0][0]
+    write_dng(odd, raw, frame_info(replace(SENSOR, exposure_s=40.0), "dark", 2), force=True)
+    data = run_fit("--dark", *darks, "--bias", *bias)
+    found = [f for f in data["inputs"]["findings"] if f["code"] == "frame_inconsistent"]
+    assert len(found) == 1 and found[0]["evidence"]["bands"][0]["path"] == str(odd)
+    rows = found[0]["evidence"]["bands"][0]["rows"]
+    assert 96 <= rows[0] <= 104 and 136 <= rows[1] <= 144
+    assert "frame_bands" in data["stages"]["ran"]
+    text = CliRunner().invoke(main, ["fit", "--dark", *darks, "--bias", *bias, "-q"])
+    assert "disagree with dark 40 s" in text.output
+
+
+def rawpy_pixels(path):
+    """The raw values of a DNG written by the simulator (visible area)."""
+    import rawpy
+
+    with rawpy.imread(str(path)) as raw:
+        return raw.raw_image_visible.copy()

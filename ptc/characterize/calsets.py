@@ -66,6 +66,7 @@ from ptc.estimate.defects import DEAD, GOOD, HOT, DefectParameters, Defects, def
 from ptc.estimate.fit import misfit_scale, point_variance, propagate, weighted_line
 from ptc.estimate.nonuniformity import VarianceSplit, pooled, split_variance
 from ptc.estimate.pixel_maps import prnu_maps
+from ptc.estimate.rowcol import RowColumnParameters, band_finding, row_bands_of
 from ptc.ingest import Overrides, read_info
 
 #: The settings every group of every set must share (the exposure may differ, the temperature too).
@@ -86,6 +87,7 @@ class CalsetParameters:
     temperature_spread_c : frames whose temperatures lie within this span (°C) form one group.
     threads : frames decoded in parallel.
     series : bootstrap blocks and replicates, upper-limit and disagreement thresholds, misfit test.
+    bands : the per-frame row-band check of every group (``frame_inconsistent``, :mod:`ptc.estimate.rowcol`).
     """
 
     prnu_highpass_px: int | None = None
@@ -96,6 +98,7 @@ class CalsetParameters:
     temperature_spread_c: float = MAX_TEMPERATURE_SPREAD_C
     threads: int = 2
     series: SeriesParameters = field(default_factory=SeriesParameters)
+    bands: RowColumnParameters = field(default_factory=RowColumnParameters)
 
 
 @dataclass(frozen=True)
@@ -600,6 +603,7 @@ def characterize_groups(darks: list[FrameGroup], flats: list[FrameGroup], bias: 
         gain = gain(dark_r, flat_r, bias_r)
     record = _Record(info.channel_names)
     record.inputs["groups"] = [describe_group(r) for r in dark_r + flat_r + bias_r]
+    band_stage(record, dark_r + flat_r + bias_r, params.bands)
     clusters, main = main_cluster(dark_r, params.temperature_spread_c)
     bias_one = max(bias_r, key=lambda r: r.stats.n_frames) if bias_r else None
     flat_one = max(flat_r, key=lambda r: r.stats.n_frames) if flat_r else None
@@ -675,6 +679,25 @@ def black_stage(record: _Record, bias: Reduced | None, main: list[Reduced], keep
                {n: estimate("measured_black_level_dn", m, s, flags) for n, m, s in zip(names, means, se)})
     record.ran.append("black_level")
     record.inputs["black_level_from"] = source.group.label
+
+
+def band_stage(record: _Record, groups: list[Reduced], params: RowColumnParameters) -> None:
+    """The burst's per-frame row-band check (:func:`ptc.estimate.rowcol.row_bands_of`) on every group of 3
+    or more frames: a ``frame_inconsistent`` finding per group whose frames disagree in a row band (the
+    frames stay in: the finding names them)."""
+    for r in groups:
+        means = r.stats.row_means
+        if means is None or r.stats.n_frames < 3:
+            continue
+        rows, cols = r.group.infos[0].period
+        height = means.shape[1] // rows
+        whole_rows = np.stack([means[:, y:height * rows:rows, c] for y in range(rows) for c in range(cols)], axis=1)
+        bands = row_bands_of(whole_rows, (rows, cols), 1, [i.path for i in r.group.infos], params)
+        finding = band_finding(bands, left_out=False, within=r.group.label,
+                               kept="a set's frames are kept: remove the files named to leave them out")
+        if finding is not None:
+            record.findings.append(finding.to_dict())
+    record.ran.append("frame_bands")
 
 
 def read_noise_stage(record: _Record, bias: Reduced | None, main: list[Reduced], keep: np.ndarray, slices,

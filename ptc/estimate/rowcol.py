@@ -165,7 +165,14 @@ def inconsistent_bands(probe: ProbeRecord, paths: list[str], params: RowColumnPa
     deviation_sigma, band_mean_dn, others_mean_dn}], rows in frame coordinates, the band's mean raw level
     in that frame and in the frames not named (:func:`odd_frames`). Looks at the frames whose row sums the probe kept (the
     first ones, as many as one frame's memory holds)."""
-    whole_rows = probe.row_sums
+    return row_bands_of(probe.row_sums, probe.period, probe.segment_pixels[0] * probe.row_scatter.shape[2], paths,
+                        params)
+
+
+def row_bands_of(whole_rows: np.ndarray, period: tuple[int, int], row_pixels: int, paths: list[str],
+                 params: RowColumnParameters) -> list[dict]:
+    """:func:`inconsistent_bands` of (frames, CFA positions, plane rows) row sums of ``row_pixels`` pixels
+    each (row means: 1), of the frames ``paths`` in order."""
     n_frames = whole_rows.shape[0]
     if n_frames < 3:
         return []
@@ -188,14 +195,14 @@ def inconsistent_bands(probe: ProbeRecord, paths: list[str], params: RowColumnPa
     for start, stop in runs(flagged.any(axis=0)):
         if not params.band_rows <= stop - start <= params.max_band_share * whole_rows.shape[2]:
             continue  # too short to be a band, or most of the frame (motion, another exposure)
-        pixels = (stop - start) * whole_rows.shape[1] * probe.segment_pixels[0] * probe.row_scatter.shape[2]
+        pixels = (stop - start) * whole_rows.shape[1] * row_pixels
         level = whole_rows[:, :, start:stop].sum(axis=(1, 2)).astype(np.float64) / max(pixels, 1)
         odd = odd_frames(level, params.group_gap)
         if not odd or len(odd) > n_frames - 2:
             continue  # no two clear groups (a scene that moved), or too few frames would be left
         others = float(np.mean(np.delete(level, odd)))
         for f in odd:
-            bands.append({"frame": int(f), "path": paths[f], "rows": [start * probe.period[0], stop * probe.period[0]],
+            bands.append({"frame": int(f), "path": paths[f], "rows": [start * period[0], stop * period[0]],
                           "deviation_sigma": float(np.mean(z[f, start:stop])), "band_mean_dn": float(level[f]),
                           "others_mean_dn": others})
     return bands
@@ -224,12 +231,14 @@ def runs(flags: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
 
 
-def band_finding(bands: list[dict], left_out: bool) -> Finding | None:
-    """``frame_inconsistent`` naming the frames and rows, and whether they were left out."""
+def band_finding(bands: list[dict], left_out: bool, within: str = "the burst",
+                 kept: str = "the frames cannot be read again") -> Finding | None:
+    """``frame_inconsistent`` naming the frames and rows (disagreeing with ``within``), and whether they
+    were left out (if not, why: ``kept``)."""
     if not bands:
         return None
     names = "; ".join(f"{b['path']} rows {b['rows'][0]}–{b['rows'][1]}" for b in bands)
-    action = "left out" if left_out else "NOT left out (the frames cannot be read again)"
-    return Finding("frame_inconsistent", f"{len({b['frame'] for b in bands})} frame(s) disagree with the burst in a "
+    action = "left out" if left_out else f"NOT left out ({kept})"
+    return Finding("frame_inconsistent", f"{len({b['frame'] for b in bands})} frame(s) disagree with {within} in a "
                                          f"row band ({names}): {action}",
                    {"bands": bands, "left_out": left_out})
