@@ -100,3 +100,16 @@ def test_zwo_flats_as_a_burst_name_the_flicker_never_motion():
     assert abs(gain["value"] - 0.2367) < 3 * gain["stderr"] and "row_flicker" in gain["flags"]
     assert "rolling-shutter flicker" in data["inputs"]["method"]["burst"] \
         and "scene moved" not in data["inputs"]["method"]["burst"]
+
+
+def test_the_table_names_the_bands_and_their_removal(tmp_path):
+    from ptc.simulate import write_dng
+
+    paths = []
+    for i, frame in enumerate(banded_burst(8, 4, 0.05)):
+        paths.append(str(tmp_path / f"banded-{i:02d}.dng"))
+        write_dng(paths[-1], frame.pixels, frame.info)
+    run = CliRunner().invoke(main, ["fit", *paths, "-q"])
+    assert run.exit_code == 0, run.output
+    assert "row_flicker: row bands varying from frame to frame" in run.output
+    assert "removed per row band before the variance" in run.output and "scene moved" not in run.output
