@@ -19,7 +19,7 @@ from ptc.core.quantities import QUANTITIES, SUMMARY_KEYS
 from ptc.core.results import Estimate
 from ptc.report import plots
 from ptc.report.html import BUDGET_STEM, INDEX, render_html, write_report
-from ptc.report.text import format_value
+from ptc.report.text import format_value, whole
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
 
@@ -200,3 +200,8 @@ def test_cli_bad_input_is_one_line_and_exit_code_2(tmp_path, content, message):
 def test_cli_refuses_a_file_as_the_output_folder(result_file, tmp_path):
     run = _run(result_file, "-o", result_file)
     assert run.exit_code == 2 and "is a file" in run.stderr
+
+
+def test_fit_range_has_no_negative_zero():
+    """A bin just below black (−0.3 DN) printed as "-0…14858" in the channel table."""
+    assert [whole(v) for v in (-0.3, -0.0, 0.4, 14858.2, -3.6)] == ["0", "0", "0", "14858", "-4"]

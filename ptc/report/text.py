@@ -43,8 +43,14 @@ def channel_table(result: FitResult) -> str:
         lo, hi = c.fit.signal_range_dn
         rows.append((c.name, format_value(c.estimates["gain_e_per_dn"]), format_value(c.estimates["read_noise_e"]),
                      format_value(c.estimates["read_noise_dn"]), f"{c.black_level_dn:g}", f"{c.clip_level_dn:g}",
-                     f"{lo:.0f}…{hi:.0f}", f"{c.fit.chi2:.0f}/{c.fit.dof}"))
+                     f"{whole(lo)}…{whole(hi)}", f"{c.fit.chi2:.0f}/{c.fit.dof}"))
     return align_rows(rows)
+
+
+def whole(value: float) -> str:
+    """``value`` rounded to a whole number, without the ``-0`` of a small negative (a bin just below black)."""
+    text = f"{value:.0f}"
+    return "0" if text == "-0" else text
 
 
 def inputs_line(result: FitResult) -> str:
