@@ -130,6 +130,38 @@ def test_no_noise_filtered_false_alarm_on_clean_bursts(name, size, n_frames):
     assert "noise_filtered" not in _codes(result)
 
 
+def test_no_noise_filtered_false_alarm_on_a_small_frame_with_prnu():
+    """96×96 px, 1 % PRNU, 16 frames, seed 1: flagged at 7.9 σ (excess 0.030 ± 0.0038) while the excess
+    spreads 3.2× its analytic error over seeds on frames of few blocks; the error now comes from the blocks'
+    pooled spread."""
+    result, _ = _run("phone-base", n_frames=16, size=(96, 96), seed=1)
+    assert "noise_filtered" not in _codes(result)
+    assert "not_sensor_figure" not in result.summary["gain_e_per_dn"].flags
+
+
+def test_filtered_noise_error_matches_its_spread_over_seeds_on_small_frames():
+    from ptc.accumulate.burst import BurstAccumulator
+    from ptc.estimate.correlation import neighbour_correlation
+
+    profile = resized(load_profile("phone-base"), 96, 96)
+    values, errors = [], []
+    for seed in range(24):
+        burst, _ = simulate_burst(profile, "ramp", 16, seed)
+        accumulator = BurstAccumulator()
+        for i in range(16):
+            accumulator.add(burst[i])
+        correlation = neighbour_correlation(accumulator.statistics().probe)
+        values.append(correlation.combined)
+        errors.append(correlation.combined_stderr)
+    ratio = np.std(values, ddof=1) / np.sqrt(np.mean(np.square(errors)))
+    assert 0.6 < ratio < 1.5, ratio  # was 3.2: a 6 σ threshold then stood at ~2 σ of the real spread
+
+
+def test_raw_noise_reduction_is_named_on_a_small_frame():
+    result, _ = _run("phone-base", Firmware(raw_nr=0.3), n_frames=16, size=(96, 96), seed=1)
+    assert "noise_filtered" in _codes(result)
+
+
 def test_no_noise_filtered_false_alarm_with_drift():
     profile = resized(load_profile("fullframe-base"), 128, 96)
     burst, _ = simulate_burst(profile, "ramp", 64, 3, drift=0.01)

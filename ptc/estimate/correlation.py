@@ -9,8 +9,9 @@ transfer method reads as a higher gain. From the pair-difference products of
 
 ρ(lag) the correlation at a lag of same-colour pixels (per sampled block; the median over blocks). Variance common to many neighbours (row or
 column offsets, illumination drift over a smooth scene) correlates the far lag as much as lag 1 and
-cancels; a small-kernel filter correlates lag 1 only. For independent noise the excess is 0 with a
-standard error of about 1/√(products) — the threshold (``min_excess`` and ``z``, both met) was
+cancels; a small-kernel filter correlates lag 1 only. For independent noise the excess is 0; its standard
+error comes from the spread over the sampled blocks (at least the analytic 1/√products, which alone is
+too small: :func:`pooled_median_stderr`) — the threshold (``min_excess`` and ``z``, both met) was
 calibrated on clean simulated bursts (docs/camera-raws.md).
 """
 
@@ -71,11 +72,36 @@ def neighbour_correlation(probe: ProbeRecord) -> NeighbourCorrelation | None:
     weight = {"row_1": 1.0, "column_1": 1.0, "row_2": c * c, "column_2": c * c,
               "row_far": (1 - c) ** 2, "column_far": (1 - c) ** 2}
     analytic = 0.5 * np.sqrt(sum(w / counts[..., LAGS.index(k)].sum(axis=0) for k, w in weight.items()))
-    spread = 1.2533 * np.std(block, axis=0, ddof=1) / math.sqrt(n_blocks) if n_blocks >= 8 else analytic
+    if n_blocks >= MIN_BLOCKS_OWN_SPREAD:
+        spread = MEDIAN_SE_FACTOR * np.std(block, axis=0, ddof=1) / math.sqrt(n_blocks)
+    else:
+        spread = np.full(block.shape[1], pooled_median_stderr(block))
     stderr = np.maximum(spread, analytic)
     combined = float(np.mean(excess))
     return NeighbourCorrelation(excess.tolist(), stderr.tolist(), combined,
                                 float(math.sqrt(np.mean(stderr ** 2) / len(stderr))))
+
+
+#: Blocks a CFA position needs for the standard error from its own blocks' spread.
+MIN_BLOCKS_OWN_SPREAD = 8
+#: Standard error of a median of n normal values over σ/√n, large n (√(π/2)).
+MEDIAN_SE_FACTOR = 1.2533
+
+
+def pooled_median_stderr(block: np.ndarray) -> float:
+    """Standard error of a position's median over its few blocks (fewer than :data:`MIN_BLOCKS_OWN_SPREAD`:
+    a frame under ~256 rows), from the spread of every block of every position about its position's mean
+    (one block: the spread across positions). The analytic 1/√products alone is several times too small
+    there: every difference shares the first frame, and the noise varies from pixel to pixel (dark shot
+    noise over DSNU), so the products are far fewer independent ones than their count (96×96 px, 16
+    frames: the excess spread 3.2× its analytic error over 30 seeds; a clean burst was flagged at 7.9 σ)."""
+    n_blocks, n_positions = block.shape
+    if n_blocks >= 2:
+        residual = block - block.mean(axis=0)
+        sd = math.sqrt(float(np.sum(residual ** 2)) / (n_blocks * n_positions - n_positions))
+    else:
+        sd = float(np.std(block[0], ddof=1)) if n_positions > 1 else 0.0
+    return (MEDIAN_SE_FACTOR if n_blocks >= 3 else 1.0) * sd / math.sqrt(n_blocks)
 
 
 def local_excess(rho_1: np.ndarray, rho_2: np.ndarray, rho_far: np.ndarray) -> np.ndarray:
