@@ -73,6 +73,58 @@ def test_compiled_line_sums_equal_numpy_bit_for_bit(dtype, shape, period):
         np.testing.assert_array_equal(ours, theirs)
 
 
+def test_long_segments_take_the_numpy_path():
+    pixels = np.full((2, (probe.MAX_SEGMENT_PIXELS + 1) * probe.LINE_SEGMENTS), 65535, dtype=np.uint16)
+    pixels[1, ::3] = 7
+    assert kernels.compiled_line_sums(pixels) is not None  # loaded, but a segment's uint32 sum could wrap
+    for ours, theirs in zip(probe.line_sums(pixels, (1, 1)), probe.numpy_line_sums(pixels, (1, 1))):
+        np.testing.assert_array_equal(ours, theirs)
+    assert probe.line_sums(pixels, (1, 1))[0][0, 0, 0] == 65535 * (probe.MAX_SEGMENT_PIXELS + 1)
+
+
+def numpy_code_counts(sample: np.ndarray, period: tuple[int, int]) -> list[np.ndarray]:
+    """The probe's histograms by ``np.bincount`` per CFA position (the compiled counts' twin)."""
+    rows, cols = period
+    return [np.bincount(sample[:, r::rows, c::cols].reshape(-1)) for r in range(rows) for c in range(cols)]
+
+
+@pytest.mark.parametrize("dtype", kernels.CODE_COUNTS_PRELOADED)
+@pytest.mark.parametrize("shape, period", [((2000, 1501), (2, 2)), ((101, 97), (2, 2)), ((61, 67), (1, 1)),
+                                           ((1200, 1003), (1, 1)), ((37, 71), (6, 6)), ((40, 31), (2, 3)),
+                                           ((9, 9), (2, 2))])
+def test_compiled_code_counts_equal_bincount_bit_for_bit(monkeypatch, dtype, shape, period):
+    rng = np.random.default_rng(sum(shape) * period[1])
+    top = np.iinfo(dtype).max
+    pixels = rng.integers(0, 4095 if dtype == "uint16" else top, shape, endpoint=True).astype(dtype)
+    pixels[period[0]:, -1] = top  # the last column of one position only: its histogram ends later
+    pixels[:, 0] = 0
+    reference = probe.FrameProbe(pixels, period)
+    sample = probe.sampled_blocks(pixels, period)
+    assert kernels.compiled_code_counts(sample) is not None
+    compiled = probe.FrameProbe(pixels, period)
+    for _ in range(2):
+        compiled._count_codes(sample)
+    monkeypatch.setattr(kernels, "_code_counts_ready", {})
+    for _ in range(2):
+        reference._count_codes(sample)
+    expected = numpy_code_counts(sample, period)
+    assert len(compiled.histograms) == len(reference.histograms) == period[0] * period[1]
+    for ours, theirs, once in zip(compiled.histograms, reference.histograms, expected):
+        assert ours.dtype == theirs.dtype == np.int64 and ours.size == theirs.size == once.size
+        np.testing.assert_array_equal(ours, theirs)
+        np.testing.assert_array_equal(ours, 2 * once)
+
+
+def test_code_counts_of_an_empty_position_and_a_fortran_frame():
+    pixels = np.zeros((64, 48), dtype=np.uint16)
+    ours, theirs = probe.FrameProbe(pixels, (2, 2)), numpy_code_counts(probe.sampled_blocks(pixels, (2, 2)), (2, 2))
+    ours._count_codes(probe.sampled_blocks(pixels, (2, 2)))
+    for a, b in zip(ours.histograms, theirs):
+        np.testing.assert_array_equal(a, b)
+    fortran = np.asfortranarray(np.arange(4 * 6, dtype=np.uint16).reshape(4, 6))[None]
+    assert not fortran.flags.c_contiguous and kernels.compiled_code_counts(fortran) is None
+
+
 def test_line_sums_of_a_view_take_the_numpy_path():
     pixels = np.arange(40 * 50, dtype=np.uint16).reshape(40, 50)[2:, 4:]
     assert kernels.compiled_line_sums(pixels) is None
@@ -145,6 +197,11 @@ def test_read_only_arrays_take_the_numpy_path():
     pixels = np.arange(48 * 64, dtype=np.uint16).reshape(48, 64)
     pixels.setflags(write=False)  # e.g. a frame over a read-only buffer: no kernel of that type is loaded
     assert kernels.compiled_line_sums(pixels) is None and kernels.compiled_block_means(pixels) is None
+    assert kernels.compiled_code_counts(probe.sampled_blocks(pixels, (2, 2))) is None
+    counted = probe.FrameProbe(pixels, (2, 2))
+    counted._count_codes(probe.sampled_blocks(pixels, (2, 2)))
+    for ours, theirs in zip(counted.histograms, numpy_code_counts(probe.sampled_blocks(pixels, (2, 2)), (2, 2))):
+        np.testing.assert_array_equal(ours, theirs)
     assert kernels.compiled_kernel(np.zeros(pixels.size, np.uint32), np.zeros(pixels.size, np.uint32),
                                    [pixels.reshape(-1)]) is None
     for ours, theirs in zip(probe.line_sums(pixels, (2, 2)), probe.numpy_line_sums(pixels, (2, 2))):

@@ -39,40 +39,68 @@ KERNELS = {1: sums_of_one, 2: sums_of_two}
 @numba.njit(cache=True, nogil=True, boundscheck=False)
 def line_sums_of(pixels, period_rows, period_cols, segments, along_rows, along_cols):  # pragma: no cover — compiled
     """Add, per CFA position, the exact int64 sums of each plane row's and plane column's ``segments``
-    segments of the integer frame ``pixels`` (2-D, C-contiguous) to ``along_rows`` (positions, plane rows,
-    segments) and to ``along_cols``, laid out (segments, period rows, plane columns · period columns) so
-    that each frame row adds to one contiguous line (:func:`ptc.accumulate.probe.line_sums` reorders it).
-    One pass, rows read in order; pixels beyond the last whole segment are left out as the numpy twin does."""
+    segments of the integer frame ``pixels`` (2-D, C-contiguous, ≤ 16 bits) to ``along_rows`` (positions,
+    plane rows, segments) and to ``along_cols``, laid out (segments, period rows, plane columns · period
+    columns) so that each frame row adds to one contiguous line (:func:`ptc.accumulate.probe.line_sums`
+    reorders it). One pass, rows read in order; pixels beyond the last whole segment are left out as the
+    numpy twin does. Partial sums run in uint32 (half the traffic of int64, twice the vector width): the
+    caller keeps a segment's pixels below 2¹⁶ (:data:`ptc.accumulate.probe.MAX_SEGMENT_PIXELS`), so no
+    partial sum of ≤ 16-bit values wraps; each is added to its int64 total once per segment."""
     plane_rows = pixels.shape[0] // period_rows
     plane_cols = pixels.shape[1] // period_cols
     seg_r = plane_rows // segments
     seg_c = plane_cols // segments
+    width = plane_cols * period_cols
+    span = seg_c * period_cols
+    partial = np.zeros((period_rows, width), dtype=np.uint32)  # column sums within the current segment
     for i in range(plane_rows * period_rows):
         r = i % period_rows
         pr = i // period_rows
         row = pixels[i]
         if seg_r > 0 and pr < seg_r * segments:
-            column = along_cols[pr // seg_r, r]
-            for j in range(plane_cols * period_cols):
-                column[j] += np.int64(row[j])
-        if period_cols == 2:  # the Bayer case, two running sums in registers
+            part = partial[r]
+            for j in range(width):
+                part[j] += np.uint32(row[j])
+            if (pr + 1) % seg_r == 0:  # the segment's last plane row: into the int64 totals
+                column = along_cols[pr // seg_r, r]
+                for j in range(width):
+                    column[j] += np.int64(part[j])
+                    part[j] = 0
+        if period_cols == 2:  # the Bayer case: the segment's total and its odd pixels, both unit-stride loops
             for s in range(segments):
-                start = 2 * s * seg_c
-                even = np.int64(0)
-                odd = np.int64(0)
+                start = s * span
+                total = np.uint32(0)
+                odd = np.uint32(0)
+                for k in range(span):
+                    total += np.uint32(row[start + k])
                 for k in range(seg_c):
-                    even += np.int64(row[start + 2 * k])
-                    odd += np.int64(row[start + 2 * k + 1])
-                along_rows[2 * r, pr, s] += even
-                along_rows[2 * r + 1, pr, s] += odd
+                    odd += np.uint32(row[start + 2 * k + 1])
+                along_rows[2 * r, pr, s] += np.int64(total) - np.int64(odd)
+                along_rows[2 * r + 1, pr, s] += np.int64(odd)
         else:
             for s in range(segments):
-                start = s * seg_c * period_cols
+                start = s * span
                 for c in range(period_cols):
-                    total = np.int64(0)
+                    total = np.uint32(0)
                     for k in range(seg_c):
-                        total += np.int64(row[start + k * period_cols + c])
-                    along_rows[r * period_cols + c, pr, s] += total
+                        total += np.uint32(row[start + k * period_cols + c])
+                    along_rows[r * period_cols + c, pr, s] += np.int64(total)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def code_counts_of(sample, period_rows, period_cols, counts):  # pragma: no cover — compiled; tested against numpy
+    """Add, per CFA position r·period_cols + c, the count of each code of the integer ``sample`` (blocks,
+    rows, columns; any strides; rows a multiple of the period) to ``counts`` (positions, codes up to the
+    sample's largest), int64:
+    the integers of ``np.bincount`` per position (:meth:`ptc.accumulate.probe.FrameProbe._count_codes`)."""
+    for b in range(sample.shape[0]):
+        for i in range(sample.shape[1]):
+            row = sample[b, i]
+            line = (i % period_rows) * period_cols
+            for c in range(period_cols):
+                position = counts[line + c]
+                for j in range(c, row.shape[0], period_cols):
+                    position[row[j]] += 1
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)

@@ -34,6 +34,10 @@ _loader: threading.Thread | None = None
 LINE_SUMS_PRELOADED = ("uint16", "uint8")
 _ready: dict[tuple, object] = {}  # PRELOADED key → compiled kernel
 _line_sums_ready: dict[str, object] = {}  # frame dtype → compiled line sums
+#: Frame dtypes whose code counts (:meth:`ptc.accumulate.probe.FrameProbe._count_codes`) are loaded, for the
+#: probe's sample: a strided 3-D view (blocks, rows, columns) of a C-contiguous frame.
+CODE_COUNTS_PRELOADED = ("uint16", "uint8")
+_code_counts_ready: dict[str, object] = {}  # frame dtype → compiled code counts
 #: (Σx dtype, contiguous, with a uint64 Σx² total) of the variance kernel: whole frames and row chunks are
 #: contiguous, CFA planes strided views; the Σx² block and total share Σx's layout.
 VARIANCE_PRELOADED = tuple((sx, contiguous, total) for sx in ("uint32", "uint64") for contiguous in (True, False)
@@ -58,6 +62,7 @@ def _load() -> None:
             KERNELS,
             bin_sums_of_three,
             block_means_of,
+            code_counts_of,
             cubic_resample_of,
             line_sums_of,
             variance_of,
@@ -71,6 +76,11 @@ def _load() -> None:
             line_sums_of(np.zeros((2, 2), frame), 2, 2, 1, np.zeros((4, 1, 1), np.int64),
                          np.zeros((1, 2, 2), np.int64))
             _line_sums_ready[frame] = line_sums_of
+        for frame in CODE_COUNTS_PRELOADED:
+            for sample in (np.zeros((4, 2, 2), frame), np.zeros((4, 2, 2), frame)[::2]):  # whole frame, every k-th block
+                code_counts_of(sample, 2, 2, np.zeros((4, 1), np.int64))
+            _code_counts_ready[frame] = code_counts_of
+        code_counts_of.disable_compile()  # another layout takes the numpy path: never compile on a caller's thread
         for key in VARIANCE_PRELOADED:
             sx, contiguous, total = key
             view = np.s_[::1, ::1] if contiguous else np.s_[::2, ::2]  # a strided view: the layout of a CFA plane
@@ -121,6 +131,15 @@ def compiled_line_sums(pixels: np.ndarray):
     if pixels.ndim != 2 or not pixels.flags.c_contiguous or not pixels.flags.writeable:
         return None
     return _line_sums_ready.get(pixels.dtype.name)
+
+
+def compiled_code_counts(sample: np.ndarray):
+    """The compiled code counts (:func:`ptc.accumulate.fused.code_counts_of`) for the probe's ``sample`` (a
+    writeable 3-D array of a loaded dtype, C-contiguous or strided but not Fortran-ordered) once loaded, else None."""
+    if (sample.ndim != 3 or not sample.flags.writeable
+            or (sample.flags.f_contiguous and not sample.flags.c_contiguous)):
+        return None
+    return _code_counts_ready.get(sample.dtype.name)
 
 
 def compiled_variance(sum_x: np.ndarray, block_x2: np.ndarray, total_x2: np.ndarray | None):

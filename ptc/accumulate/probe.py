@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ptc.accumulate.kernels import compiled_line_sums
+from ptc.accumulate.kernels import compiled_code_counts, compiled_line_sums
 
 #: Pixels sampled per frame for the code histograms and the neighbour correlations.
 PROBE_TARGET_PIXELS = 1 << 20
@@ -37,6 +37,9 @@ PROBE_BLOCK_ROWS = 16
 #: common to many neighbours (illumination drift on a smooth scene, row or column offsets) is seen at
 #: both lags, a small-kernel filter only at lag 1.
 FAR_LAG = 6
+#: The compiled line sums add a segment's pixels in uint32 (exact for ≤ 16-bit values up to this many
+#: pixels per segment of a frame row or a plane column); longer segments take the numpy path.
+MAX_SEGMENT_PIXELS = 1 << 16
 #: Row sums are kept for this many segments of the row (column sums alike), so row noise can be
 #: measured where the pixels' own noise is least (the darkest part of a scene).
 LINE_SEGMENTS = 8
@@ -135,7 +138,18 @@ class FrameProbe:
         return self
 
     def _count_codes(self, sample: np.ndarray) -> None:
+        """Add the sample's code counts per CFA position to the histograms: one compiled pass where
+        numba has loaded it for the sample's type (:func:`ptc.accumulate.kernels.compiled_code_counts`),
+        else ``np.bincount`` per position (the same integers; each position's counts end at its largest code)."""
         rows, cols = self.period
+        kernel = compiled_code_counts(sample)
+        if kernel is not None:
+            counts = np.zeros((rows * cols, int(sample.max(initial=0)) + 1), dtype=np.int64)
+            kernel(sample, rows, cols, counts)
+            for index, position in enumerate(counts):
+                used = np.flatnonzero(position)
+                self._add_counts(index, position[:used[-1] + 1 if used.size else 0])
+            return
         for index, (r, c) in enumerate((r, c) for r in range(rows) for c in range(cols)):
             self._add_counts(index, np.bincount(sample[:, r::rows, c::cols].reshape(-1)))
 
@@ -268,11 +282,11 @@ def line_sums(pixels: np.ndarray, period: tuple[int, int]) -> tuple[np.ndarray, 
 
     One compiled pass over the frame where numba has loaded the kernel for its type
     (:func:`ptc.accumulate.kernels.compiled_line_sums`), else :func:`numpy_line_sums`: the same integers."""
-    kernel = compiled_line_sums(pixels)
-    if kernel is None:
-        return numpy_line_sums(pixels, period)
     rows, cols = period
     plane_rows, plane_cols = pixels.shape[0] // rows, pixels.shape[1] // cols
+    kernel = compiled_line_sums(pixels)
+    if kernel is None or max(plane_rows // LINE_SEGMENTS, plane_cols // LINE_SEGMENTS * cols) > MAX_SEGMENT_PIXELS:
+        return numpy_line_sums(pixels, period)
     along_rows = np.zeros((rows * cols, plane_rows, LINE_SEGMENTS), dtype=np.int64)
     along_cols = np.zeros((LINE_SEGMENTS, rows, plane_cols * cols), dtype=np.int64)
     kernel(pixels, rows, cols, LINE_SEGMENTS, along_rows, along_cols)
