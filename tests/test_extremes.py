@@ -216,6 +216,15 @@ def test_more_frames_only_improve_the_fit_of_a_small_sensor_with_prnu():
     assert fits[-1][3] > 0.8 * pixels
 
 
+def test_a_dark_burst_is_said_to_hold_no_light():
+    """Four channels' identical 'only 0 points … binned signal -0–0 DN' reasons became one line that says
+    what the frames are and where dark frames go."""
+    frames, _ = _frames(n_frames=8, scene="dark", seed=2)
+    with pytest.raises(FitError, match="signal range") as err:
+        characterize_frames(frames)
+    assert "hold no light" in str(err.value) and "--dark" in str(err.value) and "-0" not in str(err.value)
+
+
 def test_a_dark_burst_is_refused_at_every_frame_count():
     """No light: the points sit within a fraction of a DN of black, and their slope has either sign by
     chance; a positive one must not pass for a gain (it gave 45.8 e-/DN, exit 0, before the slope had

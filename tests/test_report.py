@@ -19,7 +19,8 @@ from ptc.core.quantities import QUANTITIES, SUMMARY_KEYS
 from ptc.core.results import Estimate
 from ptc.report import plots
 from ptc.report.html import BUDGET_STEM, INDEX, render_html, write_report
-from ptc.report.text import format_value, whole
+from ptc.core.printable import whole
+from ptc.report.text import format_value
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
 

@@ -45,6 +45,7 @@ from ptc.estimate.fit import (
     combined_signal2_term,
     derived_estimates,
     fit_channel,
+    holds_no_light,
 )
 from ptc.estimate.flicker import BurstRowBands, RowFlickerParameters, burst_row_bands
 from ptc.estimate.misfit import range_spread, widen_for_misfit, withhold_dependents
@@ -622,7 +623,13 @@ def fit_channels(points: list, fit_params: FitParameters) -> tuple[list, list[tu
         except FitError as err:
             unfit.append((p.name, str(err)))
     if not channels:
-        raise FitError(unfit[0][1] if len(unfit) == 1 else "; ".join(reason for _, reason in unfit))
+        reasons = unfit[0][1] if len(unfit) == 1 else "; ".join(reason for _, reason in unfit)
+        if all(holds_no_light(p, fit_params.dark_signal_sigma) for p in points):
+            raise FitError(f"too little signal range in every channel: the frames hold no light (every bin within "
+                           f"{fit_params.dark_signal_sigma:g} temporal σ of black; {unfit[0][1]}) — a burst needs a "
+                           f"scene from shadows to highlights; dark frames go with --dark and --bias, or to "
+                           f"`ptc darkframe`")
+        raise FitError(reasons)
     return channels, unfit
 
 

@@ -32,3 +32,9 @@ def printable(text: object, keep_newlines: bool = False) -> str:
         return text
     return "".join(c if c in kept or unicodedata.category(c) not in ESCAPED_CATEGORIES else _escape(c)
                    for c in text)
+
+
+def whole(value: float) -> str:
+    """``value`` rounded to a whole number, without the ``-0`` of a small negative (a bin just below black)."""
+    text = f"{value:.0f}"
+    return "0" if text == "-0" else text

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ptc.core.errors import PtcError
+from ptc.core.printable import whole
 from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2, noise_without_quantization_dn
 from ptc.core.results import AffineFit, ChannelResult, Estimate, TransferPoint, estimate
 from ptc.estimate.bins import ChannelPoints
@@ -51,6 +52,8 @@ class FitParameters:
         fraction of a DN of black, give a slope of either sign by chance).
     clip_collapse_fraction : the data show their clip (:func:`clip_reached`) when a bin within
         ``clip_sigma`` temporal σ of the clip level has a variance below this fraction of the model's.
+    dark_signal_sigma : a channel whose every bin lies within this many temporal σ (per frame) of black
+        holds no light (:func:`holds_no_light`): a dark burst, said so when no channel can be fitted.
     """
 
     clip_sigma: float = 4.0
@@ -63,6 +66,7 @@ class FitParameters:
     fixed_pattern_term: bool = False
     min_slope_sigma: float = 3.0
     clip_collapse_fraction: float = 0.5
+    dark_signal_sigma: float = 5.0
 
 
 def point_variance(x: np.ndarray, n_pixels: np.ndarray, n_frames: int, a: float, b: float,
@@ -159,8 +163,16 @@ def _signal_span(points: ChannelPoints) -> str:
     """For messages: where the binned signal lies relative to the clip level."""
     if points.signal_dn.size == 0:
         return "no bin has enough pixels"
-    return (f"binned signal {points.signal_dn.min():.0f}–{points.signal_dn.max():.0f} DN above black, "
-            f"clip level {points.clip_high_dn:.0f} DN")
+    return (f"binned signal {whole(points.signal_dn.min())}–{whole(points.signal_dn.max())} DN above black, "
+            f"clip level {whole(points.clip_high_dn)} DN")
+
+
+def holds_no_light(points: ChannelPoints, sigmas: float) -> bool:
+    """True when every bin's signal lies within ``sigmas`` temporal σ (per frame, the bins' median) of black."""
+    if points.signal_dn.size == 0:
+        return False
+    sigma = math.sqrt(max(float(np.median(points.variance_dn2)), QUANTIZATION_VARIANCE_DN2))
+    return float(np.max(np.abs(points.signal_dn))) < sigmas * sigma
 
 
 def unclipped_bins(points: ChannelPoints, a: float, b: float, clip_sigma: float, c: float = 0.0) -> np.ndarray:

@@ -6,7 +6,7 @@ import math
 import textwrap
 
 from ptc.core.findings import finding_caveats, finding_lines
-from ptc.core.printable import printable
+from ptc.core.printable import printable, whole
 from ptc.core.quantities import QUANTITIES, REPORT_KEYS
 from ptc.core.results import Estimate, FitResult
 
@@ -45,12 +45,6 @@ def channel_table(result: FitResult) -> str:
                      format_value(c.estimates["read_noise_dn"]), f"{c.black_level_dn:g}", f"{c.clip_level_dn:g}",
                      f"{whole(lo)}…{whole(hi)}", f"{c.fit.chi2:.0f}/{c.fit.dof}"))
     return align_rows(rows)
-
-
-def whole(value: float) -> str:
-    """``value`` rounded to a whole number, without the ``-0`` of a small negative (a bin just below black)."""
-    text = f"{value:.0f}"
-    return "0" if text == "-0" else text
 
 
 def inputs_line(result: FitResult) -> str:
