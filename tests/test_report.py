@@ -15,11 +15,11 @@ from PIL import Image
 
 from ptc.characterize.burst import characterize_frames
 from ptc.cli.report import command
+from ptc.core.printable import whole
 from ptc.core.quantities import QUANTITIES, SUMMARY_KEYS
 from ptc.core.results import Estimate
 from ptc.report import plots
 from ptc.report.html import BUDGET_STEM, INDEX, render_html, write_report
-from ptc.core.printable import whole
 from ptc.report.text import format_value
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
