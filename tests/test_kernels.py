@@ -125,6 +125,54 @@ def test_code_counts_of_an_empty_position_and_a_fortran_frame():
     assert not fortran.flags.c_contiguous and kernels.compiled_code_counts(fortran) is None
 
 
+@pytest.mark.parametrize("dtype", kernels.CODE_COUNTS_PRELOADED)
+@pytest.mark.parametrize("shape, period", [((2000, 1501), (2, 2)), ((301, 257), (2, 2)), ((200, 131), (1, 1)),
+                                           ((1100, 1001), (1, 1)), ((400, 301), (6, 6)), ((97, 61), (2, 3)),
+                                           ((9, 9), (2, 2)), ((40, 5), (2, 2))])
+@pytest.mark.parametrize("limits", [(300.0, 3500.0), (-np.inf, np.inf), (5000.0, 6000.0)])
+def test_compiled_pair_products_equal_numpy_bit_for_bit(dtype, shape, period, limits):
+    rng = np.random.default_rng(sum(shape) + period[1])
+    top = 4095 if dtype == "uint16" else 255
+    first = rng.integers(0, top, shape, endpoint=True).astype(dtype)
+    later = np.clip(first + rng.integers(-40, 40, shape, endpoint=True), 0, top).astype(dtype)
+    later[:, :3] = first[:, :3]  # differences of zero, and rows with no pixel within the limits
+    later[5:8] = top
+    first[5:8] = top
+    sample, other = probe.sampled_blocks(later, period), probe.sampled_blocks(first, period)
+    assert kernels.compiled_pair_products(sample, other) is not None
+    ours = probe.pair_products(sample, other, period, limits)
+    theirs = probe.numpy_pair_products(sample, other, period, limits)
+    for a, b in zip(ours, theirs):
+        assert a.dtype == b.dtype == np.float64 and a.shape == b.shape == (sample.shape[0], period[0] * period[1], 7)
+        np.testing.assert_array_equal(a, b)
+        assert np.array_equal(np.signbit(a), np.signbit(b))
+
+
+def test_probe_records_are_the_same_with_and_without_the_compiled_kernels(monkeypatch):
+    rng = np.random.default_rng(16)
+    frames = [rng.integers(200, 3000, (301, 203), endpoint=True).astype(np.uint16) for _ in range(5)]
+
+    def record() -> probe.ProbeRecord:
+        accumulated = probe.FrameProbe(frames[0], (2, 2), probe.probe_limits(256.0, 4095.0))
+        for frame in frames:
+            accumulated.add(frame)
+        return accumulated.record()
+
+    compiled = record()
+    for ready in ("_line_sums_ready", "_code_counts_ready", "_pair_products_ready"):
+        monkeypatch.setattr(kernels, ready, {})
+    plain = record()
+    for name, value in vars(compiled).items():
+        if isinstance(value, list):
+            for a, b in zip(value, vars(plain)[name], strict=True):
+                np.testing.assert_array_equal(a, b)
+        elif isinstance(value, np.ndarray):
+            assert value.dtype == vars(plain)[name].dtype
+            np.testing.assert_array_equal(value, vars(plain)[name])
+        else:
+            assert value == vars(plain)[name]
+
+
 def test_line_sums_of_a_view_take_the_numpy_path():
     pixels = np.arange(40 * 50, dtype=np.uint16).reshape(40, 50)[2:, 4:]
     assert kernels.compiled_line_sums(pixels) is None
@@ -198,6 +246,11 @@ def test_read_only_arrays_take_the_numpy_path():
     pixels.setflags(write=False)  # e.g. a frame over a read-only buffer: no kernel of that type is loaded
     assert kernels.compiled_line_sums(pixels) is None and kernels.compiled_block_means(pixels) is None
     assert kernels.compiled_code_counts(probe.sampled_blocks(pixels, (2, 2))) is None
+    writeable = probe.sampled_blocks(pixels.copy(), (2, 2))
+    assert kernels.compiled_pair_products(probe.sampled_blocks(pixels, (2, 2)), writeable) is None
+    for ours, theirs in zip(probe.pair_products(writeable, probe.sampled_blocks(pixels, (2, 2)), (2, 2)),
+                            probe.numpy_pair_products(writeable, probe.sampled_blocks(pixels, (2, 2)), (2, 2))):
+        np.testing.assert_array_equal(ours, theirs)
     counted = probe.FrameProbe(pixels, (2, 2))
     counted._count_codes(probe.sampled_blocks(pixels, (2, 2)))
     for ours, theirs in zip(counted.histograms, numpy_code_counts(probe.sampled_blocks(pixels, (2, 2)), (2, 2))):

@@ -192,3 +192,155 @@ def cubic_resample_of(plane, top, left, wy, wx, out):  # pragma: no cover — co
             acc = acc + wx[1] * rows[left + j + 1]
             acc = acc + wx[2] * rows[left + j + 2]
             out[i, j] = acc + wx[3] * rows[left + j + 3]
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def pairwise_sum(a, start, n):  # pragma: no cover — compiled; tested against numpy
+    """Σ a[start:start + n] (float64) as numpy's ``add.reduce`` forms it over a contiguous run (its pairwise
+    summation: below 8 terms one by one; up to 128, eight running sums combined pairwise, then the rest one
+    by one; beyond, the halves, split at a multiple of 8, summed apart)."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[start + i]
+        return res
+    if n <= 128:
+        r0 = a[start]; r1 = a[start + 1]; r2 = a[start + 2]; r3 = a[start + 3]
+        r4 = a[start + 4]; r5 = a[start + 5]; r6 = a[start + 6]; r7 = a[start + 7]
+        i = 8
+        while i < n - (n % 8):
+            r0 += a[start + i]; r1 += a[start + i + 1]; r2 += a[start + i + 2]; r3 += a[start + i + 3]
+            r4 += a[start + i + 4]; r5 += a[start + i + 5]; r6 += a[start + i + 6]; r7 += a[start + i + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < n:
+            res += a[start + i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return pairwise_sum(a, start, n2) + pairwise_sum(a, start + n2, n - n2)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def dot_sse(a, ia, b, ib, count):  # pragma: no cover — compiled; tested against numpy
+    """Σ a[ia + k]·b[ib + k], k < count, as numpy's ``einsum`` forms it for two contiguous runs on its x86-64
+    baseline (two float64 lanes, four vectors a step, each product added to the lane's sum from the last
+    vector to the first, the ragged end zero-filled, then lane 0 + lane 1; no fused multiply-add)."""
+    acc0 = 0.0
+    acc1 = 0.0
+    while count >= 8:
+        ab3 = a[ia + 6] * b[ib + 6] + acc0
+        ab2 = a[ia + 4] * b[ib + 4] + ab3
+        ab1 = a[ia + 2] * b[ib + 2] + ab2
+        acc0 = a[ia] * b[ib] + ab1
+        ab3 = a[ia + 7] * b[ib + 7] + acc1
+        ab2 = a[ia + 5] * b[ib + 5] + ab3
+        ab1 = a[ia + 3] * b[ib + 3] + ab2
+        acc1 = a[ia + 1] * b[ib + 1] + ab1
+        count -= 8
+        ia += 8
+        ib += 8
+    while count > 0:
+        acc0 = a[ia] * b[ib] + acc0
+        if count >= 2:
+            acc1 = a[ia + 1] * b[ib + 1] + acc1
+        else:
+            acc1 = 0.0 * 0.0 + acc1
+        count -= 2
+        ia += 2
+        ib += 2
+    return acc0 + acc1
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def count_pairs(a, ia, b, ib, count):  # pragma: no cover — compiled; tested against numpy
+    """How many k < count have both a[ia + k] and b[ib + k] set (uint8 flags)."""
+    total = np.int64(0)
+    for k in range(count):
+        total += np.int64(a[ia + k] & b[ib + k])
+    return total
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def pair_products_of(sample, other, period_rows, period_cols, low, high, far, sums, counts):  # pragma: no cover
+    """:func:`ptc.accumulate.probe.pair_products` of the integer blocks ``sample`` and ``other`` (blocks, rows,
+    columns; any strides) in one pass per CFA position and block, into ``sums`` and ``counts`` (blocks,
+    positions, 7 lags, float64): pair sums ``low`` < a + b < ``high`` count; per plane row the difference
+    less its mean and its least-squares line in the pair's sum; then the products at lags 0, 1 and ``far``
+    along rows, 1 and ``far`` along columns, 2 along rows and columns — every float64 operation the numpy
+    path does, in its order (:func:`pairwise_sum`, :func:`dot_sse`; per row-lag the rows' sums added in row
+    order, as einsum's iterator adds them), so the results are equal bit for bit (tests/test_kernels.py)."""
+    n_blocks, block_rows, width = sample.shape
+    pr = block_rows // period_rows
+    for r in range(period_rows):
+        for c in range(period_cols):
+            p = r * period_cols + c
+            pw = (width - c + period_cols - 1) // period_cols
+            d = np.zeros(pr * pw)
+            m = np.zeros(pr * pw)
+            t = np.zeros(pw)
+            valid = np.zeros(pr * pw, dtype=np.uint8)
+            for blk in range(n_blocks):
+                for i in range(pr):
+                    row_a = sample[blk, r + i * period_rows]
+                    row_b = other[blk, r + i * period_rows]
+                    o = i * pw
+                    nv = 0
+                    for k in range(pw):
+                        x = np.float64(row_a[c + k * period_cols])
+                        y = np.float64(row_b[c + k * period_cols])
+                        dd = x - y
+                        mm = x + y
+                        v = (mm > low) and (mm < high)
+                        valid[o + k] = np.uint8(v)
+                        if v:
+                            nv += 1
+                            d[o + k] = dd
+                            m[o + k] = mm
+                        else:
+                            d[o + k] = 0.0
+                            m[o + k] = 0.0
+                    n = np.float64(max(nv, 1))
+                    md = (0.0 + pairwise_sum(d, o, pw)) / n
+                    mmn = (0.0 + pairwise_sum(m, o, pw)) / n
+                    for k in range(pw):
+                        if valid[o + k]:
+                            d[o + k] = d[o + k] - md
+                            m[o + k] = m[o + k] - mmn
+                        else:
+                            d[o + k] = 0.0
+                            m[o + k] = 0.0
+                    for k in range(pw):
+                        t[k] = m[o + k] * m[o + k]
+                    norm = 0.0 + pairwise_sum(t, 0, pw)
+                    for k in range(pw):
+                        t[k] = d[o + k] * m[o + k]
+                    dm = 0.0 + pairwise_sum(t, 0, pw)
+                    slope = dm / norm if norm > 0 else 0.0
+                    for k in range(pw):
+                        d[o + k] = d[o + k] - slope * m[o + k]
+                # lags: zero, row_1, row_far, column_1, column_far, row_2, column_2
+                s = np.zeros(7)
+                cnt = np.zeros(7, dtype=np.int64)
+                s[0] = 0.0 + dot_sse(d, 0, d, 0, pr * pw)
+                for lag_index, lag in ((1, 1), (2, far), (5, 2)):
+                    total = 0.0
+                    for i in range(pr):
+                        if pw > lag:
+                            total = total + dot_sse(d, i * pw + lag, d, i * pw, pw - lag)
+                    s[lag_index] = total
+                for lag_index, lag in ((3, 1), (4, far), (6, 2)):
+                    if pr > lag:
+                        s[lag_index] = 0.0 + dot_sse(d, lag * pw, d, 0, (pr - lag) * pw)
+                cnt[0] = count_pairs(valid, 0, valid, 0, pr * pw)
+                for lag_index, lag in ((1, 1), (2, far), (5, 2)):
+                    for i in range(pr):
+                        if pw > lag:
+                            cnt[lag_index] += count_pairs(valid, i * pw + lag, valid, i * pw, pw - lag)
+                for lag_index, lag in ((3, 1), (4, far), (6, 2)):
+                    if pr > lag:
+                        cnt[lag_index] = count_pairs(valid, lag * pw, valid, 0, (pr - lag) * pw)
+                for q in range(7):
+                    sums[blk, p, q] = s[q]
+                    counts[blk, p, q] = np.float64(cnt[q])

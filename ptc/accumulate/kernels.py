@@ -38,6 +38,7 @@ _line_sums_ready: dict[str, object] = {}  # frame dtype → compiled line sums
 #: probe's sample: a strided 3-D view (blocks, rows, columns) of a C-contiguous frame.
 CODE_COUNTS_PRELOADED = ("uint16", "uint8")
 _code_counts_ready: dict[str, object] = {}  # frame dtype → compiled code counts
+_pair_products_ready: dict[str, object] = {}  # frame dtype → compiled neighbour products (the same dtypes and layouts)
 #: (Σx dtype, contiguous, with a uint64 Σx² total) of the variance kernel: whole frames and row chunks are
 #: contiguous, CFA planes strided views; the Σx² block and total share Σx's layout.
 VARIANCE_PRELOADED = tuple((sx, contiguous, total) for sx in ("uint32", "uint64") for contiguous in (True, False)
@@ -56,7 +57,8 @@ NO_TOTAL = np.zeros((0, 0), dtype=np.uint64)
 
 def _load() -> None:
     """Import numba and load (or compile once) the kernel for every :data:`PRELOADED` case, then the
-    line sums for every :data:`LINE_SUMS_PRELOADED` dtype."""
+    line sums, the probe's code counts and neighbour products, the variance, the bin sums, the block
+    means and the resampling for the dtypes and layouts listed beside each."""
     try:
         from ptc.accumulate.fused import (
             KERNELS,
@@ -65,6 +67,7 @@ def _load() -> None:
             code_counts_of,
             cubic_resample_of,
             line_sums_of,
+            pair_products_of,
             variance_of,
         )
 
@@ -80,6 +83,12 @@ def _load() -> None:
             for sample in (np.zeros((4, 2, 2), frame), np.zeros((4, 2, 2), frame)[::2]):  # whole frame, every k-th block
                 code_counts_of(sample, 2, 2, np.zeros((4, 1), np.int64))
             _code_counts_ready[frame] = code_counts_of
+            layouts = (np.zeros((2, 2, 8), frame), np.zeros((4, 2, 8), frame)[::2])  # whole frame, every k-th block
+            for first in layouts:
+                for second in layouts:
+                    pair_products_of(first, second, 2, 2, 0.0, 1.0, 6, np.zeros((2, 4, 7)), np.zeros((2, 4, 7)))
+            _pair_products_ready[frame] = pair_products_of
+        pair_products_of.disable_compile()
         code_counts_of.disable_compile()  # another layout takes the numpy path: never compile on a caller's thread
         for key in VARIANCE_PRELOADED:
             sx, contiguous, total = key
@@ -140,6 +149,16 @@ def compiled_code_counts(sample: np.ndarray):
             or (sample.flags.f_contiguous and not sample.flags.c_contiguous)):
         return None
     return _code_counts_ready.get(sample.dtype.name)
+
+
+def compiled_pair_products(sample: np.ndarray, other: np.ndarray):
+    """The compiled neighbour products (:func:`ptc.accumulate.fused.pair_products_of`) for the probe's sampled
+    blocks of two frames (writeable 3-D arrays of one loaded dtype and shape, C-contiguous or strided but not
+    Fortran-ordered) once loaded, else None."""
+    if (sample.dtype != other.dtype or sample.shape != other.shape
+            or any(compiled_code_counts(a) is None for a in (sample, other))):
+        return None
+    return _pair_products_ready.get(sample.dtype.name)
 
 
 def compiled_variance(sum_x: np.ndarray, block_x2: np.ndarray, total_x2: np.ndarray | None):

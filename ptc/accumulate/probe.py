@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ptc.accumulate.kernels import compiled_code_counts, compiled_line_sums
+from ptc.accumulate.kernels import compiled_code_counts, compiled_line_sums, compiled_pair_products
 
 #: Pixels sampled per frame for the code histograms and the neighbour correlations.
 PROBE_TARGET_PIXELS = 1 << 20
@@ -320,7 +320,22 @@ def pair_products(sample: np.ndarray, other: np.ndarray, period: tuple[int, int]
     taken less, row by row, its mean and its least-squares line in the pair's sum (illumination drift
     between the two frames, and a rolling shutter's flicker bands, move each row by its signal: on a
     steep scene that alone would correlate neighbours); the fixed pattern cancels in it.
+
+    One compiled pass where numba has loaded it for the blocks' type
+    (:func:`ptc.accumulate.kernels.compiled_pair_products`), else :func:`numpy_pair_products`: the same floats.
     """
+    kernel = compiled_pair_products(sample, other)
+    if kernel is None:
+        return numpy_pair_products(sample, other, period, limits)
+    shape = (sample.shape[0], period[0] * period[1], len(LAGS))
+    sums, counts = np.zeros(shape), np.zeros(shape)
+    kernel(sample, other, period[0], period[1], 2.0 * limits[0], 2.0 * limits[1], FAR_LAG, sums, counts)
+    return sums, counts
+
+
+def numpy_pair_products(sample: np.ndarray, other: np.ndarray, period: tuple[int, int],
+                        limits: tuple[float, float] = (-np.inf, np.inf)) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`pair_products` by numpy array operations (the compiled kernel's twin, and its fallback)."""
     rows, cols = period
     shape = (sample.shape[0], rows * cols, len(LAGS))
     sums, counts = np.zeros(shape), np.zeros(shape)
