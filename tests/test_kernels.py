@@ -128,7 +128,7 @@ def test_code_counts_of_an_empty_position_and_a_fortran_frame():
 @pytest.mark.parametrize("dtype", kernels.CODE_COUNTS_PRELOADED)
 @pytest.mark.parametrize("shape, period", [((2000, 1501), (2, 2)), ((301, 257), (2, 2)), ((200, 131), (1, 1)),
                                            ((1100, 1001), (1, 1)), ((400, 301), (6, 6)), ((97, 61), (2, 3)),
-                                           ((9, 9), (2, 2)), ((40, 5), (2, 2))])
+                                           ((9, 9), (2, 2)), ((40, 5), (2, 2)), ((64, 20001), (1, 1))])
 @pytest.mark.parametrize("limits", [(300.0, 3500.0), (-np.inf, np.inf), (5000.0, 6000.0)])
 def test_compiled_pair_products_equal_numpy_bit_for_bit(dtype, shape, period, limits):
     rng = np.random.default_rng(sum(shape) + period[1])

@@ -195,31 +195,75 @@ def cubic_resample_of(plane, top, left, wy, wx, out):  # pragma: no cover — co
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def pairwise_sum(a, start, n):  # pragma: no cover — compiled; tested against numpy
-    """Σ a[start:start + n] (float64) as numpy's ``add.reduce`` forms it over a contiguous run (its pairwise
-    summation: below 8 terms one by one; up to 128, eight running sums combined pairwise, then the rest one
-    by one; beyond, the halves, split at a multiple of 8, summed apart)."""
+def block_sum(a, start, n):  # pragma: no cover — compiled; tested against numpy
+    """Σ a[start:start + n] for n ≤ 128 as numpy's pairwise summation forms it: below 8 terms one by one;
+    else eight running sums, combined pairwise, then the rest one by one."""
     if n < 8:
         res = 0.0
         for i in range(n):
             res += a[start + i]
         return res
+    r0 = a[start]
+    r1 = a[start + 1]
+    r2 = a[start + 2]
+    r3 = a[start + 3]
+    r4 = a[start + 4]
+    r5 = a[start + 5]
+    r6 = a[start + 6]
+    r7 = a[start + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[start + i]
+        r1 += a[start + i + 1]
+        r2 += a[start + i + 2]
+        r3 += a[start + i + 3]
+        r4 += a[start + i + 4]
+        r5 += a[start + i + 5]
+        r6 += a[start + i + 6]
+        r7 += a[start + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[start + i]
+        i += 1
+    return res
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def pairwise_sum(a, start, n, nodes, values):  # pragma: no cover — compiled; tested against numpy
+    """Σ a[start:start + n] (float64) as numpy's ``add.reduce`` forms it over a contiguous run (its pairwise
+    summation: runs of up to 128 by :func:`block_sum`; a longer run as the sum of its halves, split at a
+    multiple of 8). The recursion walked with explicit stacks (``nodes``: (64, 3) int64, ``values``: 64
+    float64 scratch), as numba cannot cache a recursive function."""
     if n <= 128:
-        r0 = a[start]; r1 = a[start + 1]; r2 = a[start + 2]; r3 = a[start + 3]
-        r4 = a[start + 4]; r5 = a[start + 5]; r6 = a[start + 6]; r7 = a[start + 7]
-        i = 8
-        while i < n - (n % 8):
-            r0 += a[start + i]; r1 += a[start + i + 1]; r2 += a[start + i + 2]; r3 += a[start + i + 3]
-            r4 += a[start + i + 4]; r5 += a[start + i + 5]; r6 += a[start + i + 6]; r7 += a[start + i + 7]
-            i += 8
-        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while i < n:
-            res += a[start + i]
-            i += 1
-        return res
-    n2 = n // 2
-    n2 -= n2 % 8
-    return pairwise_sum(a, start, n2) + pairwise_sum(a, start + n2, n - n2)
+        return block_sum(a, start, n)
+    nodes[0, 0] = start
+    nodes[0, 1] = n
+    nodes[0, 2] = 0
+    depth = 1
+    filled = 0
+    while depth > 0:
+        s = nodes[depth - 1, 0]
+        m = nodes[depth - 1, 1]
+        if m <= 128:
+            depth -= 1
+            values[filled] = block_sum(a, s, m)
+            filled += 1
+            continue
+        half = m // 2
+        half -= half % 8
+        state = nodes[depth - 1, 2]
+        nodes[depth - 1, 2] = state + 1
+        if state < 2:  # the left half, then the right half
+            nodes[depth, 0] = s if state == 0 else s + half
+            nodes[depth, 1] = half if state == 0 else m - half
+            nodes[depth, 2] = 0
+            depth += 1
+        else:
+            depth -= 1
+            values[filled - 2] = values[filled - 2] + values[filled - 1]
+            filled -= 1
+    return values[0]
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
@@ -281,6 +325,8 @@ def pair_products_of(sample, other, period_rows, period_cols, low, high, far, su
             m = np.zeros(pr * pw)
             t = np.zeros(pw)
             valid = np.zeros(pr * pw, dtype=np.uint8)
+            nodes = np.zeros((64, 3), dtype=np.int64)
+            values = np.zeros(64)
             for blk in range(n_blocks):
                 for i in range(pr):
                     row_a = sample[blk, r + i * period_rows]
@@ -302,8 +348,8 @@ def pair_products_of(sample, other, period_rows, period_cols, low, high, far, su
                             d[o + k] = 0.0
                             m[o + k] = 0.0
                     n = np.float64(max(nv, 1))
-                    md = (0.0 + pairwise_sum(d, o, pw)) / n
-                    mmn = (0.0 + pairwise_sum(m, o, pw)) / n
+                    md = (0.0 + pairwise_sum(d, o, pw, nodes, values)) / n
+                    mmn = (0.0 + pairwise_sum(m, o, pw, nodes, values)) / n
                     for k in range(pw):
                         if valid[o + k]:
                             d[o + k] = d[o + k] - md
@@ -313,10 +359,10 @@ def pair_products_of(sample, other, period_rows, period_cols, low, high, far, su
                             m[o + k] = 0.0
                     for k in range(pw):
                         t[k] = m[o + k] * m[o + k]
-                    norm = 0.0 + pairwise_sum(t, 0, pw)
+                    norm = 0.0 + pairwise_sum(t, 0, pw, nodes, values)
                     for k in range(pw):
                         t[k] = d[o + k] * m[o + k]
-                    dm = 0.0 + pairwise_sum(t, 0, pw)
+                    dm = 0.0 + pairwise_sum(t, 0, pw, nodes, values)
                     slope = dm / norm if norm > 0 else 0.0
                     for k in range(pw):
                         d[o + k] = d[o + k] - slope * m[o + k]
