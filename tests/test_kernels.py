@@ -281,3 +281,14 @@ def test_compiled_resampling_equals_numpy_bit_for_bit(monkeypatch, d):
     assert ours.shape == theirs.shape
     np.testing.assert_array_equal(ours, theirs)
     assert np.array_equal(np.signbit(ours), np.signbit(theirs))
+
+
+def test_a_kernel_that_orders_its_sums_otherwise_is_not_used():
+    from ptc.accumulate.fused import pair_products_of
+
+    def reordered(sample, other, *args):
+        pair_products_of(sample, other, *args)
+        args[-2][:, :, 0] = np.nextafter(args[-2][:, :, 0], np.inf)  # one rounding apart: not the numpy path's sums
+
+    assert kernels._pair_products_agree(pair_products_of, "uint16")
+    assert not kernels._pair_products_agree(reordered, "uint16")

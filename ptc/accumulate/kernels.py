@@ -87,7 +87,8 @@ def _load() -> None:
             for first in layouts:
                 for second in layouts:
                     pair_products_of(first, second, 2, 2, 0.0, 1.0, 6, np.zeros((2, 4, 7)), np.zeros((2, 4, 7)))
-            _pair_products_ready[frame] = pair_products_of
+            if _pair_products_agree(pair_products_of, frame):
+                _pair_products_ready[frame] = pair_products_of
         pair_products_of.disable_compile()
         code_counts_of.disable_compile()  # another layout takes the numpy path: never compile on a caller's thread
         for key in VARIANCE_PRELOADED:
@@ -108,6 +109,22 @@ def _load() -> None:
         _resample_ready.append(cubic_resample_of)
     except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy twin does the work
         return
+
+
+def _pair_products_agree(kernel, frame: str) -> bool:
+    """Whether the compiled neighbour products equal :func:`ptc.accumulate.probe.numpy_pair_products` bit for
+    bit on a random sample of ``frame`` dtype: the kernel does einsum's float64 additions in the order of
+    numpy's x86-64 baseline build (two lanes, no fused multiply-add); on a build that orders them otherwise
+    the numpy path runs."""
+    from ptc.accumulate.probe import FAR_LAG, numpy_pair_products
+
+    rng = np.random.default_rng(16)
+    first = rng.integers(0, 200, (2, 32, 301)).astype(frame)
+    later = (first + rng.integers(0, 50, first.shape)).astype(frame)
+    sums, counts = np.zeros((2, 4, 7)), np.zeros((2, 4, 7))
+    kernel(later, first, 2, 2, 20.0, 480.0, FAR_LAG, sums, counts)
+    expected = numpy_pair_products(later, first, (2, 2), (10.0, 240.0))
+    return all(np.array_equal(a, b) for a, b in zip((sums, counts), expected))
 
 
 def start_loading() -> None:
