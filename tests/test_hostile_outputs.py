@@ -345,6 +345,17 @@ def _malformed(tmp_path: Path) -> dict[str, Path]:
     wrong["summary"]["gain_e_per_dn"]["value"] = 1e999
     case("infinite", text=json.dumps(wrong).replace("Infinity", "1e999"))
     case("deep", text='{"schema": "ptc.fit/1", "summary": ' + "[" * 200_000 + "]" * 200_000 + "}")
+    # found by the 10-minute fuzz run: numbers that are finite but no figure can be (plots overflowed,
+    # the budget divided by zero: exit 1)
+    wrong = json.loads(json.dumps(good))
+    wrong["channels"][0]["points"][0]["signal_dn"] = 1e308
+    case("huge-signal", wrong)
+    wrong = json.loads(json.dumps(good))
+    wrong["summary"]["gain_e_per_dn"]["value"] = 1e-320
+    case("subnormal-gain", wrong)
+    wrong = json.loads(json.dumps(good))
+    wrong["channels"][0]["points"][0]["n_pixels"] = 10 ** 30
+    case("huge-count", wrong)
     wrong = json.loads(json.dumps(good))
     wrong["parameters"] = {"a": {"b": {"c": {"d": {"e": {"f": {"g": {}}}}}}}}
     node = wrong["parameters"]
@@ -358,7 +369,7 @@ def _malformed(tmp_path: Path) -> dict[str, Path]:
 @pytest.mark.parametrize("command", ["report", "budget", "compare", "export-csv", "export-summary", "export-darktable"])
 def test_malformed_result_json_is_exit_2_one_line(tmp_path, command):
     for name, path in _malformed(tmp_path).items():
-        if command == "compare" and name in ("width-text", "point-list"):
+        if command == "compare" and name in ("width-text", "point-list", "huge-signal", "huge-count"):  # figures only
             continue  # compare reads the figures only
         args = {"report": ["report", path, "-o", tmp_path / f"r-{name}"], "budget": ["budget", path],
                 "compare": ["compare", BASELINE, path], "export-csv": ["export", path, "--csv"],
@@ -453,3 +464,19 @@ def test_skip_bad_with_every_file_bad_names_the_files(tmp_path):
         bad.append(path)
     line = _one_error_line(_run("fit", *bad, "--skip-bad", "-q"))
     assert all(p.name in line for p in bad), line
+
+
+def test_a_result_without_optional_channel_keys_is_reported(tmp_path):
+    """A channel without n_pixels (optional in the schema) and a fit without χ² or range ends: the HTML
+    report said KeyError/TypeError (exit 1); it now shows a dash."""
+    data = json.loads(Path(BASELINE).read_text())
+    for channel in data["channels"]:
+        channel.pop("n_pixels", None)
+    data["channels"][0]["fit"]["chi2"] = None
+    data["channels"][0]["fit"]["signal_range_dn"] = [None, 100.0]
+    path = tmp_path / "optional.json"
+    path.write_text(json.dumps(data))
+    run = _run("report", path, "-o", tmp_path / "r")
+    assert run.exit_code == 0, run.output
+    assert "–" in (tmp_path / "r" / "index.html").read_text()
+

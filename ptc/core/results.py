@@ -267,20 +267,37 @@ def _shape(value: Any, spec: Any, where: str) -> str | None:
     return None if _is(value, spec) else f"{where}: expected {spec}, found {_json_type(value)}"
 
 
+#: Magnitudes a read-back number may have (0 apart): far beyond any figure ptc writes (a variance in DN²
+#: of 16-bit data is below 1e10, a covariance of normalized a, b above 1e-40), and far enough inside the
+#: float range that the views' arithmetic (squares, reciprocals, plot limits) cannot overflow or divide by 0.
+NUMBER_MAGNITUDE = (1e-100, 1e30)
+#: Largest integer a read-back count may have (numpy's int64).
+MAX_INTEGER = 2 ** 63 - 1
+
+
 def _is(value: Any, kind: str) -> bool:
     if value is None:
         return kind.endswith("or null")
     if kind.startswith("number"):
-        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        return (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+                and (value == 0 or NUMBER_MAGNITUDE[0] <= abs(value) <= NUMBER_MAGNITUDE[1]))
     if kind.startswith("integer"):
-        return isinstance(value, int) and not isinstance(value, bool)
+        return isinstance(value, int) and not isinstance(value, bool) and abs(value) <= MAX_INTEGER
     if kind.startswith("text"):
         return isinstance(value, str)
     return isinstance(value, bool)
 
 
+def readable_number(value: Any) -> bool:
+    """True for null or a number a read-back figure may hold (finite, within :data:`NUMBER_MAGNITUDE`)."""
+    return _is(value, OPTIONAL_NUMBER)
+
+
 def _json_type(value: Any) -> str:
     if isinstance(value, float) and not math.isfinite(value):
         return str(value)
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value != 0:
+        if not NUMBER_MAGNITUDE[0] <= abs(value) <= NUMBER_MAGNITUDE[1] or abs(value) > MAX_INTEGER:
+            return f"{float(value):.3g} (out of range)"
     return {dict: "an object", list: "a list", str: "text", bool: "true/false", type(None): "null"}.get(
         type(value), "a number" if isinstance(value, (int, float)) else type(value).__name__)

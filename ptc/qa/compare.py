@@ -12,7 +12,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from ptc.core.results import Estimate
+from ptc.core.results import Estimate, readable_number
 from ptc.core.version import __version__
 
 SCHEMA = "ptc.compare/1"
@@ -186,8 +186,7 @@ def _section_figures(channel: str | None, section: dict[str, Any]) -> dict[Locat
 
 def _estimate(entry: dict[str, Any], where: str) -> Estimate:
     """An Estimate from a figure entry; ValueError naming ``where`` if a number or the unit is malformed."""
-    numbers_ok = all(entry[f] is None or (isinstance(entry[f], (int, float)) and not isinstance(entry[f], bool))
-                     for f in ("value", "stderr"))
+    numbers_ok = all(readable_number(entry[f]) for f in ("value", "stderr"))
     if not numbers_ok or not isinstance(entry["unit"], str) or not isinstance(entry.get("flags", []), list):
         raise ValueError(f"{where} is not a {{value, stderr, unit, flags}} figure")
     return Estimate.from_dict(entry)

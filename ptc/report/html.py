@@ -19,6 +19,7 @@ from typing import Any
 from ptc.core.atomic import check_target, current_umask, probe_folder, temp_prefix, write_atomically
 from ptc.core.errors import InputError
 from ptc.core.findings import FINDING_CODES, finding_caveats
+from ptc.core.printable import whole
 from ptc.core.quantities import QUANTITIES, REPORT_KEYS
 from ptc.core.results import Estimate
 from ptc.core.version import __version__
@@ -211,10 +212,11 @@ def _channel_flags(channel: dict[str, Any]) -> str:
 CHANNEL_ROWS = (
     ("black level", "DN", lambda c: f"{c['black_level_dn']:g}"),
     ("clip level", "DN", lambda c: f"{c['clip_level_dn']:.1f}"),
-    ("pixels", "", lambda c: f"{c['n_pixels']}"),
+    ("pixels", "", lambda c: f"{c.get('n_pixels', '–')}"),
     ("bins used / binned", "", lambda c: f"{sum(p['used'] for p in c['points'])} / {len(c['points'])}"),
-    ("fit range", "DN", lambda c: " … ".join(f"{round(x)}" for x in c["fit"]["signal_range_dn"])),
-    ("χ² / degrees of freedom", "", lambda c: f"{c['fit']['chi2']:.1f} / {c['fit']['dof']}"),
+    ("fit range", "DN", lambda c: " … ".join("–" if x is None else whole(x) for x in c["fit"]["signal_range_dn"])),
+    ("χ² / degrees of freedom", "", lambda c: f"{'–' if c['fit']['chi2'] is None else format(c['fit']['chi2'], '.1f')}"
+                                             f" / {c['fit']['dof']}"),
     ("flags", "", _channel_flags),
 )
 
