@@ -480,3 +480,14 @@ def test_a_result_without_optional_channel_keys_is_reported(tmp_path):
     assert run.exit_code == 0, run.output
     assert "–" in (tmp_path / "r" / "index.html").read_text()
 
+
+
+def test_a_point_with_a_zero_error_is_drawn_without_a_warning():
+    """The fuzz run's 'warned' case: a variance_stderr_dn2 of 0 divided by zero in the residual panel."""
+    from ptc.report.plots import render_plots
+
+    data = json.loads(Path(BASELINE).read_text())
+    data["channels"][1]["points"][1]["variance_stderr_dn2"] = 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert render_plots(data, "svg")

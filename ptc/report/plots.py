@@ -226,8 +226,9 @@ def variance_figure(result: dict[str, Any]) -> Figure:
         used, colour = used_mask(channel), channel_colour(channel["name"])
         _scatter_points(top, signal, variance, used, colour)
         _model_curve(top, channel, 0.0, lambda v: v, geometric=False)
-        normalized = (variance - model_variance_dn2(channel["fit"], signal)) / point_column(
-            channel, "variance_stderr_dn2")
+        stderr = point_column(channel, "variance_stderr_dn2")
+        stderr = np.where(stderr > 0, stderr, np.nan)  # a point without an error has no normalized residual
+        normalized = (variance - model_variance_dn2(channel["fit"], signal)) / stderr
         residuals.append((signal, normalized, used, colour))
     shading = _shade_fit_ranges(top, result["channels"])
     _residual_panel(bottom, residuals)
