@@ -292,3 +292,29 @@ def test_a_kernel_that_orders_its_sums_otherwise_is_not_used():
 
     assert kernels._pair_products_agree(pair_products_of, "uint16")
     assert not kernels._pair_products_agree(reordered, "uint16")
+
+
+@pytest.mark.parametrize("dtype", kernels.TILE_SUMS_PRELOADED)
+@pytest.mark.parametrize("shape, pattern, target", [((301, 257), "RGGB", 10_000), ((1003, 1501), "GRBG", 200_000),
+                                                    ((97, 131), "mono", 1_000_000), ((2000, 3001), "mono", 500_000)])
+def test_compiled_tile_sums_equal_bincount_bit_for_bit(monkeypatch, dtype, shape, pattern, target):
+    from ptc.accumulate.burst import DriftParameters, channel_signal, drift_reference
+    from ptc.core.frame import Frame, FrameInfo, bayer_layout
+
+    rng = np.random.default_rng(shape[1])
+    top = np.iinfo(dtype).max
+    pixels = rng.integers(0, top, shape, endpoint=True).astype(dtype)
+    layout = ((((0,),), ("L",)) if pattern == "mono" else bayer_layout(pattern))
+    period = (len(layout[0]), len(layout[0][0]))
+    black = tuple(tuple(float(7 + r + c) for c in range(period[1])) for r in range(period[0]))
+    info = FrameInfo("sim#0", "raw", shape[1], shape[0], pattern, layout[0], layout[1], black, float(top))
+    frame = Frame(info, pixels)
+    reference = drift_reference(frame, DriftParameters(target_pixels=target))
+    assert all(kernels.compiled_tile_sums(pixels, labels) is not None
+               for channel in reference.planes for _, _, labels, _, _ in channel)
+    ours = channel_signal(frame, reference)
+    monkeypatch.setattr(kernels, "_tile_sums_ready", {})
+    theirs = channel_signal(frame, reference)
+    for a, b in zip(ours, theirs, strict=True):
+        assert a.dtype == b.dtype and a.shape == b.shape
+        np.testing.assert_array_equal(a, b)

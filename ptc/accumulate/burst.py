@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ptc.accumulate.group import group_key
-from ptc.accumulate.kernels import start_loading
+from ptc.accumulate.kernels import compiled_tile_sums, start_loading
 from ptc.accumulate.moments import (
     ExactMoments,
     FloatMoments,
@@ -407,20 +407,29 @@ def well_exposed_tiles(reference: DriftReference, moments: ExactMoments | FloatM
 
 
 def channel_signal(frame: Frame, reference: DriftReference) -> list[np.ndarray]:
-    """Per channel, the mean black-subtracted signal (DN) of each reference tile of ``frame`` (NaN if empty)."""
+    """Per channel, the mean black-subtracted signal (DN) of each reference tile of ``frame`` (NaN if empty).
+
+    Integer frames are summed per tile in one compiled pass over the sampled rows where numba has loaded it
+    (:func:`ptc.accumulate.kernels.compiled_tile_sums`; the same float64 additions as ``np.bincount``)."""
     rows, cols = frame.info.period
     out = []
     for channel in reference.planes:
         total = np.zeros(reference.n_tiles)
         count = np.zeros(reference.n_tiles)
         for r, c, labels, counts, black in channel:
-            values = frame.pixels[reference.index(r, c, (rows, cols))].reshape(-1)
-            if values.dtype.kind == "f":
-                finite = np.isfinite(values)
-                labels = np.where(finite, labels, reference.n_tiles)
-                values = np.where(finite, values, 0.0)
-                counts = np.bincount(labels, minlength=reference.n_tiles + 1)[:reference.n_tiles]
-            total += np.bincount(labels, weights=values, minlength=reference.n_tiles + 1)[:reference.n_tiles]
+            kernel = compiled_tile_sums(frame.pixels, labels)
+            if kernel is not None:  # the same additions in the same order as the bincount below
+                sums = np.zeros(reference.n_tiles + 1)
+                kernel(frame.pixels, r, rows * reference.row_step, c, cols, labels, sums)
+            else:
+                values = frame.pixels[reference.index(r, c, (rows, cols))].reshape(-1)
+                if values.dtype.kind == "f":
+                    finite = np.isfinite(values)
+                    labels = np.where(finite, labels, reference.n_tiles)
+                    values = np.where(finite, values, 0.0)
+                    counts = np.bincount(labels, minlength=reference.n_tiles + 1)[:reference.n_tiles]
+                sums = np.bincount(labels, weights=values, minlength=reference.n_tiles + 1)
+            total += sums[:reference.n_tiles]
             total -= black * counts
             count += counts
         with np.errstate(invalid="ignore", divide="ignore"):

@@ -390,3 +390,18 @@ def pair_products_of(sample, other, period_rows, period_cols, low, high, far, su
                 for q in range(7):
                     sums[blk, p, q] = s[q]
                     counts[blk, p, q] = np.float64(cnt[q])
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def tile_sums_of(pixels, row, row_step, column, column_step, labels, partial):  # pragma: no cover — compiled
+    """Add each value of the plane ``pixels[row::row_step, column::column_step]`` (integer, 2-D), taken in
+    row-major order, as float64 to ``partial[labels[k]]`` (k its index in that order): the float64 additions
+    of ``np.bincount(labels, weights=plane.reshape(-1))`` in the same order, without copying the plane."""
+    n_rows = (pixels.shape[0] - row + row_step - 1) // row_step
+    n_cols = (pixels.shape[1] - column + column_step - 1) // column_step
+    k = 0
+    for i in range(n_rows):
+        line = pixels[row + i * row_step]
+        for j in range(n_cols):
+            partial[labels[k]] += np.float64(line[column + j * column_step])
+            k += 1

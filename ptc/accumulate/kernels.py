@@ -34,6 +34,9 @@ _loader: threading.Thread | None = None
 LINE_SUMS_PRELOADED = ("uint16", "uint8")
 _ready: dict[tuple, object] = {}  # PRELOADED key → compiled kernel
 _line_sums_ready: dict[str, object] = {}  # frame dtype → compiled line sums
+#: Frame dtypes (2-D, C-contiguous) whose drift-tile sums (:func:`ptc.accumulate.burst.channel_signal`) are loaded.
+TILE_SUMS_PRELOADED = ("uint16", "uint8")
+_tile_sums_ready: dict[str, object] = {}  # frame dtype → compiled tile sums
 #: Frame dtypes whose code counts (:meth:`ptc.accumulate.probe.FrameProbe._count_codes`) are loaded, for the
 #: probe's sample: a strided 3-D view (blocks, rows, columns) of a C-contiguous frame.
 CODE_COUNTS_PRELOADED = ("uint16", "uint8")
@@ -68,6 +71,7 @@ def _load() -> None:
             cubic_resample_of,
             line_sums_of,
             pair_products_of,
+            tile_sums_of,
             variance_of,
         )
 
@@ -90,6 +94,9 @@ def _load() -> None:
             if _pair_products_agree(pair_products_of, frame):
                 _pair_products_ready[frame] = pair_products_of
         pair_products_of.disable_compile()
+        for frame in TILE_SUMS_PRELOADED:
+            tile_sums_of(np.zeros((2, 2), frame), 0, 2, 0, 2, np.zeros(1, np.intp), np.zeros(2))
+            _tile_sums_ready[frame] = tile_sums_of
         code_counts_of.disable_compile()  # another layout takes the numpy path: never compile on a caller's thread
         for key in VARIANCE_PRELOADED:
             sx, contiguous, total = key
@@ -176,6 +183,15 @@ def compiled_pair_products(sample: np.ndarray, other: np.ndarray):
             or any(compiled_code_counts(a) is None for a in (sample, other))):
         return None
     return _pair_products_ready.get(sample.dtype.name)
+
+
+def compiled_tile_sums(pixels: np.ndarray, labels: np.ndarray):
+    """The compiled drift-tile sums (:func:`ptc.accumulate.fused.tile_sums_of`) for a writeable 2-D C-contiguous
+    frame of a loaded dtype and contiguous writeable intp ``labels``, else None."""
+    if (pixels.ndim != 2 or not pixels.flags.c_contiguous or not pixels.flags.writeable or labels.dtype != np.intp
+            or labels.ndim != 1 or not labels.flags.c_contiguous or not labels.flags.writeable):
+        return None
+    return _tile_sums_ready.get(pixels.dtype.name)
 
 
 def compiled_variance(sum_x: np.ndarray, block_x2: np.ndarray, total_x2: np.ndarray | None):
