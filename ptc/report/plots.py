@@ -116,7 +116,8 @@ def _model_curve(ax: Axes, channel: dict[str, Any], x_low_dn: float, transform: 
     spaced = np.geomspace if geometric else np.linspace
     x = spaced(x_low_dn, x_high, MODEL_SAMPLES)
     inside = (x >= lo) & (x <= hi)
-    y = transform(model_variance_dn2(fit, x))
+    model = model_variance_dn2(fit, x)
+    y = transform(np.where(model > 0, model, np.nan))  # no variance is negative (a result edited by hand)
     ax.plot(x, np.where(inside, y, np.nan), "-", lw=1.3, color=colour, zorder=2)
     ax.plot(x, np.where(inside, np.nan, y), ":", lw=1.1, color=colour, zorder=2)
 
