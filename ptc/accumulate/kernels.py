@@ -134,9 +134,18 @@ def _pair_products_agree(kernel, frame: str) -> bool:
     return all(np.array_equal(a, b) for a, b in zip((sums, counts), expected))
 
 
-def start_loading() -> None:
-    """Start loading the compiled kernel in a background thread (once per process)."""
+#: Frames smaller than this (pixels) do not start the background load: loading costs ~0.5 s of CPU in a
+#: fresh process (numba's import and the cached kernels), more than the compiled sums save on small frames
+#: (EMVA 1288 set 001, 300 frames of 0.3 MP: 1.87 s → 1.40 s for the series in a fresh process).
+COMPILED_MIN_PIXELS = 2_000_000
+
+
+def start_loading(pixels: int | None = None) -> None:
+    """Start loading the compiled kernels in a background thread (once per process), unless the frames
+    are known (``pixels`` per frame) to be smaller than :data:`COMPILED_MIN_PIXELS`."""
     global _loader
+    if pixels is not None and pixels < COMPILED_MIN_PIXELS:
+        return
     with _lock:
         if _loader is None:
             _loader = threading.Thread(target=_load, name="ptc-kernels", daemon=True)

@@ -30,8 +30,8 @@ class ExactMoments:
     """
 
     def __init__(self, shape: tuple[int, int]):
-        start_loading()  # the compiled sums, if numba is installed (:mod:`ptc.accumulate.kernels`)
         self.shape = tuple(shape)
+        start_loading(self.shape[0] * self.shape[1])  # the compiled sums, if numba is installed and the frames large
         self.n_frames = 0
         self.sum_x = np.zeros(self.shape, dtype=np.uint32)
         self._block_x2 = np.zeros(self.shape, dtype=np.uint32)

@@ -95,9 +95,9 @@ def fit_response(x: np.ndarray, mean_dn: np.ndarray, mean_var_dn2: np.ndarray, m
 
 def normal_z_of_chi2(chi2: float, dof: int) -> float:
     """The one-sided normal z with the same upper-tail probability as ``chi2`` with ``dof`` degrees of freedom."""
-    from scipy import special, stats
+    from scipy import special  # scipy.stats (the same chdtrc behind chi2.sf) takes ~0.8 s to import
 
-    p = float(stats.chi2.sf(chi2, dof))
+    p = float(special.chdtrc(dof, chi2))
     return float(-special.ndtri(p)) if p > 0 else math.inf
 
 
