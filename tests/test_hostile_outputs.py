@@ -163,15 +163,16 @@ def test_a_245_character_output_name_is_written(tmp_path):
 
 
 def test_an_unwritable_output_folder_is_found_before_any_frame_is_read(tmp_path, monkeypatch):
-    import tempfile
-
     burst = _burst(tmp_path)
     missing_frame = tmp_path / "not-there.dng"
+    real_open = os.open
 
-    def refuse(*args, **kwargs):
-        raise PermissionError(13, "Permission denied")
+    def refuse_temporary_files(path, *args, **kwargs):  # root writes anywhere: refuse ptc's temporary files
+        if str(path).endswith(".tmp"):
+            raise PermissionError(13, "Permission denied")
+        return real_open(path, *args, **kwargs)
 
-    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    monkeypatch.setattr(os, "open", refuse_temporary_files)
     line = _one_error_line(_run("fit", *burst, missing_frame, "-o", tmp_path / "out.json", "-q"))
     assert "out.json: cannot write here: Permission denied" in line
 
@@ -493,3 +494,24 @@ def test_a_point_with_a_zero_error_is_drawn_without_a_warning():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert render_plots(data, "svg")
+
+
+def test_a_signal_at_any_point_of_a_write_leaves_no_temporary_file(tmp_path, monkeypatch):
+    """mkstemp created the file before its caller knew the name: a SIGTERM in between (seen once in CI under
+    load, `.frame_0008.dng.*.tmp` left by `ptc simulate`) could not be cleaned up. The name now comes first."""
+    import ptc.core.atomic as atomic
+
+    real_open = os.open
+
+    def interrupted_after_creating(path, *args, **kwargs):
+        fd = real_open(path, *args, **kwargs)
+        if str(path).endswith(".tmp"):
+            os.close(fd)
+            raise KeyboardInterrupt  # what ptc.interrupt raises for SIGINT/SIGTERM/SIGHUP
+        return fd
+
+    monkeypatch.setattr(os, "open", interrupted_after_creating)
+    with pytest.raises(KeyboardInterrupt):
+        atomic.write_atomically(tmp_path / "out.json", "{}")
+    assert list(tmp_path.iterdir()) == []
+

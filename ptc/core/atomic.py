@@ -7,10 +7,11 @@ system's ``/dev/null`` with a regular file), and so is a target that is one of t
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
+import secrets
 import stat
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -35,18 +36,33 @@ def write_atomically(path: str | os.PathLike, data: str | bytes, force: bool = F
     payload = data.encode("utf-8") if isinstance(data, str) else data
     tmp = None
     try:
-        fd, tmp = tempfile.mkstemp(prefix=temp_prefix(target.name), suffix=".tmp", dir=target.parent)
-        os.fchmod(fd, 0o666 & ~current_umask())
+        while True:  # the name is known before the file exists, so a signal at any point can remove it
+            tmp = temp_path(target)
+            try:
+                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # less the umask
+                break
+            except FileExistsError:
+                continue
         with os.fdopen(fd, "wb") as handle:
             handle.write(payload)
         check_target(target, force, inputs, probe=False)  # nothing else appeared there meanwhile
         os.replace(tmp, target)
     except BaseException as err:
         if tmp is not None:
-            Path(tmp).unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                Path(tmp).unlink()
         if isinstance(err, OSError) and not isinstance(err, InputError):
             raise InputError(str(target), f"cannot write here: {err.strerror or err}") from None
         raise
+
+
+def temp_path(target: Path) -> Path:
+    """A fresh temporary name beside ``target``: ``.<name>.<8 random hex digits>.tmp`` (not created).
+
+    The callers assign it before creating the file (``O_EXCL``), so the cleanup of a signal or an error
+    that arrives at any moment knows it; ``tempfile.mkstemp`` creates the file before its caller learns
+    the name, and a SIGTERM in between left it behind."""
+    return target.parent / f"{temp_prefix(target.name)}{secrets.token_hex(4)}.tmp"
 
 
 def temp_prefix(name: str) -> str:
@@ -104,12 +120,14 @@ def check_targets(paths: Iterable[str | os.PathLike | None], force: bool = False
 
 def probe_folder(target: Path) -> None:
     """Create and remove a temporary file beside ``target``; InputError when the folder refuses it."""
+    tmp = temp_path(target)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=temp_prefix(target.name), suffix=".tmp", dir=target.parent)
+        os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
     except OSError as err:
         raise InputError(str(target), f"cannot write here: {err.strerror or err}") from None
-    os.close(fd)
-    os.unlink(tmp)
+    finally:
+        with contextlib.suppress(OSError):  # absent, or a read-only file system (EROFS even for a missing name)
+            tmp.unlink()
 
 
 def file_kind(mode: int) -> str:

@@ -11,12 +11,11 @@ import base64
 import html
 import os
 import shutil
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from ptc.core.atomic import check_target, current_umask, probe_folder, temp_prefix, write_atomically
+from ptc.core.atomic import check_target, current_umask, probe_folder, temp_path, write_atomically
 from ptc.core.errors import InputError
 from ptc.core.findings import FINDING_CODES, finding_caveats
 from ptc.core.printable import whole
@@ -97,11 +96,16 @@ def place_files(target: Path, files: dict[str, bytes], force: bool = False,
 
     The temporary folder is removed whatever happens (an error, Ctrl-C, SIGTERM).
     """
+    staging = temp_path(target)  # named before it exists: a signal at any point finds it to remove
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=temp_prefix(target.name), suffix=".tmp", dir=target.parent))
+        staging.mkdir(mode=0o700)
     except OSError as err:
+        shutil.rmtree(staging, ignore_errors=True)
         raise InputError(str(target), f"cannot create the folder: {err.strerror or err}") from None
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
     try:
         for name, data in files.items():
             write_atomically(staging / name, data)
