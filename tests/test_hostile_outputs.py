@@ -485,12 +485,15 @@ def test_a_result_without_optional_channel_keys_is_reported(tmp_path):
 
 def test_a_point_with_a_zero_error_is_drawn_without_a_warning():
     """The fuzz runs' 'warned' cases: a variance_stderr_dn2 of 0 divided by zero in the residual panel, a
-    negative slope took the square root of a negative model variance."""
+    negative slope took the square root of a negative model variance, control characters in a channel or
+    camera name reached the figure text."""
     from ptc.report.plots import render_plots
 
     data = json.loads(Path(BASELINE).read_text())
     data["channels"][1]["points"][1]["variance_stderr_dn2"] = 0
     data["channels"][0]["fit"]["a"] = -1.0  # a negative model variance: sqrt of a negative on the PTC
+    data["channels"][3]["name"] = "\x1b]0;pwned\x07\nx"  # matplotlib warned: glyphs 27 and 7 missing
+    data["inputs"]["camera"] = "Cam\x1b[31m"
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert render_plots(data, "svg")

@@ -19,6 +19,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from ptc.core.printable import printable
 from ptc.core.quantities import QUANTITIES
 from ptc.core.results import Estimate
 from ptc.report.text import format_value
@@ -92,8 +93,8 @@ def figure_title(result: dict[str, Any], what: str) -> str:
     if inputs.get("exposure_s"):
         parts.append(f"{inputs['exposure_s']:.4g} s")
     names = ", ".join(c["name"] for c in result["channels"])
-    return f"{what} — {', '.join(parts)}; channel{'s' if len(result['channels']) > 1 else ''} {names}".replace(
-        "$", r"\$")
+    title = f"{what} — {', '.join(parts)}; channel{'s' if len(result['channels']) > 1 else ''} {names}"
+    return printable(title).replace("$", r"\$")  # control characters from a camera's Make/Model escaped
 
 
 def _new_figure(size_in: tuple[float, float]) -> Figure:
@@ -124,7 +125,7 @@ def _model_curve(ax: Axes, channel: dict[str, Any], x_low_dn: float, transform: 
 
 def _legend(ax: Axes, result: dict[str, Any], extra: list[Line2D], fit_label: str | None = None, **kwargs) -> None:
     """One legend entry per channel (its colour), the marker styles, the fit's line style, then ``extra``."""
-    channels = [Line2D([], [], color=channel_colour(c["name"]), marker="o", ms=4, lw=1.3, label=c["name"])
+    channels = [Line2D([], [], color=channel_colour(c["name"]), marker="o", ms=4, lw=1.3, label=printable(c["name"]))
                 for c in result["channels"]]
     styles = [Line2D([], [], color=OTHER_COLOUR, marker="o", ms=3.5, ls="none", label="bin used in the fit"),
               Line2D([], [], color=OTHER_COLOUR, marker="o", ms=5, mfc="none", ls="none",

@@ -232,7 +232,7 @@ def read_noise_figure(sweep: dict[str, Any]) -> Figure:
         _points(ax, sweep, _summary(key))
         lines = _segment_lines(ax, sweep, electrons) + _switches(ax, sweep)
     _legend(top, sweep, lines)
-    top.set_title(f"{sweep.get('camera') or 'unknown camera'}: read noise against ISO")
+    top.set_title(printable(f"{sweep.get('camera') or 'unknown camera'}: read noise against ISO"))
     return fig
 
 
