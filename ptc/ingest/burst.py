@@ -49,9 +49,7 @@ def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: in
         try:
             copies.check(frame.info.path, frame.pixels, frame_settings(frame.info))
         except InputError as err:
-            if on_error is None:
-                raise
-            on_error(err)
+            skip_or_raise(err, on_error)
             continue
         yield frame
 
@@ -94,11 +92,16 @@ def tolerant(read: Callable[[str], Frame], on_error: Callable[[InputError], None
         try:
             return read(path)
         except InputError as err:
-            if on_error is None:
-                raise
-            on_error(err)
+            skip_or_raise(err, on_error)
             return None
     return attempt
+
+
+def skip_or_raise(err: InputError, on_error: Callable[[InputError], None] | None) -> None:
+    """Hand a file's ``err`` to ``on_error`` (the file is left out), or raise it when there is none."""
+    if on_error is None:
+        raise err
+    on_error(err)
 
 
 def read_ahead(paths: list[str], overrides: Overrides, threads: int, on_error: Callable[[InputError], None] | None,
@@ -219,15 +222,11 @@ def read_isolated(paths: list[str], overrides: Overrides, on_error: Callable[[In
                   ) -> Iterator[Frame]:
     """The frames of ``paths`` decoded one by one in a child process; a crash is that file's InputError."""
     reader = IsolatedReader(overrides)
+    attempt = tolerant(reader, on_error)
     try:
         for path in paths:
-            try:
-                frame = reader(path)
-            except InputError as err:
-                if on_error is None:
-                    raise
-                on_error(err)
-                continue
-            yield frame
+            frame = attempt(path)
+            if frame is not None:
+                yield frame
     finally:
         reader.close()
