@@ -63,6 +63,10 @@ def frame_type(path: str) -> tuple[str | None, str]:
     return kind, ("file name" if kind else "")
 
 
+#: The frame types in the order a listing names them, and the SortedFrames field of each.
+FRAME_TYPE_FIELDS = {"light": "lights", "flat": "flats", "dark": "darks", "bias": "bias"}
+
+
 @dataclass
 class SortedFrames:
     """FILES sorted by frame type: ``lights`` (typed light or untyped: the burst) and the calibration sets."""
@@ -73,12 +77,15 @@ class SortedFrames:
     bias: list[str] = field(default_factory=list)
     sources: set[str] = field(default_factory=set)
 
+    def of(self, kind: str) -> list[str]:
+        """The files of frame type ``kind`` (a key of :data:`FRAME_TYPE_FIELDS`)."""
+        return getattr(self, FRAME_TYPE_FIELDS[kind])
+
     def describe(self) -> str:
-        """E.g. ``from file names: 15 bias, 45 dark, 10 flat frames among FILES, taken as --bias/--dark/--flat``."""
-        counts = [f"{len(files)} {kind}" for kind, files in
-                  (("light", self.lights), ("flat", self.flats), ("dark", self.darks), ("bias", self.bias)) if files]
-        taken = [f"--{kind}" for kind, files in (("flat", self.flats), ("dark", self.darks), ("bias", self.bias))
-                 if files]
+        """E.g. ``frame types from the file names: 10 flat, 45 dark, 15 bias frames among FILES, taken as
+        --flat/--dark/--bias``."""
+        counts = [f"{len(self.of(kind))} {kind}" for kind in FRAME_TYPE_FIELDS if self.of(kind)]
+        taken = [f"--{kind}" for kind in FRAME_TYPE_FIELDS if kind != "light" and self.of(kind)]
         sources = " and ".join(f"{source}s" for source in sorted(self.sources))
         return (f"frame types from the {sources}: {', '.join(counts)} frames among "
                 f"FILES, taken as {'/'.join(taken)}" + (" (the rest as the burst)" if self.lights else ""))
@@ -89,11 +96,9 @@ def sort_by_frame_type(paths: list[str]) -> SortedFrames | None:
     :func:`frame_type`; an untyped file counts as a light); None when they are all of one type, so a burst
     of flats, a burst named ``dark-…`` or a flat-pair series is analysed as given."""
     typed = [(path, *frame_type(path)) for path in paths]
-    kinds = {kind or "light" for _, kind, _ in typed}
-    if len(kinds) < 2:
+    if len({kind or "light" for _, kind, _ in typed}) < 2:
         return None
     found = SortedFrames(sources={source for _, kind, source in typed if kind})
     for path, kind, _ in typed:
-        {"light": found.lights, "flat": found.flats, "dark": found.darks, "bias": found.bias}[kind or "light"].append(
-            path)
+        found.of(kind or "light").append(path)
     return found
