@@ -275,12 +275,17 @@ NUMBER_MAGNITUDE = (1e-100, 1e30)
 MAX_INTEGER = 2 ** 63 - 1
 
 
+def _magnitude_ok(value: float) -> bool:
+    """0, or a magnitude within :data:`NUMBER_MAGNITUDE`."""
+    return value == 0 or NUMBER_MAGNITUDE[0] <= abs(value) <= NUMBER_MAGNITUDE[1]
+
+
 def _is(value: Any, kind: str) -> bool:
     if value is None:
         return kind.endswith("or null")
     if kind.startswith("number"):
         return (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-                and (value == 0 or NUMBER_MAGNITUDE[0] <= abs(value) <= NUMBER_MAGNITUDE[1]))
+                and _magnitude_ok(value))
     if kind.startswith("integer"):
         return isinstance(value, int) and not isinstance(value, bool) and abs(value) <= MAX_INTEGER
     if kind.startswith("text"):
@@ -296,8 +301,8 @@ def readable_number(value: Any) -> bool:
 def _json_type(value: Any) -> str:
     if isinstance(value, float) and not math.isfinite(value):
         return str(value)
-    if isinstance(value, (int, float)) and not isinstance(value, bool) and value != 0:
-        if not NUMBER_MAGNITUDE[0] <= abs(value) <= NUMBER_MAGNITUDE[1] or abs(value) > MAX_INTEGER:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not _magnitude_ok(value) or (isinstance(value, int) and abs(value) > MAX_INTEGER):
             return f"{float(value):.3g} (out of range)"
     return {dict: "an object", list: "a list", str: "text", bool: "true/false", type(None): "null"}.get(
         type(value), "a number" if isinstance(value, (int, float)) else type(value).__name__)
