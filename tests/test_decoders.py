@@ -3,6 +3,7 @@ a burst uses it only once proven on its first frame, with LibRaw as the fallback
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from ptc.core.errors import InputError
 from ptc.ingest import Overrides, read_frame
 from ptc.ingest import decoders as dec
 from ptc.ingest.burst import read_burst
+from ptc.ingest.limits import DEFAULT_MAX_FRAME_PIXELS
 from ptc.simulate import load_profile, simulate_burst, write_dng
 from ptc.simulate.profiles import resized
 
@@ -137,6 +139,7 @@ def test_frames_read_ahead_of_the_proof_are_dropped_when_it_fails(tmp_path, monk
         return real_read(self, path, layout, buffers) + np.uint16(1)
 
     monkeypatch.setattr(dec.FlashrawPath, "read", off_by_one)
+    monkeypatch.setattr(dec, "PROVEN_CLASSES", frozenset())  # a format the suite has not proven: proven per burst
     assert dec.speculation(paths[0], "auto")[0].name == "flashraw"  # so frames are read ahead with it
     frames = list(read_burst(paths, Overrides(decoder="auto")))
     assert [f.info.path for f in frames] == paths
@@ -156,3 +159,84 @@ def test_an_unusable_first_file_read_ahead_is_skipped_like_any(tmp_path):
     assert [f.info.path for f in frames] == paths and len(errors) == 1 and "broken.dng" in str(errors[0])
     for ours, path in zip(frames, paths):
         np.testing.assert_array_equal(ours.pixels, read_frame(path).pixels)
+
+
+def _proof_files(simulated_kinds: list[str]) -> list[str]:
+    files = [str(p) for p in sorted((ROOT / "fixtures").glob("*/*.dng"))]
+    files += [str(p) for p in sorted(SHARED.glob("single-raws/*")) + sorted(SHARED.glob("exiftool-stubs/*"))]
+    return files + simulated_kinds
+
+
+@pytest.fixture(scope="module")
+def every_simulated_kind(tmp_path_factory) -> list[str]:
+    """One file of every profile ptc simulates, uncompressed and LJ92 (10-, 12-, 14-bit Bayer, mono)."""
+    folder = tmp_path_factory.mktemp("kinds")
+    return [_burst(folder, profile, 1, compression, prefix=f"{profile}-{compression}-")[0]
+            for profile in ("fullframe-base", "fullframe-high-iso", "phone-base", "phone-high-iso", "astro-cooled")
+            for compression in (None, "lj92")]
+
+
+@pytest.mark.shared_data
+def test_every_proven_format_class_is_proven_here_on_pixels_and_description(every_simulated_kind):
+    """The proof behind PROVEN_CLASSES: on every file of those classes, flashraw's pixels are LibRaw's bit
+    for bit and the FrameInfo made without LibRaw equals LibRaw's; each class has a file here."""
+    assert dec.installed_versions() == dec.PROOF_VERSIONS, (
+        "the installed decoders are not those PROVEN_CLASSES was proven with: run this test with them "
+        "and, once it passes, update PROOF_VERSIONS")
+    flash, covered = dec.FlashrawPath(dec.flashraw_module()), set()
+    for path in _proof_files(every_simulated_kind):
+        layout = flash.layout(path)
+        if layout is None or layout.format_class not in dec.PROVEN_CLASSES:
+            continue
+        reference = read_frame(path, Overrides(decoder="libraw"))
+        tested = dec.tested_path(path, "auto", DEFAULT_MAX_FRAME_PIXELS)
+        assert tested is not None, path
+        assert tested[2] == reference.info, path
+        np.testing.assert_array_equal(flash.read(path, tested[1], None), reference.pixels, err_msg=path)
+        covered.add(layout.format_class)
+    assert covered == dec.PROVEN_CLASSES, dec.PROVEN_CLASSES - covered
+
+
+def test_a_burst_of_a_proven_format_never_calls_libraw(tmp_path, monkeypatch):
+    paths = _burst(tmp_path, n=4, compression="lj92", scene="smooth")
+    reference = list(read_burst(paths, Overrides(decoder="libraw")))
+    import ptc.ingest.raw as raw
+
+    def refused(*args, **kwargs):
+        raise AssertionError("LibRaw opened a file of a proven format")
+
+    monkeypatch.setattr(raw, "opened", refused)
+    for decoder in ("auto", "flashraw"):
+        frames = list(read_burst(paths, Overrides(decoder=decoder)))
+        assert [f.info.path for f in frames] == paths
+        assert frames[0].info == reference[0].info
+        for ours, theirs in zip(frames, reference):
+            np.testing.assert_array_equal(ours.pixels, theirs.pixels)
+            assert ours.info.with_changes(timestamp=None) == theirs.info.with_changes(timestamp=None)
+
+
+@pytest.mark.parametrize("change", ["versions", "white_level", "no_exif_settings", "libraw_forced"])
+def test_otherwise_the_first_frame_is_proven_by_libraw(tmp_path, monkeypatch, change):
+    """Other decoder versions, levels that disagree with the DNG tags, settings LibRaw would supply, or
+    --decoder libraw: LibRaw reads the first frame (and proves the fast path on it, as before)."""
+    paths = _burst(tmp_path, n=3, compression="lj92", scene="smooth")
+    decoder = "auto"
+    if change == "versions":
+        monkeypatch.setattr(dec, "PROOF_VERSIONS", {**dec.PROOF_VERSIONS, "libraw": "0.0.0"})
+    elif change == "white_level":
+        real_layout = dec.FlashrawPath.layout
+        monkeypatch.setattr(dec.FlashrawPath, "layout",
+                            lambda self, path: dataclasses.replace(real_layout(self, path), white_dn=4095.0))
+    elif change == "no_exif_settings":
+        import ptc.ingest.metadata as metadata
+
+        monkeypatch.setattr(metadata, "exif_settings", lambda path: {"camera": "X"})
+    else:
+        decoder = "libraw"
+    assert dec.tested_path(paths[0], decoder, DEFAULT_MAX_FRAME_PIXELS) is None
+    import ptc.ingest.raw as raw
+
+    opened, calls = raw.opened, []
+    monkeypatch.setattr(raw, "opened", lambda *a, **k: calls.append(a[0]) or opened(*a, **k))
+    assert len(list(read_burst(paths, Overrides(decoder=decoder)))) == 3
+    assert calls[0] == paths[0]

@@ -1,8 +1,9 @@
 """Read a burst of files as a stream of Frames: decoded in a thread pool, in order, O(threads) in memory.
 
 Every format is decoded ``threads`` frames at a time (LibRaw, flashraw, astropy and Pillow release the
-GIL). The first frame is read by the normal readers (:func:`ptc.ingest.read_frame`: LibRaw for raws);
-the rest of a raw burst goes through a fast path (:mod:`ptc.ingest.decoders`: the strips of an
+GIL). A raw burst of a format the test suite proved flashraw on is read by flashraw alone
+(:func:`read_tested`). Otherwise the first frame is read by the normal readers (:func:`ptc.ingest.read_frame`:
+LibRaw for raws); the rest of a raw burst goes through a fast path (:mod:`ptc.ingest.decoders`: the strips of an
 uncompressed DNG, or flashraw) once that path has proven bit-identical to LibRaw on the first frame,
 and every file it does not take through the normal readers.
 """
@@ -20,10 +21,11 @@ from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError
 from ptc.core.frame import FrameInfo
 from ptc.ingest import Frame, Overrides, read_frame
-from ptc.ingest.decoders import FastPath, StripPath, fast_reader, layout_pixels, proven, speculation
+from ptc.ingest.decoders import FastPath, StripPath, fast_reader, layout_pixels, proven, speculation, tested_path
 from ptc.ingest.dng_strips import StripLayout
 from ptc.ingest.duplicates import Fingerprints
 from ptc.ingest.isolate import IsolatedReader
+from ptc.ingest.metadata import apply_overrides, check_levels
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -68,6 +70,10 @@ def _read_burst(paths: list[str], overrides: Overrides, threads: int,
         yield from read_isolated(paths, overrides, on_error)
         return
     buffers = buffers or BufferPool(pool_capacity(threads))
+    tested = tested_path(paths[0], overrides.decoder, overrides.max_frame_pixels) if paths else None
+    if tested is not None:
+        yield from read_tested(paths, overrides, threads, on_error, buffers, tested)
+        return
     guess = speculation(paths[0], overrides.decoder) if paths else None
     if guess is not None:
         yield from read_ahead(paths, overrides, threads, on_error, buffers, guess)
@@ -145,6 +151,41 @@ def read_ahead(paths: list[str], overrides: Overrides, threads: int, on_error: C
                                                                    pixels)
             if frame is not None:
                 yield frame
+
+
+def read_tested(paths: list[str], overrides: Overrides, threads: int, on_error: Callable[[InputError], None] | None,
+                buffers: BufferPool, tested: tuple[FastPath, object, FrameInfo]) -> Iterator[Frame]:
+    """:func:`read_burst` for a burst whose first file is of a format the test suite proved the fast path on
+    (``tested``: the path, its layout of the first file and the FrameInfo it gives,
+    :func:`ptc.ingest.decoders.tested_path`): every frame, the first one included, is decoded by that path,
+    ``threads`` at a time; a later file of another layout, or one the path fails on, goes to ``read_frame``.
+    When the first file's levels fail the checks, or the path fails on it, the burst is read as usual
+    (:func:`read_ahead`), which reports the problem."""
+    fast, layout, described = tested
+    try:
+        info = check_levels(apply_overrides(described, overrides))
+    except InputError:
+        yield from read_ahead(paths, overrides, threads, on_error, buffers, (fast, layout))
+        return
+    later = tolerant(frames_from(info, layout_pixels(fast, layout, buffers), overrides), on_error)
+
+    def read(index_path: tuple[int, str]) -> Frame | None:
+        index, path = index_path
+        if index:
+            return later(path)
+        pixels = layout_pixels(fast, layout, None)(path)  # not a pool buffer: consumers keep the first frame
+        return None if pixels is None or pixels.shape != (info.height, info.width) else Frame(info, pixels)
+
+    frames = in_order(read, list(enumerate(paths)), threads)
+    first = next(frames)
+    if first is None:
+        frames.close()
+        yield from read_ahead(paths, overrides, threads, on_error, buffers, (fast, layout))
+        return
+    yield first
+    for frame in frames:
+        if frame is not None:
+            yield frame
 
 
 def in_order(read: Callable[[T], R], items: list[T], threads: int) -> Iterator[R]:

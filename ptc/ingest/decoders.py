@@ -11,7 +11,10 @@ first one:
   corruption policy (a truncated or damaged file raises instead of being patched) and one thread per
   frame (frames are decoded in parallel, one per worker).
 
-A fast path is used for a burst only once it has been *proven* on the burst's first frame: its pixels
+On a format the test suite proved (:data:`PROVEN_CLASSES`, with the decoder versions of that proof,
+:data:`PROOF_VERSIONS`), flashraw decodes and describes every frame, the first one included, and LibRaw
+is not called (:func:`tested_path`; flashraw's levels are still checked against the file's DNG tags).
+Otherwise a fast path is used for a burst only once it has been *proven* on the burst's first frame: its pixels
 equal LibRaw's bit for bit and its black levels (per CFA position), white level and CFA pattern equal
 the FrameInfo LibRaw gave (levels or pattern given on the command line are not compared). A later file
 goes through it only when its layout signature (size, format, compression, levels, CFA, camera and
@@ -28,7 +31,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -86,12 +89,34 @@ class FlashrawLayout:
 
     black_dn : black level per CFA position of the visible area (rows of the period), DN.
     white_dn : white level, DN. pattern : CFA letters of the visible area's period (``None``: no CFA).
+    size : (width, height) of the visible area, px. format_class : :class:`FormatClass` of the file.
     """
 
     signature: tuple
     black_dn: tuple[tuple[float, ...], ...]
     white_dn: float
     pattern: str | None
+    size: tuple[int, int] = (0, 0)
+    format_class: FormatClass | None = None
+
+
+class FormatClass(NamedTuple):
+    """What decides whether a decoder reads a raw file as LibRaw does: the container and compression,
+    the CFA layout, how the data is laid out (tiles or strips), the sample depth, the black level's
+    repeat pattern and whether it has row/column deltas, margins around the visible area and DNG opcodes
+    (a DNG with a linearization table is in no proven class). Two files of one class are decoded by the same code paths of both
+    decoders; :data:`PROVEN_CLASSES` lists those the test suite proved."""
+
+    format: str
+    compression: str
+    layout: str
+    access: str
+    bits_per_sample: int
+    cfa_period: tuple[int, int]
+    black_repeat: tuple[int, int, int]
+    black_deltas: bool
+    margins: bool
+    opcodes: bool
 
 
 class FlashrawPath:
@@ -105,13 +130,13 @@ class FlashrawPath:
     def layout(self, path: str) -> FlashrawLayout | None:
         try:
             with self.flashraw.open(path) as raw:
-                meta, geometry = raw.metadata, raw.frame_info
+                meta, geometry, access = raw.metadata, raw.frame_info, raw.capabilities.random_access.kind
         except Exception:  # noqa: BLE001 — flashraw cannot read it: LibRaw decides and reports
             return None
         if geometry.black_from_masked or geometry.sample_format != "u16" or geometry.channels != 1:
             return None  # black measured per frame, float or multi-sample data: LibRaw's path only
         area = geometry.active_area
-        period = (meta.cfa.height, meta.cfa.width) if meta.cfa else (1, 1)
+        period = (int(meta.cfa.height), int(meta.cfa.width)) if meta.cfa else (1, 1)
         black = tuple(tuple(float(geometry.black_level.at(area.x + x, area.y + y)) for x in range(period[1]))
                       for y in range(period[0]))
         pattern = meta.cfa.shifted(area.x, area.y).pattern if meta.cfa else None
@@ -120,7 +145,13 @@ class FlashrawPath:
                      meta.bits_per_sample, meta.cfa, geometry.black_level, geometry.white_level, tuple(area),
                      tuple(geometry.crop), meta.camera.make, meta.camera.model, meta.exposure.iso,
                      meta.exposure.exposure_time)
-        return FlashrawLayout(signature, black, white, pattern)
+        level = geometry.black_level
+        kind = FormatClass(str(meta.format), str(meta.compression), str(geometry.layout), str(access),
+                           int(meta.bits_per_sample), period, (level.rows, level.cols, level.samples),
+                           bool(level.row_deltas or level.col_deltas),
+                           (area.x, area.y, area.width, area.height) != (0, 0, meta.raw_width, meta.raw_height),
+                           bool(meta.opcodes))
+        return FlashrawLayout(signature, black, white, pattern, (area.width, area.height), kind)
 
     def read(self, path: str, layout, buffers: BufferPool | None) -> np.ndarray:
         with self.flashraw.open(path) as raw:
@@ -143,6 +174,29 @@ class FlashrawPath:
         if compare["white"] and layout.white_dn != info.white_level_dn:
             return f"white level {layout.white_dn:g} DN, LibRaw {info.white_level_dn:g}"
         return None
+
+
+#: The decoder versions of the test suite's proof (``tests/test_decoders.py``); :data:`PROVEN_CLASSES`
+#: vouches for these versions only (any other pair of versions: every burst is proven on its first frame).
+PROOF_VERSIONS = {"flashraw": "0.3.1", "libraw": "0.22.2"}
+
+#: Format classes on which ``tests/test_decoders.py`` proves flashraw equal to LibRaw on every file of the
+#: class it has (pixels bit for bit and the whole FrameInfo: size, CFA, black and white levels), each
+#: class by at least one file (the test fails on a class it has no file of). A DNG of one of these
+#: classes, with no linearization table and its capture settings in EXIF, is decoded and described by
+#: flashraw alone, first frame included (:func:`tested_path`).
+PROVEN_CLASSES = frozenset({
+    # ptc simulate: uncompressed Bayer and monochrome (fixtures/demo, phone-high-iso, the bench's plain burst)
+    FormatClass("DNG", "uncompressed", "bayer", "rows", 16, (2, 2), (2, 2, 1), False, False, False),
+    FormatClass("DNG", "uncompressed", "monochrome", "rows", 16, (1, 1), (1, 1, 1), False, False, False),
+    # ptc simulate --compression lj92: 256 × 256 LJ92 tiles as phones write them, 10-, 12- and 14-bit Bayer
+    # (the bench's lj92 burst) and 16-bit monochrome
+    *(FormatClass("DNG", "lossless-jpeg", "bayer", "tiles", bits, (2, 2), (2, 2, 1), False, False, False)
+      for bits in (10, 12, 14)),
+    FormatClass("DNG", "lossless-jpeg", "monochrome", "tiles", 16, (1, 1), (1, 1, 1), False, False, False),
+    # a real camera DNG with margins (Canon EOS 550D, shared/data/single-raws/tinydng_colorchart.dng)
+    FormatClass("DNG", "uncompressed", "bayer", "rows", 14, (2, 2), (1, 1, 1), False, True, False),
+})
 
 
 def flashraw_module():
@@ -248,3 +302,53 @@ def fast_reader(first_path: str, first_pixels: np.ndarray, info: FrameInfo, deco
         raise InputError(first_path, f"--decoder flashraw: not bit-identical to LibRaw here ({'; '.join(reasons)}); "
                                      "use --decoder auto or libraw")
     return None
+
+
+def installed_versions() -> dict[str, str | None]:
+    """The installed flashraw's and LibRaw's versions (None: flashraw absent), as :data:`PROOF_VERSIONS` spells them."""
+    import rawpy
+
+    return {"flashraw": flashraw_version(), "libraw": ".".join(map(str, rawpy.libraw_version))}
+
+
+def tested_path(first_path: str, decoder: str, max_pixels: int) -> tuple[FastPath, object, FrameInfo] | None:
+    """flashraw, its layout of ``first_path`` and the FrameInfo it gives, when the test suite proved it on
+    the file's format (:data:`PROVEN_CLASSES`, with :data:`PROOF_VERSIONS` installed): then no frame of the
+    burst needs LibRaw. None otherwise (the burst is proven on its first frame, :func:`fast_reader`), and
+    for a file that fails a check made before decoding (the normal readers then report it).
+
+    Cross-checked on the file itself: flashraw's white level and black levels must be the DNG tags' (read
+    by tifffile, not by flashraw), and EXIF must give the capture settings (LibRaw would be asked for any
+    it lacks)."""
+    from ptc.ingest.metadata import exif_settings
+    from ptc.ingest.raw import LINEARIZATION_TABLE, SETTINGS, checked_dng_tags, letters_layout, raw_frame_info
+
+    if decoder not in ("auto", "flashraw") or not regular_file(first_path) or installed_versions() != PROOF_VERSIONS:
+        return None
+    path = FlashrawPath(flashraw_module())
+    layout = path.layout(first_path)
+    if layout is None or layout.format_class not in PROVEN_CLASSES:
+        return None
+    try:
+        tags = checked_dng_tags(first_path, max_pixels)
+    except InputError:
+        return None
+    if tags is None or LINEARIZATION_TABLE in tags or not tags_agree(layout, tags):
+        return None
+    exif = exif_settings(first_path)
+    if any(key not in exif for key in SETTINGS if key != "camera"):
+        return None
+    info = raw_frame_info(first_path, layout.size, letters_layout(layout.pattern or "", layout.format_class.cfa_period[1]),
+                          layout.black_dn, int(layout.white_dn), {key: exif.get(key) for key in SETTINGS})
+    return path, layout, info
+
+
+def tags_agree(layout: FlashrawLayout, tags: dict) -> bool:
+    """Whether flashraw's levels are the DNG's BlackLevel and WhiteLevel tags (as tifffile reads them)."""
+    from ptc.ingest.raw import BLACK_LEVEL, WHITE_LEVEL
+
+    white, black = tags.get(WHITE_LEVEL), tags.get(BLACK_LEVEL)
+    if not white or not black or float(max(white)) != layout.white_dn:
+        return False
+    values = sorted(value for row in layout.black_dn for value in row)
+    return sorted(black) == values if len(black) == len(values) else set(black) == set(values)

@@ -163,16 +163,24 @@ def _show(values: list[float]) -> str:
     return str(shown[0]) if len(set(shown)) == 1 else str(shown)
 
 
-@contextmanager
-def opened(path: str, max_pixels: int = DEFAULT_MAX_FRAME_PIXELS):
-    """Yield an open, unpacked RawPy for ``path``; absurd DNG tags and LibRaw failures become InputError,
-    and so does a frame above ``max_pixels`` or the memory at hand (checked before LibRaw unpacks it)."""
+def checked_dng_tags(path: str, max_pixels: int = DEFAULT_MAX_FRAME_PIXELS) -> dict | None:
+    """A DNG's raw-IFD tags (:func:`dng_raw_tags`; None for a file that is not a DNG) once they passed the
+    checks made before any decoder reads the file: absurd tags (:func:`dng_problem`) and a frame above
+    ``max_pixels`` or the memory at hand are an InputError."""
     tags = dng_raw_tags(path)
     if tags is not None:
         problem = dng_problem(tags, os.path.getsize(path))
         if problem:
             raise InputError(path, problem)
         check_frame_size(path, int(tags[WIDTH][0]), int(tags[HEIGHT][0]), RAW_BYTES_PER_PIXEL, max_pixels)
+    return tags
+
+
+@contextmanager
+def opened(path: str, max_pixels: int = DEFAULT_MAX_FRAME_PIXELS):
+    """Yield an open, unpacked RawPy for ``path``; absurd DNG tags and LibRaw failures become InputError,
+    and so does a frame above ``max_pixels`` or the memory at hand (checked before LibRaw unpacks it)."""
+    tags = checked_dng_tags(path, max_pixels)
     try:
         with rawpy.imread(path) as raw:
             check_frame_size(path, raw.sizes.raw_width, raw.sizes.raw_height, RAW_BYTES_PER_PIXEL, max_pixels)
@@ -204,17 +212,24 @@ def cfa_layout(tile: np.ndarray, color_desc: str):
     """Return ``(cfa_pattern, cfa_channels, channel_names)`` for a tile of LibRaw colour indices.
 
     ``color_desc`` is LibRaw's colour letters per index (e.g. ``"RGBG"``: index 3 is the second
-    green). A 2×2 Bayer tile gets channels R/Gr/Gb/B; any other CFA (X-Trans 6×6, CMYG, …) keeps its
-    own period with one channel per colour letter (R, G, B, …).
+    green); the layout is :func:`letters_layout` of the tile's letters.
     """
-    if tile.shape == (1, 1):
+    letters = "" if tile.size == 1 else "".join(color_desc[index] for index in tile.flat)
+    return letters_layout(letters, tile.shape[1])
+
+
+def letters_layout(letters: str, period_width: int):
+    """Return ``(cfa_pattern, cfa_channels, channel_names)`` for one CFA period's colour letters, row by
+    row (``period_width`` letters a row; one letter: monochrome). A 2×2 Bayer tile gets channels
+    R/Gr/Gb/B; any other CFA (X-Trans 6×6, CMYG, …) keeps its own period with one channel per colour
+    letter (R, G, B, …)."""
+    if len(letters) <= 1:
         return ("mono", *mono_layout())
-    letters = "".join(color_desc[index] for index in tile.flat)
     if letters in BAYER_PATTERNS:
         return (letters, *bayer_layout(letters))
     names = tuple(sorted(set(letters), key=COLOUR_ORDER.find))
-    channels = tuple(tuple(names.index(color_desc[index]) for index in row) for row in tile)
-    return letters, channels, names
+    rows = [letters[start:start + period_width] for start in range(0, len(letters), period_width)]
+    return letters, tuple(tuple(names.index(letter) for letter in row) for row in rows), names
 
 
 def black_per_position(tile: np.ndarray, black_per_colour: list[int]) -> tuple[tuple[float, ...], ...]:
@@ -232,14 +247,18 @@ def _libraw_timestamp(value: datetime) -> str | None:
     return value.isoformat() if value.timestamp() > 86400 else None
 
 
+#: The capture settings a raw's FrameInfo takes from EXIF, else from the decoder.
+SETTINGS = ("iso", "exposure_s", "timestamp", "camera")
+
+
 def _settings(raw: rawpy.RawPy, path: str) -> tuple[dict, tuple[str, ...]]:
     """Capture settings: EXIF first (a present-but-zero tag means unknown), then LibRaw's values."""
     exif = exif_settings(path)
     other = raw.other
     libraw = {"iso": known_positive(other.iso_speed), "exposure_s": known_positive(other.shutter_speed),
               "timestamp": _libraw_timestamp(other.timestamp), "camera": None}
-    settings = {key: exif.get(key, value) for key, value in libraw.items()}
-    from_libraw = [key for key in libraw if key not in exif and settings[key] is not None]
+    settings = {key: exif.get(key, libraw[key]) for key in SETTINGS}
+    from_libraw = [key for key in SETTINGS if key not in exif and settings[key] is not None]
     notes = (f"{', '.join(from_libraw)} from LibRaw (no EXIF tag)",) if from_libraw else ()
     return settings, notes
 
@@ -247,15 +266,23 @@ def _settings(raw: rawpy.RawPy, path: str) -> tuple[dict, tuple[str, ...]]:
 def describe(raw: rawpy.RawPy, path: str) -> FrameInfo:
     """Return the FrameInfo of an unpacked raw."""
     tile = cfa_tile(raw)
-    cfa_pattern, channels, names = cfa_layout(tile, raw.color_desc.decode("ascii", "replace"))
-    white_dn = int(raw.white_level)
     settings, notes = _settings(raw, path)
+    return raw_frame_info(path, (raw.sizes.width, raw.sizes.height),
+                          cfa_layout(tile, raw.color_desc.decode("ascii", "replace")),
+                          black_per_position(tile, raw.black_level_per_channel), int(raw.white_level),
+                          settings, notes)
+
+
+def raw_frame_info(path: str, size: tuple[int, int], layout: tuple, black_dn: tuple[tuple[float, ...], ...],
+                   white_dn: int, settings: dict, notes: tuple[str, ...] = ()) -> FrameInfo:
+    """The FrameInfo of a camera raw: ``size`` (width, height) of the visible area in pixels, ``layout``
+    (:func:`letters_layout`), black level per CFA position and white level in DN, ``settings`` (every key
+    of :data:`SETTINGS`). ``bits_per_sample`` is the white level's bit length (module docstring)."""
+    cfa_pattern, channels, names = layout
     return FrameInfo(
-        path=str(path), format="raw", width=raw.sizes.width, height=raw.sizes.height,
-        cfa_pattern=cfa_pattern, cfa_channels=channels, channel_names=names,
-        black_level_dn=black_per_position(tile, raw.black_level_per_channel),
-        white_level_dn=float(white_dn), bits_per_sample=white_dn.bit_length() or None,
-        notes=notes, **settings,
+        path=str(path), format="raw", width=size[0], height=size[1],
+        cfa_pattern=cfa_pattern, cfa_channels=channels, channel_names=names, black_level_dn=black_dn,
+        white_level_dn=float(white_dn), bits_per_sample=white_dn.bit_length() or None, notes=notes, **settings,
     )
 
 
