@@ -379,7 +379,7 @@ def test_existing_output_is_not_overwritten_without_force(tmp_path):
 SLOW_CLI = [sys.executable, "-c",
             "import time, ptc.ingest.burst as b; read = b.read_frame; "
             "b.read_frame = lambda *a, **k: (time.sleep(0.2), read(*a, **k))[1]; "
-            "b.fast_reader = lambda *a, **k: None; "
+            "b.fast_reader = b.tested_path = lambda *a, **k: None; "
             "from ptc.cli import main; main()"]
 
 
