@@ -197,35 +197,29 @@ def cubic_resample_of(plane, top, left, wy, wx, out):  # pragma: no cover — co
 @numba.njit(cache=True, nogil=True, boundscheck=False)
 def block_sum(a, start, n):  # pragma: no cover — compiled; tested against numpy
     """Σ a[start:start + n] for n ≤ 128 as numpy's pairwise summation forms it: below 8 terms one by one;
-    else eight running sums, combined pairwise, then the rest one by one."""
+    else eight running sums, combined pairwise, then the rest one by one (unsigned indices into the run:
+    no negative-index checks)."""
+    x = a[start:start + n]
     if n < 8:
         res = 0.0
         for i in range(n):
-            res += a[start + i]
+            res += x[i]
         return res
-    r0 = a[start]
-    r1 = a[start + 1]
-    r2 = a[start + 2]
-    r3 = a[start + 3]
-    r4 = a[start + 4]
-    r5 = a[start + 5]
-    r6 = a[start + 6]
-    r7 = a[start + 7]
-    i = 8
-    while i < n - (n % 8):
-        r0 += a[start + i]
-        r1 += a[start + i + 1]
-        r2 += a[start + i + 2]
-        r3 += a[start + i + 3]
-        r4 += a[start + i + 4]
-        r5 += a[start + i + 5]
-        r6 += a[start + i + 6]
-        r7 += a[start + i + 7]
-        i += 8
+    r0, r1, r2, r3, r4, r5, r6, r7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    one = np.uint64(1)
+    for step in range(1, n // 8):
+        i = np.uint64(8 * step)
+        r0 += x[i]
+        r1 += x[i + one]
+        r2 += x[i + 2 * one]
+        r3 += x[i + 3 * one]
+        r4 += x[i + 4 * one]
+        r5 += x[i + 5 * one]
+        r6 += x[i + 6 * one]
+        r7 += x[i + 7 * one]
     res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[start + i]
-        i += 1
+    for i in range(n - n % 8, n):
+        res += x[i]
     return res
 
 
@@ -267,24 +261,31 @@ def pairwise_sum(a, start, n, nodes, values):  # pragma: no cover — compiled; 
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def dot_sse(a, ia, b, ib, count):  # pragma: no cover — compiled; tested against numpy
+def lane_step(x, y, k, acc):  # pragma: no cover — compiled; tested against numpy
+    """One lane's part of a step of :func:`dot_sse`: x[k + j]·y[k + j] for j = 6, 4, 2, 0 added to ``acc`` in
+    that order. ``k`` is unsigned (numba then indexes without a negative-index check)."""
+    two = np.uint64(2)
+    return x[k] * y[k] + (x[k + two] * y[k + two] + (x[k + 2 * two] * y[k + 2 * two]
+                                                     + (x[k + 3 * two] * y[k + 3 * two] + acc)))
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def dot_sse(a, ia, b, ib, count, acc0=0.0, acc1=0.0):  # pragma: no cover — compiled; tested against numpy
     """Σ a[ia + k]·b[ib + k], k < count, as numpy's ``einsum`` forms it for two contiguous runs on its x86-64
     baseline (two float64 lanes, four vectors a step, each product added to the lane's sum from the last
-    vector to the first, the ragged end zero-filled, then lane 0 + lane 1; no fused multiply-add)."""
-    acc0 = 0.0
-    acc1 = 0.0
-    while count >= 8:
-        ab3 = a[ia + 6] * b[ib + 6] + acc0
-        ab2 = a[ia + 4] * b[ib + 4] + ab3
-        ab1 = a[ia + 2] * b[ib + 2] + ab2
-        acc0 = a[ia] * b[ib] + ab1
-        ab3 = a[ia + 7] * b[ib + 7] + acc1
-        ab2 = a[ia + 5] * b[ib + 5] + ab3
-        ab1 = a[ia + 3] * b[ib + 3] + ab2
-        acc1 = a[ia + 1] * b[ib + 1] + ab1
-        count -= 8
-        ia += 8
-        ib += 8
+    vector to the first, the ragged end zero-filled, then lane 0 + lane 1; no fused multiply-add). ``acc0``,
+    ``acc1``: the lane sums to continue from (:func:`dot_sse_steps4` ran the first steps)."""
+    x = a[ia:]
+    y = b[ib:]
+    steps = max(count, 0) // 8
+    for step in range(steps):
+        k = np.uint64(8 * step)
+        acc0 = lane_step(x, y, k, acc0)
+        acc1 = lane_step(x, y, k + np.uint64(1), acc1)
+    done = 8 * steps
+    count -= done
+    ia += done
+    ib += done
     while count > 0:
         acc0 = a[ia] * b[ib] + acc0
         if count >= 2:
@@ -298,12 +299,52 @@ def dot_sse(a, ia, b, ib, count):  # pragma: no cover — compiled; tested again
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
+def dot_sse_steps4(d, starts, steps, lanes):  # pragma: no cover — compiled; tested against numpy
+    """The first ``steps`` steps of eight of four :func:`dot_sse` runs over ``d`` at once: run q multiplies
+    d[starts[2q] + k] by d[starts[2q + 1] + k]. Each run's two lane sums go into ``lanes[2q]``, ``lanes[2q +
+    1]`` (from 0), each added in its own order as :func:`dot_sse` adds it: the four runs' chains of additions
+    are independent, so the processor overlaps them (one run's chain waits on each addition's latency)."""
+    x0, y0, x1, y1 = d[starts[0]:], d[starts[1]:], d[starts[2]:], d[starts[3]:]
+    x2, y2, x3, y3 = d[starts[4]:], d[starts[5]:], d[starts[6]:], d[starts[7]:]
+    one = np.uint64(1)
+    p0 = p1 = q0 = q1 = r0 = r1 = s0 = s1 = 0.0
+    for step in range(steps):
+        k = np.uint64(8 * step)
+        p0 = lane_step(x0, y0, k, p0)
+        p1 = lane_step(x0, y0, k + one, p1)
+        q0 = lane_step(x1, y1, k, q0)
+        q1 = lane_step(x1, y1, k + one, q1)
+        r0 = lane_step(x2, y2, k, r0)
+        r1 = lane_step(x2, y2, k + one, r1)
+        s0 = lane_step(x3, y3, k, s0)
+        s1 = lane_step(x3, y3, k + one, s1)
+    lanes[0], lanes[1], lanes[2], lanes[3] = p0, p1, q0, q1
+    lanes[4], lanes[5], lanes[6], lanes[7] = r0, r1, s0, s1
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def dots4(d, starts, counts, lanes, out):  # pragma: no cover — compiled; tested against numpy
+    """Four :func:`dot_sse` runs over ``d`` (run q: from d[starts[2q]] times d[starts[2q + 1]], counts[q]
+    terms, each > 0) into ``out[q]``: their common whole steps at once (:func:`dot_sse_steps4`), then each
+    run's own rest — every run's additions exactly as :func:`dot_sse` makes them."""
+    steps = min(min(counts[0], counts[1]), min(counts[2], counts[3])) // 8
+    dot_sse_steps4(d, starts, steps, lanes)
+    for q in range(4):
+        done = 8 * steps
+        out[q] = dot_sse(d, starts[2 * q] + done, d, starts[2 * q + 1] + done, counts[q] - done,
+                         lanes[2 * q], lanes[2 * q + 1])
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
 def count_pairs(a, ia, b, ib, count):  # pragma: no cover — compiled; tested against numpy
-    """How many k < count have both a[ia + k] and b[ib + k] set (uint8 flags)."""
-    total = np.int64(0)
+    """How many k < count have both a[ia + k] and b[ib + k] set (uint8 flags), summed in uint32 (vector
+    lanes; count < 2³² here: the flags of one sampled block)."""
+    x = a[ia:ia + count]
+    y = b[ib:ib + count]
+    total = np.uint32(0)
     for k in range(count):
-        total += np.int64(a[ia + k] & b[ib + k])
-    return total
+        total += np.uint32(x[k] & y[k])
+    return np.int64(total)
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
@@ -327,58 +368,75 @@ def pair_products_of(sample, other, period_rows, period_cols, low, high, far, su
             valid = np.zeros(pr * pw, dtype=np.uint8)
             nodes = np.zeros((64, 3), dtype=np.int64)
             values = np.zeros(64)
+            starts = np.zeros(8, dtype=np.int64)
+            run_counts = np.zeros(4, dtype=np.int64)
+            lanes = np.zeros(8)
+            found = np.zeros(4)
             for blk in range(n_blocks):
                 for i in range(pr):
-                    row_a = sample[blk, r + i * period_rows]
-                    row_b = other[blk, r + i * period_rows]
+                    xa = sample[blk, r + i * period_rows, c::period_cols]
+                    xb = other[blk, r + i * period_rows, c::period_cols]
                     o = i * pw
+                    dv, mv, vv = d[o:o + pw], m[o:o + pw], valid[o:o + pw]
                     nv = 0
                     for k in range(pw):
-                        x = np.float64(row_a[c + k * period_cols])
-                        y = np.float64(row_b[c + k * period_cols])
-                        dd = x - y
+                        x = np.float64(xa[k])
+                        y = np.float64(xb[k])
                         mm = x + y
-                        v = (mm > low) and (mm < high)
-                        valid[o + k] = np.uint8(v)
-                        if v:
-                            nv += 1
-                            d[o + k] = dd
-                            m[o + k] = mm
-                        else:
-                            d[o + k] = 0.0
-                            m[o + k] = 0.0
+                        v = (mm > low) & (mm < high)
+                        vv[k] = np.uint8(v)
+                        nv += np.int64(v)
+                        dv[k] = x - y if v else 0.0
+                        mv[k] = mm if v else 0.0
                     n = np.float64(max(nv, 1))
                     md = (0.0 + pairwise_sum(d, o, pw, nodes, values)) / n
                     mmn = (0.0 + pairwise_sum(m, o, pw, nodes, values)) / n
                     for k in range(pw):
-                        if valid[o + k]:
-                            d[o + k] = d[o + k] - md
-                            m[o + k] = m[o + k] - mmn
-                        else:
-                            d[o + k] = 0.0
-                            m[o + k] = 0.0
+                        v = vv[k] != 0
+                        dv[k] = dv[k] - md if v else 0.0
+                        mv[k] = mv[k] - mmn if v else 0.0
                     for k in range(pw):
-                        t[k] = m[o + k] * m[o + k]
+                        t[k] = mv[k] * mv[k]
                     norm = 0.0 + pairwise_sum(t, 0, pw, nodes, values)
                     for k in range(pw):
-                        t[k] = d[o + k] * m[o + k]
+                        t[k] = dv[k] * mv[k]
                     dm = 0.0 + pairwise_sum(t, 0, pw, nodes, values)
                     slope = dm / norm if norm > 0 else 0.0
                     for k in range(pw):
-                        d[o + k] = d[o + k] - slope * m[o + k]
+                        dv[k] = dv[k] - slope * mv[k]
                 # lags: zero, row_1, row_far, column_1, column_far, row_2, column_2
                 s = np.zeros(7)
                 cnt = np.zeros(7, dtype=np.int64)
-                s[0] = 0.0 + dot_sse(d, 0, d, 0, pr * pw)
+                # the zero lag and the column lags, each one run over the plane's rows (a lag not inside the
+                # block runs over lag 0 in its slot, its sum dropped)
+                for q, lag in enumerate((0, 1, far, 2)):
+                    inside = pr > lag
+                    starts[2 * q] = lag * pw if inside else 0
+                    starts[2 * q + 1] = 0
+                    run_counts[q] = (pr - lag) * pw if inside else pr * pw
+                dots4(d, starts, run_counts, lanes, found)
+                s[0] = 0.0 + found[0]
+                for q, lag_index, lag in ((1, 3, 1), (2, 4, far), (3, 6, 2)):
+                    if pr > lag:
+                        s[lag_index] = 0.0 + found[q]
+                # the row lags: per lag, one run per plane row, four rows at once, added in row order
                 for lag_index, lag in ((1, 1), (2, far), (5, 2)):
                     total = 0.0
-                    for i in range(pr):
-                        if pw > lag:
+                    if pw > lag:
+                        i = 0
+                        while i + 4 <= pr:
+                            for q in range(4):
+                                starts[2 * q] = (i + q) * pw + lag
+                                starts[2 * q + 1] = (i + q) * pw
+                                run_counts[q] = pw - lag
+                            dots4(d, starts, run_counts, lanes, found)
+                            for q in range(4):
+                                total = total + found[q]
+                            i += 4
+                        while i < pr:
                             total = total + dot_sse(d, i * pw + lag, d, i * pw, pw - lag)
+                            i += 1
                     s[lag_index] = total
-                for lag_index, lag in ((3, 1), (4, far), (6, 2)):
-                    if pr > lag:
-                        s[lag_index] = 0.0 + dot_sse(d, lag * pw, d, 0, (pr - lag) * pw)
                 cnt[0] = count_pairs(valid, 0, valid, 0, pr * pw)
                 for lag_index, lag in ((1, 1), (2, far), (5, 2)):
                     for i in range(pr):
