@@ -381,7 +381,7 @@ PROFILE_STAGES = [
      "BurstAccumulator.add", False),
     ("accumulate:   ExactMoments.add", "ptc.accumulate.moments", "ExactMoments.add", False),
     ("accumulate:   FrameProbe.add (issue 14 probe)", "ptc.accumulate.probe", "FrameProbe.add", False),
-    ("accumulate:     line_sums", "ptc.accumulate.probe", "line_sums", False),
+    ("accumulate:     line_sums (with the frame's largest value)", "ptc.accumulate.probe", "line_sums_and_peak", False),
     ("accumulate:     pair_products", "ptc.accumulate.probe", "pair_products", False),
     ("accumulate:     code histograms", "ptc.accumulate.probe", "FrameProbe._count_codes", False),
     ("accumulate:   drift_reference (first frame)", "ptc.accumulate.burst", "drift_reference", False),

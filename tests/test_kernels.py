@@ -318,3 +318,132 @@ def test_compiled_tile_sums_equal_bincount_bit_for_bit(monkeypatch, dtype, shape
     for a, b in zip(ours, theirs, strict=True):
         assert a.dtype == b.dtype and a.shape == b.shape
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("dtype", kernels.LINE_SUMS_PRELOADED)
+@pytest.mark.parametrize("shape, period, where", [((64, 48), (2, 2), (63, 47)), ((101, 97), (2, 2), (100, 96)),
+                                                  ((101, 98), (2, 2), (0, 97)), ((37, 71), (6, 6), (36, 70)),
+                                                  ((40, 30), (2, 3), (20, 15)), ((9, 9), (2, 2), (8, 0)),
+                                                  ((3, 200), (2, 2), (2, 199)), ((61, 67), (1, 1), (30, 30))])
+@pytest.mark.parametrize("peak", ["top", "zero", "random"])
+def test_line_sums_pass_finds_the_frames_largest_value(dtype, shape, period, where, peak):
+    """The compiled line sums return the frame's largest value from their pass (the moments then need no pass
+    of their own): wherever it lies — in a row or column left out of the segments too — for frames at the
+    type's top code, all zero, or random; the sums stay the numpy path's."""
+    rng = np.random.default_rng(shape[0] * shape[1])
+    top = np.iinfo(dtype).max
+    pixels = {"top": np.zeros(shape, dtype), "zero": np.zeros(shape, dtype),
+              "random": rng.integers(0, top // 2, shape).astype(dtype)}[peak]
+    if peak != "zero":
+        pixels[where] = top if peak == "top" else top // 2 + 7
+    rows, columns, found = probe.line_sums_and_peak(pixels, period)
+    assert found == int(pixels.max())
+    for ours, theirs in zip((rows, columns), probe.numpy_line_sums(pixels, period), strict=True):
+        np.testing.assert_array_equal(ours, theirs)
+
+
+def test_line_sums_of_a_view_find_no_peak():
+    pixels = np.arange(40 * 50, dtype=np.uint16).reshape(40, 50)[2:, 4:]
+    assert probe.line_sums_and_peak(pixels, (2, 2))[2] is None
+
+
+@pytest.mark.parametrize("plane_rows, width, period", [(1, 50, (2, 2)), (2, 33, (2, 2)), (3, 40, (1, 1)),
+                                                       (5, 31, (6, 6)), (6, 2001, (2, 3)), (7, 600, (1, 1)),
+                                                       (9, 1025, (2, 2))])
+@pytest.mark.parametrize("limits", [(300.0, 3500.0), (-np.inf, np.inf)])
+def test_compiled_pair_products_of_short_blocks_equal_numpy_bit_for_bit(plane_rows, width, period, limits):
+    """Blocks of 1–9 plane rows (the probe's are 16): the row lags' runs, four rows at a time, leave some rows
+    single, and the column lags beyond the block's rows take no run (their slots run over lag 0, dropped)."""
+    rng = np.random.default_rng(width)
+    shape = (3, plane_rows * period[0], width)
+    first = rng.integers(0, 4095, shape, endpoint=True).astype(np.uint16)
+    later = np.clip(first + rng.integers(-40, 40, shape, endpoint=True), 0, 4095).astype(np.uint16)
+    later[0, 0, :5] = 0
+    sums, counts = np.zeros((3, period[0] * period[1], 7)), np.zeros((3, period[0] * period[1], 7))
+    kernel = kernels.compiled_pair_products(later, first)
+    assert kernel is not None
+    kernel(later, first, *period, 2.0 * limits[0], 2.0 * limits[1], probe.FAR_LAG, sums, counts)
+    for a, b in zip((sums, counts), probe.numpy_pair_products(later, first, period, limits), strict=True):
+        np.testing.assert_array_equal(a, b)
+        assert np.array_equal(np.signbit(a), np.signbit(b))
+
+
+@pytest.mark.parametrize("shape, period", [((30, 2001), (2, 3)), ((60, 2001), (2, 2)), ((32, 1025), (2, 2)),
+                                           ((14, 50), (2, 2))])
+def test_pair_products_of_one_block_are_the_numpy_paths(shape, period):
+    """A one-block sample (a frame under two blocks tall): numpy's einsum adds its runs of more than 8192
+    values chunk by chunk there, so it takes the numpy path (the kernel alone differed in the last bit)."""
+    rng = np.random.default_rng(shape[1])
+    first = rng.integers(0, 4095, shape, endpoint=True).astype(np.uint16)
+    later = np.clip(first + rng.integers(-40, 40, shape, endpoint=True), 0, 4095).astype(np.uint16)
+    sample, other = probe.sampled_blocks(later, period), probe.sampled_blocks(first, period)
+    assert sample.shape[0] == 1 and kernels.compiled_pair_products(sample, other) is not None
+    for a, b in zip(probe.pair_products(sample, other, period), probe.numpy_pair_products(sample, other, period),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_exact_moments_with_known_peaks_equal_found_ones():
+    rng = np.random.default_rng(7)
+    frames = [rng.integers(0, 65535, (33, 41), endpoint=True).astype(np.uint16) for _ in range(5)]
+    frames[1][3, 4] = 65535
+    found, given = ExactMoments(frames[0].shape), ExactMoments(frames[0].shape)
+    for group in (frames[:2], frames[2:3], frames[3:5]):
+        found.add(*group)
+        given.add(*group, peaks=[int(f.max()) if i else None for i, f in enumerate(group)])
+    np.testing.assert_array_equal(found.sum_x, given.sum_x)
+    np.testing.assert_array_equal(found.sum_x2, given.sum_x2)
+    assert found.max_value == given.max_value == 65535 and found.n_frames == given.n_frames == 5
+
+
+def _burst(shape: tuple[int, int], pattern: str, dtype: str, n: int, seed: int):
+    from ptc.core.frame import Frame, FrameInfo, bayer_layout
+
+    rng = np.random.default_rng(seed)
+    top = np.iinfo(dtype).max
+    layout = ((((0,),), ("L",)) if pattern == "mono" else bayer_layout(pattern))
+    period = (len(layout[0]), len(layout[0][0]))
+    black = tuple(tuple(float(5 + r + c) for c in range(period[1])) for r in range(period[0]))
+    info = FrameInfo("sim#0", "raw", shape[1], shape[0], pattern, layout[0], layout[1], black, float(top))
+    scene = rng.integers(top // 8, top // 2, shape)
+    frames = []
+    for i in range(n):
+        pixels = np.clip(scene + rng.integers(-top // 50, top // 50, shape, endpoint=True), 0, top).astype(dtype)
+        pixels[:2, :3] = top  # saturated codes
+        pixels[-1, -3:] = 0  # and zero ones
+        frames.append(Frame(info.with_changes(path=f"sim#{i}"), pixels))
+    return frames
+
+
+@pytest.mark.parametrize("shape, pattern, dtype", [((301, 257), "RGGB", "uint16"), ((130, 203), "GBRG", "uint8"),
+                                                   ((97, 66), "mono", "uint16"), ((200, 300), "BGGR", "uint16")])
+@pytest.mark.parametrize("n", [2, 5])
+def test_burst_statistics_are_the_same_with_and_without_the_compiled_kernels(monkeypatch, shape, pattern, dtype, n):
+    """The whole per-frame accumulation (moments, probe, drift signal; the peaks the probe's pass hands the
+    moments) gives the numpy path's statistics bit for bit: odd sizes, CFA periods, saturated and zero codes,
+    an odd number of frames (one held at the end)."""
+    from ptc.accumulate.burst import accumulate
+
+    frames = _burst(shape, pattern, dtype, n, sum(shape) + n)
+    compiled = accumulate(frames)
+    for ready in ("_ready", "_line_sums_ready", "_code_counts_ready", "_pair_products_ready", "_tile_sums_ready",
+                  "_variance_ready"):
+        monkeypatch.setattr(kernels, ready, {})
+    plain = accumulate(frames)
+    np.testing.assert_array_equal(compiled.moments.sum_x, plain.moments.sum_x)
+    np.testing.assert_array_equal(compiled.moments.sum_x2, plain.moments.sum_x2)
+    np.testing.assert_array_equal(compiled.moments.variance(), plain.moments.variance())
+    np.testing.assert_array_equal(compiled.frame_signal_dn, plain.frame_signal_dn)
+    assert compiled.moments.max_value == plain.moments.max_value == np.iinfo(dtype).max
+    stack = np.stack([f.pixels for f in frames]).astype(np.int64)
+    np.testing.assert_array_equal(plain.moments.sum_x2, (stack * stack).sum(axis=0))
+    for name, value in vars(compiled.probe).items():
+        other = vars(plain.probe)[name]
+        if isinstance(value, list):
+            for a, b in zip(value, other, strict=True):
+                np.testing.assert_array_equal(a, b)
+        elif isinstance(value, np.ndarray):
+            assert value.dtype == other.dtype
+            np.testing.assert_array_equal(value, other)
+        else:
+            assert value == other

@@ -202,7 +202,7 @@ class BurstAccumulator:
         start_loading()  # the compiled kernels, while the first frame decodes (:mod:`ptc.accumulate.kernels`)
         self.first: Frame | None = None
         self.moments = self.reference = self.first_signal = None
-        self.held: np.ndarray | None = None  # pixels of an accepted frame not yet in the moments
+        self.held: tuple[np.ndarray, int | None] | None = None  # an accepted frame not yet in the moments, its peak
         self.probe: FrameProbe | None = None
         self.signals: list[list[np.ndarray]] = []
         self.paths: list[str] = []
@@ -218,8 +218,7 @@ class BurstAccumulator:
         accumulator.moments = moments_for(head.first.pixels)
         accumulator.probe = new_probe(head.first)
         if with_first:
-            accumulator._add_pixels(head.first.pixels)
-            accumulator.probe.add(head.first.pixels)
+            accumulator._add_pixels(head.first.pixels, accumulator.probe.add(head.first.pixels))
             accumulator.signals.append(head.first_signal)
             accumulator.paths.append(head.first.info.path)
         return accumulator
@@ -257,21 +256,24 @@ class BurstAccumulator:
                 raise
             self.on_reject(err)
             return False
-        self._add_pixels(frame.pixels)
-        self.probe.add(frame.pixels)
+        self._add_pixels(frame.pixels, self.probe.add(frame.pixels))
         self.signals.append(signal)
         self.paths.append(frame.info.path)
         if self.on_frame is not None:
             self.on_frame(frame)
         return True
 
-    def _add_pixels(self, pixels: np.ndarray) -> None:
+    def _add_pixels(self, pixels: np.ndarray, peak: int | None) -> None:
         """Fold frames into the moments two at a time (half the passes over the frame-sized sums):
-        the first of a pair waits in ``held`` until the second arrives or the statistics are taken."""
+        the first of a pair waits in ``held`` (with its largest value, ``peak``, when the probe's pass found
+        it) until the second arrives or the statistics are taken."""
         if self.held is None and isinstance(self.moments, ExactMoments):
-            self.held = pixels
+            self.held = (pixels, peak)
             return
-        self.moments.add(*([] if self.held is None else [self.held]), pixels)
+        if self.held is None:
+            self.moments.add(pixels)
+        else:
+            self.moments.add(self.held[0], pixels, peaks=[self.held[1], peak])
         self.held = None
 
     def statistics(self) -> BurstStatistics:
@@ -284,7 +286,7 @@ class BurstAccumulator:
     def part(self) -> BurstPart:
         """The frames added so far as a :class:`BurstPart` (sharing this accumulator's sums)."""
         if self.held is not None:
-            self.moments.add(self.held)
+            self.moments.add(self.held[0], peaks=[self.held[1]])
             self.held = None
         return BurstPart(self.moments, self.signals, self.paths, self.probe)
 

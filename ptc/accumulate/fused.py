@@ -37,45 +37,64 @@ KERNELS = {1: sums_of_one, 2: sums_of_two}
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def line_sums_of(pixels, period_rows, period_cols, segments, along_rows, along_cols):  # pragma: no cover — compiled
+def line_sums_of(pixels, pairs, period_rows, period_cols, segments, along_rows, along_cols):  # pragma: no cover
     """Add, per CFA position, the exact int64 sums of each plane row's and plane column's ``segments``
     segments of the integer frame ``pixels`` (2-D, C-contiguous, ≤ 16 bits) to ``along_rows`` (positions,
     plane rows, segments) and to ``along_cols``, laid out (segments, period rows, plane columns · period
     columns) so that each frame row adds to one contiguous line (:func:`ptc.accumulate.probe.line_sums`
-    reorders it). One pass, rows read in order; pixels beyond the last whole segment are left out as the
-    numpy twin does. Partial sums run in uint32 (half the traffic of int64, twice the vector width): the
-    caller keeps a segment's pixels below 2¹⁶ (:data:`ptc.accumulate.probe.MAX_SEGMENT_PIXELS`), so no
-    partial sum of ≤ 16-bit values wraps; each is added to its int64 total once per segment."""
+    reorders it); return the frame's largest value. One pass, rows read in order; pixels beyond the last
+    whole segment are left out of the sums as the numpy twin leaves them (not out of the largest value).
+
+    Partial sums run in uint32 (half the traffic of int64, twice the vector width): the caller keeps a
+    segment's pixels below 2¹⁶ (:data:`ptc.accumulate.probe.MAX_SEGMENT_PIXELS`), so no partial sum of
+    ≤ 16-bit values wraps; each is added to its int64 total once per segment. ``pairs`` is the frame seen
+    as words of two pixels (uint32 for uint16 pixels, uint16 for uint8) for a 2-column period and an even
+    width, else empty: a segment's odd pixels are then the sum of the words' high halves and its even ones
+    the words' sum less those (mod 2³², exact as the true sum is below 2³²), both unit-stride loops."""
     plane_rows = pixels.shape[0] // period_rows
     plane_cols = pixels.shape[1] // period_cols
     seg_r = plane_rows // segments
     seg_c = plane_cols // segments
     width = plane_cols * period_cols
     span = seg_c * period_cols
+    half = np.uint32(8 * pixels.itemsize)
+    words = pairs.shape[0] > 0
+    peak = np.uint32(0)
     partial = np.zeros((period_rows, width), dtype=np.uint32)  # column sums within the current segment
-    for i in range(plane_rows * period_rows):
-        r = i % period_rows
-        pr = i // period_rows
+    for i in range(pixels.shape[0]):
         row = pixels[i]
-        if seg_r > 0 and pr < seg_r * segments:
+        m = np.uint32(0)
+        pr = i // period_rows
+        r = i % period_rows
+        if pr < seg_r * segments:
             part = partial[r]
             for j in range(width):
-                part[j] += np.uint32(row[j])
+                x = np.uint32(row[j])
+                part[j] += x
+                m = max(m, x)
+            for j in range(width, row.shape[0]):
+                m = max(m, np.uint32(row[j]))
             if (pr + 1) % seg_r == 0:  # the segment's last plane row: into the int64 totals
                 column = along_cols[pr // seg_r, r]
                 for j in range(width):
                     column[j] += np.int64(part[j])
                     part[j] = 0
-        if period_cols == 2:  # the Bayer case: the segment's total and its odd pixels, both unit-stride loops
+        else:
+            for j in range(row.shape[0]):
+                m = max(m, np.uint32(row[j]))
+        peak = max(peak, m)
+        if pr >= plane_rows:
+            continue
+        if words:
             for s in range(segments):
-                start = s * span
+                pair = pairs[i, s * seg_c:(s + 1) * seg_c]
                 total = np.uint32(0)
                 odd = np.uint32(0)
-                for k in range(span):
-                    total += np.uint32(row[start + k])
                 for k in range(seg_c):
-                    odd += np.uint32(row[start + 2 * k + 1])
-                along_rows[2 * r, pr, s] += np.int64(total) - np.int64(odd)
+                    total += np.uint32(pair[k])
+                for k in range(seg_c):
+                    odd += np.uint32(pair[k]) >> half
+                along_rows[2 * r, pr, s] += np.int64(np.uint32(total - (odd << half)))
                 along_rows[2 * r + 1, pr, s] += np.int64(odd)
         else:
             for s in range(segments):
@@ -85,6 +104,7 @@ def line_sums_of(pixels, period_rows, period_cols, segments, along_rows, along_c
                     for k in range(seg_c):
                         total += np.uint32(row[start + k * period_cols + c])
                     along_rows[r * period_cols + c, pr, s] += np.int64(total)
+    return peak
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
@@ -453,13 +473,22 @@ def pair_products_of(sample, other, period_rows, period_cols, low, high, far, su
 @numba.njit(cache=True, nogil=True, boundscheck=False)
 def tile_sums_of(pixels, row, row_step, column, column_step, labels, partial):  # pragma: no cover — compiled
     """Add each value of the plane ``pixels[row::row_step, column::column_step]`` (integer, 2-D), taken in
-    row-major order, as float64 to ``partial[labels[k]]`` (k its index in that order): the float64 additions
-    of ``np.bincount(labels, weights=plane.reshape(-1))`` in the same order, without copying the plane."""
+    row-major order, to ``partial[labels[k]]`` (float64; k its index in that order): the sums of
+    ``np.bincount(labels, weights=plane.reshape(-1))``, bit for bit. Those are integers below 2⁵³ (fewer than
+    2³⁷ values of ≤ 16 bits), so float64 adds them exactly in any order: each run of one label along a row
+    is summed in int64 first, then added once."""
     n_rows = (pixels.shape[0] - row + row_step - 1) // row_step
     n_cols = (pixels.shape[1] - column + column_step - 1) // column_step
-    k = 0
     for i in range(n_rows):
-        line = pixels[row + i * row_step]
+        line = pixels[row + i * row_step, column::column_step]
+        tiles = labels[i * n_cols:(i + 1) * n_cols]
+        current = tiles[0] if n_cols > 0 else 0
+        run = np.int64(0)
         for j in range(n_cols):
-            partial[labels[k]] += np.float64(line[column + j * column_step])
-            k += 1
+            label = tiles[j]
+            if label != current:
+                partial[current] += np.float64(run)
+                run = np.int64(0)
+                current = label
+            run += np.int64(line[j])
+        partial[current] += np.float64(run)

@@ -32,6 +32,8 @@ _lock = threading.Lock()
 _loader: threading.Thread | None = None
 #: Frame dtypes (2-D, C-contiguous) whose line sums (:func:`ptc.accumulate.probe.line_sums`) are loaded too.
 LINE_SUMS_PRELOADED = ("uint16", "uint8")
+#: The word of two pixels the line sums read a 2-column CFA row as (:func:`ptc.accumulate.fused.line_sums_of`).
+PIXEL_PAIRS = {"uint16": "uint32", "uint8": "uint16"}
 _ready: dict[tuple, object] = {}  # PRELOADED key → compiled kernel
 _line_sums_ready: dict[str, object] = {}  # frame dtype → compiled line sums
 #: Frame dtypes (2-D, C-contiguous) whose drift-tile sums (:func:`ptc.accumulate.burst.channel_signal`) are loaded.
@@ -80,8 +82,8 @@ def _load() -> None:
             KERNELS[k](np.zeros(1, sx), np.zeros(1, sx2), *(np.zeros(1, frame) for _ in range(k)))
             _ready[key] = KERNELS[k]
         for frame in LINE_SUMS_PRELOADED:
-            line_sums_of(np.zeros((2, 2), frame), 2, 2, 1, np.zeros((4, 1, 1), np.int64),
-                         np.zeros((1, 2, 2), np.int64))
+            line_sums_of(np.zeros((2, 2), frame), np.zeros((0, 0), PIXEL_PAIRS[frame]), 2, 2, 1,
+                         np.zeros((4, 1, 1), np.int64), np.zeros((1, 2, 2), np.int64))
             _line_sums_ready[frame] = line_sums_of
         for frame in CODE_COUNTS_PRELOADED:
             for sample in (np.zeros((4, 2, 2), frame), np.zeros((4, 2, 2), frame)[::2]):  # whole frame, every k-th block

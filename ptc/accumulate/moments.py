@@ -12,6 +12,8 @@ Partial accumulators merge exactly, so frames may be decoded and accumulated in 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from ptc.accumulate.kernels import NO_TOTAL, compiled_variance, frame_sums, start_loading
@@ -62,20 +64,24 @@ class ExactMoments:
         part._block_load = self._block_load
         return part
 
-    def add(self, *frames: np.ndarray) -> None:
+    def add(self, *frames: np.ndarray, peaks: Sequence[int | None] | None = None) -> None:
         """Add one or more frames (uint8 or uint16, same shape) to the sums.
 
         Frames given together are summed per pixel first (:func:`~ptc.accumulate.kernels.frame_sums`:
         one fused pass, compiled where numba is installed), so the frame-sized sums are read and written
-        once per call: two frames per call move ~40 % less memory than two calls.
+        once per call: two frames per call move ~40 % less memory than two calls. ``peaks``: each frame's
+        largest value where already known (e.g. from the probe's pass over it,
+        :meth:`ptc.accumulate.probe.FrameProbe.add`), None where not: it is then found here.
         """
         for pixels in frames:
             _check_frame(pixels, self.shape)
-        peaks = [int(pixels.max()) if pixels.size else 0 for pixels in frames]
+        known = [None] * len(frames) if peaks is None else list(peaks)
+        peaks = [(int(pixels.max()) if pixels.size else 0) if peak is None else int(peak)
+                 for pixels, peak in zip(frames, known, strict=True)]
         load = sum(peak * peak for peak in peaks)
         if len(frames) > 1 and load >= 2 ** 32:  # their squares' sum could overflow a uint32 tile
-            for pixels in frames:
-                self.add(pixels)
+            for pixels, peak in zip(frames, peaks):
+                self.add(pixels, peaks=[peak])
             return
         direct = load >= 2 ** 31  # the block would need a flush every frame: add squares to the total
         if direct and self._total_x2 is None:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ptc.accumulate.kernels import compiled_code_counts, compiled_line_sums, compiled_pair_products
+from ptc.accumulate.kernels import PIXEL_PAIRS, compiled_code_counts, compiled_line_sums, compiled_pair_products
 
 #: Pixels sampled per frame for the code histograms and the neighbour correlations.
 PROBE_TARGET_PIXELS = 1 << 20
@@ -109,16 +109,17 @@ class FrameProbe:
         self.rows: list[np.ndarray] = []
         self.products: list[tuple[np.ndarray, np.ndarray]] = []
 
-    def add(self, pixels: np.ndarray) -> None:
-        """Probe one frame (2-D, DN).
+    def add(self, pixels: np.ndarray) -> int | None:
+        """Probe one frame (2-D, DN); returns its largest value (DN) when the compiled line sums found it in
+        their pass (:func:`line_sums_and_peak`), else None.
 
         Float frames with non-finite values end the probing (line sums over missing values would not be
         comparable between frames): :meth:`record` then returns None."""
         if self.nonfinite or (pixels.dtype.kind == "f" and not np.isfinite(pixels).all()):
             self.nonfinite = True
-            return
+            return None
         sample = sampled_blocks(pixels, self.period)
-        rows, columns = line_sums(pixels, self.period)
+        rows, columns, peak = line_sums_and_peak(pixels, self.period)
         self.lines.add(rows, columns)
         if len(self.rows) < self.max_records:
             self.rows.append(rows.sum(axis=2))
@@ -126,6 +127,7 @@ class FrameProbe:
             self._count_codes(sample)
         if pixels is not self.reference and len(self.products) < self.max_records:
             self.products.append(pair_products(sample, self.reference_sample, self.period, self.limits))
+        return peak
 
     def merge(self, later: FrameProbe) -> FrameProbe:
         """Fold the probe of the frames that follow into this one (exact); returns self."""
@@ -278,7 +280,13 @@ def sampled_blocks(pixels: np.ndarray, period: tuple[int, int]) -> np.ndarray:
 def line_sums(pixels: np.ndarray, period: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Per CFA position, the sums of each plane row's and each plane column's ``LINE_SEGMENTS`` segments:
     arrays (n_positions, plane rows, segments) and (n_positions, plane columns, segments); exact int64 for
-    integer data. Pixels beyond the last whole segment are left out.
+    integer data. Pixels beyond the last whole segment are left out (:func:`line_sums_and_peak`)."""
+    rows, columns, _ = line_sums_and_peak(pixels, period)
+    return rows, columns
+
+
+def line_sums_and_peak(pixels: np.ndarray, period: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, int | None]:
+    """:func:`line_sums`, and the frame's largest value (DN) when the compiled pass found it (else None).
 
     One compiled pass over the frame where numba has loaded the kernel for its type
     (:func:`ptc.accumulate.kernels.compiled_line_sums`), else :func:`numpy_line_sums`: the same integers."""
@@ -286,12 +294,14 @@ def line_sums(pixels: np.ndarray, period: tuple[int, int]) -> tuple[np.ndarray, 
     plane_rows, plane_cols = pixels.shape[0] // rows, pixels.shape[1] // cols
     kernel = compiled_line_sums(pixels)
     if kernel is None or max(plane_rows // LINE_SEGMENTS, plane_cols // LINE_SEGMENTS * cols) > MAX_SEGMENT_PIXELS:
-        return numpy_line_sums(pixels, period)
+        return *numpy_line_sums(pixels, period), None
+    words = np.dtype(PIXEL_PAIRS[pixels.dtype.name])
+    pairs = pixels.view(words) if cols == 2 and pixels.shape[1] % 2 == 0 else np.zeros((0, 0), words)
     along_rows = np.zeros((rows * cols, plane_rows, LINE_SEGMENTS), dtype=np.int64)
     along_cols = np.zeros((LINE_SEGMENTS, rows, plane_cols * cols), dtype=np.int64)
-    kernel(pixels, rows, cols, LINE_SEGMENTS, along_rows, along_cols)
+    peak = int(kernel(pixels, pairs, rows, cols, LINE_SEGMENTS, along_rows, along_cols))
     return along_rows, np.ascontiguousarray(along_cols.reshape(LINE_SEGMENTS, rows, plane_cols, cols)
-                                            .transpose(1, 3, 2, 0).reshape(rows * cols, plane_cols, LINE_SEGMENTS))
+                                            .transpose(1, 3, 2, 0).reshape(rows * cols, plane_cols, LINE_SEGMENTS)), peak
 
 
 def numpy_line_sums(pixels: np.ndarray, period: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -323,9 +333,12 @@ def pair_products(sample: np.ndarray, other: np.ndarray, period: tuple[int, int]
 
     One compiled pass where numba has loaded it for the blocks' type
     (:func:`ptc.accumulate.kernels.compiled_pair_products`), else :func:`numpy_pair_products`: the same floats.
+    A sample of one block takes the numpy path: einsum then reduces each lag to one number and adds a run of
+    more than its buffer (8192 values) chunk by chunk, an order the kernel does not follow (one block is a
+    small frame: the numpy path costs little there).
     """
     kernel = compiled_pair_products(sample, other)
-    if kernel is None:
+    if kernel is None or sample.shape[0] == 1:
         return numpy_pair_products(sample, other, period, limits)
     shape = (sample.shape[0], period[0] * period[1], len(LAGS))
     sums, counts = np.zeros(shape), np.zeros(shape)
