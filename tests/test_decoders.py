@@ -180,9 +180,11 @@ def every_simulated_kind(tmp_path_factory) -> list[str]:
 def test_every_proven_format_class_is_proven_here_on_pixels_and_description(every_simulated_kind):
     """The proof behind PROVEN_CLASSES: on every file of those classes, flashraw's pixels are LibRaw's bit
     for bit and the FrameInfo made without LibRaw equals LibRaw's; each class has a file here."""
-    assert dec.installed_versions() == dec.PROOF_VERSIONS, (
+    import rawpy
+
+    assert dec.installed_versions() == dec.PROOF_VERSIONS and rawpy.libraw_version == dec.PROOF_LIBRAW, (
         "the installed decoders are not those PROVEN_CLASSES was proven with: run this test with them "
-        "and, once it passes, update PROOF_VERSIONS")
+        "and, once it passes, update PROOF_VERSIONS, PROOF_LIBRAW and the test extra's pins")
     flash, covered = dec.FlashrawPath(dec.flashraw_module()), set()
     for path in _proof_files(every_simulated_kind):
         layout = flash.layout(path)
@@ -222,7 +224,7 @@ def test_otherwise_the_first_frame_is_proven_by_libraw(tmp_path, monkeypatch, ch
     paths = _burst(tmp_path, n=3, compression="lj92", scene="smooth")
     decoder = "auto"
     if change == "versions":
-        monkeypatch.setattr(dec, "PROOF_VERSIONS", {**dec.PROOF_VERSIONS, "libraw": "0.0.0"})
+        monkeypatch.setattr(dec, "PROOF_VERSIONS", {**dec.PROOF_VERSIONS, "rawpy": "0.0.0"})
     elif change == "white_level":
         real_layout = dec.FlashrawPath.layout
         monkeypatch.setattr(dec.FlashrawPath, "layout",

@@ -176,9 +176,13 @@ class FlashrawPath:
         return None
 
 
-#: The decoder versions of the test suite's proof (``tests/test_decoders.py``); :data:`PROVEN_CLASSES`
-#: vouches for these versions only (any other pair of versions: every burst is proven on its first frame).
-PROOF_VERSIONS = {"flashraw": "0.3.1", "libraw": "0.22.2"}
+#: The decoder packages of the test suite's proof (``tests/test_decoders.py``; rawpy 0.28.0's wheels bundle
+#: LibRaw :data:`PROOF_LIBRAW`); :data:`PROVEN_CLASSES` vouches for these versions only (any other pair:
+#: every burst is proven on its first frame). Read from the installed packages' metadata, so that a
+#: burst read by flashraw alone never loads rawpy.
+PROOF_VERSIONS = {"flashraw": "0.3.1", "rawpy": "0.28.0"}
+#: The LibRaw version of the proof (checked by the test against ``rawpy.libraw_version``).
+PROOF_LIBRAW = (0, 22, 2)
 
 #: Format classes on which ``tests/test_decoders.py`` proves flashraw equal to LibRaw on every file of the
 #: class it has (pixels bit for bit and the whole FrameInfo: size, CFA, black and white levels), each
@@ -305,10 +309,17 @@ def fast_reader(first_path: str, first_pixels: np.ndarray, info: FrameInfo, deco
 
 
 def installed_versions() -> dict[str, str | None]:
-    """The installed flashraw's and LibRaw's versions (None: flashraw absent), as :data:`PROOF_VERSIONS` spells them."""
-    import rawpy
+    """The installed versions of the packages :data:`PROOF_VERSIONS` names (None: not installed), from
+    their metadata (nothing imported)."""
+    from importlib import metadata
 
-    return {"flashraw": flashraw_version(), "libraw": ".".join(map(str, rawpy.libraw_version))}
+    def version(package: str) -> str | None:
+        try:
+            return metadata.version(package)
+        except metadata.PackageNotFoundError:
+            return None
+
+    return {package: version(package) for package in PROOF_VERSIONS}
 
 
 def tested_path(first_path: str, decoder: str, max_pixels: int) -> tuple[FastPath, object, FrameInfo] | None:
@@ -320,12 +331,16 @@ def tested_path(first_path: str, decoder: str, max_pixels: int) -> tuple[FastPat
     Cross-checked on the file itself: flashraw's white level and black levels must be the DNG tags' (read
     by tifffile, not by flashraw), and EXIF must give the capture settings (LibRaw would be asked for any
     it lacks)."""
+    from ptc.ingest.dng_tags import LINEARIZATION_TABLE, checked_dng_tags
     from ptc.ingest.metadata import exif_settings
-    from ptc.ingest.raw import LINEARIZATION_TABLE, SETTINGS, checked_dng_tags, letters_layout, raw_frame_info
+    from ptc.ingest.raw_info import SETTINGS, letters_layout, raw_frame_info
 
     if decoder not in ("auto", "flashraw") or not regular_file(first_path) or installed_versions() != PROOF_VERSIONS:
         return None
-    path = FlashrawPath(flashraw_module())
+    module = flashraw_module()
+    if module is None:
+        return None
+    path = FlashrawPath(module)
     layout = path.layout(first_path)
     if layout is None or layout.format_class not in PROVEN_CLASSES:
         return None
@@ -345,7 +360,7 @@ def tested_path(first_path: str, decoder: str, max_pixels: int) -> tuple[FastPat
 
 def tags_agree(layout: FlashrawLayout, tags: dict) -> bool:
     """Whether flashraw's levels are the DNG's BlackLevel and WhiteLevel tags (as tifffile reads them)."""
-    from ptc.ingest.raw import BLACK_LEVEL, WHITE_LEVEL
+    from ptc.ingest.dng_tags import BLACK_LEVEL, WHITE_LEVEL
 
     white, black = tags.get(WHITE_LEVEL), tags.get(BLACK_LEVEL)
     if not white or not black or float(max(white)) != layout.white_dn:
