@@ -133,10 +133,19 @@ def sorted_quantiles(ordered: np.ndarray, p: np.ndarray) -> np.ndarray:
     return ordered[low] + (position - low) * (ordered[high].astype(np.float64) - ordered[low])
 
 
+def sorted_median(ordered: np.ndarray):
+    """``np.median`` of ascending values, taken from their middle one or two (the same arithmetic: numpy's
+    median is the mean of those), without numpy's selection over all of them."""
+    return np.median(ordered[(ordered.size - 1) // 2:ordered.size // 2 + 1])
+
+
 def robust_level(ordered: np.ndarray) -> tuple[float, float]:
-    """Median and MAD-based σ (DN) of ascending finite values."""
+    """Median and MAD-based σ (DN) of ascending finite values.
+
+    The absolute deviations are sorted for their median: they fall then rise along ``ordered``, a shape
+    on which numpy's selection (``np.median``) takes ~10× as long as the sort (0.5 s on 12 MP)."""
     centre = float(sorted_quantiles(ordered, np.array([0.5]))[0])
-    return centre, MAD_TO_SIGMA * float(np.median(np.abs(ordered - centre)))
+    return centre, MAD_TO_SIGMA * float(sorted_median(np.sort(np.abs(ordered - centre))))
 
 
 def _tail_basis(z, g: float):
