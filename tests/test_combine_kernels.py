@@ -108,3 +108,49 @@ def test_winsorized_kernels_equal_the_numpy_path(compiled, monkeypatch, missing)
                              combine.winsorized_sigma(d, lo, hi, centre, sigma.copy(), params, 0.29)])
         for ours, reference in zip(*runs):
             np.testing.assert_array_equal(ours, reference)
+
+
+def _rejection_stack(rng, n, p, floating):
+    """(n, p) frames where a fifth of the pixels hold 1–4 outliers of graded heights on both sides (so that
+    rejection takes several rounds), with ties; float32 with 20 % missing values when ``floating``."""
+    stack = rng.normal(500, 4, (n, p))
+    hit = rng.random(p) < 0.2
+    for k in range(4):
+        rows = rng.integers(0, n, p)
+        heights = rng.choice([-1, 1], p) * rng.uniform(8, 400, p) / (k + 1)
+        stack[rows[hit], np.flatnonzero(hit)] += heights[hit]
+    if not floating:
+        return stack.round().clip(0, None).astype(np.uint16)
+    stack = stack.astype(np.float32)
+    stack[rng.random((n, p)) < 0.2] = np.nan
+    stack[:, :3] = np.nan  # pixels without a value
+    return stack
+
+
+@pytest.mark.parametrize("method", ["winsorized", "sigma-clip"])
+@pytest.mark.parametrize("floating", [False, True])
+def test_compiled_rejection_rounds_equal_the_numpy_rounds(compiled, monkeypatch, method, floating):
+    """reject() with the compiled rounds (:func:`combine_kernels.reject_rounds`) and in numpy steps: the same
+    pixels, kept intervals and means, bit for bit, over frame counts, thresholds and kept minimums; pixels that
+    lose several values in several rounds are among them."""
+    rng = np.random.default_rng(16)
+    several = 0  # pixels that lost ≥ 3 values
+    for n in (5, 6, 10, 30, 64):
+        for params in (CombineParameters(method=method),
+                       CombineParameters(method=method, sigma_low=2.0, sigma_high=2.5, min_kept=2, max_iterations=3)):
+            stack = _rejection_stack(rng, n, 3001, floating)
+            floor = 0.0 if floating else combine.QUANTIZATION_SIGMA_DN
+            runs = []
+            for module in (compiled, None):
+                monkeypatch.setitem(combine._KERNELS, "module", module)
+                c, finite = combine.sorted_columns(stack)
+                _, sample_sigma = combine.column_moments(c, finite, integer=not floating)
+                centre = combine.interval_median(c, np.zeros_like(finite), finite)
+                with np.errstate(invalid="ignore"):  # pixels without values
+                    pixels, (lo, hi), mean = combine.reject(c, finite, centre, sample_sigma, params, floor)
+                runs.append((pixels, lo, hi, mean))
+            for ours, reference in zip(*runs):
+                np.testing.assert_array_equal(ours, reference)
+            pixels, lo, hi, _ = runs[0]
+            several += int((finite[pixels] - (hi - lo) >= 3).sum())
+    assert several > 1000

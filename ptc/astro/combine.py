@@ -31,7 +31,8 @@ A chunk of P pixels is an (N, P) array sorted along axis 0 (row j holds every pi
 value), so the frames' rows are sorted where they lie and every whole-chunk step is a run of
 contiguous row operations. The first rejection round is decided for every pixel from the median,
 the extremes and the sample moments; only pixels that may lose a value go on, as a compacted subset
-with prefix sums. For ``winsorized`` the iteration is not run on pixels it cannot change:
+with prefix sums (or, where numba is installed, one pixel at a time in a compiled loop without numpy
+round trips: :func:`ptc.astro.combine_kernels.reject_rounds`, equal bit for bit). For ``winsorized`` the iteration is not run on pixels it cannot change:
 h(σ) = max(1.134·std(values clipped at m ± 1.5σ), floor) never decreases when σ grows (a wider clip
 moves each clipped value away from the clipped mean), so if the start σ₀ and one evaluation h(s)
 are ≥ s, every iterate stays ≥ s; with s just above the scale the extremes need (``SCREEN_MARGIN``),
@@ -419,17 +420,35 @@ def _round_scale(c: Columns, lo, hi, centre, sample_sigma, params: CombineParame
 
 
 def reject(c: Columns, finite: np.ndarray, centre: np.ndarray, sample_sigma: np.ndarray,
-           params: CombineParameters, floor: float) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], Columns]:
-    """The pixels that lose values in iterated rejection, their kept intervals [lo, hi), and their Columns.
+           params: CombineParameters, floor: float) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """The pixels that lose values in iterated rejection, their kept intervals [lo, hi), and the mean of the
+    values kept (relative to ``ref``).
 
-    ``centre`` and ``sample_sigma`` are every pixel's median and sample std (first round); later rounds
-    run only on pixels that lost values, compacted as they drop out (with prefix sums).
+    ``centre`` and ``sample_sigma`` are every pixel's median and sample std: the first round runs on every
+    pixel at once; the later rounds only on the pixels that lost values, compiled per pixel where numba is
+    installed (:func:`ptc.astro.combine_kernels.reject_rounds`, equal bit for bit), else :func:`_reject_rounds`.
     """
     rejecting, sigma = _round_scale(c, np.zeros_like(finite), finite, centre, sample_sigma, params, floor)
     pixels = np.flatnonzero(rejecting & (finite > params.min_kept))
+    compiled = _compiled_float(c.d)
+    if compiled is None:
+        return pixels, *_reject_rounds(c, pixels, finite, centre[pixels], sigma[pixels], params, floor)
+    lo, hi, mean = compiled.reject_rounds(c.d, pixels, np.ascontiguousarray(finite, np.int64), centre[pixels],
+                                          sigma[pixels], params.method == "winsorized", float(floor),
+                                          float(params.sigma_low), float(params.sigma_high), params.min_kept,
+                                          params.max_iterations, SCREEN_MARGIN, IQR_PER_SIGMA, params.winsor_steps,
+                                          WINSOR_TOLERANCE, WINSOR_CLIP, WINSOR_CORRECTION)
+    return pixels, (lo, hi), mean
+
+
+def _reject_rounds(c: Columns, pixels: np.ndarray, finite: np.ndarray, centre: np.ndarray, sigma: np.ndarray,
+                   params: CombineParameters, floor: float) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """The rounds of :func:`reject` after the first (which rejects values from ``pixels`` with its ``centre`` and
+    scale ``sigma``, one per pixel), in numpy steps on the pixels still losing values, compacted as they drop
+    out (with prefix sums): their kept intervals [lo, hi) and the mean of the values kept."""
     part = c.take(pixels).with_sums()
     lo, hi = np.zeros(pixels.size, dtype=np.int64), finite[pixels].astype(np.int64)
-    active, sub, a_centre, a_sigma = np.arange(pixels.size), part, centre[pixels], sigma[pixels]
+    active, sub, a_centre, a_sigma = np.arange(pixels.size), part, centre, sigma
     for round_ in range(params.max_iterations):
         if round_:
             a_lo, a_hi = lo[active], hi[active]
@@ -446,7 +465,7 @@ def reject(c: Columns, finite: np.ndarray, centre: np.ndarray, sample_sigma: np.
         # unchanged although a round rejects: the float32 limit of the count rounded onto a value
         going = np.flatnonzero(((new_lo != a_lo) | (new_hi != a_hi)) & (new_hi - new_lo > params.min_kept))
         active, sub = active[going], sub.take(going)
-    return pixels, (lo, hi), part
+    return (lo, hi), interval_moments(part, lo, hi)[0]
 
 
 def integer_median(flat: np.ndarray, overwrite: bool = False) -> np.ndarray:
@@ -492,8 +511,7 @@ def combine_stack(stack: np.ndarray, params: CombineParameters = CombineParamete
             if floor is None:
                 floor = QUANTIZATION_SIGMA_DN if stack.dtype.kind in "ui" else 0.0
             centre = interval_median(c, lo, finite)
-            pixels, (kept_lo, kept_hi), part = reject(c, finite, centre, sample_sigma, params, floor)
-            value[pixels] = interval_moments(part, kept_lo, kept_hi)[0]
+            pixels, (kept_lo, kept_hi), value[pixels] = reject(c, finite, centre, sample_sigma, params, floor)
             rejected[pixels] = finite[pixels] - (kept_hi - kept_lo)
     value = value + c.ref
     value[finite == 0] = np.nan

@@ -8,6 +8,13 @@ block's N rows stay in cache), a loop without branches that the compiler vectori
 ~10× faster than sorting each short column on its own (numpy's ``sort(axis=0)``, or insertion sort).
 Integers have one sorted order, so the result is exactly numpy's (tests/test_combine_kernels.py holds them
 equal for every N from 2 to :data:`MAX_FRAMES`).
+
+The winsorization kernels (``winsorized_step``, ``winsorized_iterations``) run a rejection round on every
+pixel of a chunk, vectorized across pixels; ``reject_rounds`` runs the later rounds of the few pixels that
+lose values, one pixel at a time (each round there is a handful of operations on ≤ N values, which numpy
+spent most of its time dispatching: ~12 → ~4 ms per 30 × 68 000-pixel band, winsorized). Every kernel
+repeats its numpy twin's operations in the same order and types, so the results are equal bit for bit
+(tests/test_combine_kernels.py).
 """
 
 from __future__ import annotations
@@ -170,3 +177,144 @@ def winsorized_iterations(d, lo, hi, centre, sigma, floor, stop, use_stop, steps
                 else:
                     old[k] = new
     return out
+
+
+#: Pixels gathered together by :func:`reject_rounds`: their values, one contiguous row per pixel (30 × 1024 × 4 bytes).
+REJECT_BLOCK = 1024
+
+
+@numba.njit(inline="always")
+def _weight(i, lo, hi):  # pragma: no cover — compiled
+    """1 for row ``i`` inside [lo, hi), else 0 (float32): the weight of the clipped values in a winsorization step."""
+    return np.float32(1.0) if (lo <= i and i < hi) else np.float32(0.0)
+
+
+@numba.njit(nogil=True, boundscheck=False)
+def _column_step(col, lo, hi, centre32, sigma, count, floor, clip, correction):  # pragma: no cover — compiled
+    """:func:`winsorized_step` for one column ``col`` (N float32): its values clipped at centre32 ± float32(clip·sigma),
+    weighted by :func:`_weight`, summed in float64 in row order, the scale of ``count`` values."""
+    bound = np.float32(clip * sigma)
+    low = centre32 - bound
+    high = centre32 + bound
+    sum1 = 0.0
+    sum2 = 0.0
+    for i in range(col.shape[0]):
+        x = np.float64(_minimum(_maximum(col[i], low), high) * _weight(i, lo, hi))
+        sum1 += x
+        sum2 += x * x
+    return _scale(sum1, sum2, count, floor, correction)
+
+
+@numba.njit(nogil=True, boundscheck=False)
+def _column_round(col, lo, hi, centre, sample_sigma, winsorized, floor, sigma_low, sigma_high, margin, iqr_per_sigma,
+                  steps, tolerance, clip, correction):  # pragma: no cover — compiled
+    """:func:`ptc.astro.combine._round_scale` for one column: whether the round on [lo, hi) rejects values, and the
+    scale. sigma-clip: the sample std. winsorized: the start scale (:func:`ptc.astro.combine._start_sigma`), the
+    screen (:func:`ptc.astro.combine._winsorized_screen`), and for a column it does not settle the iteration
+    (:func:`winsorized_iterations`: the step where it moves by ≤ ``tolerance`` or reaches the screen's scale)."""
+    top = max(hi - 1, lo)
+    if not winsorized:
+        sigma = sample_sigma
+    else:
+        n = max(hi - lo, 1)
+        quartile = np.float64(col[lo + (3 * (n - 1)) // 4]) - np.float64(col[lo + (n - 1) // 4])
+        start = _minimum(sample_sigma, _maximum(quartile / iqr_per_sigma, 0.0) + 1e-12)
+        need = _maximum((centre - col[lo]) / sigma_low, (col[top] - centre) / sigma_high) * (1 + margin)
+        centre32 = np.float32(centre)
+        holds = _column_step(col, lo, hi, centre32, need, max(hi - lo, 2), floor, clip, correction)
+        enough = need if holds >= need * (1 + margin) else np.inf
+        old = _maximum(start, floor)
+        if old >= enough:
+            return False, np.nan
+        sigma = old
+        if hi - lo > 1:
+            for _ in range(steps):
+                sigma = _column_step(col, lo, hi, centre32, old, hi - lo, floor, clip, correction)
+                if not (abs(sigma - old) > tolerance * old) or not (sigma < enough):
+                    break
+                old = sigma
+    within = col[lo] >= centre - sigma_low * sigma and col[top] <= centre + sigma_high * sigma
+    return not within, sigma
+
+
+@numba.njit(nogil=True, boundscheck=False)
+def _count_below(col, limit, inclusive):  # pragma: no cover — compiled
+    """How many of the sorted column's values are < limit (≤ with ``inclusive``), limit a float32."""
+    count = 0
+    for i in range(col.shape[0]):
+        count += (col[i] <= limit) if inclusive else (col[i] < limit)
+    return count
+
+
+@numba.njit(nogil=True, boundscheck=False)
+def _column_thresholds(col, lo, hi, centre, sigma, sigma_low, sigma_high, min_kept):  # pragma: no cover — compiled
+    """:func:`ptc.astro.combine._thresholds` for one column: the kept interval within the rejection thresholds
+    (limits rounded to float32), values given back nearest the centre first until ``min_kept`` remain."""
+    new_lo = max(_count_below(col, np.float32(centre - sigma_low * sigma), False), lo)
+    new_hi = max(min(_count_below(col, np.float32(centre + sigma_high * sigma), True), hi), new_lo)
+    need = min(min_kept, hi - lo)
+    last = col.shape[0] - 1
+    while new_hi - new_lo < need:
+        below = centre - col[max(new_lo - 1, 0)] if new_lo > lo else np.inf
+        above = col[min(new_hi, last)] - centre if new_hi < hi else np.inf
+        if below <= above:
+            new_lo -= 1
+        else:
+            new_hi += 1
+    return new_lo, new_hi
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def reject_rounds(d, pixels, finite, centre, sigma, winsorized, floor, sigma_low, sigma_high, min_kept, max_iterations,
+                  margin, iqr_per_sigma, steps, tolerance, clip, correction):  # pragma: no cover — compiled
+    """The rejection rounds of :func:`ptc.astro.combine.reject` after the first, per pixel and without numpy round
+    trips: for each column ``pixels[j]`` of the sorted float32 (N, P) ``d`` (``finite`` values; the first round's
+    ``centre`` and scale ``sigma``, which rejects), the thresholds, then rounds of median, sample std (from prefix
+    sums, float64, in row order, missing values as 0), :func:`_column_round` and :func:`_column_thresholds` until
+    the interval stops changing or holds ``min_kept`` values. The pixels are gathered :data:`REJECT_BLOCK` at a time
+    (rows of ``d`` read in order). Returns per pixel the kept interval [lo, hi) and the mean of its values."""
+    rows = d.shape[0]
+    count = pixels.shape[0]
+    out_lo = np.empty(count, np.int64)
+    out_hi = np.empty(count, np.int64)
+    mean = np.empty(count)
+    block = np.empty((REJECT_BLOCK, rows), np.float32)
+    s1 = np.zeros(rows + 1)
+    s2 = np.zeros(rows + 1)
+    for first in range(0, count, REJECT_BLOCK):
+        m = min(REJECT_BLOCK, count - first)
+        for i in range(rows):
+            row = d[i]
+            for k in range(m):
+                block[k, i] = row[pixels[first + k]]
+        for k in range(m):
+            j = first + k
+            col = block[k]
+            for i in range(rows):
+                x = np.float64(col[i]) if np.isfinite(col[i]) else 0.0
+                s1[i + 1] = s1[i] + x
+                s2[i + 1] = s2[i] + x * x
+            lo = 0
+            hi = finite[pixels[j]]
+            c = centre[j]
+            s = sigma[j]
+            for round_ in range(max_iterations):
+                if round_:
+                    last = max(hi - 1, lo)
+                    c = 0.5 * (np.float64(col[(lo + last) // 2]) + col[(lo + last + 1) // 2])
+                    n = max(hi - lo, 1)
+                    total = s1[hi] - s1[lo]
+                    spread = _maximum((s2[hi] - s2[lo]) - total * (total / n), 0.0) / max(n - 1, 1)
+                    rejecting, s = _column_round(col, lo, hi, c, np.sqrt(spread), winsorized, floor, sigma_low,
+                                                 sigma_high, margin, iqr_per_sigma, steps, tolerance, clip, correction)
+                    if not rejecting:
+                        break
+                new_lo, new_hi = _column_thresholds(col, lo, hi, c, s, sigma_low, sigma_high, min_kept)
+                changed = new_lo != lo or new_hi != hi
+                lo, hi = new_lo, new_hi
+                if not (changed and hi - lo > min_kept):  # unchanged: the float32 limit rounded onto a value
+                    break
+            out_lo[j] = lo
+            out_hi[j] = hi
+            mean[j] = (s1[hi] - s1[lo]) / max(hi - lo, 1)
+    return out_lo, out_hi, mean
