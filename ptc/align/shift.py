@@ -379,9 +379,18 @@ def pyramid(plane: np.ndarray, bin_px: int, min_side_px: int) -> list[tuple[np.n
     levels = [(np.asarray(plane, dtype=np.float64), bin_px)]
     while max(levels[-1][0].shape) // 2 >= min_side_px and min(levels[-1][0].shape) // 2 >= 8:
         top, b = levels[-1]
-        h, w = top.shape[0] // 2, top.shape[1] // 2
-        levels.append((top[:2 * h, :2 * w].reshape(h, 2, w, 2).mean(axis=(1, 3)), 2 * b))
+        levels.append((block_means_2x2(top), 2 * b))
     return levels
+
+
+def block_means_2x2(plane: np.ndarray) -> np.ndarray:
+    """Means of the 2 × 2 blocks of a float64 plane (odd last row and column left out), DN:
+    ``(top-left + top-right + (bottom-left + bottom-right)) / 4`` with the top pair added first — bit for bit
+    ``plane.reshape(h, 2, w, 2).mean(axis=(1, 3))`` (numpy adds each row pair, then the two rows; tested),
+    in a tenth of its time (strided slices, no reduction over two axes)."""
+    h, w = plane.shape[0] // 2, plane.shape[1] // 2
+    top, bottom = plane[0:2 * h:2, :2 * w], plane[1:2 * h:2, :2 * w]
+    return ((top[:, 0::2] + top[:, 1::2]) + (bottom[:, 0::2] + bottom[:, 1::2])) / 4
 
 
 def gradient_fit(level: GradientLevel, moving: np.ndarray, start: np.ndarray, iterations: int,
@@ -421,7 +430,8 @@ def gradient_fit(level: GradientLevel, moving: np.ndarray, start: np.ndarray, it
 def _gradient_step(level: GradientLevel, moving: np.ndarray, d: np.ndarray, final: bool
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float] | None:
     """One linearized solve at ``d``: (step, cluster-robust and independent covariance of d, residual
-    variance, noise share, mismatch). Only the step (and NaN for the rest) unless ``final``."""
+    variance, noise share, mismatch). Unless ``final``: the step, the independent covariance with the
+    noise taken from the whole plane's residual (not the median tile's), the residual, and NaN for the rest."""
     margin = int(math.ceil(float(np.abs(d).max()))) + 2
     shape = level.plane.shape
     if min(shape) - 2 * margin < 2 * COVARIANCE_TILES:
@@ -451,14 +461,14 @@ def _gradient_step(level: GradientLevel, moving: np.ndarray, d: np.ndarray, fina
     except np.linalg.LinAlgError:
         return None
     step = -(inverse @ rhs)[:2]
+    independent = inverse @ (noise * normal) @ inverse
     if not final:
-        return step, np.full((2, 2), math.nan), np.full((2, 2), math.nan), residual, math.nan, math.nan
+        return step, np.full((2, 2), math.nan), independent[:2, :2], residual, math.nan, math.nan
     at_d = e - np.linalg.solve(normal[2:, 2:], rhs[2:]) @ columns[2:]
     mismatch = float(at_d @ at_d) / max(n - 2, 1)
     scores = tile_sums((columns * fitted).T.reshape(*inner_shape, 4))     # per tile Jᵀ·residual
     g = scores.shape[0]
     cov = inverse @ (g / (g - 1) * scores.T @ scores) @ inverse
-    independent = inverse @ (noise * normal) @ inverse
     share = n * plane_noise / 2.0 / max(float(np.linalg.eigvalsh(normal[:2, :2]).min()), 1e-300)
     return step, cov[:2, :2], independent[:2, :2], residual, min(share, 1.0), mismatch
 
@@ -493,29 +503,48 @@ def tile_sums(values: np.ndarray, tiles: int = COVARIANCE_TILES) -> np.ndarray:
     return both.reshape(tiles * tiles, *values.shape[2:])
 
 
-def gradient_shift(levels: list[GradientLevel], planes: list[tuple[np.ndarray, int]], params: AlignParameters
-                   ) -> tuple[np.ndarray, np.ndarray, int] | None:
+@dataclass(frozen=True)
+class GradientChain:
+    """The gradient method's coarse-to-fine state (:func:`gradient_shift`).
+
+    best : the estimate so far — shift (full-resolution pixels), its covariance (pixels²) and the index of
+        the plane that gave it — or None when no plane could be used yet.
+    stopped : a finer plane disagreed with ``best``: the refinement ended there (finer planes are not tried).
+    tried : the index of the finest plane tried (None before any).
+    """
+
+    best: tuple[np.ndarray, np.ndarray, int] | None = None
+    stopped: bool = False
+    tried: int | None = None
+
+
+def gradient_shift(levels: list[GradientLevel], planes: list[tuple[np.ndarray, int]], params: AlignParameters,
+                   finest: int = 0, chain: GradientChain = GradientChain()) -> GradientChain:
     """Shift (full-resolution pixels), its covariance and the index of the plane that gave it, by the
-    gradient method, coarse to fine from 0.
+    gradient method, coarse to fine from 0 (``chain.best`` None when no plane could be used).
 
     ``levels`` (the reference's) and ``planes`` (this frame's :func:`pyramid`) are finest first. A plane
     whose gradient is mostly noise (``params.gradient_noise_share``) or that cannot hold the shift is
     passed over. The refinement stops at the first finer plane whose estimate disagrees with the coarser
     one (:func:`agree`): there the sensor's fixed pattern (PRNU), which stays put while the scene moves,
-    pulls the estimate towards zero. None when no plane could be used.
+    pulls the estimate towards zero. Only the planes down to index ``finest`` are tried; ``chain`` (an
+    earlier call's result on the coarser planes) continues that refinement on the finer ones — the same
+    result as one call over all planes.
     """
-    d = np.zeros(2)
-    best = None
-    for index in range(len(levels) - 1, -1, -1):
-        level, plane = levels[index], planes[index][0]
+    if chain.stopped:
+        return chain
+    best, tried = chain.best, chain.tried
+    d = np.zeros(2) if best is None else best[0]
+    for index in range(len(levels) - 1 if tried is None else tried - 1, finest - 1, -1):
+        level, plane, tried = levels[index], planes[index][0], index
         fit = gradient_fit(level, plane, d / level.bin_px, params.gradient_iterations, params.gradient_tolerance)
         if fit is None or fit.noise_share > params.gradient_noise_share:
             continue
         estimate = (fit.shift * level.bin_px, fit.cov * level.bin_px ** 2, index)
         if best is not None and not agree(best[0], best[1], estimate[0], estimate[1], params.shift_significance_sigma):
-            break
+            return GradientChain(best, True, index)
         d, best = estimate[0], estimate
-    return best
+    return GradientChain(best, False, tried)
 
 
 # --- the correlation method and the choice ---------------------------------------------------------------
@@ -718,15 +747,20 @@ def estimate_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
     if rows:
         plane = rows_normalized(plane, block_black_dn(info))
     planes = pyramid(plane, reference.bin_px, params.gradient_min_side_px)
+    floor = np.eye(2) * params.shift_floor_px ** 2
+    coarse = gradient_shift(reference.levels, planes, params, finest=1)
+    if settled_by_gradient(reference.levels[0], planes[0][0], coarse, params):
+        (dy, dx), cov = coarse.best[0], coarse.best[1] + floor
+        se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        return Shift(float(dy), float(dx), math.nan, float(se[0]), float(se[1]), "gradient", rows)
     correlated, error, correlated_cov = correlation_shift(reference, pixels, info, plane, params, rows)
-    gradient = gradient_shift(reference.levels, planes, params)
+    gradient = gradient_shift(reference.levels, planes, params, chain=coarse).best
 
     def mismatch(d: np.ndarray, index: int) -> float:
         level = reference.levels[index]
         fit = gradient_fit(level, planes[index][0], d / level.bin_px, 0)
         return math.inf if fit is None else fit.mismatch
 
-    floor = np.eye(2) * params.shift_floor_px ** 2
     cov_c = np.full((2, 2), math.nan) if correlated_cov is None else correlated_cov + floor
     locked = all(abs(v) <= params.shift_significance_sigma * params.shift_floor_px for v in correlated)
     judge = gradient[2] if gradient is not None and locked else 0
@@ -748,6 +782,31 @@ def estimate_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
     if not normalized.known or normalized.significant(params.shift_significance_sigma):
         return shift  # it moved (a smooth scene shifted is close to a gain per row too; rows normalized, worse)
     return normalized
+
+
+def settled_by_gradient(level: GradientLevel, plane: np.ndarray, chain: GradientChain, params: AlignParameters
+                        ) -> bool:
+    """True when the gradient method alone settles that the frame did not move, so that no correlation
+    search is needed (:func:`estimate_shift`); ``chain`` is :func:`gradient_shift` on the planes coarser than
+    the finest, ``level`` the reference's finest plane and ``plane`` this frame's.
+
+    All of: the coarse-to-fine estimate was known and no finer plane disagreed with it (a disagreement is
+    the fixed pattern pulling against the scene: inconclusive); on both axes its interval of
+    σ = ``shift_significance_sigma`` statistical standard errors lies within ± σ·``shift_floor_px``, where no
+    estimate is significant (every shift's standard error includes the floor), so neither method could
+    call the frame moved; and one linearized step on the finest plane from it stays within σ of that step's
+    standard error (independent residuals: :func:`gradient_fit`'s noise-corrected solve) — no motion that
+    only the finest plane sees (fine texture that moved under a coarse pattern that stays put, such as a
+    lens's vignetting). A frame that fails any of them is measured by both methods, as before.
+    """
+    if chain.best is None or chain.stopped:
+        return False
+    shift, cov, _ = chain.best
+    sigma, bound = params.shift_significance_sigma, params.shift_significance_sigma * params.shift_floor_px
+    if not np.all(np.abs(shift) + sigma * np.sqrt(np.diag(cov)) <= bound):
+        return False
+    step = _gradient_step(level, np.asarray(plane, dtype=np.float64), shift / level.bin_px, final=False)
+    return step is not None and bool(np.all(np.abs(step[0]) <= sigma * np.sqrt(np.diag(step[2]))))
 
 
 def agree(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.ndarray, sigma: float) -> bool:
