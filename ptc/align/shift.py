@@ -451,7 +451,7 @@ def _gradient_step(level: GradientLevel, moving: np.ndarray, d: np.ndarray, fina
     if final:
         # the noise (≈ 2 σ², both planes) from the median tile: a misfit in a few tiles (a moving object) is no noise
         square = (fitted * fitted).reshape(inner_shape)
-        noise = float(np.median(tile_sums(square) / tile_sums(np.ones(inner_shape)))) * n / max(n - 4, 1)
+        noise = float(np.median(tile_sums(square) / tile_counts(inner_shape))) * n / max(n - 4, 1)
     plane_noise = noise / 2.0
     corrected = normal - n * np.diag([plane_noise / 2.0, plane_noise / 2.0, plane_noise, 0.0])
     if not np.all(np.isfinite(corrected)) or np.linalg.eigvalsh(corrected[:2, :2]).min() <= 0:
@@ -466,7 +466,8 @@ def _gradient_step(level: GradientLevel, moving: np.ndarray, d: np.ndarray, fina
         return step, np.full((2, 2), math.nan), independent[:2, :2], residual, math.nan, math.nan
     at_d = e - np.linalg.solve(normal[2:, 2:], rhs[2:]) @ columns[2:]
     mismatch = float(at_d @ at_d) / max(n - 2, 1)
-    scores = tile_sums((columns * fitted).T.reshape(*inner_shape, 4))     # per tile Jᵀ·residual
+    # per tile Jᵀ·residual, column by column (contiguous: the same sums as over a (h, w, 4) array, faster)
+    scores = np.stack([tile_sums((column * fitted).reshape(inner_shape)) for column in columns], axis=1)
     g = scores.shape[0]
     cov = inverse @ (g / (g - 1) * scores.T @ scores) @ inverse
     share = n * plane_noise / 2.0 / max(float(np.linalg.eigvalsh(normal[:2, :2]).min()), 1e-300)
@@ -498,9 +499,25 @@ def resampled(plane: np.ndarray, d: np.ndarray, margin: int) -> np.ndarray:
 def tile_sums(values: np.ndarray, tiles: int = COVARIANCE_TILES) -> np.ndarray:
     """Sums of ``values`` (shape (h, w, ...)) over a ``tiles × tiles`` grid of the plane: (tiles², ...)."""
     h, w = values.shape[:2]
-    rows = np.add.reduceat(values, np.linspace(0, h, tiles, endpoint=False).astype(np.int64), axis=0)
-    both = np.add.reduceat(rows, np.linspace(0, w, tiles, endpoint=False).astype(np.int64), axis=1)
+    rows = np.add.reduceat(values, tile_starts(h, tiles), axis=0)
+    both = np.add.reduceat(rows, tile_starts(w, tiles), axis=1)
     return both.reshape(tiles * tiles, *values.shape[2:])
+
+
+@lru_cache(maxsize=64)
+def tile_starts(n: int, tiles: int) -> np.ndarray:
+    """First index of each of ``tiles`` near-equal tiles of ``n`` (read-only; computed once per size)."""
+    starts = np.linspace(0, n, tiles, endpoint=False).astype(np.int64)
+    starts.flags.writeable = False
+    return starts
+
+
+@lru_cache(maxsize=64)
+def tile_counts(shape: tuple[int, int], tiles: int = COVARIANCE_TILES) -> np.ndarray:
+    """Pixels in each tile of :func:`tile_sums` for a plane of ``shape``, float64 (read-only; computed once per shape)."""
+    counts = tile_sums(np.ones(shape), tiles)
+    counts.flags.writeable = False
+    return counts
 
 
 @dataclass(frozen=True)
@@ -794,19 +811,23 @@ def settled_by_gradient(level: GradientLevel, plane: np.ndarray, chain: Gradient
     the fixed pattern pulling against the scene: inconclusive); on both axes its interval of
     σ = ``shift_significance_sigma`` statistical standard errors lies within ± σ·``shift_floor_px``, where no
     estimate is significant (every shift's standard error includes the floor), so neither method could
-    call the frame moved; and one linearized step on the finest plane from it stays within σ of that step's
-    standard error (independent residuals: :func:`gradient_fit`'s noise-corrected solve) — no motion that
-    only the finest plane sees (fine texture that moved under a coarse pattern that stays put, such as a
-    lens's vignetting). A frame that fails any of them is measured by both methods, as before.
+    call the frame moved; and so does the finest plane's estimate one linearized step from it (its
+    standard error for independent residuals: :func:`gradient_fit`'s noise-corrected solve) — no motion
+    that only the finest plane sees (fine texture that moved under a coarse pattern that stays put, such as
+    a lens's vignetting). A frame that fails any of them is measured by both methods, as before.
     """
     if chain.best is None or chain.stopped:
         return False
     shift, cov, _ = chain.best
-    sigma, bound = params.shift_significance_sigma, params.shift_significance_sigma * params.shift_floor_px
-    if not np.all(np.abs(shift) + sigma * np.sqrt(np.diag(cov)) <= bound):
+
+    def within(d: np.ndarray, variance: np.ndarray) -> bool:
+        sigma = params.shift_significance_sigma
+        return bool(np.all(np.abs(d) + sigma * np.sqrt(variance) <= sigma * params.shift_floor_px))
+
+    if not within(shift, np.diag(cov)):
         return False
     step = _gradient_step(level, np.asarray(plane, dtype=np.float64), shift / level.bin_px, final=False)
-    return step is not None and bool(np.all(np.abs(step[0]) <= sigma * np.sqrt(np.diag(step[2]))))
+    return step is not None and within(shift + step[0] * level.bin_px, np.diag(step[2]) * level.bin_px ** 2)
 
 
 def agree(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.ndarray, sigma: float) -> bool:
