@@ -37,6 +37,7 @@ from ptc.core.results import Estimate, FitResult
 from ptc.core.version import __version__
 from ptc.estimate.bins import BinningParameters, channel_points, drift_variance, illumination_factors
 from ptc.estimate.camera import CameraAnalysis, CameraParameters, adjust_points, analyse_camera, line_figures
+from ptc.estimate.compiled import start_loading as start_binning_kernels
 from ptc.estimate.fit import (
     FitError,
     FitParameters,
@@ -293,6 +294,8 @@ def characterize_source(open_frames: Callable[[], Iterable[Frame]], params: Para
     accumulator = BurstAccumulator(on_frame, on_reject, params.drift)
     try:
         read_frames(frames, accumulator, 1)
+        if accumulator.first is not None:
+            start_binning_kernels(accumulator.first.pixels.size)  # loaded beside the decoding, ready for the estimate
         pixels = accumulator.reference_share * (accumulator.first.pixels.size if accumulator.first else 0)
         needed = frames_needed(pixels, params.precision, params.precision_planning)
         exhausted = not read_frames(frames, accumulator, needed - 1)

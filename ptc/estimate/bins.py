@@ -17,6 +17,7 @@ rejected ever more honest pixels as frames were added (1 % PRNU, 96×96 px: no f
 
 from __future__ import annotations
 
+import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -24,10 +25,13 @@ import numpy as np
 from scipy import special
 
 from ptc.accumulate.burst import BurstStatistics
-from ptc.accumulate.kernels import compiled_bin_sums
+from ptc.accumulate.kernels import NO_TOTAL, compiled_bin_sums
+from ptc.accumulate.moments import ExactMoments
 from ptc.core.buffers import BufferPool
 from ptc.core.cfa import channel_positions, mean_channel_black_dn
 from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
+from ptc.estimate import compiled
+from ptc.estimate.compiled import INDEX_DTYPE, ChannelKernels, channel_kernels
 
 
 @dataclass(frozen=True)
@@ -130,9 +134,11 @@ def channel_points(burst: BurstStatistics, params: BinningParameters, correct_dr
                    workspace: BufferPool | None = None) -> list[ChannelPoints]:
     """Photon-transfer points for every channel of a burst.
 
-    Each channel's black-subtracted mean, binning key and variance fill three buffers of ``workspace``
-    (e.g. the pool the frames were read into; a new pool when None); everything else works on chunks of
-    ``CHUNK_PIXELS``. With ``correct_drift`` the variance added by frame-to-frame illumination drift,
+    Exact integer sums without ``drop`` are binned straight from the sums where the compiled passes are
+    loaded (:class:`SumsChannel`); otherwise each channel's black-subtracted mean, binning key and variance
+    fill three buffers of ``workspace`` (e.g. the pool the frames were read into; a new pool when None),
+    and everything else works on chunks of ``CHUNK_PIXELS`` (:class:`ArrayChannel`). Both give the same
+    floats. With ``correct_drift`` the variance added by frame-to-frame illumination drift,
     signal² · Var(illumination factor), is subtracted per pixel before binning. ``drop`` (bool,
     frame-shaped) marks pixels to leave out (e.g. moving or misaligned ones).
     """
@@ -144,25 +150,39 @@ def channel_points(burst: BurstStatistics, params: BinningParameters, correct_dr
 
     def one_channel(channel: int) -> ChannelPoints:
         positions = channel_positions(info)[channel]
+        common = (params, burst.n_frames, mean_channel_black_dn(info, channel), info.white_level_dn,
+                  burst.quantization_variance_dn2)
+        sums = SumsChannel.of(burst.moments, positions, info, float(drift[channel]), params.n_bins) \
+            if drop is None and params.max_pixels is None else None
+        if sums is not None:
+            return _bin_channel(info.channel_names[channel], sums, *common)
         planes = [burst.moments.subset(np.s_[r::rows, c::cols]) for r, c in positions]
-        size = sum(int(np.prod(plane.shape)) for plane in planes)
-        signal, key, var = (workspace.take((size,), np.float64) for _ in range(3))
-        constant = np.empty(size, dtype=bool)
-        start = 0
-        for plane, (r, c) in zip(planes, positions):
-            part = np.s_[start:start + int(np.prod(plane.shape))]
-            plane_statistics(plane, info.black_level_dn[r][c], None if drop is None else drop[r::rows, c::cols],
-                             *(a[part].reshape(plane.shape) for a in (signal, key, var, constant)),
-                             drift[channel])
-            start = part.stop
-        black_mean = mean_channel_black_dn(info, channel)
-        return _bin_channel(info.channel_names[channel], key, signal, var, constant, params, burst.n_frames,
-                            black_mean, info.white_level_dn, burst.quantization_variance_dn2,
-                            one_sided_positions([plane.shape for plane in planes]))
+        signal, key, var, constant = plane_arrays(planes, positions, info, drop, float(drift[channel]), workspace)
+        return _bin_channel(info.channel_names[channel],
+                            ArrayChannel(key, signal, var, constant, one_sided_positions([p.shape for p in planes])),
+                            *common)
 
-    # numpy releases the GIL in these array passes: two channels at a time use both cores
+    # numpy and the compiled passes release the GIL: two channels at a time use both cores
     with ThreadPoolExecutor(max_workers=threads) as pool:
         return list(pool.map(one_channel, range(len(info.channel_names))))
+
+
+def plane_arrays(planes: list, positions: list[tuple[int, int]], info, drop: np.ndarray | None, drift: float,
+                 workspace: BufferPool | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A channel's :func:`plane_statistics` (mean, key, variance, constant), its CFA ``planes`` (moments at
+    ``positions``) concatenated flat, in buffers of ``workspace`` (new arrays when None)."""
+    rows, cols = info.period
+    size = sum(int(np.prod(plane.shape)) for plane in planes)
+    signal, key, var = (np.empty(size) if workspace is None else workspace.take((size,), np.float64)
+                        for _ in range(3))
+    constant = np.empty(size, dtype=bool)
+    start = 0
+    for plane, (r, c) in zip(planes, positions):
+        part = np.s_[start:start + int(np.prod(plane.shape))]
+        plane_statistics(plane, info.black_level_dn[r][c], None if drop is None else drop[r::rows, c::cols],
+                         *(a[part].reshape(plane.shape) for a in (signal, key, var, constant)), drift)
+        start = part.stop
+    return signal, key, var, constant
 
 
 def plane_statistics(moments, black_dn: float, drop: np.ndarray | None, signal: np.ndarray, key: np.ndarray,
@@ -219,46 +239,27 @@ def chunks(size: int) -> list[slice]:
     return [np.s_[start:min(start + CHUNK_PIXELS, size)] for start in range(0, size, CHUNK_PIXELS)]
 
 
-def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.ndarray,
-                 params: BinningParameters, n_frames: int, black_dn: float, white_dn: float,
-                 quantization_dn2: float, one_sided: np.ndarray | None = None) -> ChannelPoints:
-    one_sided = np.zeros(0, dtype=np.intp) if one_sided is None else one_sided
-    parts = chunks(key.size)
-    finite = np.empty(key.size, dtype=bool)
-    for part in parts:
-        np.isfinite(signal[part], out=finite[part])
-        finite[part] &= np.isfinite(key[part])
-        finite[part] &= np.isfinite(var[part])
-    usable = int(np.count_nonzero(finite))
-    low = low_cut(key, finite, params.low_quantile)
-    peak = max((float(np.max(signal[part][finite[part]])) for part in parts if finite[part].any()), default=0.0)
+#: Largest regular subsample of a channel for its cuts (:func:`low_cut`, :func:`departure_spread`): a cut, not a statistic.
+MAX_SAMPLE = 1_000_000
+
+
+def _bin_channel(name: str, pixels: ArrayChannel | SumsChannel, params: BinningParameters, n_frames: int,
+                 black_dn: float, white_dn: float, quantization_dn2: float) -> ChannelPoints:
+    """The photon-transfer points of one channel's ``pixels``: the low cut, bins in √signal up to the clip,
+    each bin's pixels less the outliers (:func:`outliers`)."""
+    usable, peak, low = pixels.screen(params.low_quantile)
     high = min(white_dn - black_dn, peak) if usable else 0.0
     n_bins = bins_for(usable, params)
     root_step = np.sqrt(max(high - low, 1e-12)) / n_bins
-    trash = n_bins  # pixels outside [low, high], non-finite, rejected and unsampled pixels go to this extra bin
-    index = np.empty(key.size, dtype=index_dtype(n_bins))
-    for part in parts:
-        index[part] = bin_index(key[part], low, high, root_step, n_bins)
-        index[part][~finite[part]] = trash
-    if params.max_pixels is not None and usable > params.max_pixels:
-        subsample(index, n_bins, params.max_pixels, params.seed)
-    counts, sum_key, sum_signal, sum_var = bin_sums(index, n_bins, key, signal, var)
+    grid = (low, high, root_step)
+    counts, sum_signal, sum_var = pixels.bin(grid, n_bins, params if params.max_pixels is not None
+                                             and usable > params.max_pixels else None)
     level, mean_var = bin_means(counts, sum_signal, sum_var)
     ratios = np.full(n_bins + 1, np.inf)  # the trash bin's pixels are out already
     ratios[np.flatnonzero(counts > 0)] = outlier_ratios(n_frames, params.outlier_tail_probability,
                                                         shot_noise_slope(level, mean_var, high), level, mean_var)
-    pattern = departure_spread(index, n_bins, key, signal, one_sided, params.texture_min_sample)
-    rejected = [np.zeros(n_bins, dtype=np.int64), np.zeros(n_bins), np.zeros(n_bins)]
-    for part in parts:
-        first, last = np.searchsorted(one_sided, (part.start, part.stop))
-        outlier = outliers(key[part], signal[part], var[part], constant[part], level, mean_var,
-                           ratios[index[part]], n_frames, params, quantization_dn2, pattern,
-                           one_sided[first:last] - part.start)
-        outlier &= index[part] != trash
-        for total, part_total in zip(rejected, bin_sums(index[part][outlier], n_bins, signal[part][outlier],
-                                                        var[part][outlier])):
-            total += part_total
-        index[part][outlier] = trash
+    pattern = pixels.pattern(n_bins, params.texture_min_sample)
+    rejected = pixels.rejected(n_bins, (level, mean_var, ratios), n_frames, params, quantization_dn2, pattern)
     # the kept pixels' sums: all the bin's pixels less the (few) rejected ones
     n_kept, sum_signal, sum_var = counts - rejected[0], sum_signal - rejected[1], sum_var - rejected[2]
     edges = low + (np.arange(n_bins + 1) * root_step) ** 2
@@ -277,9 +278,265 @@ def _bin_channel(name: str, key: np.ndarray, signal: np.ndarray, var: np.ndarray
         black_dn=black_dn,
         white_dn=white_dn,
         n_frames=n_frames,
-        total_pixels=key.size,
+        total_pixels=pixels.size,
         quantization_variance_dn2=quantization_dn2,
     )
+
+
+#: (bins' mean signal, their mean variance, every bin's variance-ratio cut with the trash bin's last).
+Bins = tuple[np.ndarray, np.ndarray, np.ndarray]
+#: (the bins' median key, median departure, robust spread of departures): :func:`departure_spread`.
+Pattern = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+class ArrayChannel:
+    """A channel's pixels as flat arrays (black-subtracted mean, key, variance, constant; ``one_sided`` the sorted
+    positions of the pixels whose key is one neighbour), binned by numpy in chunks of ``CHUNK_PIXELS``."""
+
+    def __init__(self, key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.ndarray,
+                 one_sided: np.ndarray | None = None):
+        self.key, self.signal, self.var, self.constant = key, signal, var, constant
+        self.one_sided = np.zeros(0, dtype=np.intp) if one_sided is None else one_sided
+        self.size = key.size
+        self.finite = np.zeros(0, dtype=bool)
+        self.index = np.zeros(0, dtype=np.uint8)
+
+    def screen(self, quantile: float) -> tuple[int, float, float]:
+        """The finite pixels (key, mean and variance finite): their number, their largest mean (0.0 without
+        any) and the ``quantile`` of their keys (:func:`low_cut`)."""
+        self.finite = np.empty(self.size, dtype=bool)
+        parts = chunks(self.size)
+        for part in parts:
+            np.isfinite(self.signal[part], out=self.finite[part])
+            self.finite[part] &= np.isfinite(self.key[part])
+            self.finite[part] &= np.isfinite(self.var[part])
+        peak = max((float(np.max(self.signal[part][self.finite[part]])) for part in parts if self.finite[part].any()),
+                   default=0.0)
+        return int(np.count_nonzero(self.finite)), peak, low_cut(self.key, self.finite, quantile)
+
+    def bin(self, grid: tuple[float, float, float], n_bins: int, subsampled: BinningParameters | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each pixel's bin (:func:`bin_index` on ``grid`` = (low, high, root step); the trash bin ``n_bins`` for
+        pixels not finite, and for those :func:`subsample` leaves out when ``subsampled`` gives its
+        parameters); returns the bins' pixel count, Σmean and Σvariance."""
+        self.index = np.empty(self.size, dtype=index_dtype(n_bins))
+        for part in chunks(self.size):
+            self.index[part] = bin_index(self.key[part], *grid, n_bins)
+            self.index[part][~self.finite[part]] = n_bins
+        if subsampled is not None:
+            subsample(self.index, n_bins, subsampled.max_pixels, subsampled.seed)
+        counts, _, sum_signal, sum_var = bin_sums(self.index, n_bins, self.key, self.signal, self.var)
+        return counts, sum_signal, sum_var
+
+    def departures(self, n_bins: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every ``step``-th pixel (at most about :data:`MAX_SAMPLE`) in a bin below ``n_bins``, without the
+        one-sided ones, grouped by bin in pixel order: (bounds, departures mean − key, keys), bin b's values
+        at [bounds[b]:bounds[b + 1]]."""
+        step = max(1, self.size // MAX_SAMPLE)
+        which = self.index[::step].astype(np.intp)
+        which[self.one_sided[self.one_sided % step == 0] // step] = n_bins
+        departure, sampled_key = self.signal[::step] - self.key[::step], self.key[::step]
+        inside = which < n_bins
+        which, departure, sampled_key = which[inside], departure[inside], sampled_key[inside]
+        # grouped by bin (a stable radix sort of the small bin numbers): a median, and so each figure, depends
+        # only on the values of its bin, not on their order
+        order = np.argsort(which.astype(np.int16 if n_bins < np.iinfo(np.int16).max else np.intp), kind="stable")
+        which, departure, sampled_key = which[order], departure[order], sampled_key[order]
+        return np.searchsorted(which, np.arange(n_bins + 1)), departure, sampled_key
+
+    def pattern(self, n_bins: int, min_sample: int) -> Pattern:
+        """:func:`departure_spread` of :meth:`departures`."""
+        return departure_spread(*self.departures(n_bins), n_bins, min_sample)
+
+    def rejected(self, n_bins: int, bins: Bins, n_frames: int, params: BinningParameters, quantization_dn2: float,
+                 pattern: Pattern) -> list[np.ndarray]:
+        """Per bin, the count, Σmean and Σvariance of the pixels :func:`outliers` rejects."""
+        level, mean_var, ratios = bins
+        rejected = [np.zeros(n_bins, dtype=np.int64), np.zeros(n_bins), np.zeros(n_bins)]
+        for part in chunks(self.size):
+            first, last = np.searchsorted(self.one_sided, (part.start, part.stop))
+            outlier = outliers(self.key[part], self.signal[part], self.var[part], self.constant[part], level,
+                               mean_var, ratios[self.index[part]], n_frames, params, quantization_dn2, pattern,
+                               self.one_sided[first:last] - part.start)
+            outlier &= self.index[part] != n_bins
+            for total, part_total in zip(rejected, bin_sums(self.index[part][outlier], n_bins,
+                                                            self.signal[part][outlier], self.var[part][outlier])):
+                total += part_total
+        return rejected
+
+
+class SumsChannel:
+    """A channel's CFA planes of exact integer sums (:class:`~ptc.accumulate.moments.ExactMoments`), binned by
+    compiled passes over the sums (:mod:`ptc.estimate.compiled`) without per-pixel float buffers: the same
+    floats as :class:`ArrayChannel` on the planes' :func:`plane_statistics`. Every pixel is finite (integer
+    sums, a finite drift), so screening needs only the sampled keys and the largest Σx."""
+
+    #: Room for the constant pixels' positions at first (a pass again with room for all when more are found).
+    CONSTANT_ROOM = 4096
+
+    def __init__(self, moments: ExactMoments, positions: list[tuple[int, int]], info, drift: float,
+                 kernels: ChannelKernels):
+        rows, cols = info.period
+        shapes = [moments.subset(np.s_[r::rows, c::cols]).shape for r, c in positions]
+        self.moments, self.positions, self.info, self.drift, self.kernels = moments, positions, info, drift, kernels
+        self.planes = np.array([[r, c, h, w] for (r, c), (h, w) in zip(positions, shapes)], dtype=np.int64)
+        self.blacks = np.array([float(info.black_level_dn[r][c]) for r, c in positions])
+        self.size = sum(h * w for h, w in shapes)
+        total = moments._total_x2  # the sums as ExactMoments keeps them: Σx² = block + total
+        self.sums = (moments.sum_x, moments._block_x2, NO_TOTAL if total is None else total, moments.n_frames,
+                     self.planes, rows, cols, self.blacks, drift)
+        self.grid = (0.0, 0.0, 1.0)
+        self.index = np.zeros(0, dtype=INDEX_DTYPE)
+        self.sample = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+        self.constant = (np.zeros(0, dtype=np.int64), np.zeros(0))
+
+    @classmethod
+    def of(cls, moments, positions: list[tuple[int, int]], info, drift: float, n_bins: int) -> SumsChannel | None:
+        """The channel, when ``moments`` are exact integer sums whose variance fits int64 (as
+        :meth:`~ptc.accumulate.moments.ExactMoments.variance` forms it), ``drift`` is finite, the bins fit the
+        kernels' index and the kernels are loaded for the sums and the planes' width; else None."""
+        if type(moments) is not ExactMoments or moments.n_frames < 2 or not math.isfinite(drift) \
+                or n_bins >= np.iinfo(INDEX_DTYPE).max \
+                or float(moments.n_frames) ** 2 * float(moments.max_value) ** 2 >= 2.0 ** 62:
+            return None
+        rows, cols = info.period
+        widths = {moments.subset(np.s_[r::rows, c::cols]).shape[1] for r, c in positions}
+        kernels = channel_kernels(moments.sum_x, moments._block_x2, moments._total_x2, min(widths))
+        if kernels is None or max(widths) > compiled.max_width:
+            return None
+        return cls(moments, positions, info, drift, kernels)
+
+    def screen(self, quantile: float) -> tuple[int, float, float]:
+        """As :meth:`ArrayChannel.screen`."""
+        step = max(1, self.size // MAX_SAMPLE)
+        sample = np.empty(-(-self.size // step))
+        peak, sampled = self.kernels.screen(self.moments.sum_x, self.moments.n_frames, self.planes,
+                                            *self.info.period, self.blacks, step, sample)
+        return self.size, (peak if self.size else 0.0), float(np.quantile(sample[:sampled], quantile)) if sampled \
+            else 0.0
+
+    def bin(self, grid: tuple[float, float, float], n_bins: int, subsampled: BinningParameters | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`ArrayChannel.bin` (without a subsample: :func:`channel_points` takes the arrays for one)."""
+        assert subsampled is None
+        self.grid = tuple(float(g) for g in grid)  # the kernels' argument types
+        self.index = np.empty(self.size, dtype=INDEX_DTYPE)
+        step = max(1, self.size // MAX_SAMPLE)
+        sample = (np.empty(-(-self.size // step), dtype=np.int64), np.empty(-(-self.size // step)),
+                  np.empty(-(-self.size // step)))
+        room = self.CONSTANT_ROOM
+        while True:
+            totals = (np.zeros(n_bins + 1, dtype=np.int64), np.zeros(n_bins + 1), np.zeros(n_bins + 1))
+            constant = (np.empty(room, dtype=np.int64), np.empty(room))
+            sampled, constants = self.kernels.bins(*self.sums, *self.grid, n_bins, CHUNK_PIXELS, self.index, *totals,
+                                                   step, *sample, *constant)
+            if constants <= room:
+                break
+            room = constants
+        self.sample = tuple(a[:sampled] for a in sample)
+        self.constant = tuple(a[:constants] for a in constant)
+        return totals[0][:n_bins], totals[1][:n_bins], totals[2][:n_bins]
+
+    def pattern(self, n_bins: int, min_sample: int) -> Pattern:
+        """As :meth:`ArrayChannel.pattern`."""
+        bounds = np.zeros(n_bins + 1, dtype=np.int64)
+        departure, grouped_key = np.empty(self.sample[0].size), np.empty(self.sample[0].size)
+        self.kernels.group(*self.sample, n_bins, bounds, departure, grouped_key)
+        at, offset, spread = (np.empty(n_bins) for _ in range(3))
+        found = self.kernels.spread(bounds, departure, grouped_key, int(min_sample), MAD_TO_SIGMA, at, offset, spread)
+        return at[:found].copy(), offset[:found].copy(), spread[:found].copy()
+
+    def rejected(self, n_bins: int, bins: Bins, n_frames: int, params: BinningParameters, quantization_dn2: float,
+                 pattern: Pattern) -> list[np.ndarray]:
+        """As :meth:`ArrayChannel.rejected`. The compiled pass interpolates one value per pixel as ``np.interp``
+        does for grids that never fall; for any other grid the pixels' arrays are formed and numpy does it."""
+        level, mean_var, ratios = bins
+        at, offset, spread = pattern
+        if not (rises(level) and (at.size == 0 or rises(at))):
+            return self.arrays(n_bins).rejected(n_bins, bins, n_frames, params, quantization_dn2, pattern)
+        where, signal = self.constant
+        stuck = where[improbably_constant(np.ones(where.size, dtype=bool), expected_variance(signal, level, mean_var),
+                                          n_frames, params.outlier_tail_probability, quantization_dn2)] \
+            if where.size else where
+        rejected = [np.zeros(n_bins, dtype=np.int64), np.zeros(n_bins), np.zeros(n_bins)]
+        tables = (level, *interpolation_table(level, rising(level, mean_var)), at, *interpolation_table(at, spread),
+                  *interpolation_table(at, offset))
+        cuts = (float(quantization_dn2), 1.5 / n_frames, float(params.texture_sigma))
+        low, _, root_step = self.grid
+        edges = low + (np.arange(n_bins + 1) * root_step) ** 2
+        self.kernels.rejects(*self.sums, self.index, n_bins, ratios, *tables, stuck, *cuts,
+                             outlier_bounds(edges, ratios[:n_bins], tables, *cuts), CHUNK_PIXELS, *rejected)
+        return rejected
+
+    def arrays(self, n_bins: int) -> ArrayChannel:
+        """The channel as :class:`ArrayChannel`, screened and binned on this channel's grid."""
+        rows, cols = self.info.period
+        planes = [self.moments.subset(np.s_[r::rows, c::cols]) for r, c in self.positions]
+        signal, key, var, constant = plane_arrays(planes, self.positions, self.info, None, self.drift)
+        pixels = ArrayChannel(key, signal, var, constant, one_sided_positions([p.shape for p in planes]))
+        pixels.screen(0.0)
+        pixels.bin(self.grid, n_bins)
+        return pixels
+
+
+def interpolation_table(xp: np.ndarray, fp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The values ``fp`` over the grid ``xp`` and their slopes between grid points as ``np.interp`` forms them,
+    (fp[j+1] − fp[j]) / (xp[j+1] − xp[j]), for :func:`ptc.estimate.fused.interp_into`."""
+    values = np.ascontiguousarray(fp, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):  # a repeated grid point: its slope is never used
+        return values, (values[1:] - values[:-1]) / (xp[1:] - xp[:-1])
+
+
+#: Relative width added to the bounds of interpolated values (:func:`interpolated_range`): far above the few
+#: ulps numpy's interpolation rounds by, far below any cut's resolution.
+INTERPOLATION_SLACK = 1e-9
+
+
+def interpolated_range(xp: np.ndarray, fp: np.ndarray, low: np.ndarray, high: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of ``np.interp(x, xp, fp)`` for x in each interval [low, high] (a piecewise linear function: the
+    values at the ends and at the grid points between them), widened by :data:`INTERPOLATION_SLACK` × the
+    largest |fp| for rounding."""
+    ends = np.interp(low, xp, fp), np.interp(high, xp, fp)
+    least, most = np.minimum(*ends), np.maximum(*ends)
+    first, stop = np.searchsorted(xp, low, side="right"), np.searchsorted(xp, high, side="left")
+    for shift in range(int(np.max(stop - first, initial=0))):
+        inside = first + shift < stop
+        values = fp[np.minimum(first + shift, fp.size - 1)]
+        least = np.where(inside, np.minimum(least, values), least)
+        most = np.where(inside, np.maximum(most, values), most)
+    slack = INTERPOLATION_SLACK * float(np.max(np.abs(fp)))
+    return least - slack, most + slack
+
+
+def outlier_bounds(edges: np.ndarray, ratio: np.ndarray, tables: tuple, floor: float, temporal: float,
+                   texture_sigma: float) -> np.ndarray:
+    """Per bin, for the pixels whose mean and key lie in [edges[k − 1], edges[k + 2]] (rows 0, 1), bounds of the
+    variance cut (rows 2, 3), of the texture cut (4, 5) and of the texture offset (6, 7) of :func:`outliers`,
+    each formed from bounds of the interpolated values (:func:`interpolated_range`) by the cut's own rising
+    operations (so the cut lies between them): :func:`ptc.estimate.fused.rejects_of` decides most pixels by
+    them. An empty array (every pixel interpolated) when a table is not finite."""
+    level, rise, rise_slopes, at, spread, spread_slopes, offset, offset_slopes = tables
+    if not all(np.isfinite(a).all() for a in tables) or not (texture_sigma >= 0.0 and math.isfinite(texture_sigma)):
+        return np.zeros((8, 0))
+    n_bins = edges.size - 1
+    k = np.arange(n_bins)
+    low, high = edges[np.maximum(k - 1, 0)], edges[np.minimum(k + 2, n_bins)]
+    least, most = interpolated_range(level, rise, low, high)
+    spread_range = interpolated_range(at, spread, low, high) if at.size else (np.full(n_bins, -np.inf),) * 2
+    offset_range = interpolated_range(at, offset, low, high) if at.size else (np.zeros(n_bins),) * 2
+    with np.errstate(invalid="ignore", over="ignore"):
+        cuts = least * ratio, most * ratio
+    known = np.isfinite(ratio)
+    variance = (np.where(known, np.minimum(*cuts), -np.inf), np.where(known, np.maximum(*cuts), np.inf))
+    texture = [texture_sigma * np.maximum(np.sqrt(np.maximum(e, floor) * temporal), p)
+               for e, p in zip((least, most), spread_range)]
+    return np.ascontiguousarray(np.stack([low, high, *variance, *texture, *offset_range]))
+
+
+def rises(grid: np.ndarray) -> bool:
+    """Whether an interpolation grid has at least two points and never falls."""
+    return grid.size >= 2 and bool(np.all(grid[1:] >= grid[:-1]))
 
 
 def outliers(key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.ndarray, level: np.ndarray,
@@ -321,31 +578,18 @@ def outliers(key: np.ndarray, signal: np.ndarray, var: np.ndarray, constant: np.
 MAD_TO_SIGMA = 1.482602218505602
 
 
-def departure_spread(index: np.ndarray, n_bins: int, key: np.ndarray, signal: np.ndarray,
-                     one_sided: np.ndarray | None = None, min_sample: int = 50, max_sample: int = 1_000_000
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def departure_spread(bounds: np.ndarray, departure: np.ndarray, sampled_key: np.ndarray, n_bins: int,
+                     min_sample: int = 50) -> Pattern:
     """The fixed pattern of the pixels' departures from their neighbours (``signal − key``, DN), per bin:
     arrays of the bins' median key (DN), median departure (DN) and its robust standard deviation
     (MAD_TO_SIGMA · median absolute deviation, DN), for the bins with at least ``min_sample`` pixels in a
-    regular subsample of at most about ``max_sample`` (a cut, not a statistic), without the
-    ``one_sided`` pixels (positions, :func:`one_sided_positions`).
+    regular subsample grouped by bin (``departure`` and ``sampled_key`` at [bounds[b]:bounds[b + 1]]:
+    :meth:`ArrayChannel.departures`), the pixels whose key is one neighbour left out.
 
     The spread holds the temporal noise (√(1.5·v/N)) and what frames do not average away: PRNU·signal,
     DSNU, the scene's curvature over the two-pixel step. The medians keep it to the bulk of each bin,
     so edges and texture (a minority) stand out against it.
     """
-    step = max(1, index.size // max_sample)
-    which = index[::step].astype(np.intp)
-    if one_sided is not None:
-        which[one_sided[one_sided % step == 0] // step] = n_bins
-    departure, sampled_key = signal[::step] - key[::step], key[::step]
-    inside = which < n_bins
-    which, departure, sampled_key = which[inside], departure[inside], sampled_key[inside]
-    # grouped by bin (a stable radix sort of the small bin numbers): a median, and so each figure, depends
-    # only on the values of its bin, not on their order
-    order = np.argsort(which.astype(np.int16 if n_bins < np.iinfo(np.int16).max else np.intp), kind="stable")
-    which, departure, sampled_key = which[order], departure[order], sampled_key[order]
-    bounds = np.searchsorted(which, np.arange(n_bins + 1))
     found = []
     for b in range(n_bins):
         values = departure[bounds[b]:bounds[b + 1]]
@@ -380,7 +624,7 @@ def bin_sums(index: np.ndarray, n_bins: int, *weights: np.ndarray) -> list[np.nd
 def low_cut(key: np.ndarray, finite: np.ndarray, quantile: float) -> float:
     """The ``quantile`` of the finite keys, from a regular subsample of at most ~10⁶ values (a cut, not a
     statistic)."""
-    step = max(1, key.size // 1_000_000)
+    step = max(1, key.size // MAX_SAMPLE)
     sample = key[::step][finite[::step]]
     return float(np.quantile(sample, quantile)) if sample.size else 0.0
 

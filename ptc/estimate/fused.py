@@ -1,0 +1,437 @@
+"""The compiled (numba) passes of :mod:`ptc.estimate.compiled`; importing this module imports numba.
+
+A channel is binned in three passes over its CFA planes' exact integer sums (:class:`~ptc.accumulate.moments.
+ExactMoments`), each pixel's mean, key and variance formed again in every pass from Σx and Σx² (a few
+operations on two integers, cheaper than storing and re-reading three float64 arrays): :func:`screen_of`,
+:func:`bins_of` and :func:`rejects_of`. They do :mod:`ptc.estimate.bins`' numpy floating-point operations
+in the same order (no fused multiply-add, no reassociation; the bin sums in the same chunks, each in pixel
+order), so the same floats; tests hold them equal bit for bit.
+
+Planes are given as rows of ``planes`` (r, c, height, width): the plane ``[r::row_step, c::column_step]``,
+at least three pixels wide (the key is the mean of the row neighbours), concatenated in that order as
+the numpy path concatenates them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+#: Pixels of a row of a plane the kernels keep in cache (wider planes are refused by the caller).
+MAX_WIDTH = 1 << 16
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def plane_row(sum_x, block_x2, total_x2, n, y, column, column_step, black, drift, signal, var,
+              constant):  # pragma: no cover — compiled; tested against numpy
+    """One row (frame row ``y``, from ``column`` every ``column_step``) of :func:`ptc.estimate.bins.plane_statistics`
+    into ``signal`` (black-subtracted mean, DN), ``var`` (variance less signal²·``drift``, DN²) and ``constant``
+    (variance 0 before that), all of the row's width: the mean as Σx / N − black, the variance as
+    (N·Σx² − (Σx)²) / (N·(N − 1)) exact in int64 (the caller checks N²·max² < 2⁶²)."""
+    has_total = total_x2.shape[0] > 0
+    frames = np.float64(n)
+    denominator = np.float64(n * (n - 1))
+    for j in range(signal.size):
+        x = column + j * column_step
+        s1 = np.int64(sum_x[y, x])
+        s2 = np.int64(block_x2[y, x])
+        if has_total:
+            s2 += np.int64(total_x2[y, x])
+        level = np.float64(sum_x[y, x]) / frames - black
+        v = np.float64(s2 * n - s1 * s1) / denominator
+        constant[j] = v == 0.0
+        if drift != 0.0:
+            v = v - level * level * drift
+        signal[j] = level
+        var[j] = v
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def row_keys(signal, key):  # pragma: no cover — compiled; tested against numpy
+    """:func:`ptc.estimate.bins.neighbour_mean` of one row (at least three pixels)."""
+    width = signal.size
+    key[0] = signal[1]
+    for j in range(1, width - 1):
+        key[j] = (signal[j - 1] + signal[j + 1]) * 0.5
+    key[width - 1] = signal[width - 2]
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def row_bins(key, signal, var, low, high, root_step, n_bins, index):  # pragma: no cover — compiled; tested
+    """Each pixel's bin (:func:`ptc.estimate.bins.bin_index`; ``n_bins`` for a pixel that is not finite or whose
+    key is outside [low, high]) into ``index``."""
+    top = np.float64(n_bins - 1)
+    for j in range(key.size):
+        k = n_bins
+        value = key[j]
+        if math.isfinite(signal[j]) and math.isfinite(value) and math.isfinite(var[j]) \
+                and not (value < low or value > high):
+            root = value - low
+            if root < 0.0:
+                root = 0.0
+            root = math.sqrt(root) / root_step
+            if root > top:
+                root = top
+            k = int(root)
+        index[j] = k
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def screen_of(sum_x, n, planes, row_step, column_step, blacks, step, sample
+              ):  # pragma: no cover — compiled; tested against numpy
+    """For a channel whose every pixel is finite: its largest mean (Σx / N − black rises with Σx, so the mean of
+    the largest Σx), and the keys (:func:`row_keys`) of every ``step``-th pixel (in the planes' concatenation)
+    into ``sample`` (:func:`ptc.estimate.bins.low_cut`'s subsample); returns (largest mean, keys sampled)."""
+    frames = np.float64(n)
+    peak = -np.inf
+    sampled = 0
+    p = 0  # the next sampled pixel's position
+    start = 0  # the row's first position
+    for q in range(planes.shape[0]):
+        r, c, height, width = planes[q, 0], planes[q, 1], planes[q, 2], planes[q, 3]
+        black = blacks[q]
+        top = np.int64(0)
+        for i in range(height):
+            y = r + i * row_step
+            for j in range(width):
+                value = np.int64(sum_x[y, c + j * column_step])
+                if value > top:
+                    top = value
+            while p < start + width:
+                j = p - start
+                if j == 0:
+                    key = np.float64(sum_x[y, c + column_step]) / frames - black
+                elif j == width - 1:
+                    key = np.float64(sum_x[y, c + (width - 2) * column_step]) / frames - black
+                else:
+                    left = np.float64(sum_x[y, c + (j - 1) * column_step]) / frames - black
+                    right = np.float64(sum_x[y, c + (j + 1) * column_step]) / frames - black
+                    key = (left + right) * 0.5
+                sample[sampled] = key
+                sampled += 1
+                p += step
+            start += width
+        if height * width > 0:
+            level = np.float64(top) / frames - black
+            if level > peak:
+                peak = level
+    return peak, sampled
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, low, high, root_step,
+            n_bins, chunk, index, counts, sum_signal, sum_var, step, sample_bin, sample_key, sample_signal,
+            constant_at, constant_signal):  # pragma: no cover — compiled; tested against numpy
+    """Bin a channel's pixels (:func:`row_bins`) into ``index`` (flat, the planes' concatenation) and add, per bin
+    (``n_bins`` + 1 with the trash bin), the count, Σmean and Σvariance to ``counts``, ``sum_signal``, ``sum_var``
+    as :func:`ptc.estimate.bins.bin_sums` adds them (per ``chunk`` of pixels a fresh partial sum in pixel order,
+    then added to the totals; a bin's running sums held while the pixels stay in it, the same additions).
+    Every ``step``-th pixel's bin (``n_bins`` for a first or last pixel of a row: one-sided key), key and mean
+    go to ``sample_bin``, ``sample_key``, ``sample_signal`` (:func:`ptc.estimate.bins.departure_spread`'s
+    subsample); the position and mean of each constant pixel in a bin to ``constant_at``, ``constant_signal``
+    while they have room. Returns how many were sampled and how many constant pixels are in bins."""
+    signal = np.empty(MAX_WIDTH)
+    var = np.empty(MAX_WIDTH)
+    key = np.empty(MAX_WIDTH)
+    constant = np.empty(MAX_WIDTH, dtype=np.bool_)
+    row_index = np.empty(MAX_WIDTH, dtype=np.int64)
+    bins = counts.size
+    partial_counts = np.zeros(bins, dtype=np.int64)
+    partial_signal = np.zeros(bins)
+    partial_var = np.zeros(bins)
+    sampled = 0
+    constants = 0
+    countdown = 0  # pixels to the next sampled one (p % step, without a division per pixel)
+    p = 0
+    flush = chunk
+    held = n_bins  # the bin whose running sums are held in held_signal, held_var
+    held_signal = 0.0
+    held_var = 0.0
+    for q in range(planes.shape[0]):
+        r, c, height, width = planes[q, 0], planes[q, 1], planes[q, 2], planes[q, 3]
+        for i in range(height):
+            plane_row(sum_x, block_x2, total_x2, n, r + i * row_step, c, column_step, blacks[q], drift,
+                      signal[:width], var[:width], constant[:width])
+            row_keys(signal[:width], key[:width])
+            row_bins(key[:width], signal[:width], var[:width], low, high, root_step, n_bins, row_index[:width])
+            for j in range(width):
+                k = row_index[j]
+                if p == flush or k != held:
+                    partial_signal[held] = held_signal
+                    partial_var[held] = held_var
+                    if p == flush:
+                        for b in range(bins):
+                            counts[b] += partial_counts[b]
+                            sum_signal[b] += partial_signal[b]
+                            sum_var[b] += partial_var[b]
+                        partial_counts[:] = 0
+                        partial_signal[:] = 0.0
+                        partial_var[:] = 0.0
+                        flush += chunk
+                    held = k
+                    held_signal = partial_signal[k]
+                    held_var = partial_var[k]
+                index[p] = k
+                partial_counts[k] += 1
+                held_signal += signal[j]
+                held_var += var[j]
+                if countdown == 0:
+                    sample_bin[sampled] = n_bins if (j == 0 or j == width - 1) else k
+                    sample_key[sampled] = key[j]
+                    sample_signal[sampled] = signal[j]
+                    sampled += 1
+                    countdown = step
+                countdown -= 1
+                if constant[j] and k < n_bins:
+                    if constants < constant_at.size:
+                        constant_at[constants] = p
+                        constant_signal[constants] = signal[j]
+                    constants += 1
+                p += 1
+    partial_signal[held] = held_signal
+    partial_var[held] = held_var
+    for b in range(bins):
+        counts[b] += partial_counts[b]
+        sum_signal[b] += partial_signal[b]
+        sum_var[b] += partial_var[b]
+    return sampled, constants
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def group_by_bin(which, key, signal, n_bins, bounds, departure, grouped_key):  # pragma: no cover — compiled; tested
+    """The values with ``which`` below ``n_bins`` grouped by it in their order: bin b's departures (signal − key)
+    and keys go to ``departure`` and ``grouped_key`` [bounds[b]:bounds[b + 1]]."""
+    bounds[:] = 0
+    for s in range(which.size):
+        if which[s] < n_bins:
+            bounds[which[s] + 1] += 1
+    for k in range(n_bins):
+        bounds[k + 1] += bounds[k]
+    fill = bounds[:n_bins].copy()
+    for s in range(which.size):
+        k = which[s]
+        if k < n_bins:
+            departure[fill[k]] = signal[s] - key[s]
+            grouped_key[fill[k]] = key[s]
+            fill[k] += 1
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def interp_into(x, xp, fp, slopes, out):  # pragma: no cover — compiled; tested against numpy
+    """``out = np.interp(x, xp, fp)`` for a non-decreasing ``xp`` of at least two points, with ``slopes[j]`` =
+    (fp[j+1] − fp[j]) / (xp[j+1] − xp[j]) as numpy forms them: per value the last j with xp[j] ≤ x (looked
+    for beside the previous value's first: neighbours are alike; else by bisection), then numpy's formula
+    and its fallbacks (left fp[0], right and at the end fp[−1], NaN for NaN)."""
+    last = xp.size - 1
+    j = 0
+    for i in range(x.size):
+        v = x[i]
+        if v != v or v < xp[0] or v >= xp[last]:
+            out[i] = v if v != v else (fp[0] if v < xp[0] else fp[last])
+            continue
+        # xp[0] <= v < xp[last]: one j in [0, last) with xp[j] <= v < xp[j + 1]
+        if xp[j] <= v:
+            if v >= xp[j + 1]:
+                j = j + 1 if v < xp[j + 2] else bisect(xp, v)
+        else:
+            j = j - 1 if v >= xp[j - 1] else bisect(xp, v)
+        if xp[j] == v:
+            out[i] = fp[j]
+            continue
+        r = slopes[j] * (v - xp[j]) + fp[j]
+        if r != r:  # numpy: NaN one way, try the other
+            r = slopes[j] * (v - xp[j + 1]) + fp[j + 1]
+            if r != r and fp[j] == fp[j + 1]:
+                r = fp[j]
+        out[i] = r
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def bisect(xp, v):  # pragma: no cover — compiled; tested against numpy
+    """The j with xp[j] <= v < xp[j + 1] of a non-decreasing ``xp`` with xp[0] <= v < xp[−1]."""
+    lo, hi = 0, xp.size - 1
+    while hi - lo > 1:
+        mid = (lo + hi) >> 1
+        if v < xp[mid]:
+            hi = mid
+        else:
+            lo = mid
+    return lo
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def nan_maximum(a, b):  # pragma: no cover — compiled; tested against numpy
+    """``np.maximum(a, b)`` of two floats: NaN when either is."""
+    return a if (a >= b or a != a) else b
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, index, n_bins, ratio,
+               level, rise, rise_slopes, at, spread, spread_slopes, offset, offset_slopes, stuck, floor, temporal,
+               texture_sigma, bounds, chunk, counts, sum_signal, sum_var):  # pragma: no cover — compiled; tested
+    """:func:`ptc.estimate.bins.outliers` of every pixel of a channel in a bin (``index``: :func:`bins_of`), and the
+    bin sums of the rejected ones (count, mean, variance; per ``chunk`` a fresh partial sum in pixel order, then
+    added to ``counts``, ``sum_signal``, ``sum_var``). ``ratio`` per bin (the trash bin's last); the expected
+    variance interpolated at the mean over (``level``, ``rise``); the texture pattern at the key over ``at``
+    (``spread``, ``offset``; none when ``at`` is empty); slopes as :func:`interp_into` takes them; ``stuck`` the
+    sorted positions of the improbably constant pixels; ``floor`` the quantization variance, ``temporal`` 1.5/N.
+    The first and last pixel of a row (a one-sided key) are spared the texture test.
+
+    ``bounds`` (rows of :func:`ptc.estimate.bins.outlier_bounds`, per bin; none: every pixel interpolated)
+    decide most pixels without interpolating: for a pixel whose mean and key lie in its bin's interval, the
+    tests' thresholds lie between the bounds (each formed by the same rising operations from bounds of the
+    interpolated values), so a variance at or below the lower one, or above the upper one, and a departure
+    within the lower texture threshold, decide as the interpolated values would; any other pixel is
+    interpolated."""
+    signal = np.empty(MAX_WIDTH)
+    var = np.empty(MAX_WIDTH)
+    key = np.empty(MAX_WIDTH)
+    constant = np.empty(MAX_WIDTH, dtype=np.bool_)
+    scratch = np.empty(1)
+    textured = at.size > 0
+    bounded = bounds.shape[1] > 0
+    bins = counts.size
+    partial_counts = np.zeros(bins, dtype=np.int64)
+    partial_signal = np.zeros(bins)
+    partial_var = np.zeros(bins)
+    next_stuck = 0
+    p = 0
+    flush = chunk
+    for q in range(planes.shape[0]):
+        r, c, height, width = planes[q, 0], planes[q, 1], planes[q, 2], planes[q, 3]
+        for i in range(height):
+            plane_row(sum_x, block_x2, total_x2, n, r + i * row_step, c, column_step, blacks[q], drift,
+                      signal[:width], var[:width], constant[:width])
+            row_keys(signal[:width], key[:width])
+            for j in range(width):
+                if p == flush:
+                    for b in range(bins):
+                        counts[b] += partial_counts[b]
+                        sum_signal[b] += partial_signal[b]
+                        sum_var[b] += partial_var[b]
+                    partial_counts[:] = 0
+                    partial_signal[:] = 0.0
+                    partial_var[:] = 0.0
+                    flush += chunk
+                k = np.int64(index[p])
+                if k < n_bins:
+                    s, x, v = signal[j], key[j], var[j]
+                    while next_stuck < stuck.size and stuck[next_stuck] < p:
+                        next_stuck += 1
+                    is_stuck = next_stuck < stuck.size and stuck[next_stuck] == p
+                    spared = not (0 < j < width - 1)
+                    decided = False
+                    outlier = False
+                    if bounded and bounds[0, k] <= s <= bounds[1, k] and bounds[0, k] <= x <= bounds[1, k]:
+                        if v > bounds[3, k]:
+                            outlier = decided = True
+                        elif v <= bounds[2, k]:
+                            if is_stuck:
+                                outlier = decided = True
+                            elif spared:
+                                decided = True
+                            else:
+                                departure = s - x
+                                above = departure - bounds[7, k]  # the largest offset: the lowest departure
+                                below = departure - bounds[6, k]
+                                if max(abs(above), abs(below)) <= bounds[4, k]:
+                                    decided = True
+                                elif not (above <= 0.0 <= below) and min(abs(above), abs(below)) > bounds[5, k]:
+                                    outlier = decided = True
+                    if not decided:
+                        interp_into(signal[j:j + 1], level, rise, rise_slopes, scratch)
+                        e = scratch[0]
+                        outlier = v > e * ratio[k] or is_stuck
+                        if not outlier and not spared:
+                            sigma = math.sqrt(nan_maximum(e, floor) * temporal)
+                            departure = s - x
+                            if textured:
+                                interp_into(key[j:j + 1], at, spread, spread_slopes, scratch)
+                                sigma = nan_maximum(sigma, scratch[0])
+                                interp_into(key[j:j + 1], at, offset, offset_slopes, scratch)
+                                departure -= scratch[0]
+                            outlier = abs(departure) > sigma * texture_sigma
+                    if outlier:
+                        partial_counts[k] += 1
+                        partial_signal[k] += s
+                        partial_var[k] += v
+                p += 1
+    for b in range(bins):
+        counts[b] += partial_counts[b]
+        sum_signal[b] += partial_signal[b]
+        sum_var[b] += partial_var[b]
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def select(a, n, k):  # pragma: no cover — compiled; tested against numpy
+    """The k-th smallest of a[:n] (0-based), a[:n] rearranged so that a[:k] ≤ it ≤ a[k:n]: quickselect with a
+    three-way partition (values repeat: means are multiples of 1/N), the pivot the median of three."""
+    lo, hi = 0, n
+    while hi - lo > 1:
+        x, y, z = a[lo], a[(lo + hi) >> 1], a[hi - 1]
+        pivot = max(min(x, y), min(max(x, y), z))
+        lt, i, gt = lo, lo, hi
+        while i < gt:
+            if a[i] < pivot:
+                a[lt], a[i] = a[i], a[lt]
+                lt += 1
+                i += 1
+            elif a[i] > pivot:
+                gt -= 1
+                a[gt], a[i] = a[i], a[gt]
+            else:
+                i += 1
+        if k < lt:
+            hi = lt
+        elif k >= gt:
+            lo = gt
+        else:
+            return pivot
+    return a[k]
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def median_of(values, scratch):  # pragma: no cover — compiled; tested against numpy
+    """``np.median(values)`` of finite values (at least one): the middle value, or the mean of the two middle
+    ones, summed from 0.0 as numpy's mean sums them. ``scratch`` holds at least as many values."""
+    n = values.size
+    for i in range(n):
+        scratch[i] = values[i]
+    k = n // 2
+    if n % 2:
+        return (0.0 + select(scratch, n, k)) / 1.0
+    lower = select(scratch, n, k - 1)
+    upper = scratch[k]
+    for i in range(k + 1, n):
+        if scratch[i] < upper:
+            upper = scratch[i]
+    return ((0.0 + lower) + upper) / 2.0
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def spread_of(bounds, departure, grouped_key, min_sample, scale, at, offset, spread
+              ):  # pragma: no cover — compiled; tested against numpy
+    """:func:`ptc.estimate.bins.departure_spread` of grouped values (:func:`group_by_bin`): for each bin with at
+    least ``min_sample`` values, in order, the median key, the median departure and ``scale`` × the median
+    absolute deviation from it into ``at``, ``offset``, ``spread``; returns how many bins."""
+    largest = 0
+    for b in range(bounds.size - 1):
+        largest = max(largest, bounds[b + 1] - bounds[b])
+    scratch = np.empty(largest)
+    deviation = np.empty(largest)
+    found = 0
+    for b in range(bounds.size - 1):
+        first, last = bounds[b], bounds[b + 1]
+        if last - first < max(min_sample, 1):
+            continue
+        values = departure[first:last]
+        centre = median_of(values, scratch)
+        at[found] = median_of(grouped_key[first:last], scratch)
+        for i in range(last - first):
+            deviation[i] = abs(values[i] - centre)
+        offset[found] = centre
+        spread[found] = scale * median_of(deviation[:last - first], scratch)
+        found += 1
+    return found
