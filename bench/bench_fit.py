@@ -364,7 +364,10 @@ class StageTimer:
 #: is where the caller looks the name up (``from x import y`` binds y in the caller's module).
 PROFILE_STAGES = [
     ("read: main thread waiting for the next frame (pipeline.read_burst)", "ptc.characterize.burst", "read_burst", True),
-    ("read:   first frame, LibRaw (burst.read_frame)", "ptc.ingest.burst", "read_frame", False),
+    ("read:   tested format? flashraw metadata, DNG tags, EXIF (decoders.tested_path)", "ptc.ingest.burst",
+     "tested_path", False),
+    ("read:   first frame, LibRaw (burst.read_frame; not called on a tested format)", "ptc.ingest.burst",
+     "read_frame", False),
     ("read:   proof of the fast path on the first frame (decoders.proven)", "ptc.ingest.decoders", "proven", False),
     ("read:   flashraw layout (metadata, reader thread)", "ptc.ingest.decoders", "FlashrawPath.layout", False),
     ("read:   flashraw decode (reader thread)", "ptc.ingest.decoders", "FlashrawPath.read", False),
