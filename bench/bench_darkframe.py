@@ -4,8 +4,8 @@ Simulates N uint16 FITS darks (astro-cooled profile resized; kept in ``--cache``
 up (each method once on small darks, untimed: a fresh install compiles its numba kernels once), then
 runs each tool under /usr/bin/time -v on the same machine (``--repeats`` interleaved rounds: every ptc and
 Siril command once per round; ccdproc once), recording wall time, CPU time, peak RSS and the load average before each run, and compares
-the masters (ptc against Siril's and ccdproc's, in DN). Results: bench/out/bench_darkframe.json and
-a Markdown table on stdout. Hold the benchmark lock so runs of different benchmarks do not overlap:
+the masters (ptc against Siril's and ccdproc's, in DN). Results: ``--out``/bench_darkframe_WxH.json (default
+bench/out) and a Markdown table on stdout (docs/benchmarks.md is written by bench_fit.py, not here). Hold the benchmark lock so runs of different benchmarks do not overlap:
 
     flock /tmp/ptc-bench.lock python bench/bench_darkframe.py --cache /tmp/ptc-darkbench
 """
@@ -42,9 +42,10 @@ SIRIL_SCALE = 65535.0  # Siril writes 16-bit data stacked as float32 in [0, 1]
 #: 2026-12-12, 12 MP: issue 16's one run each).
 PREVIOUS_RATIO = {(6000, 4000): {"sigma-clip": 0.93, "median": 0.78, "winsorized": 1.25},
                   (4000, 3000): {"sigma-clip": 0.94, "median": 1.38, "winsorized": 1.35}}
-#: ptc's wall time over Siril's in the last ``make bench`` pieces (session 3, 2026-12-18 09:42 UTC, load 8–12,
-#: 2 rounds; 24 MP was not measured).
-LAST_RATIO = {(4000, 3000): {"sigma-clip": 1.13, "median": 1.42, "winsorized": 1.57}}
+#: ptc's wall time over Siril's in the last quiet-machine ``make bench`` (session 4, 2026-12-18 12:09–12:11 UTC,
+#: load 1.2–1.6, 2 rounds, commit 6414ef6).
+LAST_RATIO = {(4000, 3000): {"sigma-clip": 0.96, "median": 0.80, "winsorized": 1.01},
+              (6000, 4000): {"sigma-clip": 0.68, "median": 0.58, "winsorized": 0.79}}
 
 
 def simulate(folder: Path, width: int, height: int, frames: int) -> list[str]:
@@ -165,7 +166,7 @@ def markdown(result: dict) -> str:
     size = (result["width"], result["height"])
     previous, last = PREVIOUS_RATIO.get(size, {}), LAST_RATIO.get(size, {})
     lines += ["", "| method | ptc ÷ Siril, wall (medians) | target ≤ 1 | ptc ÷ Siril, CPU (medians) | "
-                  "last run (session 3, loaded) | before issue 16 |", "|---|---:|---|---:|---:|---:|"]
+                  "last run (session 4, quiet) | before issue 16 |", "|---|---:|---|---:|---:|---:|"]
     for method in SIRIL_METHODS:
         ours, theirs = result["runs"].get(f"ptc {method}"), result["runs"].get(f"siril {method}")
         if ours and theirs:
@@ -186,8 +187,9 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, default=None, help="folder keeping the simulated darks between runs")
     parser.add_argument("--skip-ccdproc", action="store_true")
     parser.add_argument("--with-mean", action="store_true", help="time ptc's mean too (Siril has no match)")
+    parser.add_argument("--out", type=Path, default=OUT, help="folder of the result JSON (default bench/out)")
     args = parser.parse_args()
-    OUT.mkdir(exist_ok=True)
+    args.out.mkdir(parents=True, exist_ok=True)
     ptc_darkframe = [sys.executable, "-c", "from ptc.entry import run; run()", "darkframe"]  # what `ptc` runs
     started = datetime.datetime.now(datetime.timezone.utc)
     with tempfile.TemporaryDirectory(prefix="bench-dark-") as tmp:
@@ -224,7 +226,7 @@ def main() -> None:
               "started_utc": started.isoformat(timespec="seconds"),
               "finished_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
               "page_cache": "warm: every tool reads the same cached files", "runs": runs, "agreement": agreement}
-    (OUT / f"bench_darkframe_{args.width}x{args.height}.json").write_text(json.dumps(result, indent=2) + "\n")
+    (args.out / f"bench_darkframe_{args.width}x{args.height}.json").write_text(json.dumps(result, indent=2) + "\n")
     print(markdown(result))
     for name, diff in agreement.items():
         print(f"{name}: {diff}")

@@ -13,7 +13,17 @@ from scipy.stats import poisson
 
 from ptc.astro.masters import combine_stack
 from ptc.core.frame import FrameInfo, bayer_layout
-from ptc.estimate.defects import DEAD, HOT, DefectParameters, defect_table, find_defects, robust_level
+from ptc.estimate.defects import (
+    DEAD,
+    HOT,
+    DefectParameters,
+    defect_table,
+    find_defects,
+    insertion_index,
+    robust_level,
+    sorted_median,
+    sorted_quantiles,
+)
 from ptc.simulate import load_profile, simulate_burst
 from ptc.simulate.profiles import resized
 
@@ -144,3 +154,26 @@ def test_hot_and_dead_thresholds_lie_inside_the_data_range_on_every_real_dark_se
             assert 0 <= level.hot_threshold_dn <= frames[0].info.white_level_dn, (name, level)
             assert c - reach * (c - master.min()) <= level.dead_threshold_dn <= c, (name, level)
             assert c <= level.hot_threshold_dn <= c + reach * (master.max() - c), (name, level)
+
+
+def test_insertion_index_is_numpys_searchsorted():
+    """Bisection in float64 equals np.searchsorted on float32 values, also for thresholds between two float32
+    neighbours (where a float32 comparison would differ), on ties, outside the range, ±inf and NaN."""
+    rng = np.random.default_rng(4)
+    ordered = np.sort(rng.normal(500, 3, 20001).round(1).astype(np.float32))
+    above = np.nextafter(ordered, np.float32(np.inf))
+    values = [float(v) for v in ordered[::997]] + [float(np.float64(a) - 1e-9) for a in above[::991]]
+    values += [float(np.float64(v) + 1e-9) for v in ordered[::983]] + [-1e9, 1e9, -np.inf, np.inf, np.nan]
+    for value in values:
+        for side in ("left", "right"):
+            assert insertion_index(ordered, value, side) == np.searchsorted(ordered, value, side), (value, side)
+
+
+def test_sorted_median_is_numpys_median():
+    """The median from the middle values, and the MAD from the sorted deviations, equal numpy's selection."""
+    rng = np.random.default_rng(5)
+    for size in (1, 2, 3, 10, 11, 1000, 1001):
+        values = np.sort(rng.normal(0, 1, size).astype(np.float32))
+        assert sorted_median(values) == np.median(values)
+        centre = float(sorted_quantiles(values, np.array([0.5]))[0])
+        assert robust_level(values) == (centre, 1.4826 * float(np.median(np.abs(values - centre))))

@@ -32,6 +32,7 @@ records it (``hot_fallback``/``dead_fallback``).
 
 from __future__ import annotations
 
+import bisect
 import csv
 import io
 import json
@@ -196,13 +197,23 @@ def cuts(ordered: np.ndarray, k: float, fit_z: float, trimmed: float = 0.0,
     return hot, dead, hot_g, dead_g, hot_fb, dead_fb
 
 
+def insertion_index(ordered: np.ndarray, value: float, side: str) -> int:
+    """``np.searchsorted(ordered, value, side)`` for a Python float ``value`` (compared in float64, as numpy does),
+    by bisection on the ascending values: numpy converts all of float32 ``ordered`` to float64 first (~20 ms on
+    12 MP). NaN goes to numpy (it sorts NaN last; bisection would not)."""
+    if math.isnan(value):
+        return int(np.searchsorted(ordered, value, side))
+    return (bisect.bisect_left if side == "left" else bisect.bisect_right)(ordered, value, key=float)
+
+
 def channel_levels(name: str, values: np.ndarray, k: float, params: DefectParameters) -> ChannelLevels:
     """Centre, MAD scale and the hot/dead thresholds (DN) of one channel's values (module docstring).
 
     First pass over [0, ``tail_fit_z``]; when the cut k lies far enough out, a second pass over
     [0, min(``tail_refit_z``, k − 1)] on the values inside the first cuts, whose quantiles are corrected
     for the Φ(−k) share of normal pixels the cuts removed on each end."""
-    ordered = np.sort(values[np.isfinite(values)])
+    ordered = values[np.isfinite(values)]  # a copy: sorted in place
+    ordered.sort()
     if not ordered.size:
         return ChannelLevels(name, math.nan, math.nan, k, math.nan, math.nan)
     centre, scale = robust_level(ordered)
@@ -211,7 +222,7 @@ def channel_levels(name: str, values: np.ndarray, k: float, params: DefectParame
     found = cuts(ordered, k, params.tail_fit_z, limits=limits)
     refit_z = min(params.tail_refit_z, k - 1.0)
     if refit_z > params.tail_fit_z:
-        core = ordered[np.searchsorted(ordered, found[1], "left"):np.searchsorted(ordered, found[0], "right")]
+        core = ordered[insertion_index(ordered, found[1], "left"):insertion_index(ordered, found[0], "right")]
         found = cuts(core, k, refit_z, float(special.ndtr(-k)), limits)
     return ChannelLevels(name, centre, scale, k, *found)
 
