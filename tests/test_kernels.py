@@ -429,6 +429,7 @@ def test_burst_statistics_are_the_same_with_and_without_the_compiled_kernels(mon
     for ready in ("_ready", "_line_sums_ready", "_code_counts_ready", "_pair_products_ready", "_tile_sums_ready",
                   "_variance_ready"):
         monkeypatch.setattr(kernels, ready, {})
+    monkeypatch.setattr(kernels, "_line_residuals_ready", [])
     plain = accumulate(frames)
     np.testing.assert_array_equal(compiled.moments.sum_x, plain.moments.sum_x)
     np.testing.assert_array_equal(compiled.moments.sum_x2, plain.moments.sum_x2)
@@ -447,3 +448,34 @@ def test_burst_statistics_are_the_same_with_and_without_the_compiled_kernels(mon
             np.testing.assert_array_equal(value, other)
         else:
             assert value == other
+
+
+@pytest.mark.parametrize("shape, period", [((301, 203), (2, 2)), ((97, 66), (1, 1)), ((12, 40), (6, 6)),
+                                           ((1003, 31), (2, 3))])
+def test_compiled_line_residuals_equal_numpy_bit_for_bit(monkeypatch, shape, period):
+    """The probe's row/column noise sums (:class:`probe.LineMoments`): totals, cell residuals' sums and squares,
+    and the load that decides when the squares go float — the same integers with and without the kernel
+    (lines beyond the last whole group, and groups of no line: a frame under 8 plane rows of a 6-row period)."""
+    rng = np.random.default_rng(sum(shape))
+    frames = [rng.integers(0, 65535, shape, endpoint=True).astype(np.uint16) for _ in range(4)]
+    frames[2][:, :] = 65535
+    frames[3][:, :] = 0
+
+    def moments() -> probe.LineMoments:
+        lines = [probe.numpy_line_sums(f, period) for f in frames]
+        accumulated = probe.LineMoments(*lines[0])
+        for rows, columns in lines:
+            accumulated.add(rows, columns)
+        return accumulated
+
+    compiled = moments()
+    assert kernels.compiled_line_residuals(*compiled.first) is not None
+    monkeypatch.setattr(kernels, "_line_residuals_ready", [])
+    plain = moments()
+    assert compiled.load == plain.load and (compiled.load[0] > 0) == (shape[0] // period[0] >= probe.LINE_SEGMENTS)
+    for name in ("totals", "sums", "squares"):
+        for a, b in zip(getattr(compiled, name), getattr(plain, name), strict=True):
+            assert a.dtype == b.dtype == np.int64
+            np.testing.assert_array_equal(a, b)
+    for which in (0, 1):
+        np.testing.assert_array_equal(compiled.scatter(which), plain.scatter(which))

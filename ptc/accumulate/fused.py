@@ -492,3 +492,32 @@ def tile_sums_of(pixels, row, row_step, column, column_step, labels, partial):  
                 current = label
             run += np.int64(line[j])
         partial[current] += np.float64(run)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def line_residuals_of(now, first, groups, totals, sums, residuals):  # pragma: no cover — compiled; tested
+    """One frame's part of :class:`ptc.accumulate.probe.LineMoments` for integer line sums, in one pass: ``now``
+    (positions, lines, segments, int64) added to ``totals``; its cell residuals e (lines in ``groups`` groups
+    of ``size`` = lines // groups, lines beyond the last whole group left out: e = size·D − Σ_cell D, D = now −
+    ``first``) written to ``residuals`` (positions, groups·size, segments) and added to ``sums``; returns the
+    largest |e|. The integers of :func:`ptc.accumulate.probe.cell_residuals` and the numpy additions."""
+    positions, lines, segments = now.shape
+    size = lines // groups
+    largest = np.int64(0)
+    cell = np.zeros(segments, dtype=np.int64)
+    for p in range(positions):
+        for i in range(lines):
+            for s in range(segments):
+                totals[p, i, s] += now[p, i, s]
+        for g in range(groups):
+            cell[:] = 0
+            for k in range(g * size, (g + 1) * size):
+                for s in range(segments):
+                    cell[s] += now[p, k, s] - first[p, k, s]
+            for k in range(g * size, (g + 1) * size):
+                for s in range(segments):
+                    e = size * (now[p, k, s] - first[p, k, s]) - cell[s]
+                    residuals[p, k, s] = e
+                    sums[p, k, s] += e
+                    largest = max(largest, abs(e))
+    return largest

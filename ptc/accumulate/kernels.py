@@ -55,6 +55,7 @@ _bin_sums_ready: dict[str, object] = {}
 #: Frame dtypes (2-D, C-contiguous) of the block means (:func:`ptc.align.shift.block_plane`).
 BLOCK_MEANS_PRELOADED = ("uint16", "uint8")
 _block_means_ready: dict[str, object] = {}
+_line_residuals_ready: list = []  # the probe's line-sum residuals (:class:`ptc.accumulate.probe.LineMoments`), once loaded
 _resample_ready: list = []  # the cubic resampling of float64 planes (:func:`ptc.align.shift.resampled`), once loaded
 #: The variance kernel's Σx² total when there is none (an empty contiguous array).
 NO_TOTAL = np.zeros((0, 0), dtype=np.uint64)
@@ -71,6 +72,7 @@ def _load() -> None:
             block_means_of,
             code_counts_of,
             cubic_resample_of,
+            line_residuals_of,
             line_sums_of,
             pair_products_of,
             tile_sums_of,
@@ -114,6 +116,9 @@ def _load() -> None:
         for frame in BLOCK_MEANS_PRELOADED:
             block_means_of(np.zeros((2, 2), frame), 2, np.zeros((1, 1), np.float32))
             _block_means_ready[frame] = block_means_of
+        lines = np.zeros((1, 2, 1), np.int64)
+        line_residuals_of(lines, lines.copy(), 1, lines.copy(), lines.copy(), lines.copy())
+        _line_residuals_ready.append(line_residuals_of)
         cubic_resample_of(np.zeros((4, 4)), 0, 0, np.zeros(4), np.zeros(4), np.zeros((1, 1)))
         _resample_ready.append(cubic_resample_of)
     except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy twin does the work
@@ -233,6 +238,14 @@ def compiled_block_means(pixels: np.ndarray):
     if pixels.ndim != 2 or not pixels.flags.c_contiguous or not pixels.flags.writeable:
         return None
     return _block_means_ready.get(pixels.dtype.name)
+
+
+def compiled_line_residuals(*arrays: np.ndarray):
+    """The compiled line-sum residuals (:func:`ptc.accumulate.fused.line_residuals_of`) for 3-D C-contiguous
+    writeable int64 ``arrays`` once loaded, else None."""
+    if not all(a.ndim == 3 and a.dtype == np.int64 and a.flags.c_contiguous and a.flags.writeable for a in arrays):
+        return None
+    return _line_residuals_ready[0] if _line_residuals_ready else None
 
 
 def compiled_resample(plane: np.ndarray):

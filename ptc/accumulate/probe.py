@@ -27,7 +27,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ptc.accumulate.kernels import PIXEL_PAIRS, compiled_code_counts, compiled_line_sums, compiled_pair_products
+from ptc.accumulate.kernels import (
+    PIXEL_PAIRS,
+    compiled_code_counts,
+    compiled_line_residuals,
+    compiled_line_sums,
+    compiled_pair_products,
+)
 
 #: Pixels sampled per frame for the code histograms and the neighbour correlations.
 PROBE_TARGET_PIXELS = 1 << 20
@@ -203,11 +209,9 @@ class LineMoments:
 
     def add(self, rows: np.ndarray, columns: np.ndarray) -> None:
         for which, (now, first) in enumerate(zip((rows, columns), self.first)):
-            self.totals[which] += now
-            e = cell_residuals(now - first)
-            self.sums[which] += e
+            e, largest = self._residuals(which, now, first)
             if self.integer:
-                peak = int(np.abs(e).max(initial=0)) ** 2
+                peak = largest ** 2
                 self.load[which] += peak
                 if self.load[which] >= 2 ** 62 and self.squares[which].dtype == np.int64:
                     self.squares[which] = self.squares[which].astype(np.float64)
@@ -215,6 +219,21 @@ class LineMoments:
                     e = e.astype(np.float64)
             self.squares[which] += e * e
         self.n_frames += 1
+
+    def _residuals(self, which: int, now: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, int]:
+        """Add a frame's line sums ``now`` to the totals and its cell residuals e to the sums; returns e and
+        the largest |e| (0 for float data, which does not need it). One compiled pass for integer data where
+        numba has loaded it (:func:`ptc.accumulate.kernels.compiled_line_residuals`), else numpy: the same
+        integers."""
+        residuals = np.empty_like(self.sums[which])
+        kernel = compiled_line_residuals(now, first, self.totals[which], self.sums[which], residuals) \
+            if self.integer else None
+        if kernel is not None:
+            return residuals, int(kernel(now, first, LINE_SEGMENTS, self.totals[which], self.sums[which], residuals))
+        self.totals[which] += now
+        e = cell_residuals(now - first)
+        self.sums[which] += e
+        return e, int(np.abs(e).max(initial=0)) if self.integer else 0
 
     def merge(self, later: LineMoments) -> None:
         """Add the sums of a probe sharing this one's reference frame (exact for integer data)."""
