@@ -45,19 +45,20 @@ def line_sums_of(pixels, pairs, period_rows, period_cols, segments, along_rows, 
     reorders it); return the frame's largest value. One pass, rows read in order; pixels beyond the last
     whole segment are left out of the sums as the numpy twin leaves them (not out of the largest value).
 
-    Partial sums run in uint32 (half the traffic of int64, twice the vector width): the caller keeps a
-    segment's pixels below 2¹⁶ (:data:`ptc.accumulate.probe.MAX_SEGMENT_PIXELS`), so no partial sum of
-    ≤ 16-bit values wraps; each is added to its int64 total once per segment. ``pairs`` is the frame seen
-    as words of two pixels (uint32 for uint16 pixels, uint16 for uint8) for a 2-column period and an even
-    width, else empty: a segment's odd pixels are then the sum of the words' high halves and its even ones
-    the words' sum less those (mod 2³², exact as the true sum is below 2³²), both unit-stride loops."""
+    The column sums within a segment run in uint32 (half the traffic of int64, twice the vector width): the
+    caller keeps a segment's pixels below 2¹⁶ (:data:`ptc.accumulate.probe.MAX_SEGMENT_PIXELS`), so no
+    partial sum of ≤ 16-bit values wraps; each is added to its int64 total once per segment. A row segment
+    is summed in int64 registers (numba's own integer width: narrower sums cost conversions). ``pairs`` is
+    the frame seen as words of two pixels (uint32 for uint16 pixels, uint16 for uint8) for a 2-column period
+    and an even width, else empty: a segment's odd pixels are then the sum of the words' high halves and
+    its even ones the words' sum less those, in one unit-stride loop."""
     plane_rows = pixels.shape[0] // period_rows
     plane_cols = pixels.shape[1] // period_cols
     seg_r = plane_rows // segments
     seg_c = plane_cols // segments
     width = plane_cols * period_cols
     span = seg_c * period_cols
-    half = np.uint32(8 * pixels.itemsize)
+    half = 8 * pixels.itemsize
     words = pairs.shape[0] > 0
     peak = np.uint32(0)
     partial = np.zeros((period_rows, width), dtype=np.uint32)  # column sums within the current segment
@@ -88,22 +89,22 @@ def line_sums_of(pixels, pairs, period_rows, period_cols, segments, along_rows, 
         if words:
             for s in range(segments):
                 pair = pairs[i, s * seg_c:(s + 1) * seg_c]
-                total = np.uint32(0)
-                odd = np.uint32(0)
+                total = 0
+                odd = 0
                 for k in range(seg_c):
-                    total += np.uint32(pair[k])
-                for k in range(seg_c):
-                    odd += np.uint32(pair[k]) >> half
-                along_rows[2 * r, pr, s] += np.int64(np.uint32(total - (odd << half)))
-                along_rows[2 * r + 1, pr, s] += np.int64(odd)
+                    w = np.int64(pair[k])
+                    total += w
+                    odd += w >> half
+                along_rows[2 * r, pr, s] += total - (odd << half)
+                along_rows[2 * r + 1, pr, s] += odd
         else:
             for s in range(segments):
                 start = s * span
                 for c in range(period_cols):
-                    total = np.uint32(0)
+                    total = 0
                     for k in range(seg_c):
-                        total += np.uint32(row[start + k * period_cols + c])
-                    along_rows[r * period_cols + c, pr, s] += np.int64(total)
+                        total += np.int64(row[start + k * period_cols + c])
+                    along_rows[r * period_cols + c, pr, s] += total
     return peak
 
 
@@ -215,17 +216,22 @@ def cubic_resample_of(plane, top, left, wy, wx, out):  # pragma: no cover — co
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def block_sum(a, start, n):  # pragma: no cover — compiled; tested against numpy
-    """Σ a[start:start + n] for n ≤ 128 as numpy's pairwise summation forms it: below 8 terms one by one;
-    else eight running sums, combined pairwise, then the rest one by one (unsigned indices into the run:
-    no negative-index checks)."""
+def block_sums(a, b, start, n):  # pragma: no cover — compiled; tested against numpy
+    """Σ a[start:start + n] and Σ b[start:start + n] for n ≤ 128, each as numpy's pairwise summation forms it:
+    below 8 terms one by one; else eight running sums, combined pairwise, then the rest one by one. The two
+    sums side by side (independent chains of additions the processor overlaps); unsigned indices into the
+    runs: no negative-index checks."""
     x = a[start:start + n]
+    y = b[start:start + n]
     if n < 8:
-        res = 0.0
+        sx = 0.0
+        sy = 0.0
         for i in range(n):
-            res += x[i]
-        return res
+            sx += x[i]
+            sy += y[i]
+        return sx, sy
     r0, r1, r2, r3, r4, r5, r6, r7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    q0, q1, q2, q3, q4, q5, q6, q7 = y[0], y[1], y[2], y[3], y[4], y[5], y[6], y[7]
     one = np.uint64(1)
     for step in range(1, n // 8):
         i = np.uint64(8 * step)
@@ -237,20 +243,31 @@ def block_sum(a, start, n):  # pragma: no cover — compiled; tested against num
         r5 += x[i + 5 * one]
         r6 += x[i + 6 * one]
         r7 += x[i + 7 * one]
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        q0 += y[i]
+        q1 += y[i + one]
+        q2 += y[i + 2 * one]
+        q3 += y[i + 3 * one]
+        q4 += y[i + 4 * one]
+        q5 += y[i + 5 * one]
+        q6 += y[i + 6 * one]
+        q7 += y[i + 7 * one]
+    sx = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    sy = ((q0 + q1) + (q2 + q3)) + ((q4 + q5) + (q6 + q7))
     for i in range(n - n % 8, n):
-        res += x[i]
-    return res
+        sx += x[i]
+        sy += y[i]
+    return sx, sy
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def pairwise_sum(a, start, n, nodes, values):  # pragma: no cover — compiled; tested against numpy
-    """Σ a[start:start + n] (float64) as numpy's ``add.reduce`` forms it over a contiguous run (its pairwise
-    summation: runs of up to 128 by :func:`block_sum`; a longer run as the sum of its halves, split at a
-    multiple of 8). The recursion walked with explicit stacks (``nodes``: (64, 3) int64, ``values``: 64
-    float64 scratch), as numba cannot cache a recursive function."""
+def pairwise_sums(a, b, start, n, nodes, values):  # pragma: no cover — compiled; tested against numpy
+    """Σ a[start:start + n] and Σ b[start:start + n] (float64), each as numpy's ``add.reduce`` forms it over a
+    contiguous run (its pairwise summation: runs of up to 128 by :func:`block_sums`; a longer run as the sum
+    of its halves, split at a multiple of 8), the two walked together. The recursion walked with explicit
+    stacks (``nodes``: (64, 3) int64, ``values``: (64, 2) float64 scratch), as numba cannot cache a
+    recursive function."""
     if n <= 128:
-        return block_sum(a, start, n)
+        return block_sums(a, b, start, n)
     nodes[0, 0] = start
     nodes[0, 1] = n
     nodes[0, 2] = 0
@@ -261,7 +278,7 @@ def pairwise_sum(a, start, n, nodes, values):  # pragma: no cover — compiled; 
         m = nodes[depth - 1, 1]
         if m <= 128:
             depth -= 1
-            values[filled] = block_sum(a, s, m)
+            values[filled, 0], values[filled, 1] = block_sums(a, b, s, m)
             filled += 1
             continue
         half = m // 2
@@ -275,9 +292,10 @@ def pairwise_sum(a, start, n, nodes, values):  # pragma: no cover — compiled; 
             depth += 1
         else:
             depth -= 1
-            values[filled - 2] = values[filled - 2] + values[filled - 1]
+            values[filled - 2, 0] = values[filled - 2, 0] + values[filled - 1, 0]
+            values[filled - 2, 1] = values[filled - 2, 1] + values[filled - 1, 1]
             filled -= 1
-    return values[0]
+    return values[0, 0], values[0, 1]
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
@@ -374,7 +392,7 @@ def pair_products_of(sample, other, period_rows, period_cols, low, high, far, su
     positions, 7 lags, float64): pair sums ``low`` < a + b < ``high`` count; per plane row the difference
     less its mean and its least-squares line in the pair's sum; then the products at lags 0, 1 and ``far``
     along rows, 1 and ``far`` along columns, 2 along rows and columns — every float64 operation the numpy
-    path does, in its order (:func:`pairwise_sum`, :func:`dot_sse`; per row-lag the rows' sums added in row
+    path does, in its order (:func:`pairwise_sums`, :func:`dot_sse`; per row-lag the rows' sums added in row
     order, as einsum's iterator adds them), so the results are equal bit for bit (tests/test_kernels.py)."""
     n_blocks, block_rows, width = sample.shape
     pr = block_rows // period_rows
@@ -385,9 +403,10 @@ def pair_products_of(sample, other, period_rows, period_cols, low, high, far, su
             d = np.zeros(pr * pw)
             m = np.zeros(pr * pw)
             t = np.zeros(pw)
+            u = np.zeros(pw)
             valid = np.zeros(pr * pw, dtype=np.uint8)
             nodes = np.zeros((64, 3), dtype=np.int64)
-            values = np.zeros(64)
+            values = np.zeros((64, 2))
             starts = np.zeros(8, dtype=np.int64)
             run_counts = np.zeros(4, dtype=np.int64)
             lanes = np.zeros(8)
@@ -409,18 +428,19 @@ def pair_products_of(sample, other, period_rows, period_cols, low, high, far, su
                         dv[k] = x - y if v else 0.0
                         mv[k] = mm if v else 0.0
                     n = np.float64(max(nv, 1))
-                    md = (0.0 + pairwise_sum(d, o, pw, nodes, values)) / n
-                    mmn = (0.0 + pairwise_sum(m, o, pw, nodes, values)) / n
+                    sd, sm = pairwise_sums(d, m, o, pw, nodes, values)
+                    md = (0.0 + sd) / n
+                    mmn = (0.0 + sm) / n
                     for k in range(pw):
                         v = vv[k] != 0
                         dv[k] = dv[k] - md if v else 0.0
                         mv[k] = mv[k] - mmn if v else 0.0
                     for k in range(pw):
                         t[k] = mv[k] * mv[k]
-                    norm = 0.0 + pairwise_sum(t, 0, pw, nodes, values)
-                    for k in range(pw):
-                        t[k] = dv[k] * mv[k]
-                    dm = 0.0 + pairwise_sum(t, 0, pw, nodes, values)
+                        u[k] = dv[k] * mv[k]
+                    norm, dm = pairwise_sums(t, u, 0, pw, nodes, values)
+                    norm = 0.0 + norm
+                    dm = 0.0 + dm
                     slope = dm / norm if norm > 0 else 0.0
                     for k in range(pw):
                         dv[k] = dv[k] - slope * mv[k]
