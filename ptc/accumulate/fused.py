@@ -433,11 +433,12 @@ def pair_products_of(sample, other, period_rows, period_cols, low, high, far, su
                     mmn = (0.0 + sm) / n
                     for k in range(pw):
                         v = vv[k] != 0
-                        dv[k] = dv[k] - md if v else 0.0
-                        mv[k] = mv[k] - mmn if v else 0.0
-                    for k in range(pw):
-                        t[k] = mv[k] * mv[k]
-                        u[k] = dv[k] * mv[k]
+                        dk = dv[k] - md if v else 0.0
+                        mk = mv[k] - mmn if v else 0.0
+                        dv[k] = dk
+                        mv[k] = mk
+                        t[k] = mk * mk
+                        u[k] = dk * mk
                     norm, dm = pairwise_sums(t, u, 0, pw, nodes, values)
                     norm = 0.0 + norm
                     dm = 0.0 + dm
