@@ -154,3 +154,32 @@ def test_compiled_rejection_rounds_equal_the_numpy_rounds(compiled, monkeypatch,
             pixels, lo, hi, _ = runs[0]
             several += int((finite[pixels] - (hi - lo) >= 3).sum())
     assert several > 1000
+
+
+@pytest.mark.parametrize("missing", [False, True])
+def test_compiled_winsorized_round_equals_the_numpy_round(compiled, monkeypatch, missing):
+    """A whole winsorized rejection round (start scale, screen, iteration of the unsettled pixels, threshold test),
+    compiled in one pass (:func:`combine_kernels.winsorized_round`) and in numpy steps, on sub-intervals, with
+    missing values, thresholds of both kinds and non-finite start scales: equal bit for bit, rejecting or not."""
+    rng = np.random.default_rng(9)
+    for n in (2, 5, 30, 64):
+        d, finite = _float_columns(rng, n, 3001, missing)
+        if n == 5:
+            d = np.asfortranarray(d)  # a column subset d[:, pixels] is column-major
+        p = d.shape[1]
+        lo = rng.integers(0, 2, p).clip(max=np.maximum(finite - 1, 0))
+        hi = np.maximum(finite - rng.integers(0, 2, p), lo)
+        columns = combine.Columns(d, np.zeros(p))
+        centre = combine.interval_median(columns, lo, hi)
+        sample_sigma = np.abs(rng.normal(3, 1, p))
+        sample_sigma[:5] = [np.inf, np.nan, 0.0, 1e-9, 1e9]
+        for params in (CombineParameters(), CombineParameters(sigma_low=2.0, sigma_high=4.0, winsor_steps=2)):
+            runs = []
+            for module in (compiled, None):
+                monkeypatch.setitem(combine._KERNELS, "module", module)
+                with np.errstate(invalid="ignore"):  # the infinite and NaN scales given, pixels without values
+                    runs.append(combine._round_scale(columns, lo, hi, centre, sample_sigma, params, 0.29))
+            (rejecting, sigma), (expected_rejecting, expected_sigma) = runs
+            np.testing.assert_array_equal(rejecting, expected_rejecting)
+            np.testing.assert_array_equal(sigma, expected_sigma)
+            assert 0 < rejecting.sum() < p and np.isfinite(sigma).sum() > rejecting.sum()

@@ -404,10 +404,27 @@ def _round_scale(c: Columns, lo, hi, centre, sample_sigma, params: CombineParame
     """Which pixels a rejection round on [lo, hi) (``centre``: its median) rejects values from, and their scale.
 
     sigma-clip: the sample std. winsorized: :func:`winsorized_sigma`, run only on the pixels that
-    :func:`_winsorized_screen` cannot settle (the others keep all their values: their scale is not needed).
+    :func:`_winsorized_screen` cannot settle (the others keep all their values: their scale is not needed);
+    compiled in one pass where numba is installed (:func:`ptc.astro.combine_kernels.winsorized_round`).
     """
     if params.method != "winsorized":
         return ~_within(c, lo, hi, centre, sample_sigma, params), sample_sigma
+    compiled = _compiled_float(c.d)
+    if compiled is None:
+        return _winsorized_round(c, lo, hi, centre, sample_sigma, params, floor)
+    columns = c.d.shape[1]
+    return compiled.winsorized_round(c.d, _per_column(lo, columns, np.int64), _per_column(hi, columns, np.int64),
+                                     _per_column(centre, columns, np.float64),
+                                     _per_column(sample_sigma, columns, np.float64), float(floor),
+                                     float(params.sigma_low), float(params.sigma_high), SCREEN_MARGIN, IQR_PER_SIGMA,
+                                     params.winsor_steps, WINSOR_TOLERANCE, WINSOR_CLIP, WINSOR_CORRECTION)
+
+
+def _winsorized_round(c: Columns, lo, hi, centre, sample_sigma, params: CombineParameters,
+                      floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_round_scale` for ``winsorized`` in numpy steps (the twin of
+    :func:`ptc.astro.combine_kernels.winsorized_round`): the start scale, the screen, the iteration of the
+    pixels it cannot settle, the threshold test of their extremes."""
     start = _start_sigma(c, lo, hi, sample_sigma)
     keeps, enough = _winsorized_screen(c, lo, hi, centre, start, params, floor)
     unsure = np.flatnonzero(~keeps)

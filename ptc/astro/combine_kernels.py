@@ -120,63 +120,156 @@ def winsorized_step(d, centre, sigma, n, floor, lo, hi, clip, correction):  # pr
     return out
 
 
+@numba.njit(nogil=True, boundscheck=False)
+def _iterate_block(values, inside, m, count, centre, old, stop, use_stop, steps, tolerance, clip, correction, floor,
+                   out):  # pragma: no cover — compiled
+    """Up to ``steps`` winsorization steps of the first ``m`` columns of a block (``values`` and their weights
+    ``inside``: (N, block) float32; per column k its ``count`` of values, float32 ``centre`` and start scale
+    ``old``, overwritten), all columns together (vectorized across them): each column's scale ``out[k]`` is kept
+    from the step where it moved by no more than ``tolerance`` relative or (``use_stop``) reached ``stop[k]``;
+    a column of one value keeps its start."""
+    rows = values.shape[0]
+    low = np.empty(m, np.float32)
+    high = np.empty(m, np.float32)
+    active = np.empty(m, np.bool_)
+    sum1 = np.empty(m)
+    sum2 = np.empty(m)
+    moving = 0
+    for k in range(m):
+        out[k] = old[k]
+        active[k] = count[k] > 1
+        moving += active[k]
+    for _ in range(steps):
+        if moving == 0:
+            break
+        for k in range(m):
+            bound = np.float32(clip * old[k])
+            low[k] = centre[k] - bound
+            high[k] = centre[k] + bound
+            sum1[k] = 0.0
+            sum2[k] = 0.0
+        for i in range(rows):
+            for k in range(m):
+                x = np.float64(_minimum(_maximum(values[i, k], low[k]), high[k]) * inside[i, k])
+                sum1[k] += x
+                sum2[k] += x * x
+        for k in range(m):
+            if not active[k]:
+                continue
+            new = _scale(sum1[k], sum2[k], count[k], floor, correction)
+            out[k] = new
+            if not (abs(new - old[k]) > tolerance * old[k]) or (use_stop and not (new < stop[k])):
+                active[k] = False
+                moving -= 1
+            else:
+                old[k] = new
+
+
 @numba.njit(cache=True, nogil=True, boundscheck=False)
 def winsorized_iterations(d, lo, hi, centre, sigma, floor, stop, use_stop, steps, tolerance, clip,
                           correction):  # pragma: no cover — compiled
     """:func:`ptc.astro.combine.winsorized_sigma` in blocks of :data:`ITERATION_BLOCK` columns: the block's values
-    gathered once (weighted 1 inside [lo, hi), 0 outside, as :func:`winsorized_step`), then up to ``steps``
-    winsorization steps, all the block's columns together (vectorized across them), each column's scale kept
-    from the step where it moved by no more than ``tolerance`` relative or (``use_stop``) reached ``stop``.
-    Returns the scales (float64)."""
+    gathered once (weighted 1 inside [lo, hi), 0 outside, as :func:`winsorized_step`), then
+    :func:`_iterate_block`. Returns the scales (float64)."""
     rows, p = d.shape
     block = ITERATION_BLOCK
     out = np.empty(p)
     values = np.empty((rows, block), np.float32)
     inside = np.empty((rows, block), np.float32)
+    count = np.empty(block, np.int64)
     old = np.empty(block)
-    low = np.empty(block, np.float32)
-    high = np.empty(block, np.float32)
-    active = np.empty(block, np.bool_)
-    sum1 = np.empty(block)
-    sum2 = np.empty(block)
+    scales = np.empty(block)
     for start in range(0, p, block):
         m = min(block, p - start)
-        moving = 0
         for k in range(m):
             old[k] = _maximum(sigma[start + k], floor)
-            out[start + k] = old[k]
-            active[k] = hi[start + k] - lo[start + k] > 1
-            moving += active[k]
+            count[k] = hi[start + k] - lo[start + k]
         for i in range(rows):
             for k in range(m):
                 values[i, k] = d[i, start + k]
                 inside[i, k] = 1.0 if (lo[start + k] <= i and i < hi[start + k]) else 0.0
-        for _ in range(steps):
-            if moving == 0:
-                break
-            for k in range(m):
-                bound = np.float32(clip * old[k])
-                low[k] = centre[start + k] - bound
-                high[k] = centre[start + k] + bound
-                sum1[k] = 0.0
-                sum2[k] = 0.0
-            for i in range(rows):
-                for k in range(m):
-                    x = np.float64(_minimum(_maximum(values[i, k], low[k]), high[k]) * inside[i, k])
-                    sum1[k] += x
-                    sum2[k] += x * x
-            for k in range(m):
-                if not active[k]:
-                    continue
-                q = start + k
-                new = _scale(sum1[k], sum2[k], hi[q] - lo[q], floor, correction)
-                out[q] = new
-                if not (abs(new - old[k]) > tolerance * old[k]) or (use_stop and not (new < stop[q])):
-                    active[k] = False
-                    moving -= 1
-                else:
-                    old[k] = new
+        _iterate_block(values, inside, m, count, centre[start:start + m], old, stop[start:start + m], use_stop, steps,
+                       tolerance, clip, correction, floor, scales)
+        out[start:start + m] = scales[:m]
     return out
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def winsorized_round(d, lo, hi, centre, sample_sigma, floor, sigma_low, sigma_high, margin, iqr_per_sigma, steps,
+                     tolerance, clip, correction):  # pragma: no cover — compiled
+    """A winsorized rejection round of every column of the sorted float32 (N, P) ``d`` on [lo, hi) (the twin of
+    :func:`ptc.astro.combine._winsorized_round`), :data:`ITERATION_BLOCK` columns at a time and without numpy
+    round trips: the start scale, the screen (one :func:`winsorized_step` at the scale the extremes need), the
+    iteration (:func:`_iterate_block`) of the block's columns the screen does not settle, gathered, and the
+    threshold test of their extremes — each in numpy's operation order. Returns per column whether the round
+    rejects values, and the scale (float64; NaN where the screen settles the column)."""
+    rows, p = d.shape
+    block = ITERATION_BLOCK
+    rejecting = np.zeros(p, np.bool_)
+    sigma = np.full(p, np.nan)
+    low = np.empty(block, np.float32)
+    high = np.empty(block, np.float32)
+    sum1 = np.empty(block)
+    sum2 = np.empty(block)
+    start = np.empty(block)
+    need = np.empty(block)
+    unsure = np.empty(block, np.int64)
+    values = np.empty((rows, block), np.float32)
+    inside = np.empty((rows, block), np.float32)
+    count = np.empty(block, np.int64)
+    u_centre = np.empty(block, np.float32)
+    old = np.empty(block)
+    stop = np.empty(block)
+    scales = np.empty(block)
+    for first in range(0, p, block):
+        m = min(block, p - first)
+        b_lo, b_hi = lo[first:first + m], hi[first:first + m]  # the block's slices: the loops below vectorize
+        for k in range(m):
+            q = first + k
+            n = max(b_hi[k] - b_lo[k], 1)
+            quartile = np.float64(d[b_lo[k] + (3 * (n - 1)) // 4, q]) - np.float64(d[b_lo[k] + (n - 1) // 4, q])
+            start[k] = _minimum(sample_sigma[q], _maximum(quartile / iqr_per_sigma, 0.0) + 1e-12)
+            need[k] = _maximum((centre[q] - d[b_lo[k], q]) / sigma_low,
+                               (d[max(b_hi[k] - 1, b_lo[k]), q] - centre[q]) / sigma_high) * (1 + margin)
+            bound = np.float32(clip * need[k])
+            low[k] = np.float32(centre[q]) - bound
+            high[k] = np.float32(centre[q]) + bound
+            sum1[k] = 0.0
+            sum2[k] = 0.0
+        for i in range(rows):
+            row = d[i, first:first + m]
+            for k in range(m):
+                weight = np.float32(1.0) if (b_lo[k] <= i and i < b_hi[k]) else np.float32(0.0)
+                x = np.float64(_minimum(_maximum(row[k], low[k]), high[k]) * weight)
+                sum1[k] += x
+                sum2[k] += x * x
+        u = 0
+        for k in range(m):
+            holds = _scale(sum1[k], sum2[k], max(b_hi[k] - b_lo[k], 2), floor, correction)
+            enough = need[k] if holds >= need[k] * (1 + margin) else np.inf
+            if not (_maximum(start[k], floor) >= enough):
+                unsure[u] = k
+                stop[u] = enough
+                old[u] = _maximum(start[k], floor)
+                count[u] = b_hi[k] - b_lo[k]
+                u_centre[u] = np.float32(centre[first + k])
+                u += 1
+        for i in range(rows):
+            row = d[i, first:first + m]
+            for j in range(u):
+                k = unsure[j]
+                values[i, j] = row[k]
+                inside[i, j] = 1.0 if (b_lo[k] <= i and i < b_hi[k]) else 0.0
+        _iterate_block(values, inside, u, count, u_centre, old, stop, True, steps, tolerance, clip, correction, floor,
+                       scales)
+        for j in range(u):
+            k = unsure[j]
+            q = first + k
+            sigma[q] = scales[j]
+            top = max(b_hi[k] - 1, b_lo[k])
+            within = d[b_lo[k], q] >= centre[q] - sigma_low * scales[j] and d[top, q] <= centre[q] + sigma_high * scales[j]
+            rejecting[q] = not within
+    return rejecting, sigma
 
 
 #: Pixels gathered together by :func:`reject_rounds`: their values, one contiguous row per pixel (30 × 1024 × 4 bytes).
