@@ -43,9 +43,12 @@ def moved():
     return _burst(6.0)
 
 
-def _chain(reference, frame, finest):
+def _chain(reference, frame, finest=None):
+    """This frame's planes and the gradient refinement down to plane ``finest`` (None: :func:`coarse_gradient`)."""
     plane = al.block_plane(frame.pixels, reference.bin_px)
     planes = al.pyramid(plane, reference.bin_px, PARAMS.gradient_min_side_px)
+    if finest is None:
+        return planes, al.coarse_gradient(reference.levels, planes, PARAMS)
     return planes, al.gradient_shift(reference.levels, planes, PARAMS, finest=finest)
 
 
@@ -56,11 +59,11 @@ def test_the_gradient_refinement_resumed_on_the_finest_plane_is_one_refinement_o
     reference = al.make_reference(frames[0].pixels, frames[0].info, PARAMS)
     for frame in frames[1:]:
         planes, whole = _chain(reference, frame, 0)
-        _, coarse = _chain(reference, frame, 1)
-        resumed = al.gradient_shift(reference.levels, planes, PARAMS, chain=coarse)
-        assert whole.best is not None and resumed.best is not None
-        assert whole.best[2] == resumed.best[2] and whole.stopped == resumed.stopped
-        assert np.array_equal(whole.best[0], resumed.best[0]) and np.array_equal(whole.best[1], resumed.best[1])
+        for coarse in (_chain(reference, frame, 1)[1], al.coarse_gradient(reference.levels, planes, PARAMS)):
+            resumed = al.gradient_shift(reference.levels, planes, PARAMS, chain=coarse)
+            assert whole.best is not None and resumed.best is not None
+            assert whole.best[2] == resumed.best[2] and whole.stopped == resumed.stopped
+            assert np.array_equal(whole.best[0], resumed.best[0]) and np.array_equal(whole.best[1], resumed.best[1])
 
 
 @pytest.mark.slow
@@ -80,7 +83,7 @@ def test_a_moved_frame_is_not_settled_and_is_measured_as_before(moved):
     frames, true = moved
     reference = al.make_reference(frames[0].pixels, frames[0].info, PARAMS)
     for frame, (dy, dx) in zip(frames[1:], true[1:]):
-        planes, coarse = _chain(reference, frame, 1)
+        planes, coarse = _chain(reference, frame)
         assert not al.settled_by_gradient(reference.levels[0], planes[0][0], coarse, PARAMS)
         shift = al.estimate_shift(reference, frame.pixels, frame.info, PARAMS)
         assert shift.significant(PARAMS.shift_significance_sigma)
@@ -117,7 +120,7 @@ def test_motion_only_the_finest_plane_sees_overrules_a_coarse_estimate_of_zero()
 def test_a_disagreement_between_planes_is_never_settled(static):
     frames, _ = static
     reference = al.make_reference(frames[0].pixels, frames[0].info, PARAMS)
-    planes, coarse = _chain(reference, frames[1], 1)
+    planes, coarse = _chain(reference, frames[1])
     assert al.settled_by_gradient(reference.levels[0], planes[0][0], coarse, PARAMS)
     stopped = al.GradientChain(coarse.best, True, coarse.tried)
     assert not al.settled_by_gradient(reference.levels[0], planes[0][0], stopped, PARAMS)

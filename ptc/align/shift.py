@@ -765,7 +765,7 @@ def estimate_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
         plane = rows_normalized(plane, block_black_dn(info))
     planes = pyramid(plane, reference.bin_px, params.gradient_min_side_px)
     floor = np.eye(2) * params.shift_floor_px ** 2
-    coarse = gradient_shift(reference.levels, planes, params, finest=1)
+    coarse = coarse_gradient(reference.levels, planes, params)
     if settled_by_gradient(reference.levels[0], planes[0][0], coarse, params):
         (dy, dx), cov = coarse.best[0], coarse.best[1] + floor
         se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
@@ -801,33 +801,50 @@ def estimate_shift(reference: Reference, pixels: np.ndarray, info: FrameInfo,
     return normalized
 
 
+def coarse_gradient(levels: list[GradientLevel], planes: list[tuple[np.ndarray, int]], params: AlignParameters
+                    ) -> GradientChain:
+    """:func:`gradient_shift` over the planes coarser than the finest, coarse to fine, stopped at the first
+    plane whose estimate lies in the static band (:func:`in_static_band`): what :func:`settled_by_gradient`
+    judges. The refinement resumed from it (``gradient_shift(..., chain=...)``) is the whole one."""
+    chain = GradientChain()
+    for finest in range(len(levels) - 1, 0, -1):
+        chain = gradient_shift(levels, planes, params, finest=finest, chain=chain)
+        if chain.stopped or (chain.best is not None and in_static_band(chain.best[0], np.diag(chain.best[1]), params)):
+            break
+    return chain
+
+
+def in_static_band(shift: np.ndarray, variance: np.ndarray, params: AlignParameters) -> bool:
+    """True when on both axes ``shift`` (full-resolution pixels) ± σ = ``shift_significance_sigma`` of its
+    statistical standard errors (``variance``, pixels²) lies within ± σ·``shift_floor_px``: where no estimate
+    of either method can be significant, every shift's standard error including the floor."""
+    sigma = params.shift_significance_sigma
+    return bool(np.all(np.abs(shift) + sigma * np.sqrt(variance) <= sigma * params.shift_floor_px))
+
+
 def settled_by_gradient(level: GradientLevel, plane: np.ndarray, chain: GradientChain, params: AlignParameters
                         ) -> bool:
     """True when the gradient method alone settles that the frame did not move, so that no correlation
-    search is needed (:func:`estimate_shift`); ``chain`` is :func:`gradient_shift` on the planes coarser than
-    the finest, ``level`` the reference's finest plane and ``plane`` this frame's.
+    search is needed (:func:`estimate_shift`); ``chain`` is :func:`coarse_gradient`'s, ``level`` the
+    reference's finest plane and ``plane`` this frame's.
 
-    All of: the coarse-to-fine estimate was known and no finer plane disagreed with it (a disagreement is
-    the fixed pattern pulling against the scene: inconclusive); on both axes its interval of
-    σ = ``shift_significance_sigma`` statistical standard errors lies within ± σ·``shift_floor_px``, where no
-    estimate is significant (every shift's standard error includes the floor), so neither method could
-    call the frame moved; and so does the finest plane's estimate one linearized step from it (its
-    standard error for independent residuals: :func:`gradient_fit`'s noise-corrected solve) — no motion
-    that only the finest plane sees (fine texture that moved under a coarse pattern that stays put, such as
-    a lens's vignetting). A frame that fails any of them is measured by both methods, as before.
+    All of: the coarse estimate is known, no plane disagreed with a coarser one on the way (a disagreement
+    is the fixed pattern pulling against the scene: inconclusive) and it lies in the static band
+    (:func:`in_static_band`), so neither method could call the frame moved; and so does the finest plane's
+    estimate one linearized step from it (its standard error for independent residuals:
+    :func:`gradient_fit`'s noise-corrected solve) — the finest plane holds every scale the coarser ones
+    do and finer ones, so motion they do not see (fine texture that moved under a coarse pattern that
+    stays put, such as a lens's vignetting) shows there. A frame that fails any of them is measured by
+    both methods, as before.
     """
     if chain.best is None or chain.stopped:
         return False
     shift, cov, _ = chain.best
-
-    def within(d: np.ndarray, variance: np.ndarray) -> bool:
-        sigma = params.shift_significance_sigma
-        return bool(np.all(np.abs(d) + sigma * np.sqrt(variance) <= sigma * params.shift_floor_px))
-
-    if not within(shift, np.diag(cov)):
+    if not in_static_band(shift, np.diag(cov), params):
         return False
     step = _gradient_step(level, np.asarray(plane, dtype=np.float64), shift / level.bin_px, final=False)
-    return step is not None and within(shift + step[0] * level.bin_px, np.diag(step[2]) * level.bin_px ** 2)
+    return step is not None and in_static_band(shift + step[0] * level.bin_px, np.diag(step[2]) * level.bin_px ** 2,
+                                               params)
 
 
 def agree(a: np.ndarray, cov_a: np.ndarray, b: np.ndarray, cov_b: np.ndarray, sigma: float) -> bool:
