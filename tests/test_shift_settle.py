@@ -125,3 +125,32 @@ def test_a_disagreement_between_planes_is_never_settled(static):
     stopped = al.GradientChain(coarse.best, True, coarse.tried)
     assert not al.settled_by_gradient(reference.levels[0], planes[0][0], stopped, PARAMS)
     assert not al.settled_by_gradient(reference.levels[0], planes[0][0], al.GradientChain(), PARAMS)
+
+
+@pytest.mark.parametrize("shift_px", [(2, 0), (0, 2), (1, 1)])
+def test_faint_fine_texture_that_moved_is_seen_through_the_24_mp_binning(shift_px):
+    """Texture of 0.3 % contrast at a 0.7 px scale, under a vignette that stays put, binned 8 × 8 as a 24 MP
+    frame is (``detection_px`` 192 on a 1536-px frame): the move is measured, never settled as static."""
+    params = al.AlignParameters(detection_px=192)
+    info = handheld_burst(resized(load_profile("phone-base"), 1536, 1024), n_frames=1, max_shift=0.0,
+                          object_fraction=0.0)[0][0].info
+    rng = np.random.default_rng(0)
+    texture = ndimage.gaussian_filter(rng.normal(size=(1064, 1576)), 0.7)
+    texture /= texture.std()
+    y, x = np.mgrid[0:1024, 0:1536]
+    vignette = 1.0 - 0.5 * (((y - 512) / 1024) ** 2 + ((x - 768) / 1536) ** 2)
+    black = float(np.mean(info.black_level_dn))
+
+    def frame(dy: int, dx: int) -> np.ndarray:
+        light = 8000.0 * vignette * (1.0 + 0.003 * texture[20 - dy:1044 - dy, 20 - dx:1556 - dx])
+        return (black + rng.poisson(light)).astype(np.uint16)
+
+    reference = al.make_reference(frame(0, 0), info, params)
+    assert reference.bin_px == 8
+    pixels = frame(*shift_px)
+    planes = al.pyramid(al.block_plane(pixels, reference.bin_px), reference.bin_px, params.gradient_min_side_px)
+    assert not al.settled_by_gradient(reference.levels[0], planes[0][0],
+                                      al.coarse_gradient(reference.levels, planes, params), params)
+    shift = al.estimate_shift(reference, pixels, info, params)
+    assert shift.significant(params.shift_significance_sigma)
+    assert abs(shift.dy - shift_px[0]) < 0.4 and abs(shift.dx - shift_px[1]) < 0.4
