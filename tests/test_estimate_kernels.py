@@ -168,3 +168,14 @@ def test_interpolated_range_holds_every_interpolated_value():
     for a, b, lo, hi in zip(low, high, least, most):
         values = np.interp(np.linspace(a, b, 500), xp, fp)
         assert lo <= values.min() and values.max() <= hi
+
+
+@pytest.mark.parametrize("n, profile, blocks, width", [(3, "phone-base", 4, 1100), (40, "fullframe-base", 7, 330)])
+def test_compiled_block_variances_equal_numpy_bit_for_bit(monkeypatch, n, profile, blocks, width):
+    from ptc.estimate.rowcol import block_variances
+
+    moments = burst_of(n=n, profile=profile, seed=9, width=width, height=140).moments
+    assert compiled.block_variance_kernel(compiled.exact_sums(moments)) is not None
+    ours = block_variances(moments, (2, 2), blocks)
+    monkeypatch.setattr(compiled, "_block_variances", {})
+    np.testing.assert_array_equal(ours, block_variances(moments, (2, 2), blocks))

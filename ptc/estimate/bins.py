@@ -25,13 +25,12 @@ import numpy as np
 from scipy import special
 
 from ptc.accumulate.burst import BurstStatistics
-from ptc.accumulate.kernels import NO_TOTAL, compiled_bin_sums
+from ptc.accumulate.kernels import compiled_bin_sums
 from ptc.accumulate.moments import ExactMoments
 from ptc.core.buffers import BufferPool
 from ptc.core.cfa import channel_positions, mean_channel_black_dn
 from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
-from ptc.estimate import compiled
-from ptc.estimate.compiled import INDEX_DTYPE, ChannelKernels, channel_kernels
+from ptc.estimate.compiled import INDEX_DTYPE, ChannelKernels, channel_kernels, exact_sums
 
 
 @dataclass(frozen=True)
@@ -374,7 +373,7 @@ class SumsChannel:
     #: Room for the constant pixels' positions at first (a pass again with room for all when more are found).
     CONSTANT_ROOM = 4096
 
-    def __init__(self, moments: ExactMoments, positions: list[tuple[int, int]], info, drift: float,
+    def __init__(self, moments: ExactMoments, sums: tuple, positions: list[tuple[int, int]], info, drift: float,
                  kernels: ChannelKernels):
         rows, cols = info.period
         shapes = [moments.subset(np.s_[r::rows, c::cols]).shape for r, c in positions]
@@ -382,9 +381,7 @@ class SumsChannel:
         self.planes = np.array([[r, c, h, w] for (r, c), (h, w) in zip(positions, shapes)], dtype=np.int64)
         self.blacks = np.array([float(info.black_level_dn[r][c]) for r, c in positions])
         self.size = sum(h * w for h, w in shapes)
-        total = moments._total_x2  # the sums as ExactMoments keeps them: Σx² = block + total
-        self.sums = (moments.sum_x, moments._block_x2, NO_TOTAL if total is None else total, moments.n_frames,
-                     self.planes, rows, cols, self.blacks, drift)
+        self.sums = (*sums, self.planes, rows, cols, self.blacks, drift)
         self.grid = (0.0, 0.0, 1.0)
         self.index = np.zeros(0, dtype=INDEX_DTYPE)
         self.sample = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
@@ -392,19 +389,15 @@ class SumsChannel:
 
     @classmethod
     def of(cls, moments, positions: list[tuple[int, int]], info, drift: float, n_bins: int) -> SumsChannel | None:
-        """The channel, when ``moments`` are exact integer sums whose variance fits int64 (as
-        :meth:`~ptc.accumulate.moments.ExactMoments.variance` forms it), ``drift`` is finite, the bins fit the
-        kernels' index and the kernels are loaded for the sums and the planes' width; else None."""
-        if type(moments) is not ExactMoments or moments.n_frames < 2 or not math.isfinite(drift) \
-                or n_bins >= np.iinfo(INDEX_DTYPE).max \
-                or float(moments.n_frames) ** 2 * float(moments.max_value) ** 2 >= 2.0 ** 62:
+        """The channel, when ``moments`` are exact integer sums the kernels take (:func:`~ptc.estimate.compiled.
+        exact_sums`), ``drift`` is finite, the bins fit the kernels' index and the kernels are loaded for the
+        sums and the planes' width; else None."""
+        sums = exact_sums(moments)
+        if sums is None or not math.isfinite(drift) or n_bins >= np.iinfo(INDEX_DTYPE).max:
             return None
         rows, cols = info.period
-        widths = {moments.subset(np.s_[r::rows, c::cols]).shape[1] for r, c in positions}
-        kernels = channel_kernels(moments.sum_x, moments._block_x2, moments._total_x2, min(widths))
-        if kernels is None or max(widths) > compiled.max_width:
-            return None
-        return cls(moments, positions, info, drift, kernels)
+        kernels = channel_kernels(sums, {moments.subset(np.s_[r::rows, c::cols]).shape[1] for r, c in positions})
+        return None if kernels is None else cls(moments, sums, positions, info, drift, kernels)
 
     def screen(self, quantile: float) -> tuple[int, float, float]:
         """As :meth:`ArrayChannel.screen`."""

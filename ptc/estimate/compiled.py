@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ptc.accumulate.kernels import COMPILED_MIN_PIXELS, NO_TOTAL
+from ptc.accumulate.moments import ExactMoments
 
 #: Σx dtypes loaded (Σx² is a uint32 block plus a uint64 total or none; whole frames, C-contiguous).
 SUM_X_PRELOADED = ("uint32", "uint64")
@@ -37,6 +38,7 @@ class ChannelKernels(NamedTuple):
 _lock = threading.Lock()
 _loader: threading.Thread | None = None
 _ready: dict[str, ChannelKernels] = {}  # Σx dtype → kernels
+_block_variances: dict[str, object] = {}  # Σx dtype → block variances (:func:`ptc.estimate.rowcol.block_variances`)
 #: Widest plane the kernels take (their row buffers); 0 until loaded.
 max_width = 0
 
@@ -58,15 +60,19 @@ def _load() -> None:
                           np.zeros(3), np.zeros(3), np.zeros(3, np.int64), np.zeros(3))
             fused.rejects_of(*sums, index, 1, np.ones(2), at, at, one, at, at, one, at, one, none, 0.0, 1.0, 1.0,
                              np.zeros((8, 0)), 1, counts, np.zeros(2), np.zeros(2))
+            fused.block_variances_of(*sums[:3], 2, 0, 0, 1, 1, 1, 3, np.zeros((1, 1)))
+            _block_variances[sx] = fused.block_variances_of
             _ready[sx] = ChannelKernels(fused.screen_of, fused.bins_of, fused.group_by_bin, fused.rejects_of,
                                         fused.spread_of)
         fused.group_by_bin(which, one, one, 1, counts, one.copy(), one.copy())
         fused.spread_of(np.array([0, 1, 1]), one, one, 1, 1.0, one.copy(), one.copy(), one.copy())
-        for kernel in (fused.screen_of, fused.bins_of, fused.group_by_bin, fused.rejects_of, fused.spread_of):
+        for kernel in (fused.screen_of, fused.bins_of, fused.group_by_bin, fused.rejects_of, fused.spread_of,
+                       fused.block_variances_of):
             kernel.disable_compile()
         max_width = fused.MAX_WIDTH
     except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy path does the work
         _ready.clear()
+        _block_variances.clear()
         return
 
 
@@ -90,16 +96,35 @@ def wait_until_loaded() -> bool:
     return bool(_ready)
 
 
-def channel_kernels(sum_x: np.ndarray, block_x2: np.ndarray, total_x2: np.ndarray | None, width: int
-                    ) -> ChannelKernels | None:
-    """The kernels for these whole-frame sums (2-D, C-contiguous and writeable: Σx of a loaded dtype, a uint32
-    block and a uint64 total of squares or none) and planes of ``width`` pixels (3 or more, at most the row
-    buffers'), once loaded; else None."""
+def _plain_sums(sum_x: np.ndarray, block_x2: np.ndarray, total_x2: np.ndarray | None) -> bool:
+    """Whether whole-frame sums have the layout and types the kernels take (2-D, C-contiguous, writeable; a
+    uint32 block and a uint64 total of squares or none)."""
     arrays = (sum_x, block_x2) + (() if total_x2 is None else (total_x2,))
-    if not all(a.ndim == 2 and a.flags.c_contiguous and a.flags.writeable for a in arrays):
+    return all(a.ndim == 2 and a.flags.c_contiguous and a.flags.writeable for a in arrays) \
+        and block_x2.dtype == np.uint32 and (total_x2 is None or total_x2.dtype == np.uint64)
+
+
+def exact_sums(moments) -> tuple | None:
+    """(Σx, Σx² block, Σx² total or :data:`~ptc.accumulate.kernels.NO_TOTAL`, N) of ``moments`` when they are exact
+    integer sums (:class:`~ptc.accumulate.moments.ExactMoments`) of at least 2 frames whose variance fits int64 as
+    :meth:`~ptc.accumulate.moments.ExactMoments.variance` forms it, in the layout the kernels take; else None."""
+    if type(moments) is not ExactMoments or moments.n_frames < 2 \
+            or float(moments.n_frames) ** 2 * float(moments.max_value) ** 2 >= 2.0 ** 62:
         return None
-    if block_x2.dtype != np.uint32 or (total_x2 is not None and total_x2.dtype != np.uint64):
+    total = moments._total_x2  # the sums as ExactMoments keeps them: Σx² = block + total
+    if not _plain_sums(moments.sum_x, moments._block_x2, total):
         return None
-    if not 3 <= width <= max_width:
+    return moments.sum_x, moments._block_x2, NO_TOTAL if total is None else total, moments.n_frames
+
+
+def block_variance_kernel(sums: tuple):
+    """:func:`ptc.estimate.fused.block_variances_of` for :func:`exact_sums` once loaded, else None."""
+    return _block_variances.get(sums[0].dtype.name)
+
+
+def channel_kernels(sums: tuple, widths: set[int]) -> ChannelKernels | None:
+    """The binning kernels for :func:`exact_sums` and planes of ``widths`` pixels (3 or more, at most the row
+    buffers'), once loaded; else None."""
+    if not 3 <= min(widths) <= max(widths) <= max_width:
         return None
-    return _ready.get(sum_x.dtype.name)
+    return _ready.get(sums[0].dtype.name)

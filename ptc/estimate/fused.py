@@ -19,6 +19,8 @@ import math
 import numba
 import numpy as np
 
+from ptc.accumulate.fused import pairwise_sum
+
 #: Pixels of a row of a plane the kernels keep in cache (wider planes are refused by the caller).
 MAX_WIDTH = 1 << 16
 
@@ -146,7 +148,8 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
     countdown = 0  # pixels to the next sampled one (p % step, without a division per pixel)
     p = 0
     flush = chunk
-    held = n_bins  # the bin whose running sums are held in held_signal, held_var
+    held = n_bins  # the bin whose running sums are held in held_count, held_signal, held_var
+    held_count = 0
     held_signal = 0.0
     held_var = 0.0
     for q in range(planes.shape[0]):
@@ -159,6 +162,7 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
             for j in range(width):
                 k = row_index[j]
                 if p == flush or k != held:
+                    partial_counts[held] = held_count
                     partial_signal[held] = held_signal
                     partial_var[held] = held_var
                     if p == flush:
@@ -171,10 +175,11 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
                         partial_var[:] = 0.0
                         flush += chunk
                     held = k
+                    held_count = partial_counts[k]
                     held_signal = partial_signal[k]
                     held_var = partial_var[k]
                 index[p] = k
-                partial_counts[k] += 1
+                held_count += 1
                 held_signal += signal[j]
                 held_var += var[j]
                 if countdown == 0:
@@ -190,6 +195,7 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
                         constant_signal[constants] = signal[j]
                     constants += 1
                 p += 1
+    partial_counts[held] = held_count
     partial_signal[held] = held_signal
     partial_var[held] = held_var
     for b in range(bins):
@@ -364,49 +370,65 @@ def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blac
         sum_var[b] += partial_var[b]
 
 
+#: Buckets of :func:`kth`'s search.
+BUCKETS = 1024
+
+
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-def select(a, n, k):  # pragma: no cover — compiled; tested against numpy
-    """The k-th smallest of a[:n] (0-based), a[:n] rearranged so that a[:k] ≤ it ≤ a[k:n]: quickselect with a
-    three-way partition (values repeat: means are multiples of 1/N), the pivot the median of three."""
-    lo, hi = 0, n
-    while hi - lo > 1:
-        x, y, z = a[lo], a[(lo + hi) >> 1], a[hi - 1]
-        pivot = max(min(x, y), min(max(x, y), z))
-        lt, i, gt = lo, lo, hi
-        while i < gt:
-            if a[i] < pivot:
-                a[lt], a[i] = a[i], a[lt]
-                lt += 1
-                i += 1
-            elif a[i] > pivot:
-                gt -= 1
-                a[gt], a[i] = a[i], a[gt]
-            else:
-                i += 1
-        if k < lt:
-            hi = lt
-        elif k >= gt:
-            lo = gt
-        else:
-            return pivot
-    return a[k]
+def kth(values, k, scratch):  # pragma: no cover — compiled; tested against numpy
+    """The k-th smallest (0-based) of the finite ``values``: the values are counted into 1024 buckets spaced
+    evenly between their least and largest (a bucket's number rises with the value: each bucket's values lie
+    above the lower buckets'), and the search goes on among the values of the bucket that holds the k-th;
+    once they are few, or all equal, it ends by sorting them. ``scratch`` holds as many values."""
+    n = values.size
+    source = values
+    while True:
+        least = source[0]
+        most = source[0]
+        for i in range(1, n):
+            least = min(least, source[i])
+            most = max(most, source[i])
+        scale = BUCKETS / (most - least) if most > least else 0.0
+        if least == most or n <= 32 or not (0.0 < scale < np.inf):
+            for i in range(n):
+                scratch[i] = source[i]
+            return least if least == most else np.sort(scratch[:n])[k]
+        counts = np.zeros(BUCKETS + 1, dtype=np.int64)
+        for i in range(n):
+            counts[min(int((source[i] - least) * scale), BUCKETS)] += 1
+        below = 0
+        chosen = 0
+        while below + counts[chosen] <= k:
+            below += counts[chosen]
+            chosen += 1
+        kept = 0
+        for i in range(n):
+            if min(int((source[i] - least) * scale), BUCKETS) == chosen:
+                scratch[kept] = source[i]
+                kept += 1
+        k -= below
+        n = kept
+        source = scratch[:n].copy()
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def median_of(values, scratch):  # pragma: no cover — compiled; tested against numpy
     """``np.median(values)`` of finite values (at least one): the middle value, or the mean of the two middle
-    ones, summed from 0.0 as numpy's mean sums them. ``scratch`` holds at least as many values."""
+    ones, summed from 0.0 as numpy's mean sums them. ``scratch`` holds as many values."""
     n = values.size
-    for i in range(n):
-        scratch[i] = values[i]
     k = n // 2
     if n % 2:
-        return (0.0 + select(scratch, n, k)) / 1.0
-    lower = select(scratch, n, k - 1)
-    upper = scratch[k]
-    for i in range(k + 1, n):
-        if scratch[i] < upper:
-            upper = scratch[i]
+        return (0.0 + kth(values, k, scratch)) / 1.0
+    lower = kth(values, k - 1, scratch)
+    upper = np.inf  # the k-th: lower again when more than k values are at most lower, else the next larger value
+    at_most = 0
+    for i in range(n):
+        if values[i] <= lower:
+            at_most += 1
+        elif values[i] < upper:
+            upper = values[i]
+    if at_most > k:
+        upper = lower
     return ((0.0 + lower) + upper) / 2.0
 
 
@@ -435,3 +457,30 @@ def spread_of(bounds, departure, grouped_key, min_sample, scale, at, offset, spr
         spread[found] = scale * median_of(deviation[:last - first], scratch)
         found += 1
     return found
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def block_variances_of(sum_x, block_x2, total_x2, n, row, column, row_step, column_step, height, width, out
+                       ):  # pragma: no cover — compiled; tested against numpy
+    """Σ of the temporal variances (as :func:`plane_row` forms them, before any drift correction) in each
+    ``height`` × ``width`` block of the plane ``[row::row_step, column::column_step]`` into ``out`` (blocks down,
+    blocks across), as :func:`ptc.estimate.rowcol.block_means` sums them: per block, each of its rows' segment
+    by numpy's pairwise summation, added row by row to 0.0."""
+    has_total = total_x2.shape[0] > 0
+    denominator = np.float64(n * (n - 1))
+    segment = np.empty(width)
+    nodes = np.zeros((64, 3), dtype=np.int64)
+    values = np.zeros(64)
+    out[:, :] = 0.0
+    for down in range(out.shape[0]):
+        for i in range(height):
+            y = row + (down * height + i) * row_step
+            for across in range(out.shape[1]):
+                for j in range(width):
+                    x = column + (across * width + j) * column_step
+                    s1 = np.int64(sum_x[y, x])
+                    s2 = np.int64(block_x2[y, x])
+                    if has_total:
+                        s2 += np.int64(total_x2[y, x])
+                    segment[j] = np.float64(s2 * n - s1 * s1) / denominator
+                out[down, across] += pairwise_sum(segment, 0, width, nodes, values)

@@ -20,6 +20,7 @@ this is the part common to a row. A row band of one frame whose residuals all li
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,7 @@ import numpy as np
 from ptc.accumulate.moments import ExactMoments
 from ptc.accumulate.probe import ProbeRecord
 from ptc.core.findings import Finding
+from ptc.estimate.compiled import block_variance_kernel, exact_sums
 
 #: No pixel's variance is taken below rounding's (a constant patch of the scene), DN².
 QUANTIZATION_FLOOR_DN2 = 1.0 / 12.0
@@ -121,19 +123,32 @@ def line_noise(scatter: np.ndarray, n_frames: int, n_pixels: int, block_variance
     return LineNoise(variance, stderr)
 
 
-def block_variances(moments, period: tuple[int, int], blocks: int) -> np.ndarray:
+def block_variances(moments, period: tuple[int, int], blocks: int, threads: int = 2) -> np.ndarray:
     """Each CFA position's mean temporal pixel variance (DN²) in ``blocks`` × ``blocks`` blocks of its plane
-    (row groups × column groups): (positions, blocks, blocks)."""
+    (row groups × column groups): (positions, blocks, blocks). The positions in ``threads`` threads."""
     rows, cols = period
-    finite = isinstance(moments, ExactMoments)  # integer sums: every variance is finite
-    out = []
-    for r in range(rows):
-        for c in range(cols):
-            variance = moments.subset(np.s_[r::rows, c::cols]).variance()
-            h, w = variance.shape[0] // blocks, variance.shape[1] // blocks
-            cells = variance[:h * blocks, :w * blocks].reshape(blocks, h, blocks, w)
-            out.append(block_means(cells) if finite else np.nanmean(cells, axis=(1, 3)))
-    return np.array(out)
+    positions = [(r, c) for r in range(rows) for c in range(cols)]
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        return np.array(list(pool.map(lambda position: position_block_variances(moments, position, period, blocks),
+                                      positions)))
+
+
+def position_block_variances(moments, position: tuple[int, int], period: tuple[int, int], blocks: int) -> np.ndarray:
+    """:func:`block_variances` of one CFA position: one compiled pass over exact integer sums where it is loaded
+    (:func:`ptc.estimate.fused.block_variances_of`: the same floats), else the plane's variance and
+    :func:`block_means`."""
+    (r, c), (rows, cols) = position, period
+    plane = moments.subset(np.s_[r::rows, c::cols])
+    h, w = plane.shape[0] // blocks, plane.shape[1] // blocks
+    sums = exact_sums(moments) if h and w else None
+    kernel = None if sums is None else block_variance_kernel(sums)
+    if kernel is not None:
+        out = np.empty((blocks, blocks))
+        kernel(*sums, r, c, rows, cols, h, w, out)
+        return out / (h * w)
+    variance = plane.variance()
+    cells = variance[:h * blocks, :w * blocks].reshape(blocks, h, blocks, w)
+    return block_means(cells) if isinstance(moments, ExactMoments) else np.nanmean(cells, axis=(1, 3))
 
 
 def block_means(cells: np.ndarray) -> np.ndarray:
