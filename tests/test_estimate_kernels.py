@@ -179,3 +179,25 @@ def test_compiled_block_variances_equal_numpy_bit_for_bit(monkeypatch, n, profil
     ours = block_variances(moments, (2, 2), blocks)
     monkeypatch.setattr(compiled, "_block_variances", {})
     np.testing.assert_array_equal(ours, block_variances(moments, (2, 2), blocks))
+
+
+@pytest.mark.parametrize("low, high, n_bins", [(-3.0, 10000.0, 64), (0.0, 1.0, 8), (-1e6, 1e-3, 200), (5.0, 5.0, 16),
+                                               (2.5, 4000.0, 300)])
+def test_bins_by_thresholds_equal_bin_index(low, high, n_bins):
+    root_step = np.sqrt(max(high - low, 1e-12)) / n_bins
+    thresholds = bins.bin_thresholds(low, high, root_step, n_bins)
+    rng = np.random.default_rng(20)
+    inside = thresholds[np.isfinite(thresholds)]
+    key = np.concatenate([rng.uniform(low - 1.0, high + 1.0, 20_000), inside, np.nextafter(inside, -np.inf),
+                          np.nextafter(inside, np.inf), [low, high, np.nan, np.inf]])
+    signal, var, out = np.zeros_like(key), np.zeros_like(key), np.empty(key.size, dtype=np.int64)
+    fused.row_bins(key, signal, var, low, high, thresholds, n_bins, out)
+    expected = bin_index_or_trash(key, low, high, root_step, n_bins)
+    np.testing.assert_array_equal(out, expected)
+
+
+def bin_index_or_trash(key, low, high, root_step, n_bins):
+    with np.errstate(invalid="ignore"):
+        index = bins.bin_index(key, low, high, root_step, n_bins).astype(np.int64)
+    index[~np.isfinite(key)] = n_bins
+    return index

@@ -13,6 +13,7 @@ One entry point per stage of the burst flow (:mod:`ptc.characterize.burst`):
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -63,30 +64,32 @@ def positions(info) -> list[tuple[int, int]]:
     return [(r, c) for r in range(rows) for c in range(cols)]
 
 
-def analyse_camera(burst: BurstStatistics, params: CameraParameters) -> CameraAnalysis:
-    """The findings that need no fit (see the module)."""
+def analyse_camera(burst: BurstStatistics, params: CameraParameters, threads: int = 2) -> CameraAnalysis:
+    """The findings that need no fit (see the module). The clamped-black share (a pass over the frame's sums) and
+    the row bands run in ``threads`` threads beside the code usage."""
     info, probe = burst.info, burst.probe
     findings: list[Finding] = []
     verdict = None
-    bands: list[dict] = []
     if probe is None:
-        return CameraAnalysis(findings, verdict, bands)
-    where = positions(info)
-    if len(probe.histograms) == len(where):
-        usages = [code_usage(position_name(info, r, c), h, params.codes, info.black_level_dn[r][c])
-                  for (r, c), h in zip(where, probe.histograms)]
-        verdict = code_verdict(usages, [info.black_level_dn[r][c] for r, c in where], info.white_level_dn,
-                               info.bits_per_sample, params.codes)
-        findings += verdict.findings
-    filtered = filtered_finding(neighbour_correlation(probe), params.correlation)
-    if filtered:
-        findings.append(filtered)
-    clamped = clamp_finding(below_black_share(burst.moments, [list(r) for r in info.black_level_dn], info.period,
-                                              params.clamp.z), params.clamp)
-    if clamped:
-        findings.append(clamped)
-    bands = inconsistent_bands(probe, burst.paths, params.rowcol)
-    return CameraAnalysis(findings, verdict, bands)
+        return CameraAnalysis(findings, verdict, [])
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        share = pool.submit(below_black_share, burst.moments, [list(r) for r in info.black_level_dn], info.period,
+                            params.clamp.z)
+        bands = pool.submit(inconsistent_bands, probe, burst.paths, params.rowcol)
+        where = positions(info)
+        if len(probe.histograms) == len(where):
+            usages = [code_usage(position_name(info, r, c), h, params.codes, info.black_level_dn[r][c])
+                      for (r, c), h in zip(where, probe.histograms)]
+            verdict = code_verdict(usages, [info.black_level_dn[r][c] for r, c in where], info.white_level_dn,
+                                   info.bits_per_sample, params.codes)
+            findings += verdict.findings
+        filtered = filtered_finding(neighbour_correlation(probe), params.correlation)
+        if filtered:
+            findings.append(filtered)
+        clamped = clamp_finding(share.result(), params.clamp)
+        if clamped:
+            findings.append(clamped)
+        return CameraAnalysis(findings, verdict, bands.result())
 
 
 def position_name(info, r: int, c: int) -> str:

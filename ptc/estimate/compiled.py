@@ -56,7 +56,7 @@ def _load() -> None:
         for sx in SUM_X_PRELOADED:
             sums = (np.zeros((1, 3), sx), np.zeros((1, 3), np.uint32), NO_TOTAL, 2, planes, 1, 1, blacks, 0.0)
             fused.screen_of(sums[0], 2, planes, 1, 1, blacks, 1, np.zeros(3))
-            fused.bins_of(*sums, 0.0, 1.0, 1.0, 1, 1, index, counts, np.zeros(2), np.zeros(2), 1, np.zeros(3, np.int64),
+            fused.bins_of(*sums, 0.0, 1.0, np.zeros(1), 1, 1, index, counts, np.zeros(2), np.zeros(2), 1, np.zeros(3, np.int64),
                           np.zeros(3), np.zeros(3), np.zeros(3, np.int64), np.zeros(3))
             fused.rejects_of(*sums, index, 1, np.ones(2), at, at, one, at, at, one, at, one, none, 0.0, 1.0, 1.0,
                              np.zeros((8, 0)), 1, counts, np.zeros(2), np.zeros(2))

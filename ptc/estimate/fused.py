@@ -61,22 +61,22 @@ def row_keys(signal, key):  # pragma: no cover — compiled; tested against nump
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-def row_bins(key, signal, var, low, high, root_step, n_bins, index):  # pragma: no cover — compiled; tested
+def row_bins(key, signal, var, low, high, thresholds, n_bins, index):  # pragma: no cover — compiled; tested
     """Each pixel's bin (:func:`ptc.estimate.bins.bin_index`; ``n_bins`` for a pixel that is not finite or whose
-    key is outside [low, high]) into ``index``."""
-    top = np.float64(n_bins - 1)
+    key is outside [low, high]) into ``index``: the last bin whose threshold (:func:`ptc.estimate.bins.
+    bin_thresholds`: the least key of the bin) the key reaches, looked for beside the previous pixel's."""
+    last = n_bins - 1
+    k = 0
     for j in range(key.size):
-        k = n_bins
         value = key[j]
-        if math.isfinite(signal[j]) and math.isfinite(value) and math.isfinite(var[j]) \
-                and not (value < low or value > high):
-            root = value - low
-            if root < 0.0:
-                root = 0.0
-            root = math.sqrt(root) / root_step
-            if root > top:
-                root = top
-            k = int(root)
+        if not (math.isfinite(signal[j]) and math.isfinite(value) and math.isfinite(var[j])) \
+                or value < low or value > high:
+            index[j] = n_bins
+            continue
+        if value >= thresholds[last]:
+            k = last
+        elif not (k < last and thresholds[k] <= value < thresholds[k + 1]):
+            k = bisect(thresholds, value)
         index[j] = k
 
 
@@ -123,7 +123,7 @@ def screen_of(sum_x, n, planes, row_step, column_step, blacks, step, sample
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, low, high, root_step,
+def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, low, high, thresholds,
             n_bins, chunk, index, counts, sum_signal, sum_var, step, sample_bin, sample_key, sample_signal,
             constant_at, constant_signal):  # pragma: no cover — compiled; tested against numpy
     """Bin a channel's pixels (:func:`row_bins`) into ``index`` (flat, the planes' concatenation) and add, per bin
@@ -158,7 +158,7 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
             plane_row(sum_x, block_x2, total_x2, n, r + i * row_step, c, column_step, blacks[q], drift,
                       signal[:width], var[:width], constant[:width])
             row_keys(signal[:width], key[:width])
-            row_bins(key[:width], signal[:width], var[:width], low, high, root_step, n_bins, row_index[:width])
+            row_bins(key[:width], signal[:width], var[:width], low, high, thresholds, n_bins, row_index[:width])
             for j in range(width):
                 k = row_index[j]
                 if p == flush or k != held:
