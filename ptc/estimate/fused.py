@@ -19,7 +19,7 @@ import math
 import numba
 import numpy as np
 
-from ptc.accumulate.fused import pairwise_sum
+from ptc.accumulate.fused import pairwise_sums
 
 #: Pixels of a row of a plane the kernels keep in cache (wider planes are refused by the caller).
 MAX_WIDTH = 1 << 16
@@ -465,22 +465,28 @@ def block_variances_of(sum_x, block_x2, total_x2, n, row, column, row_step, colu
     """Σ of the temporal variances (as :func:`plane_row` forms them, before any drift correction) in each
     ``height`` × ``width`` block of the plane ``[row::row_step, column::column_step]`` into ``out`` (blocks down,
     blocks across), as :func:`ptc.estimate.rowcol.block_means` sums them: per block, each of its rows' segment
-    by numpy's pairwise summation, added row by row to 0.0."""
+    by numpy's pairwise summation (two blocks' segments side by side), added row by row to 0.0."""
     has_total = total_x2.shape[0] > 0
     denominator = np.float64(n * (n - 1))
-    segment = np.empty(width)
+    segments = np.empty((2, width))
     nodes = np.zeros((64, 3), dtype=np.int64)
-    values = np.zeros(64)
+    values = np.zeros((64, 2))
+    across_blocks = out.shape[1]
     out[:, :] = 0.0
     for down in range(out.shape[0]):
         for i in range(height):
             y = row + (down * height + i) * row_step
-            for across in range(out.shape[1]):
-                for j in range(width):
-                    x = column + (across * width + j) * column_step
-                    s1 = np.int64(sum_x[y, x])
-                    s2 = np.int64(block_x2[y, x])
-                    if has_total:
-                        s2 += np.int64(total_x2[y, x])
-                    segment[j] = np.float64(s2 * n - s1 * s1) / denominator
-                out[down, across] += pairwise_sum(segment, 0, width, nodes, values)
+            for first in range(0, across_blocks, 2):
+                pair = min(2, across_blocks - first)
+                for side in range(pair):
+                    for j in range(width):
+                        x = column + ((first + side) * width + j) * column_step
+                        s1 = np.int64(sum_x[y, x])
+                        s2 = np.int64(block_x2[y, x])
+                        if has_total:
+                            s2 += np.int64(total_x2[y, x])
+                        segments[side, j] = np.float64(s2 * n - s1 * s1) / denominator
+                left, right = pairwise_sums(segments[0], segments[pair - 1], 0, width, nodes, values)
+                out[down, first] += left
+                if pair == 2:
+                    out[down, first + 1] += right
