@@ -479,3 +479,16 @@ def test_compiled_line_residuals_equal_numpy_bit_for_bit(monkeypatch, shape, per
             np.testing.assert_array_equal(a, b)
     for which in (0, 1):
         np.testing.assert_array_equal(compiled.scatter(which), plain.scatter(which))
+
+
+def test_line_sums_of_a_frame_not_aligned_to_pixel_pairs():
+    """A contiguous frame whose first pixel is not on a 4-byte boundary (a buffer at an odd offset) is summed
+    pixel by pixel (its pairs would be unaligned words): the numpy path's sums and the frame's largest value."""
+    rng = np.random.default_rng(3)
+    pixels = np.zeros(64 * 48 + 1, dtype=np.uint16)[1:].reshape(64, 48)
+    pixels[:] = rng.integers(0, 65535, pixels.shape, endpoint=True)
+    assert pixels.flags.c_contiguous and pixels.ctypes.data % 4 == 2
+    rows, columns, peak = probe.line_sums_and_peak(pixels, (2, 2))
+    assert peak == int(pixels.max())
+    for ours, theirs in zip((rows, columns), probe.numpy_line_sums(pixels, (2, 2)), strict=True):
+        np.testing.assert_array_equal(ours, theirs)

@@ -315,7 +315,8 @@ def line_sums_and_peak(pixels: np.ndarray, period: tuple[int, int]) -> tuple[np.
     if kernel is None or max(plane_rows // LINE_SEGMENTS, plane_cols // LINE_SEGMENTS * cols) > MAX_SEGMENT_PIXELS:
         return *numpy_line_sums(pixels, period), None
     words = np.dtype(PIXEL_PAIRS[pixels.dtype.name])
-    pairs = pixels.view(words) if cols == 2 and pixels.shape[1] % 2 == 0 else np.zeros((0, 0), words)
+    paired = cols == 2 and pixels.shape[1] % 2 == 0 and pixels.ctypes.data % words.itemsize == 0
+    pairs = pixels.view(words) if paired else np.zeros((0, 0), words)  # aligned words only: no new specialization
     along_rows = np.zeros((rows * cols, plane_rows, LINE_SEGMENTS), dtype=np.int64)
     along_cols = np.zeros((LINE_SEGMENTS, rows, plane_cols * cols), dtype=np.int64)
     peak = int(kernel(pixels, pairs, rows, cols, LINE_SEGMENTS, along_rows, along_cols))
