@@ -190,14 +190,7 @@ def test_bins_by_thresholds_equal_bin_index(low, high, n_bins):
     inside = thresholds[np.isfinite(thresholds)]
     key = np.concatenate([rng.uniform(low - 1.0, high + 1.0, 20_000), inside, np.nextafter(inside, -np.inf),
                           np.nextafter(inside, np.inf), [low, high, np.nan, np.inf]])
-    signal, var, out = np.zeros_like(key), np.zeros_like(key), np.empty(key.size, dtype=np.int64)
-    fused.row_bins(key, signal, var, low, high, thresholds, n_bins, out)
-    expected = bin_index_or_trash(key, low, high, root_step, n_bins)
-    np.testing.assert_array_equal(out, expected)
-
-
-def bin_index_or_trash(key, low, high, root_step, n_bins):
-    with np.errstate(invalid="ignore"):
-        index = bins.bin_index(key, low, high, root_step, n_bins).astype(np.int64)
-    index[~np.isfinite(key)] = n_bins
-    return index
+    key = key[np.isfinite(key)]  # the kernels' keys are finite (exact sums)
+    out = np.empty(key.size, dtype=np.int64)
+    fused.row_bins(key, low, high, thresholds, n_bins, out)
+    np.testing.assert_array_equal(out, bins.bin_index(key, low, high, root_step, n_bins))

@@ -8,6 +8,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
@@ -446,17 +447,19 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     alignment = None if record is None else assess_or_refuse(burst, record, params.align, second_read)
     moved = alignment is not None and not alignment.static
     fit_params = replace(params.fit, fixed_pattern_term=True) if moved else params.fit
-    camera = analyse_camera(burst, params.camera)
-    corrected = replace(burst, moments=CorrectedMoments(burst.moments, alignment.extra_variance_dn2)) if moved else burst
-    removed = bands is not None
-    if not removed and not moved:  # an aligned burst's rows move: not tested
-        bands = burst_row_bands(burst, params.row_flicker)
-        if bands is not None and bands.detected and not camera.bands and params.row_flicker.correct:
-            raise RowBandsFound(bands)
-    points = adjust_points(channel_points(corrected, params.binning, params.correct_drift and not removed,
-                                          params.threads, drop=alignment.drop if moved else None,
-                                          workspace=workspace),
-                           camera, burst.info)
+    with ThreadPoolExecutor(max_workers=1) as beside:  # the camera findings beside the binning (both release the GIL)
+        analysed = beside.submit(analyse_camera, burst, params.camera)
+        corrected = replace(burst, moments=CorrectedMoments(burst.moments, alignment.extra_variance_dn2)) if moved \
+            else burst
+        removed = bands is not None
+        if not removed and not moved:  # an aligned burst's rows move: not tested
+            bands = burst_row_bands(burst, params.row_flicker)
+            if bands is not None and bands.detected and params.row_flicker.correct and not analysed.result().bands:
+                raise RowBandsFound(bands)
+        binned = channel_points(corrected, params.binning, params.correct_drift and not removed, params.threads,
+                                drop=alignment.drop if moved else None, workspace=workspace)
+        camera = analysed.result()
+    points = adjust_points(binned, camera, burst.info)
     try:
         channels, unfit = fit_channels(points, fit_params)
     except FitError as err:

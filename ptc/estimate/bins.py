@@ -390,10 +390,13 @@ class SumsChannel:
     @classmethod
     def of(cls, moments, positions: list[tuple[int, int]], info, drift: float, n_bins: int) -> SumsChannel | None:
         """The channel, when ``moments`` are exact integer sums the kernels take (:func:`~ptc.estimate.compiled.
-        exact_sums`), ``drift`` is finite, the bins fit the kernels' index and the kernels are loaded for the
-        sums and the planes' width; else None."""
+        exact_sums`), signal²·``drift`` is finite (so is then every pixel's mean, key and variance), the bins fit
+        the kernels' index and the kernels are loaded for the sums and the planes' width; else None."""
         sums = exact_sums(moments)
-        if sums is None or not math.isfinite(drift) or n_bins >= np.iinfo(INDEX_DTYPE).max:
+        if sums is None or n_bins >= np.iinfo(INDEX_DTYPE).max:
+            return None
+        largest = float(moments.max_value) + max(abs(float(b)) for row in info.black_level_dn for b in row)
+        if not math.isfinite(abs(drift) * largest ** 2 * 2.0):  # a bound of signal²·drift
             return None
         rows, cols = info.period
         kernels = channel_kernels(sums, {moments.subset(np.s_[r::rows, c::cols]).shape[1] for r, c in positions})

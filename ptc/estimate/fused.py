@@ -61,16 +61,16 @@ def row_keys(signal, key):  # pragma: no cover — compiled; tested against nump
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-def row_bins(key, signal, var, low, high, thresholds, n_bins, index):  # pragma: no cover — compiled; tested
-    """Each pixel's bin (:func:`ptc.estimate.bins.bin_index`; ``n_bins`` for a pixel that is not finite or whose
-    key is outside [low, high]) into ``index``: the last bin whose threshold (:func:`ptc.estimate.bins.
-    bin_thresholds`: the least key of the bin) the key reaches, looked for beside the previous pixel's."""
+def row_bins(key, low, high, thresholds, n_bins, index):  # pragma: no cover — compiled; tested against numpy
+    """Each pixel's bin (:func:`ptc.estimate.bins.bin_index`; ``n_bins`` for a key outside [low, high]; every value
+    formed from exact sums is finite, :meth:`ptc.estimate.bins.SumsChannel.of`) into ``index``: the last bin
+    whose threshold (:func:`ptc.estimate.bins.bin_thresholds`: the least key of the bin) the key reaches,
+    looked for beside the previous pixel's."""
     last = n_bins - 1
     k = 0
     for j in range(key.size):
         value = key[j]
-        if not (math.isfinite(signal[j]) and math.isfinite(value) and math.isfinite(var[j])) \
-                or value < low or value > high:
+        if value < low or value > high:
             index[j] = n_bins
             continue
         if value >= thresholds[last]:
@@ -83,8 +83,8 @@ def row_bins(key, signal, var, low, high, thresholds, n_bins, index):  # pragma:
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def screen_of(sum_x, n, planes, row_step, column_step, blacks, step, sample
               ):  # pragma: no cover — compiled; tested against numpy
-    """For a channel whose every pixel is finite: its largest mean (Σx / N − black rises with Σx, so the mean of
-    the largest Σx), and the keys (:func:`row_keys`) of every ``step``-th pixel (in the planes' concatenation)
+    """For a channel of exact sums (every pixel finite, :meth:`ptc.estimate.bins.SumsChannel.of`): its largest mean
+    (Σx / N − black rises with Σx, so the mean of the largest Σx), and the keys (:func:`row_keys`) of every ``step``-th pixel (in the planes' concatenation)
     into ``sample`` (:func:`ptc.estimate.bins.low_cut`'s subsample); returns (largest mean, keys sampled)."""
     frames = np.float64(n)
     peak = -np.inf
@@ -158,7 +158,7 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
             plane_row(sum_x, block_x2, total_x2, n, r + i * row_step, c, column_step, blacks[q], drift,
                       signal[:width], var[:width], constant[:width])
             row_keys(signal[:width], key[:width])
-            row_bins(key[:width], signal[:width], var[:width], low, high, thresholds, n_bins, row_index[:width])
+            row_bins(key[:width], low, high, thresholds, n_bins, row_index[:width])
             for j in range(width):
                 k = row_index[j]
                 if p == flush or k != held:
