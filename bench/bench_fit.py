@@ -403,6 +403,17 @@ PROFILE_STAGES = [
 ]
 
 
+def child_warm_kernels() -> dict:
+    """Load every compiled kernel, compiling into numba's cache what is not there yet (a fresh checkout, or
+    a kernel's source changed): untimed, before the measurements, so that each measured process loads the
+    kernels from the cache as a user's second and later runs do (a first run compiles them in the background
+    for tens of seconds of CPU, taking the numpy twins meanwhile)."""
+    from ptc.accumulate import kernels
+    from ptc.estimate import compiled
+
+    return {"accumulate": kernels.wait_until_loaded(), "estimate": compiled.wait_until_loaded()}
+
+
 def child_profile(paths: list[str], threads: int) -> dict:
     """One characterize_files run with a timer around every stage of PROFILE_STAGES (wall, and CPU of the
     thread that ran it), and the process's CPU time (user + system) over the run."""
@@ -454,6 +465,8 @@ def run_child(args: argparse.Namespace) -> None:
         out = child_decode(paths, 1, decode_strips)
     elif kind == "verify":
         out = child_verify(paths)
+    elif kind == "warm_kernels":
+        out = child_warm_kernels()
     elif kind == "accumulate":
         out = child_accumulate(paths)
     elif kind == "accumulate_burst":
@@ -942,6 +955,8 @@ def main(argv: list[str] | None = None) -> None:
         if verify["strips_bit_exact"] is not None:
             checks["strips"] = "yes" if verify["strips_bit_exact"] else "NO"
     print(f"checks: {checks}", flush=True)
+    print(f"compiled kernels in numba's cache (untimed): {run_measurement('warm_kernels', 1, folders['lj92'], scratch)}",
+          flush=True)
 
     runs: dict[str, list[dict]] = {}
     for round_ in range(args.repeat):

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ptc.accumulate.group import group_key
-from ptc.accumulate.kernels import compiled_tile_sums, start_loading
+from ptc.accumulate.kernels import COMPILED_MIN_PIXELS, compiled_tile_sums, start_loading, wait_for_kernels
 from ptc.accumulate.moments import (
     ExactMoments,
     FloatMoments,
@@ -184,6 +184,16 @@ def of_burst_size(frames: Iterable[Frame]) -> Iterator[Frame]:
         yield frame
 
 
+def load_kernels_for(pixels: np.ndarray) -> None:
+    """Load the compiled kernels for a burst of frames like ``pixels`` (its dtype only, and none for a frame
+    under :data:`~ptc.accumulate.kernels.COMPILED_MIN_PIXELS`) and wait for them, up to
+    :data:`~ptc.accumulate.kernels.KERNEL_WAIT_S` (:mod:`ptc.accumulate.kernels`: the sums are the same
+    integers with or without them)."""
+    start_loading(pixels.size, pixels.dtype.name)
+    if pixels.size >= COMPILED_MIN_PIXELS:
+        wait_for_kernels()
+
+
 class BurstAccumulator:
     """Frames in, :class:`BurstStatistics` out, one frame at a time (so a caller may stop early).
 
@@ -199,7 +209,6 @@ class BurstAccumulator:
     def __init__(self, on_frame: Callable[[Frame], None] | None = None,
                  on_reject: Callable[[InputError], None] | None = None, params: DriftParameters = DriftParameters()):
         self.on_frame, self.on_reject, self.params = on_frame, on_reject, params
-        start_loading()  # the compiled kernels, while the first frame decodes (:mod:`ptc.accumulate.kernels`)
         self.first: Frame | None = None
         self.moments = self.reference = self.first_signal = None
         self.held: tuple[np.ndarray, int | None] | None = None  # an accepted frame not yet in the moments, its peak
@@ -241,6 +250,7 @@ class BurstAccumulator:
         """Add one frame; returns False when it was refused and handed to ``on_reject``."""
         try:
             if self.first is None:
+                load_kernels_for(frame.pixels)
                 _check_not_all_saturated(frame)
                 self.reference = drift_reference(frame, self.params)
                 signal = self.first_signal = channel_signal(frame, self.reference)

@@ -30,6 +30,14 @@ PRELOADED = tuple((frame, sx, sx2, k) for frame in ("uint16", "uint8") for sx, s
 
 _lock = threading.Lock()
 _loader: threading.Thread | None = None
+#: The frame dtypes the compiled kernels exist for.
+FRAME_DTYPES = ("uint16", "uint8")
+#: Seconds the first frame of a large burst waits for the kernels it is about to use
+#: (:func:`wait_for_kernels`): loading them from numba's cache takes ~0.3 s of CPU, while the numpy twin
+#: of one 24 MP frame's line sums, moments and drift sums costs ~0.25 s more than the kernels — so waiting
+#: for them (the decoding threads go on meanwhile) is cheaper than starting without them. A load that
+#: takes longer (a first run, compiling into the cache: tens of seconds) is not waited for.
+KERNEL_WAIT_S = 2.0
 #: Frame dtypes (2-D, C-contiguous) whose line sums (:func:`ptc.accumulate.probe.line_sums`) are loaded too.
 LINE_SUMS_PRELOADED = ("uint16", "uint8")
 #: The word of two pixels the line sums read a 2-column CFA row as (:func:`ptc.accumulate.fused.line_sums_of`).
@@ -61,10 +69,11 @@ _resample_ready: list = []  # the cubic resampling of float64 planes (:func:`ptc
 NO_TOTAL = np.zeros((0, 0), dtype=np.uint64)
 
 
-def _load() -> None:
+def _load(frames: tuple[str, ...] = FRAME_DTYPES) -> None:
     """Import numba and load (or compile once) the kernel for every :data:`PRELOADED` case, then the
     line sums, the probe's code counts and neighbour products, the variance, the bin sums, the block
-    means and the resampling for the dtypes and layouts listed beside each."""
+    means and the resampling for the dtypes and layouts listed beside each; the per-frame kernels only
+    for the frame dtypes ``frames`` (each cached specialization costs ~10 ms of CPU to load)."""
     try:
         from ptc.accumulate.fused import (
             KERNELS,
@@ -79,15 +88,15 @@ def _load() -> None:
             variance_of,
         )
 
-        for key in PRELOADED:
+        for key in (key for key in PRELOADED if key[0] in frames):
             frame, sx, sx2, k = key
             KERNELS[k](np.zeros(1, sx), np.zeros(1, sx2), *(np.zeros(1, frame) for _ in range(k)))
             _ready[key] = KERNELS[k]
-        for frame in LINE_SUMS_PRELOADED:
+        for frame in (frame for frame in LINE_SUMS_PRELOADED if frame in frames):
             line_sums_of(np.zeros((2, 2), frame), np.zeros((0, 0), PIXEL_PAIRS[frame]), 2, 2, 1,
                          np.zeros((4, 1, 1), np.int64), np.zeros((1, 2, 2), np.int64))
             _line_sums_ready[frame] = line_sums_of
-        for frame in CODE_COUNTS_PRELOADED:
+        for frame in (frame for frame in CODE_COUNTS_PRELOADED if frame in frames):
             for sample in (np.zeros((4, 2, 2), frame), np.zeros((4, 2, 2), frame)[::2]):  # whole frame, every k-th block
                 code_counts_of(sample, 2, 2, np.zeros((4, 1), np.int64))
             _code_counts_ready[frame] = code_counts_of
@@ -98,7 +107,7 @@ def _load() -> None:
             if _pair_products_agree(pair_products_of, frame):
                 _pair_products_ready[frame] = pair_products_of
         pair_products_of.disable_compile()
-        for frame in TILE_SUMS_PRELOADED:
+        for frame in (frame for frame in TILE_SUMS_PRELOADED if frame in frames):
             tile_sums_of(np.zeros((2, 2), frame), 0, 2, 0, 2, np.zeros(1, np.intp), np.zeros(2))
             _tile_sums_ready[frame] = tile_sums_of
         code_counts_of.disable_compile()  # another layout takes the numpy path: never compile on a caller's thread
@@ -113,7 +122,7 @@ def _load() -> None:
             bin_sums_of_three(np.zeros(1, index), 1, *(np.zeros(1, np.int64) if i == 0 else np.zeros(1)
                                                        for i in range(7)))
             _bin_sums_ready[np.dtype(index).name] = bin_sums_of_three
-        for frame in BLOCK_MEANS_PRELOADED:
+        for frame in (frame for frame in BLOCK_MEANS_PRELOADED if frame in frames):
             block_means_of(np.zeros((2, 2), frame), 2, np.zeros((1, 1), np.float32))
             _block_means_ready[frame] = block_means_of
         lines = np.zeros((1, 2, 1), np.int64)
@@ -147,16 +156,29 @@ def _pair_products_agree(kernel, frame: str) -> bool:
 COMPILED_MIN_PIXELS = 2_000_000
 
 
-def start_loading(pixels: int | None = None) -> None:
+def start_loading(pixels: int | None = None, dtype: str | None = None) -> None:
     """Start loading the compiled kernels in a background thread (once per process), unless the frames
-    are known (``pixels`` per frame) to be smaller than :data:`COMPILED_MIN_PIXELS`."""
+    are known (``pixels`` per frame) to be smaller than :data:`COMPILED_MIN_PIXELS`. With ``dtype`` (the
+    frames' dtype name) the per-frame kernels are loaded for that dtype only; the first call decides, and
+    frames of a dtype not loaded take the numpy twins (the same integers)."""
     global _loader
     if pixels is not None and pixels < COMPILED_MIN_PIXELS:
         return
+    frames = FRAME_DTYPES if dtype is None else tuple(name for name in FRAME_DTYPES if name == dtype)
     with _lock:
         if _loader is None:
-            _loader = threading.Thread(target=_load, name="ptc-kernels", daemon=True)
+            _loader = threading.Thread(target=_load, args=(frames,), name="ptc-kernels", daemon=True)
             _loader.start()
+
+
+def wait_for_kernels(timeout_s: float = KERNEL_WAIT_S) -> bool:
+    """Wait up to ``timeout_s`` for a started background load to finish; whether it has (False at once
+    when none was started)."""
+    loader = _loader
+    if loader is None:
+        return False
+    loader.join(timeout_s)
+    return not loader.is_alive()
 
 
 def wait_until_loaded() -> bool:
