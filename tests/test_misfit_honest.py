@@ -73,7 +73,6 @@ def unlinearized_series():
 #: Every simulated case of the suite where the fit raises model_misfit (found by logging each result's flags
 #: over the whole suite), and the test that makes it.
 CASES = {
-    "offset-phone-6-frames": lambda: simulated("phone-base", n_frames=6, size=(128, 96), params=Parameters()),  # test_properties
     "lossy-fullframe": lambda: simulated(firmware=Firmware(lossy=True)),  # test_camera_raws
     "lossy-phone": lambda: simulated("phone-base", Firmware(lossy=True), seed=2),
     "digital-gain-2.5": lambda: simulated(firmware=Firmware(digital_gain=2.5)),
@@ -92,6 +91,18 @@ CASES = {
     "handheld-unaligned": lambda: handheld(3, 8.0, 0.05, align=False),  # test_handheld (naive)
     "series-not-linearized": unlinearized_series,  # test_linearity
 }
+
+def test_an_ideal_burst_the_normal_approximation_called_a_misfit_is_clean_and_within_3_sigma():
+    """A 6-frame 128 × 96 phone burst of test_properties: its χ² lay beyond 1 + 3·√(2/dof) (a 0.8 % tail at
+    14 degrees of freedom, the criterion before) but not 3 σ into the χ² tail, so it is no longer flagged;
+    its figures are within 3 of their (unscaled) standard errors of the truth."""
+    result, truth = simulated("phone-base", n_frames=6, size=(128, 96), params=Parameters())
+    assert not any("model_misfit" in e.flags for e in result.summary.values()) and "misfit" not in result.inputs
+    for key, true in truth.items():
+        if key in result.summary and math.isfinite(result.summary[key].value):
+            e = result.summary[key]
+            assert abs(e.value - true) <= 3 * e.stderr, f"{key}: {e.value:.5g} ± {e.stderr:.2g}, truth {true:.5g}"
+
 
 def checked(case: str):
     result, truth = CASES[case]()

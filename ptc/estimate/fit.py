@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import chdtrc, ndtr
 
 from ptc.core.errors import PtcError
 from ptc.core.printable import whole
@@ -41,8 +42,9 @@ class FitParameters:
     min_points : fewest usable bins for a fit.
     irls_iterations : reweighting passes (weights from the current model).
     quantization_limit_dn : read noise below this (DN) is flagged ``quantization_limited``.
-    misfit_sigma : when χ²/dof exceeds 1 + misfit_sigma·√(2/dof), standard errors are scaled by
-        √(χ²/dof) and the fit is flagged ``model_misfit``.
+    misfit_sigma : when χ² lies as far in its distribution's upper tail as misfit_sigma standard
+        deviations of a normal (:func:`misfit_scale`), standard errors are scaled by √(χ²/dof) and the
+        fit is flagged ``model_misfit``.
     snr_reference_fraction : fraction of full well at which SNR is reported.
     fixed_pattern_term : also fit c·signal² (var = a·signal + b + c·signal²): after aligning a
         handheld burst, each scene point is seen by different sensor pixels, so their sensitivity
@@ -208,10 +210,14 @@ def _irls(x, y, n, n_frames, params: FitParameters, floor_dn2: float):
 
 
 def misfit_scale(chi2: float, dof: int, misfit_sigma: float) -> float:
+    """χ²/dof when a fit's χ² (``dof`` degrees of freedom) lies as far in the upper tail of the χ²
+    distribution as ``misfit_sigma`` standard deviations do in a normal's (its survival probability below
+    Φ(−misfit_sigma): 0.135 % for 3), else 1 — the factor by which the fit's covariance is scaled. The
+    tail itself, not the normal approximation χ²/dof > 1 + σ·√(2/dof): at 14 degrees of freedom that
+    approximation is a 0.8 % tail, and four channels' fits flagged 5 % of ideal simulated bursts."""
     if dof <= 0:
         return 1.0
-    reduced = chi2 / dof
-    return reduced if reduced > 1.0 + misfit_sigma * math.sqrt(2.0 / dof) else 1.0
+    return chi2 / dof if float(chdtrc(dof, chi2)) < float(ndtr(-misfit_sigma)) else 1.0
 
 
 def combine_fits(fits: list[AffineFit], misfit_sigma: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
