@@ -123,6 +123,19 @@ def screen_of(sum_x, n, planes, row_step, column_step, blacks, step, sample
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def flush_partials(counts, sum_signal, sum_var, partial_counts, partial_signal, partial_var):  # pragma: no cover
+    """Add one chunk's partial bin sums to the totals and empty them: the chunked summation order of the
+    numpy path's bin sums, shared by :func:`bins_of` and :func:`rejects_of`."""
+    for b in range(counts.size):
+        counts[b] += partial_counts[b]
+        sum_signal[b] += partial_signal[b]
+        sum_var[b] += partial_var[b]
+    partial_counts[:] = 0
+    partial_signal[:] = 0.0
+    partial_var[:] = 0.0
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, low, high, thresholds,
             n_bins, chunk, index, counts, sum_signal, sum_var, step, sample_bin, sample_key, sample_signal,
             constant_at, constant_signal):  # pragma: no cover — compiled; tested against numpy
@@ -166,13 +179,7 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
                     partial_signal[held] = held_signal
                     partial_var[held] = held_var
                     if p == flush:
-                        for b in range(bins):
-                            counts[b] += partial_counts[b]
-                            sum_signal[b] += partial_signal[b]
-                            sum_var[b] += partial_var[b]
-                        partial_counts[:] = 0
-                        partial_signal[:] = 0.0
-                        partial_var[:] = 0.0
+                        flush_partials(counts, sum_signal, sum_var, partial_counts, partial_signal, partial_var)
                         flush += chunk
                     held = k
                     held_count = partial_counts[k]
@@ -313,13 +320,7 @@ def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blac
             row_keys(signal[:width], key[:width])
             for j in range(width):
                 if p == flush:
-                    for b in range(bins):
-                        counts[b] += partial_counts[b]
-                        sum_signal[b] += partial_signal[b]
-                        sum_var[b] += partial_var[b]
-                    partial_counts[:] = 0
-                    partial_signal[:] = 0.0
-                    partial_var[:] = 0.0
+                    flush_partials(counts, sum_signal, sum_var, partial_counts, partial_signal, partial_var)
                     flush += chunk
                 k = np.int64(index[p])
                 if k < n_bins:
