@@ -200,7 +200,7 @@ def test_every_proven_format_class_is_proven_here_on_pixels_and_description(ever
 
 
 def test_a_burst_of_a_proven_format_never_calls_libraw(tmp_path, monkeypatch):
-    paths = _burst(tmp_path, n=4, compression="lj92", scene="smooth")
+    paths = _burst(tmp_path, n=4, compression=None, scene="smooth")
     reference = list(read_burst(paths, Overrides(decoder="libraw")))
     import ptc.ingest.raw as raw
 
@@ -217,11 +217,25 @@ def test_a_burst_of_a_proven_format_never_calls_libraw(tmp_path, monkeypatch):
             assert ours.info.with_changes(timestamp=None) == theirs.info.with_changes(timestamp=None)
 
 
+def test_a_damaged_lj92_first_frame_gets_libraws_verdict(tmp_path):
+    """LJ92 is not a proven class: flashraw's strict policy decodes some damaged tiles LibRaw refuses (to wrong
+    pixels, no warning), so the first frame of an LJ92 burst is LibRaw's and a damaged one is refused."""
+    paths = _burst(tmp_path, n=2, compression="lj92", scene="smooth")
+    data = bytearray(Path(paths[0]).read_bytes())
+    data[68823] ^= 0x5A  # one byte of tile data: LibRaw finds the stream corrupt, flashraw does not
+    damaged = tmp_path / "damaged.dng"
+    damaged.write_bytes(bytes(data))
+    assert dec.FlashrawPath(dec.flashraw_module()).layout(str(damaged)) is not None
+    assert dec.tested_path(str(damaged), "auto", DEFAULT_MAX_FRAME_PIXELS) is None
+    with pytest.raises(InputError, match="damaged.dng: LibRaw cannot decode it"):
+        list(read_burst([str(damaged), paths[1]], Overrides(decoder="auto")))
+
+
 @pytest.mark.parametrize("change", ["versions", "white_level", "no_exif_settings", "libraw_forced"])
 def test_otherwise_the_first_frame_is_proven_by_libraw(tmp_path, monkeypatch, change):
     """Other decoder versions, levels that disagree with the DNG tags, settings LibRaw would supply, or
     --decoder libraw: LibRaw reads the first frame (and proves the fast path on it, as before)."""
-    paths = _burst(tmp_path, n=3, compression="lj92", scene="smooth")
+    paths = _burst(tmp_path, n=3, compression=None, scene="smooth")
     decoder = "auto"
     if change == "versions":
         monkeypatch.setattr(dec, "PROOF_VERSIONS", {**dec.PROOF_VERSIONS, "rawpy": "0.0.0"})

@@ -189,15 +189,16 @@ PROOF_LIBRAW = (0, 22, 2)
 #: class by at least one file (the test fails on a class it has no file of). A DNG of one of these
 #: classes, with no linearization table and its capture settings in EXIF, is decoded and described by
 #: flashraw alone, first frame included (:func:`tested_path`).
+#:
+#: Uncompressed data only. On LJ92-compressed tiles flashraw 0.3.1 equals LibRaw on every intact file, but not
+#: on damaged ones: of 400 random byte changes of a simulated LJ92 DNG, LibRaw refused 143 as corrupt and
+#: flashraw's strict policy decoded 52 of those to wrong pixels without a warning (a differential fuzz of
+#: ``read_burst``, session 5). So an LJ92 burst's first frame is still decoded by LibRaw, whose verdict on it
+#: stands (:func:`fast_reader`). On uncompressed data a changed byte is the same changed pixel for both.
 PROVEN_CLASSES = frozenset({
     # ptc simulate: uncompressed Bayer and monochrome (fixtures/demo, phone-high-iso, the bench's plain burst)
     FormatClass("DNG", "uncompressed", "bayer", "rows", 16, (2, 2), (2, 2, 1), False, False, False),
     FormatClass("DNG", "uncompressed", "monochrome", "rows", 16, (1, 1), (1, 1, 1), False, False, False),
-    # ptc simulate --compression lj92: 256 × 256 LJ92 tiles as phones write them, 10-, 12- and 14-bit Bayer
-    # (the bench's lj92 burst) and 16-bit monochrome
-    *(FormatClass("DNG", "lossless-jpeg", "bayer", "tiles", bits, (2, 2), (2, 2, 1), False, False, False)
-      for bits in (10, 12, 14)),
-    FormatClass("DNG", "lossless-jpeg", "monochrome", "tiles", 16, (1, 1), (1, 1, 1), False, False, False),
     # a real camera DNG with margins (Canon EOS 550D, shared/data/single-raws/tinydng_colorchart.dng)
     FormatClass("DNG", "uncompressed", "bayer", "rows", 14, (2, 2), (1, 1, 1), False, True, False),
 })
