@@ -23,15 +23,15 @@ import numpy as np
 
 # Pixels per tile of the numpy path: x, x² and the sums of a tile stay in cache.
 TILE_PIXELS = 1 << 16
+#: The frame dtypes the compiled kernels exist for.
+FRAME_DTYPES = ("uint16", "uint8")
 #: (frame dtype, Σx dtype, Σx² dtype, frames per call) loaded in the background: the cases a burst meets.
-PRELOADED = tuple((frame, sx, sx2, k) for frame in ("uint16", "uint8") for sx, sx2 in
+PRELOADED = tuple((frame, sx, sx2, k) for frame in FRAME_DTYPES for sx, sx2 in
                   (("uint32", "uint32"), ("uint32", "uint64"), ("uint64", "uint32"), ("uint64", "uint64"))
                   for k in (1, 2))
 
 _lock = threading.Lock()
 _loader: threading.Thread | None = None
-#: The frame dtypes the compiled kernels exist for.
-FRAME_DTYPES = ("uint16", "uint8")
 #: Seconds the first frame of a large burst waits for the kernels it is about to use
 #: (:func:`wait_for_kernels`): loading them from numba's cache takes ~0.3 s of CPU, while the numpy twin
 #: of one 24 MP frame's line sums, moments and drift sums costs ~0.25 s more than the kernels — so waiting
@@ -39,17 +39,17 @@ FRAME_DTYPES = ("uint16", "uint8")
 #: takes longer (a first run, compiling into the cache: tens of seconds) is not waited for.
 KERNEL_WAIT_S = 2.0
 #: Frame dtypes (2-D, C-contiguous) whose line sums (:func:`ptc.accumulate.probe.line_sums`) are loaded too.
-LINE_SUMS_PRELOADED = ("uint16", "uint8")
+LINE_SUMS_PRELOADED = FRAME_DTYPES
 #: The word of two pixels the line sums read a 2-column CFA row as (:func:`ptc.accumulate.fused.line_sums_of`).
 PIXEL_PAIRS = {"uint16": "uint32", "uint8": "uint16"}
 _ready: dict[tuple, object] = {}  # PRELOADED key → compiled kernel
 _line_sums_ready: dict[str, object] = {}  # frame dtype → compiled line sums
 #: Frame dtypes (2-D, C-contiguous) whose drift-tile sums (:func:`ptc.accumulate.burst.channel_signal`) are loaded.
-TILE_SUMS_PRELOADED = ("uint16", "uint8")
+TILE_SUMS_PRELOADED = FRAME_DTYPES
 _tile_sums_ready: dict[str, object] = {}  # frame dtype → compiled tile sums
 #: Frame dtypes whose code counts (:meth:`ptc.accumulate.probe.FrameProbe._count_codes`) are loaded, for the
 #: probe's sample: a strided 3-D view (blocks, rows, columns) of a C-contiguous frame.
-CODE_COUNTS_PRELOADED = ("uint16", "uint8")
+CODE_COUNTS_PRELOADED = FRAME_DTYPES
 _code_counts_ready: dict[str, object] = {}  # frame dtype → compiled code counts
 _pair_products_ready: dict[str, object] = {}  # frame dtype → compiled neighbour products (the same dtypes and layouts)
 #: (Σx dtype, contiguous, with a uint64 Σx² total) of the variance kernel: whole frames and row chunks are
@@ -61,7 +61,7 @@ _variance_ready: dict[tuple, object] = {}
 BIN_SUMS_PRELOADED = ("uint8", "intp")
 _bin_sums_ready: dict[str, object] = {}
 #: Frame dtypes (2-D, C-contiguous) of the block means (:func:`ptc.align.shift.block_plane`).
-BLOCK_MEANS_PRELOADED = ("uint16", "uint8")
+BLOCK_MEANS_PRELOADED = FRAME_DTYPES
 _block_means_ready: dict[str, object] = {}
 _line_residuals_ready: list = []  # the probe's line-sum residuals (:class:`ptc.accumulate.probe.LineMoments`), once loaded
 _resample_ready: list = []  # the cubic resampling of float64 planes (:func:`ptc.align.shift.resampled`), once loaded
@@ -74,6 +74,10 @@ def _load(frames: tuple[str, ...] = FRAME_DTYPES) -> None:
     line sums, the probe's code counts and neighbour products, the variance, the bin sums, the block
     means and the resampling for the dtypes and layouts listed beside each; the per-frame kernels only
     for the frame dtypes ``frames`` (each cached specialization costs ~10 ms of CPU to load)."""
+    def loaded(dtypes: tuple[str, ...]) -> list[str]:
+        """Those of a kernel's frame ``dtypes`` this load is for."""
+        return [dtype for dtype in dtypes if dtype in frames]
+
     try:
         from ptc.accumulate.fused import (
             KERNELS,
@@ -92,11 +96,11 @@ def _load(frames: tuple[str, ...] = FRAME_DTYPES) -> None:
             frame, sx, sx2, k = key
             KERNELS[k](np.zeros(1, sx), np.zeros(1, sx2), *(np.zeros(1, frame) for _ in range(k)))
             _ready[key] = KERNELS[k]
-        for frame in (frame for frame in LINE_SUMS_PRELOADED if frame in frames):
+        for frame in loaded(LINE_SUMS_PRELOADED):
             line_sums_of(np.zeros((2, 2), frame), np.zeros((0, 0), PIXEL_PAIRS[frame]), 2, 2, 1,
                          np.zeros((4, 1, 1), np.int64), np.zeros((1, 2, 2), np.int64))
             _line_sums_ready[frame] = line_sums_of
-        for frame in (frame for frame in CODE_COUNTS_PRELOADED if frame in frames):
+        for frame in loaded(CODE_COUNTS_PRELOADED):
             for sample in (np.zeros((4, 2, 2), frame), np.zeros((4, 2, 2), frame)[::2]):  # whole frame, every k-th block
                 code_counts_of(sample, 2, 2, np.zeros((4, 1), np.int64))
             _code_counts_ready[frame] = code_counts_of
@@ -107,7 +111,7 @@ def _load(frames: tuple[str, ...] = FRAME_DTYPES) -> None:
             if _pair_products_agree(pair_products_of, frame):
                 _pair_products_ready[frame] = pair_products_of
         pair_products_of.disable_compile()
-        for frame in (frame for frame in TILE_SUMS_PRELOADED if frame in frames):
+        for frame in loaded(TILE_SUMS_PRELOADED):
             tile_sums_of(np.zeros((2, 2), frame), 0, 2, 0, 2, np.zeros(1, np.intp), np.zeros(2))
             _tile_sums_ready[frame] = tile_sums_of
         code_counts_of.disable_compile()  # another layout takes the numpy path: never compile on a caller's thread
@@ -122,7 +126,7 @@ def _load(frames: tuple[str, ...] = FRAME_DTYPES) -> None:
             bin_sums_of_three(np.zeros(1, index), 1, *(np.zeros(1, np.int64) if i == 0 else np.zeros(1)
                                                        for i in range(7)))
             _bin_sums_ready[np.dtype(index).name] = bin_sums_of_three
-        for frame in (frame for frame in BLOCK_MEANS_PRELOADED if frame in frames):
+        for frame in loaded(BLOCK_MEANS_PRELOADED):
             block_means_of(np.zeros((2, 2), frame), 2, np.zeros((1, 1), np.float32))
             _block_means_ready[frame] = block_means_of
         lines = np.zeros((1, 2, 1), np.int64)
