@@ -96,8 +96,8 @@ class FlashrawLayout:
     black_dn: tuple[tuple[float, ...], ...]
     white_dn: float
     pattern: str | None
-    size: tuple[int, int] = (0, 0)
-    format_class: FormatClass | None = None
+    size: tuple[int, int]
+    format_class: FormatClass
 
 
 class FormatClass(NamedTuple):
