@@ -4,18 +4,23 @@ refused from the first file's header, before anything is decoded, in one line wi
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import click
 import pytest
 from bursts import write_burst
 from click.testing import CliRunner
+from shared import SHARED_DATA
 
 import ptc.characterize.memory as memory
+from ptc.characterize.burst import Parameters
 from ptc.cli import main
 from ptc.cli.options import Size
-from ptc.ingest import read_info
+from ptc.core.frame import FrameSize
+from ptc.ingest import Overrides, read_frame, read_info, read_size
 
 MIB = 2 ** 20
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _run(*args):
@@ -40,8 +45,8 @@ def test_a_bare_number_takes_the_default_unit():
 
 def test_the_estimate_counts_every_part_of_the_run(tmp_path):
     info = read_info(write_burst(tmp_path, n=1)[0])
-    static = memory.burst_run_memory(info, threads=2, align=False)
-    full = memory.burst_run_memory(info, threads=2, align=True, report=True, n_sets=2)
+    static = memory.burst_run_memory(FrameSize.of(info), threads=2, align=False)
+    full = memory.burst_run_memory(FrameSize.of(info), threads=2, align=True, report=True, n_sets=2)
     pixels = info.width * info.height
     assert static.parts["statistics"] == memory.STATISTICS_BYTES_PER_PIXEL * pixels
     assert static.parts["second (aligned) pass"] == 0 and full.parts["second (aligned) pass"] > 0
@@ -110,3 +115,27 @@ def test_sweep_over_max_memory_is_refused_with_each_isos_figures(tmp_path):
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].count("needs about") == 2 and "(--max-memory 0.0977 MiB)" in lines[0]
     assert _run("sweep", tmp_path / "s", "--max-memory", "2G", "-q").exit_code == 0
+
+
+HEADER_FILES = [ROOT / "fixtures" / "demo" / "frame_0000.dng", ROOT / "fixtures" / "phone-high-iso" / "frame_0000.dng",
+                SHARED_DATA / "single-raws" / "tinydng_colorchart.dng", SHARED_DATA / "single-raws" / "imagemeta_CRW.CRW",
+                SHARED_DATA / "zwo-asi120mcs-fits" / "Bias_ASIImg_frame0001.fit"]
+
+
+@pytest.mark.shared_data
+@pytest.mark.parametrize("path", HEADER_FILES, ids=lambda p: p.name)
+def test_the_header_size_is_the_decoded_frames(path):
+    """The memory check's size, read from the header alone, is what the decode gives (margins excluded)."""
+    frame = read_frame(path)
+    assert read_size(path) == FrameSize.of(frame.info) == FrameSize(frame.pixels.shape[1], frame.pixels.shape[0],
+                                                                     frame.pixels.dtype.itemsize)
+
+
+def test_the_run_memory_check_decodes_nothing(tmp_path, monkeypatch):
+    """The check reads the first raw's header only: LibRaw's unpack (a whole decode) is not called for it."""
+    import ptc.characterize.burst as pipeline
+    import ptc.ingest.raw as raw
+
+    monkeypatch.setattr(raw, "opened", lambda *a, **k: pytest.fail("the memory check unpacked the raw"))
+    pipeline.check_burst_memory([str(HEADER_FILES[0])], Overrides(), Parameters(), isolate=False, report=False,
+                                n_sets=0)

@@ -53,10 +53,10 @@ from ptc.estimate.flicker import BurstRowBands, RowFlickerParameters, burst_row_
 from ptc.estimate.misfit import range_spread, widen_for_misfit, withhold_dependents
 from ptc.estimate.precision import PrecisionParameters, frames_needed, more_frames, read_frames
 from ptc.estimate.rowcol import band_finding
-from ptc.ingest import Frame, Overrides, read_info
+from ptc.ingest import Frame, Overrides, read_info, read_size
 from ptc.ingest.burst import pool_capacity, read_burst
 from ptc.ingest.emva import is_emva_descriptor, read_descriptor
-from ptc.ingest.isolate import read_infos
+from ptc.ingest.isolate import read_each, read_infos
 
 
 @dataclass(frozen=True)
@@ -176,13 +176,13 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
 
 def check_burst_memory(paths: list[str], overrides: Overrides, params: Parameters, isolate: bool, report: bool,
                        n_sets: int) -> None:
-    """Refuse, from the first file's header, a burst run that would not fit in memory
+    """Refuse, from the first file's header (nothing decoded), a burst run that would not fit in memory
     (:mod:`ptc.characterize.memory`); a file whose header cannot be read is left to the reader to name."""
     try:
-        info = read_infos(paths[:1], overrides, isolate)[0]
+        size = read_each(paths[:1], read_size, overrides, isolate)[0]
     except InputError:
         return
-    check_run_memory(paths[0], info, burst_run_memory(info, params.threads, params.align_mode != "off", report,
+    check_run_memory(paths[0], size, burst_run_memory(size, params.threads, params.align_mode != "off", report,
                                                       n_sets), params.max_memory_bytes)
 
 

@@ -53,7 +53,7 @@ from ptc.characterize.sweep import SCHEMA as SWEEP_SCHEMA
 from ptc.characterize.sweep import characterize_sweep, group_by_iso
 from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError, PtcError
-from ptc.core.frame import Frame
+from ptc.core.frame import Frame, FrameSize
 from ptc.core.results import json_safe
 from ptc.core.version import __version__
 from ptc.ingest import Overrides, read_frame, read_info
@@ -284,7 +284,8 @@ def plan_unit(unit: Unit, overrides: Overrides = Overrides(), params: Parameters
             paths = tuple(info.path for info in groups[0].infos)
             check_burst_files(list(paths))
             first = groups[0].infos[0]
-            check_run_memory(first.path, first, burst_run_memory(first, params.threads, params.align_mode != "off"),
+            size = FrameSize.of(first)
+            check_run_memory(first.path, size, burst_run_memory(size, params.threads, params.align_mode != "off"),
                              params.max_memory_bytes)
             jobs.append(Job("burst", paths))
         return Plan(tuple(jobs), tuple(ignored))

@@ -24,7 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ptc.core.errors import InputError
-from ptc.core.frame import FrameInfo
+from ptc.core.frame import FrameSize
 from ptc.ingest.burst import pool_capacity
 from ptc.ingest.limits import DECODE_COPIES, MIB, memory_available
 
@@ -50,20 +50,15 @@ class RunMemory:
         return ", ".join(f"{name} {size / MIB:.3g} MiB" for name, size in self.parts.items() if size)
 
 
-def sample_bytes(info: FrameInfo) -> int:
-    """Bytes per decoded sample: 8 for float data (no finite white level), else 2."""
-    return 8 if info.white_level_dn == float("inf") else 2
-
-
-def burst_run_memory(info: FrameInfo, threads: int, align: bool, report: bool = False, n_sets: int = 0) -> RunMemory:
-    """The memory a burst run needs for frames like ``info`` (its width × height), by part.
+def burst_run_memory(size: FrameSize, threads: int, align: bool, report: bool = False, n_sets: int = 0) -> RunMemory:
+    """The memory a burst run needs for frames of ``size``, by part.
 
     ``threads`` frames decoded at once, ``align``: ``--align auto`` (the shift measurement and, in case
     the burst moved, the second pass), ``report``: the report's maps, ``n_sets``: dark/flat/bias sets given.
     """
-    pixels = int(info.width) * int(info.height)
+    pixels = size.pixels
     return RunMemory({
-        "frames in flight": (pool_capacity(threads) + DECODE_COPIES) * pixels * sample_bytes(info),
+        "frames in flight": (pool_capacity(threads) + DECODE_COPIES) * pixels * size.sample_bytes,
         "statistics": STATISTICS_BYTES_PER_PIXEL * pixels,
         "shift measurement": ALIGNMENT_BYTES_PER_PIXEL * pixels if align else 0,
         "second (aligned) pass": SECOND_PASS_BYTES_PER_PIXEL * pixels if align else 0,
@@ -81,10 +76,10 @@ def memory_limit(max_memory_bytes: int | None) -> tuple[int | None, str]:
     return available, source
 
 
-def check_run_memory(path: str, info: FrameInfo, needed: RunMemory, max_memory_bytes: int | None) -> None:
+def check_run_memory(path: str, size: FrameSize, needed: RunMemory, max_memory_bytes: int | None) -> None:
     """Raise InputError (one line: needed, allowed, the limit's source, the parts) when the run would not fit."""
     allowed, source = memory_limit(max_memory_bytes)
     if allowed is not None and needed.total_bytes > allowed:
-        raise InputError(path, f"the run needs about {needed.total_bytes / MIB:.3g} MiB for {info.width}×{info.height} "
+        raise InputError(path, f"the run needs about {needed.total_bytes / MIB:.3g} MiB for {size.width}×{size.height} "
                                f"px frames ({needed.text()}), more than the {allowed / MIB:.3g} MiB it may use "
                                f"({source})")

@@ -85,6 +85,24 @@ class FrameInfo:
         return replace(self, **changes)
 
 
+@dataclass(frozen=True)
+class FrameSize:
+    """What a frame occupies once decoded: visible ``width`` × ``height`` pixels of ``sample_bytes`` each."""
+
+    width: int
+    height: int
+    sample_bytes: int
+
+    @classmethod
+    def of(cls, info: FrameInfo) -> FrameSize:
+        """The size of frames like ``info``: 8 bytes a sample for float data (no finite white level), else 2."""
+        return cls(int(info.width), int(info.height), 8 if info.white_level_dn == float("inf") else 2)
+
+    @property
+    def pixels(self) -> int:
+        return self.width * self.height
+
+
 @dataclass
 class Frame:
     """One decoded frame: the visible pixels in their native dtype (uint16/uint8 or float32/64)."""

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ptc.core.errors import InputError
-from ptc.core.frame import Frame, FrameInfo, bayer_layout, mono_layout
+from ptc.core.frame import Frame, FrameInfo, FrameSize, bayer_layout, mono_layout
 from ptc.ingest.limits import DEFAULT_MAX_FRAME_PIXELS
 from ptc.ingest.metadata import apply_overrides, check_levels
 
@@ -140,6 +140,19 @@ def read_info(path, overrides: Overrides = Overrides()) -> FrameInfo:
     return check_levels(apply_overrides(info, overrides))
 
 
+def read_size(path, overrides: Overrides = Overrides()) -> FrameSize:
+    """Return what a file's frame occupies once decoded, from its header alone: a camera raw's from
+    LibRaw's header read (its FrameInfo needs the unpack, a full decode), any other file's from
+    :func:`read_info`. Raises InputError as :func:`read_info` does before decoding."""
+    from ptc.ingest import raw
+
+    path = str(path)
+    reader = _reader(path)
+    if reader is raw:
+        return raw.header_size(path, overrides.max_frame_pixels)
+    return FrameSize.of(read_info(path, overrides))
+
+
 def read_frame(path, overrides: Overrides = Overrides()) -> Frame:
     """Return a file's pixels and FrameInfo, with ``overrides`` applied to the info.
 
@@ -156,5 +169,5 @@ def read_frame(path, overrides: Overrides = Overrides()) -> Frame:
     return Frame(info=info, pixels=pixels)
 
 
-__all__ = ["DEFAULT_MAX_FRAME_PIXELS", "Frame", "FrameInfo", "Overrides", "bayer_layout", "is_frame_candidate",
-           "mono_layout", "read_info", "read_frame"]
+__all__ = ["DEFAULT_MAX_FRAME_PIXELS", "Frame", "FrameInfo", "FrameSize", "Overrides", "bayer_layout",
+           "is_frame_candidate", "mono_layout", "read_info", "read_frame", "read_size"]

@@ -12,9 +12,12 @@ import multiprocessing
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from typing import TypeVar
 
 from ptc.core.errors import InputError
-from ptc.ingest import Frame, FrameInfo, Overrides, read_frame, read_info
+from ptc.ingest import Frame, FrameInfo, FrameSize, Overrides, read_frame, read_info
+
+T = TypeVar("T")
 
 
 class IsolatedReader:
@@ -22,7 +25,7 @@ class IsolatedReader:
     overrides)`` in a child process."""
 
     def __init__(self, overrides: Overrides = Overrides(),
-                 read: Callable[[str, Overrides], Frame | FrameInfo] = read_frame):
+                 read: Callable[[str, Overrides], Frame | FrameInfo | FrameSize] = read_frame):
         self.overrides, self.read = overrides, read
         self._pool: ProcessPoolExecutor | None = None
 
@@ -53,9 +56,16 @@ class IsolatedReader:
 def read_infos(paths: list[str], overrides: Overrides = Overrides(), isolate: bool = False) -> list[FrameInfo]:
     """The FrameInfo of every file; with ``isolate`` each is read in a child process (metadata is
     decoded by the same C libraries as pixels, so ``--isolate`` must cover it too)."""
+    return read_each(paths, read_info, overrides, isolate)
+
+
+def read_each(paths: list[str], read: Callable[[str, Overrides], T], overrides: Overrides = Overrides(),
+              isolate: bool = False) -> list[T]:
+    """``read(path, overrides)`` of every file (e.g. :func:`ptc.ingest.read_size`), each in a child
+    process with ``isolate``."""
     if not isolate:
-        return [read_info(p, overrides) for p in paths]
-    reader = IsolatedReader(overrides, read_info)
+        return [read(p, overrides) for p in paths]
+    reader = IsolatedReader(overrides, read)
     try:
         return [reader(p) for p in paths]
     finally:

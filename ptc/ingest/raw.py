@@ -18,7 +18,7 @@ import numpy as np
 import rawpy
 
 from ptc.core.errors import InputError
-from ptc.core.frame import FrameInfo
+from ptc.core.frame import FrameInfo, FrameSize
 from ptc.ingest.dng_tags import CFA_PHOTOMETRIC, PHOTOMETRIC, RAW_BYTES_PER_PIXEL, checked_dng_tags
 from ptc.ingest.limits import DEFAULT_MAX_FRAME_PIXELS, check_frame_size
 from ptc.ingest.metadata import exif_settings, known_positive, one_line
@@ -40,21 +40,41 @@ def libraw_reason(err: Exception) -> str:
     return one_line(f"{LIBRAW_REASONS.get(type(err), 'LibRaw cannot decode it')} (LibRaw: {text})")
 
 
+#: The dtype of the decoded pixels (LibRaw's ``raw_image_visible``).
+PIXEL_DTYPE = np.uint16
+
+
 @contextmanager
 def opened(path: str, max_pixels: int = DEFAULT_MAX_FRAME_PIXELS):
     """Yield an open, unpacked RawPy for ``path``; absurd DNG tags and LibRaw failures become InputError,
     and so does a frame above ``max_pixels`` or the memory at hand (checked before LibRaw unpacks it)."""
     tags = checked_dng_tags(path, max_pixels)
+    with libraw_errors(path), rawpy.imread(path) as raw:
+        check_frame_size(path, raw.sizes.raw_width, raw.sizes.raw_height, RAW_BYTES_PER_PIXEL, max_pixels)
+        raw.unpack()
+        if raw.raw_type != rawpy.RawType.Flat:
+            raise InputError(path, "LibRaw decodes it as full-colour data (Foveon, sRAW or linear DNG), "
+                                   "not a CFA mosaic")
+        if tags is not None and tags.get(PHOTOMETRIC, [0])[0] == CFA_PHOTOMETRIC and raw.raw_pattern is None:
+            raise InputError(path, "DNG says CFA mosaic but LibRaw finds no usable colour pattern in it")
+        yield raw
+
+
+def header_size(path: str, max_pixels: int = DEFAULT_MAX_FRAME_PIXELS) -> FrameSize:
+    """The visible frame size as LibRaw reads it from the header, nothing unpacked: milliseconds, where
+    :func:`opened` (the unpack that settles the levels) decodes the whole frame. Refuses what
+    :func:`opened` refuses before unpacking."""
+    checked_dng_tags(path, max_pixels)
+    with libraw_errors(path), rawpy.imread(path) as raw:
+        check_frame_size(path, raw.sizes.raw_width, raw.sizes.raw_height, RAW_BYTES_PER_PIXEL, max_pixels)
+        return FrameSize(int(raw.sizes.width), int(raw.sizes.height), np.dtype(PIXEL_DTYPE).itemsize)
+
+
+@contextmanager
+def libraw_errors(path: str):
+    """Turn LibRaw's failures inside the block into InputError naming ``path``."""
     try:
-        with rawpy.imread(path) as raw:
-            check_frame_size(path, raw.sizes.raw_width, raw.sizes.raw_height, RAW_BYTES_PER_PIXEL, max_pixels)
-            raw.unpack()
-            if raw.raw_type != rawpy.RawType.Flat:
-                raise InputError(path, "LibRaw decodes it as full-colour data (Foveon, sRAW or linear DNG), "
-                                       "not a CFA mosaic")
-            if tags is not None and tags.get(PHOTOMETRIC, [0])[0] == CFA_PHOTOMETRIC and raw.raw_pattern is None:
-                raise InputError(path, "DNG says CFA mosaic but LibRaw finds no usable colour pattern in it")
-            yield raw
+        yield
     except rawpy.LibRawError as err:
         raise InputError(path, libraw_reason(err)) from None
     except NotImplementedError as err:  # rawpy: a CFA layout it has no pattern for
@@ -121,4 +141,4 @@ def describe(raw: rawpy.RawPy, path: str) -> FrameInfo:
 
 def pixels(raw: rawpy.RawPy, info: FrameInfo) -> np.ndarray:
     """Return a copy of the visible raw pixels (uint16, no margins), usable after ``raw`` is closed."""
-    return np.array(raw.raw_image_visible, dtype=np.uint16, copy=True)
+    return np.array(raw.raw_image_visible, dtype=PIXEL_DTYPE, copy=True)
