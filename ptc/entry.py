@@ -2,15 +2,27 @@
 
 (Importing the CLI and then a subcommand loads numpy, scipy, astropy and LibRaw — matplotlib for the
 report commands: up to a second in which an interrupt would otherwise end in a traceback.)
+
+The process ends without the interpreter's teardown (:func:`skip_teardown`): once the command has
+returned, its threads are joined and the atexit handlers have run, nothing is left to do but collect
+every module and shut numba's LLVM down — 0.12 s of a run on the demo burst, more on large frames.
 """
 
 from __future__ import annotations
 
+import atexit
+import os
+import sys
+
 from ptc.interrupt import exit_interrupted
+
+#: The status the command exited with (set once ``main`` has raised SystemExit).
+_exit_status: list[int] = []
 
 
 def run() -> None:
     """Start ``ptc`` (with the allocator kept from returning freed memory, :mod:`ptc.core.memory`)."""
+    atexit.register(skip_teardown)  # registered first, so it runs after every other handler
     try:
         from ptc.core.memory import keep_freed_memory
 
@@ -18,4 +30,28 @@ def run() -> None:
         from ptc.cli import main
     except KeyboardInterrupt:
         exit_interrupted()
-    main()
+    try:
+        main()
+    except SystemExit as done:
+        _exit_status.append(exit_status(done.code))
+        raise
+
+
+def exit_status(code: object) -> int:
+    """The process status ``sys.exit(code)`` gives: 0 for None, the number, else 1 (a message)."""
+    if code is None:
+        return 0
+    return code if isinstance(code, int) else 1
+
+
+def skip_teardown() -> None:
+    """The last atexit handler: flush the streams and end the process with the command's status, skipping
+    the interpreter's teardown (module docstring). Without a status (an uncaught error) the normal exit goes on."""
+    if not _exit_status:
+        return
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more can reach it
+            pass
+    os._exit(_exit_status[0])

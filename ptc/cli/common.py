@@ -86,7 +86,8 @@ def native_stderr_silenced(enabled: bool = True):
 
 
 def handle_errors(command):
-    """Wrap a command body: PtcError → one line + exit 2; Ctrl-C → exit 130; bugs → exit 1.
+    """Wrap a command body: PtcError → one line + exit 2; click's usage errors → click's message + exit 2;
+    Ctrl-C → exit 130; bugs → exit 1.
 
     With ``--debug`` on the root group the traceback is shown instead (and LibRaw's own messages).
     """
@@ -104,6 +105,8 @@ def handle_errors(command):
             if debug:
                 raise
             fail(str(err), EXIT_BAD_INPUT)
+        except (click.ClickException, click.exceptions.Exit, click.Abort):  # click's own: usage errors exit 2
+            raise
         except KeyboardInterrupt as err:  # Ctrl-C (130), SIGTERM/SIGHUP (128 + N)
             fail(describe_interrupt(err), interrupt_exit_code(err))
         except MemoryError:
