@@ -23,6 +23,9 @@ Conventions: a shift ``(dy, dx)`` is the displacement of the scene in a frame re
 frame, in full-resolution pixels: scene content at ``(y, x)`` in the first frame lies at
 ``(y + dy, x + dx)`` in this one. Arrays are full-resolution mosaics (``Frame.pixels`` layout); signals
 are black-subtracted DN, variances DN².
+
+scipy.fft, scipy.ndimage and scikit-image's registration are imported where they are used (0.1 s of
+start-up together, which a static burst measured by the gradient method never needs).
 """
 
 from __future__ import annotations
@@ -36,9 +39,6 @@ from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
-from scipy import fft as sp_fft
-from scipy import ndimage
-from skimage.registration import phase_cross_correlation
 from threadpoolctl import threadpool_limits
 
 from ptc.accumulate.kernels import compiled_block_means, compiled_resample
@@ -245,6 +245,8 @@ def filled(plane: np.ndarray) -> np.ndarray:
         return np.zeros_like(plane)
     valid = (~missing).astype(np.float32)
     values = np.where(missing, 0.0, plane).astype(np.float32)
+    from scipy import ndimage
+
     with np.errstate(invalid="ignore", divide="ignore"):
         local = ndimage.uniform_filter(values, 3, mode="nearest") / ndimage.uniform_filter(valid, 3, mode="nearest")
     plane[missing] = np.where(np.isfinite(local), local, np.nanmean(plane))[missing]
@@ -283,12 +285,16 @@ def tapered(plane: np.ndarray) -> np.ndarray:
 def plane_spectrum(plane: np.ndarray) -> np.ndarray:
     """FFT of a :func:`tapered` detection plane (the full complex spectrum scikit-image's
     refinement works on)."""
-    return sp_fft.fft2(tapered(plane), workers=1)
+    from scipy import fft
+
+    return fft.fft2(tapered(plane), workers=1)
 
 
 def coarse_spectrum(plane: np.ndarray) -> np.ndarray:
     """Real-input FFT (half spectrum: half the work) of a :func:`tapered` coarse plane."""
-    return sp_fft.rfft2(tapered(plane), workers=1)
+    from scipy import fft
+
+    return fft.rfft2(tapered(plane), workers=1)
 
 
 def correlate(reference: np.ndarray, moving: np.ndarray, upsample_factor: int) -> tuple[np.ndarray, float]:
@@ -296,6 +302,8 @@ def correlate(reference: np.ndarray, moving: np.ndarray, upsample_factor: int) -
 
     Either argument may be a precomputed :func:`plane_spectrum` (complex) or a real plane.
     """
+    from skimage.registration import phase_cross_correlation
+
     spectra = [p if np.iscomplexobj(p) else plane_spectrum(p) for p in (reference, moving)]
     # Cross-correlation, not phase normalization: whitening lifts the noisy, aliased high frequencies.
     shift, error, _ = phase_cross_correlation(*spectra, space="fourier", upsample_factor=upsample_factor,
@@ -309,8 +317,10 @@ def correlation_peak(reference_spectrum: np.ndarray, moving_spectrum: np.ndarray
     """Whole-pixel displacement (dy, dx) of the moving plane's content: the cross-correlation maximum.
 
     The spectra are :func:`coarse_spectrum` half spectra of planes of ``shape``."""
+    from scipy import fft
+
     product = moving_spectrum * reference_spectrum.conj()
-    correlation = np.abs(sp_fft.irfft2(product, s=shape, workers=1))
+    correlation = np.abs(fft.irfft2(product, s=shape, workers=1))
     peak = np.array(np.unravel_index(np.argmax(correlation), correlation.shape), dtype=np.float64)
     size = np.array(correlation.shape)
     return np.where(peak > size // 2, peak - size, peak)
@@ -1157,5 +1167,7 @@ def motion_mask(signal_dn: np.ndarray, variance_dn2: np.ndarray, n_frames: int, 
         flagged = variance_dn2 > expected * ratio
     if dilation_px <= 0:
         return flagged
+    from scipy import ndimage
+
     y, x = np.ogrid[-dilation_px:dilation_px + 1, -dilation_px:dilation_px + 1]
     return ndimage.binary_dilation(flagged, structure=(y * y + x * x) <= dilation_px * dilation_px)

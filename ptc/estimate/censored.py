@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import optimize, special
+from scipy import special
 
 
 def censored_moments(mu: float, sigma: float, clip_dn: float = 0.0, step_dn: float = 1.0) -> tuple[float, float]:
@@ -32,6 +32,8 @@ def latent_normal(mean_dn: float, variance_dn2: float, clip_dn: float = 0.0,
     def residual(theta):
         m, v = censored_moments(theta[0], math.exp(theta[1]), clip_dn, step_dn)
         return [(m - mean_dn) / math.sqrt(variance_dn2), (v - variance_dn2) / variance_dn2]
+
+    from scipy import optimize  # 0.2–0.3 s of start-up, needed only where black is clipped
 
     start = [mean_dn, 0.5 * math.log(max(variance_dn2, 1e-12))]
     solution = optimize.least_squares(residual, start, xtol=1e-12, ftol=1e-12)
