@@ -20,7 +20,10 @@ imports excluded; the CLI row is end to end):
 * ``ptc_fit_N``    — ``ptc.characterize.burst.characterize_files`` (what ``ptc fit`` runs), default
   parameters, at N = 16 (and 8 on lj92: memory must be flat in N).
 * ``ptc_fit_16_align_off`` — the same with ``align_mode="off"``.
-* ``ptc_cli_16``   — (``--only``) ``ptc fit FILES --json -q`` end to end (startup, imports, JSON included).
+* ``ptc_cli_16``   — ``ptc fit FILES --json -q`` end to end as a process (start-up, imports, JSON included),
+  held against the same decode as a whole process:
+* ``flashraw_2t_process`` / ``decode_seq_process`` — the least program that decodes the burst
+  (``python -c``: import flashraw, 2 threads; or import rawpy, sequential): process wall time.
 * ``accumulate``   — ``ExactMoments.add`` alone, frames two at a time as the burst adds them: ms per frame.
 
 Every process first reads all its files once, untimed, so the timed pass reads from the page cache.
@@ -62,6 +65,9 @@ FRAME_BYTES = WIDTH * HEIGHT * 2
 BURSTS = {"lj92": "lj92", "plain": None}
 #: Burst → (the floor ptc fit is held against, the target ratio): issue 16's targets.
 TARGETS = {"lj92": ("fastest_2t", 1.5), "plain": ("decode_seq", 1.3)}
+#: Burst → the floor of the CLI row: the same decode as a whole process (start-up and imports included, as
+#: the CLI's are), so that ``ptc fit`` as users run it is held against the same target.
+PROCESS_FLOORS = {"lj92": "flashraw_2t_process", "plain": "decode_seq_process"}
 #: The figures before this work (issue 16, 16 × 24 MP smooth scene, one run each, quiet machine).
 PREVIOUS = {"lj92": "ptc fit 22.3 s = 18× flashraw 2-thread decode (1.24 s), 4.4× LibRaw 2-thread (5.05 s); "
                     "--align off 7.5 s; the last run (2026-12-18 09:50 UTC, load 7–9): 5.42× flashraw 2-thread, "
@@ -508,11 +514,37 @@ MEASUREMENTS = [
     ("ptc_fit_8", "ptc fit (characterize_files), N = 8", "ptc_fit", 8, ("lj92",)),
     ("ptc_fit_16", "ptc fit (characterize_files), N = 16", "ptc_fit", 16, ("lj92", "plain")),
     ("ptc_fit_16_align_off", "ptc fit --align off, N = 16", "ptc_fit_align_off", 16, ("lj92", "plain")),
-    # with --only (they cost minutes on the shared machine): the CLI end to end, the naive numpy stack
-    ("ptc_cli_16", "`ptc fit --json -q` CLI end to end, N = 16", "ptc_cli", 16, ()),
+    # whole processes: the CLI end to end, and the floors it is held against
+    ("ptc_cli_16", "`ptc fit --json -q` CLI end to end, N = 16", "ptc_cli", 16, ("lj92", "plain")),
+    ("flashraw_2t_process", "flashraw decode, 2 threads, whole process", "flashraw_2t_process", 16, ("lj92", "plain")),
+    ("decode_seq_process", "LibRaw decode, sequential, whole process", "decode_seq_process", 16, ("plain",)),
+    # with --only (it costs minutes on the shared machine): the naive numpy stack
     ("naive_numpy", "naive np.stack + var(axis=0, ddof=1)", "naive_numpy", 16, ()),
 ]
-FLOORS = ("read_bytes", "decode_seq", "decode_2t", "flashraw_2t", "strip_read")
+FLOORS = ("read_bytes", "decode_seq", "decode_2t", "flashraw_2t", "strip_read", "flashraw_2t_process",
+          "decode_seq_process")
+#: The whole-process floors: the least program that decodes the burst (``python -c``, the decoder's import,
+#: the decodes), run as ``python -c SCRIPT ARGS``; its wall time is the process's.
+PROCESS_SCRIPTS = {
+    "flashraw_2t_process": (
+        "import json, sys\n"
+        "from concurrent.futures import ThreadPoolExecutor\n"
+        "import flashraw\n"
+        "options = json.loads(sys.argv[1])\n"
+        "def decode(path):\n"
+        "    with flashraw.open(path) as raw:\n"
+        "        return int(raw.decode('raw-u16', **options).array[0, 0])\n"
+        "with ThreadPoolExecutor(max_workers=2) as pool:\n"
+        "    print(sum(pool.map(decode, sys.argv[2:])))\n"),
+    "decode_seq_process": (
+        "import sys\n"
+        "import rawpy\n"
+        "total = 0\n"
+        "for path in sys.argv[2:]:\n"
+        "    with rawpy.imread(path) as raw:\n"
+        "        total += int(raw.raw_image_visible[0, 0])\n"
+        "print(total)\n"),
+}
 
 
 def ensure_time_binary() -> None:
@@ -546,6 +578,19 @@ def run_measurement(kind: str, n: int, folder: Path, scratch: Path) -> dict:
     """Run one measurement in a fresh process; returns the child's JSON plus the time -v figures."""
     result = scratch / f"{kind}-{n}.json"
     result.unlink(missing_ok=True)
+    if kind in PROCESS_SCRIPTS:
+        from ptc.ingest.decoders import FLASHRAW_OPTIONS
+
+        files = burst_files(folder, n)
+        warm_page_cache(files)
+        command = [TIME_BINARY, "-v", sys.executable, "-c", PROCESS_SCRIPTS[kind], json.dumps(FLASHRAW_OPTIONS),
+                   *files]
+        proc = subprocess.run(command, capture_output=True, text=True)
+        if proc.returncode:
+            raise RuntimeError(f"{kind} failed:\n{proc.stderr[-3000:]}")
+        measured = parse_time_v(proc.stderr)
+        return {"seconds": measured["process_wall_s"], "cpu_s": measured["user_s"] + measured["system_s"],
+                **measured}
     if kind == "ptc_cli":
         files = burst_files(folder, n)
         warm_page_cache(files)
@@ -557,7 +602,7 @@ def run_measurement(kind: str, n: int, folder: Path, scratch: Path) -> dict:
         if proc.returncode:
             raise RuntimeError(f"ptc fit failed:\n{proc.stderr[-3000:]}")
         measured = parse_time_v(proc.stderr)
-        return {"seconds": measured["process_wall_s"], **measured,
+        return {"seconds": measured["process_wall_s"], "cpu_s": measured["user_s"] + measured["system_s"], **measured,
                 **accuracy(json.loads(fit_json.read_text(encoding="utf-8")))}
     command = [TIME_BINARY, "-v", sys.executable, str(Path(__file__).resolve()), "--child", kind,
                "--folder", str(folder), "--n", str(n), "--result", str(result)]
@@ -750,9 +795,9 @@ def accuracy_table(acc: list[dict], truth: dict) -> str:
 
 def ratio_lines(summary: dict, burst: str) -> str:
     """The verdict lines of one burst: ptc fit against its target floor, the align cost, memory in N."""
-    floor, target = TARGETS[burst]
     lines = []
     for key in ("ptc_fit_16", "ptc_fit_16_align_off", "ptc_cli_16"):
+        floor, target = (PROCESS_FLOORS[burst] if key == "ptc_cli_16" else TARGETS[burst][0]), TARGETS[burst][1]
         if key in summary and floor in summary:
             r = ratio(summary, key, floor)
             verdict = "met" if r <= target else "NOT met"
