@@ -304,10 +304,10 @@ def test_a_frame_beyond_the_memory_the_process_may_use_is_refused_with_the_figur
 
 
 def test_out_of_memory_anywhere_is_one_line_exit_2(tmp_path, monkeypatch):
-    import ptc.cli.fit as fit_cli
+    import ptc.characterize.burst as pipeline
 
     burst = _burst(tmp_path)
-    monkeypatch.setattr(fit_cli, "characterize_with_sets", lambda *a, **k: (_ for _ in ()).throw(MemoryError()))
+    monkeypatch.setattr(pipeline, "characterize_with_sets", lambda *a, **k: (_ for _ in ()).throw(MemoryError()))
     line = _one_error_line(_run("fit", *burst, "-q"))
     assert "out of memory" in line
 

@@ -441,17 +441,17 @@ def test_override_values_must_be_finite_and_in_range(tmp_path, option, value):
 # --- 14. Python warnings never reach stderr ------------------------------------------------------
 
 def test_python_warnings_do_not_reach_stderr(tmp_path, monkeypatch):
-    import ptc.cli.fit as fit_cli
+    import ptc.report.text as report_text
 
     burst = _burst(tmp_path)
-    real = fit_cli.full_report
+    real = report_text.full_report
 
     def warning_report(result):
         warnings.warn("invalid value encountered in matmul", RuntimeWarning, stacklevel=1)
         warnings.warn("a UserWarning from a library", UserWarning, stacklevel=1)
         return real(result)
 
-    monkeypatch.setattr(fit_cli, "full_report", warning_report)
+    monkeypatch.setattr(report_text, "full_report", warning_report)
     run = _run("fit", *burst, "-q")
     assert run.exit_code == 0
     assert "Warning" not in run.stderr and run.stderr == ""

@@ -13,7 +13,6 @@ from click.testing import CliRunner
 from shared import SHARED_DATA
 
 import ptc.characterize.memory as memory
-from ptc.characterize.burst import Parameters
 from ptc.cli import main
 from ptc.cli.options import Size
 from ptc.core.frame import FrameSize
@@ -133,9 +132,7 @@ def test_the_header_size_is_the_decoded_frames(path):
 
 def test_the_run_memory_check_decodes_nothing(tmp_path, monkeypatch):
     """The check reads the first raw's header only: LibRaw's unpack (a whole decode) is not called for it."""
-    import ptc.characterize.burst as pipeline
     import ptc.ingest.raw as raw
 
     monkeypatch.setattr(raw, "opened", lambda *a, **k: pytest.fail("the memory check unpacked the raw"))
-    pipeline.check_burst_memory([str(HEADER_FILES[0])], Overrides(), Parameters(), isolate=False, report=False,
-                                n_sets=0)
+    memory.check_burst_memory([str(HEADER_FILES[0])], Overrides(), threads=2, align=True, max_memory_bytes=None)

@@ -29,7 +29,7 @@ from ptc.characterize.assumed import exposure_assumptions
 from ptc.characterize.calsets import CalibrationSets, CalsetParameters, characterize_sets, merge_into
 from ptc.characterize.fileseries import ExposureSeries, characterize_file_series, is_exposure_series, refuse_mixed
 from ptc.characterize.handheld import Alignment, CorrectedMoments, assess
-from ptc.characterize.memory import burst_run_memory, check_run_memory
+from ptc.characterize.memory import check_burst_memory
 from ptc.characterize.series import SeriesParameters, characterize_series
 from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError
@@ -53,10 +53,10 @@ from ptc.estimate.flicker import BurstRowBands, RowFlickerParameters, burst_row_
 from ptc.estimate.misfit import range_spread, widen_for_misfit, withhold_dependents
 from ptc.estimate.precision import PrecisionParameters, frames_needed, more_frames, read_frames
 from ptc.estimate.rowcol import band_finding
-from ptc.ingest import Frame, Overrides, read_info, read_size
+from ptc.ingest import Frame, Overrides, read_info
 from ptc.ingest.burst import pool_capacity, read_burst
 from ptc.ingest.emva import is_emva_descriptor, read_descriptor
-from ptc.ingest.isolate import read_each, read_infos
+from ptc.ingest.isolate import read_infos
 
 
 @dataclass(frozen=True)
@@ -107,6 +107,11 @@ class CalibrationInputs:
     def __bool__(self) -> bool:
         return bool(self.darks or self.flats or self.bias)
 
+    @property
+    def count(self) -> int:
+        """How many of the three sets were given."""
+        return sum(bool(s) for s in (self.darks, self.flats, self.bias))
+
 
 def characterize(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
                  on_frame: Callable[[Frame], None] | None = None, series: SeriesParameters | None = None,
@@ -151,8 +156,8 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
         from ptc.characterize.twolevel import characterize_without_burst
 
         return characterize_without_burst(sets.darks, sets.flats, sets.bias, overrides, sets.params)
-    check_burst_memory(paths, overrides, params, isolate, report=on_burst is not None,
-                       n_sets=sum(bool(s) for s in (sets.darks, sets.flats, sets.bias)))
+    check_burst_memory(paths, overrides, params.threads, params.align_mode != "off", params.max_memory_bytes,
+                       isolate, report=on_burst is not None, n_sets=sets.count)
     try:
         return with_sets(characterize_files(paths, overrides, params, on_frame, skip_bad, isolate, on_burst, on_reread),
                          sets,
@@ -172,18 +177,6 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
                                    "--flat, not both") from None
         return characterize_file_series([i.path for i in found.infos], sets.darks, sets.bias, overrides, series,
                                         params.threads, infos=found.infos), None
-
-
-def check_burst_memory(paths: list[str], overrides: Overrides, params: Parameters, isolate: bool, report: bool,
-                       n_sets: int) -> None:
-    """Refuse, from the first file's header (nothing decoded), a burst run that would not fit in memory
-    (:mod:`ptc.characterize.memory`); a file whose header cannot be read is left to the reader to name."""
-    try:
-        size = read_each(paths[:1], read_size, overrides, isolate)[0]
-    except InputError:
-        return
-    check_run_memory(paths[0], size, burst_run_memory(size, params.threads, params.align_mode != "off", report,
-                                                      n_sets), params.max_memory_bytes)
 
 
 def with_sets(result: FitResult, sets: CalibrationInputs, overrides: Overrides = Overrides()

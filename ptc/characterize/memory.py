@@ -25,7 +25,9 @@ from dataclasses import dataclass, field
 
 from ptc.core.errors import InputError
 from ptc.core.frame import FrameSize
+from ptc.ingest import Overrides, read_size
 from ptc.ingest.burst import pool_capacity
+from ptc.ingest.isolate import read_each
 from ptc.ingest.limits import DECODE_COPIES, MIB, memory_available
 
 #: Measured bytes per frame pixel of each part of a burst run (module docstring).
@@ -83,3 +85,16 @@ def check_run_memory(path: str, size: FrameSize, needed: RunMemory, max_memory_b
         raise InputError(path, f"the run needs about {needed.total_bytes / MIB:.3g} MiB for {size.width}×{size.height} "
                                f"px frames ({needed.text()}), more than the {allowed / MIB:.3g} MiB it may use "
                                f"({source})")
+
+
+def check_burst_memory(paths: list[str], overrides: Overrides, threads: int, align: bool,
+                       max_memory_bytes: int | None, isolate: bool = False, report: bool = False, n_sets: int = 0
+                       ) -> None:
+    """Refuse, from the first file's header (nothing decoded), a burst run that would not fit in memory (the
+    arguments as :func:`burst_run_memory`'s; ``max_memory_bytes``: ``--max-memory``); a file whose header
+    cannot be read is left to the reader to name."""
+    try:
+        size = read_each(paths[:1], read_size, overrides, isolate)[0]
+    except InputError:
+        return
+    check_run_memory(paths[0], size, burst_run_memory(size, threads, align, report, n_sets), max_memory_bytes)

@@ -6,9 +6,7 @@ import sys
 
 import click
 
-from ptc.characterize.burst import CalibrationInputs, Parameters, characterize_with_sets
-from ptc.characterize.calsets import CalsetParameters
-from ptc.characterize.series import SeriesParameters
+from ptc.characterize.memory import check_burst_memory
 from ptc.cli.common import (
     GreedyOption,
     expand_paths,
@@ -23,10 +21,8 @@ from ptc.cli.options import check_outputs, max_memory_option, progress_options, 
 from ptc.core.atomic import write_atomically
 from ptc.core.printable import printable
 from ptc.estimate.bins import BinningParameters
-from ptc.estimate.defects import defects_text
 from ptc.estimate.fit import FitParameters
-from ptc.estimate.pixel_maps import PixelData, PixelSampler, maps_from_burst
-from ptc.report.text import full_report
+from ptc.ingest import prefetch
 
 
 @click.command("fit")
@@ -87,24 +83,39 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
     if not files and not (darks or flats or biases):
         raise click.UsageError("give FILES (a burst, a flat-field series or an EMVA 1288 descriptor) or "
                                "--flat/--dark/--bias sets")
+    target_precision = parse_fraction(precision, "--precision")  # a usage error before anything is read
+    overrides = overrides_from(black_dn, white_dn, pattern, exposure_s, max_frame_pixels)
+    check_outputs(output, report_dir, force, defects_csv)  # before anything is read
+    files = expand_paths(files, "frame file")
+    darks, flats, biases = (expand_paths(darks, "dark frame"), expand_paths(flats, "flat field"),
+                            expand_paths(biases, "bias frame"))
+    inputs = [*files, *darks, *flats, *biases]
+    check_outputs(output, report_dir, force, defects_csv, inputs=inputs)
+    if len(files) > 1 and not isolate:  # the first frames decode while the stages below are imported
+        check_burst_memory(files, overrides, threads, align_mode != "off", max_memory, report=bool(report_dir),
+                           n_sets=sum(bool(s) for s in (darks, flats, biases)))
+        if prefetch.start(files, overrides, threads):
+            click.get_current_context().call_on_close(prefetch.discard)
+    # The pipeline's modules are imported only now, while the prefetch decodes (ptc.ingest.prefetch).
+    from ptc.characterize.burst import CalibrationInputs, Parameters, characterize_with_sets
+    from ptc.characterize.calsets import CalsetParameters
+    from ptc.characterize.series import SeriesParameters
+    from ptc.estimate.defects import defects_text
+    from ptc.estimate.pixel_maps import PixelData, PixelSampler, maps_from_burst
+    from ptc.report.text import full_report
+
     params = Parameters(
         binning=BinningParameters(n_bins=n_bins, min_pixels_per_bin=min_bin_pixels, max_pixels=max_pixels),
         fit=FitParameters(clip_sigma=clip_sigma),
         correct_drift=not no_drift_correction,
         threads=threads,
         align_mode=align_mode,
-        precision=parse_fraction(precision, "--precision"),
+        precision=target_precision,
         max_memory_bytes=max_memory,
     )
-    overrides = overrides_from(black_dn, white_dn, pattern, exposure_s, max_frame_pixels)
-    check_outputs(output, report_dir, force, defects_csv)  # before anything is read
-    files = expand_paths(files, "frame file")
-    sets = CalibrationInputs(expand_paths(darks, "dark frame"), expand_paths(flats, "flat field"),
-                             expand_paths(biases, "bias frame"),
+    sets = CalibrationInputs(darks, flats, biases,
                              CalsetParameters(prnu_highpass_px=prnu_highpass, false_alarm=defect_false_alarm,
                                               threads=threads))
-    inputs = [*files, *sets.darks, *sets.flats, *sets.bias]
-    check_outputs(output, report_dir, force, defects_csv, inputs=inputs)
     series = SeriesParameters(fit=params.fit, fit_range=(fit_range[0] / 100.0, fit_range[1] / 100.0))
     sampler, grabbed = PixelSampler(), {}
 

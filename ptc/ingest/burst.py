@@ -20,7 +20,7 @@ import numpy as np
 from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError
 from ptc.core.frame import FrameInfo
-from ptc.ingest import Frame, Overrides, read_frame
+from ptc.ingest import Frame, Overrides, prefetch, read_frame
 from ptc.ingest.decoders import FastPath, StripPath, fast_reader, layout_pixels, proven, speculation, tested_path
 from ptc.ingest.dng_strips import StripLayout
 from ptc.ingest.duplicates import Fingerprints
@@ -167,13 +167,15 @@ def read_tested(paths: list[str], overrides: Overrides, threads: int, on_error: 
     except InputError:
         yield from read_ahead(paths, overrides, threads, on_error, buffers, (fast, layout))
         return
-    later = tolerant(frames_from(info, layout_pixels(fast, layout, buffers), overrides), on_error)
+    later = tolerant(frames_from(info, prefetched(layout_pixels(fast, layout, buffers), fast, layout), overrides),
+                     on_error)
+    first_pixels = prefetched(layout_pixels(fast, layout, None), fast, layout)  # not a pool buffer: kept
 
     def read(index_path: tuple[int, str]) -> Frame | None:
         index, path = index_path
         if index:
             return later(path)
-        pixels = layout_pixels(fast, layout, None)(path)  # not a pool buffer: consumers keep the first frame
+        pixels = first_pixels(path)
         return None if pixels is None or pixels.shape != (info.height, info.width) else Frame(info, pixels)
 
     frames = in_order(read, list(enumerate(paths)), threads)
@@ -186,6 +188,15 @@ def read_tested(paths: list[str], overrides: Overrides, threads: int, on_error: 
     for frame in frames:
         if frame is not None:
             yield frame
+
+
+def prefetched(read: Callable[[str], np.ndarray | None], fast: FastPath, layout) -> Callable[[str], np.ndarray | None]:
+    """``read``, except that a file's pixels already decoded by a prefetch through the same fast path and
+    layout (:mod:`ptc.ingest.prefetch`) are taken instead of decoded again."""
+    def pixels(path: str) -> np.ndarray | None:
+        taken = prefetch.take(path, fast.name, layout.signature)
+        return taken if taken is not None else read(path)
+    return pixels
 
 
 def in_order(read: Callable[[T], R], items: list[T], threads: int) -> Iterator[R]:

@@ -1,0 +1,83 @@
+"""Decode a burst's first frames while the rest of ptc starts up.
+
+``ptc fit`` knows its files long before it can read them: importing the estimation stages (scipy, the
+pipeline) takes 0.3–0.5 s of GIL-bound work, and loading the compiled kernels more, while a core sits
+idle. :func:`start` hands the first frames to a decoder thread pool at once; the burst reader then takes
+their pixels (:func:`take`) instead of decoding them again.
+
+What is prefetched is exactly what the reader would decode first: only for a burst whose first file is of
+a format the test suite proved the fast path on (:func:`ptc.ingest.decoders.tested_path`), through that
+path with that first file's layout, and only the ``threads + 1`` frames the reader keeps in flight anyway
+(no more memory than the run counts: :mod:`ptc.characterize.memory`). A prefetched decode is used only by
+a reader of the same fast path and layout signature; one that failed is decoded again by the reader, which
+meets and reports the problem as without prefetching. So prefetching changes when frames are decoded,
+never which pixels a frame has.
+"""
+
+from __future__ import annotations
+
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from ptc.ingest import Overrides
+from ptc.ingest.decoders import layout_pixels, tested_path
+
+
+@dataclass
+class Prefetch:
+    """The decodes started for one burst: ``key`` (fast path name, layout signature) → per-path futures."""
+
+    key: tuple[str, object]
+    futures: dict[str, Future]
+
+
+_current: Prefetch | None = None
+_lock = threading.Lock()
+
+
+def start(paths: list[str], overrides: Overrides = Overrides(), threads: int = 2) -> bool:
+    """Start decoding the first ``threads + 1`` of ``paths`` in the background when the burst's first file is
+    of a tested format (module docstring); whether anything was started. Replaces an earlier prefetch."""
+    global _current
+    discard()
+    if len(paths) < 2 or threads < 1:
+        return False
+    tested = tested_path(paths[0], overrides.decoder, overrides.max_frame_pixels)
+    if tested is None:
+        return False
+    fast, layout, _ = tested
+    read = layout_pixels(fast, layout, None)
+    pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="ptc-prefetch")
+    futures = {path: pool.submit(read, path) for path in dict.fromkeys(paths[:threads + 1])}
+    pool.shutdown(wait=False)
+    with _lock:
+        _current = Prefetch((fast.name, layout.signature), futures)
+    return True
+
+
+def take(path: str, fast_name: str, signature: object) -> np.ndarray | None:
+    """The prefetched pixels of ``path`` (waiting for its decode to end) when a prefetch through fast path
+    ``fast_name`` of layout ``signature`` holds it, once; None otherwise, and when that decode failed."""
+    with _lock:
+        if _current is None or _current.key != (fast_name, signature):
+            return None
+        future = _current.futures.pop(path, None)
+    if future is None:
+        return None
+    try:
+        return future.result()
+    except Exception:  # noqa: BLE001 — the reader decodes the file again and reports what fails
+        return None
+
+
+def discard() -> None:
+    """Drop what no reader took: decodes not yet begun are cancelled, decoded frames freed."""
+    global _current
+    with _lock:
+        current, _current = _current, None
+    if current is not None:
+        for future in current.futures.values():
+            future.cancel()
