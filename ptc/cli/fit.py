@@ -20,8 +20,7 @@ from ptc.cli.common import (
 from ptc.cli.options import check_outputs, max_memory_option, progress_options, result_outputs
 from ptc.core.atomic import write_atomically
 from ptc.core.printable import printable
-from ptc.estimate.bins import BinningParameters
-from ptc.estimate.fit import FitParameters
+from ptc.estimate.parameters import BinningParameters, FitParameters
 from ptc.ingest import prefetch
 
 

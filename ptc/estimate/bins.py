@@ -31,35 +31,7 @@ from ptc.core.buffers import BufferPool
 from ptc.core.cfa import channel_positions, mean_channel_black_dn
 from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
 from ptc.estimate.compiled import INDEX_DTYPE, ChannelKernels, channel_kernels, exact_sums
-
-
-@dataclass(frozen=True)
-class BinningParameters:
-    """How pixels are binned into photon-transfer points.
-
-    n_bins : number of bins spaced evenly in √signal between the lowest and highest pixel mean;
-        fewer when a channel has too few pixels to give each bin ``2·min_pixels_per_bin`` on average.
-    min_pixels_per_bin : bins with fewer pixels are dropped.
-    outlier_tail_probability : a pixel is rejected from its bin when its variance exceeds the bin
-        mean by more than the chi-square(N−1) quantile at this upper-tail probability.
-    low_quantile : pixel means below this quantile of a channel are left out (dead pixels).
-    texture_sigma : a pixel whose mean differs from its neighbours' by more than this many σ of that
-        difference (the temporal σ or the bins' fixed-pattern spread, the larger) is left out of its bin.
-    texture_min_sample : a bin sets that spread only when at least this many of its pixels were sampled
-        (:func:`departure_spread`); the median absolute deviation of fewer is too rough a scale.
-    max_pixels : when set, each channel keeps at most about this many pixels, drawn with a fixed seed
-        and stratified by signal (each bin keeps the same share of its quota), to save time.
-    seed : the seed of that subsample.
-    """
-
-    n_bins: int = 64
-    min_pixels_per_bin: int = 200
-    outlier_tail_probability: float = 1e-6
-    low_quantile: float = 1e-4
-    texture_sigma: float = 6.0
-    texture_min_sample: int = 50
-    max_pixels: int | None = None
-    seed: int = 0
+from ptc.estimate.parameters import BinningParameters
 
 
 @dataclass

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import chdtrc, ndtr
@@ -24,6 +23,7 @@ from ptc.core.printable import whole
 from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2, noise_without_quantization_dn
 from ptc.core.results import AffineFit, ChannelResult, Estimate, TransferPoint, estimate
 from ptc.estimate.bins import ChannelPoints
+from ptc.estimate.parameters import FitParameters
 
 # A variance floor for model weights when the data has no rounding floor (continuous float data), DN².
 VARIANCE_FLOOR_DN2 = 1e-30
@@ -31,44 +31,6 @@ VARIANCE_FLOOR_DN2 = 1e-30
 
 class FitError(PtcError):
     """The data cannot support a fit (too few usable points, no signal range)."""
-
-
-@dataclass(frozen=True)
-class FitParameters:
-    """Thresholds of the fit, each recorded in the result.
-
-    clip_sigma : bins whose pixels come within this many temporal σ of a clip point are dropped.
-    preliminary_range : (low, high) fractions of the clip level for the first, guard-setting fit.
-    min_points : fewest usable bins for a fit.
-    irls_iterations : reweighting passes (weights from the current model).
-    quantization_limit_dn : read noise below this (DN) is flagged ``quantization_limited``.
-    misfit_sigma : when χ² lies as far in its distribution's upper tail as misfit_sigma standard
-        deviations of a normal (:func:`misfit_scale`), standard errors are scaled by √(χ²/dof) and the
-        fit is flagged ``model_misfit``.
-    snr_reference_fraction : fraction of full well at which SNR is reported.
-    fixed_pattern_term : also fit c·signal² (var = a·signal + b + c·signal²): after aligning a
-        handheld burst, each scene point is seen by different sensor pixels, so their sensitivity
-        spread (PRNU) becomes temporal variance proportional to signal².
-    min_slope_sigma : the shot-noise slope a must exceed this many of its standard errors, else the
-        channel has too little signal range to measure gain (a dark burst's points, all within a
-        fraction of a DN of black, give a slope of either sign by chance).
-    clip_collapse_fraction : the data show their clip (:func:`clip_reached`) when a bin within
-        ``clip_sigma`` temporal σ of the clip level has a variance below this fraction of the model's.
-    dark_signal_sigma : a channel whose every bin lies within this many temporal σ (per frame) of black
-        holds no light (:func:`holds_no_light`): a dark burst, said so when no channel can be fitted.
-    """
-
-    clip_sigma: float = 4.0
-    preliminary_range: tuple[float, float] = (0.05, 0.6)
-    min_points: int = 3
-    irls_iterations: int = 4
-    quantization_limit_dn: float = 0.5
-    misfit_sigma: float = 3.0
-    snr_reference_fraction: float = 0.18
-    fixed_pattern_term: bool = False
-    min_slope_sigma: float = 3.0
-    clip_collapse_fraction: float = 0.5
-    dark_signal_sigma: float = 5.0
 
 
 def point_variance(x: np.ndarray, n_pixels: np.ndarray, n_frames: int, a: float, b: float,
