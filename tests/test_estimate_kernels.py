@@ -183,14 +183,12 @@ def test_compiled_block_variances_equal_numpy_bit_for_bit(monkeypatch, n, profil
 
 @pytest.mark.parametrize("low, high, n_bins", [(-3.0, 10000.0, 64), (0.0, 1.0, 8), (-1e6, 1e-3, 200), (5.0, 5.0, 16),
                                                (2.5, 4000.0, 300)])
-def test_bins_by_thresholds_equal_bin_index(low, high, n_bins):
+def test_row_bins_equal_bin_index(low, high, n_bins):
     root_step = np.sqrt(max(high - low, 1e-12)) / n_bins
-    thresholds = bins.bin_thresholds(low, high, root_step, n_bins)
+    edges = low + (np.arange(n_bins + 1) * root_step) ** 2  # where the bins change, and the floats beside them
     rng = np.random.default_rng(20)
-    inside = thresholds[np.isfinite(thresholds)]
-    key = np.concatenate([rng.uniform(low - 1.0, high + 1.0, 20_000), inside, np.nextafter(inside, -np.inf),
-                          np.nextafter(inside, np.inf), [low, high, np.nan, np.inf]])
-    key = key[np.isfinite(key)]  # the kernels' keys are finite (exact sums)
+    key = np.concatenate([rng.uniform(low - 1.0, high + 1.0, 20_000), edges, np.nextafter(edges, -np.inf),
+                          np.nextafter(edges, np.inf), [low, high, np.nextafter(low, -np.inf), np.nextafter(high, np.inf)]])
     out = np.empty(key.size, dtype=np.int64)
-    fused.row_bins(key, low, high, thresholds, n_bins, out)
+    fused.row_bins(key, low, high, root_step, n_bins, out)
     np.testing.assert_array_equal(out, bins.bin_index(key, low, high, root_step, n_bins))

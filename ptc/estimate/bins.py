@@ -30,7 +30,7 @@ from ptc.accumulate.moments import ExactMoments
 from ptc.core.buffers import BufferPool
 from ptc.core.cfa import channel_positions, mean_channel_black_dn
 from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
-from ptc.estimate.compiled import INDEX_DTYPE, ChannelKernels, channel_kernels, exact_sums
+from ptc.estimate.compiled import INDEX_DTYPE, ChannelKernels, channel_kernels, exact_sums, in_float
 from ptc.estimate.parameters import BinningParameters
 
 
@@ -353,7 +353,7 @@ class SumsChannel:
         self.planes = np.array([[r, c, h, w] for (r, c), (h, w) in zip(positions, shapes)], dtype=np.int64)
         self.blacks = np.array([float(info.black_level_dn[r][c]) for r, c in positions])
         self.size = sum(h * w for h, w in shapes)
-        self.sums = (*sums, self.planes, rows, cols, self.blacks, drift)
+        self.sums = (*sums, self.planes, rows, cols, self.blacks, drift, in_float(moments))
         self.grid = (0.0, 0.0, 1.0)
         self.index = np.zeros(0, dtype=INDEX_DTYPE)
         self.sample = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
@@ -396,8 +396,7 @@ class SumsChannel:
         while True:
             totals = (np.zeros(n_bins + 1, dtype=np.int64), np.zeros(n_bins + 1), np.zeros(n_bins + 1))
             constant = (np.empty(room, dtype=np.int64), np.empty(room))
-            sampled, constants = self.kernels.bins(*self.sums, *self.grid[:2], bin_thresholds(*self.grid, n_bins), n_bins,
-                                                   CHUNK_PIXELS, self.index, *totals, step, *sample, *constant)
+            sampled, constants = self.kernels.bins(*self.sums, *self.grid, n_bins, CHUNK_PIXELS, self.index, *totals, step, *sample, *constant)
             if constants <= room:
                 break
             room = constants
@@ -612,31 +611,6 @@ def bin_index(key: np.ndarray, low: float, high: float, root_step: float, n_bins
     index = root.astype(index_dtype(n_bins))
     index[(key < low) | (key > high)] = n_bins
     return index
-
-
-def bin_thresholds(low: float, high: float, root_step: float, n_bins: int) -> np.ndarray:
-    """Per bin the least key in [low, high] that :func:`bin_index` puts in it or a higher bin (+inf when none;
-    ``low`` for the first): :func:`bin_index` only rises with the key, so a key's bin is the last whose
-    threshold it reaches. Found by bisection over the floats between ``low`` and ``high``, each step
-    :func:`bin_index` itself."""
-    def ordered(x: np.ndarray) -> np.ndarray:  # float64 → int64 in the floats' order
-        bits = np.asarray(x, dtype=np.float64).view(np.int64)
-        return np.where(bits >= 0, bits, -(bits & np.int64(0x7FFF_FFFF_FFFF_FFFF)))
-
-    def value(i: np.ndarray) -> np.ndarray:  # the inverse of ordered
-        return np.where(i >= 0, i, (-i) | np.int64(-0x8000_0000_0000_0000)).view(np.float64)
-
-    wanted = np.arange(1, n_bins)
-    least = np.full(wanted.size, ordered(low), dtype=np.int64)  # bin_index(value(least)) < wanted, unless low's is
-    most = np.full(wanted.size, ordered(high), dtype=np.int64)  # bin_index(value(most)) >= wanted where reached
-    reached = bin_index(np.full(wanted.size, float(high)), low, high, root_step, n_bins) >= wanted
-    at_low = bin_index(np.full(wanted.size, float(low)), low, high, root_step, n_bins) >= wanted
-    while np.any(most > least + 1):
-        middle = (least >> 1) + (most >> 1) + (least & most & 1)  # their mean, rounded down, without overflow
-        up = bin_index(value(middle), low, high, root_step, n_bins) >= wanted
-        most, least = np.where(up, middle, most), np.where(up, least, middle)
-    found = np.where(at_low, float(low), np.where(reached, value(most), np.inf))
-    return np.concatenate([[float(low)], found])
 
 
 def subsample(index: np.ndarray, n_bins: int, max_pixels: int, seed: int) -> None:

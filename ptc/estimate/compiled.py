@@ -54,12 +54,12 @@ def _load() -> None:
         one, which, counts = np.zeros(1), np.zeros(1, dtype=np.int64), np.zeros(2, dtype=np.int64)
         index, at, none = np.zeros(3, INDEX_DTYPE), np.arange(2.0), np.zeros(0, np.int64)
         for sx in SUM_X_PRELOADED:
-            sums = (np.zeros((1, 3), sx), np.zeros((1, 3), np.uint32), NO_TOTAL, 2, planes, 1, 1, blacks, 0.0)
-            fused.screen_of(sums[0], 2, planes, 1, 1, blacks, 1, np.zeros(3))
-            fused.bins_of(*sums, 0.0, 1.0, np.zeros(1), 1, 1, index, counts, np.zeros(2), np.zeros(2), 1, np.zeros(3, np.int64),
+            sums = (np.zeros((1, 3), sx), np.zeros((1, 3), np.uint32), NO_TOTAL, 2, planes, 1, 1, blacks, 0.0, True)
+            fused.bins_of(*sums, 0.0, 1.0, 1.0, 1, 1, index, counts, np.zeros(2), np.zeros(2), 1, np.zeros(3, np.int64),
                           np.zeros(3), np.zeros(3), np.zeros(3, np.int64), np.zeros(3))
             fused.rejects_of(*sums, index, 1, np.ones(2), at, at, one, at, at, one, at, one, none, 0.0, 1.0, 1.0,
                              np.zeros((8, 0)), 1, counts, np.zeros(2), np.zeros(2))
+            fused.screen_of(sums[0], 2, planes, 1, 1, blacks, 1, np.zeros(3))
             fused.block_variances_of(*sums[:3], 2, 0, 0, 1, 1, 1, 3, np.zeros((1, 1)))
             _block_variances[sx] = fused.block_variances_of
             _ready[sx] = ChannelKernels(fused.screen_of, fused.bins_of, fused.group_by_bin, fused.rejects_of,
@@ -115,6 +115,12 @@ def exact_sums(moments) -> tuple | None:
     if not _plain_sums(moments.sum_x, moments._block_x2, total):
         return None
     return moments.sum_x, moments._block_x2, NO_TOTAL if total is None else total, moments.n_frames
+
+
+def in_float(moments: ExactMoments) -> bool:
+    """Whether Σx² of ``moments`` is one block and N²·max² < 2⁵³: every N·Σx² and (Σx)² is then an integer float64
+    holds exactly, so the kernels may form the variance's numerator in float64 (:func:`ptc.estimate.fused.plane_row`)."""
+    return moments._total_x2 is None and float(moments.n_frames) ** 2 * float(moments.max_value) ** 2 < 2.0 ** 53
 
 
 def block_variance_kernel(sums: tuple):

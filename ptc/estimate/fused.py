@@ -26,15 +26,29 @@ MAX_WIDTH = 1 << 16
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-def plane_row(sum_x, block_x2, total_x2, n, y, column, column_step, black, drift, signal, var,
+def plane_row(sum_x, block_x2, total_x2, n, y, column, column_step, black, drift, in_float, signal, var,
               constant):  # pragma: no cover — compiled; tested against numpy
     """One row (frame row ``y``, from ``column`` every ``column_step``) of :func:`ptc.estimate.bins.plane_statistics`
     into ``signal`` (black-subtracted mean, DN), ``var`` (variance less signal²·``drift``, DN²) and ``constant``
     (variance 0 before that), all of the row's width: the mean as Σx / N − black, the variance as
-    (N·Σx² − (Σx)²) / (N·(N − 1)) exact in int64 (the caller checks N²·max² < 2⁶²)."""
+    (N·Σx² − (Σx)²) / (N·(N − 1)) exact in int64 (the caller checks N²·max² < 2⁶²). With ``in_float`` and Σx² in one
+    block (:func:`ptc.estimate.compiled.in_float`: N²·max² < 2⁵³) the numerator is formed in float64: N·Σx² and (Σx)²
+    are then integers below 2⁵³, exact, and their difference rounds once, as the exact int64 difference does when
+    converted (the same float; faster: that loop vectorizes)."""
     has_total = total_x2.shape[0] > 0
     frames = np.float64(n)
     denominator = np.float64(n * (n - 1))
+    if in_float and not has_total:
+        sums, squares = sum_x[y], block_x2[y]
+        for j in range(signal.size):
+            x = column + j * column_step
+            s1 = np.float64(sums[x])
+            level = s1 / frames - black
+            v = (np.float64(squares[x]) * frames - s1 * s1) / denominator
+            constant[j] = v == 0.0
+            signal[j] = level
+            var[j] = v - level * level * drift if drift != 0.0 else v
+        return
     for j in range(signal.size):
         x = column + j * column_step
         s1 = np.int64(sum_x[y, x])
@@ -61,23 +75,16 @@ def row_keys(signal, key):  # pragma: no cover — compiled; tested against nump
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-def row_bins(key, low, high, thresholds, n_bins, index):  # pragma: no cover — compiled; tested against numpy
-    """Each pixel's bin (:func:`ptc.estimate.bins.bin_index`; ``n_bins`` for a key outside [low, high]; every value
-    formed from exact sums is finite, :meth:`ptc.estimate.bins.SumsChannel.of`) into ``index``: the last bin
-    whose threshold (:func:`ptc.estimate.bins.bin_thresholds`: the least key of the bin) the key reaches,
-    looked for beside the previous pixel's."""
-    last = n_bins - 1
-    k = 0
+def row_bins(key, low, high, root_step, n_bins, index):  # pragma: no cover — compiled; tested against numpy
+    """Each pixel's bin into ``index`` by :func:`ptc.estimate.bins.bin_index`'s operations (√max(key − low, 0) /
+    ``root_step``, at most ``n_bins`` − 1, truncated; ``n_bins`` for a key outside [low, high]): correctly rounded
+    square root and division, so the same bins. Every key formed from exact sums is finite
+    (:meth:`ptc.estimate.bins.SumsChannel.of`); one loop with no branch on the data, so it vectorizes."""
+    top = np.float64(n_bins - 1)
     for j in range(key.size):
         value = key[j]
-        if value < low or value > high:
-            index[j] = n_bins
-            continue
-        if value >= thresholds[last]:
-            k = last
-        elif not (k < last and thresholds[k] <= value < thresholds[k + 1]):
-            k = bisect(thresholds, value)
-        index[j] = k
+        root = min(np.sqrt(max(value - low, 0.0)) / root_step, top)
+        index[j] = n_bins if (value < low or value > high) else np.int64(root)
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
@@ -136,8 +143,8 @@ def flush_partials(counts, sum_signal, sum_var, partial_counts, partial_signal, 
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, low, high, thresholds,
-            n_bins, chunk, index, counts, sum_signal, sum_var, step, sample_bin, sample_key, sample_signal,
+def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, in_float, low, high,
+            root_step, n_bins, chunk, index, counts, sum_signal, sum_var, step, sample_bin, sample_key, sample_signal,
             constant_at, constant_signal):  # pragma: no cover — compiled; tested against numpy
     """Bin a channel's pixels (:func:`row_bins`) into ``index`` (flat, the planes' concatenation) and add, per bin
     (``n_bins`` + 1 with the trash bin), the count, Σmean and Σvariance to ``counts``, ``sum_signal``, ``sum_var``
@@ -169,9 +176,9 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
         r, c, height, width = planes[q, 0], planes[q, 1], planes[q, 2], planes[q, 3]
         for i in range(height):
             plane_row(sum_x, block_x2, total_x2, n, r + i * row_step, c, column_step, blacks[q], drift,
-                      signal[:width], var[:width], constant[:width])
+                      in_float, signal[:width], var[:width], constant[:width])
             row_keys(signal[:width], key[:width])
-            row_bins(key[:width], low, high, thresholds, n_bins, row_index[:width])
+            row_bins(key[:width], low, high, root_step, n_bins, row_index[:width])
             for j in range(width):
                 k = row_index[j]
                 if p == flush or k != held:
@@ -281,8 +288,8 @@ def nan_maximum(a, b):  # pragma: no cover — compiled; tested against numpy
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, index, n_bins, ratio,
-               level, rise, rise_slopes, at, spread, spread_slopes, offset, offset_slopes, stuck, floor, temporal,
+def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, in_float, index, n_bins,
+               ratio, level, rise, rise_slopes, at, spread, spread_slopes, offset, offset_slopes, stuck, floor, temporal,
                texture_sigma, bounds, chunk, counts, sum_signal, sum_var):  # pragma: no cover — compiled; tested
     """:func:`ptc.estimate.bins.outliers` of every pixel of a channel in a bin (``index``: :func:`bins_of`), and the
     bin sums of the rejected ones (count, mean, variance; per ``chunk`` a fresh partial sum in pixel order, then
@@ -316,7 +323,7 @@ def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blac
         r, c, height, width = planes[q, 0], planes[q, 1], planes[q, 2], planes[q, 3]
         for i in range(height):
             plane_row(sum_x, block_x2, total_x2, n, r + i * row_step, c, column_step, blacks[q], drift,
-                      signal[:width], var[:width], constant[:width])
+                      in_float, signal[:width], var[:width], constant[:width])
             row_keys(signal[:width], key[:width])
             for j in range(width):
                 if p == flush:
