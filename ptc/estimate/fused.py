@@ -304,7 +304,9 @@ def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blac
     tests' thresholds lie between the bounds (each formed by the same rising operations from bounds of the
     interpolated values), so a variance at or below the lower one, or above the upper one, and a departure
     within the lower texture threshold, decide as the interpolated values would; any other pixel is
-    interpolated."""
+    interpolated. A pixel that is not constant (so not stuck) and not one-sided, inside its bin's interval, with a
+    variance at or below the lower bound and a departure within the lower texture threshold is kept at once (the
+    same decision, tested without a branch per bound)."""
     signal = np.empty(MAX_WIDTH)
     var = np.empty(MAX_WIDTH)
     key = np.empty(MAX_WIDTH)
@@ -332,6 +334,14 @@ def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blac
                 k = np.int64(index[p])
                 if k < n_bins:
                     s, x, v = signal[j], key[j], var[j]
+                    if bounded and not constant[j] and 0 < j < width - 1:  # most pixels: kept, as decided below
+                        departure = s - x
+                        above = departure - bounds[7, k]
+                        below = departure - bounds[6, k]
+                        if (bounds[0, k] <= s) & (s <= bounds[1, k]) & (bounds[0, k] <= x) & (x <= bounds[1, k]) \
+                                & (v <= bounds[2, k]) & (max(abs(above), abs(below)) <= bounds[4, k]):
+                            p += 1
+                            continue
                     while next_stuck < stuck.size and stuck[next_stuck] < p:
                         next_stuck += 1
                     is_stuck = next_stuck < stuck.size and stuck[next_stuck] == p
