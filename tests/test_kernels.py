@@ -492,3 +492,29 @@ def test_line_sums_of_a_frame_not_aligned_to_pixel_pairs():
     assert peak == int(pixels.max())
     for ours, theirs in zip((rows, columns), probe.numpy_line_sums(pixels, (2, 2)), strict=True):
         np.testing.assert_array_equal(ours, theirs)
+
+
+def test_per_frame_kernels_are_loaded_first_and_waited_for():
+    assert kernels.per_frame_loaded.is_set() and kernels.wait_for_kernels(0.0)
+    for dtype in kernels.FRAME_DTYPES:
+        assert kernels._ready[(dtype, "uint32", "uint32", 2)] is not None
+        assert all((dtype, *layouts) in kernels._pair_products_ready
+                   for layouts in (("C", "C"), ("C", "A"), ("A", "C"), ("A", "A")))
+
+
+@pytest.mark.parametrize("dtype", kernels.CODE_COUNTS_PRELOADED)
+def test_compiled_pair_products_of_mixed_layouts_equal_numpy_bit_for_bit(dtype):
+    """A frame's whole sample (C-contiguous blocks) against every other block of a taller frame (strided),
+    both ways round: each layout pair has its own compiled specialization."""
+    rng = np.random.default_rng(7)
+    top = 4000 if dtype == "uint16" else 250
+    tall = rng.integers(0, top, (256, 301), endpoint=True).astype(dtype)
+    strided = tall.reshape(8, 32, 301)[::2]
+    whole = np.clip(strided + rng.integers(-5, 5, strided.shape), 0, top).astype(dtype)
+    assert whole.flags.c_contiguous and not strided.flags.c_contiguous
+    for sample, other in ((whole, strided), (strided, whole)):
+        assert kernels.compiled_pair_products(sample, other) is not None
+        ours = probe.pair_products(sample, other, (2, 2), (0.05 * top, 0.9 * top))
+        theirs = probe.numpy_pair_products(sample, other, (2, 2), (0.05 * top, 0.9 * top))
+        for a, b in zip(ours, theirs):
+            np.testing.assert_array_equal(a, b)

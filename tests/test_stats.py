@@ -138,3 +138,31 @@ def test_variance_needs_two_frames():
     m.add(np.zeros((2, 2), np.uint16))
     with pytest.raises(ValueError):
         m.variance()
+
+
+def test_populated_sums_are_zeroed_writable_arrays_of_their_shape():
+    from ptc.accumulate.moments import POPULATE_MIN_BYTES, populated_zeros
+
+    for shape, dtype in (((2048, 1024), np.uint32), ((3, 5), np.uint32), ((1024, 1024), np.uint64)):
+        a = populated_zeros(shape, dtype)
+        assert a.shape == shape and a.dtype == dtype and a.flags.writeable and a.flags.c_contiguous
+        assert not a.any()
+        assert (a.base is not None) == (a.nbytes >= POPULATE_MIN_BYTES)  # mapped once large, else np.zeros
+        a[-1, -1] = 7
+        assert a.sum() == 7
+
+
+def test_exact_moments_in_populated_sums_equal_the_reference(monkeypatch):
+    """Sums mapped by populated_zeros (every array here, the threshold lowered), flushed into a mapped
+    uint64 total and added there directly, are the exact integers."""
+    import ptc.accumulate.moments as moments
+
+    monkeypatch.setattr(moments, "POPULATE_MIN_BYTES", 0)
+    frames = _burst(12, shape=(37, 41), high=46341, seed=5) + _burst(3, shape=(37, 41), high=65535, seed=6)
+    m = ExactMoments((37, 41))
+    for i in range(0, len(frames), 2):
+        m.add(*frames[i:i + 2])
+    assert m.sum_x.base is not None and m._total_x2 is not None and m._total_x2.base is not None
+    stack = np.stack(frames).astype(np.int64)
+    np.testing.assert_array_equal(m.sum_x, stack.sum(axis=0))
+    np.testing.assert_array_equal(m.sum_x2, (stack * stack).sum(axis=0))

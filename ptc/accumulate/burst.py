@@ -14,7 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ptc.accumulate.group import group_key
-from ptc.accumulate.kernels import COMPILED_MIN_PIXELS, compiled_tile_sums, start_loading, wait_for_kernels
+from ptc.accumulate.kernels import (
+    COMPILED_MIN_PIXELS,
+    compiled_tile_sums,
+    start_importing,
+    start_loading,
+    wait_for_kernels,
+)
 from ptc.accumulate.moments import (
     ExactMoments,
     FloatMoments,
@@ -209,6 +215,7 @@ class BurstAccumulator:
     def __init__(self, on_frame: Callable[[Frame], None] | None = None,
                  on_reject: Callable[[InputError], None] | None = None, params: DriftParameters = DriftParameters()):
         self.on_frame, self.on_reject, self.params = on_frame, on_reject, params
+        start_importing()  # numba's import beside the first frame's decode (the kernels load at the first frame)
         self.first: Frame | None = None
         self.moments = self.reference = self.first_signal = None
         self.held: tuple[np.ndarray, int | None] | None = None  # an accepted frame not yet in the moments, its peak

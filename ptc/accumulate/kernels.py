@@ -32,6 +32,9 @@ PRELOADED = tuple((frame, sx, sx2, k) for frame in FRAME_DTYPES for sx, sx2 in
 
 _lock = threading.Lock()
 _loader: threading.Thread | None = None
+_importer: threading.Thread | None = None
+#: Set once the kernels every frame of a burst runs are loaded (or the load failed): what a burst waits for.
+per_frame_loaded = threading.Event()
 #: Seconds the first frame of a large burst waits for the kernels it is about to use
 #: (:func:`wait_for_kernels`): loading them from numba's cache takes ~0.3 s of CPU, while the numpy twin
 #: of one 24 MP frame's line sums, moments and drift sums costs ~0.25 s more than the kernels — so waiting
@@ -51,7 +54,8 @@ _tile_sums_ready: dict[str, object] = {}  # frame dtype → compiled tile sums
 #: probe's sample: a strided 3-D view (blocks, rows, columns) of a C-contiguous frame.
 CODE_COUNTS_PRELOADED = FRAME_DTYPES
 _code_counts_ready: dict[str, object] = {}  # frame dtype → compiled code counts
-_pair_products_ready: dict[str, object] = {}  # frame dtype → compiled neighbour products (the same dtypes and layouts)
+_pair_products_ready: dict[tuple, object] = {}  # (frame dtype, layout, layout) → compiled neighbour products
+_pair_products_agreed: dict[str, bool] = {}  # frame dtype → whether the kernel orders its sums as numpy does
 #: (Σx dtype, contiguous, with a uint64 Σx² total) of the variance kernel: whole frames and row chunks are
 #: contiguous, CFA planes strided views; the Σx² block and total share Σx's layout.
 VARIANCE_PRELOADED = tuple((sx, contiguous, total) for sx in ("uint32", "uint64") for contiguous in (True, False)
@@ -70,84 +74,128 @@ NO_TOTAL = np.zeros((0, 0), dtype=np.uint64)
 
 
 def _load(frames: tuple[str, ...] = FRAME_DTYPES) -> None:
-    """Import numba and load (or compile once) the kernel for every :data:`PRELOADED` case, then the
-    line sums, the probe's code counts and neighbour products, the variance, the bin sums, the block
-    means and the resampling for the dtypes and layouts listed beside each; the per-frame kernels only
-    for the frame dtypes ``frames`` (each cached specialization costs ~10 ms of CPU to load)."""
-    def loaded(dtypes: tuple[str, ...]) -> list[str]:
-        """Those of a kernel's frame ``dtypes`` this load is for."""
-        return [dtype for dtype in dtypes if dtype in frames]
-
+    """Import numba and load (or compile once) the kernels, the per-frame ones for the frame dtypes ``frames``
+    only (each cached specialization costs ~10–15 ms of CPU to load): first what every frame of a burst uses
+    (:func:`_load_per_frame`), then :data:`per_frame_loaded` is set, then the rest (:func:`_load_later`)."""
+    importer = _importer
+    if importer is not None:
+        importer.join()  # numba's first load, begun before the frames were known
     try:
-        from ptc.accumulate.fused import (
-            KERNELS,
-            bin_sums_of_three,
-            block_means_of,
-            code_counts_of,
-            cubic_resample_of,
-            line_residuals_of,
-            line_sums_of,
-            pair_products_of,
-            tile_sums_of,
-            variance_of,
-        )
+        _load_per_frame(frames)
+        per_frame_loaded.set()
+        _load_later(frames)
+    except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy twin does the work
+        return
+    finally:
+        per_frame_loaded.set()
 
-        for key in (key for key in PRELOADED if key[0] in frames):
-            frame, sx, sx2, k = key
-            KERNELS[k](np.zeros(1, sx), np.zeros(1, sx2), *(np.zeros(1, frame) for _ in range(k)))
-            _ready[key] = KERNELS[k]
-        for frame in loaded(LINE_SUMS_PRELOADED):
-            line_sums_of(np.zeros((2, 2), frame), np.zeros((0, 0), PIXEL_PAIRS[frame]), 2, 2, 1,
-                         np.zeros((4, 1, 1), np.int64), np.zeros((1, 2, 2), np.int64))
-            _line_sums_ready[frame] = line_sums_of
-        for frame in loaded(CODE_COUNTS_PRELOADED):
-            for sample in (np.zeros((4, 2, 2), frame), np.zeros((4, 2, 2), frame)[::2]):  # whole frame, every k-th block
-                code_counts_of(sample, 2, 2, np.zeros((4, 1), np.int64))
-            _code_counts_ready[frame] = code_counts_of
-            layouts = (np.zeros((2, 2, 8), frame), np.zeros((4, 2, 8), frame)[::2])  # whole frame, every k-th block
-            for first in layouts:
-                for second in layouts:
-                    pair_products_of(first, second, 2, 2, 0.0, 1.0, 6, np.zeros((2, 4, 7)), np.zeros((2, 4, 7)))
-            if _pair_products_agree(pair_products_of, frame):
-                _pair_products_ready[frame] = pair_products_of
-        pair_products_of.disable_compile()
-        for frame in loaded(TILE_SUMS_PRELOADED):
-            tile_sums_of(np.zeros((2, 2), frame), 0, 2, 0, 2, np.zeros(1, np.intp), np.zeros(2))
-            _tile_sums_ready[frame] = tile_sums_of
-        code_counts_of.disable_compile()  # another layout takes the numpy path: never compile on a caller's thread
-        for key in VARIANCE_PRELOADED:
-            sx, contiguous, total = key
-            view = np.s_[::1, ::1] if contiguous else np.s_[::2, ::2]  # a strided view: the layout of a CFA plane
-            variance_of(np.zeros((4, 4), sx)[view], np.zeros((4, 4), np.uint32)[view],
-                        np.zeros((4, 4), np.uint64)[view] if total else NO_TOTAL, 2, np.zeros((2, 2)))
-            _variance_ready[key] = variance_of
-        variance_of.disable_compile()  # any other layout takes the numpy twin: never compile on a caller's thread
-        for index in BIN_SUMS_PRELOADED:
-            bin_sums_of_three(np.zeros(1, index), 1, *(np.zeros(1, np.int64) if i == 0 else np.zeros(1)
-                                                       for i in range(7)))
-            _bin_sums_ready[np.dtype(index).name] = bin_sums_of_three
-        for frame in loaded(BLOCK_MEANS_PRELOADED):
-            block_means_of(np.zeros((2, 2), frame), 2, np.zeros((1, 1), np.float32))
-            _block_means_ready[frame] = block_means_of
+
+def _loaded(dtypes: tuple[str, ...], frames: tuple[str, ...]) -> list[str]:
+    """Those of a kernel's frame ``dtypes`` a load for ``frames`` is for."""
+    return [dtype for dtype in dtypes if dtype in frames]
+
+
+def _load_per_frame(frames: tuple[str, ...]) -> None:
+    """The kernels each frame of a burst of ``frames`` dtypes runs (the moments' sums into a burst's first
+    accumulators, uint32 Σx and Σx² block, one or two frames a call; the probe's line sums, line residuals,
+    code counts and neighbour products; the drift-tile sums; the shift measurement's block means)."""
+    from ptc.accumulate.fused import (
+        KERNELS,
+        block_means_of,
+        code_counts_of,
+        line_sums_of,
+        pair_products_of,
+        tile_sums_of,
+    )
+
+    for key in (key for key in PRELOADED if key[0] in frames and key[1:3] == ("uint32", "uint32")):
+        _load_sums(KERNELS, key)
+    for frame in _loaded(LINE_SUMS_PRELOADED, frames):
+        line_sums_of(np.zeros((2, 2), frame), np.zeros((0, 0), PIXEL_PAIRS[frame]), 2, 2, 1,
+                     np.zeros((4, 1, 1), np.int64), np.zeros((1, 2, 2), np.int64))
+        _line_sums_ready[frame] = line_sums_of
+    _load_line_residuals()
+    for frame in _loaded(CODE_COUNTS_PRELOADED, frames):
+        for sample in (np.zeros((4, 2, 2), frame), np.zeros((4, 2, 2), frame)[::2]):  # whole frame, every k-th block
+            code_counts_of(sample, 2, 2, np.zeros((4, 1), np.int64))
+        _code_counts_ready[frame] = code_counts_of
+        _load_pair_products(pair_products_of, frame, ("A", "A"))  # a large frame's sample: every k-th block
+    code_counts_of.disable_compile()  # another layout takes the numpy path: never compile on a caller's thread
+    for frame in _loaded(TILE_SUMS_PRELOADED, frames):
+        tile_sums_of(np.zeros((2, 2), frame), 0, 2, 0, 2, np.zeros(1, np.intp), np.zeros(2))
+        _tile_sums_ready[frame] = tile_sums_of
+    for frame in _loaded(BLOCK_MEANS_PRELOADED, frames):
+        block_means_of(np.zeros((2, 2), frame), 2, np.zeros((1, 1), np.float32))
+        _block_means_ready[frame] = block_means_of
+
+
+def _load_later(frames: tuple[str, ...]) -> None:
+    """The kernels a burst needs later or seldom: the moments' sums into wider accumulators (after a flush, or
+    beyond 65 536 frames), the variance, the bin sums and the resampling of a burst that moved."""
+    from ptc.accumulate.fused import KERNELS, bin_sums_of_three, cubic_resample_of, pair_products_of, variance_of
+
+    for key in (key for key in PRELOADED if key[0] in frames and key not in _ready):
+        _load_sums(KERNELS, key)
+    for frame in _loaded(CODE_COUNTS_PRELOADED, frames):
+        for layouts in (("C", "C"), ("C", "A"), ("A", "C")):  # a whole small frame; crops of an aligned pass
+            _load_pair_products(pair_products_of, frame, layouts)
+    pair_products_of.disable_compile()
+    for key in VARIANCE_PRELOADED:
+        sx, contiguous, total = key
+        view = np.s_[::1, ::1] if contiguous else np.s_[::2, ::2]  # a strided view: the layout of a CFA plane
+        variance_of(np.zeros((4, 4), sx)[view], np.zeros((4, 4), np.uint32)[view],
+                    np.zeros((4, 4), np.uint64)[view] if total else NO_TOTAL, 2, np.zeros((2, 2)))
+        _variance_ready[key] = variance_of
+    variance_of.disable_compile()  # any other layout takes the numpy twin: never compile on a caller's thread
+    for index in BIN_SUMS_PRELOADED:
+        bin_sums_of_three(np.zeros(1, index), 1, *(np.zeros(1, np.int64) if i == 0 else np.zeros(1)
+                                                   for i in range(7)))
+        _bin_sums_ready[np.dtype(index).name] = bin_sums_of_three
+    cubic_resample_of(np.zeros((4, 4)), 0, 0, np.zeros(4), np.zeros(4), np.zeros((1, 1)))
+    _resample_ready.append(cubic_resample_of)
+
+
+def _load_line_residuals() -> None:
+    """Load the probe's line residuals: int64 only, the same for every burst, so also the first kernel the
+    import loads (numba's first load of any kernel costs ~0.3 s of CPU, beside the first frame's decode)."""
+    from ptc.accumulate.fused import line_residuals_of
+
+    if not _line_residuals_ready:
         lines = np.zeros((1, 2, 1), np.int64)
         line_residuals_of(lines, lines.copy(), 1, lines.copy(), lines.copy(), lines.copy())
         _line_residuals_ready.append(line_residuals_of)
-        cubic_resample_of(np.zeros((4, 4)), 0, 0, np.zeros(4), np.zeros(4), np.zeros((1, 1)))
-        _resample_ready.append(cubic_resample_of)
-    except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy twin does the work
-        return
+
+
+def _load_pair_products(kernel, frame: str, layouts: tuple[str, str]) -> None:
+    """Load the neighbour products for blocks of ``frame`` dtype in these numba ``layouts`` ("C": C-contiguous,
+    "A": strided) — when the kernel orders its sums as this numpy build does (:func:`_pair_products_agree`)."""
+    whole, strided = np.zeros((2, 2, 8), frame), np.zeros((4, 2, 8), frame)[::2]  # a frame, every k-th block
+    first, second = (whole if layout == "C" else strided for layout in layouts)
+    kernel(first, second, 2, 2, 0.0, 1.0, 6, np.zeros((2, 4, 7)), np.zeros((2, 4, 7)))
+    if frame not in _pair_products_agreed:
+        _pair_products_agreed[frame] = _pair_products_agree(kernel, frame)
+    if _pair_products_agreed[frame]:
+        _pair_products_ready[(frame, *layouts)] = kernel
+
+
+def _load_sums(kernels: dict, key: tuple) -> None:
+    """Load the moments' sums for one :data:`PRELOADED` case."""
+    frame, sx, sx2, k = key
+    kernels[k](np.zeros(1, sx), np.zeros(1, sx2), *(np.zeros(1, frame) for _ in range(k)))
+    _ready[key] = kernels[k]
 
 
 def _pair_products_agree(kernel, frame: str) -> bool:
     """Whether the compiled neighbour products equal :func:`ptc.accumulate.probe.numpy_pair_products` bit for
     bit on a random sample of ``frame`` dtype: the kernel does einsum's float64 additions in the order of
     numpy's x86-64 baseline build (two lanes, no fused multiply-add); on a build that orders them otherwise
-    the numpy path runs."""
+    the numpy path runs (the order is the kernel's source, whatever the blocks' layout)."""
     from ptc.accumulate.probe import FAR_LAG, numpy_pair_products
 
     rng = np.random.default_rng(16)
-    first = rng.integers(0, 200, (2, 32, 301)).astype(frame)
+    first = rng.integers(0, 200, (4, 32, 301)).astype(frame)
     later = (first + rng.integers(0, 50, first.shape)).astype(frame)
+    first, later = first[::2], later[::2]  # every other block: the layout a large frame's sample has
     sums, counts = np.zeros((2, 4, 7)), np.zeros((2, 4, 7))
     kernel(later, first, 2, 2, 20.0, 480.0, FAR_LAG, sums, counts)
     expected = numpy_pair_products(later, first, (2, 2), (10.0, 240.0))
@@ -175,14 +223,31 @@ def start_loading(pixels: int | None = None, dtype: str | None = None) -> None:
             _loader.start()
 
 
+def start_importing() -> None:
+    """Start importing numba and the kernels' module in a background thread (once per process), before the
+    frames' size and type are known (e.g. while the first frame decodes): ~0.35 s of CPU, most of a load
+    (:func:`start_loading` then loads the specializations for the frames' type only)."""
+    global _importer
+    with _lock:
+        if _importer is None:
+            _importer = threading.Thread(target=_import_fused, name="ptc-kernels-import", daemon=True)
+            _importer.start()
+
+
+def _import_fused() -> None:
+    """Import numba and the kernels' module, and load the line residuals (:func:`_load_line_residuals`)."""
+    try:
+        _load_line_residuals()
+    except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy twins do the work
+        return
+
+
 def wait_for_kernels(timeout_s: float = KERNEL_WAIT_S) -> bool:
-    """Wait up to ``timeout_s`` for a started background load to finish; whether it has (False at once
-    when none was started)."""
-    loader = _loader
-    if loader is None:
+    """Wait up to ``timeout_s`` for a started background load to have loaded the per-frame kernels
+    (:data:`per_frame_loaded`); whether it has (False at once when none was started)."""
+    if _loader is None:
         return False
-    loader.join(timeout_s)
-    return not loader.is_alive()
+    return per_frame_loaded.wait(timeout_s)
 
 
 def wait_until_loaded() -> bool:
@@ -224,7 +289,7 @@ def compiled_pair_products(sample: np.ndarray, other: np.ndarray):
     if (sample.dtype != other.dtype or sample.shape != other.shape
             or any(compiled_code_counts(a) is None for a in (sample, other))):
         return None
-    return _pair_products_ready.get(sample.dtype.name)
+    return _pair_products_ready.get((sample.dtype.name, *("C" if a.flags.c_contiguous else "A" for a in (sample, other))))
 
 
 def compiled_tile_sums(pixels: np.ndarray, labels: np.ndarray):

@@ -12,6 +12,7 @@ Partial accumulators merge exactly, so frames may be decoded and accumulated in 
 
 from __future__ import annotations
 
+import mmap
 from collections.abc import Sequence
 
 import numpy as np
@@ -35,8 +36,8 @@ class ExactMoments:
         self.shape = tuple(shape)
         start_loading(self.shape[0] * self.shape[1])  # the compiled sums, if numba is installed and the frames large
         self.n_frames = 0
-        self.sum_x = np.zeros(self.shape, dtype=np.uint32)
-        self._block_x2 = np.zeros(self.shape, dtype=np.uint32)
+        self.sum_x = populated_zeros(self.shape, np.uint32)
+        self._block_x2 = populated_zeros(self.shape, np.uint32)
         self._block_load = 0  # Σ peak² of the frames in the block: an upper bound of its largest value
         self._total_x2: np.ndarray | None = None  # uint64, flushed blocks
         self.max_value = 0  # the largest value seen, DN
@@ -85,7 +86,7 @@ class ExactMoments:
             return
         direct = load >= 2 ** 31  # the block would need a flush every frame: add squares to the total
         if direct and self._total_x2 is None:
-            self._total_x2 = np.zeros(self.shape, dtype=np.uint64)
+            self._total_x2 = populated_zeros(self.shape, np.uint64)
         elif not direct and self._block_load + load >= 2 ** 32:
             self._flush_block()
         if self.sum_x.dtype == np.uint32 and (self.n_frames + len(frames)) * 65535 >= 2 ** 32:
@@ -101,9 +102,8 @@ class ExactMoments:
     def _flush_block(self) -> None:
         """Move the uint32 block of squares into the uint64 total."""
         if self._total_x2 is None:
-            self._total_x2 = self._block_x2.astype(np.uint64)
-        else:
-            self._total_x2 += self._block_x2
+            self._total_x2 = populated_zeros(self.shape, np.uint64)
+        self._total_x2 += self._block_x2
         self._block_x2.fill(0)
         self._block_load = 0
 
@@ -244,6 +244,28 @@ class FloatMoments:
             return np.where(self.n > 1, self.m2 / (self.n - 1), np.nan)
 
 
+
+
+#: Arrays of at least this many bytes are mapped and populated by :func:`populated_zeros` (smaller ones come
+#: from the heap, whose freed memory the ``ptc`` command keeps for reuse: :mod:`ptc.core.memory`).
+POPULATE_MIN_BYTES = 4 << 20
+
+
+def populated_zeros(shape: tuple[int, ...], dtype) -> np.ndarray:
+    """A new zeroed array whose pages are mapped in one system call (Linux ``MAP_POPULATE``), else ``np.zeros``.
+
+    ``np.zeros`` maps a frame-sized array lazily: the kernel zeroes each page on its first touch, a page fault
+    per page (or per 2 MB huge page). On this project's 2-core VM, the first pass of a 24 MP burst's sums over
+    their two fresh 96 MB arrays took 0.24 s of CPU (mostly in the kernel, on huge pages freshly backed by the
+    host; 0.12 s with 4 KiB pages) against 15 ms for every later pass; populated in one call they cost 0.04 s.
+    The memory is the same (the sums touch every page at once anyway)."""
+    dtype = np.dtype(dtype)
+    nbytes = int(np.prod(shape)) * dtype.itemsize
+    populate = getattr(mmap, "MAP_POPULATE", None)
+    if nbytes < POPULATE_MIN_BYTES or populate is None:
+        return np.zeros(shape, dtype=dtype)
+    mapped = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | populate)
+    return np.frombuffer(mapped, dtype=dtype).reshape(shape)
 
 
 def moments_for(pixels: np.ndarray) -> ExactMoments | FloatMoments:

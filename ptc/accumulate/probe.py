@@ -109,7 +109,8 @@ class FrameProbe:
         self.reference_sample = sampled_blocks(reference, period)
         self.sampled_pixels = int(self.reference_sample.size)
         self.histograms: list[np.ndarray] = []
-        rows, columns = line_sums(reference, period)
+        self._reference_lines: tuple | None = line_sums_and_peak(reference, period)  # for the reference's own add
+        rows, columns, _ = self._reference_lines
         self.lines = LineMoments(rows, columns)
         self.max_records = max(3, int(ROW_RECORD_SHARE * reference.nbytes // max(rows[..., 0].nbytes, 1)))
         self.rows: list[np.ndarray] = []
@@ -125,7 +126,10 @@ class FrameProbe:
             self.nonfinite = True
             return None
         sample = sampled_blocks(pixels, self.period)
-        rows, columns, peak = line_sums_and_peak(pixels, self.period)
+        if pixels is self.reference and self._reference_lines is not None:  # its line sums were taken at __init__
+            (rows, columns, peak), self._reference_lines = self._reference_lines, None
+        else:
+            rows, columns, peak = line_sums_and_peak(pixels, self.period)
         self.lines.add(rows, columns)
         if len(self.rows) < self.max_records:
             self.rows.append(rows.sum(axis=2))
