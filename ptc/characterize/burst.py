@@ -588,7 +588,7 @@ def camera_figures(burst: BurstStatistics, camera: CameraAnalysis, summary: dict
         summary["gain_e_per_native_dn"] = Estimate(gain.value * verdict.factor, gain.stderr * verdict.factor,
                                                    "e-/native DN", list(gain.flags))
     lines = line_figures(burst, {c.name: c.estimates["gain_e_per_dn"].value for c in channels}, gain.value,
-                         summary["read_noise_e"].value, params.camera.rowcol)
+                         summary["read_noise_e"].value, params.camera.rowcol, camera.line_blocks)
     if lines is not None:
         summary.update(lines.summary)
         for c in channels:

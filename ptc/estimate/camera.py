@@ -4,7 +4,7 @@ One entry point per stage of the burst flow (:mod:`ptc.characterize.burst`):
 
 * :func:`analyse_camera` — before binning: code usage (:mod:`ptc.estimate.codes`), filtered noise
   (:mod:`ptc.estimate.correlation`), clamped black (:mod:`ptc.estimate.clamp`), disagreeing row bands
-  (:mod:`ptc.estimate.rowcol`);
+  (:mod:`ptc.estimate.rowcol`), and the block variances the line noise needs (:func:`line_blocks`);
 * :func:`adjust_points` — the points' quantization variance (ADC step²/12) and the variance a lossy
   curve's level-dependent steps add (Δ(level)²/12), so the fit measures the sensor;
 * :func:`line_figures` — after the fit (it needs the gain): temporal row and column noise in e-.
@@ -48,11 +48,13 @@ class CameraParameters:
 @dataclass
 class CameraAnalysis:
     """What :func:`analyse_camera` found: the findings, the code verdict (None without histograms, e.g.
-    float data), the disagreeing row bands, and whether noise is filtered / black clamped."""
+    float data), the disagreeing row bands, and whether noise is filtered / black clamped; ``line_blocks`` the
+    block variances :func:`line_figures` takes (:func:`line_blocks`: measured beside the binning, before the fit)."""
 
     findings: list[Finding]
     verdict: CodeVerdict | None
     bands: list[dict]
+    line_blocks: np.ndarray | None = None
 
     def has(self, code: str) -> bool:
         return any(f.code == code for f in self.findings)
@@ -65,8 +67,9 @@ def positions(info) -> list[tuple[int, int]]:
 
 
 def analyse_camera(burst: BurstStatistics, params: CameraParameters, threads: int = 2) -> CameraAnalysis:
-    """The findings that need no fit (see the module). The clamped-black share (a pass over the frame's sums) and
-    the row bands run in ``threads`` threads beside the code usage."""
+    """The findings that need no fit (see the module). The clamped-black share (a pass over the frame's sums), the
+    row bands and the line noise's block variances (:func:`line_blocks`) run in ``threads`` threads beside the code
+    usage."""
     info, probe = burst.info, burst.probe
     findings: list[Finding] = []
     verdict = None
@@ -76,6 +79,7 @@ def analyse_camera(burst: BurstStatistics, params: CameraParameters, threads: in
         share = pool.submit(below_black_share, burst.moments, [list(r) for r in info.black_level_dn], info.period,
                             params.clamp.z)
         bands = pool.submit(inconsistent_bands, probe, burst.paths, params.rowcol)
+        blocks = pool.submit(line_blocks, burst)
         where = positions(info)
         if len(probe.histograms) == len(where):
             usages = [code_usage(position_name(info, r, c), h, params.codes, info.black_level_dn[r][c])
@@ -89,7 +93,7 @@ def analyse_camera(burst: BurstStatistics, params: CameraParameters, threads: in
         clamped = clamp_finding(share.result(), params.clamp)
         if clamped:
             findings.append(clamped)
-        return CameraAnalysis(findings, verdict, bands.result())
+        return CameraAnalysis(findings, verdict, bands.result(), blocks.result())
 
 
 def position_name(info, r: int, c: int) -> str:
@@ -127,13 +131,23 @@ class LineFigures:
     findings: list[Finding]
 
 
-def line_figures(burst: BurstStatistics, channel_gains: dict[str, float], gain_e_per_dn: float,
-                 read_noise_e: float, params: RowColumnParameters) -> LineFigures | None:
-    """Temporal row and column noise per channel and over all (None without enough frames or probes)."""
+def line_blocks(burst: BurstStatistics) -> np.ndarray | None:
+    """Each CFA position's mean temporal variance (DN²) in the blocks of the probe's line segments
+    (:func:`~ptc.estimate.rowcol.block_variances`), which :func:`line_figures` compares the line scatter with; None
+    when there are no line figures to measure (no probe, fewer than 3 frames, segments of fewer than 2 pixels)."""
     probe, info = burst.probe, burst.info
-    if probe is None or probe.n_frames < 3 or min(probe.segment_pixels) < 2 or not math.isfinite(gain_e_per_dn):
+    if probe is None or probe.n_frames < 3 or min(probe.segment_pixels) < 2:
         return None
-    blocks = block_variances(burst.moments, info.period, probe.row_scatter.shape[2])
+    return block_variances(burst.moments, info.period, probe.row_scatter.shape[2])
+
+
+def line_figures(burst: BurstStatistics, channel_gains: dict[str, float], gain_e_per_dn: float,
+                 read_noise_e: float, params: RowColumnParameters, blocks: np.ndarray | None) -> LineFigures | None:
+    """Temporal row and column noise per channel and over all, from the burst's probe and its ``blocks``
+    (:func:`line_blocks`; None without enough frames or probes: then None, as for a gain that is not finite)."""
+    probe, info = burst.probe, burst.info
+    if blocks is None or probe is None or not math.isfinite(gain_e_per_dn):
+        return None
     where = positions(info)
     drift = drift_variance(illumination_factors(burst.frame_signal_dn))
     drift_per_position = np.array([drift[info.cfa_channels[r][c]] for r, c in where])

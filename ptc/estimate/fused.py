@@ -230,12 +230,19 @@ def group_by_bin(which, key, signal, n_bins, bounds, departure, grouped_key):  #
     for k in range(n_bins):
         bounds[k + 1] += bounds[k]
     fill = bounds[:n_bins].copy()
+    held = n_bins  # the bin whose next place is held in ``at`` (neighbouring values share a bin)
+    at = 0
     for s in range(which.size):
         k = which[s]
         if k < n_bins:
-            departure[fill[k]] = signal[s] - key[s]
-            grouped_key[fill[k]] = key[s]
-            fill[k] += 1
+            if k != held:
+                if held < n_bins:
+                    fill[held] = at
+                held = k
+                at = fill[k]
+            departure[at] = signal[s] - key[s]
+            grouped_key[at] = key[s]
+            at += 1
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
