@@ -296,3 +296,30 @@ def test_no_filtered_noise_in_a_tiny_drifting_burst():
     from ptc.estimate.correlation import CorrelationParameters, filtered_finding, neighbour_correlation
     burst, _ = simulate_burst(resized(load_profile("astro-cooled"), 64, 48), "ramp", 16, 80, drift=0.003)
     assert filtered_finding(neighbour_correlation(accumulate(burst).probe), CorrelationParameters()) is None
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_lattice_residue_sums_equal_bincount(seed):
+    # lattice_of sums the used codes' counts by residue as rows of m codes; np.bincount by residue is the reference
+    from ptc.estimate.codes import CodeParameters, lattice_of
+
+    rng = np.random.default_rng(seed)
+    counts = np.zeros(int(rng.integers(50, 20_000)), dtype=np.int64)
+    step = int(rng.integers(1, 9))
+    counts[int(rng.integers(0, step))::step] = rng.integers(0, 5000, counts[::step].size)
+    counts[rng.integers(0, counts.size, 20)] += rng.integers(1, 3, 20)  # a few codes off the lattice
+    used = np.flatnonzero(counts)
+    params = CodeParameters()
+    expected = (1, 0)
+    for m in range(params.max_lattice, 1, -1):
+        shares = np.bincount(used % m, weights=counts[used], minlength=m)
+        if shares.max() >= params.lattice_share * counts[used].sum():
+            expected = (m, int(np.argmax(shares)))
+            break
+    assert lattice_of(counts, used, params) == expected
+    inner = used[1:-1]
+    for m in (64, 7, 2):
+        shares = np.bincount(inner % m, weights=counts[inner], minlength=m)
+        weights = np.zeros(counts.size)
+        weights[inner] = counts[inner]
+        assert np.array_equal(np.concatenate([weights, np.zeros(-counts.size % m)]).reshape(-1, m).sum(axis=0), shares)

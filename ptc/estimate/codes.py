@@ -115,10 +115,14 @@ def pileup_share(counts: np.ndarray, end: int, neighbour: int, total: int, param
 
 def lattice_of(counts: np.ndarray, used: np.ndarray, params: CodeParameters) -> tuple[int, int]:
     """The largest step m (≤ max_lattice) whose dominant residue holds ``lattice_share`` of the values,
-    and that residue; (1, 0) when there is none."""
+    and that residue; (1, 0) when there is none. The counts of the ``used`` codes by residue modulo m are the
+    column sums of the code-indexed counts in rows of m codes (whole counts: exact in any order, so the same
+    floats as ``np.bincount(used % m, weights=counts[used])``, without a division per code and m)."""
     total = counts[used].sum()
+    weights = np.zeros(counts.size)
+    weights[used] = counts[used]
     for m in range(params.max_lattice, 1, -1):
-        shares = np.bincount(used % m, weights=counts[used], minlength=m)
+        shares = np.concatenate([weights, np.zeros(-weights.size % m)]).reshape(-1, m).sum(axis=0)
         if shares.max() >= params.lattice_share * total:
             return m, int(np.argmax(shares))
     return 1, 0
