@@ -173,13 +173,15 @@ def step_table(lattice_counts: np.ndarray, dense: np.ndarray, first: int, lattic
     roots = np.sqrt(middle - codes[0])
     edges = np.linspace(roots[0], roots[-1], n_bands + 1)
     band = np.minimum(np.searchsorted(edges, roots, side="right") - 1, n_bands - 1)
+    # the codes rise, so do their bands: each band is a run of gaps (the same values in the same order as a mask)
+    bounds = np.searchsorted(band, np.arange(n_bands + 1))
     levels, steps = [], []
-    for b in range(n_bands):
-        inside = band == b
-        if np.count_nonzero(inside) >= 4:
-            kept = inside & (gaps <= 2.0 * np.median(gaps[inside]))
-            levels.append(float(middle[kept].mean()))
-            steps.append(float(gaps[kept].mean()))
+    for start, stop in zip(bounds[:-1], bounds[1:]):
+        if stop - start >= 4:
+            inside = gaps[start:stop]
+            kept = inside <= 2.0 * np.median(inside)
+            levels.append(float(middle[start:stop][kept].mean()))
+            steps.append(float(inside[kept].mean()))
     return levels, steps
 
 
