@@ -396,11 +396,11 @@ def test_exact_moments_with_known_peaks_equal_found_ones():
     assert found.max_value == given.max_value == 65535 and found.n_frames == given.n_frames == 5
 
 
-def _burst(shape: tuple[int, int], pattern: str, dtype: str, n: int, seed: int):
+def _burst(shape: tuple[int, int], pattern: str, dtype: str, n: int, seed: int, top: int | None = None):
     from ptc.core.frame import Frame, FrameInfo, bayer_layout
 
     rng = np.random.default_rng(seed)
-    top = np.iinfo(dtype).max
+    top = np.iinfo(dtype).max if top is None else top
     layout = ((((0,),), ("L",)) if pattern == "mono" else bayer_layout(pattern))
     period = (len(layout[0]), len(layout[0][0]))
     black = tuple(tuple(float(5 + r + c) for c in range(period[1])) for r in range(period[0]))
@@ -415,19 +415,31 @@ def _burst(shape: tuple[int, int], pattern: str, dtype: str, n: int, seed: int):
     return frames
 
 
-@pytest.mark.parametrize("shape, pattern, dtype", [((301, 257), "RGGB", "uint16"), ((130, 203), "GBRG", "uint8"),
-                                                   ((97, 66), "mono", "uint16"), ((200, 300), "BGGR", "uint16")])
-@pytest.mark.parametrize("n", [2, 5])
-def test_burst_statistics_are_the_same_with_and_without_the_compiled_kernels(monkeypatch, shape, pattern, dtype, n):
+@pytest.mark.parametrize("shape, pattern, dtype, top", [((301, 257), "RGGB", "uint16", None),
+                                                        ((130, 203), "GBRG", "uint8", None),
+                                                        ((97, 66), "mono", "uint16", None),
+                                                        ((200, 300), "BGGR", "uint16", None),
+                                                        ((202, 300), "RGGB", "uint16", 16383),
+                                                        ((97, 66), "mono", "uint16", 4095)])
+@pytest.mark.parametrize("n", [2, 5, 8])
+def test_burst_statistics_are_the_same_with_and_without_the_compiled_kernels(monkeypatch, shape, pattern, dtype,
+                                                                             top, n):
     """The whole per-frame accumulation (moments, probe, drift signal; the peaks the probe's pass hands the
-    moments) gives the numpy path's statistics bit for bit: odd sizes, CFA periods, saturated and zero codes,
-    an odd number of frames (one held at the end)."""
+    moments; two frames' sums and line sums in one pass, where their squares fit the block) gives the numpy
+    path's statistics bit for bit: odd sizes, CFA periods, saturated and zero codes, an odd number of frames
+    (one held at the end)."""
     from ptc.accumulate.burst import accumulate
 
-    frames = _burst(shape, pattern, dtype, n, sum(shape) + n)
+    frames = _burst(shape, pattern, dtype, n, sum(shape) + n, top)
+    paired = []
+    add_pair_in = ExactMoments.add_pair_in
+    monkeypatch.setattr(ExactMoments, "add_pair_in", lambda self, *args: paired.append(add_pair_in(self, *args))
+                        or paired[-1])
     compiled = accumulate(frames)
+    peak = np.iinfo(dtype).max if top is None else top
+    assert sum(found is not None for found in paired) == ((n - 2) // 2 if 2 * peak ** 2 < 2 ** 31 else 0)
     for ready in ("_ready", "_line_sums_ready", "_code_counts_ready", "_pair_products_ready", "_tile_sums_ready",
-                  "_variance_ready"):
+                  "_variance_ready", "_pair_sums_lines_ready"):
         monkeypatch.setattr(kernels, ready, {})
     monkeypatch.setattr(kernels, "_line_residuals_ready", [])
     plain = accumulate(frames)
@@ -435,7 +447,7 @@ def test_burst_statistics_are_the_same_with_and_without_the_compiled_kernels(mon
     np.testing.assert_array_equal(compiled.moments.sum_x2, plain.moments.sum_x2)
     np.testing.assert_array_equal(compiled.moments.variance(), plain.moments.variance())
     np.testing.assert_array_equal(compiled.frame_signal_dn, plain.frame_signal_dn)
-    assert compiled.moments.max_value == plain.moments.max_value == np.iinfo(dtype).max
+    assert compiled.moments.max_value == plain.moments.max_value == (np.iinfo(dtype).max if top is None else top)
     stack = np.stack([f.pixels for f in frames]).astype(np.int64)
     np.testing.assert_array_equal(plain.moments.sum_x2, (stack * stack).sum(axis=0))
     for name, value in vars(compiled.probe).items():
@@ -498,6 +510,7 @@ def test_per_frame_kernels_are_loaded_first_and_waited_for():
     assert kernels.per_frame_loaded.is_set() and kernels.wait_for_kernels(0.0)
     for dtype in kernels.FRAME_DTYPES:
         assert kernels._ready[(dtype, "uint32", "uint32", 2)] is not None
+        assert kernels._pair_sums_lines_ready[dtype] is not None
         assert all((dtype, *layouts) in kernels._pair_products_ready
                    for layouts in (("C", "C"), ("C", "A"), ("A", "C"), ("A", "A")))
 
@@ -518,3 +531,66 @@ def test_compiled_pair_products_of_mixed_layouts_equal_numpy_bit_for_bit(dtype):
         theirs = probe.numpy_pair_products(sample, other, (2, 2), (0.05 * top, 0.9 * top))
         for a, b in zip(ours, theirs):
             np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("dtype", kernels.LINE_SUMS_PRELOADED)
+@pytest.mark.parametrize("shape, period", [((301, 257), (2, 2)), ((130, 200), (2, 2)), ((61, 67), (1, 1)),
+                                           ((97, 61), (2, 3)), ((12, 40), (6, 6)), ((37, 2), (2, 2))])
+def test_paired_pass_equals_the_separate_passes_bit_for_bit(dtype, shape, period):
+    """Two frames' sums and line sums in one pass (compiled) equal the moments' numpy sums and each frame's numpy
+    line sums: odd widths (no pixel words), columns and rows beyond the last whole segment, CFA periods;
+    the largest values too. Squares of full-scale values wrap the uint32 block alike (the caller's check)."""
+    rng = np.random.default_rng(sum(shape) + period[1])
+    top = np.iinfo(dtype).max
+    a, b = (rng.integers(0, top, shape, endpoint=True).astype(dtype) for _ in range(2))
+    b = np.minimum(b, top - 1)
+    a[-1, -1], b[0, 0] = top, top - 1
+    start = [rng.integers(0, 2 ** 31, shape).astype(np.uint32) for _ in range(2)]
+    summing = probe.paired_line_sums(a, b, period)
+    assert summing is not None
+    ours = [x.copy() for x in start]
+    peaks, lines = summing(*ours)
+    theirs = [x.copy().reshape(-1) for x in start]
+    kernels.numpy_frame_sums(*theirs, [a.reshape(-1), b.reshape(-1)])
+    for x, y in zip(ours, theirs):
+        np.testing.assert_array_equal(x.reshape(-1), y)
+    assert peaks == (top, top - 1)
+    for pixels, (rows, columns, peak) in zip((a, b), lines):
+        expected_rows, expected_columns = probe.numpy_line_sums(pixels, period)
+        np.testing.assert_array_equal(rows, expected_rows)
+        np.testing.assert_array_equal(columns, expected_columns)
+        assert peak == int(pixels.max())
+
+
+def test_a_paired_pass_whose_peaks_did_not_fit_is_taken_back_exactly():
+    """The pass is tried when two frames of the largest value so far fit the block of squares; a frame brighter
+    than that would overflow it: the pass is subtracted again and the pair added after a flush — the exact
+    integers, and the pass's line sums still returned."""
+    rng = np.random.default_rng(3)
+    shape = (64, 48)
+    frames = [rng.integers(0, 16383, shape, endpoint=True).astype(np.uint16) for _ in range(16)]
+    for frame in frames[:14]:
+        frame[0, 0] = 16383
+    frames[15][5, 5] = 30000  # 14 · 16383² + 16383² + 30000² ≥ 2³²
+    moments = ExactMoments(shape)
+    for i in range(0, 14, 2):
+        moments.add(*frames[i:i + 2])
+    assert moments.add_pair_in(frames[14], frames[15], probe.paired_line_sums(frames[14], frames[15], (2, 2)))
+    assert moments._total_x2 is not None  # flushed before the pair, as add does it
+    stack = np.stack(frames).astype(np.int64)
+    np.testing.assert_array_equal(moments.sum_x, stack.sum(axis=0))
+    np.testing.assert_array_equal(moments.sum_x2, (stack * stack).sum(axis=0))
+    assert moments.n_frames == 16 and moments.max_value == 30000
+
+
+def test_a_paired_pass_is_not_tried_without_a_largest_value_or_room():
+    frames = [np.full((8, 8), v, dtype=np.uint16) for v in (40000, 40000)]
+    moments = ExactMoments((8, 8))
+
+    def summing(sum_x, sum_x2):
+        raise AssertionError("not to be called")
+
+    assert moments.add_pair_in(*frames, summing) is None  # no frame yet: no largest value to go by
+    moments.add(frames[0])
+    assert moments.add_pair_in(*frames, summing) is None  # 2 · 40000² ≥ 2³¹: the squares go to the uint64 total
+    assert moments.n_frames == 1

@@ -26,7 +26,7 @@ from ptc.accumulate.moments import (
     FloatMoments,
     moments_for,
 )
-from ptc.accumulate.probe import FrameProbe, ProbeRecord, probe_limits
+from ptc.accumulate.probe import FrameProbe, ProbeRecord, paired_line_sums, probe_limits
 from ptc.core.cfa import channel_positions
 from ptc.core.errors import InputError
 from ptc.core.frame import Frame, FrameInfo
@@ -218,7 +218,7 @@ class BurstAccumulator:
         start_importing()  # numba's import beside the first frame's decode (the kernels load at the first frame)
         self.first: Frame | None = None
         self.moments = self.reference = self.first_signal = None
-        self.held: tuple[np.ndarray, int | None] | None = None  # an accepted frame not yet in the moments, its peak
+        self.held: np.ndarray | None = None  # an accepted frame not yet probed nor in the moments
         self.probe: FrameProbe | None = None
         self.signals: list[list[np.ndarray]] = []
         self.paths: list[str] = []
@@ -234,7 +234,7 @@ class BurstAccumulator:
         accumulator.moments = moments_for(head.first.pixels)
         accumulator.probe = new_probe(head.first)
         if with_first:
-            accumulator._add_pixels(head.first.pixels, accumulator.probe.add(head.first.pixels))
+            accumulator._add_pixels(head.first.pixels)
             accumulator.signals.append(head.first_signal)
             accumulator.paths.append(head.first.info.path)
         return accumulator
@@ -273,25 +273,34 @@ class BurstAccumulator:
                 raise
             self.on_reject(err)
             return False
-        self._add_pixels(frame.pixels, self.probe.add(frame.pixels))
+        self._add_pixels(frame.pixels)
         self.signals.append(signal)
         self.paths.append(frame.info.path)
         if self.on_frame is not None:
             self.on_frame(frame)
         return True
 
-    def _add_pixels(self, pixels: np.ndarray, peak: int | None) -> None:
-        """Fold frames into the moments two at a time (half the passes over the frame-sized sums):
-        the first of a pair waits in ``held`` (with its largest value, ``peak``, when the probe's pass found
-        it) until the second arrives or the statistics are taken."""
-        if self.held is None and isinstance(self.moments, ExactMoments):
-            self.held = (pixels, peak)
+    def _add_pixels(self, pixels: np.ndarray) -> None:
+        """Probe frames and fold them into the moments two at a time (half the passes over the frame-sized sums):
+        the first of a pair waits in ``held`` until the second arrives or the statistics are taken. Then one
+        compiled pass adds both to the sums and takes their line sums while each row is in cache where it can
+        (:func:`~ptc.accumulate.probe.paired_line_sums`, :meth:`ExactMoments.add_pair_in`); else each frame is
+        probed (its line sums with its largest value) and the two are added (the same integers either way)."""
+        if not isinstance(self.moments, ExactMoments):
+            self.probe.add(pixels)
+            self.moments.add(pixels)
             return
         if self.held is None:
-            self.moments.add(pixels)
-        else:
-            self.moments.add(self.held[0], pixels, peaks=[self.held[1], peak])
-        self.held = None
+            self.held = pixels
+            return
+        held, self.held = self.held, None
+        summing = paired_line_sums(held, pixels, self.probe.period)
+        lines = None if summing is None else self.moments.add_pair_in(held, pixels, summing)
+        if lines is None:
+            self.moments.add(held, pixels, peaks=[self.probe.add(held), self.probe.add(pixels)])
+            return
+        for frame_pixels, found in zip((held, pixels), lines):
+            self.probe.add(frame_pixels, found)
 
     def statistics(self) -> BurstStatistics:
         """The burst so far. It shares the accumulator's sums, which estimating only reads, so more frames
@@ -303,7 +312,7 @@ class BurstAccumulator:
     def part(self) -> BurstPart:
         """The frames added so far as a :class:`BurstPart` (sharing this accumulator's sums)."""
         if self.held is not None:
-            self.moments.add(self.held[0], peaks=[self.held[1]])
+            self.moments.add(self.held, peaks=[self.probe.add(self.held)])
             self.held = None
         return BurstPart(self.moments, self.signals, self.paths, self.probe)
 

@@ -47,65 +47,131 @@ def line_sums_of(pixels, pairs, period_rows, period_cols, segments, along_rows, 
 
     The column sums within a segment run in uint32 (half the traffic of int64, twice the vector width): the
     caller keeps a segment's pixels below 2¹⁶ (:data:`ptc.accumulate.probe.MAX_SEGMENT_PIXELS`), so no
-    partial sum of ≤ 16-bit values wraps; each is added to its int64 total once per segment. A row segment
-    is summed in int64 registers (numba's own integer width: narrower sums cost conversions). ``pairs`` is
-    the frame seen as words of two pixels (uint32 for uint16 pixels, uint16 for uint8) for a 2-column period
-    and an even width, else empty: a segment's odd pixels are then the sum of the words' high halves and
-    its even ones the words' sum less those, in one unit-stride loop."""
-    plane_rows = pixels.shape[0] // period_rows
+    partial sum of ≤ 16-bit values wraps; each is added to its int64 total once per segment
+    (:func:`end_column_segment`); the row segments by :func:`row_segments`."""
     plane_cols = pixels.shape[1] // period_cols
-    seg_r = plane_rows // segments
-    seg_c = plane_cols // segments
+    seg_r = pixels.shape[0] // period_rows // segments
     width = plane_cols * period_cols
-    span = seg_c * period_cols
-    half = 8 * pixels.itemsize
-    words = pairs.shape[0] > 0
     peak = np.uint32(0)
     partial = np.zeros((period_rows, width), dtype=np.uint32)  # column sums within the current segment
     for i in range(pixels.shape[0]):
         row = pixels[i]
         m = np.uint32(0)
-        pr = i // period_rows
-        r = i % period_rows
-        if pr < seg_r * segments:
-            part = partial[r]
+        if i // period_rows < seg_r * segments:
+            part = partial[i % period_rows]
             for j in range(width):
                 x = np.uint32(row[j])
                 part[j] += x
                 m = max(m, x)
             for j in range(width, row.shape[0]):
                 m = max(m, np.uint32(row[j]))
-            if (pr + 1) % seg_r == 0:  # the segment's last plane row: into the int64 totals
-                column = along_cols[pr // seg_r, r]
-                for j in range(width):
-                    column[j] += np.int64(part[j])
-                    part[j] = 0
+            end_column_segment(i, period_rows, seg_r, partial, along_cols)
         else:
             for j in range(row.shape[0]):
                 m = max(m, np.uint32(row[j]))
         peak = max(peak, m)
-        if pr >= plane_rows:
-            continue
-        if words:
-            for s in range(segments):
-                pair = pairs[i, s * seg_c:(s + 1) * seg_c]
-                total = 0
-                odd = 0
-                for k in range(seg_c):
-                    w = np.int64(pair[k])
-                    total += w
-                    odd += w >> half
-                along_rows[2 * r, pr, s] += total - (odd << half)
-                along_rows[2 * r + 1, pr, s] += odd
-        else:
-            for s in range(segments):
-                start = s * span
-                for c in range(period_cols):
-                    total = 0
-                    for k in range(seg_c):
-                        total += np.int64(row[start + k * period_cols + c])
-                    along_rows[r * period_cols + c, pr, s] += total
+        row_segments(pixels, pairs, i, period_rows, period_cols, segments, along_rows)
     return peak
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def end_column_segment(i, period_rows, seg_r, partial, along_cols):  # pragma: no cover — compiled; tested
+    """After frame row ``i`` of :func:`line_sums_of`: at the last plane row of a column segment, its uint32 column
+    sums (``partial``) into their int64 totals, and emptied."""
+    pr = i // period_rows
+    if (pr + 1) % seg_r == 0:
+        part = partial[i % period_rows]
+        column = along_cols[pr // seg_r, i % period_rows]
+        for j in range(part.shape[0]):
+            column[j] += np.int64(part[j])
+            part[j] = 0
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def row_segments(pixels, pairs, i, period_rows, period_cols, segments, along_rows):  # pragma: no cover — compiled
+    """Add frame row ``i``'s plane-row segment sums (:func:`line_sums_of`) to ``along_rows``, nothing for a row
+    beyond the last whole plane row. A row segment is summed in int64 registers (numba's own integer width:
+    narrower sums cost conversions). ``pairs`` is the frame seen as words of two pixels (uint32 for uint16
+    pixels, uint16 for uint8) for a 2-column period and an even width, else empty: a segment's odd pixels are
+    then the sum of the words' high halves and its even ones the words' sum less those, in one unit-stride loop."""
+    pr = i // period_rows
+    if pr >= pixels.shape[0] // period_rows:
+        return
+    r = i % period_rows
+    seg_c = pixels.shape[1] // period_cols // segments
+    if pairs.shape[0] > 0:
+        half = 8 * pixels.itemsize
+        for s in range(segments):
+            pair = pairs[i, s * seg_c:(s + 1) * seg_c]
+            total = 0
+            odd = 0
+            for k in range(seg_c):
+                w = np.int64(pair[k])
+                total += w
+                odd += w >> half
+            along_rows[2 * r, pr, s] += total - (odd << half)
+            along_rows[2 * r + 1, pr, s] += odd
+    else:
+        row = pixels[i]
+        span = seg_c * period_cols
+        for s in range(segments):
+            start = s * span
+            for c in range(period_cols):
+                total = 0
+                for k in range(seg_c):
+                    total += np.int64(row[start + k * period_cols + c])
+                along_rows[r * period_cols + c, pr, s] += total
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def pair_sums_lines_of(sum_x, sum_x2, a, b, pairs_a, pairs_b, period_rows, period_cols, segments,
+                       rows_a, cols_a, rows_b, cols_b):  # pragma: no cover — compiled; tested against numpy
+    """:func:`sums_of_two` of the frames ``a`` and ``b`` into the 2-D accumulators ``sum_x``, ``sum_x2`` (their
+    shape), and :func:`line_sums_of` of each frame (into ``rows_a``, ``cols_a`` and ``rows_b``, ``cols_b``), in
+    one pass: each row of both frames is read once, its sums, column sums and largest values taken in one loop,
+    its row segments while it is in cache. Returns both frames' largest values (the caller checks after the
+    pass that no sum could wrap: :meth:`ptc.accumulate.moments.ExactMoments.add_pair_in`)."""
+    seg_r = a.shape[0] // period_rows // segments
+    width = (a.shape[1] // period_cols) * period_cols
+    partial_a = np.zeros((period_rows, width), dtype=np.uint32)
+    partial_b = np.zeros((period_rows, width), dtype=np.uint32)
+    peak_a = np.uint32(0)
+    peak_b = np.uint32(0)
+    for i in range(a.shape[0]):
+        row_a = a[i]
+        row_b = b[i]
+        sx = sum_x[i]
+        sx2 = sum_x2[i]
+        done = 0
+        if i // period_rows < seg_r * segments:
+            part_a = partial_a[i % period_rows]
+            part_b = partial_b[i % period_rows]
+            for j in range(width):
+                x = np.uint32(row_a[j])
+                y = np.uint32(row_b[j])
+                wx = np.uint64(x)
+                wy = np.uint64(y)
+                sx[j] += wx + wy
+                sx2[j] += wx * wx + wy * wy
+                part_a[j] += x
+                part_b[j] += y
+                peak_a = max(peak_a, x)
+                peak_b = max(peak_b, y)
+            end_column_segment(i, period_rows, seg_r, partial_a, cols_a)
+            end_column_segment(i, period_rows, seg_r, partial_b, cols_b)
+            done = width
+        for j in range(done, row_a.shape[0]):
+            x = np.uint32(row_a[j])
+            y = np.uint32(row_b[j])
+            wx = np.uint64(x)
+            wy = np.uint64(y)
+            sx[j] += wx + wy
+            sx2[j] += wx * wx + wy * wy
+            peak_a = max(peak_a, x)
+            peak_b = max(peak_b, y)
+        row_segments(a, pairs_a, i, period_rows, period_cols, segments, rows_a)
+        row_segments(b, pairs_b, i, period_rows, period_cols, segments, rows_b)
+    return peak_a, peak_b
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)

@@ -47,6 +47,7 @@ LINE_SUMS_PRELOADED = FRAME_DTYPES
 PIXEL_PAIRS = {"uint16": "uint32", "uint8": "uint16"}
 _ready: dict[tuple, object] = {}  # PRELOADED key → compiled kernel
 _line_sums_ready: dict[str, object] = {}  # frame dtype → compiled line sums
+_pair_sums_lines_ready: dict[str, object] = {}  # frame dtype → the compiled pass of two frames' sums and line sums
 #: Frame dtypes (2-D, C-contiguous) whose drift-tile sums (:func:`ptc.accumulate.burst.channel_signal`) are loaded.
 TILE_SUMS_PRELOADED = FRAME_DTYPES
 _tile_sums_ready: dict[str, object] = {}  # frame dtype → compiled tile sums
@@ -105,6 +106,7 @@ def _load_per_frame(frames: tuple[str, ...]) -> None:
         code_counts_of,
         line_sums_of,
         pair_products_of,
+        pair_sums_lines_of,
         tile_sums_of,
     )
 
@@ -114,6 +116,11 @@ def _load_per_frame(frames: tuple[str, ...]) -> None:
         line_sums_of(np.zeros((2, 2), frame), np.zeros((0, 0), PIXEL_PAIRS[frame]), 2, 2, 1,
                      np.zeros((4, 1, 1), np.int64), np.zeros((1, 2, 2), np.int64))
         _line_sums_ready[frame] = line_sums_of
+        lines = [np.zeros((4, 1, 1), np.int64), np.zeros((1, 2, 2), np.int64)]
+        pair_sums_lines_of(np.zeros((2, 2), np.uint32), np.zeros((2, 2), np.uint32), np.zeros((2, 2), frame),
+                           np.zeros((2, 2), frame), *(np.zeros((0, 0), PIXEL_PAIRS[frame]) for _ in range(2)), 2, 2, 1,
+                           *lines, *(line.copy() for line in lines))
+        _pair_sums_lines_ready[frame] = pair_sums_lines_of
     _load_line_residuals()
     for frame in _loaded(CODE_COUNTS_PRELOADED, frames):
         for sample in (np.zeros((4, 2, 2), frame), np.zeros((4, 2, 2), frame)[::2]):  # whole frame, every k-th block
@@ -273,6 +280,19 @@ def compiled_line_sums(pixels: np.ndarray):
     return _line_sums_ready.get(pixels.dtype.name)
 
 
+def compiled_pair_sums_lines(first: np.ndarray, second: np.ndarray, sum_x: np.ndarray | None = None,
+                             sum_x2: np.ndarray | None = None):
+    """The compiled pass of two frames' sums and line sums (:func:`ptc.accumulate.fused.pair_sums_lines_of`) for
+    frames the line sums are loaded for (:func:`compiled_line_sums`), of one dtype and shape, and (when given)
+    writeable 2-D C-contiguous uint32 sums of their shape; else None."""
+    if first.dtype != second.dtype or first.shape != second.shape or compiled_line_sums(second) is None:
+        return None
+    for sums in (s for s in (sum_x, sum_x2) if s is not None):
+        if sums.dtype != np.uint32 or sums.shape != first.shape or not sums.flags.c_contiguous or not sums.flags.writeable:
+            return None
+    return _pair_sums_lines_ready.get(first.dtype.name) if compiled_line_sums(first) is not None else None
+
+
 def compiled_code_counts(sample: np.ndarray):
     """The compiled code counts (:func:`ptc.accumulate.fused.code_counts_of`) for the probe's ``sample`` (a
     writeable 3-D array of a loaded dtype, C-contiguous or strided but not Fortran-ordered) once loaded, else None."""
@@ -347,18 +367,21 @@ def compiled_resample(plane: np.ndarray):
     return _resample_ready[0] if _resample_ready else None
 
 
-def numpy_frame_sums(sum_x: np.ndarray, sum_x2: np.ndarray, frames: list[np.ndarray]) -> None:
-    """Add Σx and Σx² of flat ``frames`` to flat ``sum_x`` and ``sum_x2`` (in place), tile by tile in cache.
+def numpy_frame_sums(sum_x: np.ndarray, sum_x2: np.ndarray, frames: list[np.ndarray], subtract: bool = False) -> None:
+    """Add Σx and Σx² of flat ``frames`` to flat ``sum_x`` and ``sum_x2`` (in place), tile by tile in cache;
+    with ``subtract``, take them off again (modulo 2³² in uint32 sums: exactly what an addition that wrapped
+    added, :meth:`ExactMoments.add_pair_in`).
 
     x*x on uint16 would wrap, so squares are formed in uint32: the caller keeps one call's Σx² per pixel
     below 2³², and every uint32 accumulator's sums below 2³² (:meth:`ExactMoments.add` does).
     """
     scratch = [np.empty(min(TILE_PIXELS, sum_x.size), dtype=np.uint32) for _ in range(3)]
+    operation = np.subtract if subtract else np.add
     for start in range(0, sum_x.size, TILE_PIXELS):
         stop = min(start + TILE_PIXELS, sum_x.size)
         tile_x, tile_x2 = _tile_sums([flat[start:stop] for flat in frames], *(a[:stop - start] for a in scratch))
-        sum_x[start:stop] += tile_x
-        sum_x2[start:stop] += tile_x2
+        operation(sum_x[start:stop], tile_x, out=sum_x[start:stop])
+        operation(sum_x2[start:stop], tile_x2, out=sum_x2[start:stop])
 
 
 def _tile_sums(tiles: list[np.ndarray], tile_x: np.ndarray, tile_x2: np.ndarray, square: np.ndarray

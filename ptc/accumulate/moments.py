@@ -13,11 +13,11 @@ Partial accumulators merge exactly, so frames may be decoded and accumulated in 
 from __future__ import annotations
 
 import mmap
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ptc.accumulate.kernels import NO_TOTAL, compiled_variance, frame_sums, start_loading
+from ptc.accumulate.kernels import NO_TOTAL, compiled_variance, frame_sums, numpy_frame_sums, start_loading
 
 
 class ExactMoments:
@@ -98,6 +98,34 @@ class ExactMoments:
             self._block_load += load
         self.n_frames += len(frames)
         self.max_value = max([self.max_value] + peaks)
+
+    def add_pair_in(self, first: np.ndarray, second: np.ndarray, summing: Callable[[np.ndarray, np.ndarray], tuple]):
+        """Add two frames through ``summing(sum_x, sum_x2)``, a pass that adds their Σx and Σx² to the two uint32
+        arrays as :func:`~ptc.accumulate.kernels.frame_sums` does (values wrap modulo 2³²) and returns ((their
+        largest values), anything) — e.g. :func:`ptc.accumulate.probe.paired_line_sums`, which takes the frames'
+        line sums in the same pass. Returns that anything, or None (nothing called, nothing added) unless the
+        sums are uint32 and the block of squares has room for two more frames of the largest value seen so far.
+
+        The frames' own largest values are known only after the pass: where they would not have fit (the block
+        needed a flush first), the pass is taken back exactly (the same values subtracted modulo 2³²) and the
+        frames added by :meth:`add` with those values, so the sums are :meth:`add`'s integers either way."""
+        for pixels in (first, second):
+            _check_frame(pixels, self.shape)
+        guess = 2 * self.max_value ** 2  # the next frames' largest values are most likely within the burst's so far
+        if (self.sum_x.dtype != np.uint32 or self.max_value == 0 or (self.n_frames + 2) * 65535 >= 2 ** 32
+                or guess >= 2 ** 31 or self._block_load + guess >= 2 ** 32):
+            return None
+        peaks, found = summing(self.sum_x, self._block_x2)
+        load = sum(peak * peak for peak in peaks)
+        if load >= 2 ** 31 or self._block_load + load >= 2 ** 32:
+            flats = [pixels.reshape(-1) for pixels in (first, second)]
+            numpy_frame_sums(self.sum_x.reshape(-1), self._block_x2.reshape(-1), flats, subtract=True)
+            self.add(first, second, peaks=peaks)
+            return found
+        self._block_load += load
+        self.n_frames += 2
+        self.max_value = max(self.max_value, *peaks)
+        return found
 
     def _flush_block(self) -> None:
         """Move the uint32 block of squares into the uint64 total."""

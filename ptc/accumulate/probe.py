@@ -33,6 +33,7 @@ from ptc.accumulate.kernels import (
     compiled_line_residuals,
     compiled_line_sums,
     compiled_pair_products,
+    compiled_pair_sums_lines,
 )
 
 #: Pixels sampled per frame for the code histograms and the neighbour correlations.
@@ -116,9 +117,10 @@ class FrameProbe:
         self.rows: list[np.ndarray] = []
         self.products: list[tuple[np.ndarray, np.ndarray]] = []
 
-    def add(self, pixels: np.ndarray) -> int | None:
+    def add(self, pixels: np.ndarray, lines: tuple | None = None) -> int | None:
         """Probe one frame (2-D, DN); returns its largest value (DN) when the compiled line sums found it in
-        their pass (:func:`line_sums_and_peak`), else None.
+        their pass (:func:`line_sums_and_peak`), else None. ``lines``: the frame's (rows, columns, largest
+        value) where a pass over it already took them (:func:`paired_line_sums`).
 
         Float frames with non-finite values end the probing (line sums over missing values would not be
         comparable between frames): :meth:`record` then returns None."""
@@ -126,7 +128,9 @@ class FrameProbe:
             self.nonfinite = True
             return None
         sample = sampled_blocks(pixels, self.period)
-        if pixels is self.reference and self._reference_lines is not None:  # its line sums were taken at __init__
+        if lines is not None:
+            rows, columns, peak = lines
+        elif pixels is self.reference and self._reference_lines is not None:  # its line sums were taken at __init__
             (rows, columns, peak), self._reference_lines = self._reference_lines, None
         else:
             rows, columns, peak = line_sums_and_peak(pixels, self.period)
@@ -313,19 +317,59 @@ def line_sums_and_peak(pixels: np.ndarray, period: tuple[int, int]) -> tuple[np.
 
     One compiled pass over the frame where numba has loaded the kernel for its type
     (:func:`ptc.accumulate.kernels.compiled_line_sums`), else :func:`numpy_line_sums`: the same integers."""
+    kernel = compiled_line_sums(pixels)
+    if kernel is None or not _segments_fit(pixels.shape, period):
+        return *numpy_line_sums(pixels, period), None
+    pairs, along_rows, along_cols = _line_arrays(pixels, period)
+    peak = int(kernel(pixels, pairs, *period, LINE_SEGMENTS, along_rows, along_cols))
+    return along_rows, _columns(along_cols, period), peak
+
+
+def paired_line_sums(first: np.ndarray, second: np.ndarray, period: tuple[int, int]):
+    """The compiled pass (:func:`ptc.accumulate.fused.pair_sums_lines_of`) that adds Σx and Σx² of two frames to
+    a burst's uint32 sums and takes both frames' :func:`line_sums_and_peak` while each row is in cache, as a
+    function of (Σx, Σx²) returning ((both largest values), (each frame's rows, columns, largest value)) — for
+    :meth:`ptc.accumulate.moments.ExactMoments.add_pair_in`; None where it is not loaded for these frames."""
+    if compiled_pair_sums_lines(first, second) is None or not _segments_fit(first.shape, period):
+        return None
+
+    def summing(sum_x: np.ndarray, sum_x2: np.ndarray) -> tuple[tuple[int, int], tuple]:
+        kernel = compiled_pair_sums_lines(first, second, sum_x, sum_x2)
+        assert kernel is not None  # ExactMoments.add_pair_in passes uint32 sums of the frames' shape
+        (pairs_a, rows_a, cols_a), (pairs_b, rows_b, cols_b) = _line_arrays(first, period), _line_arrays(second, period)
+        peaks = tuple(int(peak) for peak in kernel(sum_x, sum_x2, first, second, pairs_a, pairs_b, *period,
+                                                   LINE_SEGMENTS, rows_a, cols_a, rows_b, cols_b))
+        return peaks, ((rows_a, _columns(cols_a, period), peaks[0]), (rows_b, _columns(cols_b, period), peaks[1]))
+
+    return summing
+
+
+def _segments_fit(shape: tuple[int, ...], period: tuple[int, int]) -> bool:
+    """Whether the compiled line sums' uint32 segment sums cannot wrap for frames of ``shape``
+    (:data:`MAX_SEGMENT_PIXELS`)."""
+    plane_rows, plane_cols = shape[0] // period[0], shape[1] // period[1]
+    return max(plane_rows // LINE_SEGMENTS, plane_cols // LINE_SEGMENTS * period[1]) <= MAX_SEGMENT_PIXELS
+
+
+def _line_arrays(pixels: np.ndarray, period: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The compiled line sums' inputs for ``pixels``: the frame as words of two pixels (for a 2-column period, an
+    even width and aligned words; else empty: no new specialization), and the zeroed row and column sums."""
     rows, cols = period
     plane_rows, plane_cols = pixels.shape[0] // rows, pixels.shape[1] // cols
-    kernel = compiled_line_sums(pixels)
-    if kernel is None or max(plane_rows // LINE_SEGMENTS, plane_cols // LINE_SEGMENTS * cols) > MAX_SEGMENT_PIXELS:
-        return *numpy_line_sums(pixels, period), None
     words = np.dtype(PIXEL_PAIRS[pixels.dtype.name])
     paired = cols == 2 and pixels.shape[1] % 2 == 0 and pixels.ctypes.data % words.itemsize == 0
-    pairs = pixels.view(words) if paired else np.zeros((0, 0), words)  # aligned words only: no new specialization
-    along_rows = np.zeros((rows * cols, plane_rows, LINE_SEGMENTS), dtype=np.int64)
-    along_cols = np.zeros((LINE_SEGMENTS, rows, plane_cols * cols), dtype=np.int64)
-    peak = int(kernel(pixels, pairs, rows, cols, LINE_SEGMENTS, along_rows, along_cols))
-    return along_rows, np.ascontiguousarray(along_cols.reshape(LINE_SEGMENTS, rows, plane_cols, cols)
-                                            .transpose(1, 3, 2, 0).reshape(rows * cols, plane_cols, LINE_SEGMENTS)), peak
+    pairs = pixels.view(words) if paired else np.zeros((0, 0), words)
+    return (pairs, np.zeros((rows * cols, plane_rows, LINE_SEGMENTS), dtype=np.int64),
+            np.zeros((LINE_SEGMENTS, rows, plane_cols * cols), dtype=np.int64))
+
+
+def _columns(along_cols: np.ndarray, period: tuple[int, int]) -> np.ndarray:
+    """The compiled pass's column sums (segments, period rows, plane columns · period columns) as (positions,
+    plane columns, segments), the layout of :func:`numpy_line_sums`."""
+    rows, cols = period
+    plane_cols = along_cols.shape[2] // cols
+    return np.ascontiguousarray(along_cols.reshape(LINE_SEGMENTS, rows, plane_cols, cols)
+                                .transpose(1, 3, 2, 0).reshape(rows * cols, plane_cols, LINE_SEGMENTS))
 
 
 def numpy_line_sums(pixels: np.ndarray, period: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
