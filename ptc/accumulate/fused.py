@@ -477,6 +477,7 @@ def pair_products_of(sample, other, period_rows, period_cols, low, high, far, su
             run_counts = np.zeros(4, dtype=np.int64)
             lanes = np.zeros(8)
             found = np.zeros(4)
+            row_valid = np.zeros(pr, dtype=np.int64)  # per plane row of a block, its pixels within the limits
             for blk in range(n_blocks):
                 for i in range(pr):
                     xa = sample[blk, r + i * period_rows, c::period_cols]
@@ -493,6 +494,7 @@ def pair_products_of(sample, other, period_rows, period_cols, low, high, far, su
                         nv += np.int64(v)
                         dv[k] = x - y if v else 0.0
                         mv[k] = mm if v else 0.0
+                    row_valid[i] = nv
                     n = np.float64(max(nv, 1))
                     sd, sm = pairwise_sums(d, m, o, pw, nodes, values)
                     md = (0.0 + sd) / n
@@ -544,14 +546,18 @@ def pair_products_of(sample, other, period_rows, period_cols, low, high, far, su
                             total = total + dot_sse(d, i * pw + lag, d, i * pw, pw - lag)
                             i += 1
                     s[lag_index] = total
-                cnt[0] = count_pairs(valid, 0, valid, 0, pr * pw)
+                # the pairs' counts, whole integers (any order): a row with every pixel valid is counted, not read
+                for i in range(pr):
+                    cnt[0] += row_valid[i]
                 for lag_index, lag in ((1, 1), (2, far), (5, 2)):
                     for i in range(pr):
                         if pw > lag:
-                            cnt[lag_index] += count_pairs(valid, i * pw + lag, valid, i * pw, pw - lag)
+                            cnt[lag_index] += (pw - lag if row_valid[i] == pw
+                                               else count_pairs(valid, i * pw + lag, valid, i * pw, pw - lag))
                 for lag_index, lag in ((3, 1), (4, far), (6, 2)):
-                    if pr > lag:
-                        cnt[lag_index] = count_pairs(valid, lag * pw, valid, 0, (pr - lag) * pw)
+                    for i in range(pr - lag):
+                        cnt[lag_index] += (pw if row_valid[i] == pw and row_valid[i + lag] == pw
+                                           else count_pairs(valid, (i + lag) * pw, valid, i * pw, pw))
                 for q in range(7):
                     sums[blk, p, q] = s[q]
                     counts[blk, p, q] = np.float64(cnt[q])
