@@ -389,6 +389,8 @@ PROFILE_STAGES = [
     ("accumulate: BurstAccumulator.add (all per-frame work after decode)", "ptc.accumulate.burst",
      "BurstAccumulator.add", False),
     ("accumulate:   ExactMoments.add", "ptc.accumulate.moments", "ExactMoments.add", False),
+    ("accumulate:   ExactMoments.add_pair_in (two frames' sums and line sums, one pass)", "ptc.accumulate.moments",
+     "ExactMoments.add_pair_in", False),
     ("accumulate:   FrameProbe.add (issue 14 probe)", "ptc.accumulate.probe", "FrameProbe.add", False),
     ("accumulate:     line_sums (with the frame's largest value)", "ptc.accumulate.probe", "line_sums_and_peak", False),
     ("accumulate:     pair_products", "ptc.accumulate.probe", "pair_products", False),
