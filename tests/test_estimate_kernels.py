@@ -57,7 +57,7 @@ DEFAULT = bins.BinningParameters()
 
 def both_paths(monkeypatch, burst, params=DEFAULT, correct_drift=True):
     info = burst.info
-    assert all(bins.SumsChannel.of(burst.moments, positions, info, 0.0, params.n_bins) is not None
+    assert all(bins.SumsChannel.of(burst.moments, positions, info, 0.0, params, burst.quantization_variance_dn2) is not None
                for positions in channel_positions(info))
     ours = bins.channel_points(burst, params, correct_drift)
     with monkeypatch.context() as patch:
@@ -192,3 +192,26 @@ def test_row_bins_equal_bin_index(low, high, n_bins):
     out = np.empty(key.size, dtype=np.int64)
     fused.row_bins(key, low, high, root_step, n_bins, out)
     np.testing.assert_array_equal(out, bins.bin_index(key, low, high, root_step, n_bins))
+
+
+def test_pixels_marked_kept_skip_the_outlier_pass_and_give_the_same_points(monkeypatch):
+    # bins_of marks the pixels the final bounds keep at once; rejects_of skips them (and whole rows of them)
+    burst = burst_of(n=6, seed=10, width=400, height=300)
+    found = []
+    trusted_marks = bins.trusted_marks
+    monkeypatch.setattr(bins, "trusted_marks", lambda *args: found.append(trusted_marks(*args)) or found[-1])
+    both_paths(monkeypatch, burst)
+    assert found and all(t[:-1].any() and not t[-1] for t in found)  # marks counted in bins, never in the trash bin
+
+
+@pytest.mark.parametrize("margin", [1.5, 0.2])
+def test_marks_beyond_the_final_bounds_are_not_trusted_and_give_the_same_points(monkeypatch, margin):
+    # marking bounds above the final ones (margin > 1) are not trusted: every pixel is tested again; far below
+    # them (0.2) few pixels are marked: both give the numpy path's points
+    burst = burst_of(n=6, seed=11, width=400, height=300)
+    monkeypatch.setattr(bins, "SURE_MARGIN", margin)
+    found = []
+    trusted_marks = bins.trusted_marks
+    monkeypatch.setattr(bins, "trusted_marks", lambda *args: found.append(trusted_marks(*args)) or found[-1])
+    both_paths(monkeypatch, burst)
+    assert found and (margin < 1.0 or not any(t.any() for t in found))

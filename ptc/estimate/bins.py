@@ -30,7 +30,7 @@ from ptc.accumulate.moments import ExactMoments
 from ptc.core.buffers import BufferPool
 from ptc.core.cfa import channel_positions, mean_channel_black_dn
 from ptc.core.quantization import QUANTIZATION_VARIANCE_DN2
-from ptc.estimate.compiled import INDEX_DTYPE, ChannelKernels, channel_kernels, exact_sums, in_float
+from ptc.estimate.compiled import INDEX_DTYPE, SURE_BIT, ChannelKernels, channel_kernels, exact_sums, in_float
 from ptc.estimate.parameters import BinningParameters
 
 
@@ -123,7 +123,8 @@ def channel_points(burst: BurstStatistics, params: BinningParameters, correct_dr
         positions = channel_positions(info)[channel]
         common = (params, burst.n_frames, mean_channel_black_dn(info, channel), info.white_level_dn,
                   burst.quantization_variance_dn2)
-        sums = SumsChannel.of(burst.moments, positions, info, float(drift[channel]), params.n_bins) \
+        sums = SumsChannel.of(burst.moments, positions, info, float(drift[channel]), params,
+                              burst.quantization_variance_dn2) \
             if drop is None and params.max_pixels is None else None
         if sums is not None:
             return _bin_channel(info.channel_names[channel], sums, *common)
@@ -346,72 +347,94 @@ class SumsChannel:
     CONSTANT_ROOM = 4096
 
     def __init__(self, moments: ExactMoments, sums: tuple, positions: list[tuple[int, int]], info, drift: float,
-                 kernels: ChannelKernels):
+                 kernels: ChannelKernels, params: BinningParameters, quantization_dn2: float):
         rows, cols = info.period
         shapes = [moments.subset(np.s_[r::rows, c::cols]).shape for r, c in positions]
         self.moments, self.positions, self.info, self.drift, self.kernels = moments, positions, info, drift, kernels
+        self.params, self.quantization_dn2 = params, quantization_dn2
         self.planes = np.array([[r, c, h, w] for (r, c), (h, w) in zip(positions, shapes)], dtype=np.int64)
         self.blacks = np.array([float(info.black_level_dn[r][c]) for r, c in positions])
         self.size = sum(h * w for h, w in shapes)
         self.sums = (*sums, self.planes, rows, cols, self.blacks, drift, in_float(moments))
         self.grid = (0.0, 0.0, 1.0)
         self.index = np.zeros(0, dtype=INDEX_DTYPE)
+        self.sampled = (np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.bool_))  # key, mean, var, edge
         self.sample = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+        self.sure = np.zeros((6, 0))
+        self.found_pattern: Pattern = (np.zeros(0), np.zeros(0), np.zeros(0))
         self.constant = (np.zeros(0, dtype=np.int64), np.zeros(0))
 
     @classmethod
-    def of(cls, moments, positions: list[tuple[int, int]], info, drift: float, n_bins: int) -> SumsChannel | None:
+    def of(cls, moments, positions: list[tuple[int, int]], info, drift: float, params: BinningParameters,
+           quantization_dn2: float) -> SumsChannel | None:
         """The channel, when ``moments`` are exact integer sums the kernels take (:func:`~ptc.estimate.compiled.
         exact_sums`), signal²·``drift`` is finite (so is then every pixel's mean, key and variance), the bins fit
-        the kernels' index and the kernels are loaded for the sums and the planes' width; else None."""
+        the kernels' index (and :data:`~ptc.estimate.fused.SURE` above it) and the kernels are loaded for the sums
+        and the planes' width; else None."""
         sums = exact_sums(moments)
-        if sums is None or n_bins >= np.iinfo(INDEX_DTYPE).max:
+        if sums is None or params.n_bins >= SURE_BIT - 1:
             return None
         largest = float(moments.max_value) + max(abs(float(b)) for row in info.black_level_dn for b in row)
         if not math.isfinite(abs(drift) * largest ** 2 * 2.0):  # a bound of signal²·drift
             return None
         rows, cols = info.period
         kernels = channel_kernels(sums, {moments.subset(np.s_[r::rows, c::cols]).shape[1] for r, c in positions})
-        return None if kernels is None else cls(moments, sums, positions, info, drift, kernels)
+        return None if kernels is None else cls(moments, sums, positions, info, drift, kernels, params,
+                                                quantization_dn2)
 
     def screen(self, quantile: float) -> tuple[int, float, float]:
-        """As :meth:`ArrayChannel.screen`."""
+        """As :meth:`ArrayChannel.screen`; keeps the sampled pixels (key, mean, variance, one-sided) for
+        :meth:`bin`."""
         step = max(1, self.size // MAX_SAMPLE)
-        sample = np.empty(-(-self.size // step))
-        peak, sampled = self.kernels.screen(self.moments.sum_x, self.moments.n_frames, self.planes,
-                                            *self.info.period, self.blacks, step, sample)
-        return self.size, (peak if self.size else 0.0), float(np.quantile(sample[:sampled], quantile)) if sampled \
+        size = -(-self.size // step)
+        sample = (np.empty(size), np.empty(size), np.empty(size), np.empty(size, dtype=np.bool_))
+        sum_x, block_x2, total_x2, n = self.sums[:4]
+        peak, sampled = self.kernels.screen(sum_x, block_x2, total_x2, n, self.planes, *self.info.period, self.blacks,
+                                            self.drift, step, *sample)
+        self.sampled = tuple(a[:sampled] for a in sample)
+        return self.size, (peak if self.size else 0.0), float(np.quantile(sample[0][:sampled], quantile)) if sampled \
             else 0.0
 
     def bin(self, grid: tuple[float, float, float], n_bins: int, subsampled: BinningParameters | None = None
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """As :meth:`ArrayChannel.bin` (without a subsample: :func:`channel_points` takes the arrays for one)."""
+        """As :meth:`ArrayChannel.bin` (without a subsample: :func:`channel_points` takes the arrays for one). The
+        departure pattern comes first, from the pixels :meth:`screen` sampled (the same pixels, keys and means as
+        :meth:`ArrayChannel.departures`' subsample, in bins by :func:`bin_index`), and with it the marks of the
+        pixels the outlier pass will keep for sure (:func:`sure_bounds`)."""
         assert subsampled is None
         self.grid = tuple(float(g) for g in grid)  # the kernels' argument types
+        key, signal, var, edge = self.sampled
+        which = bin_index(key, *self.grid, n_bins).astype(np.int64)
+        self.sample = (np.where(edge, n_bins, which), key, signal)  # the one-sided keys left out of the pattern
+        self.found_pattern = self.grouped_pattern(n_bins, self.params.texture_min_sample)
+        self.sure = sure_bounds(which, signal, var, self.grid, n_bins, self.moments.n_frames, self.params,
+                                self.quantization_dn2, self.found_pattern)
         self.index = np.empty(self.size, dtype=INDEX_DTYPE)
-        step = max(1, self.size // MAX_SAMPLE)
-        sample = (np.empty(-(-self.size // step), dtype=np.int64), np.empty(-(-self.size // step)),
-                  np.empty(-(-self.size // step)))
         room = self.CONSTANT_ROOM
         while True:
             totals = (np.zeros(n_bins + 1, dtype=np.int64), np.zeros(n_bins + 1), np.zeros(n_bins + 1))
             constant = (np.empty(room, dtype=np.int64), np.empty(room))
-            sampled, constants = self.kernels.bins(*self.sums, *self.grid, n_bins, CHUNK_PIXELS, self.index, *totals, step, *sample, *constant)
+            constants = self.kernels.bins(*self.sums, *self.grid, n_bins, CHUNK_PIXELS, self.index, *totals, self.sure,
+                                          *constant)
             if constants <= room:
                 break
             room = constants
-        self.sample = tuple(a[:sampled] for a in sample)
         self.constant = tuple(a[:constants] for a in constant)
         return totals[0][:n_bins], totals[1][:n_bins], totals[2][:n_bins]
 
-    def pattern(self, n_bins: int, min_sample: int) -> Pattern:
-        """As :meth:`ArrayChannel.pattern`."""
+    def grouped_pattern(self, n_bins: int, min_sample: int) -> Pattern:
+        """:func:`departure_spread` of the sample (compiled)."""
         bounds = np.zeros(n_bins + 1, dtype=np.int64)
         departure, grouped_key = np.empty(self.sample[0].size), np.empty(self.sample[0].size)
         self.kernels.group(*self.sample, n_bins, bounds, departure, grouped_key)
         at, offset, spread = (np.empty(n_bins) for _ in range(3))
         found = self.kernels.spread(bounds, departure, grouped_key, int(min_sample), MAD_TO_SIGMA, at, offset, spread)
         return at[:found].copy(), offset[:found].copy(), spread[:found].copy()
+
+    def pattern(self, n_bins: int, min_sample: int) -> Pattern:
+        """As :meth:`ArrayChannel.pattern` (found by :meth:`bin`)."""
+        return self.found_pattern if min_sample == self.params.texture_min_sample \
+            else self.grouped_pattern(n_bins, min_sample)
 
     def rejected(self, n_bins: int, bins: Bins, n_frames: int, params: BinningParameters, quantization_dn2: float,
                  pattern: Pattern) -> list[np.ndarray]:
@@ -431,8 +454,9 @@ class SumsChannel:
         cuts = (float(quantization_dn2), 1.5 / n_frames, float(params.texture_sigma))
         low, _, root_step = self.grid
         edges = low + (np.arange(n_bins + 1) * root_step) ** 2
-        self.kernels.rejects(*self.sums, self.index, n_bins, ratios, *tables, stuck, *cuts,
-                             outlier_bounds(edges, ratios[:n_bins], tables, *cuts), CHUNK_PIXELS, *rejected)
+        bounds = outlier_bounds(edges, ratios[:n_bins], tables, *cuts)
+        self.kernels.rejects(*self.sums, self.index, n_bins, ratios, *tables, stuck, *cuts, bounds,
+                             trusted_marks(self.sure, bounds, n_bins), CHUNK_PIXELS, *rejected)
         return rejected
 
     def arrays(self, n_bins: int) -> ArrayChannel:
@@ -444,6 +468,54 @@ class SumsChannel:
         pixels.screen(0.0)
         pixels.bin(self.grid, n_bins)
         return pixels
+
+
+#: How far below the bins' estimated variance cut (and the variance under the texture cut) a pixel is marked kept
+#: for sure (:func:`sure_bounds`): estimates from the sample lie within a fraction of a percent of the final values.
+SURE_MARGIN = 0.98
+#: About how many of the sampled pixels estimate the bins for :func:`sure_bounds` (all of a smaller sample).
+SURE_SAMPLE = 250_000
+
+
+def sure_bounds(which: np.ndarray, signal: np.ndarray, var: np.ndarray, grid: tuple[float, float, float], n_bins: int,
+                n_frames: int, params: BinningParameters, quantization_dn2: float, pattern: Pattern) -> np.ndarray:
+    """Per bin, the bounds :func:`ptc.estimate.fused.bins_of` marks the pixels it keeps for sure by (rows: the
+    interval's low and high, a variance, a texture threshold, the offset range's low and high; an empty array
+    when none can be estimated): :func:`outlier_bounds` of the bins estimated from a sample of pixels (bins
+    ``which``, means ``signal``, variances ``var``; about :data:`SURE_SAMPLE` of them, evenly spaced) with their
+    variances lowered by :data:`SURE_MARGIN`, on the final ``pattern``. Only where the final bounds hold these do the marks count (:func:`trusted_marks`), so the
+    estimate decides how many pixels the outlier pass skips, never which are rejected."""
+    step = max(1, which.size // SURE_SAMPLE)
+    which, signal, var = which[::step], signal[::step], var[::step]
+    counts = np.bincount(which, minlength=n_bins + 1)[:n_bins]
+    filled = counts > 0
+    if np.count_nonzero(filled) < 2:
+        return np.zeros((6, 0))
+    level = np.bincount(which, signal, minlength=n_bins + 1)[:n_bins][filled] / counts[filled]
+    mean_var = np.bincount(which, var, minlength=n_bins + 1)[:n_bins][filled] / counts[filled]
+    if not rises(level):
+        return np.zeros((6, 0))
+    low, high, root_step = grid
+    ratios = np.full(n_bins, np.inf)
+    ratios[filled] = SURE_MARGIN * outlier_ratios(n_frames, params.outlier_tail_probability,
+                                                  shot_noise_slope(level, mean_var, high), level, mean_var)
+    at, offset, spread = pattern
+    tables = (level, *interpolation_table(level, SURE_MARGIN * rising(level, mean_var)), at,
+              *interpolation_table(at, spread), *interpolation_table(at, offset))
+    edges = low + (np.arange(n_bins + 1) * root_step) ** 2
+    bounds = outlier_bounds(edges, ratios, tables, float(quantization_dn2), 1.5 / n_frames, float(params.texture_sigma))
+    return np.ascontiguousarray(bounds[[0, 1, 2, 4, 6, 7]]) if bounds.shape[1] else np.zeros((6, 0))
+
+
+def trusted_marks(sure: np.ndarray, bounds: np.ndarray, n_bins: int) -> np.ndarray:
+    """Per bin (and the trash bin, last: never), whether the final :func:`outlier_bounds` ``bounds`` hold the marking
+    bounds ``sure`` (:func:`sure_bounds`): its interval within theirs, its variance and texture threshold at most
+    theirs, its offset range around theirs, so that a marked pixel is one the final tests keep at once."""
+    trusted = np.zeros(n_bins + 1, dtype=np.bool_)
+    if sure.shape[1] == n_bins and bounds.shape[1] == n_bins:
+        trusted[:n_bins] = (sure[0] >= bounds[0]) & (sure[1] <= bounds[1]) & (sure[2] <= bounds[2]) \
+            & (sure[3] <= bounds[4]) & (sure[4] <= bounds[6]) & (sure[5] >= bounds[7])
+    return trusted
 
 
 def interpolation_table(xp: np.ndarray, fp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -21,8 +21,10 @@ from ptc.accumulate.moments import ExactMoments
 
 #: Σx dtypes loaded (Σx² is a uint32 block plus a uint64 total or none; whole frames, C-contiguous).
 SUM_X_PRELOADED = ("uint32", "uint64")
-#: The bin index the kernels keep per pixel (so at most 65,535 bins).
+#: The bin index the kernels keep per pixel, with :data:`SURE_BIT` marking a pixel the outlier pass keeps for sure
+#: (:func:`ptc.estimate.fused.bins_of`; so at most 32,766 bins).
 INDEX_DTYPE = np.uint16
+SURE_BIT = 1 << 15
 
 
 class ChannelKernels(NamedTuple):
@@ -55,11 +57,11 @@ def _load() -> None:
         index, at, none = np.zeros(3, INDEX_DTYPE), np.arange(2.0), np.zeros(0, np.int64)
         for sx in SUM_X_PRELOADED:
             sums = (np.zeros((1, 3), sx), np.zeros((1, 3), np.uint32), NO_TOTAL, 2, planes, 1, 1, blacks, 0.0, True)
-            fused.bins_of(*sums, 0.0, 1.0, 1.0, 1, 1, index, counts, np.zeros(2), np.zeros(2), 1, np.zeros(3, np.int64),
-                          np.zeros(3), np.zeros(3), np.zeros(3, np.int64), np.zeros(3))
+            fused.bins_of(*sums, 0.0, 1.0, 1.0, 1, 1, index, counts, np.zeros(2), np.zeros(2), np.zeros((6, 0)),
+                          np.zeros(3, np.int64), np.zeros(3))
             fused.rejects_of(*sums, index, 1, np.ones(2), at, at, one, at, at, one, at, one, none, 0.0, 1.0, 1.0,
-                             np.zeros((8, 0)), 1, counts, np.zeros(2), np.zeros(2))
-            fused.screen_of(sums[0], 2, planes, 1, 1, blacks, 1, np.zeros(3))
+                             np.zeros((8, 0)), np.zeros(2, np.bool_), 1, counts, np.zeros(2), np.zeros(2))
+            fused.screen_of(*sums[:5], 1, 1, blacks, 0.0, 1, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3, np.bool_))
             fused.block_variances_of(*sums[:3], 2, 0, 0, 1, 1, 1, 3, np.zeros((1, 1)))
             _block_variances[sx] = fused.block_variances_of
             _ready[sx] = ChannelKernels(fused.screen_of, fused.bins_of, fused.group_by_bin, fused.rejects_of,

@@ -5,7 +5,10 @@ ExactMoments`), each pixel's mean, key and variance formed again in every pass f
 operations on two integers, cheaper than storing and re-reading three float64 arrays): :func:`screen_of`,
 :func:`bins_of` and :func:`rejects_of`. They do :mod:`ptc.estimate.bins`' numpy floating-point operations
 in the same order (no fused multiply-add, no reassociation; the bin sums in the same chunks, each in pixel
-order), so the same floats; tests hold them equal bit for bit.
+order), so the same floats; tests hold them equal bit for bit. The screen samples the pixels the departure
+pattern is measured on, so the pattern and estimates of the outlier bounds are known before the binning pass,
+which marks the pixels those bounds keep at once; the outlier pass reads again only the rows that hold a pixel
+not marked, or marked in a bin whose final bounds do not hold the marking's (a change of speed, not of result).
 
 Planes are given as rows of ``planes`` (r, c, height, width): the plane ``[r::row_step, c::column_step]``,
 at least three pixels wide (the key is the mean of the row neighbours), concatenated in that order as
@@ -20,6 +23,7 @@ import numba
 import numpy as np
 
 from ptc.accumulate.fused import pairwise_sums
+from ptc.estimate.compiled import SURE_BIT
 
 #: Pixels of a row of a plane the kernels keep in cache (wider planes are refused by the caller).
 MAX_WIDTH = 1 << 16
@@ -88,12 +92,18 @@ def row_bins(key, low, high, root_step, n_bins, index):  # pragma: no cover — 
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-def screen_of(sum_x, n, planes, row_step, column_step, blacks, step, sample
-              ):  # pragma: no cover — compiled; tested against numpy
+def screen_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, step, sample, sample_signal,
+              sample_var, sample_edge):  # pragma: no cover — compiled; tested against numpy
     """For a channel of exact sums (every pixel finite, :meth:`ptc.estimate.bins.SumsChannel.of`): its largest mean
-    (Σx / N − black rises with Σx, so the mean of the largest Σx), and the keys (:func:`row_keys`) of every ``step``-th pixel (in the planes' concatenation)
-    into ``sample`` (:func:`ptc.estimate.bins.low_cut`'s subsample); returns (largest mean, keys sampled)."""
+    (Σx / N − black rises with Σx, so the mean of the largest Σx), and of every ``step``-th pixel (in the planes'
+    concatenation) the key (:func:`row_keys`) into ``sample`` (:func:`ptc.estimate.bins.low_cut`'s subsample), the
+    mean into ``sample_signal`` (as :func:`plane_row` forms it: :func:`ptc.estimate.bins.departure_spread`'s
+    subsample), the variance less signal²·``drift`` into ``sample_var`` (in float64: an estimate, for
+    :meth:`ptc.estimate.bins.SumsChannel.bin`'s bounds) and whether it is a first or last pixel of a row (a one-sided
+    key) into ``sample_edge``; returns (largest mean, pixels sampled)."""
+    has_total = total_x2.shape[0] > 0
     frames = np.float64(n)
+    denominator = np.float64(n * (n - 1))
     peak = -np.inf
     sampled = 0
     p = 0  # the next sampled pixel's position
@@ -118,7 +128,14 @@ def screen_of(sum_x, n, planes, row_step, column_step, blacks, step, sample
                     left = np.float64(sum_x[y, c + (j - 1) * column_step]) / frames - black
                     right = np.float64(sum_x[y, c + (j + 1) * column_step]) / frames - black
                     key = (left + right) * 0.5
+                x = c + j * column_step
+                s1 = np.float64(sum_x[y, x])
+                level = s1 / frames - black
                 sample[sampled] = key
+                sample_signal[sampled] = level
+                s2 = np.float64(block_x2[y, x]) + (np.float64(total_x2[y, x]) if has_total else 0.0)
+                sample_var[sampled] = (s2 * frames - s1 * s1) / denominator - level * level * drift
+                sample_edge[sampled] = j == 0 or j == width - 1
                 sampled += 1
                 p += step
             start += width
@@ -127,6 +144,11 @@ def screen_of(sum_x, n, planes, row_step, column_step, blacks, step, sample
             if level > peak:
                 peak = level
     return peak, sampled
+
+
+#: The bit of a pixel's bin index (:data:`ptc.estimate.compiled.INDEX_DTYPE`) that marks it kept for sure
+#: (:func:`bins_of`); bins are numbered below it.
+SURE = SURE_BIT
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
@@ -144,34 +166,39 @@ def flush_partials(counts, sum_signal, sum_var, partial_counts, partial_signal, 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, in_float, low, high,
-            root_step, n_bins, chunk, index, counts, sum_signal, sum_var, step, sample_bin, sample_key, sample_signal,
-            constant_at, constant_signal):  # pragma: no cover — compiled; tested against numpy
+            root_step, n_bins, chunk, index, counts, sum_signal, sum_var, sure, constant_at, constant_signal
+            ):  # pragma: no cover — compiled; tested against numpy
     """Bin a channel's pixels (:func:`row_bins`) into ``index`` (flat, the planes' concatenation) and add, per bin
     (``n_bins`` + 1 with the trash bin), the count, Σmean and Σvariance to ``counts``, ``sum_signal``, ``sum_var``
     as :func:`ptc.estimate.bins.bin_sums` adds them (per ``chunk`` of pixels a fresh partial sum in pixel order,
-    then added to the totals; a bin's running sums held while the pixels stay in it, the same additions).
-    Every ``step``-th pixel's bin (``n_bins`` for a first or last pixel of a row: one-sided key), key and mean
-    go to ``sample_bin``, ``sample_key``, ``sample_signal`` (:func:`ptc.estimate.bins.departure_spread`'s
-    subsample); the position and mean of each constant pixel in a bin to ``constant_at``, ``constant_signal``
-    while they have room. Returns how many were sampled and how many constant pixels are in bins."""
+    then added to the totals; a bin's running sums held while the pixels stay in it, the same additions). The
+    position and mean of each constant pixel in a bin go to ``constant_at``, ``constant_signal`` while they have
+    room; returns how many constant pixels are in bins.
+
+    ``sure`` (rows per bin: the interval's low and high, a variance, a texture threshold, the offset range's low
+    and high; none: no marks) marks with :data:`SURE` in ``index`` each pixel that is not constant, whose mean and
+    key lie in its bin's interval, whose variance is at most the bin's and (unless one-sided) whose departure
+    from its key, less any offset in the range, is within the texture threshold: :func:`rejects_of` keeps such a
+    pixel without looking at it again where its bin's final bounds hold these (:meth:`ptc.estimate.bins.
+    SumsChannel.rejected`)."""
     signal = np.empty(MAX_WIDTH)
     var = np.empty(MAX_WIDTH)
     key = np.empty(MAX_WIDTH)
     constant = np.empty(MAX_WIDTH, dtype=np.bool_)
     row_index = np.empty(MAX_WIDTH, dtype=np.int64)
+    marking = sure.shape[1] > 0
     bins = counts.size
     partial_counts = np.zeros(bins, dtype=np.int64)
     partial_signal = np.zeros(bins)
     partial_var = np.zeros(bins)
-    sampled = 0
     constants = 0
-    countdown = 0  # pixels to the next sampled one (p % step, without a division per pixel)
     p = 0
     flush = chunk
     held = n_bins  # the bin whose running sums are held in held_count, held_signal, held_var
     held_count = 0
     held_signal = 0.0
     held_var = 0.0
+    lowest, highest, variance, texture, least, most = np.inf, -np.inf, -np.inf, -np.inf, 0.0, 0.0  # held bin's marks
     for q in range(planes.shape[0]):
         r, c, height, width = planes[q, 0], planes[q, 1], planes[q, 2], planes[q, 3]
         for i in range(height):
@@ -192,21 +219,25 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
                     held_count = partial_counts[k]
                     held_signal = partial_signal[k]
                     held_var = partial_var[k]
-                index[p] = k
+                    if marking:  # the held bin's marking bounds (none for the trash bin)
+                        lowest, highest, variance, texture, least, most = \
+                            (sure[0, k], sure[1, k], sure[2, k], sure[3, k], sure[4, k], sure[5, k]) if k < n_bins \
+                            else (np.inf, -np.inf, -np.inf, -np.inf, 0.0, 0.0)
+                s, x, v = signal[j], key[j], var[j]
                 held_count += 1
-                held_signal += signal[j]
-                held_var += var[j]
-                if countdown == 0:
-                    sample_bin[sampled] = n_bins if (j == 0 or j == width - 1) else k
-                    sample_key[sampled] = key[j]
-                    sample_signal[sampled] = signal[j]
-                    sampled += 1
-                    countdown = step
-                countdown -= 1
+                held_signal += s
+                held_var += v
+                mark = 0
+                if marking and not constant[j]:
+                    departure = s - x
+                    if (lowest <= s) & (s <= highest) & (lowest <= x) & (x <= highest) & (v <= variance) \
+                            & ((not 0 < j < width - 1) | (max(abs(departure - most), abs(departure - least)) <= texture)):
+                        mark = SURE
+                index[p] = k | mark
                 if constant[j] and k < n_bins:
                     if constants < constant_at.size:
                         constant_at[constants] = p
-                        constant_signal[constants] = signal[j]
+                        constant_signal[constants] = s
                     constants += 1
                 p += 1
     partial_counts[held] = held_count
@@ -216,7 +247,7 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
         counts[b] += partial_counts[b]
         sum_signal[b] += partial_signal[b]
         sum_var[b] += partial_var[b]
-    return sampled, constants
+    return constants
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
@@ -297,7 +328,8 @@ def nan_maximum(a, b):  # pragma: no cover — compiled; tested against numpy
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, in_float, index, n_bins,
                ratio, level, rise, rise_slopes, at, spread, spread_slopes, offset, offset_slopes, stuck, floor, temporal,
-               texture_sigma, bounds, chunk, counts, sum_signal, sum_var):  # pragma: no cover — compiled; tested
+               texture_sigma, bounds, trusted, chunk, counts, sum_signal, sum_var
+               ):  # pragma: no cover — compiled; tested
     """:func:`ptc.estimate.bins.outliers` of every pixel of a channel in a bin (``index``: :func:`bins_of`), and the
     bin sums of the rejected ones (count, mean, variance; per ``chunk`` a fresh partial sum in pixel order, then
     added to ``counts``, ``sum_signal``, ``sum_var``). ``ratio`` per bin (the trash bin's last); the expected
@@ -313,7 +345,9 @@ def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blac
     within the lower texture threshold, decide as the interpolated values would; any other pixel is
     interpolated. A pixel that is not constant (so not stuck) and not one-sided, inside its bin's interval, with a
     variance at or below the lower bound and a departure within the lower texture threshold is kept at once (the
-    same decision, tested without a branch per bound)."""
+    same decision, tested without a branch per bound). A pixel :func:`bins_of` marked (:data:`SURE`) in a bin whose
+    ``trusted`` is set (its final bounds hold the marking's) is kept without being looked at again, and a row of such
+    pixels (and the trash bin's) without being read (its partial sums flushed as they would have been)."""
     signal = np.empty(MAX_WIDTH)
     var = np.empty(MAX_WIDTH)
     key = np.empty(MAX_WIDTH)
@@ -331,6 +365,17 @@ def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blac
     for q in range(planes.shape[0]):
         r, c, height, width = planes[q, 0], planes[q, 1], planes[q, 2], planes[q, 3]
         for i in range(height):
+            looked = False  # whether a pixel of the row needs its statistics
+            for j in range(width):
+                k = np.int64(index[p + j])
+                if (k & SURE) == 0 or not trusted[k & (SURE - 1)]:
+                    looked = looked or (k & (SURE - 1)) < n_bins
+            if not looked:
+                while flush < p + width:
+                    flush_partials(counts, sum_signal, sum_var, partial_counts, partial_signal, partial_var)
+                    flush += chunk
+                p += width
+                continue
             plane_row(sum_x, block_x2, total_x2, n, r + i * row_step, c, column_step, blacks[q], drift,
                       in_float, signal[:width], var[:width], constant[:width])
             row_keys(signal[:width], key[:width])
@@ -339,6 +384,10 @@ def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blac
                     flush_partials(counts, sum_signal, sum_var, partial_counts, partial_signal, partial_var)
                     flush += chunk
                 k = np.int64(index[p])
+                if (k & SURE) != 0 and trusted[k & (SURE - 1)]:
+                    p += 1
+                    continue
+                k &= SURE - 1
                 if k < n_bins:
                     s, x, v = signal[j], key[j], var[j]
                     if bounded and not constant[j] and 0 < j < width - 1:  # most pixels: kept, as decided below
