@@ -2,20 +2,32 @@
 :mod:`ptc.ingest.lj92_check`; importing this module imports numba.
 
 :func:`walk_streams` checks, for every tile (or strip) of a DNG, that its stream is what an intact one
-is: SOI, the marker segments (SOF3, DHT, DRI, APPn/COM skipped), SOS, then Huffman-coded data holding
-exactly the samples the tile needs, with restart markers where the restart interval puts them, and after
-the last sample only the 1-bits padding its byte, 0xFF fill bytes and EOI, at the end of the tile's byte
-count. No pixel is reconstructed: per sample the Huffman code gives SSSS, and SSSS extra bits are skipped
-(SSSS = 16 has none, as in DNG). The codes are looked up 12 bits at a time (a table per DHT), longer
-ones by the canonical code limits of T.81 Annex F.2.2.3. The outcome is written to ``out``
-(:data:`OUT_FIELDS`); :func:`ptc.ingest.lj92_check.python_walk` is the pure-python twin it is tested
-equal to.
+is: SOI, the marker segments (SOF3, DHT, DRI; APPn and COM skipped), SOS, then Huffman-coded data
+holding exactly the samples the tile needs, with the restart markers where the restart interval puts
+them, and after the last sample only the bits padding its byte, 0xFF fill bytes and EOI, at the end of
+the tile's byte count. No pixel is reconstructed: per sample the Huffman code gives SSSS, and SSSS extra
+bits are skipped (SSSS = 16 has none, as in DNG). Codes are looked up :data:`FAST_BITS` bits at a time (a
+table per DHT), longer ones by the canonical code limits of T.81 Annex F.2.2.3.
+
+Two walks of the coded data give the same verdict (intact or not) on every stream:
+
+* :func:`_walk_exact`, one tile at a time, finds the first problem and where it is (``out``,
+  :data:`ptc.ingest.lj92_check.OUT_FIELDS`); :func:`ptc.ingest.lj92_check.python_walk`, bit by bit, is
+  its pure-python twin, tested equal.
+* :func:`_walk_group` walks :data:`GROUP` tiles side by side (their dependency chains overlap in the
+  CPU), reading 8 bytes at a time (:func:`load_be64`); it only says which tiles are intact, and a tile
+  it finds damaged is walked again by :func:`_walk_exact` for the reason. It takes the tiles without a
+  restart interval whose scan components share one Huffman table (the DNGs of ``ptc simulate`` and
+  most writers); others go to :func:`_walk_exact` alone.
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 from ptc.ingest.lj92_check import (
     BAD_DHT,
@@ -37,216 +49,414 @@ from ptc.ingest.lj92_check import (
     TRAILING_DATA,
 )
 
-#: Bits of a code looked up at once (longer codes: the slow path).
+#: Bits of a code looked up at once (longer codes: :func:`_long_code`).
 FAST_BITS = 12
+#: Tiles walked side by side by :func:`_walk_group`.
+GROUP = 4
+#: Huffman table slots (T.81: table ids 0–3) per stream of a group.
+TABLES = 4
+ALL_ONES = np.uint64(0xFFFFFFFFFFFFFFFF)
+LOW_BYTES = np.uint64(0x0101010101010101)
+HIGH_BITS = np.uint64(0x8080808080808080)
+
+
+@intrinsic
+def load_be64(typingctx, data, at):  # pragma: no cover — compiled
+    """The 8 bytes ``data[at:at + 8]`` (uint8, C-contiguous; the caller keeps ``at + 8 <= data.size``) as a
+    big-endian uint64, in one unaligned load."""
+    def codegen(context, builder, signature, args):
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        pointer = builder.bitcast(builder.gep(array.data, [args[1]]), ir.IntType(64).as_pointer())
+        swap = builder.module.declare_intrinsic("llvm.bswap", [ir.IntType(64)])
+        return builder.call(swap, [builder.load(pointer, align=1)])
+    return types.uint64(data, types.int64), codegen
+
+
+@intrinsic
+def load_word(typingctx, data, at):  # pragma: no cover — compiled
+    """The 8 bytes ``data[at:at + 8]`` as a uint64 in the machine's byte order, in one unaligned load."""
+    def codegen(context, builder, signature, args):
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        pointer = builder.bitcast(builder.gep(array.data, [args[1]]), ir.IntType(64).as_pointer())
+        return builder.load(pointer, align=1)
+    return types.uint64(data, types.int64), codegen
+
+
+@intrinsic
+def store_word(typingctx, data, at, word):  # pragma: no cover — compiled
+    """Store the uint64 ``word`` (machine byte order, as :func:`load_word` gives it) to ``data[at:at + 8]``."""
+    def codegen(context, builder, signature, args):
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        pointer = builder.bitcast(builder.gep(array.data, [args[1]]), ir.IntType(64).as_pointer())
+        builder.store(args[2], pointer, align=1)
+        return context.get_dummy_value()
+    return types.void(data, types.int64, types.uint64), codegen
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
 def _fail(out, status, tile, offset, sample, a, b):  # pragma: no cover — compiled; tested against the twin
-    """Write a failure to ``out`` and return its status."""
+    """Write a problem to ``out`` and return its status."""
     out[0], out[1], out[2], out[3], out[4], out[5] = status, tile, offset, sample, a, b
     return status
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _build_table(data, at, counts_at, fast, maxcode, valoff, mincode, values, table):  # pragma: no cover
-    """Fill the lookup arrays of Huffman table ``table`` from the 16 BITS counts at ``counts_at`` and the
-    values after them; False for an over-full code or a value above 16."""
+def _build_table(data, counts_at, fast, widest, maxcode, valoff, mincode, values, slot):  # pragma: no cover
+    """Fill the lookup arrays of table ``slot`` from the 16 BITS counts at ``counts_at`` and the values after
+    them (T.81 Annex C; ``widest``: the most bits a fast entry takes); False for an over-full code or a value
+    above 16."""
     values_at = counts_at + 16
     code, k = 0, 0
+    fast[slot, :] = 0
+    widest[slot] = 0
     for length in range(1, 17):
-        n = data[counts_at + length - 1]
-        mincode[table, length] = code
-        valoff[table, length] = k
+        n = np.int64(data[counts_at + length - 1])
+        mincode[slot, length] = code
+        valoff[slot, length] = k
         for _ in range(n):
-            value = data[values_at + k]
+            value = np.int64(data[values_at + k])
             if value > 16:
                 return False
-            values[table, k] = value
+            values[slot, k] = value
+            if length <= FAST_BITS:
+                first = code << (FAST_BITS - length)
+                total = length + (value if value < 16 else 0)
+                fast[slot, first:first + (1 << (FAST_BITS - length))] = total
+                widest[slot] = max(widest[slot], total)
             k += 1
             code += 1
         if code > (1 << length):
             return False
-        maxcode[table, length] = code - 1 if n else -1
-        code <<= 1
-    fast[table, :] = 0
-    code, k = 0, 0
-    for length in range(1, FAST_BITS + 1):
-        for _ in range(data[counts_at + length - 1]):
-            value = values[table, k]
-            total = length + (value if value < 16 else 0)
-            first = code << (FAST_BITS - length)
-            for entry in range(first, first + (1 << (FAST_BITS - length))):
-                fast[table, entry] = total
-            k += 1
-            code += 1
+        maxcode[slot, length] = code - 1 if n else -1
         code <<= 1
     return True
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def walk_streams(data, offsets, counts, rows, width_samples, precision, out):  # pragma: no cover — compiled
-    """Check the LJ92 stream of every tile (``offsets``/``counts``: its bytes in ``data``, ``rows``: its
-    height, ``width_samples``: its width × samples per pixel, ``precision``: the DNG's BitsPerSample);
-    returns the status of the first problem (and writes it, :data:`OUT_FIELDS`, to ``out``), or INTACT."""
-    fast = np.zeros((4, 1 << FAST_BITS), np.uint8)
-    maxcode = np.full((4, 17), -1, np.int64)
-    valoff = np.zeros((4, 17), np.int64)
-    mincode = np.zeros((4, 17), np.int64)
-    values = np.zeros((4, 256), np.int64)
-    ring = np.zeros(16, np.int64)
-    size = data.size
-    for tile in range(offsets.size):
-        start = offsets[tile]
-        end = min(start + counts[tile], size)
-        defined = np.zeros(4, np.bool_)
-        if end - start < 2 or data[start] != 0xFF or data[start + 1] != 0xD8:
-            return _fail(out, NO_SOI, tile, start, 0, 0, 0)
-        p = start + 2
-        width, height, components, restart = 0, 0, 0, 0
-        tables = np.zeros(4, np.int64)
-        while True:  # the marker segments up to SOS
-            while p + 1 < end and data[p] == 0xFF and data[p + 1] == 0xFF:
-                p += 1
-            if p + 3 >= end:
-                return _fail(out, SEGMENT, tile, p, 0, 0, 0)
-            marker = data[p + 1]
-            if data[p] != 0xFF:
-                return _fail(out, BAD_MARKER, tile, p, 0, data[p], 0)
-            length = (np.int64(data[p + 2]) << 8) | data[p + 3]
-            body = p + 4
-            next_p = p + 2 + length
-            if length < 2 or next_p > end:
-                return _fail(out, SEGMENT, tile, p, 0, marker, length)
-            if marker == 0xC3:
-                if components or length < 8:
-                    return _fail(out, BAD_SOF, tile, p, 0, 0, 0)
-                bits = data[body]
-                height = (np.int64(data[body + 1]) << 8) | data[body + 2]
-                width = (np.int64(data[body + 3]) << 8) | data[body + 4]
-                components = data[body + 5]
-                if components < 1 or components > 4 or length != 8 + 3 * components or bits != precision:
-                    return _fail(out, BAD_SOF, tile, p, 0, bits, components)
-                if width * components != width_samples or height != rows[tile]:
-                    return _fail(out, SOF_MISMATCH, tile, p, 0, width * components, height)
-                for c in range(components):
-                    if data[body + 8 + 3 * c] != 0:  # quantization table selector: 0 in a lossless frame
-                        return _fail(out, BAD_SOF, tile, p, 0, bits, components)
-            elif marker == 0xC4:
-                q = body
-                while q < next_p:
-                    table = data[q] & 0x0F
-                    if data[q] >> 4 > 1 or table > 3 or q + 17 > next_p:
-                        return _fail(out, BAD_DHT, tile, p, 0, 0, 0)
-                    n = 0
-                    for i in range(16):
-                        n += data[q + 1 + i]
-                    if q + 17 + n > next_p or not _build_table(data, q, q + 1, fast, maxcode, valoff, mincode,
-                                                              values, table):
-                        return _fail(out, BAD_DHT, tile, p, 0, 0, 0)
-                    defined[table] = True
-                    q += 17 + n
-            elif marker == 0xDD:
-                if length != 4:
-                    return _fail(out, SEGMENT, tile, p, 0, marker, length)
-                restart = (np.int64(data[body]) << 8) | data[body + 1]
-            elif marker == 0xDA:
-                ns = data[body]
-                if components == 0 or ns != components or length != 6 + 2 * ns:
-                    return _fail(out, BAD_SOS, tile, p, 0, ns, components)
-                for c in range(ns):
-                    table = data[body + 2 + 2 * c] >> 4
-                    if table > 3 or not defined[table]:
-                        return _fail(out, BAD_SOS, tile, p, 0, ns, components)
-                    tables[c] = table
-                predictor, point = data[body + 1 + 2 * ns], data[body + 3 + 2 * ns] & 0x0F
-                if predictor < 1 or predictor > 7 or point >= precision:
-                    return _fail(out, BAD_SOS, tile, p, 0, ns, components)
-                p = next_p
-                break
-            elif (0xC0 <= marker <= 0xCF) and marker not in (0xC4, 0xC8, 0xCC):
-                return _fail(out, NOT_LOSSLESS, tile, p, 0, marker, 0)
-            elif not (0xE0 <= marker <= 0xEF or marker == 0xFE):
-                return _fail(out, BAD_MARKER, tile, p, 0, marker, 0)
-            p = next_p
-        # the entropy-coded data
-        bitbuf, nbits, fake, loaded = np.uint64(0), 0, 0, 0
-        stopped, stop_at = False, end
-        mcus = width * height
-        sample = 0
-        for mcu in range(mcus):
+def _long_code(peek, maxcode, valoff, mincode, values, slot):  # pragma: no cover — compiled
+    """Bits taken by the sample whose code is longer than FAST_BITS bits, from the next 16 bits ``peek``:
+    code and extra bits; 0 when they start no code of the table."""
+    for length in range(FAST_BITS + 1, 17):
+        code = peek >> (16 - length)
+        if code <= maxcode[slot, length]:
+            value = values[slot, valoff[slot, length] + code - mincode[slot, length]]
+            return length + (value if value < 16 else 0)
+    return 0
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _header(data, start, end, rows, width_samples, precision, fast, widest, maxcode, valoff, mincode, values, base,
+            scan, out, tile):  # pragma: no cover — compiled; tested against the twin
+    """Parse a tile's markers up to SOS, building its Huffman tables in slots ``base`` … ``base + 3``;
+    returns INTACT with ``scan`` = (first byte of coded data, MCUs, components, restart interval, table slot
+    of each component …), or the problem's status (written to ``out``)."""
+    defined = np.zeros(TABLES, np.bool_)
+    if end - start < 2 or data[start] != 0xFF or data[start + 1] != 0xD8:
+        return _fail(out, NO_SOI, tile, start, 0, 0, 0)
+    p = start + 2
+    width, height, components, restart = 0, 0, 0, 0
+    while True:
+        while p + 1 < end and data[p] == 0xFF and data[p + 1] == 0xFF:
+            p += 1
+        if p + 3 >= end:
+            return _fail(out, SEGMENT, tile, p, 0, 0, 0)
+        marker = np.int64(data[p + 1])
+        if data[p] != 0xFF:
+            return _fail(out, BAD_MARKER, tile, p, 0, data[p], 0)
+        length = (np.int64(data[p + 2]) << 8) | data[p + 3]
+        body, following = p + 4, p + 2 + length
+        if length < 2 or following > end:
+            return _fail(out, SEGMENT, tile, p, 0, marker, length)
+        if marker == 0xC3:
+            if components or length < 8:
+                return _fail(out, BAD_SOF, tile, p, 0, 0, 0)
+            bits = np.int64(data[body])
+            height = (np.int64(data[body + 1]) << 8) | data[body + 2]
+            width = (np.int64(data[body + 3]) << 8) | data[body + 4]
+            components = np.int64(data[body + 5])
+            if components < 1 or components > 4 or length != 8 + 3 * components or bits != precision:
+                return _fail(out, BAD_SOF, tile, p, 0, bits, components)
             for c in range(components):
-                if nbits < 32:
-                    while nbits <= 56:
-                        if stopped:
-                            bitbuf <<= np.uint64(8)
-                            nbits += 8
-                            fake += 8
-                            continue
-                        if p >= end:
+                if data[body + 8 + 3 * c] != 0:  # quantization table selector: 0 in a lossless frame
+                    return _fail(out, BAD_SOF, tile, p, 0, bits, components)
+            if width * components != width_samples or height != rows:
+                return _fail(out, SOF_MISMATCH, tile, p, 0, width * components, height)
+        elif marker == 0xC4:
+            q = body
+            while q < following:
+                table = data[q] & 0x0F
+                if data[q] >> 4 > 1 or table >= TABLES or q + 17 > following:
+                    return _fail(out, BAD_DHT, tile, p, 0, 0, 0)
+                n = 0
+                for i in range(16):
+                    n += np.int64(data[q + 1 + i])
+                if q + 17 + n > following or not _build_table(data, q + 1, fast, widest, maxcode, valoff, mincode,
+                                                              values, base + table):
+                    return _fail(out, BAD_DHT, tile, p, 0, 0, 0)
+                defined[table] = True
+                q += 17 + n
+        elif marker == 0xDD:
+            if length != 4:
+                return _fail(out, SEGMENT, tile, p, 0, marker, length)
+            restart = (np.int64(data[body]) << 8) | data[body + 1]
+        elif marker == 0xDA:
+            ns = np.int64(data[body])
+            if components == 0 or ns != components or length != 6 + 2 * ns:
+                return _fail(out, BAD_SOS, tile, p, 0, ns, components)
+            for c in range(ns):
+                table = data[body + 2 + 2 * c] >> 4
+                if table >= TABLES or not defined[table]:
+                    return _fail(out, BAD_SOS, tile, p, 0, ns, components)
+                scan[4 + c] = base + table
+            predictor, point = data[body + 1 + 2 * ns], data[body + 3 + 2 * ns] & 0x0F
+            if predictor < 1 or predictor > 7 or point >= precision:
+                return _fail(out, BAD_SOS, tile, p, 0, ns, components)
+            scan[0], scan[1], scan[2], scan[3] = following, width * height, components, restart
+            return INTACT
+        elif 0xC0 <= marker <= 0xCF and marker != 0xC4 and marker != 0xC8 and marker != 0xCC:
+            return _fail(out, NOT_LOSSLESS, tile, p, 0, marker, 0)
+        elif not (0xE0 <= marker <= 0xEF or marker == 0xFE):
+            return _fail(out, BAD_MARKER, tile, p, 0, marker, 0)
+        p = following
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _end_status(data, q, end, real, padding_uniform, last, expected):  # pragma: no cover — compiled
+    """After a scan's (or restart interval's) last sample: INTACT, or the problem, and the byte it is at.
+    ``q``: the first byte not read into the bit buffer; ``real``: bits of read bytes not consumed;
+    ``padding_uniform``: whether the bits left in the last byte are all 1s or all 0s."""
+    if not padding_uniform:
+        return PADDING, -1
+    if real >= 8 or (q < end and data[q] != 0xFF):
+        return (TRAILING_DATA if last else BAD_RESTART), -1
+    while q + 1 < end and data[q] == 0xFF and data[q + 1] == 0xFF:
+        q += 1
+    if q + 1 >= end or data[q + 1] != expected:
+        return (NO_EOI if last else BAD_RESTART), q
+    if last and end - (q + 2) > EOI_SLACK_BYTES:
+        return EOI_EARLY, q
+    return INTACT, q
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _at(ring, loaded, real, stop_at):  # pragma: no cover — compiled; tested against the twin
+    """The file offset of the byte holding the first of the ``real`` unconsumed bits (``stop_at``: none)."""
+    if real <= 0:
+        return stop_at
+    return ring[(loaded - (real + 7) // 8) & 15]
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _walk_exact(data, end, scan, fast, maxcode, valoff, mincode, values, out, tile):  # pragma: no cover
+    """Walk one tile's coded data (``scan``: :func:`_header`'s), restarts included; INTACT, or the first
+    problem's status (written to ``out`` with the byte offset of the bit where it was found)."""
+    ring = np.zeros(16, np.int64)  # file offsets of the last 16 bytes read: where a bit came from
+    p, mcus, components, restart = scan[0], scan[1], scan[2], scan[3]
+    bitbuf, nbits, fake, loaded = np.uint64(0), 0, 0, 0
+    stopped, stop_at = False, end
+    sample = 0
+    for mcu in range(mcus):
+        for c in range(components):
+            if nbits < 32:
+                while nbits <= 56:
+                    if stopped:
+                        bitbuf <<= np.uint64(8)
+                        nbits += 8
+                        fake += 8
+                        continue
+                    if p >= end:
+                        stopped, stop_at = True, p
+                        continue
+                    byte, here = data[p], p
+                    if byte == 0xFF:
+                        if p + 1 < end and data[p + 1] == 0:
+                            p += 2
+                        else:
                             stopped, stop_at = True, p
                             continue
-                        byte = data[p]
-                        here = p
-                        if byte == 0xFF:
-                            if p + 1 < end and data[p + 1] == 0:
-                                p += 2
-                            else:
-                                stopped, stop_at = True, p
-                                continue
-                        else:
-                            p += 1
-                        bitbuf = (bitbuf << np.uint64(8)) | np.uint64(byte)
-                        nbits += 8
-                        ring[loaded & 15] = here
-                        loaded += 1
-                table = tables[c]
-                total = np.int64(fast[table, np.int64(bitbuf >> np.uint64(nbits - FAST_BITS)) & 0xFFF])
+                    else:
+                        p += 1
+                    bitbuf = (bitbuf << np.uint64(8)) | np.uint64(byte)
+                    nbits += 8
+                    ring[loaded & 15] = here
+                    loaded += 1
+            slot = scan[4 + c]
+            total = np.int64(fast[slot, np.int64(bitbuf >> np.uint64(nbits - FAST_BITS)) & 0xFFF])
+            if total == 0:
+                total = _long_code(np.int64(bitbuf >> np.uint64(nbits - 16)) & 0xFFFF, maxcode, valoff, mincode,
+                                   values, slot)
                 if total == 0:
-                    peek = np.int64(bitbuf >> np.uint64(nbits - 16)) & 0xFFFF
-                    for length in range(FAST_BITS + 1, 17):
-                        code = peek >> (16 - length)
-                        if code <= maxcode[table, length]:
-                            value = values[table, valoff[table, length] + code - mincode[table, length]]
-                            total = length + (value if value < 16 else 0)
-                            break
-                    if total == 0:
-                        return _fail(out, INVALID_CODE, tile, _at(ring, loaded, nbits, fake, stop_at), sample, 0, 0)
-                if nbits - total < fake:
-                    return _fail(out, DATA_END, tile, _at(ring, loaded, nbits, fake, stop_at), sample, 0, 0)
-                nbits -= total
-                sample += 1
-            last = mcu + 1 == mcus
-            if last or (restart and (mcu + 1) % restart == 0):
-                expected = 0xD9 if last else 0xD0 + ((mcu + 1) // restart - 1) % 8
-                real = nbits - fake
-                pad = real % 8
-                mask = np.uint64((1 << pad) - 1)
-                padding = (bitbuf >> np.uint64(fake)) & mask
-                if padding != mask and padding != 0:
-                    return _fail(out, PADDING, tile, _at(ring, loaded, nbits, fake, stop_at), sample, 0, 0)
-                q = stop_at if stopped else p
-                if real >= 8 or (q < end and data[q] != 0xFF):
-                    return _fail(out, TRAILING_DATA if last else BAD_RESTART, tile,
-                                 _at(ring, loaded, nbits - pad, fake, stop_at), sample, expected, 0)
-                while q + 1 < end and data[q] == 0xFF and data[q + 1] == 0xFF:
-                    q += 1
-                if q + 1 >= end or data[q + 1] != expected:
-                    return _fail(out, NO_EOI if last else BAD_RESTART, tile, q, sample, expected, 0)
-                if last:
-                    if end - (q + 2) > EOI_SLACK_BYTES:
-                        return _fail(out, EOI_EARLY, tile, q, sample, end - (q + 2), 0)
-                else:
-                    p = q + 2
-                    bitbuf, nbits, fake, stopped, stop_at = np.uint64(0), 0, 0, False, end
-    out[:] = 0
+                    return _fail(out, INVALID_CODE, tile, _at(ring, loaded, nbits - fake, stop_at), sample, 0, 0)
+            if nbits - total < fake:
+                return _fail(out, DATA_END, tile, _at(ring, loaded, nbits - fake, stop_at), sample, 0, 0)
+            nbits -= total
+            sample += 1
+        last = mcu + 1 == mcus
+        if last or (restart and (mcu + 1) % restart == 0):
+            expected = 0xD9 if last else 0xD0 + ((mcu + 1) // restart - 1) % 8
+            real = nbits - fake
+            pad = real % 8
+            mask = np.uint64((1 << pad) - 1)
+            padding = (bitbuf >> np.uint64(fake)) & mask
+            status, q = _end_status(data, stop_at if stopped else p, end, real, padding == mask or padding == 0,
+                                    last, expected)
+            if status != INTACT:
+                where = q if q >= 0 else _at(ring, loaded, real if status == PADDING else real - pad, stop_at)
+                return _fail(out, status, tile, where, sample, expected if status == BAD_RESTART else (
+                    end - q - 2 if status == EOI_EARLY else 0), 0)
+            if not last:
+                p = q + 2
+                bitbuf, nbits, fake, stopped, stop_at = np.uint64(0), 0, 0, False, end
     return INTACT
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _at(ring, loaded, nbits, fake, stop_at):  # pragma: no cover — compiled; tested against the twin
-    """The file offset of the byte holding the next unconsumed bit (``stop_at`` when it is past the data)."""
-    real = nbits - fake
-    if real <= 0:
-        return stop_at
-    return ring[(loaded - (real + 7) // 8) & 15]
+def _unstuff(data, p, end, scratch, k):  # pragma: no cover — compiled
+    """Copy the coded data from byte ``p`` up to the first marker (or ``end``) to ``scratch[k:]``, each 0xFF 0x00
+    as one 0xFF, clean 8-byte words at once; returns (end of the copy in ``scratch``, the marker's offset)."""
+    while True:
+        while p + 8 <= end:
+            word = load_word(data, p)
+            x = ~word  # 0x00 where a byte is 0xFF
+            if ((x - LOW_BYTES) & ~x & HIGH_BITS) != 0:
+                break
+            store_word(scratch, k, word)
+            p += 8
+            k += 8
+        while p < end and data[p] != 0xFF:
+            scratch[k] = data[p]
+            p += 1
+            k += 1
+        if p + 1 < end and data[p + 1] == 0:
+            scratch[k] = 0xFF
+            p += 2
+            k += 1
+            continue
+        return k, p
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")
+def _refill(scratch, p, buf, n):  # pragma: no cover — compiled
+    """A :func:`_walk_group` stream's bit buffer (left-aligned, ``n`` bits) filled to 56–63 bits by one 8-byte
+    load from its unstuffed bytes (the bits past the whole bytes counted are those of the next byte:
+    the next fill puts the same bits there)."""
+    return p + ((63 - n) >> 3), buf | (load_be64(scratch, p) >> np.uint64(n)), n | 56
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")
+def _take(fast, slot, buf, n):  # pragma: no cover — compiled
+    """A :func:`_walk_group` stream after one sample: its code and extra bits by the fast table. An invalid
+    or a long code (entry 0) takes nothing, so the stream stays on it to the end, where it is seen."""
+    total = np.int64(fast[slot, np.int64(buf >> np.uint64(64 - FAST_BITS))])
+    return buf << np.uint64(total), n - total
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _stream_intact(data, fast, slot, start, length, q, end, p, buf, n, scratch):  # pragma: no cover — compiled
+    """Whether a :func:`_walk_group` stream (its ``length`` unstuffed bytes from ``start`` in ``scratch``, the
+    marker after them at ``q`` in ``data``) that took all its samples ends as an intact one."""
+    real = 8 * length - (8 * (p - start) - n)  # bits of the data not consumed
+    if real < 0 or fast[slot, np.int64(buf >> np.uint64(64 - FAST_BITS))] == 0:
+        return False
+    pad = real % 8
+    padding = np.int64(scratch[start + length - 1]) & ((1 << pad) - 1) if pad else 0
+    status, _ = _end_status(data, q, end, real, padding == 0 or padding == (1 << pad) - 1, True, 0xD9)
+    return status == INTACT
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _walk_group(data, ends, scans, fast, scratch, region, pair):  # pragma: no cover — compiled
+    """Which of GROUP tiles (coded data from ``scans[i, 0]`` to ``ends[i]``, one table slot each, the same
+    number of samples, no restarts) are not intact: bit ``i`` of the result set when tile ``i`` is not.
+
+    Each tile's data is unstuffed into its ``region`` bytes of ``scratch`` (its length plus 4 bytes per
+    sample and 16: a damaged stream may take up to 31 bits a sample past its end), then the four are
+    walked side by side, two samples per fill when ``pair`` (no code and its extra bits above 28 bits:
+    two fit in the 56 a fill guarantees)."""
+    starts = np.arange(GROUP) * region
+    lengths, markers = np.zeros(GROUP, np.int64), np.zeros(GROUP, np.int64)
+    for i in range(GROUP):
+        stop, markers[i] = _unstuff(data, scans[i, 0], ends[i], scratch, starts[i])
+        lengths[i] = stop - starts[i]
+        scratch[stop:stop + 16] = 0
+    sa, sb, sc, sd = scans[0, 4], scans[1, 4], scans[2, 4], scans[3, 4]
+    pa, pb, pc, pd = starts[0], starts[1], starts[2], starts[3]
+    zero = np.uint64(0)
+    ba, bb, bc, bd = zero, zero, zero, zero
+    na, nb, nc, nd = 0, 0, 0, 0
+    samples = scans[0, 1] * scans[0, 2]
+    step = 2 if pair else 1
+    for _ in range(samples // step):
+        pa, ba, na = _refill(scratch, pa, ba, na)
+        pb, bb, nb = _refill(scratch, pb, bb, nb)
+        pc, bc, nc = _refill(scratch, pc, bc, nc)
+        pd, bd, nd = _refill(scratch, pd, bd, nd)
+        ba, na = _take(fast, sa, ba, na)
+        bb, nb = _take(fast, sb, bb, nb)
+        bc, nc = _take(fast, sc, bc, nc)
+        bd, nd = _take(fast, sd, bd, nd)
+        if pair:
+            ba, na = _take(fast, sa, ba, na)
+            bb, nb = _take(fast, sb, bb, nb)
+            bc, nc = _take(fast, sc, bc, nc)
+            bd, nd = _take(fast, sd, bd, nd)
+    if samples % step:
+        pa, ba, na = _refill(scratch, pa, ba, na)
+        pb, bb, nb = _refill(scratch, pb, bb, nb)
+        pc, bc, nc = _refill(scratch, pc, bc, nc)
+        pd, bd, nd = _refill(scratch, pd, bd, nd)
+        ba, na = _take(fast, sa, ba, na)
+        bb, nb = _take(fast, sb, bb, nb)
+        bc, nc = _take(fast, sc, bc, nc)
+        bd, nd = _take(fast, sd, bd, nd)
+    damaged = 0
+    for i, (p, buf, n, slot) in enumerate(((pa, ba, na, sa), (pb, bb, nb, sb), (pc, bc, nc, sc), (pd, bd, nd, sd))):
+        if not _stream_intact(data, fast, slot, starts[i], lengths[i], markers[i], ends[i], p, buf, n, scratch):
+            damaged |= 1 << i
+    return damaged
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def walk_streams(data, offsets, counts, rows, width_samples, precision, out):  # pragma: no cover — compiled
+    """Check the LJ92 stream of every tile (``offsets``/``counts``: its bytes in ``data``; ``rows``: its
+    height; ``width_samples``: its width × samples per pixel; ``precision``: the DNG's BitsPerSample);
+    returns INTACT (``out`` zeroed), or the status of the lowest-numbered tile's first problem (written
+    with where it is to ``out``, :data:`ptc.ingest.lj92_check.OUT_FIELDS`). Tiles are taken GROUP at a time:
+    their headers (tables in slots of their own), then their coded data."""
+    slots = TABLES * GROUP
+    fast = np.zeros((slots, 1 << FAST_BITS), np.uint8)
+    widest = np.zeros(slots, np.int64)
+    maxcode = np.full((slots, 17), -1, np.int64)
+    valoff = np.zeros((slots, 17), np.int64)
+    mincode = np.zeros((slots, 17), np.int64)
+    values = np.zeros((slots, 256), np.int64)
+    scans = np.zeros((GROUP, 8), np.int64)
+    ends = np.minimum(offsets + counts, data.size)
+    out[:] = 0
+    region = 0
+    if offsets.size >= GROUP:
+        region = np.max(ends - offsets) + 4 * np.max(rows) * width_samples + 16
+    scratch = np.empty(GROUP * region, np.uint8)
+    for first in range(0, offsets.size, GROUP):
+        parsed, grouped, pair = 0, True, True
+        for i in range(min(GROUP, offsets.size - first)):
+            tile = first + i
+            if _header(data, offsets[tile], ends[tile], rows[tile], width_samples, precision, fast, widest, maxcode,
+                       valoff, mincode, values, TABLES * i, scans[i], out, tile) != INTACT:
+                break
+            parsed += 1
+            for c in range(1, scans[i, 2]):
+                grouped = grouped and scans[i, 4 + c] == scans[i, 4]
+            grouped = grouped and (scans[i, 3] == 0 or scans[i, 3] >= scans[i, 1]) and (
+                scans[i, 1] * scans[i, 2] == scans[0, 1] * scans[0, 2])
+            pair = pair and widest[scans[i, 4]] <= 28
+        damaged = (1 << GROUP) - 1
+        if parsed == GROUP and grouped:
+            damaged = _walk_group(data, ends[first:first + GROUP], scans, fast, scratch, region, pair)
+        for i in range(parsed):
+            if damaged >> i & 1 and _walk_exact(data, ends[first + i], scans[i], fast, maxcode, valoff, mincode,
+                                                values, out, first + i) != INTACT:
+                return out[0]
+        if out[0] != INTACT:  # a header's problem, every tile before it intact
+            return out[0]
+    return INTACT
