@@ -63,6 +63,12 @@ FINDING_CODES: dict[str, FindingCode] = {f.code: f for f in (
     FindingCode("column_noise", "Column noise",
                 "Temporal noise common to a column in each frame (per-frame column offsets), reported as "
                 "column_noise_e; it is part of the total read noise."),
+    FindingCode("stream_inconsistent", "Stream inconsistent",
+                "A frame's lossless-JPEG (LJ92) tile data are not an intact stream (a damaged file: a code "
+                "outside its Huffman table, samples missing or left over, a marker out of place): the fast "
+                "decoder would have decoded it to wrong pixels without a warning, so LibRaw (the reference) "
+                "decoded it. LibRaw accepts some damaged streams too: that frame's pixels may be wrong; "
+                "leave the file out (or replace it) to be sure."),
 )}
 
 

@@ -10,6 +10,7 @@ and every file it does not take through the normal readers.
 
 from __future__ import annotations
 
+import threading
 from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -19,9 +20,19 @@ import numpy as np
 
 from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError
+from ptc.core.findings import Finding
 from ptc.core.frame import FrameInfo
 from ptc.ingest import Frame, Overrides, prefetch, read_frame
-from ptc.ingest.decoders import FastPath, StripPath, fast_reader, layout_pixels, proven, speculation, tested_path
+from ptc.ingest.decoders import (
+    FastPath,
+    OnFinding,
+    StripPath,
+    fast_reader,
+    layout_pixels,
+    proven,
+    speculation,
+    tested_path,
+)
 from ptc.ingest.dng_strips import StripLayout
 from ptc.ingest.duplicates import Fingerprints
 from ptc.ingest.isolate import IsolatedReader
@@ -36,7 +47,7 @@ FRAMES_HELD = 4
 
 def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: int = 2,
                on_error: Callable[[InputError], None] | None = None, isolate: bool = False,
-               buffers: BufferPool | None = None) -> Iterator[Frame]:
+               buffers: BufferPool | None = None, on_finding: OnFinding | None = None) -> Iterator[Frame]:
     """Yield the frames of ``paths`` in order, with at most ``threads + 1`` decoded frames in flight.
 
     A frame whose pixels repeat an earlier one's (a copy under another name, :mod:`ptc.ingest.duplicates`)
@@ -45,9 +56,12 @@ def read_burst(paths: list[str], overrides: Overrides = Overrides(), threads: in
     A file that cannot be read raises its InputError, or, with ``on_error``, is handed to it and skipped.
     With ``isolate`` every file is decoded in a child process, one at a time (:mod:`ptc.ingest.isolate`).
     Fast-path frames are read into ``buffers`` (a pool of its own when None; see :func:`burst_reader`).
+    ``on_finding`` is told, once per file, of what reading it found that the result must say: a frame
+    whose LJ92 streams are damaged, decoded by LibRaw instead of the fast path (``stream_inconsistent``,
+    :mod:`ptc.ingest.lj92_check`).
     """
     copies = Fingerprints()
-    for frame in _read_burst(paths, overrides, threads, on_error, isolate, buffers):
+    for frame in _read_burst(paths, overrides, threads, on_error, isolate, buffers, once_per_file(on_finding)):
         try:
             copies.check(frame.info.path, frame.pixels, frame_settings(frame.info))
         except InputError as err:
@@ -62,9 +76,27 @@ def frame_settings(info: FrameInfo) -> tuple:
             info.black_level_dn, info.white_level_dn)
 
 
+def once_per_file(on_finding: OnFinding | None) -> OnFinding | None:
+    """``on_finding``, told of each file's finding once (a file may be read twice: a proof, a second pass)."""
+    if on_finding is None:
+        return None
+    told: set[tuple[str, str]] = set()
+    lock = threading.Lock()
+
+    def tell(finding: Finding) -> None:
+        key = (finding.code, str(finding.evidence.get("path")))
+        with lock:
+            if key in told:
+                return
+            told.add(key)
+        on_finding(finding)
+
+    return tell
+
+
 def _read_burst(paths: list[str], overrides: Overrides, threads: int,
                 on_error: Callable[[InputError], None] | None, isolate: bool,
-                buffers: BufferPool | None) -> Iterator[Frame]:
+                buffers: BufferPool | None, on_finding: OnFinding | None = None) -> Iterator[Frame]:
     """:func:`read_burst` without the duplicate and size checks."""
     if isolate:
         yield from read_isolated(paths, overrides, on_error)
@@ -72,11 +104,11 @@ def _read_burst(paths: list[str], overrides: Overrides, threads: int,
     buffers = buffers or BufferPool(pool_capacity(threads))
     tested = tested_path(paths[0], overrides.decoder, overrides.max_frame_pixels) if paths else None
     if tested is not None:
-        yield from read_tested(paths, overrides, threads, on_error, buffers, tested)
+        yield from read_tested(paths, overrides, threads, on_error, buffers, tested, on_finding)
         return
     guess = speculation(paths[0], overrides.decoder) if paths else None
     if guess is not None:
-        yield from read_ahead(paths, overrides, threads, on_error, buffers, guess)
+        yield from read_ahead(paths, overrides, threads, on_error, buffers, guess, on_finding)
         return
     remaining = list(paths)
     first = None
@@ -85,7 +117,7 @@ def _read_burst(paths: list[str], overrides: Overrides, threads: int,
     if first is None:
         return
     yield first
-    reader = tolerant(burst_reader(first, overrides, buffers)[0], on_error)
+    reader = tolerant(burst_reader(first, overrides, buffers, on_finding=on_finding)[0], on_error)
     for frame in in_order(reader, remaining, threads):
         if frame is not None:
             yield frame
@@ -111,31 +143,32 @@ def skip_or_raise(err: InputError, on_error: Callable[[InputError], None] | None
 
 
 def read_ahead(paths: list[str], overrides: Overrides, threads: int, on_error: Callable[[InputError], None] | None,
-               buffers: BufferPool, guess: tuple[FastPath, object]) -> Iterator[Frame]:
+               buffers: BufferPool, guess: tuple[FastPath, object], on_finding: OnFinding | None = None
+               ) -> Iterator[Frame]:
     """:func:`read_burst` for a burst whose first file a fast path can read (``guess``: the path and its layout
     of that file, :func:`ptc.ingest.decoders.speculation`): while LibRaw decodes the first frame, the pool's
     other threads decode it through that path too (the proof's other side, compared once LibRaw is done)
     and already the next frames. Those pixels are used only if the first frame then proves the same path
     (:func:`burst_reader`); otherwise they are dropped and the files read again as usual. The frames and
-    their order are the same as without reading ahead.
+    their order are the same as without reading ahead. ``on_finding``: see :func:`read_burst`.
     """
     fast, layout = guess
-    ahead = layout_pixels(fast, layout, buffers)
+    ahead = layout_pixels(fast, layout, buffers, on_finding)
     first_path, rest = paths[0], paths[1:]
     with ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
         reference = pool.submit(read_frame, first_path, overrides)
-        fast_first = pool.submit(layout_pixels(fast, layout, None), first_path)  # the proof's other side
+        fast_first = pool.submit(layout_pixels(fast, layout, None, on_finding), first_path)  # the proof's other side
         pending: deque = deque((path, True, pool.submit(ahead, path)) for path in rest[:threads + 1])
         first = tolerant(lambda _: reference.result(), on_error)(first_path)
         if first is None:  # the first file is unusable and on_error took it: start again from the next
             for _, _, future in (*pending, (None, None, fast_first)):
                 future.cancel()
-            yield from _read_burst(rest, overrides, threads, on_error, False, buffers)
+            yield from _read_burst(rest, overrides, threads, on_error, False, buffers, on_finding)
             return
         yield first
         decoded = fast_first.result()
         reader, proven_path = burst_reader(first, overrides, buffers,
-                                           None if decoded is None else {fast.name: decoded})
+                                           None if decoded is None else {fast.name: decoded}, on_finding)
         attempt, valid = tolerant(reader, on_error), proven_path == fast.name
         queue = iter(rest[len(pending):])
         while pending:
@@ -154,22 +187,23 @@ def read_ahead(paths: list[str], overrides: Overrides, threads: int, on_error: C
 
 
 def read_tested(paths: list[str], overrides: Overrides, threads: int, on_error: Callable[[InputError], None] | None,
-                buffers: BufferPool, tested: tuple[FastPath, object, FrameInfo]) -> Iterator[Frame]:
+                buffers: BufferPool, tested: tuple[FastPath, object, FrameInfo], on_finding: OnFinding | None = None
+                ) -> Iterator[Frame]:
     """:func:`read_burst` for a burst whose first file is of a format the test suite proved the fast path on
     (``tested``: the path, its layout of the first file and the FrameInfo it gives,
     :func:`ptc.ingest.decoders.tested_path`): every frame, the first one included, is decoded by that path,
     ``threads`` at a time; a later file of another layout, or one the path fails on, goes to ``read_frame``.
     When the first file's levels fail the checks, or the path fails on it, the burst is read as usual
-    (:func:`read_ahead`), which reports the problem."""
+    (:func:`read_ahead`), which reports the problem (and, through ``on_finding``, damaged LJ92 streams)."""
     fast, layout, described = tested
     try:
         info = check_levels(apply_overrides(described, overrides))
     except InputError:
-        yield from read_ahead(paths, overrides, threads, on_error, buffers, (fast, layout))
+        yield from read_ahead(paths, overrides, threads, on_error, buffers, (fast, layout), on_finding)
         return
-    later = tolerant(frames_from(info, prefetched(layout_pixels(fast, layout, buffers), fast, layout), overrides),
-                     on_error)
-    first_pixels = prefetched(layout_pixels(fast, layout, None), fast, layout)  # not a pool buffer: kept
+    later = tolerant(frames_from(info, prefetched(layout_pixels(fast, layout, buffers, on_finding), fast, layout),
+                                 overrides), on_error)
+    first_pixels = prefetched(layout_pixels(fast, layout, None, on_finding), fast, layout)  # not a pool buffer: kept
 
     def read(index_path: tuple[int, str]) -> Frame | None:
         index, path = index_path
@@ -182,7 +216,7 @@ def read_tested(paths: list[str], overrides: Overrides, threads: int, on_error: 
     first = next(frames)
     if first is None:
         frames.close()
-        yield from read_ahead(paths, overrides, threads, on_error, buffers, (fast, layout))
+        yield from read_ahead(paths, overrides, threads, on_error, buffers, (fast, layout), on_finding)
         return
     yield first
     for frame in frames:
@@ -218,14 +252,15 @@ def pool_capacity(threads: int) -> int:
     return threads + 1 + FRAMES_HELD
 
 
-def burst_reader(first: Frame, overrides: Overrides, buffers: BufferPool, decoded: dict[str, np.ndarray] | None = None
-                 ) -> tuple[Callable[[str], Frame], str | None]:
+def burst_reader(first: Frame, overrides: Overrides, buffers: BufferPool, decoded: dict[str, np.ndarray] | None = None,
+                 on_finding: OnFinding | None = None) -> tuple[Callable[[str], Frame], str | None]:
     """The reader of the files after ``first``, and the name of its fast path (None: LibRaw's readers only):
     the fast path ``overrides.decoder`` allows and the first frame proves (:func:`ptc.ingest.decoders.fast_reader`;
     its frames read into the reused ``buffers`` where it can), else ``read_frame``. A file the fast path does
     not take (another layout signature: size, levels, CFA, camera or settings; or a failure) goes to
     ``read_frame``, so its own metadata is read and checked as usual. ``decoded``: fast path name → its
-    pixels of the first file, decoded beside LibRaw (:func:`read_ahead`), for the proof.
+    pixels of the first file, decoded beside LibRaw (:func:`read_ahead`), for the proof. ``on_finding``: see
+    :func:`read_burst`.
     """
     def normal(path: str) -> Frame:
         return read_frame(path, overrides)
@@ -236,7 +271,8 @@ def burst_reader(first: Frame, overrides: Overrides, buffers: BufferPool, decode
         return normal, None
     compare = {"black": overrides.black_dn is None, "white": overrides.white_dn is None,
                "pattern": overrides.pattern is None}
-    fast = fast_reader(first.info.path, first.pixels, first.info, overrides.decoder, compare, buffers, decoded)
+    fast = fast_reader(first.info.path, first.pixels, first.info, overrides.decoder, compare, buffers, decoded,
+                       on_finding)
     return (normal, None) if fast is None else (frames_from(first.info, fast[0], overrides), fast[1])
 
 

@@ -37,13 +37,18 @@ import numpy as np
 
 from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError
+from ptc.core.findings import Finding
 from ptc.core.frame import FrameInfo
 
+#: Told of a finding about one file while it is read (``inputs.findings``, :mod:`ptc.core.findings`).
+OnFinding = Callable[[Finding], None]
 DECODERS = ("auto", "libraw", "flashraw")
 #: The fast paths ``auto`` tries, cheapest first.
 AUTO_ORDER = ("strips", "flashraw")
 #: flashraw's decode options that make its output LibRaw's ``raw_image_visible`` (module docstring).
 FLASHRAW_OPTIONS = {"crop": "active", "apply_opcodes": False, "corruption_policy": "strict", "threads": 1}
+#: flashraw's name of lossless-JPEG (LJ92) compression.
+LJ92_COMPRESSION = "lossless-jpeg"
 
 
 class FastPath(Protocol):
@@ -119,6 +124,12 @@ class FormatClass(NamedTuple):
     opcodes: bool
 
 
+def is_lj92_dng(kind: FormatClass) -> bool:
+    """Whether files of ``kind`` are lossless-JPEG (LJ92) compressed DNG, whose streams flashraw's strict policy
+    does not check through (:mod:`ptc.ingest.lj92_check` does)."""
+    return kind.format == "DNG" and kind.compression == LJ92_COMPRESSION
+
+
 class FlashrawPath:
     """The flashraw decoder (module docstring)."""
 
@@ -154,6 +165,13 @@ class FlashrawPath:
         return FlashrawLayout(signature, black, white, pattern, (area.width, area.height), kind)
 
     def read(self, path: str, layout, buffers: BufferPool | None) -> np.ndarray:
+        """flashraw's pixels of ``path``; an LJ92 DNG's streams are checked first
+        (:func:`ptc.ingest.lj92_check.check_stream`: :class:`~ptc.ingest.lj92_check.StreamInconsistent` for a
+        damaged one, LookupError when they cannot be checked; LibRaw then reads the file)."""
+        if is_lj92_dng(layout.format_class):
+            from ptc.ingest.lj92_check import check_stream
+
+            check_stream(path)
         with self.flashraw.open(path) as raw:
             frame = raw.decode("raw-u16", **FLASHRAW_OPTIONS)
             if frame.incomplete or frame.warnings:
@@ -190,17 +208,22 @@ PROOF_LIBRAW = (0, 22, 2)
 #: classes, with no linearization table and its capture settings in EXIF, is decoded and described by
 #: flashraw alone, first frame included (:func:`tested_path`).
 #:
-#: Uncompressed data only. On LJ92-compressed tiles flashraw 0.3.1 equals LibRaw on every intact file, but not
-#: on damaged ones: of 400 random byte changes of a simulated LJ92 DNG, LibRaw refused 143 as corrupt and
-#: flashraw's strict policy decoded 52 of those to wrong pixels without a warning (a differential fuzz of
-#: ``read_burst``, session 5). So an LJ92 burst's first frame is still decoded by LibRaw, whose verdict on it
-#: stands (:func:`fast_reader`). On uncompressed data a changed byte is the same changed pixel for both.
+#: On intact LJ92 tiles flashraw 0.3.1 equals LibRaw; a damaged tile its strict policy may decode to wrong
+#: pixels without a warning (session 5's differential fuzz). So every LJ92 frame flashraw decodes has its
+#: streams checked first (:mod:`ptc.ingest.lj92_check`, exact, ~33 ms per 24 MP frame); a frame that fails
+#: the check is decoded by LibRaw and named in ``inputs.findings`` (``stream_inconsistent``). LJ92 classes
+#: are proven only where that check can run (numba installed).
 PROVEN_CLASSES = frozenset({
     # ptc simulate: uncompressed Bayer and monochrome (fixtures/demo, phone-high-iso, the bench's plain burst)
     FormatClass("DNG", "uncompressed", "bayer", "rows", 16, (2, 2), (2, 2, 1), False, False, False),
     FormatClass("DNG", "uncompressed", "monochrome", "rows", 16, (1, 1), (1, 1, 1), False, False, False),
     # a real camera DNG with margins (Canon EOS 550D, shared/data/single-raws/tinydng_colorchart.dng)
     FormatClass("DNG", "uncompressed", "bayer", "rows", 14, (2, 2), (1, 1, 1), False, True, False),
+    # ptc simulate --compression lj92: 256 × 256 tiles, Bayer of 10, 12 and 14 bits (phone-high-iso, phone-base,
+    # fullframe-*; the bench's LJ92 burst) and 16-bit monochrome (astro-cooled)
+    *(FormatClass("DNG", LJ92_COMPRESSION, "bayer", "tiles", bits, (2, 2), (2, 2, 1), False, False, False)
+      for bits in (10, 12, 14)),
+    FormatClass("DNG", LJ92_COMPRESSION, "monochrome", "tiles", 16, (1, 1), (1, 1, 1), False, False, False),
 })
 
 
@@ -271,9 +294,14 @@ def proven(path: FastPath, first_path: str, first_pixels: np.ndarray, info: Fram
     return (layout, None) if reason is None else (None, f"{path.name} reads {reason}")
 
 
-def layout_pixels(path: FastPath, layout, buffers: BufferPool | None) -> Callable[[str], np.ndarray | None]:
+def layout_pixels(path: FastPath, layout, buffers: BufferPool | None, on_finding: OnFinding | None = None
+                  ) -> Callable[[str], np.ndarray | None]:
     """A reader of the pixels of files laid out as ``layout`` (a proven first file's) through ``path``:
-    None for a file of another layout signature or one the path fails on (LibRaw then reads it)."""
+    None for a file of another layout signature or one the path fails on (LibRaw then reads it). A file
+    whose LJ92 streams are damaged (:class:`~ptc.ingest.lj92_check.StreamInconsistent`) is also told to
+    ``on_finding`` (its ``stream_inconsistent`` finding)."""
+    from ptc.ingest.lj92_check import StreamInconsistent
+
     def read(file: str) -> np.ndarray | None:
         if not regular_file(file):
             return None
@@ -282,6 +310,10 @@ def layout_pixels(path: FastPath, layout, buffers: BufferPool | None) -> Callabl
             return None
         try:
             return path.read(file, mine, buffers)
+        except StreamInconsistent as damaged:
+            if on_finding is not None:
+                on_finding(damaged.finding())
+            return None
         except Exception:  # noqa: BLE001 — LibRaw decodes it and names the problem, if any
             return None
 
@@ -289,12 +321,12 @@ def layout_pixels(path: FastPath, layout, buffers: BufferPool | None) -> Callabl
 
 
 def fast_reader(first_path: str, first_pixels: np.ndarray, info: FrameInfo, decoder: str,
-                compare: dict[str, bool], buffers: BufferPool, decoded: dict[str, np.ndarray] | None = None
-                ) -> tuple[Callable[[str], np.ndarray | None], str] | None:
+                compare: dict[str, bool], buffers: BufferPool, decoded: dict[str, np.ndarray] | None = None,
+                on_finding: OnFinding | None = None) -> tuple[Callable[[str], np.ndarray | None], str] | None:
     """A reader of the pixels of files laid out like the first one, and its fast path's name; None when
     none is proven (then LibRaw reads every frame). The reader returns None for a file it does not take
     (another layout, or a failure), which then goes to LibRaw. ``decoded``: fast path name → its pixels of
-    the first file, where already decoded (:func:`proven`)."""
+    the first file, where already decoded (:func:`proven`); ``on_finding``: see :func:`layout_pixels`."""
     reasons = []
     for path in fast_paths(decoder):
         layout, reason = proven(path, first_path, first_pixels, info, compare, (decoded or {}).get(path.name))
@@ -302,7 +334,7 @@ def fast_reader(first_path: str, first_pixels: np.ndarray, info: FrameInfo, deco
             reasons.append(reason)
             continue
 
-        return layout_pixels(path, layout, buffers), path.name
+        return layout_pixels(path, layout, buffers, on_finding), path.name
     if decoder == "flashraw":
         raise InputError(first_path, f"--decoder flashraw: not bit-identical to LibRaw here ({'; '.join(reasons)}); "
                                      "use --decoder auto or libraw")
@@ -345,6 +377,11 @@ def tested_path(first_path: str, decoder: str, max_pixels: int) -> tuple[FastPat
     layout = path.layout(first_path)
     if layout is None or layout.format_class not in PROVEN_CLASSES:
         return None
+    if is_lj92_dng(layout.format_class):
+        from ptc.ingest.lj92_check import check_available
+
+        if not check_available():
+            return None
     try:
         tags = checked_dng_tags(first_path, max_pixels)
     except InputError:

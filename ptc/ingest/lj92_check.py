@@ -35,8 +35,6 @@ OUT_FIELDS = ("status", "tile", "offset", "sample", "a", "b")
 EOI_SLACK_BYTES = 3
 #: The DNG Compression tag's value for lossless JPEG.
 LJ92_COMPRESSION = 7
-#: TIFF RowsPerStrip (strips of an LJ92 DNG are as tall as it says, the last one what is left).
-ROWS_PER_STRIP = 278
 
 
 def reason(out) -> str:
@@ -71,6 +69,7 @@ def tile_geometry(tags: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, 
         BITS,
         COMPRESSION,
         HEIGHT,
+        ROWS_PER_STRIP,
         SAMPLES,
         STRIP_BYTE_COUNTS,
         STRIP_OFFSETS,
@@ -103,16 +102,52 @@ def tile_geometry(tags: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, 
     return as_int(offsets), as_int(counts), as_int(rows), width * samples, bits.pop()
 
 
+#: The ``inputs.findings`` code of a frame whose LJ92 streams are not intact (:mod:`ptc.core.findings`).
+FINDING = "stream_inconsistent"
+
+
+class StreamInconsistent(OSError):
+    """A frame's LJ92 streams are not intact: ``reason`` says where and how (:func:`stream_problem`)."""
+
+    def __init__(self, path: str, reason: str):
+        super().__init__(f"{path}: {reason}")
+        self.path, self.reason = path, reason
+
+    def finding(self):
+        """The ``inputs.findings`` entry: the file, the reason and the decoder that read the frame instead."""
+        from ptc.core.findings import Finding
+
+        return Finding(FINDING, f"{self.path}: {self.reason}; decoded by LibRaw (the reference) instead of flashraw",
+                       {"path": self.path, "reason": self.reason, "decoder": "libraw"})
+
+
+def check_available() -> bool:
+    """Whether the compiled walk can be loaded (numba is installed), without importing it."""
+    import importlib.util
+
+    return importlib.util.find_spec("numba") is not None
+
+
+def check_stream(path: str) -> None:
+    """Raise :class:`StreamInconsistent` unless the LJ92 streams of the DNG ``path`` are intact; LookupError
+    when the compiled walk is not available (numba not installed or broken): the file cannot be checked."""
+    problem = stream_problem(path)
+    if problem is not None:
+        raise StreamInconsistent(path, problem)
+
+
 def stream_problem(path: str, tags: dict | None = None) -> str | None:
-    """Why the LJ92 tiles of the DNG ``path`` are not intact streams (one line: tile, byte offset, what),
-    or None when every tile is; ``tags``: its raw-IFD tags when already read. Raises LookupError when the
-    file is not an LJ92 DNG, or the compiled kernel is not available (numba not installed)."""
+    """Why the LJ92 tiles (or strips) of the DNG ``path`` are not intact streams (one line: tile, byte offset,
+    what), or None when every one is; ``tags``: its raw-IFD tags when already read. Raises LookupError when
+    the compiled walk is not available (numba not installed)."""
     from ptc.ingest.dng_tags import dng_raw_tags
 
     walk = walk_kernel()
+    if walk is None:
+        raise LookupError(f"{path}: no LJ92 stream check (numba is not installed)")
     geometry = tile_geometry(tags if tags is not None else dng_raw_tags(path) or {})
-    if walk is None or geometry is None:
-        raise LookupError(f"{path}: no LJ92 tile check ({'not an LJ92 DNG' if walk else 'numba not installed'})")
+    if geometry is None:
+        return "its DNG tags do not describe lossless-JPEG tiles or strips (Compression, BitsPerSample, offsets)"
     offsets, counts, rows, width_samples, bits = geometry
     out = np.zeros(len(OUT_FIELDS), np.int64)
     with open(path, "rb") as handle, mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as mapped:
@@ -132,3 +167,186 @@ def walk_kernel():
     except Exception:  # noqa: BLE001 — no numba (or a broken one): no check, LJ92 is not a proven class
         return None
     return walk_streams
+
+
+def python_walk(data: bytes, offsets, counts, rows, width_samples: int, precision: int) -> tuple[int, ...]:
+    """The outcome (:data:`OUT_FIELDS`) of the compiled walk, :func:`ptc.ingest.lj92_kernels.walk_streams`,
+    computed bit by bit in Python: its twin, written apart from it (tests hold them equal). Slow: for tests."""
+    for tile, (start, count, height) in enumerate(zip(offsets, counts, rows)):
+        end = min(int(start) + int(count), len(data))
+        problem = _tile_problem(data, int(start), end, int(height), width_samples, precision, tile)
+        if problem is not None:
+            return problem
+    return (INTACT, 0, 0, 0, 0, 0)
+
+
+class _Problem(Exception):
+    """A tile's first problem, as the tuple :func:`python_walk` returns."""
+
+
+def _tile_problem(data: bytes, start: int, end: int, height: int, width_samples: int, precision: int,
+                  tile: int) -> tuple[int, ...] | None:
+    """The first problem of one tile's stream, or None."""
+    def fail(status, offset, sample=0, a=0, b=0):
+        raise _Problem((status, tile, offset, sample, a, b))
+
+    try:
+        scan = _twin_header(data, start, end, height, width_samples, precision, fail)
+        _twin_data(data, end, *scan, fail)
+    except _Problem as found:
+        return found.args[0]
+    return None
+
+
+def _twin_header(data: bytes, start: int, end: int, height: int, width_samples: int, precision: int, fail):
+    """(first byte of the coded data, MCUs, the Huffman code of each scan component, restart interval)."""
+    if end - start < 2 or data[start:start + 2] != b"\xff\xd8":
+        fail(NO_SOI, start)
+    p, frame, restart, tables = start + 2, None, 0, {}
+    while True:
+        while p + 1 < end and data[p] == 0xFF and data[p + 1] == 0xFF:
+            p += 1
+        if p + 3 >= end:
+            fail(SEGMENT, p)
+        marker = data[p + 1]
+        if data[p] != 0xFF:
+            fail(BAD_MARKER, p, a=data[p])
+        length = int.from_bytes(data[p + 2:p + 4], "big")
+        body, following = data[p + 4:p + 2 + length], p + 2 + length
+        if length < 2 or following > end:
+            fail(SEGMENT, p, a=marker, b=length)
+        if marker == 0xC3:
+            if frame is not None or length < 8:
+                fail(BAD_SOF, p)
+            bits, rows, width, components = body[0], int.from_bytes(body[1:3], "big"), \
+                int.from_bytes(body[3:5], "big"), body[5]
+            if not 1 <= components <= 4 or length != 8 + 3 * components or bits != precision \
+                    or any(body[8 + 3 * c] for c in range(components)):
+                fail(BAD_SOF, p, a=bits, b=components)
+            if width * components != width_samples or rows != height:
+                fail(SOF_MISMATCH, p, a=width * components, b=rows)
+            frame = (width * rows, components)
+        elif marker == 0xC4:
+            q = 0
+            while q < len(body):
+                kind, table = body[q] >> 4, body[q] & 0x0F
+                lengths = body[q + 1:q + 17]
+                codes = _twin_codes(lengths, body[q + 17:q + 17 + sum(lengths)])
+                if kind > 1 or table > 3 or q + 17 > len(body) or q + 17 + sum(lengths) > len(body) or codes is None:
+                    fail(BAD_DHT, p)
+                tables[table] = codes
+                q += 17 + sum(lengths)
+        elif marker == 0xDD:
+            if length != 4:
+                fail(SEGMENT, p, a=marker, b=length)
+            restart = int.from_bytes(body[0:2], "big")
+        elif marker == 0xDA:
+            ns = body[0] if length > 2 else 0
+            components = frame[1] if frame else 0
+            if not components or ns != components or length != 6 + 2 * ns:
+                fail(BAD_SOS, p, a=ns, b=components)
+            chosen = [body[2 + 2 * c] >> 4 for c in range(ns)]
+            if any(t not in tables for t in chosen) or not 1 <= body[1 + 2 * ns] <= 7 \
+                    or body[3 + 2 * ns] & 0x0F >= precision:
+                fail(BAD_SOS, p, a=ns, b=components)
+            return following, frame[0], [tables[t] for t in chosen], restart
+        elif 0xC0 <= marker <= 0xCF and marker not in (0xC8, 0xCC):
+            fail(NOT_LOSSLESS, p, a=marker)
+        elif not (0xE0 <= marker <= 0xEF or marker == 0xFE):
+            fail(BAD_MARKER, p, a=marker)
+        p = following
+
+
+def _twin_codes(lengths: bytes, values: bytes) -> dict | None:
+    """A Huffman table as {(code length, code): SSSS} (T.81 Annex C), or None when it is over-full or holds a
+    value above 16."""
+    if len(lengths) < 16:
+        return None
+    codes, code, k = {}, 0, 0
+    for length in range(1, 17):
+        for _ in range(lengths[length - 1]):
+            if k >= len(values) or values[k] > 16:
+                return None
+            codes[(length, code)] = values[k]
+            code, k = code + 1, k + 1
+        if code > 1 << length:
+            return None
+        code <<= 1
+    return codes
+
+
+class _TwinBits:
+    """The coded data from byte ``at``, one bit at a time (0xFF 0x00 is one 0xFF byte); past a marker or the
+    data's end, zero bits, counted in ``fake``."""
+
+    def __init__(self, data: bytes, at: int, end: int):
+        self.data, self.at, self.end = data, at, end
+        self.byte, self.left, self.offset, self.stop, self.fake = 0, 0, at, None, 0
+
+    def _next_byte(self) -> tuple[int, int] | None:
+        """(the next data byte, its offset), or None at a marker or the end (``at`` stays there)."""
+        at, data = self.at, self.data
+        if at >= self.end or (data[at] == 0xFF and not (at + 1 < self.end and data[at + 1] == 0)):
+            return None
+        return data[at], at
+
+    def next_offset(self) -> int:
+        """The offset of the byte holding the next bit (the marker or end when it is past the data)."""
+        if self.left:
+            return self.offset
+        following = self._next_byte()
+        return following[1] if following else self.at
+
+    def bit(self) -> int:
+        if not self.left:
+            following = self._next_byte()
+            if following is None:
+                self.fake += 1
+                return 0
+            self.byte, self.offset = following
+            self.at += 2 if self.byte == 0xFF else 1
+            self.left = 8
+        self.left -= 1
+        return (self.byte >> self.left) & 1
+
+
+def _twin_data(data: bytes, end: int, at: int, mcus: int, tables: list, restart: int, fail) -> None:
+    """Walk the coded data (:func:`_twin_header`'s scan), restart intervals included."""
+    bits, sample = _TwinBits(data, at, end), 0
+    for mcu in range(mcus):
+        for codes in tables:
+            where, fake, code = bits.next_offset(), bits.fake, 0
+            for length in range(1, 17):
+                code = 2 * code + bits.bit()
+                if (length, code) in codes:
+                    break
+            else:
+                fail(INVALID_CODE, where, sample)
+            extra = codes[(length, code)]
+            for _ in range(extra if extra < 16 else 0):
+                bits.bit()
+            if bits.fake > fake:
+                fail(DATA_END, where, sample)
+            sample += 1
+        last = mcu + 1 == mcus
+        if last or (restart and (mcu + 1) % restart == 0):
+            expected = 0xD9 if last else 0xD0 + ((mcu + 1) // restart - 1) % 8
+            _twin_marker(bits, data, end, sample, last, expected, fail)
+            bits = _TwinBits(data, bits.at + 2, end) if not last else bits
+
+
+def _twin_marker(bits: _TwinBits, data: bytes, end: int, sample: int, last: bool, expected: int, fail) -> None:
+    """Check what follows a scan's (or restart interval's) last sample; leaves ``bits.at`` on the marker."""
+    rest = [(bits.byte >> i) & 1 for i in range(bits.left)]
+    if len(set(rest)) > 1:
+        fail(PADDING, bits.offset, sample)
+    if bits._next_byte() is not None:
+        fail(TRAILING_DATA if last else BAD_RESTART, bits.at, sample, 0 if last else expected)
+    q = bits.at
+    while q + 1 < end and data[q] == 0xFF and data[q + 1] == 0xFF:
+        q += 1
+    if q + 1 >= end or data[q + 1] != expected:
+        fail(NO_EOI if last else BAD_RESTART, q, sample, 0 if last else expected)
+    if last and end - (q + 2) > EOI_SLACK_BYTES:
+        fail(EOI_EARLY, q, sample, end - q - 2)
+    bits.at = q

@@ -200,7 +200,7 @@ def _header(data, start, end, rows, width_samples, precision, fast, widest, maxc
                 return _fail(out, SEGMENT, tile, p, 0, marker, length)
             restart = (np.int64(data[body]) << 8) | data[body + 1]
         elif marker == 0xDA:
-            ns = np.int64(data[body])
+            ns = np.int64(data[body]) if length > 2 else 0
             if components == 0 or ns != components or length != 6 + 2 * ns:
                 return _fail(out, BAD_SOS, tile, p, 0, ns, components)
             for c in range(ns):
@@ -222,13 +222,16 @@ def _header(data, start, end, rows, width_samples, precision, fast, widest, maxc
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
 def _end_status(data, q, end, real, padding_uniform, last, expected):  # pragma: no cover — compiled
-    """After a scan's (or restart interval's) last sample: INTACT, or the problem, and the byte it is at.
-    ``q``: the first byte not read into the bit buffer; ``real``: bits of read bytes not consumed;
-    ``padding_uniform``: whether the bits left in the last byte are all 1s or all 0s."""
+    """After a scan's (or restart interval's) last sample: INTACT, or the problem and the byte it is at (-1:
+    the caller knows). ``q``: the first byte not read into the bit buffer; ``real``: bits read and not
+    consumed; ``padding_uniform``: whether the bits left in the last sample's byte are all 1s or all 0s."""
     if not padding_uniform:
         return PADDING, -1
-    if real >= 8 or (q < end and data[q] != 0xFF):
-        return (TRAILING_DATA if last else BAD_RESTART), -1
+    more = TRAILING_DATA if last else BAD_RESTART
+    if real >= 8:
+        return more, -1
+    if q < end and (data[q] != 0xFF or (q + 1 < end and data[q + 1] == 0)):  # a data byte (or a stuffed 0xFF)
+        return more, q
     while q + 1 < end and data[q] == 0xFF and data[q + 1] == 0xFF:
         q += 1
     if q + 1 >= end or data[q + 1] != expected:
@@ -297,13 +300,13 @@ def _walk_exact(data, end, scan, fast, maxcode, valoff, mincode, values, out, ti
             real = nbits - fake
             pad = real % 8
             mask = np.uint64((1 << pad) - 1)
-            padding = (bitbuf >> np.uint64(fake)) & mask
+            padding = (bitbuf >> np.uint64(nbits - pad)) & mask  # the rest of the last sample's byte
             status, q = _end_status(data, stop_at if stopped else p, end, real, padding == mask or padding == 0,
                                     last, expected)
             if status != INTACT:
                 where = q if q >= 0 else _at(ring, loaded, real if status == PADDING else real - pad, stop_at)
-                return _fail(out, status, tile, where, sample, expected if status == BAD_RESTART else (
-                    end - q - 2 if status == EOI_EARLY else 0), 0)
+                detail = expected if status == BAD_RESTART else (end - q - 2 if status == EOI_EARLY else 0)
+                return _fail(out, status, tile, where, sample, detail, 0)
             if not last:
                 p = q + 2
                 bitbuf, nbits, fake, stopped, stop_at = np.uint64(0), 0, 0, False, end
@@ -355,11 +358,12 @@ def _take(fast, slot, buf, n):  # pragma: no cover — compiled
 def _stream_intact(data, fast, slot, start, length, q, end, p, buf, n, scratch):  # pragma: no cover — compiled
     """Whether a :func:`_walk_group` stream (its ``length`` unstuffed bytes from ``start`` in ``scratch``, the
     marker after them at ``q`` in ``data``) that took all its samples ends as an intact one."""
+    p, buf, n = _refill(scratch, p, buf, n)
     real = 8 * length - (8 * (p - start) - n)  # bits of the data not consumed
     if real < 0 or fast[slot, np.int64(buf >> np.uint64(64 - FAST_BITS))] == 0:
         return False
     pad = real % 8
-    padding = np.int64(scratch[start + length - 1]) & ((1 << pad) - 1) if pad else 0
+    padding = np.int64(buf >> np.uint64(64 - pad)) if pad else 0  # the rest of the last sample's byte
     status, _ = _end_status(data, q, end, real, padding == 0 or padding == (1 << pad) - 1, True, 0xD9)
     return status == INTACT
 

@@ -1,0 +1,188 @@
+"""The LJ92 stream check (ptc.ingest.lj92_check): the compiled walk equals its pure-python twin on intact and
+damaged streams, passes every intact file the simulator writes, and a damaged later frame of a burst is
+decoded by LibRaw and named."""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ptc.core.errors import InputError
+from ptc.ingest import Overrides, read_frame
+from ptc.ingest.burst import read_burst
+from ptc.ingest.lj92_check import (
+    BAD_SOF,
+    INTACT,
+    OUT_FIELDS,
+    SOF_MISMATCH,
+    python_walk,
+    reason,
+    stream_problem,
+    walk_kernel,
+)
+from ptc.simulate import load_profile, simulate_burst, write_dng
+from ptc.simulate.dng import lj92_tiles
+from ptc.simulate.profiles import resized
+
+walk = walk_kernel()
+pytestmark = pytest.mark.skipif(walk is None, reason="numba is not installed: no compiled walk to test")
+
+
+def concatenated(tiles: list[bytes]) -> tuple[bytes, np.ndarray, np.ndarray]:
+    """The tiles one after the other, with their offsets and byte counts."""
+    counts = np.array([len(t) for t in tiles], np.int64)
+    return b"".join(tiles), np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64), counts
+
+
+def compiled(data: bytes, offsets, counts, rows, width_samples, precision) -> tuple[int, ...]:
+    out = np.zeros(len(OUT_FIELDS), np.int64)
+    status = walk(np.frombuffer(data, np.uint8), offsets, counts, rows, width_samples, precision, out)
+    assert status == out[0]
+    return tuple(int(v) for v in out)
+
+
+def damaged(data: bytes, rng: random.Random) -> bytes:
+    """``data`` with one to four random bytes changed, and one in five times a byte dropped."""
+    out = bytearray(data)
+    for _ in range(rng.choice([1, 1, 2, 4])):
+        out[rng.randrange(len(out))] = rng.randrange(256)
+    if rng.random() < 0.2:
+        del out[rng.randrange(len(out))]
+    return bytes(out)
+
+
+def symbol_stream(rows: int, width: int, components: int, restart: int, rng: random.Random,
+                  pad_bit: int = 1) -> bytes:
+    """An LJ92 image of random samples (codes and extra bits of random SSSS; no pixels behind them), with two
+    Huffman tables (component c uses table c % 2), a restart interval of ``restart`` MCUs (0: none), 0xFF
+    bytes stuffed, padding of ``pad_bit`` before each marker: what the walk must accept."""
+    lengths = [0, 0, 7, 0, 0, 0, 0, 0, 10, 0, 0, 0, 0, 0, 0, 0]  # SSSS 0–6: 3 bits; 7–16: 9 bits
+    codes, code = {}, 0
+    for length, count in enumerate(lengths, 1):
+        for _ in range(count):
+            codes[len(codes)] = (code, length)
+            code += 1
+        code <<= 1
+    bits: list[int] = []
+    out = bytearray(b"\xff\xd8")
+    for table in (0, 1):
+        out += b"\xff\xc4" + (19 + 17).to_bytes(2, "big") + bytes([table]) + bytes(lengths) + bytes(range(17))
+    out += b"\xff\xc3" + (8 + 3 * components).to_bytes(2, "big") + bytes([14]) + rows.to_bytes(2, "big")
+    out += width.to_bytes(2, "big") + bytes([components]) + b"".join(bytes([c, 0x11, 0]) for c in range(components))
+    if restart:
+        out += b"\xff\xdd\x00\x04" + restart.to_bytes(2, "big")
+    out += b"\xff\xda" + (6 + 2 * components).to_bytes(2, "big") + bytes([components])
+    out += b"".join(bytes([c, (c % 2) << 4]) for c in range(components)) + b"\x01\x00\x00"
+
+    def flush(marker: int) -> None:
+        nonlocal bits
+        bits += [pad_bit] * (-len(bits) % 8)
+        for i in range(0, len(bits), 8):
+            byte = int("".join(map(str, bits[i:i + 8])), 2)
+            out.extend(b"\xff\x00" if byte == 0xFF else bytes([byte]))
+        bits = []
+        out.extend(bytes([0xFF, marker]))
+
+    for mcu in range(rows * width):
+        for _ in range(components):
+            ssss = min(int(rng.expovariate(0.3)), 16)
+            code, length = codes[ssss]
+            bits += [int(b) for b in format(code, f"0{length}b")]
+            bits += [rng.randrange(2) for _ in range(ssss if ssss < 16 else 0)]
+        if restart and (mcu + 1) % restart == 0 and mcu + 1 < rows * width:
+            flush(0xD0 + ((mcu + 1) // restart - 1) % 8)
+    flush(0xD9)
+    return bytes(out)
+
+
+def streams() -> list[tuple[str, list[bytes], int, int, int]]:
+    """(name, tiles, rows per tile, samples per tile row, precision) of intact streams of several kinds."""
+    rng = np.random.default_rng(7)
+    kinds = []
+    for bits, tile, shape in ((14, 16, (40, 72)), (10, 32, (64, 64)), (16, 8, (20, 36))):
+        pixels = rng.normal(0.4 * 2 ** bits, 0.05 * 2 ** bits, shape).clip(0, 2 ** bits - 1).astype(np.uint16)
+        kinds.append((f"imagecodecs {bits}-bit {tile}px tiles", lj92_tiles(pixels, bits, tile), tile, tile, bits))
+    pick = random.Random(3)
+    for components, restart in ((1, 5), (2, 3), (2, 0), (4, 7)):
+        tiles = [symbol_stream(6, 10, components, restart, pick) for _ in range(5)]
+        kinds.append((f"{components} components, restart {restart}", tiles, 6, 10 * components, 14))
+    kinds.append(("0-bit padding", [symbol_stream(6, 10, 1, 4, pick, pad_bit=0) for _ in range(4)], 6, 10, 14))
+    return kinds
+
+
+@pytest.mark.parametrize("name, tiles, rows, width, bits", streams(), ids=lambda v: v if isinstance(v, str) else "")
+def test_the_compiled_walk_equals_its_twin_on_intact_and_damaged_streams(name, tiles, rows, width, bits):
+    data, offsets, counts = concatenated(tiles)
+    heights = np.full(len(tiles), rows, np.int64)
+    assert compiled(data, offsets, counts, heights, width, bits) == (INTACT, 0, 0, 0, 0, 0)
+    assert python_walk(data, offsets, counts, heights, width, bits) == (INTACT, 0, 0, 0, 0, 0)
+    rng, outcomes = random.Random(len(data)), set()
+    for _ in range(150):
+        bad = damaged(data, rng)
+        ours = compiled(bad, offsets, counts, heights, width, bits)
+        assert ours == python_walk(bad, offsets, counts, heights, width, bits), reason(ours)
+        outcomes.add(ours[0])
+    assert len(outcomes) >= 5, outcomes  # the damage reached headers and coded data alike
+
+
+def test_a_stream_is_checked_against_the_tile_it_fills():
+    tiles = lj92_tiles(np.full((32, 32), 100, np.uint16), 12, 16)
+    data, offsets, counts = concatenated(tiles)
+    rows = np.full(len(tiles), 16, np.int64)
+    for width, bits, status in ((16, 12, INTACT), (32, 12, SOF_MISMATCH), (16, 14, BAD_SOF)):
+        assert compiled(data, offsets, counts, rows, width, bits)[0] == status
+    cut = counts.copy()
+    cut[2] -= 3  # the last tile bytes of tile 2 are not its
+    assert compiled(data, offsets, cut, rows, 16, 12)[:2] == python_walk(data, offsets, cut, rows, 16, 12)[:2]
+    assert compiled(data, offsets, cut, rows, 16, 12)[1] == 2
+
+
+def simulated(folder: Path, profile: str, width: int, height: int, n: int = 1, scene: str = "ramp") -> list[str]:
+    frames, _ = simulate_burst(resized(load_profile(profile), width, height), scene, n_frames=n, seed=5)
+    paths = []
+    for i, frame in enumerate(frames):
+        paths.append(str(folder / f"{profile}-{width}x{height}-{i}.dng"))
+        write_dng(paths[-1], frame.pixels, frame.info, compression="lj92")
+    return paths
+
+
+@pytest.mark.parametrize("profile", ["fullframe-base", "phone-base", "phone-high-iso", "astro-cooled"])
+@pytest.mark.parametrize("size", [(300, 200), (514, 262), (256, 256), (40, 30)])
+def test_every_intact_simulated_lj92_file_passes(tmp_path, profile, size):
+    """Bayer (10-, 12-, 14-bit) and monochrome (16-bit) files, whole tiles and edge tiles padded."""
+    (path,) = simulated(tmp_path, profile, *size)
+    assert stream_problem(path) is None
+
+
+def test_a_damaged_later_frame_is_named_and_its_pixels_are_libraws(tmp_path):
+    """A byte changed in a tile of the second frame: the check finds it, LibRaw decodes that frame (it
+    accepts this damage) and the finding names the file and the tile."""
+    paths = simulated(tmp_path, "fullframe-base", 300, 200, n=3, scene="smooth")
+    data, rng = Path(paths[1]).read_bytes(), random.Random(11)
+    target = tmp_path / "damaged.dng"
+    for _ in range(200):  # a change the check sees and LibRaw accepts (the same pixels on two decodes)
+        bad = bytearray(data)
+        bad[rng.randrange(4096, len(data) - 64)] = rng.randrange(256)
+        target.write_bytes(bytes(bad))
+        try:
+            reference = [read_frame(str(target), Overrides(decoder="libraw")).pixels for _ in range(2)]
+        except InputError:
+            continue
+        if stream_problem(str(target)) is not None and np.array_equal(*reference):
+            break
+    else:
+        pytest.fail("no damage that LibRaw accepts and the check sees")
+    found = []
+    files = [paths[0], str(target), paths[2]]
+    frames = list(read_burst(files, Overrides(decoder="auto"), on_finding=found.append))
+    assert [f.info.path for f in frames] == files
+    np.testing.assert_array_equal(frames[1].pixels, reference[0])
+    assert [f.code for f in found] == ["stream_inconsistent"]
+    assert found[0].evidence["path"] == str(target) and found[0].evidence["decoder"] == "libraw"
+    assert found[0].evidence["reason"] == stream_problem(str(target))
+    assert str(target) in found[0].message and "LJ92 tile" in found[0].message
+    for frame, path in zip(frames[::2], paths[::2]):  # the intact frames: flashraw's, LibRaw's pixels
+        np.testing.assert_array_equal(frame.pixels, read_frame(path, Overrides(decoder="libraw")).pixels)
