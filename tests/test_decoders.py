@@ -218,17 +218,20 @@ def test_a_burst_of_a_proven_format_never_calls_libraw(tmp_path, monkeypatch):
 
 
 def test_a_damaged_lj92_first_frame_gets_libraws_verdict(tmp_path):
-    """LJ92 is not a proven class: flashraw's strict policy decodes some damaged tiles LibRaw refuses (to wrong
-    pixels, no warning), so the first frame of an LJ92 burst is LibRaw's and a damaged one is refused."""
+    """flashraw's strict policy decodes some damaged LJ92 tiles LibRaw refuses (to wrong pixels, no warning):
+    the stream check (ptc.ingest.lj92_check) finds the damage before flashraw decodes, LibRaw reads the file,
+    its verdict (here: refused) stands, and the file is named in a stream_inconsistent finding."""
     paths = _burst(tmp_path, n=2, compression="lj92", scene="smooth")
     data = bytearray(Path(paths[0]).read_bytes())
     data[68823] ^= 0x5A  # one byte of tile data: LibRaw finds the stream corrupt, flashraw does not
     damaged = tmp_path / "damaged.dng"
     damaged.write_bytes(bytes(data))
-    assert dec.FlashrawPath(dec.flashraw_module()).layout(str(damaged)) is not None
-    assert dec.tested_path(str(damaged), "auto", DEFAULT_MAX_FRAME_PIXELS) is None
+    assert _flashraw_pixels(str(damaged)) is not None and _libraw_pixels(str(damaged)) is None
+    assert dec.tested_path(str(damaged), "auto", DEFAULT_MAX_FRAME_PIXELS) is not None  # LJ92 is a proven class
+    found = []
     with pytest.raises(InputError, match="damaged.dng: LibRaw cannot decode it"):
-        list(read_burst([str(damaged), paths[1]], Overrides(decoder="auto")))
+        list(read_burst([str(damaged), paths[1]], Overrides(decoder="auto"), on_finding=found.append))
+    assert [(f.code, f.evidence["path"]) for f in found] == [("stream_inconsistent", str(damaged))]
 
 
 @pytest.mark.parametrize("change", ["versions", "white_level", "no_exif_settings", "libraw_forced"])

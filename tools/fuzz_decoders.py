@@ -1,10 +1,11 @@
-"""Differential fuzz of the raw decoders: a damaged file read as a burst's first frame by ``--decoder auto``
-(flashraw where ptc trusts it) and by ``--decoder libraw`` (the reference) must give the same verdict.
+"""Differential fuzz of the raw decoders: a damaged file read in a burst by ``--decoder auto`` (flashraw where
+ptc trusts it, every LJ92 frame's streams checked first: ptc.ingest.lj92_check) and by ``--decoder libraw``
+(the reference).
 
 A simulated 300×200 DNG (``ptc simulate``'s ``fullframe-base``, uncompressed or LJ92 tiles) gets one to
 sixteen random byte changes (70 % anywhere, 30 % in the first 4 kB: the header), or is cut short (one in
-ten); it is read as the first of a two-frame burst with the intact second frame, by both decoders. Each
-input is one of:
+ten); it is read as the first frame of a two-frame burst (the intact second frame after it) and as the
+later frame (after the intact other frame), by both decoders. Each input and position is one of:
 
 * ``same``: both give the same frames (pixels bit for bit, FrameInfo but the later frames' timestamps);
 * ``both_refused``: both raise InputError;
@@ -12,9 +13,14 @@ input is one of:
 * ``auto_refused_only`` / ``libraw_refused_only``: one decoder's verdict is a refusal, the other's frames;
 * ``crash``: another exception.
 
-``differ`` and ``libraw_refused_only`` inputs are kept in ``--findings`` (``<kind>-<seed>-<n>.dng``). LibRaw
-itself decodes some damaged LJ92 files differently on every call (it fills what it cannot decode from
-uninitialised memory): a ``differ`` is flashraw's only when LibRaw's own repeated decodes agree.
+and, for each decoder, what became of the damaged frame against the intact file's pixels: ``refused``,
+``named`` (read, and a ``stream_inconsistent`` finding names it), ``right`` (its pixels are the intact
+file's) or ``silently_wrong`` (other pixels, nothing said). ``check_caught`` counts the inputs the LJ92
+stream check finds damaged, ``libraw_refuses`` those LibRaw refuses on its own.
+
+``differ``, ``libraw_refused_only`` and ``crash`` inputs are kept in ``--findings``
+(``<kind>-<seed>-<n>-<position>.dng``). LibRaw itself decodes some damaged LJ92 files differently on every
+call (it fills what it cannot decode from uninitialised memory).
 
 Usage::
 
@@ -32,8 +38,9 @@ from pathlib import Path
 import numpy as np
 
 from ptc.core.errors import InputError
-from ptc.ingest import Overrides
+from ptc.ingest import Overrides, read_frame
 from ptc.ingest.burst import read_burst
+from ptc.ingest.lj92_check import stream_problem
 from ptc.simulate import load_profile, simulate_burst, write_dng
 from ptc.simulate.profiles import resized
 
@@ -56,13 +63,17 @@ def damaged(data: bytes, rng: random.Random) -> bytes:
     return bytes(out[:rng.randrange(len(out))] if rng.random() < 0.1 else out)
 
 
-def frames_or_refusal(decoder: str, files: list[str]):
-    """The burst's (info, pixels) pairs read with ``decoder``, or None when it is refused."""
+def frames_or_refusal(decoder: str, files: list[str]) -> tuple[list | None, set[str]]:
+    """The burst's (info, pixels) pairs read with ``decoder`` (None when it is refused), and the files its
+    ``stream_inconsistent`` findings name."""
+    named: set[str] = set()
     try:
-        return [(frame.info.with_changes(timestamp=None), frame.pixels) for frame in
-                read_burst(files, Overrides(decoder=decoder))]
+        frames = [(frame.info.with_changes(timestamp=None), frame.pixels) for frame in
+                  read_burst(files, Overrides(decoder=decoder),
+                             on_finding=lambda finding: named.add(finding.evidence["path"]))]
     except InputError:
-        return None
+        return None, named
+    return frames, named
 
 
 def verdict(ours, reference) -> str:
@@ -75,6 +86,23 @@ def verdict(ours, reference) -> str:
     return "same" if same else "differ"
 
 
+def fate(frames, named: set[str], target: str, index: int, truth: np.ndarray) -> str:
+    """What became of the damaged frame (``index`` in the burst) against the intact file's pixels ``truth``."""
+    if frames is None:
+        return "refused"
+    if target in named:
+        return "named"
+    return "right" if np.array_equal(frames[index][1], truth) else "silently_wrong"
+
+
+def stream_caught(path: str) -> bool:
+    """Whether the LJ92 stream check finds ``path`` damaged (False for a file it does not apply to)."""
+    try:
+        return stream_problem(path) is not None
+    except LookupError:
+        return False
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seed", type=int, default=1)
@@ -83,23 +111,46 @@ def main() -> None:
     parser.add_argument("--findings", type=Path, default=Path("/tmp/ptc-dfuzz"))
     args = parser.parse_args()
     args.findings.mkdir(parents=True, exist_ok=True)
-    rng, outcomes = random.Random(args.seed), collections.Counter()
+    rng = random.Random(args.seed)
+    outcomes = {position: collections.Counter() for position in ("first", "later")}
+    fates = {(position, decoder): collections.Counter() for position in outcomes for decoder in ("auto", "libraw")}
     with tempfile.TemporaryDirectory() as scratch:
         folder = Path(scratch)
         intact = intact_burst(folder, None if args.compression == "none" else args.compression)
         data, target = Path(intact[0]).read_bytes(), folder / "damaged.dng"
+        truth = read_frame(intact[0], Overrides(decoder="libraw")).pixels
+        caught = refused = 0
         for index in range(args.inputs):
             mutated = damaged(data, rng)
             target.write_bytes(mutated)
-            files = [str(target), intact[1]]
-            try:
-                outcome = verdict(frames_or_refusal("auto", files), frames_or_refusal("libraw", files))
-            except Exception:  # noqa: BLE001 — any other exception is the finding itself
-                outcome = "crash"
-            outcomes[outcome] += 1
-            if outcome in ("differ", "libraw_refused_only", "crash"):
-                (args.findings / f"{outcome}-{args.seed}-{index}.dng").write_bytes(mutated)
-    print(f"seed {args.seed}, {args.compression}, {args.inputs} inputs: {dict(outcomes)}")
+            caught += stream_caught(str(target))
+            refused += libraw_refuses(str(target))
+            for position, files, at in (("first", [str(target), intact[1]], 0), ("later", [intact[1], str(target)], 1)):
+                try:
+                    (ours, named), (reference, _) = frames_or_refusal("auto", files), frames_or_refusal("libraw", files)
+                    outcome = verdict(ours, reference)
+                    fates[position, "auto"][fate(ours, named, str(target), at, truth)] += 1
+                    fates[position, "libraw"][fate(reference, set(), str(target), at, truth)] += 1
+                except Exception:  # noqa: BLE001 — any other exception is the finding itself
+                    outcome = "crash"
+                outcomes[position][outcome] += 1
+                if outcome in ("differ", "libraw_refused_only", "crash"):
+                    (args.findings / f"{outcome}-{args.seed}-{index}-{position}.dng").write_bytes(mutated)
+    print(f"seed {args.seed}, {args.compression}, {args.inputs} damaged inputs: the LJ92 stream check catches {caught}, "
+          f"LibRaw refuses {refused}")
+    for position in outcomes:
+        print(f"  as the {position} frame: {dict(outcomes[position])}")
+        for decoder in ("auto", "libraw"):
+            print(f"    --decoder {decoder}: {dict(fates[position, decoder])}")
+
+
+def libraw_refuses(path: str) -> bool:
+    """Whether LibRaw alone refuses ``path``."""
+    try:
+        read_frame(path, Overrides(decoder="libraw"))
+    except InputError:
+        return True
+    return False
 
 
 if __name__ == "__main__":
