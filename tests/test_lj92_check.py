@@ -186,3 +186,15 @@ def test_a_damaged_later_frame_is_named_and_its_pixels_are_libraws(tmp_path):
     assert str(target) in found[0].message and "LJ92 tile" in found[0].message
     for frame, path in zip(frames[::2], paths[::2]):  # the intact frames: flashraw's, LibRaw's pixels
         np.testing.assert_array_equal(frame.pixels, read_frame(path, Overrides(decoder="libraw")).pixels)
+
+
+def test_decoded_values_above_the_bit_depth_are_a_damaged_stream():
+    from ptc.ingest.lj92_check import StreamInconsistent, check_decoded_range
+
+    pixels = np.full((4, 6), 16383, np.uint16)
+    check_decoded_range("a.dng", pixels, 14)
+    check_decoded_range("a.dng", np.full((4, 6), 65535, np.uint16), 16)
+    pixels[2, 3] = 16384
+    with pytest.raises(StreamInconsistent, match="a.dng: its LJ92 data decode to values up to 16384 DN, above "
+                                                 "what 14-bit samples hold"):
+        check_decoded_range("a.dng", pixels, 14)

@@ -123,7 +123,7 @@ def main() -> None:
         for index in range(args.inputs):
             mutated = damaged(data, rng)
             target.write_bytes(mutated)
-            caught += stream_caught(str(target))
+            caught += args.compression == "lj92" and stream_caught(str(target))
             refused += libraw_refuses(str(target))
             for position, files, at in (("first", [str(target), intact[1]], 0), ("later", [intact[1], str(target)], 1)):
                 try:

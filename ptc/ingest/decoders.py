@@ -165,11 +165,13 @@ class FlashrawPath:
         return FlashrawLayout(signature, black, white, pattern, (area.width, area.height), kind)
 
     def read(self, path: str, layout, buffers: BufferPool | None) -> np.ndarray:
-        """flashraw's pixels of ``path``; an LJ92 DNG's streams are checked first
-        (:func:`ptc.ingest.lj92_check.check_stream`: :class:`~ptc.ingest.lj92_check.StreamInconsistent` for a
-        damaged one, LookupError when they cannot be checked; LibRaw then reads the file)."""
-        if is_lj92_dng(layout.format_class):
-            from ptc.ingest.lj92_check import check_stream
+        """flashraw's pixels of ``path``; an LJ92 DNG's streams are checked first and its decoded values after
+        (:func:`ptc.ingest.lj92_check.check_stream`, :func:`~ptc.ingest.lj92_check.check_decoded_range`:
+        :class:`~ptc.ingest.lj92_check.StreamInconsistent` for a damaged file, LookupError when its streams
+        cannot be checked; LibRaw then reads the file)."""
+        lj92 = is_lj92_dng(layout.format_class)
+        if lj92:
+            from ptc.ingest.lj92_check import check_decoded_range, check_stream
 
             check_stream(path)
         with self.flashraw.open(path) as raw:
@@ -177,6 +179,8 @@ class FlashrawPath:
             if frame.incomplete or frame.warnings:
                 raise OSError(f"{path}: flashraw decoded it with warnings: {frame.warnings}")
             pixels = frame.array
+        if lj92:
+            check_decoded_range(path, pixels, layout.format_class.bits_per_sample)
         if pixels.dtype == np.uint16 and pixels.flags.c_contiguous:
             return pixels
         out = buffers.take(pixels.shape, np.uint16) if buffers is not None else np.empty(pixels.shape, np.uint16)

@@ -136,6 +136,16 @@ def check_stream(path: str) -> None:
         raise StreamInconsistent(path, problem)
 
 
+def check_decoded_range(path: str, pixels: np.ndarray, bits: int) -> None:
+    """Raise :class:`StreamInconsistent` when the values decoded from ``bits``-bit LJ92 samples exceed
+    2**bits − 1 DN: an intact stream decodes to the samples it was made of, and a changed extra bit that
+    leaves the stream well formed (which :func:`stream_problem` cannot see) may push them out of range."""
+    top = int(pixels.max()) if pixels.size else 0
+    if bits < 16 and top > (1 << bits) - 1:
+        raise StreamInconsistent(path, f"its LJ92 data decode to values up to {top} DN, above what {bits}-bit "
+                                       f"samples hold ({(1 << bits) - 1} DN): a coded difference is damaged")
+
+
 def stream_problem(path: str, tags: dict | None = None) -> str | None:
     """Why the LJ92 tiles (or strips) of the DNG ``path`` are not intact streams (one line: tile, byte offset,
     what), or None when every one is; ``tags``: its raw-IFD tags when already read. Raises LookupError when
