@@ -166,3 +166,16 @@ def test_exact_moments_in_populated_sums_equal_the_reference(monkeypatch):
     stack = np.stack(frames).astype(np.int64)
     np.testing.assert_array_equal(m.sum_x, stack.sum(axis=0))
     np.testing.assert_array_equal(m.sum_x2, (stack * stack).sum(axis=0))
+
+
+def test_populated_sums_fall_back_to_numpy_where_the_mapping_fails(monkeypatch):
+    import mmap
+
+    from ptc.accumulate.moments import populated_zeros
+
+    def refuse(*args, **kwargs):
+        raise OSError(12, "Cannot allocate memory")
+
+    monkeypatch.setattr(mmap, "mmap", refuse)
+    a = populated_zeros((2048, 1024), np.uint32)
+    assert a.base is None and a.shape == (2048, 1024) and not a.any()

@@ -292,7 +292,10 @@ def populated_zeros(shape: tuple[int, ...], dtype) -> np.ndarray:
     populate = getattr(mmap, "MAP_POPULATE", None)
     if nbytes < POPULATE_MIN_BYTES or populate is None:
         return np.zeros(shape, dtype=dtype)
-    mapped = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | populate)
+    try:
+        mapped = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | populate)
+    except OSError:  # no such mapping here (or no memory for it now): numpy's own, as before
+        return np.zeros(shape, dtype=dtype)
     return np.frombuffer(mapped, dtype=dtype).reshape(shape)
 
 
