@@ -426,8 +426,10 @@ def child_warm_kernels() -> dict:
     for tens of seconds of CPU, taking the numpy twins meanwhile)."""
     from ptc.accumulate import kernels
     from ptc.estimate import compiled
+    from ptc.ingest import lj92_check
 
-    return {"accumulate": kernels.wait_until_loaded(), "estimate": compiled.wait_until_loaded()}
+    return {"accumulate": kernels.wait_until_loaded(), "estimate": compiled.wait_until_loaded(),
+            "lj92_check": lj92_check.wait_until_loaded()}
 
 
 def child_profile(paths: list[str], threads: int) -> dict:

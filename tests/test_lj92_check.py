@@ -198,3 +198,14 @@ def test_decoded_values_above_the_bit_depth_are_a_damaged_stream():
     with pytest.raises(StreamInconsistent, match="a.dng: its LJ92 data decode to values up to 16384 DN, above "
                                                  "what 14-bit samples hold"):
         check_decoded_range("a.dng", pixels, 14)
+
+
+def test_the_warm_up_loads_the_specialization_the_check_uses(tmp_path):
+    """bench_fit warms numba's cache with wait_until_loaded: the check must then compile nothing more."""
+    from ptc.ingest.lj92_check import wait_until_loaded
+
+    assert wait_until_loaded()
+    loaded = list(walk.signatures)
+    (path,) = simulated(tmp_path, "phone-base", 40, 30)
+    assert stream_problem(path) is None
+    assert walk.signatures == loaded

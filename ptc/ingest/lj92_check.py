@@ -169,6 +169,17 @@ def stream_problem(path: str, tags: dict | None = None) -> str | None:
     return reason(out) if out[0] != INTACT else None
 
 
+def wait_until_loaded() -> bool:
+    """Load the compiled walk for the argument types :func:`stream_problem` passes (compiling it into numba's
+    cache when it is not there: a fresh checkout, ~10 s); whether it is available (benchmarks, tests)."""
+    walk = walk_kernel()
+    if walk is None:
+        return False
+    empty = np.zeros(0, np.int64)
+    walk(np.frombuffer(b"", np.uint8), empty, empty, empty, 1, 16, np.zeros(len(OUT_FIELDS), np.int64))
+    return True
+
+
 @functools.cache
 def walk_kernel():
     """:func:`ptc.ingest.lj92_kernels.walk_streams`, or None when numba is not installed."""
