@@ -402,6 +402,7 @@ PROFILE_STAGES = [
     ("estimate:   analyse_camera (findings before binning)", "ptc.characterize.burst", "analyse_camera", False),
     ("estimate:     below_black_share", "ptc.estimate.camera", "below_black_share", False),
     ("estimate:     line_blocks (the line noise's block variances)", "ptc.estimate.camera", "line_blocks", False),
+    ("estimate:       block_variances", "ptc.estimate.camera", "block_variances", False),
     ("estimate:   channel_points (total)", "ptc.characterize.burst", "channel_points", False),
     ("estimate:     plane_statistics (mean, key, variance per CFA plane)", "ptc.estimate.bins", "plane_statistics", False),
     ("estimate:     _bin_channel (cut, bins, outliers, bincounts)", "ptc.estimate.bins", "_bin_channel", False),
@@ -413,7 +414,6 @@ PROFILE_STAGES = [
      "SumsChannel.grouped_pattern", False),
     ("estimate:       SumsChannel.rejected (compiled: outliers)", "ptc.estimate.bins", "SumsChannel.rejected", False),
     ("estimate:   line_figures (row/column noise)", "ptc.characterize.burst", "line_figures", False),
-    ("estimate:     block_variances", "ptc.estimate.camera", "block_variances", False),
     ("fit: fit_channel", "ptc.characterize.burst", "fit_channel", False),
     ("fit: derived_estimates", "ptc.characterize.burst", "derived_estimates", False),
 ]
