@@ -209,3 +209,35 @@ def test_the_warm_up_loads_the_specialization_the_check_uses(tmp_path):
     (path,) = simulated(tmp_path, "phone-base", 40, 30)
     assert stream_problem(path) is None
     assert walk.signatures == loaded
+
+
+def test_strips_are_as_tall_as_rows_per_strip_says_the_last_one_what_is_left():
+    from ptc.ingest.dng_tags import BITS, COMPRESSION, HEIGHT, ROWS_PER_STRIP, STRIP_BYTE_COUNTS, STRIP_OFFSETS, WIDTH
+    from ptc.ingest.lj92_check import tile_geometry
+
+    tags = {WIDTH: [100.0], HEIGHT: [250.0], BITS: [12.0], COMPRESSION: [7.0], ROWS_PER_STRIP: [100.0],
+            STRIP_OFFSETS: [10.0, 500.0, 900.0], STRIP_BYTE_COUNTS: [490.0, 400.0, 300.0]}
+    offsets, counts, rows, width_samples, bits = tile_geometry(tags)
+    assert offsets.tolist() == [10, 500, 900] and counts.tolist() == [490, 400, 300]
+    assert rows.tolist() == [100, 100, 50] and (width_samples, bits) == (100, 12)
+    assert tile_geometry({**tags, COMPRESSION: [1.0]}) is None  # not LJ92: the check does not apply
+
+
+def test_without_the_compiled_walk_lj92_is_not_proven_and_libraw_decodes_every_frame(tmp_path, monkeypatch):
+    """No numba: an LJ92 file cannot be checked, so flashraw does not decode it (LibRaw does, every frame)."""
+    import ptc.ingest.lj92_check as check
+    import ptc.ingest.raw as raw
+    from ptc.ingest import decoders as dec
+    from ptc.ingest.limits import DEFAULT_MAX_FRAME_PIXELS
+
+    paths = simulated(tmp_path, "phone-base", 300, 200, n=3, scene="smooth")
+    reference = [read_frame(p, Overrides(decoder="libraw")).pixels for p in paths]
+    monkeypatch.setattr(check, "walk_kernel", lambda: None)
+    monkeypatch.setattr(check, "check_available", lambda: False)
+    assert dec.tested_path(paths[0], "auto", DEFAULT_MAX_FRAME_PIXELS) is None
+    opened, calls = raw.opened, []
+    monkeypatch.setattr(raw, "opened", lambda *a, **k: calls.append(a[0]) or opened(*a, **k))
+    frames = list(read_burst(paths, Overrides(decoder="auto")))
+    assert sorted(set(calls)) == sorted(paths)
+    for frame, pixels in zip(frames, reference):
+        np.testing.assert_array_equal(frame.pixels, pixels)
