@@ -594,3 +594,24 @@ def test_a_paired_pass_is_not_tried_without_a_largest_value_or_room():
     moments.add(frames[0])
     assert moments.add_pair_in(*frames, summing) is None  # 2 · 40000² ≥ 2³¹: the squares go to the uint64 total
     assert moments.n_frames == 1
+
+
+def test_paired_pass_of_a_frame_not_aligned_to_pixel_pairs():
+    """One frame on a 4-byte boundary (summed as pixel words), the other not (pixel by pixel), in one pass:
+    the numpy sums and each frame's numpy line sums."""
+    rng = np.random.default_rng(4)
+    aligned = rng.integers(0, 16383, (64, 48), endpoint=True).astype(np.uint16)
+    shifted = np.zeros(64 * 48 + 1, dtype=np.uint16)[1:].reshape(64, 48)
+    shifted[:] = rng.integers(0, 16383, shifted.shape, endpoint=True)
+    assert aligned.ctypes.data % 4 == 0 and shifted.ctypes.data % 4 == 2
+    for first, second in ((aligned, shifted), (shifted, aligned)):
+        sums = [np.zeros((64, 48), np.uint32) for _ in range(2)]
+        peaks, lines = probe.paired_line_sums(first, second, (2, 2))(*sums)
+        expected = [np.zeros(64 * 48, np.uint32) for _ in range(2)]
+        kernels.numpy_frame_sums(*expected, [first.reshape(-1), second.reshape(-1)])
+        for ours, theirs in zip(sums, expected):
+            np.testing.assert_array_equal(ours.reshape(-1), theirs)
+        for pixels, (rows, columns, peak) in zip((first, second), lines):
+            assert peak == int(pixels.max())
+            for ours, theirs in zip((rows, columns), probe.numpy_line_sums(pixels, (2, 2)), strict=True):
+                np.testing.assert_array_equal(ours, theirs)
