@@ -241,3 +241,23 @@ def test_without_the_compiled_walk_lj92_is_not_proven_and_libraw_decodes_every_f
     assert sorted(set(calls)) == sorted(paths)
     for frame, pixels in zip(frames, reference):
         np.testing.assert_array_equal(frame.pixels, pixels)
+
+
+def test_a_file_that_cannot_be_mapped_is_read(tmp_path, monkeypatch):
+    import mmap
+
+    from ptc.ingest.dng_tags import dng_raw_tags
+    from ptc.ingest.lj92_check import tile_geometry
+
+    (path,) = simulated(tmp_path, "phone-base", 40, 30)
+    offsets, counts = tile_geometry(dng_raw_tags(path))[:2]
+    data = bytearray(Path(path).read_bytes())
+    data[offsets[0] + counts[0] - 3] ^= 0x5A  # the tile's last data byte
+    Path(path).write_bytes(bytes(data))
+    mapped = stream_problem(path)
+
+    def refused(*args, **kwargs):
+        raise OSError("no mmap here")
+
+    monkeypatch.setattr(mmap, "mmap", refused)
+    assert stream_problem(path) == mapped and mapped is not None

@@ -160,12 +160,18 @@ def stream_problem(path: str, tags: dict | None = None) -> str | None:
         return "its DNG tags do not describe lossless-JPEG tiles or strips (Compression, BitsPerSample, offsets)"
     offsets, counts, rows, width_samples, bits = geometry
     out = np.zeros(len(OUT_FIELDS), np.int64)
-    with open(path, "rb") as handle, mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) as mapped:
-        data = np.frombuffer(mapped, np.uint8)
+    with open(path, "rb") as handle:
         try:
-            walk(data, offsets, counts, rows, width_samples, bits, out)
-        finally:
-            del data  # the map cannot close while a view of it lives
+            mapped = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
+        except (OSError, ValueError):  # a file that cannot be mapped (a pipe's filesystem, empty): read it
+            walk(np.frombuffer(handle.read(), np.uint8), offsets, counts, rows, width_samples, bits, out)
+        else:
+            with mapped:
+                data = np.frombuffer(mapped, np.uint8)
+                try:
+                    walk(data, offsets, counts, rows, width_samples, bits, out)
+                finally:
+                    del data  # the map cannot close while a view of it lives
     return reason(out) if out[0] != INTACT else None
 
 
