@@ -54,12 +54,17 @@ def damaged(data: bytes, rng: random.Random) -> bytes:
     return bytes(out)
 
 
+#: Code lengths of SSSS 0–16 (T.81 BITS): 0–6 of 3 bits, 7–16 of 9 bits (at most 24 bits a sample).
+SHORT_CODES = [0, 0, 7, 0, 0, 0, 0, 0, 10, 0, 0, 0, 0, 0, 0, 0]
+#: Codes of 2 to 16 bits (SSSS 11–16 longer than the 12-bit lookup; up to 31 bits a sample with its extra bits).
+LONG_CODES = [0, 2, 2, 2, 0, 2, 0, 0, 0, 3, 0, 0, 3, 0, 0, 3]
+
+
 def symbol_stream(rows: int, width: int, components: int, restart: int, rng: random.Random,
-                  pad_bit: int = 1) -> bytes:
+                  pad_bit: int = 1, lengths: list[int] = SHORT_CODES) -> bytes:
     """An LJ92 image of random samples (codes and extra bits of random SSSS; no pixels behind them), with two
-    Huffman tables (component c uses table c % 2), a restart interval of ``restart`` MCUs (0: none), 0xFF
-    bytes stuffed, padding of ``pad_bit`` before each marker: what the walk must accept."""
-    lengths = [0, 0, 7, 0, 0, 0, 0, 0, 10, 0, 0, 0, 0, 0, 0, 0]  # SSSS 0–6: 3 bits; 7–16: 9 bits
+    Huffman tables of code ``lengths`` (component c uses table c % 2), a restart interval of ``restart`` MCUs
+    (0: none), 0xFF bytes stuffed, padding of ``pad_bit`` before each marker: what the walk must accept."""
     codes, code = {}, 0
     for length, count in enumerate(lengths, 1):
         for _ in range(count):
@@ -110,6 +115,10 @@ def streams() -> list[tuple[str, list[bytes], int, int, int]]:
         tiles = [symbol_stream(6, 10, components, restart, pick) for _ in range(5)]
         kinds.append((f"{components} components, restart {restart}", tiles, 6, 10 * components, 14))
     kinds.append(("0-bit padding", [symbol_stream(6, 10, 1, 4, pick, pad_bit=0) for _ in range(4)], 6, 10, 14))
+    kinds.append(("4 tiles side by side, 2 samples a refill", [symbol_stream(6, 10, 1, 0, pick) for _ in range(9)],
+                  6, 10, 14))
+    kinds.append(("codes above 12 bits, 1 sample a refill",
+                  [symbol_stream(6, 10, 1, 0, pick, lengths=LONG_CODES) for _ in range(9)], 6, 10, 14))
     return kinds
 
 
