@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
+from bursts import write_burst
 
 from ptc.accumulate import kernels, probe
 from ptc.accumulate.moments import ExactMoments
@@ -615,3 +619,26 @@ def test_paired_pass_of_a_frame_not_aligned_to_pixel_pairs():
             assert peak == int(pixels.max())
             for ours, theirs in zip((rows, columns), probe.numpy_line_sums(pixels, (2, 2)), strict=True):
                 np.testing.assert_array_equal(ours, theirs)
+
+
+def _in_a_fresh_process(code: str) -> str:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          check=True).stdout.strip()
+
+
+def test_small_frames_never_import_numba(tmp_path):
+    """A `ptc fit` of a burst of frames under COMPILED_MIN_PIXELS loads no kernel and does not import numba
+    (its ~0.2–0.35 s of CPU would cost a small burst more than the kernels save)."""
+    paths = write_burst(tmp_path, n=4)
+    code = ("import sys; from click.testing import CliRunner; from ptc.cli import main; "
+            f"run = CliRunner().invoke(main, ['fit', *{[str(p) for p in paths]!r}, '--json', '-q']); "
+            "assert run.exit_code == 0, run.output; print('numba' in sys.modules)")
+    assert _in_a_fresh_process(code) == "False"
+
+
+def test_the_early_import_waits_for_nothing_it_knows_of():
+    code = ("from ptc.accumulate import kernels; kernels.start_loading(1000, 'uint16'); kernels.start_importing(); "
+            "small = kernels._importer is None and kernels._loader is None; "
+            "kernels.start_loading(None, 'uint16'); kernels.start_importing(); "
+            "print(small, kernels._importer is None and kernels._loader is not None)")
+    assert _in_a_fresh_process(code) == "True True"

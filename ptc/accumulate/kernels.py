@@ -33,6 +33,8 @@ PRELOADED = tuple((frame, sx, sx2, k) for frame in FRAME_DTYPES for sx, sx2 in
 _lock = threading.Lock()
 _loader: threading.Thread | None = None
 _importer: threading.Thread | None = None
+#: Whether the last :func:`start_loading` was told of frames too small to load the kernels for.
+_small_frames = False
 #: Set once the kernels every frame of a burst runs are loaded (or the load failed): what a burst waits for.
 per_frame_loaded = threading.Event()
 #: Seconds the first frame of a large burst waits for the kernels it is about to use
@@ -220,8 +222,9 @@ def start_loading(pixels: int | None = None, dtype: str | None = None) -> None:
     are known (``pixels`` per frame) to be smaller than :data:`COMPILED_MIN_PIXELS`. With ``dtype`` (the
     frames' dtype name) the per-frame kernels are loaded for that dtype only; the first call decides, and
     frames of a dtype not loaded take the numpy twins (the same integers)."""
-    global _loader
-    if pixels is not None and pixels < COMPILED_MIN_PIXELS:
+    global _loader, _small_frames
+    _small_frames = pixels is not None and pixels < COMPILED_MIN_PIXELS
+    if _small_frames:
         return
     frames = FRAME_DTYPES if dtype is None else tuple(name for name in FRAME_DTYPES if name == dtype)
     with _lock:
@@ -233,10 +236,11 @@ def start_loading(pixels: int | None = None, dtype: str | None = None) -> None:
 def start_importing() -> None:
     """Start importing numba and the kernels' module in a background thread (once per process), before the
     frames' size and type are known (e.g. while the first frame decodes): ~0.35 s of CPU, most of a load
-    (:func:`start_loading` then loads the specializations for the frames' type only)."""
+    (:func:`start_loading` then loads the specializations for the frames' type only). Nothing when the load
+    has begun already, or the frames are known to be small (the last :func:`start_loading` said so)."""
     global _importer
     with _lock:
-        if _importer is None:
+        if _importer is None and _loader is None and not _small_frames:
             _importer = threading.Thread(target=_import_fused, name="ptc-kernels-import", daemon=True)
             _importer.start()
 

@@ -89,12 +89,13 @@ def check_run_memory(path: str, size: FrameSize, needed: RunMemory, max_memory_b
 
 def check_burst_memory(paths: list[str], overrides: Overrides, threads: int, align: bool,
                        max_memory_bytes: int | None, isolate: bool = False, report: bool = False, n_sets: int = 0
-                       ) -> None:
+                       ) -> FrameSize | None:
     """Refuse, from the first file's header (nothing decoded), a burst run that would not fit in memory (the
-    arguments as :func:`burst_run_memory`'s; ``max_memory_bytes``: ``--max-memory``); a file whose header
-    cannot be read is left to the reader to name."""
+    arguments as :func:`burst_run_memory`'s; ``max_memory_bytes``: ``--max-memory``); the first frame's size,
+    or None for a file whose header cannot be read (left to the reader to name)."""
     try:
         size = read_each(paths[:1], read_size, overrides, isolate)[0]
     except InputError:
-        return
+        return None
     check_run_memory(paths[0], size, burst_run_memory(size, threads, align, report, n_sets), max_memory_bytes)
+    return size

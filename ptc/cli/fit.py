@@ -6,6 +6,7 @@ import sys
 
 import click
 
+from ptc.accumulate.kernels import COMPILED_MIN_PIXELS, start_loading
 from ptc.characterize.memory import check_burst_memory
 from ptc.cli.common import (
     GreedyOption,
@@ -22,6 +23,7 @@ from ptc.core.atomic import write_atomically
 from ptc.core.printable import printable
 from ptc.estimate.parameters import BinningParameters, FitParameters
 from ptc.ingest import prefetch
+from ptc.ingest.prefetch import PREFETCH_DTYPE
 
 
 @click.command("fit")
@@ -91,10 +93,13 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
     inputs = [*files, *darks, *flats, *biases]
     check_outputs(output, report_dir, force, defects_csv, inputs=inputs)
     if len(files) > 1 and not isolate:  # the first frames decode while the stages below are imported
-        check_burst_memory(files, overrides, threads, align_mode != "off", max_memory, report=bool(report_dir),
-                           n_sets=sum(bool(s) for s in (darks, flats, biases)))
-        if prefetch.start(files, overrides, threads):
+        size = check_burst_memory(files, overrides, threads, align_mode != "off", max_memory,
+                                  report=bool(report_dir), n_sets=sum(bool(s) for s in (darks, flats, biases)))
+        prefetched = prefetch.start(files, overrides, threads)
+        if prefetched:
             click.get_current_context().call_on_close(prefetch.discard)
+        if size is not None and (prefetched or size.pixels < COMPILED_MIN_PIXELS):
+            start_loading(size.pixels, PREFETCH_DTYPE)  # the kernels load (or, small frames, never) meanwhile too
     # The pipeline's modules are imported only now, while the prefetch decodes (ptc.ingest.prefetch).
     from ptc.characterize.burst import CalibrationInputs, Parameters, characterize_with_sets
     from ptc.characterize.calsets import CalsetParameters

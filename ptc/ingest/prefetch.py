@@ -34,6 +34,9 @@ class Prefetch:
     futures: dict[str, Future]
 
 
+#: The dtype name of the frames a prefetch decodes: the fast paths give raw uint16 samples.
+PREFETCH_DTYPE = "uint16"
+
 _current: Prefetch | None = None
 _lock = threading.Lock()
 
