@@ -4,12 +4,15 @@ decoded by LibRaw and named."""
 
 from __future__ import annotations
 
+import json
 import random
 from pathlib import Path
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
+from ptc.cli import main
 from ptc.core.errors import InputError
 from ptc.ingest import Overrides, read_frame
 from ptc.ingest.burst import read_burst
@@ -166,13 +169,13 @@ def test_every_intact_simulated_lj92_file_passes(tmp_path, profile, size):
     assert stream_problem(path) is None
 
 
-def test_a_damaged_later_frame_is_named_and_its_pixels_are_libraws(tmp_path):
-    """A byte changed in a tile of the second frame: the check finds it, LibRaw decodes that frame (it
-    accepts this damage) and the finding names the file and the tile."""
+def damaged_second_frame(tmp_path) -> tuple[list[str], np.ndarray]:
+    """A 3-frame 300×200 LJ92 burst whose second file has a byte changed in a tile, such that the check sees it
+    and LibRaw accepts it (the same pixels on two decodes); the files and LibRaw's pixels of that frame."""
     paths = simulated(tmp_path, "fullframe-base", 300, 200, n=3, scene="smooth")
     data, rng = Path(paths[1]).read_bytes(), random.Random(11)
     target = tmp_path / "damaged.dng"
-    for _ in range(200):  # a change the check sees and LibRaw accepts (the same pixels on two decodes)
+    for _ in range(200):
         bad = bytearray(data)
         bad[rng.randrange(4096, len(data) - 64)] = rng.randrange(256)
         target.write_bytes(bytes(bad))
@@ -181,20 +184,39 @@ def test_a_damaged_later_frame_is_named_and_its_pixels_are_libraws(tmp_path):
         except InputError:
             continue
         if stream_problem(str(target)) is not None and np.array_equal(*reference):
-            break
-    else:
-        pytest.fail("no damage that LibRaw accepts and the check sees")
+            return [paths[0], str(target), paths[2]], reference[0]
+    pytest.fail("no damage that LibRaw accepts and the check sees")
+
+
+def test_a_damaged_later_frame_is_named_and_its_pixels_are_libraws(tmp_path):
+    """A byte changed in a tile of the second frame: the check finds it, LibRaw decodes that frame (it
+    accepts this damage) and the finding names the file and the tile."""
+    files, reference = damaged_second_frame(tmp_path)
+    target = files[1]
     found = []
-    files = [paths[0], str(target), paths[2]]
     frames = list(read_burst(files, Overrides(decoder="auto"), on_finding=found.append))
     assert [f.info.path for f in frames] == files
-    np.testing.assert_array_equal(frames[1].pixels, reference[0])
+    np.testing.assert_array_equal(frames[1].pixels, reference)
     assert [f.code for f in found] == ["stream_inconsistent"]
-    assert found[0].evidence["path"] == str(target) and found[0].evidence["decoder"] == "libraw"
-    assert found[0].evidence["reason"] == stream_problem(str(target))
-    assert str(target) in found[0].message and "LJ92 tile" in found[0].message
-    for frame, path in zip(frames[::2], paths[::2]):  # the intact frames: flashraw's, LibRaw's pixels
+    assert found[0].evidence["path"] == target and found[0].evidence["decoder"] == "libraw"
+    assert found[0].evidence["reason"] == stream_problem(target)
+    assert target in found[0].message and "LJ92 tile" in found[0].message
+    for frame, path in zip(frames[::2], files[::2]):  # the intact frames: flashraw's, LibRaw's pixels
         np.testing.assert_array_equal(frame.pixels, read_frame(path, Overrides(decoder="libraw")).pixels)
+
+
+def test_ptc_fit_names_the_damaged_frame_in_the_result_and_on_screen(tmp_path):
+    """The finding reaches ``inputs.findings`` and the text report; the figures are those of the reference run
+    (``--decoder libraw``), which reads the same damaged frame the same way."""
+    files, _ = damaged_second_frame(tmp_path)
+    result = json.loads(CliRunner().invoke(main, ["fit", *files, "--json", "-q"], catch_exceptions=False).output)
+    named = [f for f in result["inputs"]["findings"] if f["code"] == "stream_inconsistent"]
+    assert [f["evidence"]["path"] for f in named] == [files[1]]
+    reference = json.loads(CliRunner().invoke(main, ["fit", *files, "--json", "-q", "--decoder", "libraw"],
+                                              catch_exceptions=False).output)
+    assert result["summary"] == reference["summary"]
+    screen = CliRunner().invoke(main, ["fit", *files], catch_exceptions=False).output
+    assert "Stream inconsistent (stream_inconsistent)" in screen and Path(files[1]).name in screen
 
 
 def test_decoded_values_above_the_bit_depth_are_a_damaged_stream():

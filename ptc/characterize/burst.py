@@ -206,6 +206,10 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
     """
     check_burst_files(paths)
     skipped: dict[str, str] = {}
+    read_findings: dict[tuple, dict] = {}  # (code, file) → what reading a file found (e.g. stream_inconsistent)
+
+    def found(finding) -> None:
+        read_findings.setdefault((finding.code, finding.evidence.get("path")), finding.to_dict())
 
     def skip(err: InputError) -> None:
         skipped.setdefault(err.path or "", err.reason)
@@ -213,7 +217,8 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
     on_error = skip if skip_bad else None
     buffers = BufferPool(max(pool_capacity(params.threads), 3 * params.threads))  # frames, then planes
     try:
-        result = characterize_source(lambda: read_burst(paths, overrides, params.threads, on_error, isolate, buffers),
+        result = characterize_source(lambda: read_burst(paths, overrides, params.threads, on_error, isolate, buffers,
+                                                        on_finding=found),
                                      params, on_frame, on_reject=on_error, on_burst=on_burst, workspace=buffers,
                                      on_reread=on_reread)
     except MixedSettings:
@@ -229,6 +234,7 @@ def characterize_files(paths: list[str], overrides: Overrides = Overrides(), par
         if skipped and err.path is None:  # every file was left out: say which and why
             raise InputError(None, f"{err.reason}: {skipped_listing(skipped)}") from None
         raise
+    result.inputs.setdefault("findings", []).extend(read_findings.values())
     return record_files(result, skipped, len(paths))
 
 
