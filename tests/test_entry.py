@@ -44,3 +44,24 @@ def test_a_reader_that_stops_early_gets_no_traceback():
     proc.stdout.close()
     assert b"Traceback" not in proc.stderr.read()
     proc.wait(timeout=120)
+
+
+def test_a_kernel_load_still_running_is_waited_for(monkeypatch):
+    """A first run compiles the kernels into numba's cache in daemon threads: the process waits for them
+    before it ends, or no later run would find them cached."""
+    import types
+
+    from ptc import entry
+
+    finished = []
+    running = types.SimpleNamespace(still_loading=lambda: True, finish_loading=lambda: finished.append("running"))
+    done = types.SimpleNamespace(still_loading=lambda: False, finish_loading=lambda: finished.append("done"))
+    monkeypatch.setitem(sys.modules, "fake_running", running)
+    monkeypatch.setitem(sys.modules, "fake_done", done)
+    monkeypatch.setattr(entry, "KERNEL_LOADERS", ("fake_running", "fake_done", "not_imported"))
+    entry.finish_kernel_loads()
+    assert finished == ["running", "done"]  # each started load is joined (a finished one returns at once)
+    finished.clear()
+    monkeypatch.setattr(entry, "KERNEL_LOADERS", ("fake_done",))
+    entry.finish_kernel_loads()
+    assert finished == []

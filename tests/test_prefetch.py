@@ -40,12 +40,13 @@ def _taken(monkeypatch) -> list[tuple[str, bool]]:
 
 
 def test_the_reader_takes_the_prefetched_frames_and_they_are_the_same(tmp_path, monkeypatch):
-    paths = write_burst(tmp_path, n=6)
+    paths = write_burst(tmp_path, n=9)
     expected = _frames(paths)
     taken = _taken(monkeypatch)
     assert prefetch.start([str(p) for p in paths], Overrides(), threads=2)
     got = _frames(paths)
-    assert [path for path, hit in taken if hit] == [str(p) for p in paths[:3]]  # threads + 1 frames
+    capacity = ingest_burst.pool_capacity(2)
+    assert [path for path, hit in taken if hit] == [str(p) for p in paths[:capacity]]  # the pool's frames
     assert len(got) == len(expected)
     for (info, pixels), (info_0, pixels_0) in zip(got, expected):
         assert info == info_0 and np.array_equal(pixels, pixels_0)

@@ -261,6 +261,20 @@ def wait_for_kernels(timeout_s: float = KERNEL_WAIT_S) -> bool:
     return per_frame_loaded.wait(timeout_s)
 
 
+def still_loading() -> bool:
+    """Whether a background load this process started is still running."""
+    return any(thread is not None and thread.is_alive() for thread in (_importer, _loader))
+
+
+def finish_loading() -> None:
+    """Wait for the background loads this process started, if any are still running: on a fresh install (or
+    after a kernel's source changed) they are compiling into numba's cache, which a process that ended first
+    would never fill (its loads are daemon threads)."""
+    for thread in (_importer, _loader):
+        if thread is not None:
+            thread.join()
+
+
 def wait_until_loaded() -> bool:
     """Block until the background load has finished; whether the compiled kernel is available (tests, benchmarks)."""
     start_loading()

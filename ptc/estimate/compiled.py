@@ -90,6 +90,18 @@ def start_loading(pixels: int | None = None) -> None:
             _loader.start()
 
 
+def still_loading() -> bool:
+    """Whether the background load this process started is still running."""
+    return _loader is not None and _loader.is_alive()
+
+
+def finish_loading() -> None:
+    """Wait for the background load this process started, if it is still running (it may be compiling into
+    numba's cache: :func:`ptc.accumulate.kernels.finish_loading`)."""
+    if _loader is not None:
+        _loader.join()
+
+
 def wait_until_loaded() -> bool:
     """Block until the background load has finished; whether the kernels are available (tests, benchmarks)."""
     start_loading()

@@ -8,6 +8,7 @@ failure is an :class:`~ptc.core.errors.InputError` naming the file and the reaso
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -103,29 +104,34 @@ def _is_dng(path: str) -> bool:
 
 
 def _reader(path: str):
-    """The reader module (``raw``, ``fits`` or ``image``) for ``path``, chosen by content first.
+    """The reader module (``raw``, ``fits`` or ``image``) for ``path`` (:func:`reader_kind`), imported now: only
+    that reader's library loads (rawpy, astropy or OpenImageIO: astropy alone costs 0.2 s of start-up).
 
     Every reader module offers ``opened(path, max_pixels)`` (a context manager yielding an open handle;
     it refuses, before decoding, a frame whose header claims more than ``max_pixels`` or more memory
     than the process may use: :func:`ptc.ingest.limits.check_frame_size`),
     ``describe(handle, path) -> FrameInfo`` and ``pixels(handle, info) -> ndarray``.
     """
-    from ptc.ingest import fits, image, raw  # rawpy/astropy/OIIO load on first use: `ptc --help` stays fast
+    return importlib.import_module(f"ptc.ingest.{reader_kind(path)}")
 
+
+def reader_kind(path: str) -> str:
+    """``"raw"``, ``"fits"`` or ``"image"``: the reader of ``path``, chosen by content first (the extension
+    decides only where content cannot); InputError for a JPEG or a text file."""
     head, suffix = _head(path), Path(path).suffix.lower()
     if head.startswith(JPEG_MAGIC):
         raise InputError(path, "JPEG is lossy, processed data, not a raw sensor frame")
     if head.startswith(FITS_MAGIC):
-        return fits
+        return "fits"
     if head.startswith(IMAGE_MAGIC):
-        return image
+        return "image"
     if looks_like_text(head):
         raise InputError(path, "is a text file, not an image or camera raw")
     if head.startswith(TIFF_MAGIC):
-        return image if suffix in TIFF_EXTENSIONS and not _is_dng(path) else raw
+        return "image" if suffix in TIFF_EXTENSIONS and not _is_dng(path) else "raw"
     if suffix in FITS_EXTENSIONS:
-        return fits
-    return image if suffix in IMAGE_EXTENSIONS else raw
+        return "fits"
+    return "image" if suffix in IMAGE_EXTENSIONS else "raw"
 
 
 def read_info(path, overrides: Overrides = Overrides()) -> FrameInfo:
@@ -144,11 +150,10 @@ def read_size(path, overrides: Overrides = Overrides()) -> FrameSize:
     """Return what a file's frame occupies once decoded, from its header alone: a camera raw's from
     LibRaw's header read (its FrameInfo needs the unpack, a full decode), any other file's from
     :func:`read_info`. Raises InputError as :func:`read_info` does before decoding."""
-    from ptc.ingest import raw
-
     path = str(path)
-    reader = _reader(path)
-    if reader is raw:
+    if reader_kind(path) == "raw":
+        from ptc.ingest import raw
+
         return raw.header_size(path, overrides.max_frame_pixels)
     return FrameSize.of(read_info(path, overrides))
 

@@ -7,8 +7,9 @@ their pixels (:func:`take`) instead of decoding them again.
 
 What is prefetched is exactly what the reader would decode first: only for a burst whose first file is of
 a format the test suite proved the fast path on (:func:`ptc.ingest.decoders.tested_path`), through that
-path with that first file's layout, and only the ``threads + 1`` frames the reader keeps in flight anyway
-(no more memory than the run counts: :mod:`ptc.characterize.memory`). A prefetched decode is used only by
+path with that first file's layout, and only as many frames as the reader's buffer pool holds
+(:func:`ptc.ingest.burst.pool_capacity`: the frames in flight and those a consumer holds, no more memory
+than the run counts, :mod:`ptc.characterize.memory`) — enough to keep the decoders busy through the start-up. A prefetched decode is used only by
 a reader of the same fast path and layout signature; one that failed is decoded again by the reader, which
 meets and reports the problem as without prefetching. So prefetching changes when frames are decoded,
 never which pixels a frame has.
@@ -42,7 +43,7 @@ _lock = threading.Lock()
 
 
 def start(paths: list[str], overrides: Overrides = Overrides(), threads: int = 2) -> bool:
-    """Start decoding the first ``threads + 1`` of ``paths`` in the background when the burst's first file is
+    """Start decoding the first ``pool_capacity(threads)`` of ``paths`` in the background when the burst's first file is
     of a tested format (module docstring); whether anything was started. Replaces an earlier prefetch."""
     global _current
     discard()
@@ -54,7 +55,9 @@ def start(paths: list[str], overrides: Overrides = Overrides(), threads: int = 2
     fast, layout, _ = tested
     read = layout_pixels(fast, layout, None)
     pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="ptc-prefetch")
-    futures = {path: pool.submit(read, path) for path in dict.fromkeys(paths[:threads + 1])}
+    from ptc.ingest.burst import pool_capacity  # (ingest.burst takes from this module)
+
+    futures = {path: pool.submit(read, path) for path in dict.fromkeys(paths[:pool_capacity(threads)])}
     pool.shutdown(wait=False)
     with _lock:
         _current = Prefetch((fast.name, layout.signature), futures)
