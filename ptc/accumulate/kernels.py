@@ -13,6 +13,11 @@ cache costs ~0.2–0.5 s, so :func:`start_loading` does it in a background threa
 ready (or when numba is absent) the numpy twin runs. Either way the sums, and so every result, are the
 same. Only argument types loaded in the background (:data:`PRELOADED`) take the compiled kernel, so a
 compilation never runs on the caller's thread.
+
+Each cached specialization costs ~10–15 ms of CPU to load (mostly holding the GIL), so a load begins with
+those every large burst of its frame dtype uses (:func:`_load_per_frame`, :func:`_load_later`); any other
+allowed one (wider sums, odd frame counts, other layouts, the bin sums) is loaded in the background when it
+is first asked for (:func:`load_on_demand`), the numpy twin doing the calls until it is ready.
 """
 
 from __future__ import annotations
@@ -56,7 +61,7 @@ _tile_sums_ready: dict[str, object] = {}  # frame dtype → compiled tile sums
 #: Frame dtypes whose code counts (:meth:`ptc.accumulate.probe.FrameProbe._count_codes`) are loaded, for the
 #: probe's sample: a strided 3-D view (blocks, rows, columns) of a C-contiguous frame.
 CODE_COUNTS_PRELOADED = FRAME_DTYPES
-_code_counts_ready: dict[str, object] = {}  # frame dtype → compiled code counts
+_code_counts_ready: dict[tuple, object] = {}  # (frame dtype, layout) → compiled code counts
 _pair_products_ready: dict[tuple, object] = {}  # (frame dtype, layout, layout) → compiled neighbour products
 _pair_products_agreed: dict[str, bool] = {}  # frame dtype → whether the kernel orders its sums as numpy does
 #: (Σx dtype, contiguous, with a uint64 Σx² total) of the variance kernel: whole frames and row chunks are
@@ -67,6 +72,7 @@ _variance_ready: dict[tuple, object] = {}
 #: Bin-index dtypes of the bin sums (:func:`ptc.estimate.bins.bin_sums` of three weights), 1-D contiguous.
 BIN_SUMS_PRELOADED = ("uint8", "intp")
 _bin_sums_ready: dict[str, object] = {}
+_BIN_SUMS_NAMES = {np.dtype(index).name: index for index in BIN_SUMS_PRELOADED}  # dtype name → its entry
 #: Frame dtypes (2-D, C-contiguous) of the block means (:func:`ptc.align.shift.block_plane`).
 BLOCK_MEANS_PRELOADED = FRAME_DTYPES
 _block_means_ready: dict[str, object] = {}
@@ -74,6 +80,20 @@ _line_residuals_ready: list = []  # the probe's line-sum residuals (:class:`ptc.
 _resample_ready: list = []  # the cubic resampling of float64 planes (:func:`ptc.align.shift.resampled`), once loaded
 #: The variance kernel's Σx² total when there is none (an empty contiguous array).
 NO_TOTAL = np.zeros((0, 0), dtype=np.uint64)
+#: The specializations every large burst uses, loaded when the load begins; the rest of :data:`PRELOADED`,
+#: :data:`VARIANCE_PRELOADED`, the code counts' and neighbour products' layouts and :data:`BIN_SUMS_PRELOADED`
+#: are loaded on demand (:func:`load_on_demand`). Pairs of frames with uint32 sums (a burst's first 65 536
+#: frames, values up to 46 340 DN); the probe's sample of a large frame (every k-th block: a strided layout);
+#: the variance of CFA planes (strided) with uint32 Σx, with or without a uint64 Σx² total.
+SUMS_FIRST = ("uint32", "uint32", 2)
+SAMPLE_FIRST = "A"
+VARIANCE_FIRST = (("uint32", False, False), ("uint32", False, True))
+#: Kernels whose compilation is disabled once loaded: a call with other types takes the numpy path (the
+#: accessors), and an on-demand load enables it for its own load only.
+_demand_lock = threading.Lock()
+_demanded: dict[object, threading.Thread] = {}  # key → the background thread loading it on demand
+#: Whether this process's load found numba and loaded the per-frame kernels (on-demand loads wait for it).
+_available = False
 
 
 def _load(frames: tuple[str, ...] = FRAME_DTYPES) -> None:
@@ -83,10 +103,12 @@ def _load(frames: tuple[str, ...] = FRAME_DTYPES) -> None:
     importer = _importer
     if importer is not None:
         importer.join()  # numba's first load, begun before the frames were known
+    global _available
     try:
         _load_per_frame(frames)
+        _available = True
         per_frame_loaded.set()
-        _load_later(frames)
+        _load_later()
     except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy twin does the work
         return
     finally:
@@ -112,8 +134,8 @@ def _load_per_frame(frames: tuple[str, ...]) -> None:
         tile_sums_of,
     )
 
-    for key in (key for key in PRELOADED if key[0] in frames and key[1:3] == ("uint32", "uint32")):
-        _load_sums(KERNELS, key)
+    for frame in frames:
+        _load_sums(KERNELS, (frame, *SUMS_FIRST))
     for frame in _loaded(LINE_SUMS_PRELOADED, frames):
         line_sums_of(np.zeros((2, 2), frame), np.zeros((0, 0), PIXEL_PAIRS[frame]), 2, 2, 1,
                      np.zeros((4, 1, 1), np.int64), np.zeros((1, 2, 2), np.int64))
@@ -125,11 +147,10 @@ def _load_per_frame(frames: tuple[str, ...]) -> None:
         _pair_sums_lines_ready[frame] = pair_sums_lines_of
     _load_line_residuals()
     for frame in _loaded(CODE_COUNTS_PRELOADED, frames):
-        for sample in (np.zeros((4, 2, 2), frame), np.zeros((4, 2, 2), frame)[::2]):  # whole frame, every k-th block
-            code_counts_of(sample, 2, 2, np.zeros((4, 1), np.int64))
-        _code_counts_ready[frame] = code_counts_of
-        _load_pair_products(pair_products_of, frame, ("A", "A"))  # a large frame's sample: every k-th block
+        _load_code_counts(code_counts_of, frame, SAMPLE_FIRST)
+        _load_pair_products(pair_products_of, frame, (SAMPLE_FIRST, SAMPLE_FIRST))
     code_counts_of.disable_compile()  # another layout takes the numpy path: never compile on a caller's thread
+    pair_products_of.disable_compile()
     for frame in _loaded(TILE_SUMS_PRELOADED, frames):
         tile_sums_of(np.zeros((2, 2), frame), 0, 2, 0, 2, np.zeros(1, np.intp), np.zeros(2))
         _tile_sums_ready[frame] = tile_sums_of
@@ -138,30 +159,111 @@ def _load_per_frame(frames: tuple[str, ...]) -> None:
         _block_means_ready[frame] = block_means_of
 
 
-def _load_later(frames: tuple[str, ...]) -> None:
-    """The kernels a burst needs later or seldom: the moments' sums into wider accumulators (after a flush, or
-    beyond 65 536 frames), the variance, the bin sums and the resampling of a burst that moved."""
-    from ptc.accumulate.fused import KERNELS, bin_sums_of_three, cubic_resample_of, pair_products_of, variance_of
+def _load_later() -> None:
+    """The kernels a burst needs after its frames: the variance of its CFA planes (:data:`VARIANCE_FIRST`) and
+    the resampling of a burst that moved (the shift measurement resamples every burst's first planes)."""
+    from ptc.accumulate.fused import cubic_resample_of, variance_of
 
-    for key in (key for key in PRELOADED if key[0] in frames and key not in _ready):
-        _load_sums(KERNELS, key)
-    for frame in _loaded(CODE_COUNTS_PRELOADED, frames):
-        for layouts in (("C", "C"), ("C", "A"), ("A", "C")):  # a whole small frame; crops of an aligned pass
-            _load_pair_products(pair_products_of, frame, layouts)
-    pair_products_of.disable_compile()
-    for key in VARIANCE_PRELOADED:
-        sx, contiguous, total = key
-        view = np.s_[::1, ::1] if contiguous else np.s_[::2, ::2]  # a strided view: the layout of a CFA plane
-        variance_of(np.zeros((4, 4), sx)[view], np.zeros((4, 4), np.uint32)[view],
-                    np.zeros((4, 4), np.uint64)[view] if total else NO_TOTAL, 2, np.zeros((2, 2)))
-        _variance_ready[key] = variance_of
+    for key in VARIANCE_FIRST:
+        _load_variance(variance_of, key)
     variance_of.disable_compile()  # any other layout takes the numpy twin: never compile on a caller's thread
-    for index in BIN_SUMS_PRELOADED:
-        bin_sums_of_three(np.zeros(1, index), 1, *(np.zeros(1, np.int64) if i == 0 else np.zeros(1)
-                                                   for i in range(7)))
-        _bin_sums_ready[np.dtype(index).name] = bin_sums_of_three
     cubic_resample_of(np.zeros((4, 4)), 0, 0, np.zeros(4), np.zeros(4), np.zeros((1, 1)))
     _resample_ready.append(cubic_resample_of)
+
+
+def _load_variance(kernel, key: tuple) -> None:
+    """Load the variance for one :data:`VARIANCE_PRELOADED` case."""
+    sx, contiguous, total = key
+    view = np.s_[::1, ::1] if contiguous else np.s_[::2, ::2]  # a strided view: the layout of a CFA plane
+    kernel(np.zeros((4, 4), sx)[view], np.zeros((4, 4), np.uint32)[view],
+           np.zeros((4, 4), np.uint64)[view] if total else NO_TOTAL, 2, np.zeros((2, 2)))
+    _variance_ready[key] = kernel
+
+
+def _load_code_counts(kernel, frame: str, layout: str) -> None:
+    """Load the code counts for a probe's sample of ``frame`` dtype in this numba ``layout`` ("C": a whole
+    frame's blocks, "A": every k-th block)."""
+    sample = np.zeros((4, 2, 2), frame) if layout == "C" else np.zeros((4, 2, 2), frame)[::2]
+    kernel(sample, 2, 2, np.zeros((4, 1), np.int64))
+    _code_counts_ready[(frame, layout)] = kernel
+
+
+def _load_bin_sums(kernel, index: str) -> None:
+    """Load the bin sums of three weights for a bin index of ``index`` dtype (:data:`BIN_SUMS_PRELOADED`)."""
+    kernel(np.zeros(1, index), 1, *(np.zeros(1, np.int64) if i == 0 else np.zeros(1) for i in range(7)))
+    _bin_sums_ready[np.dtype(index).name] = kernel
+
+
+def _load_everything() -> None:
+    """Load every allowed specialization of :data:`FRAME_DTYPES` frames now, on this thread (tests, benchmarks:
+    a fresh checkout compiles them all into numba's cache)."""
+    from ptc.accumulate import fused
+
+    for kernel, load, keys in _demand_cases(fused):
+        for key in keys:
+            _loaded_on_demand(kernel, load, key)
+
+
+def _demand_cases(fused) -> tuple:
+    """(kernel, load, keys) of the specializations loaded on demand."""
+    layouts = [(a, b) for a in "CA" for b in "CA"]
+    return ((fused.sums_of_one, lambda _, key: _load_sums(fused.KERNELS, key), [k for k in PRELOADED if k[3] == 1]),
+            (fused.sums_of_two, lambda _, key: _load_sums(fused.KERNELS, key), [k for k in PRELOADED if k[3] == 2]),
+            (fused.code_counts_of, lambda kernel, key: _load_code_counts(kernel, *key),
+             [(f, layout) for f in CODE_COUNTS_PRELOADED for layout in "CA"]),
+            (fused.pair_products_of, lambda kernel, key: _load_pair_products(kernel, key[0], key[1:]),
+             [(f, *pair) for f in CODE_COUNTS_PRELOADED for pair in layouts]),
+            (fused.variance_of, _load_variance, VARIANCE_PRELOADED),
+            (fused.bin_sums_of_three, _load_bin_sums, BIN_SUMS_PRELOADED))
+
+
+def _loaded_on_demand(kernel, load, key) -> None:
+    """``load(kernel, key)`` with the kernel's compilation enabled for that load only (from numba's cache, or
+    compiled into it once), then disabled again: another call's types take the numpy twin."""
+    with _demand_lock:
+        kernel.disable_compile(False)
+        try:
+            load(kernel, key)
+        finally:
+            kernel.disable_compile()
+
+
+def load_on_demand(key: object, load, after: threading.Thread | None = None) -> None:
+    """Run ``load()`` in a background thread once per ``key`` (after the thread ``after`` has ended), when a
+    kernel's specialization not loaded at the start is first asked for: its caller takes the numpy twin (the
+    same integers or floats) until it is loaded, and a run loads only the specializations it uses."""
+    with _lock:
+        if key in _demanded:
+            return
+        thread = threading.Thread(target=_run_demand, args=(load, after), name="ptc-kernels-demand", daemon=True)
+        _demanded[key] = thread
+    thread.start()
+
+
+def _run_demand(load, after: threading.Thread | None) -> None:
+    """:func:`load_on_demand`'s thread: wait for ``after``, then ``load()`` (a failure leaves the numpy twin)."""
+    if after is not None:
+        after.join()
+    try:
+        load()
+    except Exception:  # noqa: BLE001 — a broken numba: the numpy twin does the work
+        return
+
+
+def _demand(name: str, key: object) -> None:
+    """Ask for the specialization ``key`` of the kernel ``name`` of :mod:`ptc.accumulate.fused` (one of
+    :func:`_demand_cases`), when this process's load found numba (:data:`_available`); else nothing."""
+    if not _available or (name, key) in _demanded:
+        return
+
+    def load() -> None:
+        from ptc.accumulate import fused
+
+        for kernel, loader, keys in _demand_cases(fused):
+            if kernel is getattr(fused, name) and key in keys:
+                _loaded_on_demand(kernel, loader, key)
+
+    load_on_demand((name, key), load, _loader)
 
 
 def _load_line_residuals() -> None:
@@ -175,7 +277,7 @@ def _load_line_residuals() -> None:
         _line_residuals_ready.append(line_residuals_of)
 
 
-def _load_pair_products(kernel, frame: str, layouts: tuple[str, str]) -> None:
+def _load_pair_products(kernel, frame: str, layouts: tuple[str, ...]) -> None:
     """Load the neighbour products for blocks of ``frame`` dtype in these numba ``layouts`` ("C": C-contiguous,
     "A": strided) — when the kernel orders its sums as this numpy build does (:func:`_pair_products_agree`)."""
     whole, strided = np.zeros((2, 2, 8), frame), np.zeros((4, 2, 8), frame)[::2]  # a frame, every k-th block
@@ -262,24 +364,34 @@ def wait_for_kernels(timeout_s: float = KERNEL_WAIT_S) -> bool:
 
 
 def still_loading() -> bool:
-    """Whether a background load this process started is still running."""
-    return any(thread is not None and thread.is_alive() for thread in (_importer, _loader))
+    """Whether a background load this process started (at the start or on demand) is still running."""
+    return any(thread is not None and thread.is_alive() for thread in _threads())
+
+
+def _threads() -> list[threading.Thread | None]:
+    """The background loads this process started."""
+    with _lock:
+        return [_importer, _loader, *_demanded.values()]
 
 
 def finish_loading() -> None:
     """Wait for the background loads this process started, if any are still running: on a fresh install (or
     after a kernel's source changed) they are compiling into numba's cache, which a process that ended first
     would never fill (its loads are daemon threads)."""
-    for thread in (_importer, _loader):
+    for thread in _threads():
         if thread is not None:
             thread.join()
 
 
 def wait_until_loaded() -> bool:
-    """Block until the background load has finished; whether the compiled kernel is available (tests, benchmarks)."""
+    """Block until the background load has finished, then load every specialization loaded on demand too;
+    whether the compiled kernels are available (tests, benchmarks)."""
     start_loading()
     assert _loader is not None
     _loader.join()
+    if not _available:
+        return False
+    _load_everything()
     return bool(_ready)
 
 
@@ -287,7 +399,12 @@ def compiled_kernel(sum_x: np.ndarray, sum_x2: np.ndarray, frames: list[np.ndarr
     """The compiled kernel for these argument types if it is loaded, else None."""
     if len({f.dtype for f in frames}) != 1 or not all(f.flags.writeable for f in frames):
         return None  # mixed types, or a read-only frame (numba would compile another specialization)
-    return _ready.get((frames[0].dtype.name, sum_x.dtype.name, sum_x2.dtype.name, len(frames)))
+    key = (frames[0].dtype.name, sum_x.dtype.name, sum_x2.dtype.name, len(frames))
+    kernel = _ready.get(key)
+    if kernel is None and key in PRELOADED and all(a.ndim == 1 and a.flags.c_contiguous and a.flags.writeable
+                                                   for a in (sum_x, sum_x2, *frames)):
+        _demand("sums_of_one" if len(frames) == 1 else "sums_of_two", key)
+    return kernel
 
 
 def compiled_line_sums(pixels: np.ndarray):
@@ -311,23 +428,41 @@ def compiled_pair_sums_lines(first: np.ndarray, second: np.ndarray, sum_x: np.nd
     return _pair_sums_lines_ready.get(first.dtype.name) if compiled_line_sums(first) is not None else None
 
 
-def compiled_code_counts(sample: np.ndarray):
-    """The compiled code counts (:func:`ptc.accumulate.fused.code_counts_of`) for the probe's ``sample`` (a
-    writeable 3-D array of a loaded dtype, C-contiguous or strided but not Fortran-ordered) once loaded, else None."""
-    if (sample.ndim != 3 or not sample.flags.writeable
+def _sample_layout(sample: np.ndarray) -> str | None:
+    """The numba layout of the probe's sampled blocks ("C": C-contiguous, "A": strided) when the kernels take
+    them (a writeable 3-D array of a :data:`CODE_COUNTS_PRELOADED` dtype, not Fortran-ordered), else None."""
+    if (sample.ndim != 3 or not sample.flags.writeable or sample.dtype.name not in CODE_COUNTS_PRELOADED
             or (sample.flags.f_contiguous and not sample.flags.c_contiguous)):
         return None
-    return _code_counts_ready.get(sample.dtype.name)
+    return "C" if sample.flags.c_contiguous else "A"
+
+
+def compiled_code_counts(sample: np.ndarray):
+    """The compiled code counts (:func:`ptc.accumulate.fused.code_counts_of`) for the probe's ``sample`` (a
+    writeable 3-D array of a loaded dtype, C-contiguous or strided but not Fortran-ordered) once loaded, else None
+    (and that layout is loaded on demand)."""
+    layout = _sample_layout(sample)
+    if layout is None:
+        return None
+    key = (sample.dtype.name, layout)
+    kernel = _code_counts_ready.get(key)
+    if kernel is None:
+        _demand("code_counts_of", key)
+    return kernel
 
 
 def compiled_pair_products(sample: np.ndarray, other: np.ndarray):
     """The compiled neighbour products (:func:`ptc.accumulate.fused.pair_products_of`) for the probe's sampled
     blocks of two frames (writeable 3-D arrays of one loaded dtype and shape, C-contiguous or strided but not
     Fortran-ordered) once loaded, else None."""
-    if (sample.dtype != other.dtype or sample.shape != other.shape
-            or any(compiled_code_counts(a) is None for a in (sample, other))):
+    layouts = (_sample_layout(sample), _sample_layout(other))
+    if sample.dtype != other.dtype or sample.shape != other.shape or None in layouts:
         return None
-    return _pair_products_ready.get((sample.dtype.name, *("C" if a.flags.c_contiguous else "A" for a in (sample, other))))
+    key = (sample.dtype.name, *layouts)
+    kernel = _pair_products_ready.get(key)
+    if kernel is None and _pair_products_agreed.get(sample.dtype.name, True):
+        _demand("pair_products_of", key)
+    return kernel
 
 
 def compiled_tile_sums(pixels: np.ndarray, labels: np.ndarray):
@@ -348,7 +483,11 @@ def compiled_variance(sum_x: np.ndarray, block_x2: np.ndarray, total_x2: np.ndar
     if (sum_x.ndim != 2 or block_x2.dtype != np.uint32 or block_x2.flags.c_contiguous != contiguous
             or (total_x2 is not None and (total_x2.dtype != np.uint64 or total_x2.flags.c_contiguous != contiguous))):
         return None
-    return _variance_ready.get((sum_x.dtype.name, contiguous, total_x2 is not None))
+    key = (sum_x.dtype.name, contiguous, total_x2 is not None)
+    kernel = _variance_ready.get(key)
+    if kernel is None and key in VARIANCE_PRELOADED:
+        _demand("variance_of", key)
+    return kernel
 
 
 def compiled_bin_sums(index: np.ndarray, weights: tuple[np.ndarray, ...]):
@@ -358,7 +497,10 @@ def compiled_bin_sums(index: np.ndarray, weights: tuple[np.ndarray, ...]):
             or any(w.dtype != np.float64 or w.ndim != 1 or not w.flags.c_contiguous or not w.flags.writeable
                    for w in weights)):
         return None
-    return _bin_sums_ready.get(index.dtype.name)
+    kernel = _bin_sums_ready.get(index.dtype.name)
+    if kernel is None and index.dtype.name in _BIN_SUMS_NAMES:
+        _demand("bin_sums_of_three", _BIN_SUMS_NAMES[index.dtype.name])
+    return kernel
 
 
 def compiled_block_means(pixels: np.ndarray):

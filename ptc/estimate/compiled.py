@@ -6,7 +6,9 @@ operations in the same order, so the same floats, and tests hold them equal bit 
 (``ptc[fast]``): without it, for frames smaller than :data:`ptc.accumulate.kernels.COMPILED_MIN_PIXELS`
 (loading costs more than it saves), and until the background load has finished, the numpy path runs.
 Either way every result is the same. Only the argument types loaded in the background take the kernels
-(compilation is then disabled), so a compilation never runs on the caller's thread.
+(compilation is then disabled), so a compilation never runs on the caller's thread. The load is for uint32 Σx
+(:data:`SUM_X_FIRST`: every burst of up to 65 537 frames); the kernels for another Σx dtype are loaded in the
+background when first asked for (:func:`ptc.accumulate.kernels.load_on_demand`), the numpy path running meanwhile.
 """
 
 from __future__ import annotations
@@ -16,11 +18,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ptc.accumulate.kernels import COMPILED_MIN_PIXELS, NO_TOTAL
+from ptc.accumulate.kernels import COMPILED_MIN_PIXELS, NO_TOTAL, load_on_demand
 from ptc.accumulate.moments import ExactMoments
 
 #: Σx dtypes loaded (Σx² is a uint32 block plus a uint64 total or none; whole frames, C-contiguous).
 SUM_X_PRELOADED = ("uint32", "uint64")
+#: The Σx dtype loaded when the load begins (the others on demand): Σx is uint32 up to 65 537 frames.
+SUM_X_FIRST = "uint32"
 #: The bin index the kernels keep per pixel, with :data:`SURE_BIT` marking a pixel the outlier pass keeps for sure
 #: (:func:`ptc.estimate.fused.bins_of`; so at most 32,766 bins).
 INDEX_DTYPE = np.uint16
@@ -38,6 +42,7 @@ class ChannelKernels(NamedTuple):
 
 
 _lock = threading.Lock()
+_demand_lock = threading.Lock()  # an on-demand load enables the kernels' compilation for its own load only
 _loader: threading.Thread | None = None
 _ready: dict[str, ChannelKernels] = {}  # Σx dtype → kernels
 _block_variances: dict[str, object] = {}  # Σx dtype → block variances (:func:`ptc.estimate.rowcol.block_variances`)
@@ -46,36 +51,66 @@ max_width = 0
 
 
 def _load() -> None:
-    """Import numba and load (or compile once) the kernels for every Σx dtype of :data:`SUM_X_PRELOADED`, then
-    disable compilation (other types take the numpy path)."""
+    """Import numba and load (or compile once) the kernels for :data:`SUM_X_FIRST`, then disable compilation
+    (other types take the numpy path, and another Σx dtype is loaded on demand: :func:`_demand`)."""
     global max_width
     try:
         from ptc.estimate import fused
 
-        planes, blacks = np.array([[0, 0, 1, 3]], dtype=np.int64), np.zeros(1)
+        _load_sum_x(fused, SUM_X_FIRST)
         one, which, counts = np.zeros(1), np.zeros(1, dtype=np.int64), np.zeros(2, dtype=np.int64)
-        index, at, none = np.zeros(3, INDEX_DTYPE), np.arange(2.0), np.zeros(0, np.int64)
-        for sx in SUM_X_PRELOADED:
-            sums = (np.zeros((1, 3), sx), np.zeros((1, 3), np.uint32), NO_TOTAL, 2, planes, 1, 1, blacks, 0.0, True)
-            fused.bins_of(*sums, 0.0, 1.0, 1.0, 1, 1, index, counts, np.zeros(2), np.zeros(2), np.zeros((6, 0)),
-                          np.zeros(3, np.int64), np.zeros(3))
-            fused.rejects_of(*sums, index, 1, np.ones(2), at, at, one, at, at, one, at, one, none, 0.0, 1.0, 1.0,
-                             np.zeros((8, 0)), np.zeros(2, np.bool_), 1, counts, np.zeros(2), np.zeros(2))
-            fused.screen_of(*sums[:5], 1, 1, blacks, 0.0, 1, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3, np.bool_))
-            fused.block_variances_of(*sums[:3], 2, 0, 0, 1, 1, 1, 3, np.zeros((1, 1)))
-            _block_variances[sx] = fused.block_variances_of
-            _ready[sx] = ChannelKernels(fused.screen_of, fused.bins_of, fused.group_by_bin, fused.rejects_of,
-                                        fused.spread_of)
         fused.group_by_bin(which, one, one, 1, counts, one.copy(), one.copy())
         fused.spread_of(np.array([0, 1, 1]), one, one, 1, 1.0, one.copy(), one.copy(), one.copy())
-        for kernel in (fused.screen_of, fused.bins_of, fused.group_by_bin, fused.rejects_of, fused.spread_of,
-                       fused.block_variances_of):
+        for kernel in (*_per_sum_x(fused), fused.group_by_bin, fused.spread_of):
             kernel.disable_compile()
         max_width = fused.MAX_WIDTH
     except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy path does the work
         _ready.clear()
         _block_variances.clear()
         return
+
+
+def _per_sum_x(fused) -> tuple:
+    """The kernels specialized per Σx dtype."""
+    return fused.screen_of, fused.bins_of, fused.rejects_of, fused.block_variances_of
+
+
+def _load_sum_x(fused, sx: str) -> None:
+    """Load the kernels for Σx of dtype ``sx`` (:data:`SUM_X_PRELOADED`); the shared ones after the first."""
+    planes, blacks = np.array([[0, 0, 1, 3]], dtype=np.int64), np.zeros(1)
+    one, counts = np.zeros(1), np.zeros(2, dtype=np.int64)
+    index, at, none = np.zeros(3, INDEX_DTYPE), np.arange(2.0), np.zeros(0, np.int64)
+    sums = (np.zeros((1, 3), sx), np.zeros((1, 3), np.uint32), NO_TOTAL, 2, planes, 1, 1, blacks, 0.0, True)
+    fused.bins_of(*sums, 0.0, 1.0, 1.0, 1, 1, index, counts, np.zeros(2), np.zeros(2), np.zeros((6, 0)),
+                  np.zeros(3, np.int64), np.zeros(3))
+    fused.rejects_of(*sums, index, 1, np.ones(2), at, at, one, at, at, one, at, one, none, 0.0, 1.0, 1.0,
+                     np.zeros((8, 0)), np.zeros(2, np.bool_), 1, counts, np.zeros(2), np.zeros(2))
+    fused.screen_of(*sums[:5], 1, 1, blacks, 0.0, 1, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3, np.bool_))
+    fused.block_variances_of(*sums[:3], 2, 0, 0, 1, 1, 1, 3, np.zeros((1, 1)))
+    _block_variances[sx] = fused.block_variances_of
+    _ready[sx] = ChannelKernels(fused.screen_of, fused.bins_of, fused.group_by_bin, fused.rejects_of, fused.spread_of)
+
+
+def _load_sum_x_now(sx: str) -> None:
+    """:func:`_load_sum_x` with the per-Σx kernels' compilation enabled for that load only."""
+    from ptc.estimate import fused
+
+    with _demand_lock:
+        kernels = _per_sum_x(fused)
+        for kernel in kernels:
+            kernel.disable_compile(False)
+        try:
+            _load_sum_x(fused, sx)
+        finally:
+            for kernel in kernels:
+                kernel.disable_compile()
+
+
+def _demand(sx: str) -> None:
+    """Ask for the kernels of Σx dtype ``sx`` (loaded in the background, once) when this process's load found
+    numba and ``sx`` is one of :data:`SUM_X_PRELOADED`; else nothing."""
+    if _ready and sx in SUM_X_PRELOADED and sx not in _ready:
+        load_on_demand(("estimate", sx), lambda: _load_sum_x_now(sx), _loader)
 
 
 def start_loading(pixels: int | None = None) -> None:
@@ -107,6 +142,9 @@ def wait_until_loaded() -> bool:
     start_loading()
     assert _loader is not None
     _loader.join()
+    for sx in SUM_X_PRELOADED:
+        if _ready and sx not in _ready:
+            _load_sum_x_now(sx)
     return bool(_ready)
 
 
@@ -138,8 +176,12 @@ def in_float(moments: ExactMoments) -> bool:
 
 
 def block_variance_kernel(sums: tuple):
-    """:func:`ptc.estimate.fused.block_variances_of` for :func:`exact_sums` once loaded, else None."""
-    return _block_variances.get(sums[0].dtype.name)
+    """:func:`ptc.estimate.fused.block_variances_of` for :func:`exact_sums` once loaded, else None (and it is
+    loaded on demand)."""
+    kernel = _block_variances.get(sums[0].dtype.name)
+    if kernel is None:
+        _demand(sums[0].dtype.name)
+    return kernel
 
 
 def channel_kernels(sums: tuple, widths: set[int]) -> ChannelKernels | None:
@@ -147,4 +189,7 @@ def channel_kernels(sums: tuple, widths: set[int]) -> ChannelKernels | None:
     buffers'), once loaded; else None."""
     if not 3 <= min(widths) <= max(widths) <= max_width:
         return None
-    return _ready.get(sums[0].dtype.name)
+    kernels = _ready.get(sums[0].dtype.name)
+    if kernels is None:
+        _demand(sums[0].dtype.name)
+    return kernels
