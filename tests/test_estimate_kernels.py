@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -215,3 +217,18 @@ def test_marks_beyond_the_final_bounds_are_not_trusted_and_give_the_same_points(
     monkeypatch.setattr(bins, "trusted_marks", lambda *args: found.append(trusted_marks(*args)) or found[-1])
     both_paths(monkeypatch, burst)
     assert found and (margin < 1.0 or not any(t.any() for t in found))
+
+
+def test_the_kernels_of_another_sum_dtype_load_on_first_use():
+    """The load holds the kernels for uint32 Σx (every burst of up to 65 537 frames); uint64 Σx, asked for, takes
+    the numpy path at once (None: nothing loads or compiles on the caller's thread) and is loaded in the
+    background for the next call."""
+    code = ("import numpy as np; from ptc.accumulate import kernels; from ptc.estimate import compiled; "
+            "compiled.start_loading(); compiled._loader.join(); start = sorted(compiled._ready); "
+            "sums = (np.zeros((2, 8), np.uint64),); "
+            "asked = (compiled.channel_kernels(sums, {8}), compiled.block_variance_kernel(sums)); "
+            "kernels.finish_loading(); "
+            "later = (compiled.channel_kernels(sums, {8}), compiled.block_variance_kernel(sums)); "
+            "print(start, asked == (None, None), None not in later)")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert run.stdout.strip() == "['uint32'] True True"

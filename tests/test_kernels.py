@@ -642,3 +642,32 @@ def test_the_early_import_waits_for_nothing_it_knows_of():
             "kernels.start_loading(None, 'uint16'); kernels.start_importing(); "
             "print(small, kernels._importer is None and kernels._loader is not None)")
     assert _in_a_fresh_process(code) == "True True"
+
+
+def test_a_run_loads_at_the_start_only_what_every_large_burst_uses_and_the_rest_on_first_use():
+    """The load for uint16 frames holds the specializations every large burst uses (each costs ~10–15 ms of CPU
+    to load); another allowed one, asked for, is None at once (the numpy twin runs: no compile or load on the
+    caller's thread) and loaded in the background for the next call."""
+    code = ("import numpy as np; from ptc.accumulate import kernels; kernels.start_loading(None, 'uint16'); "
+            "kernels._loader.join(); "
+            "start = (sorted(kernels._ready), sorted(kernels._variance_ready), sorted(kernels._code_counts_ready), "
+            "sorted(kernels._pair_products_ready), sorted(kernels._bin_sums_ready)); "
+            "sums = (np.zeros((8, 8), np.uint64), np.zeros((8, 8), np.uint32)); "
+            "frames = [np.zeros(8, np.uint16)]; flat = (np.zeros(8, np.uint32), np.zeros(8, np.uint32)); "
+            "asked = (kernels.compiled_variance(*sums, None), kernels.compiled_kernel(*flat, frames), "
+            "kernels.compiled_bin_sums(np.zeros(4, np.intp), tuple(np.zeros(4) for _ in range(3)))); "
+            "kernels.finish_loading(); "
+            "later = (kernels.compiled_variance(*sums, None), kernels.compiled_kernel(*flat, frames), "
+            "kernels.compiled_bin_sums(np.zeros(4, np.intp), tuple(np.zeros(4) for _ in range(3)))); "
+            "print(start, all(k is None for k in asked), all(k is not None for k in later), len(kernels._demanded))")
+    expected = (str(([("uint16", "uint32", "uint32", 2)], sorted(kernels.VARIANCE_FIRST), [("uint16", "A")],
+                     [("uint16", "A", "A")], [])) + " True True 3")
+    assert _in_a_fresh_process(code) == expected
+
+
+def test_a_kernel_asked_for_without_a_load_loads_nothing():
+    """Without a load begun (small frames, or none asked for), a miss takes the numpy twin and imports nothing."""
+    code = ("import sys, numpy as np; from ptc.accumulate import kernels; "
+            "kernel = kernels.compiled_variance(np.zeros((8, 8), np.uint32), np.zeros((8, 8), np.uint32), None); "
+            "print(kernel is None, 'numba' in sys.modules, len(kernels._demanded))")
+    assert _in_a_fresh_process(code) == "True False 0"

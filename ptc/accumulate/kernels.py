@@ -30,7 +30,8 @@ import numpy as np
 TILE_PIXELS = 1 << 16
 #: The frame dtypes the compiled kernels exist for.
 FRAME_DTYPES = ("uint16", "uint8")
-#: (frame dtype, Σx dtype, Σx² dtype, frames per call) loaded in the background: the cases a burst meets.
+#: (frame dtype, Σx dtype, Σx² dtype, frames per call) the compiled sums take: the cases a burst meets
+#: (:data:`SUMS_FIRST` loaded at the start, the others on demand).
 PRELOADED = tuple((frame, sx, sx2, k) for frame in FRAME_DTYPES for sx, sx2 in
                   (("uint32", "uint32"), ("uint32", "uint64"), ("uint64", "uint32"), ("uint64", "uint64"))
                   for k in (1, 2))
@@ -88,8 +89,8 @@ NO_TOTAL = np.zeros((0, 0), dtype=np.uint64)
 SUMS_FIRST = ("uint32", "uint32", 2)
 SAMPLE_FIRST = "A"
 VARIANCE_FIRST = (("uint32", False, False), ("uint32", False, True))
-#: Kernels whose compilation is disabled once loaded: a call with other types takes the numpy path (the
-#: accessors), and an on-demand load enables it for its own load only.
+#: Held by an on-demand load, which enables its kernel's compilation for its own load only (a call with other
+#: types takes the numpy path: the accessors).
 _demand_lock = threading.Lock()
 _demanded: dict[object, threading.Thread] = {}  # key → the background thread loading it on demand
 #: Whether this process's load found numba and loaded the per-frame kernels (on-demand loads wait for it).
@@ -97,9 +98,10 @@ _available = False
 
 
 def _load(frames: tuple[str, ...] = FRAME_DTYPES) -> None:
-    """Import numba and load (or compile once) the kernels, the per-frame ones for the frame dtypes ``frames``
-    only (each cached specialization costs ~10–15 ms of CPU to load): first what every frame of a burst uses
-    (:func:`_load_per_frame`), then :data:`per_frame_loaded` is set, then the rest (:func:`_load_later`)."""
+    """Import numba and load (or compile once) the specializations every large burst uses, the per-frame ones
+    for the frame dtypes ``frames`` only (each cached specialization costs ~10–15 ms of CPU to load): first what
+    every frame of a burst uses (:func:`_load_per_frame`), then :data:`per_frame_loaded` is set, then what the
+    estimate uses (:func:`_load_later`). Any other is loaded on first use (:func:`_demand`)."""
     importer = _importer
     if importer is not None:
         importer.join()  # numba's first load, begun before the frames were known
@@ -121,9 +123,10 @@ def _loaded(dtypes: tuple[str, ...], frames: tuple[str, ...]) -> list[str]:
 
 
 def _load_per_frame(frames: tuple[str, ...]) -> None:
-    """The kernels each frame of a burst of ``frames`` dtypes runs (the moments' sums into a burst's first
-    accumulators, uint32 Σx and Σx² block, one or two frames a call; the probe's line sums, line residuals,
-    code counts and neighbour products; the drift-tile sums; the shift measurement's block means)."""
+    """The kernels each frame of a large burst of ``frames`` dtypes runs (the moments' sums of a pair of frames
+    into a burst's first accumulators, :data:`SUMS_FIRST`; the probe's line sums, line residuals, and code counts
+    and neighbour products of its strided sample, :data:`SAMPLE_FIRST`; the drift-tile sums; the shift
+    measurement's block means)."""
     from ptc.accumulate.fused import (
         KERNELS,
         block_means_of,
@@ -161,7 +164,7 @@ def _load_per_frame(frames: tuple[str, ...]) -> None:
 
 def _load_later() -> None:
     """The kernels a burst needs after its frames: the variance of its CFA planes (:data:`VARIANCE_FIRST`) and
-    the resampling of a burst that moved (the shift measurement resamples every burst's first planes)."""
+    the cubic resampling of the shift measurement (its iterations resample the planes of every aligned burst)."""
     from ptc.accumulate.fused import cubic_resample_of, variance_of
 
     for key in VARIANCE_FIRST:
