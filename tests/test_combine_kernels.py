@@ -81,18 +81,26 @@ def _float_columns(rng, n, p, missing):
     return columns.d, finite
 
 
+def _sub_intervals(rng, n, missing):
+    """:func:`_float_columns` of 3001 pixels (column-major for n = 5, as a column subset ``d[:, pixels]`` is) and
+    a sub-interval [lo, hi) of each pixel's finite values, one value off either end at random."""
+    d, finite = _float_columns(rng, n, 3001, missing)
+    if n == 5:
+        d = np.asfortranarray(d)
+    p = d.shape[1]
+    lo = rng.integers(0, 2, p).clip(max=np.maximum(finite - 1, 0))
+    hi = np.maximum(finite - rng.integers(0, 2, p), lo)
+    return d, lo, hi
+
+
 @pytest.mark.parametrize("missing", [False, True])
 def test_winsorized_kernels_equal_the_numpy_path(compiled, monkeypatch, missing):
     """One winsorization step and the whole iteration, compiled and in numpy, on sub-intervals, with +inf
     (missing) values, early stops and non-finite scales: equal bit for bit."""
     rng = np.random.default_rng(7)
     for n in (2, 5, 30):
-        d, finite = _float_columns(rng, n, 3001, missing)
-        if n == 5:
-            d = np.asfortranarray(d)  # a column subset d[:, pixels] is column-major
+        d, lo, hi = _sub_intervals(rng, n, missing)
         p = d.shape[1]
-        lo = rng.integers(0, 2, p).clip(max=np.maximum(finite - 1, 0))
-        hi = np.maximum(finite - rng.integers(0, 2, p), lo)
         centre = rng.normal(0, 1, p)
         sigma = np.abs(rng.normal(2, 1, p))
         sigma[:5] = [np.inf, np.nan, 0.0, 1e-9, 1e9]
@@ -163,12 +171,8 @@ def test_compiled_winsorized_round_equals_the_numpy_round(compiled, monkeypatch,
     missing values, thresholds of both kinds and non-finite start scales: equal bit for bit, rejecting or not."""
     rng = np.random.default_rng(9)
     for n in (2, 5, 30, 64):
-        d, finite = _float_columns(rng, n, 3001, missing)
-        if n == 5:
-            d = np.asfortranarray(d)  # a column subset d[:, pixels] is column-major
+        d, lo, hi = _sub_intervals(rng, n, missing)
         p = d.shape[1]
-        lo = rng.integers(0, 2, p).clip(max=np.maximum(finite - 1, 0))
-        hi = np.maximum(finite - rng.integers(0, 2, p), lo)
         columns = combine.Columns(d, np.zeros(p))
         centre = combine.interval_median(columns, lo, hi)
         sample_sigma = np.abs(rng.normal(3, 1, p))

@@ -90,21 +90,30 @@ def test_a_moved_frame_is_not_settled_and_is_measured_as_before(moved):
         assert abs(shift.dy - dy) < 4 * shift.dy_stderr and abs(shift.dx - dx) < 4 * shift.dx_stderr
 
 
-def test_motion_only_the_finest_plane_sees_overrules_a_coarse_estimate_of_zero():
-    """Fine texture that moved under a coarse pattern that stays put (a lens's vignetting): the coarse
-    planes see no motion, the finest one does, so the frame goes on to the correlation search."""
-    info = handheld_burst(resized(load_profile("phone-base"), 768, 512), n_frames=1, max_shift=0.0,
+def _vignetted_texture(width: int, height: int, depth: float, light: float, contrast: float, seed: int):
+    """A phone-base frame's info, and ``frame(dy, dx)``: fine texture (0.7 px, relative ``contrast``) moved by
+    whole pixels under a vignette of ``depth`` that stays put, ``light`` e- at the centre, Poisson noise."""
+    info = handheld_burst(resized(load_profile("phone-base"), width, height), n_frames=1, max_shift=0.0,
                           object_fraction=0.0)[0][0].info
-    rng = np.random.default_rng(7)
-    texture = ndimage.gaussian_filter(rng.normal(size=(552, 808)), 0.7)
+    rng = np.random.default_rng(seed)
+    margin = 20
+    texture = ndimage.gaussian_filter(rng.normal(size=(height + 2 * margin, width + 2 * margin)), 0.7)
     texture /= texture.std()
-    y, x = np.mgrid[0:512, 0:768]
-    vignette = 1.0 - 0.8 * (((y - 256) / 512) ** 2 + ((x - 384) / 768) ** 2)
+    y, x = np.mgrid[0:height, 0:width]
+    vignette = 1.0 - depth * (((y - height / 2) / height) ** 2 + ((x - width / 2) / width) ** 2)
     black = float(np.mean(info.black_level_dn))
 
     def frame(dy: int, dx: int) -> np.ndarray:
-        light = 2000.0 * vignette * (1.0 + 0.3 * texture[20 - dy:532 - dy, 20 - dx:788 - dx])
-        return (black + rng.poisson(np.maximum(light, 0.0))).astype(np.uint16)
+        moved = texture[margin - dy:margin - dy + height, margin - dx:margin - dx + width]
+        return (black + rng.poisson(np.maximum(light * vignette * (1.0 + contrast * moved), 0.0))).astype(np.uint16)
+
+    return info, frame
+
+
+def test_motion_only_the_finest_plane_sees_overrules_a_coarse_estimate_of_zero():
+    """Fine texture that moved under a coarse pattern that stays put (a lens's vignetting): the coarse
+    planes see no motion, the finest one does, so the frame goes on to the correlation search."""
+    info, frame = _vignetted_texture(768, 512, depth=0.8, light=2000.0, contrast=0.3, seed=7)
 
     reference = al.make_reference(frame(0, 0), info, PARAMS)
     static = al.GradientChain((np.zeros(2), np.eye(2) * 1e-6, 1), False, 1)   # "the coarse planes say 0 ± 0.001 px"
@@ -132,18 +141,7 @@ def test_faint_fine_texture_that_moved_is_seen_through_the_24_mp_binning(shift_p
     """Texture of 0.3 % contrast at a 0.7 px scale, under a vignette that stays put, binned 8 × 8 as a 24 MP
     frame is (``detection_px`` 192 on a 1536-px frame): the move is measured, never settled as static."""
     params = al.AlignParameters(detection_px=192)
-    info = handheld_burst(resized(load_profile("phone-base"), 1536, 1024), n_frames=1, max_shift=0.0,
-                          object_fraction=0.0)[0][0].info
-    rng = np.random.default_rng(0)
-    texture = ndimage.gaussian_filter(rng.normal(size=(1064, 1576)), 0.7)
-    texture /= texture.std()
-    y, x = np.mgrid[0:1024, 0:1536]
-    vignette = 1.0 - 0.5 * (((y - 512) / 1024) ** 2 + ((x - 768) / 1536) ** 2)
-    black = float(np.mean(info.black_level_dn))
-
-    def frame(dy: int, dx: int) -> np.ndarray:
-        light = 8000.0 * vignette * (1.0 + 0.003 * texture[20 - dy:1044 - dy, 20 - dx:1556 - dx])
-        return (black + rng.poisson(light)).astype(np.uint16)
+    info, frame = _vignetted_texture(1536, 1024, depth=0.5, light=8000.0, contrast=0.003, seed=0)
 
     reference = al.make_reference(frame(0, 0), info, params)
     assert reference.bin_px == 8
