@@ -107,11 +107,6 @@ class CalibrationInputs:
     def __bool__(self) -> bool:
         return bool(self.darks or self.flats or self.bias)
 
-    @property
-    def count(self) -> int:
-        """How many of the three sets were given."""
-        return sum(bool(s) for s in (self.darks, self.flats, self.bias))
-
 
 def characterize(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
                  on_frame: Callable[[Frame], None] | None = None, series: SeriesParameters | None = None,
@@ -157,7 +152,7 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
 
         return characterize_without_burst(sets.darks, sets.flats, sets.bias, overrides, sets.params)
     check_burst_memory(paths, overrides, params.threads, params.align_mode != "off", params.max_memory_bytes,
-                       isolate, report=on_burst is not None, n_sets=sets.count)
+                       isolate, report=on_burst is not None, sets=(sets.darks, sets.flats, sets.bias))
     try:
         return with_sets(characterize_files(paths, overrides, params, on_frame, skip_bad, isolate, on_burst, on_reread),
                          sets,

@@ -88,14 +88,16 @@ def check_run_memory(path: str, size: FrameSize, needed: RunMemory, max_memory_b
 
 
 def check_burst_memory(paths: list[str], overrides: Overrides, threads: int, align: bool,
-                       max_memory_bytes: int | None, isolate: bool = False, report: bool = False, n_sets: int = 0
-                       ) -> FrameSize | None:
-    """Refuse, from the first file's header (nothing decoded), a burst run that would not fit in memory (the
-    arguments as :func:`burst_run_memory`'s; ``max_memory_bytes``: ``--max-memory``); the first frame's size,
-    or None for a file whose header cannot be read (left to the reader to name)."""
+                       max_memory_bytes: int | None, isolate: bool = False, report: bool = False,
+                       sets: tuple[list[str], ...] = ()) -> FrameSize | None:
+    """Refuse, from the first file's header (nothing decoded), a burst run that would not fit in memory
+    (``threads``, ``align``, ``report`` as :func:`burst_run_memory` takes them; ``max_memory_bytes``:
+    ``--max-memory``; ``sets``: the dark, flat and bias files given, each non-empty list one set); the first
+    frame's size, or None for a file whose header cannot be read (left to the reader to name)."""
     try:
         size = read_each(paths[:1], read_size, overrides, isolate)[0]
     except InputError:
         return None
-    check_run_memory(paths[0], size, burst_run_memory(size, threads, align, report, n_sets), max_memory_bytes)
+    needed = burst_run_memory(size, threads, align, report, n_sets=sum(bool(files) for files in sets))
+    check_run_memory(paths[0], size, needed, max_memory_bytes)
     return size

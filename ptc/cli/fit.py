@@ -94,7 +94,7 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
     check_outputs(output, report_dir, force, defects_csv, inputs=inputs)
     if len(files) > 1 and not isolate:  # the first frames decode while the stages below are imported
         size = check_burst_memory(files, overrides, threads, align_mode != "off", max_memory,
-                                  report=bool(report_dir), n_sets=sum(bool(s) for s in (darks, flats, biases)))
+                                  report=bool(report_dir), sets=(darks, flats, biases))
         prefetched = prefetch.start(files, overrides, threads)
         if prefetched:
             click.get_current_context().call_on_close(prefetch.discard)
