@@ -105,3 +105,16 @@ def test_a_run_refused_for_memory_prefetches_nothing(tmp_path, monkeypatch):
     run = CliRunner().invoke(main, ["fit", *map(str, paths), "--max-memory", "100k", "-q"])
     assert run.exit_code == 2 and "MiB" in run.output
     assert not started and not decoded
+
+
+def test_the_reader_takes_the_prefetchs_tested_format_answer(tmp_path, monkeypatch):
+    """The first file's metadata, DNG tags and EXIF are read once: the reader asks the prefetch's answer."""
+    paths = [str(p) for p in write_burst(tmp_path, n=4)]
+    expected = _frames(paths)
+    assert prefetch.start(paths, Overrides(), threads=2)
+    asked = []
+    monkeypatch.setattr(ingest_burst, "tested_path", lambda *a: asked.append(a))
+    got = _frames(paths)
+    assert asked == []
+    assert all(a[0] == b[0] and np.array_equal(a[1], b[1]) for a, b in zip(got, expected))
+    assert prefetch.tested_answer(paths[1], "auto", Overrides().max_frame_pixels) is None  # another question

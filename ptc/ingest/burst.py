@@ -102,7 +102,8 @@ def _read_burst(paths: list[str], overrides: Overrides, threads: int,
         yield from read_isolated(paths, overrides, on_error)
         return
     buffers = buffers or BufferPool(pool_capacity(threads))
-    tested = tested_path(paths[0], overrides.decoder, overrides.max_frame_pixels) if paths else None
+    asked = (paths[0], overrides.decoder, overrides.max_frame_pixels) if paths else None
+    tested = None if asked is None else prefetch.tested_answer(*asked) or tested_path(*asked)
     if tested is not None:
         yield from read_tested(paths, overrides, threads, on_error, buffers, tested, on_finding)
         return

@@ -23,16 +23,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ptc.core.frame import FrameInfo
 from ptc.ingest import Overrides
-from ptc.ingest.decoders import layout_pixels, tested_path
+from ptc.ingest.decoders import FastPath, layout_pixels, tested_path
 
 
 @dataclass
 class Prefetch:
-    """The decodes started for one burst: ``key`` (fast path name, layout signature) → per-path futures."""
+    """The decodes started for one burst: what :func:`~ptc.ingest.decoders.tested_path` answered for its first
+    file (``asked``: the file, decoder and frame-size cap it was asked with) and the per-path futures."""
 
-    key: tuple[str, object]
+    asked: tuple[str, str, int]
+    tested: tuple[FastPath, object, FrameInfo]
     futures: dict[str, Future]
+
+    @property
+    def key(self) -> tuple[str, object]:
+        """The fast path's name and the layout signature its decodes are of."""
+        fast, layout, _ = self.tested
+        return fast.name, layout.signature
 
 
 #: The dtype name of the frames a prefetch decodes: the fast paths give raw uint16 samples.
@@ -49,7 +58,8 @@ def start(paths: list[str], overrides: Overrides = Overrides(), threads: int = 2
     discard()
     if len(paths) < 2 or threads < 1:
         return False
-    tested = tested_path(paths[0], overrides.decoder, overrides.max_frame_pixels)
+    asked = (paths[0], overrides.decoder, overrides.max_frame_pixels)
+    tested = tested_path(*asked)
     if tested is None:
         return False
     fast, layout, _ = tested
@@ -60,8 +70,17 @@ def start(paths: list[str], overrides: Overrides = Overrides(), threads: int = 2
     futures = {path: pool.submit(read, path) for path in dict.fromkeys(paths[:pool_capacity(threads)])}
     pool.shutdown(wait=False)
     with _lock:
-        _current = Prefetch((fast.name, layout.signature), futures)
+        _current = Prefetch(asked, tested, futures)
     return True
+
+
+def tested_answer(first_path: str, decoder: str, max_pixels: int) -> tuple[FastPath, object, FrameInfo] | None:
+    """What :func:`~ptc.ingest.decoders.tested_path` answered the running prefetch for the same question (its
+    first file's metadata, DNG tags and EXIF, read once); None when no prefetch asked it."""
+    with _lock:
+        if _current is None or _current.asked != (first_path, decoder, max_pixels):
+            return None
+        return _current.tested
 
 
 def take(path: str, fast_name: str, signature: object) -> np.ndarray | None:
