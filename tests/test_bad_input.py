@@ -374,13 +374,22 @@ def test_existing_output_is_not_overwritten_without_force(tmp_path):
 
 # --- Ctrl-C ----------------------------------------------------------------------------------
 
-# A ptc whose frame reading is slowed down (0.2 s a frame, no fast path), so that SIGINT
-# surely lands mid-run however fast the machine is.
-SLOW_CLI = [sys.executable, "-c",
-            "import time, ptc.ingest.burst as b; read = b.read_frame; "
-            "b.read_frame = lambda *a, **k: (time.sleep(0.2), read(*a, **k))[1]; "
-            "b.fast_reader = b.tested_path = lambda *a, **k: None; "
-            "from ptc.cli import main; main()"]
+# A ptc whose every frame read is slowed down (0.2 s a frame), so that SIGINT surely lands mid-run however
+# fast the machine is, and leaves a mark (a file in $PTC_TEST_MARKS) as each read begins. With
+# ``--decoder libraw`` every frame goes through ``read_frame``; by default the fast paths and the
+# prefetch read them, and each of their reads first asks ``decoders.regular_file``.
+SLOW_CLI = [sys.executable, "-c", """
+import os, time, itertools, ptc.ingest.burst as b, ptc.ingest.decoders as d
+marks, count = os.environ["PTC_TEST_MARKS"], itertools.count()
+def slowed(function):
+    def slow(*args, **kwargs):
+        open(os.path.join(marks, str(next(count))), "w").close()
+        time.sleep(0.2)
+        return function(*args, **kwargs)
+    return slow
+b.read_frame, d.regular_file = slowed(b.read_frame), slowed(d.regular_file)
+from ptc.cli import main; main()
+"""]
 
 
 def _default_sigint() -> None:
@@ -391,26 +400,24 @@ def _default_sigint() -> None:
 
 
 @pytest.mark.slow
-def test_ctrl_c_while_reading_exits_130_one_line_no_output(tmp_path):
-    paths = _burst(tmp_path, n=16, width=512, height=384)
-    out = tmp_path / "out.json"
-    proc = subprocess.Popen(SLOW_CLI + ["fit", *map(str, paths), "-o", str(out), "--threads", "1"],
-                            preexec_fn=_default_sigint,
+@pytest.mark.parametrize("decoder", ["libraw", "auto"])
+def test_ctrl_c_while_reading_exits_130_one_line_no_output(tmp_path, decoder):
+    run, marks = tmp_path / "run", tmp_path / "marks"
+    run.mkdir(), marks.mkdir()
+    paths = _burst(run, n=16, width=512, height=384)
+    out = run / "out.json"
+    proc = subprocess.Popen(SLOW_CLI + ["fit", *map(str, paths), "-o", str(out), "--decoder", decoder],
+                            preexec_fn=_default_sigint, env={**os.environ, "PTC_TEST_MARKS": str(marks)},
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    fd_dir, deadline, reading = Path(f"/proc/{proc.pid}/fd"), time.monotonic() + 30, False
-    later = {str(p) for p in paths[2:]}
-    while not reading and time.monotonic() < deadline and proc.poll() is None:
-        try:  # well into the burst once a file after the second is open (the thread pool is running)
-            reading = any(os.readlink(fd) in later for fd in fd_dir.iterdir())
-        except OSError:
-            pass
-        time.sleep(0.002)
-    assert reading, "ptc never opened a frame"
+    deadline = time.monotonic() + 30
+    while len(os.listdir(marks)) < 4 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.005)  # well into the burst once four reads began (the readers are running)
+    assert len(os.listdir(marks)) >= 4 and proc.poll() is None, "ptc never got into the burst"
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=30)
     assert proc.returncode == 130, stderr
     assert stderr.strip().splitlines() == ["ptc: error: interrupted"] and stdout == ""
-    assert not out.exists() and not [p for p in os.listdir(tmp_path) if p.endswith(".tmp")]
+    assert sorted(os.listdir(run)) == sorted(p.name for p in paths), "an output or a partial file was left"
 
 
 # --- changes needed outside the readers (the lead's) -----------------------------------------
