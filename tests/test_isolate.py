@@ -30,9 +30,16 @@ def crashing_reader(tmp_path, monkeypatch):
         import os
         from ptc.ingest import read_frame
 
+        class Unsendable(Exception):
+            def __init__(self):
+                super().__init__("holds a lambda")
+                self.callback = lambda: None  # cannot be pickled
+
         def read(path, overrides):
             if os.path.basename(path).startswith("crash"):
                 os.abort()  # what a segfaulting decoder does to its process
+            if os.path.basename(path).startswith("odd"):
+                raise Unsendable()
             return read_frame(path, overrides)
     """))
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -67,3 +74,16 @@ def test_input_errors_cross_the_process_boundary(tmp_path):
     with pytest.raises(InputError) as err:
         list(read_burst([str(bad)], isolate=True))
     assert err.value.path == str(bad) and err.value.reason
+
+
+def test_an_answer_that_cannot_cross_is_that_files_error(burst, crashing_reader, tmp_path):
+    odd = tmp_path / "odd.dng"
+    odd.write_bytes(open(burst[0], "rb").read())
+    reader = IsolatedReader(read=crashing_reader)
+    try:
+        with pytest.raises(InputError, match="cannot be sent from the isolated decoder") as err:
+            reader(str(odd))
+        assert err.value.path == str(odd)
+        assert reader(burst[1]).pixels.shape == (48, 64)  # the same child goes on
+    finally:
+        reader.close()

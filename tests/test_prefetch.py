@@ -46,7 +46,8 @@ def test_the_reader_takes_the_prefetched_frames_and_they_are_the_same(tmp_path, 
     assert prefetch.start([str(p) for p in paths], Overrides(), threads=2)
     got = _frames(paths)
     capacity = ingest_burst.pool_capacity(2)
-    assert [path for path, hit in taken if hit] == [str(p) for p in paths[:capacity]]  # the pool's frames
+    # the pool's frames (taken by two reader threads: in either order)
+    assert sorted(path for path, hit in taken if hit) == [str(p) for p in paths[:capacity]]
     assert len(got) == len(expected)
     for (info, pixels), (info_0, pixels_0) in zip(got, expected):
         assert info == info_0 and np.array_equal(pixels, pixels_0)

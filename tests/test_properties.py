@@ -153,8 +153,15 @@ def test_more_light_scales_signal_not_gain(level):
     g, g0 = s["gain_e_per_dn"], LIGHT_BASE["gain_e_per_dn"]
     assert abs(g.value - g0.value) < 4 * math.hypot(g.stderr, g0.stderr)
     # the ramp stays below white: the full well is the highest pixel signal, which scales with the light
-    assert "from_highest_signal" in s["full_well_e"].flags
-    ratio = s["full_well_e"].value / LIGHT_BASE["full_well_e"].value
+    full_well = s["full_well_e"]
+    assert "from_highest_signal" in full_well.flags
+    if "model_misfit" in full_well.flags:
+        # A chance misfit (χ² beyond misfit_sigma = 3: ~0.1 % of channel fits, ~2 % of this test's runs; e.g.
+        # level 0.78947, channel B: χ² 46 on 14 dof; 484 fits over levels 0.25…0.85 were calibrated, none
+        # flagged): a highest signal that never clips is then withheld, as documented (ptc.estimate.misfit).
+        assert "withheld_model_misfit" in full_well.flags and math.isnan(full_well.value)
+        return
+    ratio = full_well.value / LIGHT_BASE["full_well_e"].value
     assert ratio == pytest.approx(level / LIGHT_BASE_LEVEL, rel=0.03)
 
 

@@ -9,9 +9,9 @@ next file. The cost is one process start per run (~1 s) and a copy of each frame
 from __future__ import annotations
 
 import multiprocessing
+import pickle
+import signal
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from typing import TypeVar
 
 from ptc.core.errors import InputError
@@ -19,38 +19,82 @@ from ptc.ingest import Frame, FrameInfo, FrameSize, Overrides, read_frame, read_
 
 T = TypeVar("T")
 
+#: Seconds a stopped child is given to end after SIGTERM before it is killed.
+STOP_TIMEOUT_S = 5.0
+
 
 class IsolatedReader:
     """A callable ``path -> Frame`` (or FrameInfo, with ``read=read_info``) that runs ``read(path,
-    overrides)`` in a child process."""
+    overrides)`` in a child process.
+
+    The child is one ``spawn``-ed process and one pipe of which the parent holds only its own end, so a child
+    that dies (mid-decode, or mid-way through sending a frame) is seen at once as the end of that pipe. (A
+    ``ProcessPoolExecutor`` was used before: when its worker was stopped while a result was on its way, the
+    pool's manager thread waited on the result pipe forever, and so did the process's exit.)
+    """
 
     def __init__(self, overrides: Overrides = Overrides(),
                  read: Callable[[str, Overrides], Frame | FrameInfo | FrameSize] = read_frame):
         self.overrides, self.read = overrides, read
-        self._pool: ProcessPoolExecutor | None = None
+        self._child: multiprocessing.process.BaseProcess | None = None
+        self._conn = None
 
     def __call__(self, path: str):
-        if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        if self._child is None:
+            self._start()
         try:
-            return self._pool.submit(self.read, path, self.overrides).result()
-        except BrokenProcessPool:
+            self._conn.send((self.read, path, self.overrides))
+            ok, value = self._conn.recv()
+        except (EOFError, OSError):  # the child died: the decoder crashed on this file
             self.close()
             raise InputError(path, "the decoder crashed on this file (it was decoded in an isolated process; "
                                    "the run goes on without it only with --skip-bad)") from None
+        if not ok:
+            raise value
+        return value
+
+    def _start(self) -> None:
+        context = multiprocessing.get_context("spawn")
+        mine, theirs = context.Pipe()
+        child = context.Process(target=serve, args=(theirs,), name="ptc-isolated-decoder", daemon=True)
+        child.start()
+        theirs.close()  # the child's end lives in the child only: its death closes the pipe
+        self._child, self._conn = child, mine
 
     def close(self) -> None:
         """Stop the child process now (also mid-decode, e.g. on Ctrl-C or SIGTERM): a decoder left
         running would outlive the run, and so would the resource tracker it holds open."""
-        if self._pool is None:
+        child, conn = self._child, self._conn
+        self._child = self._conn = None
+        if conn is not None:
+            conn.close()
+        if child is None:
             return
-        pool, self._pool = self._pool, None
-        workers = list((getattr(pool, "_processes", None) or {}).values())
-        for worker in workers:
-            worker.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
-        for worker in workers:
-            worker.join(timeout=5)
+        child.terminate()
+        child.join(timeout=STOP_TIMEOUT_S)
+        if child.is_alive():
+            child.kill()
+            child.join()
+
+
+def serve(conn) -> None:
+    """The child's loop: for each ``(read, path, overrides)`` received, send back ``(True, read(path,
+    overrides))`` or ``(False, the exception)``; ends when the parent's end closes. Ctrl-C is the parent's to
+    handle (the terminal sends it to the child too): the parent stops the child."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    while True:
+        try:
+            read, path, overrides = conn.recv()
+        except (EOFError, OSError):
+            return
+        try:
+            answer = (True, read(path, overrides))
+        except Exception as err:  # noqa: BLE001 — the parent raises it: the file's own error
+            answer = (False, err)
+        try:
+            conn.send(answer)
+        except (TypeError, AttributeError, ValueError, pickle.PicklingError) as err:  # an answer that cannot cross
+            conn.send((False, InputError(path, f"its result cannot be sent from the isolated decoder ({err})")))
 
 
 def read_infos(paths: list[str], overrides: Overrides = Overrides(), isolate: bool = False) -> list[FrameInfo]:
