@@ -1,10 +1,19 @@
 """Test tiers and markers: ``slow`` (left out by ``make test-fast``), ``shared_data`` (fails loudly when
-``../shared/data`` is missing; see :mod:`shared`)."""
+``../shared/data`` is missing; see :mod:`shared`).
+
+The property tests (hypothesis) draw the same examples on every run (profile ``deterministic``): a test run
+is reproducible, and CI never fails on a draw no earlier run made. ``HYPOTHESIS_PROFILE=explore`` draws new
+examples each run (and keeps failing ones in ``.hypothesis/``), for looking for counterexamples on purpose."""
 
 import os
 
 import pytest
+from hypothesis import settings
 from shared import SHARED_DATA
+
+settings.register_profile("deterministic", derandomize=True, database=None)
+settings.register_profile("explore")
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:
