@@ -8,13 +8,14 @@ added to the accumulators, which are read and written once per call. The numpy t
 give identical integers (the caller guarantees no accumulator overflows), and a test holds them
 equal bit for bit.
 
-numba is optional (the extra ``ptc[fast]``). Importing it and loading the compiled kernel from its
-cache costs ~0.2–0.5 s, so :func:`start_loading` does it in a background thread; until the kernel is
+numba is optional (the extra ``ptc[fast]``). Importing it (~0.15 s of CPU) and loading the compiled kernels
+from its cache (:func:`ptc.core.numba_cache.call_cached`: without numba's registry set-up, which cost ~0.25 s
+more) costs ~0.3 s of CPU, so :func:`start_loading` does it in a background thread; until the kernel is
 ready (or when numba is absent) the numpy twin runs. Either way the sums, and so every result, are the
 same. Only argument types loaded in the background (:data:`PRELOADED`) take the compiled kernel, so a
 compilation never runs on the caller's thread.
 
-Each cached specialization costs ~10–15 ms of CPU to load (mostly holding the GIL), so a load begins with
+Each cached specialization costs ~3–8 ms of CPU to load (holding the GIL), so a load begins with
 those every large burst of its frame dtype uses (:func:`_load_per_frame`, :func:`_load_later`); any other
 allowed one (wider sums, odd frame counts, other layouts, the bin sums) is loaded in the background when it
 is first asked for (:func:`load_on_demand`), the numpy twin doing the calls until it is ready.
@@ -25,6 +26,8 @@ from __future__ import annotations
 import threading
 
 import numpy as np
+
+from ptc.core.numba_cache import call_cached
 
 # Pixels per tile of the numpy path: x, x² and the sums of a tile stay in cache.
 TILE_PIXELS = 1 << 16
@@ -44,7 +47,7 @@ _small_frames = False
 #: Set once the kernels every frame of a burst runs are loaded (or the load failed): what a burst waits for.
 per_frame_loaded = threading.Event()
 #: Seconds the first frame of a large burst waits for the kernels it is about to use
-#: (:func:`wait_for_kernels`): loading them from numba's cache takes ~0.3 s of CPU, while the numpy twin
+#: (:func:`wait_for_kernels`): loading them from numba's cache takes ~0.1 s of CPU, while the numpy twin
 #: of one 24 MP frame's line sums, moments and drift sums costs ~0.25 s more than the kernels — so waiting
 #: for them (the decoding threads go on meanwhile) is cheaper than starting without them. A load that
 #: takes longer (a first run, compiling into the cache: tens of seconds) is not waited for.
@@ -99,7 +102,7 @@ _available = False
 
 def _load(frames: tuple[str, ...] = FRAME_DTYPES) -> None:
     """Import numba and load (or compile once) the specializations every large burst uses, the per-frame ones
-    for the frame dtypes ``frames`` only (each cached specialization costs ~10–15 ms of CPU to load): first what
+    for the frame dtypes ``frames`` only (each cached specialization costs ~3–8 ms of CPU to load): first what
     every frame of a burst uses (:func:`_load_per_frame`), then :data:`per_frame_loaded` is set, then what the
     estimate uses (:func:`_load_later`). Any other is loaded on first use (:func:`_demand`)."""
     importer = _importer
@@ -140,13 +143,14 @@ def _load_per_frame(frames: tuple[str, ...]) -> None:
     for frame in frames:
         _load_sums(KERNELS, (frame, *SUMS_FIRST))
     for frame in _loaded(LINE_SUMS_PRELOADED, frames):
-        line_sums_of(np.zeros((2, 2), frame), np.zeros((0, 0), PIXEL_PAIRS[frame]), 2, 2, 1,
-                     np.zeros((4, 1, 1), np.int64), np.zeros((1, 2, 2), np.int64))
+        call_cached(line_sums_of, np.zeros((2, 2), frame), np.zeros((0, 0), PIXEL_PAIRS[frame]), 2, 2, 1,
+                    np.zeros((4, 1, 1), np.int64), np.zeros((1, 2, 2), np.int64))
         _line_sums_ready[frame] = line_sums_of
         lines = [np.zeros((4, 1, 1), np.int64), np.zeros((1, 2, 2), np.int64)]
-        pair_sums_lines_of(np.zeros((2, 2), np.uint32), np.zeros((2, 2), np.uint32), np.zeros((2, 2), frame),
-                           np.zeros((2, 2), frame), *(np.zeros((0, 0), PIXEL_PAIRS[frame]) for _ in range(2)), 2, 2, 1,
-                           *lines, *(line.copy() for line in lines))
+        call_cached(pair_sums_lines_of, np.zeros((2, 2), np.uint32), np.zeros((2, 2), np.uint32),
+                    np.zeros((2, 2), frame), np.zeros((2, 2), frame),
+                    *(np.zeros((0, 0), PIXEL_PAIRS[frame]) for _ in range(2)), 2, 2, 1,
+                    *lines, *(line.copy() for line in lines))
         _pair_sums_lines_ready[frame] = pair_sums_lines_of
     _load_line_residuals()
     for frame in _loaded(CODE_COUNTS_PRELOADED, frames):
@@ -155,10 +159,10 @@ def _load_per_frame(frames: tuple[str, ...]) -> None:
     code_counts_of.disable_compile()  # another layout takes the numpy path: never compile on a caller's thread
     pair_products_of.disable_compile()
     for frame in _loaded(TILE_SUMS_PRELOADED, frames):
-        tile_sums_of(np.zeros((2, 2), frame), 0, 2, 0, 2, np.zeros(1, np.intp), np.zeros(2))
+        call_cached(tile_sums_of, np.zeros((2, 2), frame), 0, 2, 0, 2, np.zeros(1, np.intp), np.zeros(2))
         _tile_sums_ready[frame] = tile_sums_of
     for frame in _loaded(BLOCK_MEANS_PRELOADED, frames):
-        block_means_of(np.zeros((2, 2), frame), 2, np.zeros((1, 1), np.float32))
+        call_cached(block_means_of, np.zeros((2, 2), frame), 2, np.zeros((1, 1), np.float32))
         _block_means_ready[frame] = block_means_of
 
 
@@ -170,7 +174,7 @@ def _load_later() -> None:
     for key in VARIANCE_FIRST:
         _load_variance(variance_of, key)
     variance_of.disable_compile()  # any other layout takes the numpy twin: never compile on a caller's thread
-    cubic_resample_of(np.zeros((4, 4)), 0, 0, np.zeros(4), np.zeros(4), np.zeros((1, 1)))
+    call_cached(cubic_resample_of, np.zeros((4, 4)), 0, 0, np.zeros(4), np.zeros(4), np.zeros((1, 1)))
     _resample_ready.append(cubic_resample_of)
 
 
@@ -178,8 +182,8 @@ def _load_variance(kernel, key: tuple) -> None:
     """Load the variance for one :data:`VARIANCE_PRELOADED` case."""
     sx, contiguous, total = key
     view = np.s_[::1, ::1] if contiguous else np.s_[::2, ::2]  # a strided view: the layout of a CFA plane
-    kernel(np.zeros((4, 4), sx)[view], np.zeros((4, 4), np.uint32)[view],
-           np.zeros((4, 4), np.uint64)[view] if total else NO_TOTAL, 2, np.zeros((2, 2)))
+    call_cached(kernel, np.zeros((4, 4), sx)[view], np.zeros((4, 4), np.uint32)[view],
+                np.zeros((4, 4), np.uint64)[view] if total else NO_TOTAL, 2, np.zeros((2, 2)))
     _variance_ready[key] = kernel
 
 
@@ -187,13 +191,14 @@ def _load_code_counts(kernel, frame: str, layout: str) -> None:
     """Load the code counts for a probe's sample of ``frame`` dtype in this numba ``layout`` ("C": a whole
     frame's blocks, "A": every k-th block)."""
     sample = np.zeros((4, 2, 2), frame) if layout == "C" else np.zeros((4, 2, 2), frame)[::2]
-    kernel(sample, 2, 2, np.zeros((4, 1), np.int64))
+    call_cached(kernel, sample, 2, 2, np.zeros((4, 1), np.int64))
     _code_counts_ready[(frame, layout)] = kernel
 
 
 def _load_bin_sums(kernel, index: str) -> None:
     """Load the bin sums of three weights for a bin index of ``index`` dtype (:data:`BIN_SUMS_PRELOADED`)."""
-    kernel(np.zeros(1, index), 1, *(np.zeros(1, np.int64) if i == 0 else np.zeros(1) for i in range(7)))
+    call_cached(kernel, np.zeros(1, index), 1,
+                *(np.zeros(1, np.int64) if i == 0 else np.zeros(1) for i in range(7)))
     _bin_sums_ready[np.dtype(index).name] = kernel
 
 
@@ -271,12 +276,12 @@ def _demand(name: str, key: object) -> None:
 
 def _load_line_residuals() -> None:
     """Load the probe's line residuals: int64 only, the same for every burst, so also the first kernel the
-    import loads (numba's first load of any kernel costs ~0.3 s of CPU, beside the first frame's decode)."""
+    import loads (numba's first load initializes its runtime, ~20 ms of CPU, beside the first frame's decode)."""
     from ptc.accumulate.fused import line_residuals_of
 
     if not _line_residuals_ready:
         lines = np.zeros((1, 2, 1), np.int64)
-        line_residuals_of(lines, lines.copy(), 1, lines.copy(), lines.copy(), lines.copy())
+        call_cached(line_residuals_of, lines, lines.copy(), 1, lines.copy(), lines.copy(), lines.copy())
         _line_residuals_ready.append(line_residuals_of)
 
 
@@ -285,7 +290,7 @@ def _load_pair_products(kernel, frame: str, layouts: tuple[str, ...]) -> None:
     "A": strided) — when the kernel orders its sums as this numpy build does (:func:`_pair_products_agree`)."""
     whole, strided = np.zeros((2, 2, 8), frame), np.zeros((4, 2, 8), frame)[::2]  # a frame, every k-th block
     first, second = (whole if layout == "C" else strided for layout in layouts)
-    kernel(first, second, 2, 2, 0.0, 1.0, 6, np.zeros((2, 4, 7)), np.zeros((2, 4, 7)))
+    call_cached(kernel, first, second, 2, 2, 0.0, 1.0, 6, np.zeros((2, 4, 7)), np.zeros((2, 4, 7)))
     if frame not in _pair_products_agreed:
         _pair_products_agreed[frame] = _pair_products_agree(kernel, frame)
     if _pair_products_agreed[frame]:
@@ -295,7 +300,7 @@ def _load_pair_products(kernel, frame: str, layouts: tuple[str, ...]) -> None:
 def _load_sums(kernels: dict, key: tuple) -> None:
     """Load the moments' sums for one :data:`PRELOADED` case."""
     frame, sx, sx2, k = key
-    kernels[k](np.zeros(1, sx), np.zeros(1, sx2), *(np.zeros(1, frame) for _ in range(k)))
+    call_cached(kernels[k], np.zeros(1, sx), np.zeros(1, sx2), *(np.zeros(1, frame) for _ in range(k)))
     _ready[key] = kernels[k]
 
 
@@ -311,13 +316,13 @@ def _pair_products_agree(kernel, frame: str) -> bool:
     later = (first + rng.integers(0, 50, first.shape)).astype(frame)
     first, later = first[::2], later[::2]  # every other block: the layout a large frame's sample has
     sums, counts = np.zeros((2, 4, 7)), np.zeros((2, 4, 7))
-    kernel(later, first, 2, 2, 20.0, 480.0, FAR_LAG, sums, counts)
+    call_cached(kernel, later, first, 2, 2, 20.0, 480.0, FAR_LAG, sums, counts)
     expected = numpy_pair_products(later, first, (2, 2), (10.0, 240.0))
     return all(np.array_equal(a, b) for a, b in zip((sums, counts), expected))
 
 
-#: Frames smaller than this (pixels) do not start the background load: loading costs ~0.5 s of CPU in a
-#: fresh process (numba's import and the cached kernels), more than the compiled sums save on small frames
+#: Frames smaller than this (pixels) do not start the background load: loading costs ~0.3 s of CPU in a
+#: fresh process (numba's import and the cached kernels; ~0.5 s when this threshold was measured), more than the compiled sums save on small frames
 #: (EMVA 1288 set 001, 300 frames of 0.3 MP: 1.87 s → 1.40 s for the series in a fresh process).
 COMPILED_MIN_PIXELS = 2_000_000
 
@@ -340,7 +345,7 @@ def start_loading(pixels: int | None = None, dtype: str | None = None) -> None:
 
 def start_importing() -> None:
     """Start importing numba and the kernels' module in a background thread (once per process), before the
-    frames' size and type are known (e.g. while the first frame decodes): ~0.35 s of CPU, most of a load
+    frames' size and type are known (e.g. while the first frame decodes): ~0.2 s of CPU, most of a load
     (:func:`start_loading` then loads the specializations for the frames' type only). Nothing when the load
     has begun already, or the frames are known to be small (the last :func:`start_loading` said so)."""
     global _importer

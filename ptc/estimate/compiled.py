@@ -20,6 +20,7 @@ import numpy as np
 
 from ptc.accumulate.kernels import COMPILED_MIN_PIXELS, NO_TOTAL, load_on_demand
 from ptc.accumulate.moments import ExactMoments
+from ptc.core.numba_cache import call_cached
 
 #: Σx dtypes loaded (Σx² is a uint32 block plus a uint64 total or none; whole frames, C-contiguous).
 SUM_X_PRELOADED = ("uint32", "uint64")
@@ -59,8 +60,8 @@ def _load() -> None:
 
         _load_sum_x(fused, SUM_X_FIRST)
         one, which, counts = np.zeros(1), np.zeros(1, dtype=np.int64), np.zeros(2, dtype=np.int64)
-        fused.group_by_bin(which, one, one, 1, counts, one.copy(), one.copy())
-        fused.spread_of(np.array([0, 1, 1]), one, one, 1, 1.0, one.copy(), one.copy(), one.copy())
+        call_cached(fused.group_by_bin, which, one, one, 1, counts, one.copy(), one.copy())
+        call_cached(fused.spread_of, np.array([0, 1, 1]), one, one, 1, 1.0, one.copy(), one.copy(), one.copy())
         for kernel in (*_per_sum_x(fused), fused.group_by_bin, fused.spread_of):
             kernel.disable_compile()
         max_width = fused.MAX_WIDTH
@@ -81,12 +82,13 @@ def _load_sum_x(fused, sx: str) -> None:
     one, counts = np.zeros(1), np.zeros(2, dtype=np.int64)
     index, at, none = np.zeros(3, INDEX_DTYPE), np.arange(2.0), np.zeros(0, np.int64)
     sums = (np.zeros((1, 3), sx), np.zeros((1, 3), np.uint32), NO_TOTAL, 2, planes, 1, 1, blacks, 0.0, True)
-    fused.bins_of(*sums, 0.0, 1.0, 1.0, 1, 1, index, counts, np.zeros(2), np.zeros(2), np.zeros((6, 0)),
-                  np.zeros(3, np.int64), np.zeros(3))
-    fused.rejects_of(*sums, index, 1, np.ones(2), at, at, one, at, at, one, at, one, none, 0.0, 1.0, 1.0,
-                     np.zeros((8, 0)), np.zeros(2, np.bool_), 1, counts, np.zeros(2), np.zeros(2))
-    fused.screen_of(*sums[:5], 1, 1, blacks, 0.0, 1, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3, np.bool_))
-    fused.block_variances_of(*sums[:3], 2, 0, 0, 1, 1, 1, 3, np.zeros((1, 1)))
+    call_cached(fused.bins_of, *sums, 0.0, 1.0, 1.0, 1, 1, index, counts, np.zeros(2), np.zeros(2),
+                np.zeros((6, 0)), np.zeros(3, np.int64), np.zeros(3))
+    call_cached(fused.rejects_of, *sums, index, 1, np.ones(2), at, at, one, at, at, one, at, one, none, 0.0, 1.0,
+                1.0, np.zeros((8, 0)), np.zeros(2, np.bool_), 1, counts, np.zeros(2), np.zeros(2))
+    call_cached(fused.screen_of, *sums[:5], 1, 1, blacks, 0.0, 1, np.zeros(3), np.zeros(3), np.zeros(3),
+                np.zeros(3, np.bool_))
+    call_cached(fused.block_variances_of, *sums[:3], 2, 0, 0, 1, 1, 1, 3, np.zeros((1, 1)))
     _block_variances[sx] = fused.block_variances_of
     _ready[sx] = ChannelKernels(fused.screen_of, fused.bins_of, fused.group_by_bin, fused.rejects_of, fused.spread_of)
 
