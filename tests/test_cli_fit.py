@@ -2,6 +2,8 @@
 
 import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -113,9 +115,6 @@ SHARED = SHARED_DATA
 @pytest.mark.slow
 def test_real_undecodable_raw_gives_exactly_one_stderr_line(name):
     """In a real process LibRaw's own C-level messages are silenced: one line, ours."""
-    import subprocess
-    import sys
-
     path = SHARED / name
     demo = sorted(DEMO.glob("*.dng"))[0]
     proc = subprocess.run([sys.executable, "-c", "from ptc.cli import main; main()", "fit", str(path), str(demo)],
@@ -169,3 +168,19 @@ def test_dark_and_flat_sets_from_the_command_line(tmp_path):
     current = data["summary"]["dark_current_e_per_s"]
     assert abs(current["value"] - 50.0) < 4 * current["stderr"]
     assert defects.read_text().splitlines()[0].startswith(("row", "y", "channel", "kind", "x"))
+
+
+#: Modules a plain burst's `ptc fit --json` never uses, each imported where it is used (issue 16: start-up).
+UNUSED_BY_A_BURST = ("ptc.characterize.series", "ptc.characterize.calsets", "ptc.estimate.defects",
+                     "ptc.estimate.pixel_maps", "ptc.report.text")
+
+
+def test_a_plain_burst_fit_does_not_import_the_set_series_or_report_code():
+    paths = [str(p) for p in sorted(DEMO.glob("*.dng"))]
+    code = ("import sys; from click.testing import CliRunner; from ptc.cli import main; "
+            f"run = CliRunner().invoke(main, ['fit', *{paths!r}, '--json', '-q']); "
+            "assert run.exit_code == 0, run.output; "
+            f"print(sorted(m for m in {UNUSED_BY_A_BURST!r} if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True,
+                         cwd=DEMO.parent.parent).stdout
+    assert out.strip() == "[]", out

@@ -34,14 +34,14 @@ import math
 import warnings
 from collections import deque
 from collections.abc import Iterable, Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ptc.accumulate.kernels import compiled_block_means, compiled_resample
+from ptc.accumulate.kernels import compiled_block_means, compiled_resample, wait_for_kernels
 from ptc.core.cfa import channel_positions
 from ptc.core.frame import Frame, FrameInfo
 from ptc.estimate.bins import outlier_ratios
@@ -968,43 +968,53 @@ class ShiftMeter:
     """Pass 1's shift measurement, in a worker thread beside the accumulation.
 
     :meth:`stream` yields every frame unchanged as soon as it arrives and hands its shift estimate
-    to the worker (FFTs and array passes release the GIL, so it runs on the second core); at most
-    ``max_pending`` frames wait there, so memory stays a few frames. :attr:`record` waits for the
-    pending estimates and returns one :class:`FrameAlignment` per measured frame, in arrival order.
-    Frames whose shift exceeds ``params.max_shift_px`` are marked unused; frames of another size or
-    CFA period are passed on unmeasured (the accumulation that consumes them names the mismatch).
+    to the worker (FFTs and array passes release the GIL, so it runs on the second core) — the first
+    frame's :class:`Reference` too, so the accumulation starts at once; at most ``max_pending`` frames
+    wait there, so memory stays a few frames. :attr:`record` waits for the pending estimates and returns
+    one :class:`FrameAlignment` per measured frame, in arrival order. Frames whose shift exceeds
+    ``params.max_shift_px`` are marked unused; frames of another size or CFA period are passed on
+    unmeasured (the accumulation that consumes them names the mismatch).
 
     With ``head`` (another meter's :attr:`head`) the frames are the later ones of a burst measured in
     parts: each is measured against that first frame, and the record holds only these frames.
     """
 
     def __init__(self, params: AlignParameters, max_pending: int = 2, head: MeterHead | None = None):
-        self.params, self.max_pending, self.head = params, max_pending, head
+        self.params, self.max_pending = params, max_pending
+        self._head: Future[MeterHead] | None = None if head is None else finished(head)
+        self._geometry = None if head is None else (head.shape, head.period)  # the measured frames' shape, period
         self._record: list[FrameAlignment] = []
         self._pending: deque = deque()  # (frame info, future of its Shift)
+
+    @property
+    def head(self) -> MeterHead | None:
+        """What the frames are measured against (waits for the worker to build it); None before the first frame."""
+        return None if self._head is None else self._head.result()
 
     @property
     def record(self) -> list[FrameAlignment]:
         """The alignment of every frame streamed so far (waits for the worker), :func:`settled`."""
         while self._pending:
             self._settle_oldest()
-        return self._record if self.head is None else settled(self._record, self.head.period, self.params)
+        if self._head is not None:
+            self._head.result()  # the first frame's reference failing is an error even when nothing was measured
+        return self._record if self._geometry is None else settled(self._record, self._geometry[1], self.params)
 
     def stream(self, frames: Iterable[Frame]) -> Iterator[Frame]:
         # The refinement's small matrix products (scikit-image's upsampled DFT) gain nothing from BLAS
         # threads, whose spin-waiting took ~15 % of the CPU beside the accumulation: one thread.
         with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(max_workers=1) as worker:
             for frame in frames:
-                if self.head is None:
-                    self.head = MeterHead(make_reference(frame.pixels, frame.info, self.params), frame.pixels.shape,
-                                          frame.info.period)
+                if self._head is None:
+                    self._head = worker.submit(meter_head, frame, self.params)
+                    self._geometry = (frame.pixels.shape, frame.info.period)
                     self._record.append(self._entry(frame.info, REFERENCE_SHIFT))
-                elif frame.pixels.shape != self.head.shape or frame.info.period != self.head.period:
+                elif (frame.pixels.shape, frame.info.period) != self._geometry:
                     yield frame
                     continue
                 else:
                     self._pending.append((frame.info, worker.submit(
-                        estimate_shift, self.head.reference, frame.pixels, frame.info, self.params)))
+                        measured_against, self._head, frame, self.params)))
                     while len(self._pending) > self.max_pending:
                         self._settle_oldest()
                 yield frame
@@ -1015,6 +1025,26 @@ class ShiftMeter:
 
     def _entry(self, info: FrameInfo, shift: Shift) -> FrameAlignment:
         return frame_alignment(info, shift, self.params)
+
+
+def finished(head: MeterHead) -> Future[MeterHead]:
+    """A future already holding ``head``."""
+    future: Future[MeterHead] = Future()
+    future.set_result(head)
+    return future
+
+
+def meter_head(first: Frame, params: AlignParameters) -> MeterHead:
+    """The :class:`MeterHead` of a burst's first frame (its :func:`make_reference`), once a background load of the
+    compiled kernels has ended (as the accumulation waits for it): the compiled block means take a third of
+    the numpy twin's time (the same float32 sums), and the load's GIL-bound work is not slowed meanwhile."""
+    wait_for_kernels()
+    return MeterHead(make_reference(first.pixels, first.info, params), first.pixels.shape, first.info.period)
+
+
+def measured_against(head: Future[MeterHead], frame: Frame, params: AlignParameters) -> Shift:
+    """:func:`estimate_shift` of ``frame`` against the head that ``head`` holds (built earlier by the same worker)."""
+    return estimate_shift(head.result().reference, frame.pixels, frame.info, params)
 
 
 def frame_alignment(info: FrameInfo, shift: Shift, params: AlignParameters) -> FrameAlignment:

@@ -10,6 +10,7 @@ import math
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,11 +27,9 @@ from ptc.accumulate.rowbands import RowRegression
 from ptc.align.shift import AlignParameters, FrameAlignment, ShiftMeter, apply_shifts, burst_crop, needs_second_read
 from ptc.astro.frametypes import sort_by_frame_type
 from ptc.characterize.assumed import exposure_assumptions
-from ptc.characterize.calsets import CalibrationSets, CalsetParameters, characterize_sets, merge_into
 from ptc.characterize.fileseries import ExposureSeries, characterize_file_series, is_exposure_series, refuse_mixed
 from ptc.characterize.handheld import Alignment, CorrectedMoments, assess
 from ptc.characterize.memory import check_burst_memory
-from ptc.characterize.series import SeriesParameters, characterize_series
 from ptc.core.buffers import BufferPool
 from ptc.core.errors import InputError
 from ptc.core.frame import FrameInfo
@@ -57,6 +56,10 @@ from ptc.ingest import Frame, Overrides, read_info
 from ptc.ingest.burst import pool_capacity, read_burst
 from ptc.ingest.emva import is_emva_descriptor, read_descriptor
 from ptc.ingest.isolate import read_infos
+
+if TYPE_CHECKING:  # the dark/flat/bias and series analyses are imported where used: a plain burst needs neither
+    from ptc.characterize.calsets import CalibrationSets, CalsetParameters
+    from ptc.characterize.series import SeriesParameters
 
 
 @dataclass(frozen=True)
@@ -97,15 +100,22 @@ class Parameters:
 
 @dataclass(frozen=True)
 class CalibrationInputs:
-    """Dark, flat and bias files given with a burst, and how to analyse them (:mod:`ptc.characterize.calsets`)."""
+    """Dark, flat and bias files given with a burst, and how to analyse them (:mod:`ptc.characterize.calsets`;
+    ``params`` None: its defaults)."""
 
     darks: list[str] = field(default_factory=list)
     flats: list[str] = field(default_factory=list)
     bias: list[str] = field(default_factory=list)
-    params: CalsetParameters = field(default_factory=CalsetParameters)
+    params: CalsetParameters | None = None
 
     def __bool__(self) -> bool:
         return bool(self.darks or self.flats or self.bias)
+
+    def parameters(self) -> CalsetParameters:
+        """``params``, or the defaults."""
+        from ptc.characterize.calsets import CalsetParameters
+
+        return self.params or CalsetParameters()
 
 
 def characterize(paths: list[str], overrides: Overrides = Overrides(), params: Parameters = Parameters(),
@@ -134,8 +144,10 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
     if len(paths) == 1 and is_emva_descriptor(paths[0]):
         if sets:
             raise InputError(paths[0], "an EMVA 1288 descriptor names its own darks: --dark/--flat/--bias do not apply")
-        series = series or SeriesParameters(fit=params.fit)
-        return characterize_series(read_descriptor(paths[0], exposure_unit), series, params.threads), None
+        from ptc.characterize.series import characterize_series
+
+        return characterize_series(read_descriptor(paths[0], exposure_unit), series_parameters(series, params.fit),
+                                   params.threads), None
     typed = sort_by_frame_type(paths) if len(paths) > 1 else None
     if typed is not None:  # a folder of mixed calibration frames: FILES sorted into the burst and the sets
         sets = replace(sets, flats=sets.flats + typed.flats, darks=sets.darks + typed.darks,
@@ -144,13 +156,13 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
                                                   skip_bad, isolate, sets, on_burst, on_reread)
         result.inputs.setdefault("method", {})["frame_types"] = typed.describe()
         return result, analysed
-    series = series or SeriesParameters(fit=params.fit)
     if not paths:
         if len(group_infos([read_info(p, overrides) for p in sets.flats])) > 1:
-            return characterize_file_series(sets.flats, sets.darks, sets.bias, overrides, series, params.threads), None
+            return characterize_file_series(sets.flats, sets.darks, sets.bias, overrides,
+                                            series_parameters(series, params.fit), params.threads), None
         from ptc.characterize.twolevel import characterize_without_burst
 
-        return characterize_without_burst(sets.darks, sets.flats, sets.bias, overrides, sets.params)
+        return characterize_without_burst(sets.darks, sets.flats, sets.bias, overrides, sets.parameters())
     check_burst_memory(paths, overrides, params.threads, params.align_mode != "off", params.max_memory_bytes,
                        isolate, report=on_burst is not None, sets=(sets.darks, sets.flats, sets.bias))
     try:
@@ -162,7 +174,7 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
             raise
         from ptc.characterize.twolevel import characterize_without_burst
 
-        result, analysed = characterize_without_burst(sets.darks, paths, sets.bias, overrides, sets.params)
+        result, analysed = characterize_without_burst(sets.darks, paths, sets.bias, overrides, sets.parameters())
         result.inputs["method"]["burst"] = (f"the files as a burst: {err} — no signal range for a photon-transfer "
                                             f"curve, so they were taken as one flat level against the biases/darks")
         return result, analysed
@@ -170,8 +182,15 @@ def characterize_with_sets(paths: list[str], overrides: Overrides = Overrides(),
         if sets.flats:
             raise InputError(None, "the files form a flat-field series: give the flats either as FILES or with "
                                    "--flat, not both") from None
-        return characterize_file_series([i.path for i in found.infos], sets.darks, sets.bias, overrides, series,
-                                        params.threads, infos=found.infos), None
+        return characterize_file_series([i.path for i in found.infos], sets.darks, sets.bias, overrides,
+                                        series_parameters(series, params.fit), params.threads, infos=found.infos), None
+
+
+def series_parameters(series: SeriesParameters | None, fit: FitParameters) -> SeriesParameters:
+    """``series``, or the series analysis's defaults with the burst's fit thresholds ``fit``."""
+    from ptc.characterize.series import SeriesParameters
+
+    return series or SeriesParameters(fit=fit)
 
 
 def with_sets(result: FitResult, sets: CalibrationInputs, overrides: Overrides = Overrides()
@@ -182,8 +201,10 @@ def with_sets(result: FitResult, sets: CalibrationInputs, overrides: Overrides =
     """
     if not sets:
         return result, None
+    from ptc.characterize.calsets import characterize_sets, merge_into
+
     analysed = characterize_sets(sets.darks, sets.flats, sets.bias, result.summary["gain_e_per_dn"], overrides,
-                                 sets.params, burst=result)
+                                 sets.parameters(), burst=result)
     return merge_into(result, analysed), analysed
 
 

@@ -12,17 +12,20 @@ Groups that differ in anything else are refused with the list of groups (ISO: a 
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ptc.accumulate.group import GROUP_FIELDS, Group, check_distinct_files, group_infos
 from ptc.characterize.assumed import exposure_assumptions
-from ptc.characterize.series import Planes, SeriesParameters, SeriesStep, characterize_steps
 from ptc.core.cfa import mean_channel_black_dn
 from ptc.core.errors import InputError
 from ptc.core.frame import FrameInfo
 from ptc.core.results import FitResult
 from ptc.ingest import Overrides, read_info
+
+if TYPE_CHECKING:  # the series analysis is imported where a series is analysed: a burst's run never needs it
+    from ptc.characterize.series import SeriesParameters, SeriesStep
 
 #: The settings the groups of a series share; only the exposure time may differ.
 SERIES_FIELDS = tuple(f for f in GROUP_FIELDS if f != "exposure_s")
@@ -63,6 +66,7 @@ def series_steps(kind: str, groups: list[Group], overrides: Overrides, threads: 
                  exposure_s: float | None = None) -> list[SeriesStep]:
     """One :class:`SeriesStep` per group (``bright`` for flats, ``dark`` for darks and biases); a bias group
     counts as exposure ``exposure_s`` when given (0: the zero-exposure dark)."""
+    from ptc.characterize.series import SeriesStep
     from ptc.ingest.burst import read_burst
 
     def frames(paths: list[str]) -> Iterable[np.ndarray]:
@@ -96,6 +100,8 @@ def characterize_file_series(flats: list[str], darks: list[str] = (), bias: list
     ``infos`` (the flats' FrameInfos, in order) when already read. Raises InputError for unreadable files,
     mixed settings, a level of one frame, or fewer levels than the fit needs.
     """
+    from ptc.characterize.series import Planes, SeriesParameters, characterize_steps
+
     params = params or SeriesParameters()
     check_distinct_files(list(flats) + list(darks) + list(bias))
     flat_infos = infos or [read_info(p, overrides) for p in flats]

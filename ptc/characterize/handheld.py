@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import special
 
 from ptc.accumulate.burst import BurstStatistics
 from ptc.align.shift import (
@@ -154,6 +153,8 @@ def robust_model(signal: np.ndarray, variance: np.ndarray, drop: np.ndarray, inf
     groups = np.array_split(np.arange(x.size), n_bins)
     centre = np.array([np.median(x[g]) for g in groups if g.size])
     median_var = np.array([np.median(v[g]) for g in groups if g.size])
+    from scipy import special  # imported where used: a static burst's run does not need it here
+
     dof = max(n_frames - 1, 1)
     median_var /= special.chdtri(dof, 0.5) / dof
     clipped = (centre > 0.02 * centre.max()) & (centre < 0.9 * centre.max()) if centre.size else centre > 0

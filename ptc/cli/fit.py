@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from typing import TYPE_CHECKING
 
 import click
 
@@ -24,6 +25,10 @@ from ptc.core.printable import printable
 from ptc.estimate.parameters import BinningParameters, FitParameters
 from ptc.ingest import prefetch
 from ptc.ingest.prefetch import PREFETCH_DTYPE
+
+if TYPE_CHECKING:
+    from ptc.characterize.calsets import CalsetParameters
+    from ptc.characterize.series import SeriesParameters
 
 
 @click.command("fit")
@@ -48,8 +53,8 @@ from ptc.ingest.prefetch import PREFETCH_DTYPE
 @click.option("--defects-csv", type=click.Path(), default=None, help="Write the hot/dead pixel list as CSV.")
 @click.option("--exposure-unit", type=click.Choice(["auto", "ns", "us"]), default="auto", show_default=True,
               help="EMVA 1288 descriptors only: unit of the exposure column (auto decides by plausibility).")
-@click.option("--fit-range", type=(click.FloatRange(0, 100), click.FloatRange(0, 100)), default=(0.0, 70.0),
-              show_default=True, help="EMVA 1288 descriptors only: levels fitted, in % of saturation.")
+@click.option("--fit-range", type=(click.FloatRange(0, 100), click.FloatRange(0, 100)), default=None,
+              help="EMVA 1288 descriptors only: levels fitted, in % of saturation.  [default: 0 70]")
 @click.option("--align", "align_mode", type=click.Choice(["auto", "off"]), default="auto", show_default=True,
               help="auto: measure each frame's shift; a burst that moved is aligned by whole CFA periods "
                    "(read twice) and moving/misaligned pixels are masked. off: assume a tripod burst.")
@@ -100,13 +105,9 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
             click.get_current_context().call_on_close(prefetch.discard)
         if size is not None and (prefetched or size.pixels < COMPILED_MIN_PIXELS):
             start_loading(size.pixels, PREFETCH_DTYPE)  # the kernels load (or, small frames, never) meanwhile too
-    # The pipeline's modules are imported only now, while the prefetch decodes (ptc.ingest.prefetch).
+    # The pipeline's modules are imported only now, while the prefetch decodes (ptc.ingest.prefetch); those of
+    # the dark/flat/bias sets, series, pixel maps, defect list and text report only when they are used.
     from ptc.characterize.burst import CalibrationInputs, Parameters, characterize_with_sets
-    from ptc.characterize.calsets import CalsetParameters
-    from ptc.characterize.series import SeriesParameters
-    from ptc.estimate.defects import defects_text
-    from ptc.estimate.pixel_maps import PixelData, PixelSampler, maps_from_burst
-    from ptc.report.text import full_report
 
     params = Parameters(
         binning=BinningParameters(n_bins=n_bins, min_pixels_per_bin=min_bin_pixels, max_pixels=max_pixels),
@@ -118,21 +119,28 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
         max_memory_bytes=max_memory,
     )
     sets = CalibrationInputs(darks, flats, biases,
-                             CalsetParameters(prnu_highpass_px=prnu_highpass, false_alarm=defect_false_alarm,
-                                              threads=threads))
-    series = SeriesParameters(fit=params.fit, fit_range=(fit_range[0] / 100.0, fit_range[1] / 100.0))
-    sampler, grabbed = PixelSampler(), {}
+                             calset_parameters(prnu_highpass, defect_false_alarm, threads)
+                             if darks or flats or biases else None)
+    series = None if fit_range is None else series_parameters(params.fit, fit_range)
+    sampler, grabbed, on_burst = None, {}, None
+    if report_dir:
+        from ptc.estimate.pixel_maps import PixelSampler, maps_from_burst
+
+        sampler = PixelSampler()
+
+        def on_burst(burst) -> None:
+            grabbed.update(maps=maps_from_burst(burst))
 
     def on_frame(frame) -> None:
         bar.update(1)
-        if report_dir:
+        if sampler is not None:
             sampler.add(frame)
 
     with progress_bar(len(files), "frames", enabled=not (as_json or quiet)) as bar:
         result, analysed = characterize_with_sets(
             list(files), overrides, params, on_frame=on_frame, series=series, exposure_unit=exposure_unit,
             skip_bad=skip_bad, isolate=isolate, sets=sets,
-            on_burst=(lambda burst: grabbed.update(maps=maps_from_burst(burst))) if report_dir else None,
+            on_burst=on_burst,
             on_reread=lambda label, n_frames: next_pass(bar, label, n_frames))
     for skipped in result.inputs.get("skipped", []):
         warn(f"{skipped['file']}: {skipped['reason']} (skipped)")
@@ -145,8 +153,11 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
     if output:
         write_atomically(output, text, force, inputs)
     if defects_csv:
+        from ptc.estimate.defects import defects_text
+
         write_atomically(defects_csv, defects_text(analysed.defects if analysed else [], as_json=False), force, inputs)
     if report_dir:
+        from ptc.estimate.pixel_maps import PixelData
         from ptc.report.html import write_report
         if not (as_json or quiet):
             say(f"writing the report to {printable(report_dir)} …", err=True)
@@ -161,7 +172,24 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
     if as_json:
         sys.stdout.write(text)
     else:
+        from ptc.report.text import full_report
+
         say(full_report(result), nl=False)
+
+
+def calset_parameters(prnu_highpass: int | None, false_alarm: float, threads: int) -> CalsetParameters:
+    """The dark/flat/bias analysis's parameters from the options (importing that analysis: only sets need it)."""
+    from ptc.characterize.calsets import CalsetParameters
+
+    return CalsetParameters(prnu_highpass_px=prnu_highpass, false_alarm=false_alarm, threads=threads)
+
+
+def series_parameters(fit: FitParameters, fit_range: tuple[float, float]) -> SeriesParameters:
+    """The series analysis's parameters for ``--fit-range`` (percent of saturation) and the fit thresholds ``fit``
+    (importing that analysis: only a series needs it)."""
+    from ptc.characterize.series import SeriesParameters
+
+    return SeriesParameters(fit=fit, fit_range=(fit_range[0] / 100.0, fit_range[1] / 100.0))
 
 
 def next_pass(bar, label: str, n_frames: int):
