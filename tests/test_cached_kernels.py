@@ -81,3 +81,26 @@ def test_a_disabled_kernel_is_not_loaded(tmp_path):
     cached_kernel.squares.disable_compile()
     assert not load_cached(cached_kernel.squares, (np.arange(7, dtype=np.uint16), 3))
     assert len(cached_kernel.squares.overloads) == 1
+
+
+#: The loads a large burst's fit begins with (accumulate and estimate), then which of numba's registries are there.
+FIT_LOADS = textwrap.dedent('''
+    import json, sys
+    from ptc.accumulate import kernels
+    from ptc.estimate import compiled
+    kernels._load(("uint16",))
+    compiled._load()
+    print(json.dumps({"per_frame": bool(kernels._ready) and bool(kernels._pair_sums_lines_ready),
+                      "estimate": sorted(compiled._ready), "registries": "numba.np.linalg" in sys.modules}))
+    ''')
+
+
+@pytest.mark.slow
+def test_the_fit_loads_its_kernels_without_the_registries():
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    warm = "from ptc.accumulate import kernels; from ptc.estimate import compiled; " \
+           "kernels.wait_until_loaded(); compiled.wait_until_loaded()"
+    subprocess.run([sys.executable, "-c", warm], env=env, check=True)  # compiles into the cache on a fresh clone
+    done = subprocess.run([sys.executable, "-c", FIT_LOADS], capture_output=True, text=True, env=env, check=True)
+    assert json.loads(done.stdout) == {"per_frame": True, "estimate": ["uint32"], "registries": False}
