@@ -22,7 +22,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import special
 
 from ptc.accumulate.burst import BurstStatistics
 from ptc.accumulate.kernels import compiled_bin_sums
@@ -790,6 +789,8 @@ def outlier_ratios(n_frames: int, tail_probability: float, slope_dn_per_e: float
     var = k4 / n + 2.0 * k2 ** 2 / (n - 1.0)
     third = (k6 / n ** 2 + 12.0 * k4 * k2 / (n * (n - 1.0)) + 4.0 * (n - 2.0) * k3 ** 2 / (n * (n - 1.0) ** 2)
              + 8.0 * k2 ** 3 / (n - 1.0) ** 2)
+    from scipy import special  # ~0.14 s of import: not at start-up (the kernels' loader imports it beside the reading)
+
     shape = 4.0 * var ** 3 / third ** 2  # 4 / skewness²
     scale = np.sqrt(var / shape)
     return (k2 - shape * scale + scale * special.gammainccinv(shape, tail_probability)) / k2

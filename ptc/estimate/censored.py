@@ -12,11 +12,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import special
 
 
 def censored_moments(mu: float, sigma: float, clip_dn: float = 0.0, step_dn: float = 1.0) -> tuple[float, float]:
     """Mean and variance (DN, DN²) of max(step·round(X/step), clip) for X ~ N(μ, σ²)."""
+    from scipy import special  # not at start-up: needed only where black is clipped
+
     sigma = max(sigma, 1e-9)
     top = max(mu + 12.0 * sigma, clip_dn + step_dn)
     codes = clip_dn + step_dn * np.arange(0, int(math.ceil((top - clip_dn) / step_dn)) + 2)
@@ -33,7 +34,7 @@ def latent_normal(mean_dn: float, variance_dn2: float, clip_dn: float = 0.0,
         m, v = censored_moments(theta[0], math.exp(theta[1]), clip_dn, step_dn)
         return [(m - mean_dn) / math.sqrt(variance_dn2), (v - variance_dn2) / variance_dn2]
 
-    from scipy import optimize  # 0.2–0.3 s of start-up, needed only where black is clipped
+    from scipy import optimize, special  # 0.2–0.3 s of start-up, needed only where black is clipped
 
     start = [mean_dn, 0.5 * math.log(max(variance_dn2, 1e-12))]
     solution = optimize.least_squares(residual, start, xtol=1e-12, ftol=1e-12)

@@ -53,7 +53,9 @@ max_width = 0
 
 def _load() -> None:
     """Import numba and load (or compile once) the kernels for :data:`SUM_X_FIRST`, then disable compilation
-    (other types take the numpy path, and another Σx dtype is loaded on demand: :func:`_demand`)."""
+    (other types take the numpy path, and another Σx dtype is loaded on demand: :func:`_demand`); then import
+    scipy.special, which the estimate's outlier cut takes (:func:`ptc.estimate.bins.outlier_ratios`: ~0.14 s of
+    import, here beside the reading rather than on the estimate's threads or at start-up)."""
     global max_width
     try:
         from ptc.estimate import fused
@@ -68,7 +70,7 @@ def _load() -> None:
     except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy path does the work
         _ready.clear()
         _block_variances.clear()
-        return
+    import scipy.special  # noqa: F401
 
 
 def _per_sum_x(fused) -> tuple:

@@ -41,7 +41,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import special
 
 from ptc.core.frame import FrameInfo
 
@@ -122,6 +121,8 @@ class Defects:
 
 def threshold_k(n_pixels: int, false_alarm: float) -> float:
     """The one-sided cut k (in σ) at which ``n_pixels`` Gaussian pixels give ``false_alarm`` hits on average."""
+    from scipy import special  # not at start-up: a plain `ptc fit` finds no defects
+
     return float(-special.ndtri(min(false_alarm / max(n_pixels, 1), 0.5)))  # Φ⁻¹(1 − FA/P)
 
 
@@ -167,6 +168,8 @@ def fit_tail(ordered: np.ndarray, side: int, fit_z: float, trimmed: float = 0.0)
     a bounded one-dimensional search (to within 1e-5, so a Gaussian comes out as g ≈ 0), m and s linear
     for each g. ``trimmed``: the share of the population known to be cut from each end of ``ordered``,
     so their quantile (Φ(z) − trimmed)/(1 − 2·trimmed) is the population's at Φ(z)."""
+    from scipy import special  # not at start-up: a plain `ptc fit` finds no defects
+
     z = np.linspace(0.0, fit_z, TAIL_FIT_POINTS)
     p = (special.ndtr(z) - trimmed) / (1.0 - 2.0 * trimmed)
     q = side * sorted_quantiles(ordered, p if side > 0 else 1.0 - p)
@@ -182,6 +185,8 @@ def cuts(ordered: np.ndarray, k: float, fit_z: float, trimmed: float = 0.0,
     """(hot threshold, dead threshold, hot g, dead g, hot fallback, dead fallback) of ascending values (DN):
     each side's tail model (:func:`fit_tail`) at z = k, or the Gaussian (g = 0) fit of the same quantiles
     when that cut lies beyond ``limits`` (lowest dead, highest hot threshold the data support)."""
+    from scipy import special  # not at start-up: a plain `ptc fit` finds no defects
+
     out = []
     for side, limit in ((1, limits[1]), (-1, -limits[0])):
         model = fit_tail(ordered, side, fit_z, trimmed)
@@ -212,6 +217,8 @@ def channel_levels(name: str, values: np.ndarray, k: float, params: DefectParame
     First pass over [0, ``tail_fit_z``]; when the cut k lies far enough out, a second pass over
     [0, min(``tail_refit_z``, k − 1)] on the values inside the first cuts, whose quantiles are corrected
     for the Φ(−k) share of normal pixels the cuts removed on each end."""
+    from scipy import special  # not at start-up: a plain `ptc fit` finds no defects
+
     ordered = values[np.isfinite(values)]  # a copy: sorted in place
     ordered.sort()
     if not ordered.size:

@@ -16,7 +16,6 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-from scipy.special import chdtrc, ndtr
 
 from ptc.core.errors import PtcError
 from ptc.core.printable import whole
@@ -179,6 +178,8 @@ def misfit_scale(chi2: float, dof: int, misfit_sigma: float) -> float:
     approximation is a 0.8 % tail, and four channels' fits flagged 5 % of ideal simulated bursts."""
     if dof <= 0:
         return 1.0
+    from scipy.special import chdtrc, ndtr  # not at start-up (:func:`ptc.estimate.bins.outlier_ratios`)
+
     return chi2 / dof if float(chdtrc(dof, chi2)) < float(ndtr(-misfit_sigma)) else 1.0
 
 
