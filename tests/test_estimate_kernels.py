@@ -185,7 +185,7 @@ def test_compiled_block_variances_equal_numpy_bit_for_bit(monkeypatch, n, profil
 
 @pytest.mark.parametrize("low, high, n_bins", [(-3.0, 10000.0, 64), (0.0, 1.0, 8), (-1e6, 1e-3, 200), (5.0, 5.0, 16),
                                                (2.5, 4000.0, 300)])
-def test_row_bins_equal_bin_index(low, high, n_bins):
+def test_row_and_sample_bins_equal_bin_index(low, high, n_bins):
     root_step = np.sqrt(max(high - low, 1e-12)) / n_bins
     edges = low + (np.arange(n_bins + 1) * root_step) ** 2  # where the bins change, and the floats beside them
     rng = np.random.default_rng(20)
@@ -193,7 +193,13 @@ def test_row_bins_equal_bin_index(low, high, n_bins):
                           np.nextafter(edges, np.inf), [low, high, np.nextafter(low, -np.inf), np.nextafter(high, np.inf)]])
     out = np.empty(key.size, dtype=np.int64)
     fused.row_bins(key, low, high, root_step, n_bins, out)
-    np.testing.assert_array_equal(out, bins.bin_index(key, low, high, root_step, n_bins))
+    expected = bins.bin_index(key, low, high, root_step, n_bins)
+    np.testing.assert_array_equal(out, expected)
+    edge = rng.random(key.size) < 0.1  # the sample's one-sided keys: the trash bin in the pattern's bins
+    sampled, pattern = np.empty(key.size, dtype=np.int64), np.empty(key.size, dtype=np.int64)
+    fused.sample_bins(key, low, high, root_step, n_bins, edge, sampled, pattern)
+    np.testing.assert_array_equal(sampled, expected)
+    np.testing.assert_array_equal(pattern, np.where(edge, n_bins, expected))
 
 
 def test_pixels_marked_kept_skip_the_outlier_pass_and_give_the_same_points(monkeypatch):

@@ -357,6 +357,7 @@ class SumsChannel:
         self.sums = (*sums, self.planes, rows, cols, self.blacks, drift, in_float(moments))
         self.grid = (0.0, 0.0, 1.0)
         self.index = np.zeros(0, dtype=INDEX_DTYPE)
+        self.rows = (np.zeros(0, dtype=np.bool_), np.zeros((0, 2), dtype=np.int64))  # per row: unmarked; marked bins
         self.sampled = (np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.bool_))  # key, mean, var, edge
         self.sample = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
         self.sure = np.zeros((6, 0))
@@ -403,18 +404,21 @@ class SumsChannel:
         assert subsampled is None
         self.grid = tuple(float(g) for g in grid)  # the kernels' argument types
         key, signal, var, edge = self.sampled
-        which = bin_index(key, *self.grid, n_bins).astype(np.int64)
-        self.sample = (np.where(edge, n_bins, which), key, signal)  # the one-sided keys left out of the pattern
+        which, pattern_bins = np.empty(key.size, dtype=np.int64), np.empty(key.size, dtype=np.int64)
+        self.kernels.sample_bins(key, *self.grid, n_bins, edge, which, pattern_bins)
+        self.sample = (pattern_bins, key, signal)  # the one-sided keys left out of the pattern
         self.found_pattern = self.grouped_pattern(n_bins, self.params.texture_min_sample)
         self.sure = sure_bounds(which, signal, var, self.grid, n_bins, self.moments.n_frames, self.params,
                                 self.quantization_dn2, self.found_pattern)
         self.index = np.empty(self.size, dtype=INDEX_DTYPE)
+        n_rows = int(self.planes[:, 2].sum())
+        self.rows = (np.empty(n_rows, dtype=np.bool_), np.empty((n_rows, 2), dtype=np.int64))
         room = self.CONSTANT_ROOM
         while True:
             totals = (np.zeros(n_bins + 1, dtype=np.int64), np.zeros(n_bins + 1), np.zeros(n_bins + 1))
             constant = (np.empty(room, dtype=np.int64), np.empty(room))
             constants = self.kernels.bins(*self.sums, *self.grid, n_bins, CHUNK_PIXELS, self.index, *totals, self.sure,
-                                          *constant)
+                                          *constant, *self.rows)
             if constants <= room:
                 break
             room = constants
@@ -455,7 +459,7 @@ class SumsChannel:
         edges = low + (np.arange(n_bins + 1) * root_step) ** 2
         bounds = outlier_bounds(edges, ratios[:n_bins], tables, *cuts)
         self.kernels.rejects(*self.sums, self.index, n_bins, ratios, *tables, stuck, *cuts, bounds,
-                             trusted_marks(self.sure, bounds, n_bins), CHUNK_PIXELS, *rejected)
+                             trusted_marks(self.sure, bounds, n_bins), *self.rows, CHUNK_PIXELS, *rejected)
         return rejected
 
     def arrays(self, n_bins: int) -> ArrayChannel:

@@ -40,6 +40,7 @@ class ChannelKernels(NamedTuple):
     group: object
     rejects: object
     spread: object
+    sample_bins: object
 
 
 _lock = threading.Lock()
@@ -64,7 +65,8 @@ def _load() -> None:
         one, which, counts = np.zeros(1), np.zeros(1, dtype=np.int64), np.zeros(2, dtype=np.int64)
         call_cached(fused.group_by_bin, which, one, one, 1, counts, one.copy(), one.copy())
         call_cached(fused.spread_of, np.array([0, 1, 1]), one, one, 1, 1.0, one.copy(), one.copy(), one.copy())
-        for kernel in (*_per_sum_x(fused), fused.group_by_bin, fused.spread_of):
+        call_cached(fused.sample_bins, one, 0.0, 1.0, 1.0, 1, np.zeros(1, np.bool_), which, which.copy())
+        for kernel in (*_per_sum_x(fused), fused.group_by_bin, fused.spread_of, fused.sample_bins):
             kernel.disable_compile()
         max_width = fused.MAX_WIDTH
     except Exception:  # noqa: BLE001 — no numba (or a broken one): the numpy path does the work
@@ -84,15 +86,17 @@ def _load_sum_x(fused, sx: str) -> None:
     one, counts = np.zeros(1), np.zeros(2, dtype=np.int64)
     index, at, none = np.zeros(3, INDEX_DTYPE), np.arange(2.0), np.zeros(0, np.int64)
     sums = (np.zeros((1, 3), sx), np.zeros((1, 3), np.uint32), NO_TOTAL, 2, planes, 1, 1, blacks, 0.0, True)
+    rows = (np.zeros(1, np.bool_), np.zeros((1, 2), np.int64))  # per row: a pixel not marked; the marked bins
     call_cached(fused.bins_of, *sums, 0.0, 1.0, 1.0, 1, 1, index, counts, np.zeros(2), np.zeros(2),
-                np.zeros((6, 0)), np.zeros(3, np.int64), np.zeros(3))
+                np.zeros((6, 0)), np.zeros(3, np.int64), np.zeros(3), *rows)
     call_cached(fused.rejects_of, *sums, index, 1, np.ones(2), at, at, one, at, at, one, at, one, none, 0.0, 1.0,
-                1.0, np.zeros((8, 0)), np.zeros(2, np.bool_), 1, counts, np.zeros(2), np.zeros(2))
+                1.0, np.zeros((8, 0)), np.zeros(2, np.bool_), *rows, 1, counts, np.zeros(2), np.zeros(2))
     call_cached(fused.screen_of, *sums[:5], 1, 1, blacks, 0.0, 1, np.zeros(3), np.zeros(3), np.zeros(3),
                 np.zeros(3, np.bool_))
     call_cached(fused.block_variances_of, *sums[:3], 2, 0, 0, 1, 1, 1, 3, np.zeros((1, 1)))
     _block_variances[sx] = fused.block_variances_of
-    _ready[sx] = ChannelKernels(fused.screen_of, fused.bins_of, fused.group_by_bin, fused.rejects_of, fused.spread_of)
+    _ready[sx] = ChannelKernels(fused.screen_of, fused.bins_of, fused.group_by_bin, fused.rejects_of, fused.spread_of,
+                                fused.sample_bins)
 
 
 def _load_sum_x_now(sx: str) -> None:

@@ -92,6 +92,16 @@ def row_bins(key, low, high, root_step, n_bins, index):  # pragma: no cover — 
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def sample_bins(key, low, high, root_step, n_bins, edge, index, pattern_index
+                ):  # pragma: no cover — compiled; tested against numpy
+    """:func:`row_bins` of the sampled keys into ``index``, and into ``pattern_index`` the same with ``n_bins`` where
+    ``edge`` (a one-sided key: left out of the departure pattern, :meth:`ptc.estimate.bins.SumsChannel.bin`)."""
+    row_bins(key, low, high, root_step, n_bins, index)
+    for j in range(key.size):
+        pattern_index[j] = n_bins if edge[j] else index[j]
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def screen_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, step, sample, sample_signal,
               sample_var, sample_edge):  # pragma: no cover — compiled; tested against numpy
     """For a channel of exact sums (every pixel finite, :meth:`ptc.estimate.bins.SumsChannel.of`): its largest mean
@@ -166,8 +176,8 @@ def flush_partials(counts, sum_signal, sum_var, partial_counts, partial_signal, 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, in_float, low, high,
-            root_step, n_bins, chunk, index, counts, sum_signal, sum_var, sure, constant_at, constant_signal
-            ):  # pragma: no cover — compiled; tested against numpy
+            root_step, n_bins, chunk, index, counts, sum_signal, sum_var, sure, constant_at, constant_signal,
+            row_unmarked, row_marked):  # pragma: no cover — compiled; tested against numpy
     """Bin a channel's pixels (:func:`row_bins`) into ``index`` (flat, the planes' concatenation) and add, per bin
     (``n_bins`` + 1 with the trash bin), the count, Σmean and Σvariance to ``counts``, ``sum_signal``, ``sum_var``
     as :func:`ptc.estimate.bins.bin_sums` adds them (per ``chunk`` of pixels a fresh partial sum in pixel order,
@@ -180,7 +190,9 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
     key lie in its bin's interval, whose variance is at most the bin's and (unless one-sided) whose departure
     from its key, less any offset in the range, is within the texture threshold: :func:`rejects_of` keeps such a
     pixel without looking at it again where its bin's final bounds hold these (:meth:`ptc.estimate.bins.
-    SumsChannel.rejected`)."""
+    SumsChannel.rejected`). Per row (of the planes' concatenation) ``row_unmarked`` is set when a pixel in a bin is
+    not marked, and ``row_marked`` the lowest and highest bin of its pixels in bins (``n_bins``, −1: none; the marked
+    pixels' bins lie between), so that the outlier pass knows the rows it must read without reading the index."""
     signal = np.empty(MAX_WIDTH)
     var = np.empty(MAX_WIDTH)
     key = np.empty(MAX_WIDTH)
@@ -199,6 +211,7 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
     held_signal = 0.0
     held_var = 0.0
     lowest, highest, variance, texture, least, most = np.inf, -np.inf, -np.inf, -np.inf, 0.0, 0.0  # held bin's marks
+    row = 0
     for q in range(planes.shape[0]):
         r, c, height, width = planes[q, 0], planes[q, 1], planes[q, 2], planes[q, 3]
         for i in range(height):
@@ -206,6 +219,8 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
                       in_float, signal[:width], var[:width], constant[:width])
             row_keys(signal[:width], key[:width])
             row_bins(key[:width], low, high, root_step, n_bins, row_index[:width])
+            unmarked = False
+            first_bin = last_bin = held  # the row's bins lie within: its first pixel's is the held one or a new one
             for j in range(width):
                 k = row_index[j]
                 if p == flush or k != held:
@@ -216,6 +231,7 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
                         flush_partials(counts, sum_signal, sum_var, partial_counts, partial_signal, partial_var)
                         flush += chunk
                     held = k
+                    first_bin, last_bin = min(first_bin, k), max(last_bin, k)
                     held_count = partial_counts[k]
                     held_signal = partial_signal[k]
                     held_var = partial_var[k]
@@ -233,6 +249,8 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
                     if (lowest <= s) & (s <= highest) & (lowest <= x) & (x <= highest) & (v <= variance) \
                             & ((not 0 < j < width - 1) | (max(abs(departure - most), abs(departure - least)) <= texture)):
                         mark = SURE
+                if mark == 0 and k < n_bins:
+                    unmarked = True
                 index[p] = k | mark
                 if constant[j] and k < n_bins:
                     if constants < constant_at.size:
@@ -240,6 +258,10 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
                         constant_signal[constants] = s
                     constants += 1
                 p += 1
+            row_unmarked[row] = unmarked
+            row_marked[row, 0] = first_bin if first_bin < n_bins else n_bins
+            row_marked[row, 1] = min(last_bin, n_bins - 1) if first_bin < n_bins else -1
+            row += 1
     partial_counts[held] = held_count
     partial_signal[held] = held_signal
     partial_var[held] = held_var
@@ -328,7 +350,7 @@ def nan_maximum(a, b):  # pragma: no cover — compiled; tested against numpy
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, in_float, index, n_bins,
                ratio, level, rise, rise_slopes, at, spread, spread_slopes, offset, offset_slopes, stuck, floor, temporal,
-               texture_sigma, bounds, trusted, chunk, counts, sum_signal, sum_var
+               texture_sigma, bounds, trusted, row_unmarked, row_marked, chunk, counts, sum_signal, sum_var
                ):  # pragma: no cover — compiled; tested
     """:func:`ptc.estimate.bins.outliers` of every pixel of a channel in a bin (``index``: :func:`bins_of`), and the
     bin sums of the rejected ones (count, mean, variance; per ``chunk`` a fresh partial sum in pixel order, then
@@ -347,7 +369,8 @@ def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blac
     variance at or below the lower bound and a departure within the lower texture threshold is kept at once (the
     same decision, tested without a branch per bound). A pixel :func:`bins_of` marked (:data:`SURE`) in a bin whose
     ``trusted`` is set (its final bounds hold the marking's) is kept without being looked at again, and a row of such
-    pixels (and the trash bin's) without being read (its partial sums flushed as they would have been)."""
+    pixels (and the trash bin's) without being read (its partial sums flushed as they would have been): a row
+    without ``row_unmarked`` whose bins (``row_marked``: lowest, highest) are all trusted."""
     signal = np.empty(MAX_WIDTH)
     var = np.empty(MAX_WIDTH)
     key = np.empty(MAX_WIDTH)
@@ -362,14 +385,17 @@ def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blac
     next_stuck = 0
     p = 0
     flush = chunk
+    untrusted_below = np.zeros(n_bins + 1, dtype=np.int64)  # how many of the bins below b are not trusted
+    for b in range(n_bins):
+        untrusted_below[b + 1] = untrusted_below[b] + (0 if trusted[b] else 1)
+    row = -1
     for q in range(planes.shape[0]):
         r, c, height, width = planes[q, 0], planes[q, 1], planes[q, 2], planes[q, 3]
         for i in range(height):
-            looked = False  # whether a pixel of the row needs its statistics
-            for j in range(width):
-                k = np.int64(index[p + j])
-                if (k & SURE) == 0 or not trusted[k & (SURE - 1)]:
-                    looked = looked or (k & (SURE - 1)) < n_bins
+            row += 1
+            first_marked, last_marked = row_marked[row, 0], row_marked[row, 1]
+            looked = row_unmarked[row] or (first_marked <= last_marked
+                                           and untrusted_below[last_marked + 1] > untrusted_below[first_marked])
             if not looked:
                 while flush < p + width:
                     flush_partials(counts, sum_signal, sum_var, partial_counts, partial_signal, partial_var)
