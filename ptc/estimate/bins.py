@@ -117,13 +117,14 @@ def channel_points(burst: BurstStatistics, params: BinningParameters, correct_dr
     drift = drift_variance(illumination_factors(burst.frame_signal_dn)) if correct_drift \
         else np.zeros(len(info.channel_names))
     workspace = workspace or BufferPool(capacity=3 * threads)
+    scratch = BufferPool(capacity=SumsChannel.BUFFERS * threads)  # a channel's arrays, taken again by the next
 
     def one_channel(channel: int) -> ChannelPoints:
         positions = channel_positions(info)[channel]
         common = (params, burst.n_frames, mean_channel_black_dn(info, channel), info.white_level_dn,
                   burst.quantization_variance_dn2)
         sums = SumsChannel.of(burst.moments, positions, info, float(drift[channel]), params,
-                              burst.quantization_variance_dn2) \
+                              burst.quantization_variance_dn2, scratch) \
             if drop is None and params.max_pixels is None else None
         if sums is not None:
             return _bin_channel(info.channel_names[channel], sums, *common)
@@ -344,13 +345,19 @@ class SumsChannel:
 
     #: Room for the constant pixels' positions at first (a pass again with room for all when more are found).
     CONSTANT_ROOM = 4096
+    #: The channel's large arrays (the sample's 4, its 2 bin indices, the grouped departures and keys, the pixels'
+    #: bin index), taken from its scratch pool: a fresh 8 MB array is pages the kernel faults in and zeroes (measured:
+    #: 9 of the 24 ms of a 6 MP channel's screen), a pooled one another channel has let go of is not.
+    BUFFERS = 9
 
     def __init__(self, moments: ExactMoments, sums: tuple, positions: list[tuple[int, int]], info, drift: float,
-                 kernels: ChannelKernels, params: BinningParameters, quantization_dn2: float):
+                 kernels: ChannelKernels, params: BinningParameters, quantization_dn2: float,
+                 scratch: BufferPool | None = None):
         rows, cols = info.period
         shapes = [moments.subset(np.s_[r::rows, c::cols]).shape for r, c in positions]
         self.moments, self.positions, self.info, self.drift, self.kernels = moments, positions, info, drift, kernels
         self.params, self.quantization_dn2 = params, quantization_dn2
+        self.scratch = scratch or BufferPool(capacity=self.BUFFERS)
         self.planes = np.array([[r, c, h, w] for (r, c), (h, w) in zip(positions, shapes)], dtype=np.int64)
         self.blacks = np.array([float(info.black_level_dn[r][c]) for r, c in positions])
         self.size = sum(h * w for h, w in shapes)
@@ -366,7 +373,7 @@ class SumsChannel:
 
     @classmethod
     def of(cls, moments, positions: list[tuple[int, int]], info, drift: float, params: BinningParameters,
-           quantization_dn2: float) -> SumsChannel | None:
+           quantization_dn2: float, scratch: BufferPool | None = None) -> SumsChannel | None:
         """The channel, when ``moments`` are exact integer sums the kernels take (:func:`~ptc.estimate.compiled.
         exact_sums`), signal²·``drift`` is finite (so is then every pixel's mean, key and variance), the bins fit
         the kernels' index (and :data:`~ptc.estimate.fused.SURE` above it) and the kernels are loaded for the sums
@@ -380,14 +387,14 @@ class SumsChannel:
         rows, cols = info.period
         kernels = channel_kernels(sums, {moments.subset(np.s_[r::rows, c::cols]).shape[1] for r, c in positions})
         return None if kernels is None else cls(moments, sums, positions, info, drift, kernels, params,
-                                                quantization_dn2)
+                                                quantization_dn2, scratch)
 
     def screen(self, quantile: float) -> tuple[int, float, float]:
         """As :meth:`ArrayChannel.screen`; keeps the sampled pixels (key, mean, variance, one-sided) for
         :meth:`bin`."""
         step = max(1, self.size // MAX_SAMPLE)
         size = -(-self.size // step)
-        sample = (np.empty(size), np.empty(size), np.empty(size), np.empty(size, dtype=np.bool_))
+        sample = (*(self.scratch.take((size,), np.float64) for _ in range(3)), self.scratch.take((size,), np.bool_))
         sum_x, block_x2, total_x2, n = self.sums[:4]
         peak, sampled = self.kernels.screen(sum_x, block_x2, total_x2, n, self.planes, *self.info.period, self.blacks,
                                             self.drift, step, *sample)
@@ -404,13 +411,13 @@ class SumsChannel:
         assert subsampled is None
         self.grid = tuple(float(g) for g in grid)  # the kernels' argument types
         key, signal, var, edge = self.sampled
-        which, pattern_bins = np.empty(key.size, dtype=np.int64), np.empty(key.size, dtype=np.int64)
+        which, pattern_bins = (self.scratch.take((key.size,), np.int64) for _ in range(2))
         self.kernels.sample_bins(key, *self.grid, n_bins, edge, which, pattern_bins)
         self.sample = (pattern_bins, key, signal)  # the one-sided keys left out of the pattern
         self.found_pattern = self.grouped_pattern(n_bins, self.params.texture_min_sample)
         self.sure = sure_bounds(which, signal, var, self.grid, n_bins, self.moments.n_frames, self.params,
                                 self.quantization_dn2, self.found_pattern)
-        self.index = np.empty(self.size, dtype=INDEX_DTYPE)
+        self.index = self.scratch.take((self.size,), INDEX_DTYPE)
         n_rows = int(self.planes[:, 2].sum())
         self.rows = (np.empty(n_rows, dtype=np.bool_), np.empty((n_rows, 2), dtype=np.int64))
         room = self.CONSTANT_ROOM
@@ -428,7 +435,7 @@ class SumsChannel:
     def grouped_pattern(self, n_bins: int, min_sample: int) -> Pattern:
         """:func:`departure_spread` of the sample (compiled)."""
         bounds = np.zeros(n_bins + 1, dtype=np.int64)
-        departure, grouped_key = np.empty(self.sample[0].size), np.empty(self.sample[0].size)
+        departure, grouped_key = (self.scratch.take((self.sample[0].size,), np.float64) for _ in range(2))
         self.kernels.group(*self.sample, n_bins, bounds, departure, grouped_key)
         at, offset, spread = (np.empty(n_bins) for _ in range(3))
         found = self.kernels.spread(bounds, departure, grouped_key, int(min_sample), MAD_TO_SIGMA, at, offset, spread)
