@@ -178,6 +178,7 @@ def test_compiled_block_variances_equal_numpy_bit_for_bit(monkeypatch, n, profil
 
     moments = burst_of(n=n, profile=profile, seed=9, width=width, height=140).moments
     assert compiled.block_variance_kernel(compiled.exact_sums(moments)) is not None
+    assert compiled.in_float(moments) == (n == 3)  # the numerator in float64, and in int64 (Σx² block + total)
     ours = block_variances(moments, (2, 2), blocks)
     monkeypatch.setattr(compiled, "_block_variances", {})
     np.testing.assert_array_equal(ours, block_variances(moments, (2, 2), blocks))

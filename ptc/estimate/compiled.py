@@ -93,7 +93,7 @@ def _load_sum_x(fused, sx: str) -> None:
                 1.0, np.zeros((8, 0)), np.zeros(2, np.bool_), *rows, 1, counts, np.zeros(2), np.zeros(2))
     call_cached(fused.screen_of, *sums[:5], 1, 1, blacks, 0.0, 1, np.zeros(3), np.zeros(3), np.zeros(3),
                 np.zeros(3, np.bool_))
-    call_cached(fused.block_variances_of, *sums[:3], 2, 0, 0, 1, 1, 1, 3, np.zeros((1, 1)))
+    call_cached(fused.block_variances_of, *sums[:3], 2, True, 0, 0, 1, 1, 1, 3, np.zeros((1, 1)))
     _block_variances[sx] = fused.block_variances_of
     _ready[sx] = ChannelKernels(fused.screen_of, fused.bins_of, fused.group_by_bin, fused.rejects_of, fused.spread_of,
                                 fused.sample_bins)

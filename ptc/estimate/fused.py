@@ -560,13 +560,14 @@ def spread_of(bounds, departure, grouped_key, min_sample, scale, at, offset, spr
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
-def block_variances_of(sum_x, block_x2, total_x2, n, row, column, row_step, column_step, height, width, out
+def block_variances_of(sum_x, block_x2, total_x2, n, in_float, row, column, row_step, column_step, height, width, out
                        ):  # pragma: no cover — compiled; tested against numpy
-    """Σ of the temporal variances (as :func:`plane_row` forms them, before any drift correction) in each
-    ``height`` × ``width`` block of the plane ``[row::row_step, column::column_step]`` into ``out`` (blocks down,
-    blocks across), as :func:`ptc.estimate.rowcol.block_means` sums them: per block, each of its rows' segment
-    by numpy's pairwise summation (two blocks' segments side by side), added row by row to 0.0."""
+    """Σ of the temporal variances (as :func:`plane_row` forms them, before any drift correction; with ``in_float``
+    its numerator in float64) in each ``height`` × ``width`` block of the plane ``[row::row_step, column::column_step]``
+    into ``out`` (blocks down, blocks across), as :func:`ptc.estimate.rowcol.block_means` sums them: per block, each
+    of its rows' segment by numpy's pairwise summation (two blocks' segments side by side), added row by row to 0.0."""
     has_total = total_x2.shape[0] > 0
+    frames = np.float64(n)
     denominator = np.float64(n * (n - 1))
     segments = np.empty((2, width))
     nodes = np.zeros((64, 3), dtype=np.int64)
@@ -579,6 +580,13 @@ def block_variances_of(sum_x, block_x2, total_x2, n, row, column, row_step, colu
             for first in range(0, across_blocks, 2):
                 pair = min(2, across_blocks - first)
                 for side in range(pair):
+                    if in_float and not has_total:  # exact as in plane_row, and this loop vectorizes
+                        sums, squares = sum_x[y], block_x2[y]
+                        for j in range(width):
+                            x = column + ((first + side) * width + j) * column_step
+                            s = np.float64(sums[x])
+                            segments[side, j] = (np.float64(squares[x]) * frames - s * s) / denominator
+                        continue
                     for j in range(width):
                         x = column + ((first + side) * width + j) * column_step
                         s1 = np.int64(sum_x[y, x])

@@ -28,7 +28,7 @@ import numpy as np
 from ptc.accumulate.moments import ExactMoments
 from ptc.accumulate.probe import ProbeRecord
 from ptc.core.findings import Finding
-from ptc.estimate.compiled import block_variance_kernel, exact_sums
+from ptc.estimate.compiled import block_variance_kernel, exact_sums, in_float
 
 #: No pixel's variance is taken below rounding's (a constant patch of the scene), DN².
 QUANTIZATION_FLOOR_DN2 = 1.0 / 12.0
@@ -144,7 +144,7 @@ def position_block_variances(moments, position: tuple[int, int], period: tuple[i
     kernel = None if sums is None else block_variance_kernel(sums)
     if kernel is not None:
         out = np.empty((blocks, blocks))
-        kernel(*sums, r, c, rows, cols, h, w, out)
+        kernel(*sums, in_float(moments), r, c, rows, cols, h, w, out)
         return out / (h * w)
     variance = plane.variance()
     cells = variance[:h * blocks, :w * blocks].reshape(blocks, h, blocks, w)
