@@ -239,3 +239,26 @@ def test_the_kernels_of_another_sum_dtype_load_on_first_use():
             "print(start, asked == (None, None), None not in later)")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert run.stdout.strip() == "['uint32'] True True"
+
+
+@pytest.mark.parametrize("n, profile, blocks, layout", [(3, "phone-base", 4, "bayer"), (6, "phone-base", 7, "rgb"),
+                                                        (40, "fullframe-base", 5, "bayer")])
+def test_the_binning_pass_measures_the_line_blocks_as_block_variances(n, profile, blocks, layout):
+    from ptc.estimate.rowcol import block_variances
+
+    burst = burst_of(n=n, profile=profile, seed=12, width=166, height=138, drift=0.01)  # blocks leave rows, columns out
+    if layout == "rgb":  # G from two positions: its planes binned in one pass
+        burst = dataclasses.replace(burst, info=dataclasses.replace(burst.info, channel_names=("R", "G", "B"),
+                                                                    cfa_channels=((0, 1), (1, 2))))
+    points, measured = bins.points_and_line_blocks(burst, DEFAULT, blocks=blocks)
+    assert measured is not None
+    np.testing.assert_array_equal(measured, block_variances(burst.moments, burst.info.period, blocks))
+    points_equal(points, bins.channel_points(burst, DEFAULT))
+
+
+def test_line_blocks_are_left_to_block_variances_where_the_binning_does_not_measure_them(monkeypatch):
+    burst = burst_of(n=4, seed=13)
+    assert bins.points_and_line_blocks(burst, DEFAULT, blocks=200)[1] is None  # blocks narrower than a pixel
+    assert bins.points_and_line_blocks(burst, DEFAULT)[1] is None  # none asked for
+    monkeypatch.setattr(compiled, "_ready", {})  # the numpy path
+    assert bins.points_and_line_blocks(burst, DEFAULT, blocks=4)[1] is None

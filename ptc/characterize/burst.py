@@ -35,8 +35,16 @@ from ptc.core.errors import InputError
 from ptc.core.frame import FrameInfo
 from ptc.core.results import Estimate, FitResult
 from ptc.core.version import __version__
-from ptc.estimate.bins import BinningParameters, channel_points, drift_variance, illumination_factors
-from ptc.estimate.camera import CameraAnalysis, CameraParameters, adjust_points, analyse_camera, line_figures
+from ptc.estimate.bins import BinningParameters, drift_variance, illumination_factors, points_and_line_blocks
+from ptc.estimate.camera import (
+    CameraAnalysis,
+    CameraParameters,
+    adjust_points,
+    analyse_camera,
+    line_block_count,
+    line_blocks,
+    line_figures,
+)
 from ptc.estimate.compiled import start_loading as start_binning_kernels
 from ptc.estimate.fit import (
     FitError,
@@ -463,7 +471,8 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
     moved = alignment is not None and not alignment.static
     fit_params = replace(params.fit, fixed_pattern_term=True) if moved else params.fit
     with ThreadPoolExecutor(max_workers=1) as beside:  # the camera findings beside the binning (both release the GIL)
-        analysed = beside.submit(analyse_camera, burst, params.camera)
+        # the line noise's block variances are measured by the binning pass over the sums, unless it bins aligned sums
+        analysed = beside.submit(analyse_camera, burst, params.camera, measure_blocks=moved)
         corrected = replace(burst, moments=CorrectedMoments(burst.moments, alignment.extra_variance_dn2)) if moved \
             else burst
         removed = bands is not None
@@ -471,9 +480,12 @@ def characterize_burst(burst: BurstStatistics, params: Parameters = Parameters()
             bands = burst_row_bands(burst, params.row_flicker)
             if bands is not None and bands.detected and params.row_flicker.correct and not analysed.result().bands:
                 raise RowBandsFound(bands)
-        binned = channel_points(corrected, params.binning, params.correct_drift and not removed, params.threads,
-                                drop=alignment.drop if moved else None, workspace=workspace)
+        binned, blocks = points_and_line_blocks(corrected, params.binning, params.correct_drift and not removed,
+                                                params.threads, drop=alignment.drop if moved else None,
+                                                workspace=workspace, blocks=0 if moved else line_block_count(burst))
         camera = analysed.result()
+        if not moved:  # the binning's blocks, else (the numpy path) measured now
+            camera = replace(camera, line_blocks=blocks if blocks is not None else line_blocks(burst))
     points = adjust_points(binned, camera, burst.info)
     try:
         channels, unfit = fit_channels(points, fit_params)

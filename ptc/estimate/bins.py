@@ -102,7 +102,17 @@ CHUNK_PIXELS = 1 << 20
 def channel_points(burst: BurstStatistics, params: BinningParameters, correct_drift: bool = True,
                    threads: int = 2, drop: np.ndarray | None = None,
                    workspace: BufferPool | None = None) -> list[ChannelPoints]:
-    """Photon-transfer points for every channel of a burst.
+    """Photon-transfer points for every channel of a burst (:func:`points_and_line_blocks` without the blocks)."""
+    return points_and_line_blocks(burst, params, correct_drift, threads, drop, workspace)[0]
+
+
+def points_and_line_blocks(burst: BurstStatistics, params: BinningParameters, correct_drift: bool = True,
+                           threads: int = 2, drop: np.ndarray | None = None, workspace: BufferPool | None = None,
+                           blocks: int = 0) -> tuple[list[ChannelPoints], np.ndarray | None]:
+    """Photon-transfer points for every channel of a burst, and with ``blocks`` each CFA position's mean temporal
+    variance (DN², before any drift correction) in ``blocks`` × ``blocks`` blocks of its plane, as
+    :func:`ptc.estimate.rowcol.block_variances` gives them, where the binning pass measured them for every position
+    (positions in probe order, r·columns + c); else None.
 
     Exact integer sums without ``drop`` are binned straight from the sums where the compiled passes are
     loaded (:class:`SumsChannel`); otherwise each channel's black-subtracted mean, binning key and variance
@@ -119,24 +129,28 @@ def channel_points(burst: BurstStatistics, params: BinningParameters, correct_dr
     workspace = workspace or BufferPool(capacity=3 * threads)
     scratch = BufferPool(capacity=SumsChannel.BUFFERS * threads)  # a channel's arrays, taken again by the next
 
-    def one_channel(channel: int) -> ChannelPoints:
+    def one_channel(channel: int) -> tuple[ChannelPoints, dict]:
         positions = channel_positions(info)[channel]
         common = (params, burst.n_frames, mean_channel_black_dn(info, channel), info.white_level_dn,
                   burst.quantization_variance_dn2)
         sums = SumsChannel.of(burst.moments, positions, info, float(drift[channel]), params,
-                              burst.quantization_variance_dn2, scratch) \
+                              burst.quantization_variance_dn2, scratch, blocks) \
             if drop is None and params.max_pixels is None else None
         if sums is not None:
-            return _bin_channel(info.channel_names[channel], sums, *common)
+            return _bin_channel(info.channel_names[channel], sums, *common), sums.line_blocks()
         planes = [burst.moments.subset(np.s_[r::rows, c::cols]) for r, c in positions]
         signal, key, var, constant = plane_arrays(planes, positions, info, drop, float(drift[channel]), workspace)
         return _bin_channel(info.channel_names[channel],
                             ArrayChannel(key, signal, var, constant, one_sided_positions([p.shape for p in planes])),
-                            *common)
+                            *common), {}
 
     # numpy and the compiled passes release the GIL: two channels at a time use both cores
     with ThreadPoolExecutor(max_workers=threads) as pool:
-        return list(pool.map(one_channel, range(len(info.channel_names))))
+        found = list(pool.map(one_channel, range(len(info.channel_names))))
+    measured = {position: block for _, of_channel in found for position, block in of_channel.items()}
+    order = [(r, c) for r in range(rows) for c in range(cols)]
+    line_blocks = np.array([measured[p] for p in order]) if blocks and all(p in measured for p in order) else None
+    return [points for points, _ in found], line_blocks
 
 
 def plane_arrays(planes: list, positions: list[tuple[int, int]], info, drop: np.ndarray | None, drift: float,
@@ -352,7 +366,7 @@ class SumsChannel:
 
     def __init__(self, moments: ExactMoments, sums: tuple, positions: list[tuple[int, int]], info, drift: float,
                  kernels: ChannelKernels, params: BinningParameters, quantization_dn2: float,
-                 scratch: BufferPool | None = None):
+                 scratch: BufferPool | None = None, blocks: int = 0):
         rows, cols = info.period
         shapes = [moments.subset(np.s_[r::rows, c::cols]).shape for r, c in positions]
         self.moments, self.positions, self.info, self.drift, self.kernels = moments, positions, info, drift, kernels
@@ -361,6 +375,9 @@ class SumsChannel:
         self.planes = np.array([[r, c, h, w] for (r, c), (h, w) in zip(positions, shapes)], dtype=np.int64)
         self.blacks = np.array([float(info.black_level_dn[r][c]) for r, c in positions])
         self.size = sum(h * w for h, w in shapes)
+        # the line noise's blocks of each plane (:meth:`line_blocks`), when each is at least a pixel
+        self.block_sums = np.zeros((len(positions), blocks, blocks) if blocks and min(
+            min(h, w) for h, w in shapes) >= blocks else (len(positions), 0, 0))
         self.sums = (*sums, self.planes, rows, cols, self.blacks, drift, in_float(moments))
         self.grid = (0.0, 0.0, 1.0)
         self.index = np.zeros(0, dtype=INDEX_DTYPE)
@@ -373,7 +390,7 @@ class SumsChannel:
 
     @classmethod
     def of(cls, moments, positions: list[tuple[int, int]], info, drift: float, params: BinningParameters,
-           quantization_dn2: float, scratch: BufferPool | None = None) -> SumsChannel | None:
+           quantization_dn2: float, scratch: BufferPool | None = None, blocks: int = 0) -> SumsChannel | None:
         """The channel, when ``moments`` are exact integer sums the kernels take (:func:`~ptc.estimate.compiled.
         exact_sums`), signal²·``drift`` is finite (so is then every pixel's mean, key and variance), the bins fit
         the kernels' index (and :data:`~ptc.estimate.fused.SURE` above it) and the kernels are loaded for the sums
@@ -387,7 +404,7 @@ class SumsChannel:
         rows, cols = info.period
         kernels = channel_kernels(sums, {moments.subset(np.s_[r::rows, c::cols]).shape[1] for r, c in positions})
         return None if kernels is None else cls(moments, sums, positions, info, drift, kernels, params,
-                                                quantization_dn2, scratch)
+                                                quantization_dn2, scratch, blocks)
 
     def screen(self, quantile: float) -> tuple[int, float, float]:
         """As :meth:`ArrayChannel.screen`; keeps the sampled pixels (key, mean, variance, one-sided) for
@@ -425,12 +442,19 @@ class SumsChannel:
             totals = (np.zeros(n_bins + 1, dtype=np.int64), np.zeros(n_bins + 1), np.zeros(n_bins + 1))
             constant = (np.empty(room, dtype=np.int64), np.empty(room))
             constants = self.kernels.bins(*self.sums, *self.grid, n_bins, CHUNK_PIXELS, self.index, *totals, self.sure,
-                                          *constant, *self.rows)
+                                          *constant, *self.rows, self.block_sums)
             if constants <= room:
                 break
             room = constants
         self.constant = tuple(a[:constants] for a in constant)
         return totals[0][:n_bins], totals[1][:n_bins], totals[2][:n_bins]
+
+    def line_blocks(self) -> dict[tuple[int, int], np.ndarray]:
+        """Each plane's (position's) mean temporal variance (DN², before any drift correction) in the blocks
+        :meth:`bin` measured (:func:`ptc.estimate.rowcol.position_block_variances`' floats); none without blocks."""
+        _, down, across = self.block_sums.shape
+        return {} if not down else {(int(r), int(c)): sums / ((h // down) * (w // across))
+                                    for (r, c, h, w), sums in zip(self.planes, self.block_sums)}
 
     def grouped_pattern(self, n_bins: int, min_sample: int) -> Pattern:
         """:func:`departure_spread` of the sample (compiled)."""

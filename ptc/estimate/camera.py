@@ -4,7 +4,8 @@ One entry point per stage of the burst flow (:mod:`ptc.characterize.burst`):
 
 * :func:`analyse_camera` — before binning: code usage (:mod:`ptc.estimate.codes`), filtered noise
   (:mod:`ptc.estimate.correlation`), clamped black (:mod:`ptc.estimate.clamp`), disagreeing row bands
-  (:mod:`ptc.estimate.rowcol`), and the block variances the line noise needs (:func:`line_blocks`);
+  (:mod:`ptc.estimate.rowcol`), and the block variances the line noise needs (:func:`line_blocks`; for a static
+  burst the binning pass measures them: :func:`ptc.estimate.bins.points_and_line_blocks`);
 * :func:`adjust_points` — the points' quantization variance (ADC step²/12) and the variance a lossy
   curve's level-dependent steps add (Δ(level)²/12), so the fit measures the sensor;
 * :func:`line_figures` — after the fit (it needs the gain): temporal row and column noise in e-.
@@ -66,10 +67,12 @@ def positions(info) -> list[tuple[int, int]]:
     return [(r, c) for r in range(rows) for c in range(cols)]
 
 
-def analyse_camera(burst: BurstStatistics, params: CameraParameters, threads: int = 2) -> CameraAnalysis:
+def analyse_camera(burst: BurstStatistics, params: CameraParameters, threads: int = 2,
+                   measure_blocks: bool = True) -> CameraAnalysis:
     """The findings that need no fit (see the module). The clamped-black share (a pass over the frame's sums), the
-    row bands and the line noise's block variances (:func:`line_blocks`) run in ``threads`` threads beside the code
-    usage."""
+    row bands and (with ``measure_blocks``; else ``line_blocks`` is None, for the binning to measure:
+    :func:`ptc.estimate.bins.points_and_line_blocks`) the line noise's block variances (:func:`line_blocks`) run in
+    ``threads`` threads beside the code usage."""
     info, probe = burst.info, burst.probe
     findings: list[Finding] = []
     verdict = None
@@ -79,7 +82,7 @@ def analyse_camera(burst: BurstStatistics, params: CameraParameters, threads: in
         share = pool.submit(below_black_share, burst.moments, [list(r) for r in info.black_level_dn], info.period,
                             params.clamp.z)
         bands = pool.submit(inconsistent_bands, probe, burst.paths, params.rowcol)
-        blocks = pool.submit(line_blocks, burst)
+        blocks = pool.submit(line_blocks, burst) if measure_blocks else None
         where = positions(info)
         if len(probe.histograms) == len(where):
             usages = [code_usage(position_name(info, r, c), h, params.codes, info.black_level_dn[r][c])
@@ -93,7 +96,7 @@ def analyse_camera(burst: BurstStatistics, params: CameraParameters, threads: in
         clamped = clamp_finding(share.result(), params.clamp)
         if clamped:
             findings.append(clamped)
-        return CameraAnalysis(findings, verdict, bands.result(), blocks.result())
+        return CameraAnalysis(findings, verdict, bands.result(), None if blocks is None else blocks.result())
 
 
 def position_name(info, r: int, c: int) -> str:
@@ -135,10 +138,16 @@ def line_blocks(burst: BurstStatistics) -> np.ndarray | None:
     """Each CFA position's mean temporal variance (DN²) in the blocks of the probe's line segments
     (:func:`~ptc.estimate.rowcol.block_variances`), which :func:`line_figures` compares the line scatter with; None
     when there are no line figures to measure (no probe, fewer than 3 frames, segments of fewer than 2 pixels)."""
-    probe, info = burst.probe, burst.info
+    blocks = line_block_count(burst)
+    return block_variances(burst.moments, burst.info.period, blocks) if blocks else None
+
+
+def line_block_count(burst: BurstStatistics) -> int:
+    """How many blocks down and across :func:`line_blocks` measures: the probe's line segments; 0 for none."""
+    probe = burst.probe
     if probe is None or probe.n_frames < 3 or min(probe.segment_pixels) < 2:
-        return None
-    return block_variances(burst.moments, info.period, probe.row_scatter.shape[2])
+        return 0
+    return int(probe.row_scatter.shape[2])
 
 
 def line_figures(burst: BurstStatistics, channel_gains: dict[str, float], gain_e_per_dn: float,

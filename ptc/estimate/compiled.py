@@ -88,7 +88,7 @@ def _load_sum_x(fused, sx: str) -> None:
     sums = (np.zeros((1, 3), sx), np.zeros((1, 3), np.uint32), NO_TOTAL, 2, planes, 1, 1, blacks, 0.0, True)
     rows = (np.zeros(1, np.bool_), np.zeros((1, 2), np.int64))  # per row: a pixel not marked; the marked bins
     call_cached(fused.bins_of, *sums, 0.0, 1.0, 1.0, 1, 1, index, counts, np.zeros(2), np.zeros(2),
-                np.zeros((6, 0)), np.zeros(3, np.int64), np.zeros(3), *rows)
+                np.zeros((6, 0)), np.zeros(3, np.int64), np.zeros(3), *rows, np.zeros((1, 0, 0)))
     call_cached(fused.rejects_of, *sums, index, 1, np.ones(2), at, at, one, at, at, one, at, one, none, 0.0, 1.0,
                 1.0, np.zeros((8, 0)), np.zeros(2, np.bool_), *rows, 1, counts, np.zeros(2), np.zeros(2))
     call_cached(fused.screen_of, *sums[:5], 1, 1, blacks, 0.0, 1, np.zeros(3), np.zeros(3), np.zeros(3),

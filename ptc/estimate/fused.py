@@ -31,10 +31,11 @@ MAX_WIDTH = 1 << 16
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def plane_row(sum_x, block_x2, total_x2, n, y, column, column_step, black, drift, in_float, signal, var,
-              constant):  # pragma: no cover — compiled; tested against numpy
+              constant, raw):  # pragma: no cover — compiled; tested against numpy
     """One row (frame row ``y``, from ``column`` every ``column_step``) of :func:`ptc.estimate.bins.plane_statistics`
     into ``signal`` (black-subtracted mean, DN), ``var`` (variance less signal²·``drift``, DN²) and ``constant``
-    (variance 0 before that), all of the row's width: the mean as Σx / N − black, the variance as
+    (variance 0 before that), all of the row's width, and the variance before the drift's part into ``raw``: the mean
+    as Σx / N − black, the variance as
     (N·Σx² − (Σx)²) / (N·(N − 1)) exact in int64 (the caller checks N²·max² < 2⁶²). With ``in_float`` and Σx² in one
     block (:func:`ptc.estimate.compiled.in_float`: N²·max² < 2⁵³) the numerator is formed in float64: N·Σx² and (Σx)²
     are then integers below 2⁵³, exact, and their difference rounds once, as the exact int64 difference does when
@@ -51,6 +52,7 @@ def plane_row(sum_x, block_x2, total_x2, n, y, column, column_step, black, drift
             v = (np.float64(squares[x]) * frames - s1 * s1) / denominator
             constant[j] = v == 0.0
             signal[j] = level
+            raw[j] = v
             var[j] = v - level * level * drift if drift != 0.0 else v
         return
     for j in range(signal.size):
@@ -62,6 +64,7 @@ def plane_row(sum_x, block_x2, total_x2, n, y, column, column_step, black, drift
         level = np.float64(sum_x[y, x]) / frames - black
         v = np.float64(s2 * n - s1 * s1) / denominator
         constant[j] = v == 0.0
+        raw[j] = v
         if drift != 0.0:
             v = v - level * level * drift
         signal[j] = level
@@ -177,7 +180,7 @@ def flush_partials(counts, sum_signal, sum_var, partial_counts, partial_signal, 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks, drift, in_float, low, high,
             root_step, n_bins, chunk, index, counts, sum_signal, sum_var, sure, constant_at, constant_signal,
-            row_unmarked, row_marked):  # pragma: no cover — compiled; tested against numpy
+            row_unmarked, row_marked, line_blocks):  # pragma: no cover — compiled; tested against numpy
     """Bin a channel's pixels (:func:`row_bins`) into ``index`` (flat, the planes' concatenation) and add, per bin
     (``n_bins`` + 1 with the trash bin), the count, Σmean and Σvariance to ``counts``, ``sum_signal``, ``sum_var``
     as :func:`ptc.estimate.bins.bin_sums` adds them (per ``chunk`` of pixels a fresh partial sum in pixel order,
@@ -192,13 +195,21 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
     pixel without looking at it again where its bin's final bounds hold these (:meth:`ptc.estimate.bins.
     SumsChannel.rejected`). Per row (of the planes' concatenation) ``row_unmarked`` is set when a pixel in a bin is
     not marked, and ``row_marked`` the lowest and highest bin of its pixels in bins (``n_bins``, −1: none; the marked
-    pixels' bins lie between), so that the outlier pass knows the rows it must read without reading the index."""
+    pixels' bins lie between), so that the outlier pass knows the rows it must read without reading the index.
+
+    ``line_blocks`` (planes, blocks down, blocks across; none: no blocks) gets each plane's Σ of the variances before
+    the drift's part in each block, as :func:`block_variances_of` sums them (the line noise's, measured here so that
+    no other pass reads the sums for them)."""
     signal = np.empty(MAX_WIDTH)
     var = np.empty(MAX_WIDTH)
+    raw = np.empty(MAX_WIDTH)
     key = np.empty(MAX_WIDTH)
     constant = np.empty(MAX_WIDTH, dtype=np.bool_)
     row_index = np.empty(MAX_WIDTH, dtype=np.int64)
     marking = sure.shape[1] > 0
+    nodes = np.zeros((64, 3), dtype=np.int64)
+    values = np.zeros((64, 2))
+    line_blocks[:, :, :] = 0.0
     bins = counts.size
     partial_counts = np.zeros(bins, dtype=np.int64)
     partial_signal = np.zeros(bins)
@@ -216,7 +227,8 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
         r, c, height, width = planes[q, 0], planes[q, 1], planes[q, 2], planes[q, 3]
         for i in range(height):
             plane_row(sum_x, block_x2, total_x2, n, r + i * row_step, c, column_step, blacks[q], drift,
-                      in_float, signal[:width], var[:width], constant[:width])
+                      in_float, signal[:width], var[:width], constant[:width], raw[:width])
+            row_blocks(raw, i, height, width, line_blocks[q], nodes, values)
             row_keys(signal[:width], key[:width])
             row_bins(key[:width], low, high, root_step, n_bins, row_index[:width])
             unmarked = False
@@ -270,6 +282,29 @@ def bins_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blacks,
         sum_signal[b] += partial_signal[b]
         sum_var[b] += partial_var[b]
     return constants
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
+def row_blocks(raw, i, height, width, out, nodes, values):  # pragma: no cover — compiled; tested against numpy
+    """Add row ``i`` of a plane (``height`` × ``width``) to its blocks' sums ``out`` (blocks down, blocks across;
+    none: nothing) as :func:`block_variances_of` does: each block's segment of ``raw`` by numpy's pairwise summation
+    (two blocks side by side), rows past the last whole block left out."""
+    down_blocks, across_blocks = out.shape[0], out.shape[1]
+    if down_blocks == 0 or across_blocks == 0:
+        return
+    block_height, block_width = height // down_blocks, width // across_blocks
+    if block_height == 0 or block_width == 0 or i >= block_height * down_blocks:
+        return
+    down = i // block_height
+    for first in range(0, across_blocks, 2):
+        pair = min(2, across_blocks - first)
+        left_start = first * block_width
+        right_start = (first + pair - 1) * block_width
+        left, right = pairwise_sums(raw[left_start:left_start + block_width], raw[right_start:right_start + block_width],
+                                    0, block_width, nodes, values)
+        out[down, first] += left
+        if pair == 2:
+            out[down, first + 1] += right
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, error_model="numpy")
@@ -373,6 +408,7 @@ def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blac
     without ``row_unmarked`` whose bins (``row_marked``: lowest, highest) are all trusted."""
     signal = np.empty(MAX_WIDTH)
     var = np.empty(MAX_WIDTH)
+    raw = np.empty(MAX_WIDTH)  # the variances before the drift's part: not used here
     key = np.empty(MAX_WIDTH)
     constant = np.empty(MAX_WIDTH, dtype=np.bool_)
     scratch = np.empty(1)
@@ -403,7 +439,7 @@ def rejects_of(sum_x, block_x2, total_x2, n, planes, row_step, column_step, blac
                 p += width
                 continue
             plane_row(sum_x, block_x2, total_x2, n, r + i * row_step, c, column_step, blacks[q], drift,
-                      in_float, signal[:width], var[:width], constant[:width])
+                      in_float, signal[:width], var[:width], constant[:width], raw[:width])
             row_keys(signal[:width], key[:width])
             for j in range(width):
                 if p == flush:
