@@ -118,9 +118,11 @@ def streams() -> list[tuple[str, list[bytes], int, int, int]]:
         tiles = [symbol_stream(6, 10, components, restart, pick) for _ in range(5)]
         kinds.append((f"{components} components, restart {restart}", tiles, 6, 10 * components, 14))
     kinds.append(("0-bit padding", [symbol_stream(6, 10, 1, 4, pick, pad_bit=0) for _ in range(4)], 6, 10, 14))
-    kinds.append(("4 tiles side by side, 2 samples a refill", [symbol_stream(6, 10, 1, 0, pick) for _ in range(9)],
-                  6, 10, 14))
-    kinds.append(("codes above 12 bits, 1 sample a refill",
+    kinds.append(("8 tiles side by side, then 1 in a group of its own",
+                  [symbol_stream(6, 10, 1, 0, pick) for _ in range(9)], 6, 10, 14))
+    kinds.append(("an odd number of samples, 3 tiles in a group", [symbol_stream(5, 9, 1, 0, pick) for _ in range(3)],
+                  5, 9, 14))
+    kinds.append(("codes above 12 bits (walked one tile at a time)",
                   [symbol_stream(6, 10, 1, 0, pick, lengths=LONG_CODES) for _ in range(9)], 6, 10, 14))
     return kinds
 
@@ -146,6 +148,9 @@ def test_a_stream_is_checked_against_the_tile_it_fills():
     rows = np.full(len(tiles), 16, np.int64)
     for width, bits, status in ((16, 12, INTACT), (32, 12, SOF_MISMATCH), (16, 14, BAD_SOF)):
         assert compiled(data, offsets, counts, rows, width, bits)[0] == status
+    huge = np.full(len(tiles), 1 << 40, np.int64)  # damaged tags: no scratch is sized by them
+    assert compiled(data, offsets, counts, huge, 1 << 20, 12) == python_walk(data, offsets, counts, huge, 1 << 20, 12)
+    assert compiled(data, offsets, counts, huge, 1 << 20, 12)[0] == SOF_MISMATCH
     cut = counts.copy()
     cut[2] -= 3  # the last tile bytes of tile 2 are not its
     assert compiled(data, offsets, cut, rows, 16, 12)[:2] == python_walk(data, offsets, cut, rows, 16, 12)[:2]

@@ -2,7 +2,8 @@
 ptc trusts it, every LJ92 frame's streams checked first: ptc.ingest.lj92_check) and by ``--decoder libraw``
 (the reference).
 
-A simulated 300×200 DNG (``ptc simulate``'s ``fullframe-base``, uncompressed or LJ92 tiles) gets one to
+A simulated DNG (``ptc simulate``'s ``fullframe-base``, 300×200 or ``--size``, uncompressed or LJ92 tiles of
+256 × 256: 300×200 has 2, 1100×600 15, which the check walks side by side, 8 at a time) gets one to
 sixteen random byte changes (70 % anywhere, 30 % in the first 4 kB: the header), or is cut short (one in
 ten); it is read as the first frame of a two-frame burst (the intact second frame after it) and as the
 later frame (after the intact other frame), by both decoders. Each input and position is one of:
@@ -25,6 +26,7 @@ call (it fills what it cannot decode from uninitialised memory).
 Usage::
 
     python tools/fuzz_decoders.py --seed 1 --inputs 400 --compression lj92 --findings /tmp/ptc-dfuzz
+    python tools/fuzz_decoders.py --seed 2 --inputs 100 --size 1100x600
 """
 
 from __future__ import annotations
@@ -45,9 +47,9 @@ from ptc.simulate import load_profile, simulate_burst, write_dng
 from ptc.simulate.profiles import resized
 
 
-def intact_burst(folder: Path, compression: str | None) -> list[str]:
-    """Two simulated 300×200 frames written as DNG."""
-    frames, _ = simulate_burst(resized(load_profile("fullframe-base"), 300, 200), "smooth", n_frames=2, seed=3)
+def intact_burst(folder: Path, compression: str | None, size: tuple[int, int] = (300, 200)) -> list[str]:
+    """Two simulated frames of ``size`` (width, height; px) written as DNG."""
+    frames, _ = simulate_burst(resized(load_profile("fullframe-base"), *size), "smooth", n_frames=2, seed=3)
     paths = [str(folder / f"intact{i}.dng") for i in range(2)]
     for path, frame in zip(paths, frames):
         write_dng(path, frame.pixels, frame.info, compression=compression)
@@ -109,14 +111,16 @@ def main() -> None:
     parser.add_argument("--inputs", type=int, default=400)
     parser.add_argument("--compression", choices=("lj92", "none"), default="lj92")
     parser.add_argument("--findings", type=Path, default=Path("/tmp/ptc-dfuzz"))
+    parser.add_argument("--size", default="300x200", help="width x height of the simulated frames (px)")
     args = parser.parse_args()
+    size = tuple(int(n) for n in args.size.lower().split("x"))
     args.findings.mkdir(parents=True, exist_ok=True)
     rng = random.Random(args.seed)
     outcomes = {position: collections.Counter() for position in ("first", "later")}
     fates = {(position, decoder): collections.Counter() for position in outcomes for decoder in ("auto", "libraw")}
     with tempfile.TemporaryDirectory() as scratch:
         folder = Path(scratch)
-        intact = intact_burst(folder, None if args.compression == "none" else args.compression)
+        intact = intact_burst(folder, None if args.compression == "none" else args.compression, size)
         data, target = Path(intact[0]).read_bytes(), folder / "damaged.dng"
         truth = read_frame(intact[0], Overrides(decoder="libraw")).pixels
         caught = refused = 0
@@ -136,7 +140,7 @@ def main() -> None:
                 outcomes[position][outcome] += 1
                 if outcome in ("differ", "libraw_refused_only", "crash"):
                     (args.findings / f"{outcome}-{args.seed}-{index}-{position}.dng").write_bytes(mutated)
-    print(f"seed {args.seed}, {args.compression}, {args.inputs} damaged inputs: the LJ92 stream check catches {caught}, "
+    print(f"seed {args.seed}, {args.compression} {args.size}, {args.inputs} damaged inputs: the LJ92 stream check catches {caught}, "
           f"LibRaw refuses {refused}")
     for position in outcomes:
         print(f"  as the {position} frame: {dict(outcomes[position])}")

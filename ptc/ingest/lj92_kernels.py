@@ -14,11 +14,12 @@ Two walks of the coded data give the same verdict (intact or not) on every strea
 * :func:`_walk_exact`, one tile at a time, finds the first problem and where it is (``out``,
   :data:`ptc.ingest.lj92_check.OUT_FIELDS`); :func:`ptc.ingest.lj92_check.python_walk`, bit by bit, is
   its pure-python twin, tested equal.
-* :func:`_walk_group` walks :data:`GROUP` tiles side by side (their dependency chains overlap in the
-  CPU), reading 8 bytes at a time (:func:`load_be64`); it only says which tiles are intact, and a tile
-  it finds damaged is walked again by :func:`_walk_exact` for the reason. It takes the tiles without a
-  restart interval whose scan components share one Huffman table (the DNGs of ``ptc simulate`` and
-  most writers); others go to :func:`_walk_exact` alone.
+* :func:`_walk_group` walks up to :data:`GROUP` tiles side by side (their dependency chains overlap in the
+  CPU; spare lanes walk the first tile again): each tile's coded data unstuffed into a scratch, then per
+  lane only a bit position, one 8-byte load giving two samples' lookups (:func:`_two`). It only says which
+  tiles are intact; a tile it finds damaged is walked again by :func:`_walk_exact` for the reason. It takes
+  the tiles without a restart interval whose scan components share one Huffman table (the DNGs of ``ptc
+  simulate`` and most writers); others go to :func:`_walk_exact` alone.
 """
 
 from __future__ import annotations
@@ -51,11 +52,19 @@ from ptc.ingest.lj92_check import (
 
 #: Bits of a code looked up at once (longer codes: :func:`_long_code`).
 FAST_BITS = 12
-#: Tiles walked side by side by :func:`_walk_group`.
-GROUP = 4
+#: Tiles walked side by side by :func:`_walk_group`, the lanes of :func:`_lanes` (eight bit positions and two
+#: base pointers fit the x86-64 registers).
+GROUP = 8
+#: The most coded bytes, and samples, a tile (or strip) may have to be walked in a group (its lane of the
+#: scratch, and 4 bytes a sample after the last lane); a larger one (or tags saying so) is walked by
+#: :func:`_walk_exact` alone, which needs no scratch.
+MAX_LANE_BYTES = 1 << 22
+#: Entries of one lookup table (:data:`FAST_BITS` bits).
+TABLE_SIZE = 1 << FAST_BITS
+#: How far a lookup's index is shifted down from a left-aligned 64-bit window.
+INDEX_SHIFT = np.uint64(64 - FAST_BITS)
 #: Huffman table slots (T.81: table ids 0–3) per stream of a group.
 TABLES = 4
-ALL_ONES = np.uint64(0xFFFFFFFFFFFFFFFF)
 LOW_BYTES = np.uint64(0x0101010101010101)
 HIGH_BITS = np.uint64(0x8080808080808080)
 
@@ -101,14 +110,13 @@ def _fail(out, status, tile, offset, sample, a, b):  # pragma: no cover — comp
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _build_table(data, counts_at, fast, widest, maxcode, valoff, mincode, values, slot):  # pragma: no cover
+def _build_table(data, counts_at, fast, maxcode, valoff, mincode, values, slot):  # pragma: no cover
     """Fill the lookup arrays of table ``slot`` from the 16 BITS counts at ``counts_at`` and the values after
-    them (T.81 Annex C; ``widest``: the most bits a fast entry takes); False for an over-full code or a value
-    above 16."""
+    them (T.81 Annex C; a fast entry is the bits its sample takes, code and extra bits: at most FAST_BITS + 15,
+    0 for a code longer than FAST_BITS or none); False for an over-full code or a value above 16."""
     values_at = counts_at + 16
     code, k = 0, 0
     fast[slot, :] = 0
-    widest[slot] = 0
     for length in range(1, 17):
         n = np.int64(data[counts_at + length - 1])
         mincode[slot, length] = code
@@ -122,7 +130,6 @@ def _build_table(data, counts_at, fast, widest, maxcode, valoff, mincode, values
                 first = code << (FAST_BITS - length)
                 total = length + (value if value < 16 else 0)
                 fast[slot, first:first + (1 << (FAST_BITS - length))] = total
-                widest[slot] = max(widest[slot], total)
             k += 1
             code += 1
         if code > (1 << length):
@@ -145,7 +152,7 @@ def _long_code(peek, maxcode, valoff, mincode, values, slot):  # pragma: no cove
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _header(data, start, end, rows, width_samples, precision, fast, widest, maxcode, valoff, mincode, values, base,
+def _header(data, start, end, rows, width_samples, precision, fast, maxcode, valoff, mincode, values, base,
             scan, out, tile):  # pragma: no cover — compiled; tested against the twin
     """Parse a tile's markers up to SOS, building its Huffman tables in slots ``base`` … ``base + 3``;
     returns INTACT with ``scan`` = (first byte of coded data, MCUs, components, restart interval, table slot
@@ -190,7 +197,7 @@ def _header(data, start, end, rows, width_samples, precision, fast, widest, maxc
                 n = 0
                 for i in range(16):
                     n += np.int64(data[q + 1 + i])
-                if q + 17 + n > following or not _build_table(data, q + 1, fast, widest, maxcode, valoff, mincode,
+                if q + 17 + n > following or not _build_table(data, q + 1, fast, maxcode, valoff, mincode,
                                                               values, base + table):
                     return _fail(out, BAD_DHT, tile, p, 0, 0, 0)
                 defined[table] = True
@@ -339,83 +346,86 @@ def _unstuff(data, p, end, scratch, k):  # pragma: no cover — compiled
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")
-def _refill(scratch, p, buf, n):  # pragma: no cover — compiled
-    """A :func:`_walk_group` stream's bit buffer (left-aligned, ``n`` bits) filled to 56–63 bits by one 8-byte
-    load from its unstuffed bytes (the bits past the whole bytes counted are those of the next byte:
-    the next fill puts the same bits there)."""
-    return p + ((63 - n) >> 3), buf | (load_be64(scratch, p) >> np.uint64(n)), n | 56
+def _two(scratch, table, row, pos):  # pragma: no cover — compiled
+    """A :func:`_walk_group` lane's bit position (from the start of ``scratch``) after two samples, by the lookup
+    table at ``row`` of ``table``: one 8-byte load holds both (shifted to the bit, at least 57 bits; a sample
+    takes at most FAST_BITS + 15 = 27 bits by the table). An invalid or a long code (entry 0) takes nothing,
+    so the lane stays on it to the end, where it is seen."""
+    window = load_be64(scratch, pos >> 3) << np.uint64(pos & 7)
+    first = np.int64(table[row + np.int64(window >> INDEX_SHIFT)])
+    return pos + first + np.int64(table[row + np.int64((window << np.uint64(first)) >> INDEX_SHIFT)])
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")
-def _take(fast, slot, buf, n):  # pragma: no cover — compiled
-    """A :func:`_walk_group` stream after one sample: its code and extra bits by the fast table. An invalid
-    or a long code (entry 0) takes nothing, so the stream stays on it to the end, where it is seen."""
-    total = np.int64(fast[slot, np.int64(buf >> np.uint64(64 - FAST_BITS))])
-    return buf << np.uint64(total), n - total
+def _one(scratch, table, row, pos):  # pragma: no cover — compiled
+    """A :func:`_walk_group` lane's bit position after one sample (:func:`_two`)."""
+    window = load_be64(scratch, pos >> 3) << np.uint64(pos & 7)
+    return pos + np.int64(table[row + np.int64(window >> INDEX_SHIFT)])
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _stream_intact(data, fast, slot, start, length, q, end, p, buf, n, scratch):  # pragma: no cover — compiled
-    """Whether a :func:`_walk_group` stream (its ``length`` unstuffed bytes from ``start`` in ``scratch``, the
-    marker after them at ``q`` in ``data``) that took all its samples ends as an intact one."""
-    p, buf, n = _refill(scratch, p, buf, n)
-    real = 8 * length - (8 * (p - start) - n)  # bits of the data not consumed
-    if real < 0 or fast[slot, np.int64(buf >> np.uint64(64 - FAST_BITS))] == 0:
+def _lanes(scratch, table, positions, samples):  # pragma: no cover — compiled
+    """The bit positions of GROUP lanes (``positions``, in ``scratch``; lane ``i`` looks up row ``i`` of
+    ``table``) after ``samples`` samples each, walked side by side: each lane's position one register."""
+    p0, p1, p2, p3, p4, p5, p6, p7 = positions
+    for _ in range(samples // 2):
+        p0 = _two(scratch, table, 0 * TABLE_SIZE, p0)
+        p1 = _two(scratch, table, 1 * TABLE_SIZE, p1)
+        p2 = _two(scratch, table, 2 * TABLE_SIZE, p2)
+        p3 = _two(scratch, table, 3 * TABLE_SIZE, p3)
+        p4 = _two(scratch, table, 4 * TABLE_SIZE, p4)
+        p5 = _two(scratch, table, 5 * TABLE_SIZE, p5)
+        p6 = _two(scratch, table, 6 * TABLE_SIZE, p6)
+        p7 = _two(scratch, table, 7 * TABLE_SIZE, p7)
+    if samples % 2:
+        p0 = _one(scratch, table, 0 * TABLE_SIZE, p0)
+        p1 = _one(scratch, table, 1 * TABLE_SIZE, p1)
+        p2 = _one(scratch, table, 2 * TABLE_SIZE, p2)
+        p3 = _one(scratch, table, 3 * TABLE_SIZE, p3)
+        p4 = _one(scratch, table, 4 * TABLE_SIZE, p4)
+        p5 = _one(scratch, table, 5 * TABLE_SIZE, p5)
+        p6 = _one(scratch, table, 6 * TABLE_SIZE, p6)
+        p7 = _one(scratch, table, 7 * TABLE_SIZE, p7)
+    return p0, p1, p2, p3, p4, p5, p6, p7
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _stream_intact(data, table, row, start, length, q, end, pos, scratch):  # pragma: no cover — compiled
+    """Whether a :func:`_walk_group` lane that took all its samples, now ``pos`` bits into its ``length``
+    unstuffed bytes from ``start`` in ``scratch`` (the marker after them at ``q`` in ``data``), ends as an
+    intact stream: inside its data, not stuck on a code its table lacks, then padding and EOI."""
+    window = load_be64(scratch, start + (pos >> 3)) << np.uint64(pos & 7)
+    real = 8 * length - pos  # bits of the data not consumed
+    if real < 0 or table[row + np.int64(window >> INDEX_SHIFT)] == 0:
         return False
     pad = real % 8
-    padding = np.int64(buf >> np.uint64(64 - pad)) if pad else 0  # the rest of the last sample's byte
+    padding = np.int64(window >> np.uint64(64 - pad)) if pad else 0  # the rest of the last sample's byte
     status, _ = _end_status(data, q, end, real, padding == 0 or padding == (1 << pad) - 1, True, 0xD9)
     return status == INTACT
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _walk_group(data, ends, scans, fast, scratch, region, pair):  # pragma: no cover — compiled
-    """Which of GROUP tiles (coded data from ``scans[i, 0]`` to ``ends[i]``, one table slot each, the same
-    number of samples, no restarts) are not intact: bit ``i`` of the result set when tile ``i`` is not.
+def _walk_group(data, ends, scans, fast, scratch, region, table, tiles):  # pragma: no cover — compiled
+    """Which of ``tiles`` ≤ GROUP tiles (coded data from ``scans[i, 0]`` to ``ends[i]``, one table slot each, the
+    same number of samples, no restarts) are not intact: bit ``i`` of the result set when tile ``i`` is not.
 
-    Each tile's data is unstuffed into its ``region`` bytes of ``scratch`` (its length plus 4 bytes per
-    sample and 16: a damaged stream may take up to 31 bits a sample past its end), then the four are
-    walked side by side, two samples per fill when ``pair`` (no code and its extra bits above 28 bits:
-    two fit in the 56 a fill guarantees)."""
+    Each tile's data is unstuffed into its ``region`` bytes of ``scratch`` (its length and 16 zero bytes; after
+    the last region 4 bytes per sample more: a damaged stream may take up to 27 bits a sample past its end)
+    and its table copied to row ``i`` of ``table``; lanes past ``tiles`` walk tile 0 again (verdict unused)."""
     starts = np.arange(GROUP) * region
     lengths, markers = np.zeros(GROUP, np.int64), np.zeros(GROUP, np.int64)
     for i in range(GROUP):
-        stop, markers[i] = _unstuff(data, scans[i, 0], ends[i], scratch, starts[i])
+        lane = i if i < tiles else 0
+        stop, markers[i] = _unstuff(data, scans[lane, 0], ends[lane], scratch, starts[i])
         lengths[i] = stop - starts[i]
         scratch[stop:stop + 16] = 0
-    sa, sb, sc, sd = scans[0, 4], scans[1, 4], scans[2, 4], scans[3, 4]
-    pa, pb, pc, pd = starts[0], starts[1], starts[2], starts[3]
-    zero = np.uint64(0)
-    ba, bb, bc, bd = zero, zero, zero, zero
-    na, nb, nc, nd = 0, 0, 0, 0
-    samples = scans[0, 1] * scans[0, 2]
-    step = 2 if pair else 1
-    for _ in range(samples // step):
-        pa, ba, na = _refill(scratch, pa, ba, na)
-        pb, bb, nb = _refill(scratch, pb, bb, nb)
-        pc, bc, nc = _refill(scratch, pc, bc, nc)
-        pd, bd, nd = _refill(scratch, pd, bd, nd)
-        ba, na = _take(fast, sa, ba, na)
-        bb, nb = _take(fast, sb, bb, nb)
-        bc, nc = _take(fast, sc, bc, nc)
-        bd, nd = _take(fast, sd, bd, nd)
-        if pair:
-            ba, na = _take(fast, sa, ba, na)
-            bb, nb = _take(fast, sb, bb, nb)
-            bc, nc = _take(fast, sc, bc, nc)
-            bd, nd = _take(fast, sd, bd, nd)
-    if samples % step:
-        pa, ba, na = _refill(scratch, pa, ba, na)
-        pb, bb, nb = _refill(scratch, pb, bb, nb)
-        pc, bc, nc = _refill(scratch, pc, bc, nc)
-        pd, bd, nd = _refill(scratch, pd, bd, nd)
-        ba, na = _take(fast, sa, ba, na)
-        bb, nb = _take(fast, sb, bb, nb)
-        bc, nc = _take(fast, sc, bc, nc)
-        bd, nd = _take(fast, sd, bd, nd)
+        table[i * TABLE_SIZE:(i + 1) * TABLE_SIZE] = fast[scans[lane, 4], :]
+    positions = _lanes(scratch, table, (8 * starts[0], 8 * starts[1], 8 * starts[2], 8 * starts[3], 8 * starts[4],
+                                        8 * starts[5], 8 * starts[6], 8 * starts[7]), scans[0, 1] * scans[0, 2])
     damaged = 0
-    for i, (p, buf, n, slot) in enumerate(((pa, ba, na, sa), (pb, bb, nb, sb), (pc, bc, nc, sc), (pd, bd, nd, sd))):
-        if not _stream_intact(data, fast, slot, starts[i], lengths[i], markers[i], ends[i], p, buf, n, scratch):
+    for i in range(tiles):
+        if not _stream_intact(data, table, i * TABLE_SIZE, starts[i], lengths[i], markers[i], ends[i],
+                              positions[i] - 8 * starts[i], scratch):
             damaged |= 1 << i
     return damaged
 
@@ -428,8 +438,8 @@ def walk_streams(data, offsets, counts, rows, width_samples, precision, out):  #
     with where it is to ``out``, :data:`ptc.ingest.lj92_check.OUT_FIELDS`). Tiles are taken GROUP at a time:
     their headers (tables in slots of their own), then their coded data."""
     slots = TABLES * GROUP
-    fast = np.zeros((slots, 1 << FAST_BITS), np.uint8)
-    widest = np.zeros(slots, np.int64)
+    fast = np.zeros((slots, TABLE_SIZE), np.uint8)
+    table = np.zeros(GROUP * TABLE_SIZE, np.uint8)
     maxcode = np.full((slots, 17), -1, np.int64)
     valoff = np.zeros((slots, 17), np.int64)
     mincode = np.zeros((slots, 17), np.int64)
@@ -437,26 +447,24 @@ def walk_streams(data, offsets, counts, rows, width_samples, precision, out):  #
     scans = np.zeros((GROUP, 8), np.int64)
     ends = np.minimum(offsets + counts, data.size)
     out[:] = 0
-    region = 0
-    if offsets.size >= GROUP:
-        region = np.max(ends - offsets) + 4 * np.max(rows) * width_samples + 16
-    scratch = np.empty(GROUP * region, np.uint8)
+    region = np.max(ends - offsets) + 16 if offsets.size else 0
+    lanes = 0 < region <= MAX_LANE_BYTES and np.max(rows) <= MAX_LANE_BYTES // max(width_samples, 1)
+    scratch = np.empty(GROUP * region + 4 * np.max(rows) * width_samples + 16 if lanes else 0, np.uint8)
     for first in range(0, offsets.size, GROUP):
-        parsed, grouped, pair = 0, True, True
+        parsed, grouped = 0, True
         for i in range(min(GROUP, offsets.size - first)):
             tile = first + i
-            if _header(data, offsets[tile], ends[tile], rows[tile], width_samples, precision, fast, widest, maxcode,
-                       valoff, mincode, values, TABLES * i, scans[i], out, tile) != INTACT:
+            if _header(data, offsets[tile], ends[tile], rows[tile], width_samples, precision, fast, maxcode, valoff,
+                       mincode, values, TABLES * i, scans[i], out, tile) != INTACT:
                 break
             parsed += 1
             for c in range(1, scans[i, 2]):
                 grouped = grouped and scans[i, 4 + c] == scans[i, 4]
             grouped = grouped and (scans[i, 3] == 0 or scans[i, 3] >= scans[i, 1]) and (
                 scans[i, 1] * scans[i, 2] == scans[0, 1] * scans[0, 2])
-            pair = pair and widest[scans[i, 4]] <= 28
         damaged = (1 << GROUP) - 1
-        if parsed == GROUP and grouped:
-            damaged = _walk_group(data, ends[first:first + GROUP], scans, fast, scratch, region, pair)
+        if parsed and grouped and lanes:
+            damaged = _walk_group(data, ends[first:first + GROUP], scans, fast, scratch, region, table, parsed)
         for i in range(parsed):
             if damaged >> i & 1 and _walk_exact(data, ends[first + i], scans[i], fast, maxcode, valoff, mincode,
                                                 values, out, first + i) != INTACT:
