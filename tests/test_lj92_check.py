@@ -61,6 +61,8 @@ def damaged(data: bytes, rng: random.Random) -> bytes:
 SHORT_CODES = [0, 0, 7, 0, 0, 0, 0, 0, 10, 0, 0, 0, 0, 0, 0, 0]
 #: Codes of 2 to 16 bits (SSSS 11–16 longer than the 12-bit lookup; up to 31 bits a sample with its extra bits).
 LONG_CODES = [0, 2, 2, 2, 0, 2, 0, 0, 0, 3, 0, 0, 3, 0, 0, 3]
+#: Codes of 2 to 11 bits: a group's lookups 11 bits wide where other tiles' codes need 9 (SHORT_CODES).
+MID_CODES = [0, 2, 2, 2, 2, 2, 2, 2, 1, 1, 1, 0, 0, 0, 0, 0]
 
 
 def symbol_stream(rows: int, width: int, components: int, restart: int, rng: random.Random,
@@ -124,6 +126,9 @@ def streams() -> list[tuple[str, list[bytes], int, int, int]]:
                   5, 9, 14))
     kinds.append(("codes above 12 bits (walked one tile at a time)",
                   [symbol_stream(6, 10, 1, 0, pick, lengths=LONG_CODES) for _ in range(9)], 6, 10, 14))
+    kinds.append(("a group of tables with codes of up to 9 and 11 bits",
+                  [symbol_stream(6, 10, 1, 0, pick, lengths=(SHORT_CODES, MID_CODES)[i % 2]) for i in range(8)],
+                  6, 10, 14))
     return kinds
 
 
@@ -140,6 +145,49 @@ def test_the_compiled_walk_equals_its_twin_on_intact_and_damaged_streams(name, t
         assert ours == python_walk(bad, offsets, counts, heights, width, bits), reason(ours)
         outcomes.add(ours[0])
     assert len(outcomes) >= 5, outcomes  # the damage reached headers and coded data alike
+
+
+def group_verdicts(data: bytes, offsets, counts, rows, width_samples: int, precision: int) -> list[int]:
+    """What the side-by-side walk (``_walk_group``) alone says of each group of GROUP intact tiles (bit i set:
+    tile i looks damaged and is walked again one tile at a time)."""
+    from ptc.ingest import lj92_kernels as kernels
+
+    slots, data = kernels.TABLES * kernels.GROUP, np.frombuffer(data, np.uint8)
+    fast, longest = np.zeros((slots, kernels.TABLE_SIZE), np.uint8), np.zeros(slots, np.int64)
+    maxcode, valoff, mincode = np.full((slots, 17), -1, np.int64), np.zeros((slots, 17), np.int64), \
+        np.zeros((slots, 17), np.int64)
+    values, scans, out = np.zeros((slots, 256), np.int64), np.zeros((kernels.GROUP, 8), np.int64), np.zeros(6, np.int64)
+    region, ends, verdicts = int(counts.max()) + 16, offsets + counts, []
+    scratch = np.empty(kernels.GROUP * region + 4 * int(rows.max()) * width_samples + 16, np.uint8)
+    table = np.zeros(kernels.GROUP * kernels.TABLE_SIZE, np.uint8)
+    for first in range(0, len(offsets), kernels.GROUP):
+        tiles = min(kernels.GROUP, len(offsets) - first)
+        for i in range(tiles):
+            tile = first + i
+            assert kernels._header(data, offsets[tile], ends[tile], rows[tile], width_samples, precision, fast, longest,
+                                   maxcode, valoff, mincode, values, kernels.TABLES * i, scans[i], out, tile) == INTACT
+        verdicts.append(kernels._walk_group(data, ends[first:first + kernels.GROUP], scans, fast, longest, scratch,
+                                            region, table, tiles))
+    return verdicts
+
+
+def zero_padded_groups() -> list[tuple[str, list[bytes], int, int, int]]:
+    """Intact 0-padded streams the side-by-side walk takes: imagecodecs' tiles, and 11 tiles (a group of 8 and
+    one of 3) of 45 samples each, their tables' codes of up to 9 and 11 bits in one group."""
+    pick = random.Random(5)
+    mixed = [symbol_stream(5, 9, 1, 0, pick, pad_bit=0, lengths=(SHORT_CODES, MID_CODES)[i % 2]) for i in range(11)]
+    return [*streams()[:3], ("odd samples, mixed table widths, 0-padding", mixed, 5, 9, 14)]
+
+
+@pytest.mark.parametrize("name, tiles, rows, width, bits", zero_padded_groups(),
+                         ids=lambda v: v if isinstance(v, str) else "")
+def test_the_side_by_side_walk_finds_intact_tiles_intact(name, tiles, rows, width, bits):
+    """Its verdict on intact tiles is what keeps the check fast: none of them walked again. (A 1-padded tile may
+    be: when its padding, zeros after it, is no code of its table, the walk cannot tell it from a lane stuck on
+    an invalid code, and the exact walk decides.)"""
+    data, offsets, counts = concatenated(tiles)
+    assert group_verdicts(data, offsets, counts, np.full(len(tiles), rows, np.int64), width, bits) == \
+        [0] * -(-len(tiles) // 8)
 
 
 def test_a_stream_is_checked_against_the_tile_it_fills():

@@ -61,8 +61,6 @@ GROUP = 8
 MAX_LANE_BYTES = 1 << 22
 #: Entries of one lookup table (:data:`FAST_BITS` bits).
 TABLE_SIZE = 1 << FAST_BITS
-#: How far a lookup's index is shifted down from a left-aligned 64-bit window.
-INDEX_SHIFT = np.uint64(64 - FAST_BITS)
 #: Huffman table slots (T.81: table ids 0–3) per stream of a group.
 TABLES = 4
 LOW_BYTES = np.uint64(0x0101010101010101)
@@ -110,13 +108,15 @@ def _fail(out, status, tile, offset, sample, a, b):  # pragma: no cover — comp
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _build_table(data, counts_at, fast, maxcode, valoff, mincode, values, slot):  # pragma: no cover
+def _build_table(data, counts_at, fast, longest, maxcode, valoff, mincode, values, slot):  # pragma: no cover
     """Fill the lookup arrays of table ``slot`` from the 16 BITS counts at ``counts_at`` and the values after
     them (T.81 Annex C; a fast entry is the bits its sample takes, code and extra bits: at most FAST_BITS + 15,
-    0 for a code longer than FAST_BITS or none); False for an over-full code or a value above 16."""
+    0 for a code longer than FAST_BITS or none; ``longest``: its longest code, bits); False for an over-full
+    code or a value above 16."""
     values_at = counts_at + 16
     code, k = 0, 0
     fast[slot, :] = 0
+    longest[slot] = 0
     for length in range(1, 17):
         n = np.int64(data[counts_at + length - 1])
         mincode[slot, length] = code
@@ -135,6 +135,7 @@ def _build_table(data, counts_at, fast, maxcode, valoff, mincode, values, slot):
         if code > (1 << length):
             return False
         maxcode[slot, length] = code - 1 if n else -1
+        longest[slot] = length if n else longest[slot]
         code <<= 1
     return True
 
@@ -152,7 +153,7 @@ def _long_code(peek, maxcode, valoff, mincode, values, slot):  # pragma: no cove
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _header(data, start, end, rows, width_samples, precision, fast, maxcode, valoff, mincode, values, base,
+def _header(data, start, end, rows, width_samples, precision, fast, longest, maxcode, valoff, mincode, values, base,
             scan, out, tile):  # pragma: no cover — compiled; tested against the twin
     """Parse a tile's markers up to SOS, building its Huffman tables in slots ``base`` … ``base + 3``;
     returns INTACT with ``scan`` = (first byte of coded data, MCUs, components, restart interval, table slot
@@ -197,7 +198,7 @@ def _header(data, start, end, rows, width_samples, precision, fast, maxcode, val
                 n = 0
                 for i in range(16):
                     n += np.int64(data[q + 1 + i])
-                if q + 17 + n > following or not _build_table(data, q + 1, fast, maxcode, valoff, mincode,
+                if q + 17 + n > following or not _build_table(data, q + 1, fast, longest, maxcode, valoff, mincode,
                                                               values, base + table):
                     return _fail(out, BAD_DHT, tile, p, 0, 0, 0)
                 defined[table] = True
@@ -346,57 +347,58 @@ def _unstuff(data, p, end, scratch, k):  # pragma: no cover — compiled
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")
-def _two(scratch, table, row, pos):  # pragma: no cover — compiled
+def _two(scratch, table, row, shift, pos):  # pragma: no cover — compiled
     """A :func:`_walk_group` lane's bit position (from the start of ``scratch``) after two samples, by the lookup
-    table at ``row`` of ``table``: one 8-byte load holds both (shifted to the bit, at least 57 bits; a sample
-    takes at most FAST_BITS + 15 = 27 bits by the table). An invalid or a long code (entry 0) takes nothing,
-    so the lane stays on it to the end, where it is seen."""
-    window = load_be64(scratch, pos >> 3) << np.uint64(pos & 7)
-    first = np.int64(table[row + np.int64(window >> INDEX_SHIFT)])
-    return pos + first + np.int64(table[row + np.int64((window << np.uint64(first)) >> INDEX_SHIFT)])
+    table at ``row`` of ``table``, indexed by the top 64 − ``shift`` bits: one 8-byte load holds both (shifted
+    to the bit, at least 57 bits; a sample takes at most FAST_BITS + 15 = 27 bits by the table). An invalid or
+    a long code (entry 0) takes nothing, so the lane stays on it to the end, where it is seen."""
+    window, at = load_be64(scratch, pos >> 3) << np.uint64(pos & 7), np.uint64(row)  # unsigned: no wraparound
+    first = np.int64(table[at + (window >> shift)])
+    return pos + first + np.int64(table[at + ((window << np.uint64(first)) >> shift)])
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")
-def _one(scratch, table, row, pos):  # pragma: no cover — compiled
+def _one(scratch, table, row, shift, pos):  # pragma: no cover — compiled
     """A :func:`_walk_group` lane's bit position after one sample (:func:`_two`)."""
     window = load_be64(scratch, pos >> 3) << np.uint64(pos & 7)
-    return pos + np.int64(table[row + np.int64(window >> INDEX_SHIFT)])
+    return pos + np.int64(table[np.uint64(row) + (window >> shift)])
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _lanes(scratch, table, positions, samples):  # pragma: no cover — compiled
+def _lanes(scratch, table, shift, positions, samples):  # pragma: no cover — compiled
     """The bit positions of GROUP lanes (``positions``, in ``scratch``; lane ``i`` looks up row ``i`` of
-    ``table``) after ``samples`` samples each, walked side by side: each lane's position one register."""
+    ``table`` by the top 64 − ``shift`` bits) after ``samples`` samples each, walked side by side: each lane's
+    position one register."""
     p0, p1, p2, p3, p4, p5, p6, p7 = positions
     for _ in range(samples // 2):
-        p0 = _two(scratch, table, 0 * TABLE_SIZE, p0)
-        p1 = _two(scratch, table, 1 * TABLE_SIZE, p1)
-        p2 = _two(scratch, table, 2 * TABLE_SIZE, p2)
-        p3 = _two(scratch, table, 3 * TABLE_SIZE, p3)
-        p4 = _two(scratch, table, 4 * TABLE_SIZE, p4)
-        p5 = _two(scratch, table, 5 * TABLE_SIZE, p5)
-        p6 = _two(scratch, table, 6 * TABLE_SIZE, p6)
-        p7 = _two(scratch, table, 7 * TABLE_SIZE, p7)
+        p0 = _two(scratch, table, 0 * TABLE_SIZE, shift, p0)
+        p1 = _two(scratch, table, 1 * TABLE_SIZE, shift, p1)
+        p2 = _two(scratch, table, 2 * TABLE_SIZE, shift, p2)
+        p3 = _two(scratch, table, 3 * TABLE_SIZE, shift, p3)
+        p4 = _two(scratch, table, 4 * TABLE_SIZE, shift, p4)
+        p5 = _two(scratch, table, 5 * TABLE_SIZE, shift, p5)
+        p6 = _two(scratch, table, 6 * TABLE_SIZE, shift, p6)
+        p7 = _two(scratch, table, 7 * TABLE_SIZE, shift, p7)
     if samples % 2:
-        p0 = _one(scratch, table, 0 * TABLE_SIZE, p0)
-        p1 = _one(scratch, table, 1 * TABLE_SIZE, p1)
-        p2 = _one(scratch, table, 2 * TABLE_SIZE, p2)
-        p3 = _one(scratch, table, 3 * TABLE_SIZE, p3)
-        p4 = _one(scratch, table, 4 * TABLE_SIZE, p4)
-        p5 = _one(scratch, table, 5 * TABLE_SIZE, p5)
-        p6 = _one(scratch, table, 6 * TABLE_SIZE, p6)
-        p7 = _one(scratch, table, 7 * TABLE_SIZE, p7)
+        p0 = _one(scratch, table, 0 * TABLE_SIZE, shift, p0)
+        p1 = _one(scratch, table, 1 * TABLE_SIZE, shift, p1)
+        p2 = _one(scratch, table, 2 * TABLE_SIZE, shift, p2)
+        p3 = _one(scratch, table, 3 * TABLE_SIZE, shift, p3)
+        p4 = _one(scratch, table, 4 * TABLE_SIZE, shift, p4)
+        p5 = _one(scratch, table, 5 * TABLE_SIZE, shift, p5)
+        p6 = _one(scratch, table, 6 * TABLE_SIZE, shift, p6)
+        p7 = _one(scratch, table, 7 * TABLE_SIZE, shift, p7)
     return p0, p1, p2, p3, p4, p5, p6, p7
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _stream_intact(data, table, row, start, length, q, end, pos, scratch):  # pragma: no cover — compiled
+def _stream_intact(data, table, row, shift, start, length, q, end, pos, scratch):  # pragma: no cover — compiled
     """Whether a :func:`_walk_group` lane that took all its samples, now ``pos`` bits into its ``length``
     unstuffed bytes from ``start`` in ``scratch`` (the marker after them at ``q`` in ``data``), ends as an
     intact stream: inside its data, not stuck on a code its table lacks, then padding and EOI."""
     window = load_be64(scratch, start + (pos >> 3)) << np.uint64(pos & 7)
     real = 8 * length - pos  # bits of the data not consumed
-    if real < 0 or table[row + np.int64(window >> INDEX_SHIFT)] == 0:
+    if real < 0 or table[row + np.int64(window >> shift)] == 0:
         return False
     pad = real % 8
     padding = np.int64(window >> np.uint64(64 - pad)) if pad else 0  # the rest of the last sample's byte
@@ -405,26 +407,32 @@ def _stream_intact(data, table, row, start, length, q, end, pos, scratch):  # pr
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _walk_group(data, ends, scans, fast, scratch, region, table, tiles):  # pragma: no cover — compiled
+def _walk_group(data, ends, scans, fast, longest, scratch, region, table, tiles):  # pragma: no cover — compiled
     """Which of ``tiles`` ≤ GROUP tiles (coded data from ``scans[i, 0]`` to ``ends[i]``, one table slot each, the
     same number of samples, no restarts) are not intact: bit ``i`` of the result set when tile ``i`` is not.
 
     Each tile's data is unstuffed into its ``region`` bytes of ``scratch`` (its length and 16 zero bytes; after
     the last region 4 bytes per sample more: a damaged stream may take up to 27 bits a sample past its end)
-    and its table copied to row ``i`` of ``table``; lanes past ``tiles`` walk tile 0 again (verdict unused)."""
+    and its table copied to row ``i`` of ``table``, as wide as the group's longest code (at most FAST_BITS: the
+    fewer bits, the less cache the lookups take); lanes past ``tiles`` walk tile 0 again (verdict unused)."""
     starts = np.arange(GROUP) * region
     lengths, markers = np.zeros(GROUP, np.int64), np.zeros(GROUP, np.int64)
+    bits = 1
+    for i in range(tiles):
+        bits = max(bits, min(longest[scans[i, 4]], FAST_BITS))
+    shift, step = np.uint64(64 - bits), FAST_BITS - bits
     for i in range(GROUP):
         lane = i if i < tiles else 0
         stop, markers[i] = _unstuff(data, scans[lane, 0], ends[lane], scratch, starts[i])
         lengths[i] = stop - starts[i]
         scratch[stop:stop + 16] = 0
-        table[i * TABLE_SIZE:(i + 1) * TABLE_SIZE] = fast[scans[lane, 4], :]
-    positions = _lanes(scratch, table, (8 * starts[0], 8 * starts[1], 8 * starts[2], 8 * starts[3], 8 * starts[4],
+        for j in range(1 << bits):  # a code of at most ``bits`` bits has the same entry for every longer index
+            table[i * TABLE_SIZE + j] = fast[scans[lane, 4], j << step]
+    positions = _lanes(scratch, table, shift, (8 * starts[0], 8 * starts[1], 8 * starts[2], 8 * starts[3], 8 * starts[4],
                                         8 * starts[5], 8 * starts[6], 8 * starts[7]), scans[0, 1] * scans[0, 2])
     damaged = 0
     for i in range(tiles):
-        if not _stream_intact(data, table, i * TABLE_SIZE, starts[i], lengths[i], markers[i], ends[i],
+        if not _stream_intact(data, table, i * TABLE_SIZE, shift, starts[i], lengths[i], markers[i], ends[i],
                               positions[i] - 8 * starts[i], scratch):
             damaged |= 1 << i
     return damaged
@@ -440,6 +448,7 @@ def walk_streams(data, offsets, counts, rows, width_samples, precision, out):  #
     slots = TABLES * GROUP
     fast = np.zeros((slots, TABLE_SIZE), np.uint8)
     table = np.zeros(GROUP * TABLE_SIZE, np.uint8)
+    longest = np.zeros(slots, np.int64)
     maxcode = np.full((slots, 17), -1, np.int64)
     valoff = np.zeros((slots, 17), np.int64)
     mincode = np.zeros((slots, 17), np.int64)
@@ -454,7 +463,7 @@ def walk_streams(data, offsets, counts, rows, width_samples, precision, out):  #
         parsed, grouped = 0, True
         for i in range(min(GROUP, offsets.size - first)):
             tile = first + i
-            if _header(data, offsets[tile], ends[tile], rows[tile], width_samples, precision, fast, maxcode, valoff,
+            if _header(data, offsets[tile], ends[tile], rows[tile], width_samples, precision, fast, longest, maxcode, valoff,
                        mincode, values, TABLES * i, scans[i], out, tile) != INTACT:
                 break
             parsed += 1
@@ -464,7 +473,7 @@ def walk_streams(data, offsets, counts, rows, width_samples, precision, out):  #
                 scans[i, 1] * scans[i, 2] == scans[0, 1] * scans[0, 2])
         damaged = (1 << GROUP) - 1
         if parsed and grouped and lanes:
-            damaged = _walk_group(data, ends[first:first + GROUP], scans, fast, scratch, region, table, parsed)
+            damaged = _walk_group(data, ends[first:first + GROUP], scans, fast, longest, scratch, region, table, parsed)
         for i in range(parsed):
             if damaged >> i & 1 and _walk_exact(data, ends[first + i], scans[i], fast, maxcode, valoff, mincode,
                                                 values, out, first + i) != INTACT:
