@@ -241,3 +241,23 @@ def test_tukey_window_is_scipys(n, alpha):
     from scipy.signal import windows
 
     np.testing.assert_allclose(al.tukey_1d(n, alpha), windows.tukey(n, alpha), atol=1e-12)
+
+
+def _streamed_record(meter: al.ShiftMeter, frames) -> list:
+    for _ in meter.stream(frames):
+        pass
+    return meter.record
+
+
+def test_a_head_built_ahead_is_taken_by_the_meter_of_that_first_frame_only_with_the_same_record(handheld):
+    """start_head (the CLI builds the first frame's reference while ptc imports) changes when the reference is
+    built, never what is measured; a meter whose first frame or parameters differ builds its own."""
+    frames = handheld[0][:4]
+    expected = _streamed_record(al.ShiftMeter(PARAMS), frames)
+    for first, params, taken in ((frames[0], PARAMS, True), (frames[1], PARAMS, False),
+                                 (frames[0], replace(PARAMS, max_shift_px=PARAMS.max_shift_px + 1), False)):
+        al.start_head(lambda first=first: first, params)
+        meter = al.ShiftMeter(PARAMS)
+        ahead = al._ahead[0]
+        assert _streamed_record(meter, frames) == expected
+        assert not al._ahead and (meter.head is ahead.head.result()) == taken

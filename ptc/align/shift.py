@@ -31,9 +31,10 @@ start-up together, which a static burst measured by the gradient method never ne
 from __future__ import annotations
 
 import math
+import threading
 import warnings
 from collections import deque
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
@@ -1006,7 +1007,7 @@ class ShiftMeter:
         with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(max_workers=1) as worker:
             for frame in frames:
                 if self._head is None:
-                    self._head = worker.submit(meter_head, frame, self.params)
+                    self._head = taken_ahead(frame, self.params) or worker.submit(meter_head, frame, self.params)
                     self._geometry = (frame.pixels.shape, frame.info.period)
                     self._record.append(self._entry(frame.info, REFERENCE_SHIFT))
                 elif (frame.pixels.shape, frame.info.period) != self._geometry:
@@ -1025,6 +1026,65 @@ class ShiftMeter:
 
     def _entry(self, info: FrameInfo, shift: Shift) -> FrameAlignment:
         return frame_alignment(info, shift, self.params)
+
+
+@dataclass
+class HeadAhead:
+    """A first frame's :class:`MeterHead` being built before its burst is streamed (:func:`start_head`): the
+    frame (once known) and the head, as futures, for these alignment parameters."""
+
+    params: AlignParameters
+    frame: Future[Frame | None]
+    head: Future[MeterHead]
+
+
+_ahead: list[HeadAhead] = []  # the one head built ahead, if any
+_ahead_lock = threading.Lock()
+
+
+def start_head(first: Callable[[], Frame | None], params: AlignParameters) -> None:
+    """Build the :class:`MeterHead` of a burst's first frame in a background thread now — ``first()`` gives that
+    frame (e.g. waiting for its prefetched decode; None: nothing to build) — so that it is done while the rest
+    of ptc starts up, on a core otherwise idle (its block means: the numpy twin when the compiled kernels have
+    not loaded yet, the same float32 sums). A :class:`ShiftMeter` of equal ``params`` whose first frame is
+    that frame (the same pixel array, an equal FrameInfo) takes it (:func:`taken_ahead`); replaces an earlier one."""
+    ahead = HeadAhead(params, Future(), Future())
+
+    def build() -> None:
+        try:
+            frame = first()
+        except Exception:  # noqa: BLE001 — no frame to build on: the meter builds its own head
+            frame = None
+        ahead.frame.set_result(frame)
+        if frame is None:
+            return
+        try:
+            ahead.head.set_result(MeterHead(make_reference(frame.pixels, frame.info, params), frame.pixels.shape,
+                                            frame.info.period))
+        except Exception as err:  # noqa: BLE001 — the meter that takes it raises it, as its own build would
+            ahead.head.set_exception(err)
+
+    with _ahead_lock:
+        _ahead[:] = [ahead]
+    threading.Thread(target=build, name="ptc-shift-reference", daemon=True).start()
+
+
+def taken_ahead(first: Frame, params: AlignParameters) -> Future[MeterHead] | None:
+    """The head :func:`start_head` builds for ``first`` under ``params`` (once; it may still be building), else None."""
+    with _ahead_lock:
+        ahead = _ahead.pop() if _ahead else None
+    if ahead is None or ahead.params != params:
+        return None
+    frame = ahead.frame.result()
+    if frame is None or frame.pixels is not first.pixels or frame.info != first.info:
+        return None
+    return ahead.head
+
+
+def discard_ahead() -> None:
+    """Drop a head built ahead that no meter took."""
+    with _ahead_lock:
+        _ahead.clear()
 
 
 def finished(head: MeterHead) -> Future[MeterHead]:

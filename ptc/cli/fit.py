@@ -103,6 +103,12 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
         prefetched = prefetch.start(files, overrides, threads)
         if prefetched:
             click.get_current_context().call_on_close(prefetch.discard)
+            if align_mode != "off":  # the first frame's shift reference is built beside the imports too
+                from ptc.align.shift import AlignParameters, discard_ahead, start_head
+                from ptc.ingest.burst import prefetched_first
+
+                start_head(lambda: prefetched_first(overrides), AlignParameters())
+                click.get_current_context().call_on_close(discard_ahead)
         if size is not None and (prefetched or size.pixels < COMPILED_MIN_PIXELS):
             start_loading(size.pixels, PREFETCH_DTYPE)  # the kernels load (or, small frames, never) meanwhile too
     # The pipeline's modules are imported only now, while the prefetch decodes (ptc.ingest.prefetch); those of

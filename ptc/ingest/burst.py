@@ -198,7 +198,7 @@ def read_tested(paths: list[str], overrides: Overrides, threads: int, on_error: 
     (:func:`read_ahead`), which reports the problem (and, through ``on_finding``, damaged LJ92 streams)."""
     fast, layout, described = tested
     try:
-        info = check_levels(apply_overrides(described, overrides))
+        info = tested_info(described, overrides)
     except InputError:
         yield from read_ahead(paths, overrides, threads, on_error, buffers, (fast, layout), on_finding)
         return
@@ -223,6 +223,27 @@ def read_tested(paths: list[str], overrides: Overrides, threads: int, on_error: 
     for frame in frames:
         if frame is not None:
             yield frame
+
+
+def tested_info(described: FrameInfo, overrides: Overrides) -> FrameInfo:
+    """The FrameInfo of every frame :func:`read_tested` reads through a tested fast path: the one the path
+    ``described`` for the first file, with ``overrides`` applied, levels checked (InputError when they fail)."""
+    return check_levels(apply_overrides(described, overrides))
+
+
+def prefetched_first(overrides: Overrides = Overrides()) -> Frame | None:
+    """The running prefetch's first frame (:func:`ptc.ingest.prefetch.first_decoded`, waiting for its decode) as
+    :func:`read_tested` will yield it — the same pixel array, an equal FrameInfo — or None when there is none or
+    the reader would not take it (levels failing their checks, another shape)."""
+    found = prefetch.first_decoded()
+    if found is None:
+        return None
+    (_, _, described), pixels = found
+    try:
+        info = tested_info(described, overrides)
+    except InputError:
+        return None
+    return Frame(info, pixels) if pixels.shape == (info.height, info.width) else None
 
 
 def prefetched(read: Callable[[str], np.ndarray | None], fast: FastPath, layout) -> Callable[[str], np.ndarray | None]:

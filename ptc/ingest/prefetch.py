@@ -98,6 +98,22 @@ def take(path: str, fast_name: str, signature: object) -> np.ndarray | None:
         return None
 
 
+def first_decoded() -> tuple[tuple[FastPath, object, FrameInfo], np.ndarray] | None:
+    """The running prefetch's tested answer and its first file's pixels (waiting for that decode; they stay to
+    be taken by the reader), or None: no prefetch, or that decode failed."""
+    with _lock:
+        if _current is None:
+            return None
+        current = _current
+        future = current.futures.get(current.asked[0])
+    if future is None:
+        return None
+    try:
+        return current.tested, future.result()
+    except Exception:  # noqa: BLE001 — the reader decodes the file again and reports what fails
+        return None
+
+
 def discard() -> None:
     """Drop what no reader took: decodes not yet begun are cancelled, decoded frames freed."""
     global _current
