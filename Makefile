@@ -5,7 +5,7 @@ PY      = $(VENV)/bin/python
 PTC     = $(VENV)/bin/ptc
 STAMP   = $(VENV)/.installed
 
-.PHONY: demo test test-fast lint bench bench-all accuracy clean
+.PHONY: demo test test-fast lint bench bench-all accuracy clean bytecode
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -13,15 +13,21 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[test,fleet]'
 	touch $(STAMP)
 
-demo: $(STAMP)
+# ptc's modules compiled to bytecode, as a pip install of the wheel leaves them: where PYTHONDONTWRITEBYTECODE
+# is set (this machine's environment) Python would otherwise compile ~125 modules again in every ptc process
+# (~0.3 s of each start-up). A stale file is ignored by Python (it checks the source's time stamp).
+bytecode: $(STAMP)
+	$(PY) -m compileall -q ptc
+
+demo: bytecode
 	$(PTC) fit fixtures/demo/*.dng
 
 # The full suite, as CI runs it (.ci/run): the layer contract, lint, types, then every test.
-test: lint
+test: lint bytecode
 	$(PY) -m pytest -q
 
 # The inner loop: everything but the tests marked slow (under a minute).
-test-fast: lint
+test-fast: lint bytecode
 	$(PY) -m pytest -q -m "not slow"
 
 lint: $(STAMP)
@@ -32,7 +38,7 @@ lint: $(STAMP)
 # Benchmarks (not tests): speed against the decode floors, emva1288 and Siril, then --precision; the EMVA,
 # darkframe and MSE results go into docs/benchmarks.md with bench_fit.py's tables (so it runs after them).
 # Minutes, not seconds. `make bench-all` adds the accuracy run (`ptc bench`, another ~10 minutes).
-bench: $(STAMP)
+bench: bytecode
 	$(PY) -m pip install -q emva1288
 	@uptime
 	$(PY) bench/bench_emva.py --timing 3
