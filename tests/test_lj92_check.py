@@ -171,20 +171,21 @@ def group_verdicts(data: bytes, offsets, counts, rows, width_samples: int, preci
     return verdicts
 
 
-def zero_padded_groups() -> list[tuple[str, list[bytes], int, int, int]]:
-    """Intact 0-padded streams the side-by-side walk takes: imagecodecs' tiles, and 11 tiles (a group of 8 and
-    one of 3) of 45 samples each, their tables' codes of up to 9 and 11 bits in one group."""
+def grouped_streams() -> list[tuple[str, list[bytes], int, int, int]]:
+    """Intact streams the side-by-side walk takes: imagecodecs' tiles (0-padded), and 11 tiles (a group of 8 and
+    one of 3) of 45 samples each, their tables' codes of up to 9 and 11 bits in one group, 1- and 0-padded."""
     pick = random.Random(5)
-    mixed = [symbol_stream(5, 9, 1, 0, pick, pad_bit=0, lengths=(SHORT_CODES, MID_CODES)[i % 2]) for i in range(11)]
-    return [*streams()[:3], ("odd samples, mixed table widths, 0-padding", mixed, 5, 9, 14)]
+    mixed = [[symbol_stream(5, 9, 1, 0, pick, pad_bit=pad, lengths=(SHORT_CODES, MID_CODES)[i % 2]) for i in range(11)]
+             for pad in (1, 0)]
+    return [*streams()[:3], *(kind for kind in streams() if "side by side" in kind[0] or "odd" in kind[0]),
+            *((f"odd samples, mixed table widths, {pad}-padding", tiles, 5, 9, 14) for pad, tiles in zip((1, 0), mixed))]
 
 
-@pytest.mark.parametrize("name, tiles, rows, width, bits", zero_padded_groups(),
+@pytest.mark.parametrize("name, tiles, rows, width, bits", grouped_streams(),
                          ids=lambda v: v if isinstance(v, str) else "")
 def test_the_side_by_side_walk_finds_intact_tiles_intact(name, tiles, rows, width, bits):
-    """Its verdict on intact tiles is what keeps the check fast: none of them walked again. (A 1-padded tile may
-    be: when its padding, zeros after it, is no code of its table, the walk cannot tell it from a lane stuck on
-    an invalid code, and the exact walk decides.)"""
+    """Its verdict on intact tiles is what keeps the check fast: none of them walked again (a lane's last sample is
+    looked up before the end is checked, so 1-bit padding that is no code of the table is seen as padding)."""
     data, offsets, counts = concatenated(tiles)
     assert group_verdicts(data, offsets, counts, np.full(len(tiles), rows, np.int64), width, bits) == \
         [0] * -(-len(tiles) // 8)

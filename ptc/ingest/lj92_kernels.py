@@ -392,13 +392,20 @@ def _lanes(scratch, table, shift, positions, samples):  # pragma: no cover — c
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def _stream_intact(data, table, row, shift, start, length, q, end, pos, scratch):  # pragma: no cover — compiled
-    """Whether a :func:`_walk_group` lane that took all its samples, now ``pos`` bits into its ``length``
-    unstuffed bytes from ``start`` in ``scratch`` (the marker after them at ``q`` in ``data``), ends as an
-    intact stream: inside its data, not stuck on a code its table lacks, then padding and EOI."""
+def _stream_intact(data, table, row, shift, start, length, q, end, pos, last, scratch):  # pragma: no cover
+    """Whether a :func:`_walk_group` lane that took all its samples but the last (``last``: whether there is
+    one), now ``pos`` bits into its ``length`` unstuffed bytes from ``start`` in ``scratch`` (the marker after
+    them at ``q`` in ``data``), ends as an intact stream: its last sample a code of its table (a lane stuck
+    on an invalid or long code earlier is stuck there too), inside its data, then padding and EOI."""
+    if last:
+        window = load_be64(scratch, start + (pos >> 3)) << np.uint64(pos & 7)
+        taken = np.int64(table[np.uint64(row) + (window >> shift)])
+        if taken == 0:
+            return False
+        pos += taken
     window = load_be64(scratch, start + (pos >> 3)) << np.uint64(pos & 7)
     real = 8 * length - pos  # bits of the data not consumed
-    if real < 0 or table[row + np.int64(window >> shift)] == 0:
+    if real < 0:
         return False
     pad = real % 8
     padding = np.int64(window >> np.uint64(64 - pad)) if pad else 0  # the rest of the last sample's byte
@@ -428,12 +435,13 @@ def _walk_group(data, ends, scans, fast, longest, scratch, region, table, tiles)
         scratch[stop:stop + 16] = 0
         for j in range(1 << bits):  # a code of at most ``bits`` bits has the same entry for every longer index
             table[i * TABLE_SIZE + j] = fast[scans[lane, 4], j << step]
+    samples = scans[0, 1] * scans[0, 2]
     positions = _lanes(scratch, table, shift, (8 * starts[0], 8 * starts[1], 8 * starts[2], 8 * starts[3], 8 * starts[4],
-                                        8 * starts[5], 8 * starts[6], 8 * starts[7]), scans[0, 1] * scans[0, 2])
+                                        8 * starts[5], 8 * starts[6], 8 * starts[7]), max(samples - 1, 0))
     damaged = 0
     for i in range(tiles):
         if not _stream_intact(data, table, i * TABLE_SIZE, shift, starts[i], lengths[i], markers[i], ends[i],
-                              positions[i] - 8 * starts[i], scratch):
+                              positions[i] - 8 * starts[i], samples > 0, scratch):
             damaged |= 1 << i
     return damaged
 
