@@ -55,15 +55,20 @@ def test_isolated_frames_equal_in_process_frames(burst):
         assert frame.info == direct.info and (frame.pixels == direct.pixels).all()
 
 
-def test_a_crash_is_that_files_error_and_the_next_file_still_reads(burst, crashing_reader, tmp_path):
-    crash = tmp_path / "crash.dng"
-    crash.write_bytes(open(burst[0], "rb").read())
+@pytest.mark.parametrize("name,message", [
+    ("crash.dng", "decoder crashed"),  # the child dies: a fresh one takes the next file
+    ("odd.dng", "cannot be sent from the isolated decoder"),  # its answer cannot be pickled: the child goes on
+])
+def test_a_file_the_child_cannot_answer_is_that_files_error_and_the_next_file_still_reads(
+        burst, crashing_reader, tmp_path, name, message):
+    bad = tmp_path / name
+    bad.write_bytes(open(burst[0], "rb").read())
     reader = IsolatedReader(read=crashing_reader)
     try:
-        with pytest.raises(InputError, match="decoder crashed") as err:
-            reader(str(crash))
-        assert err.value.path == str(crash)
-        assert reader(burst[1]).pixels.shape == (48, 64)  # a fresh child took over
+        with pytest.raises(InputError, match=message) as err:
+            reader(str(bad))
+        assert err.value.path == str(bad)
+        assert reader(burst[1]).pixels.shape == (48, 64)
     finally:
         reader.close()
 
@@ -75,15 +80,3 @@ def test_input_errors_cross_the_process_boundary(tmp_path):
         list(read_burst([str(bad)], isolate=True))
     assert err.value.path == str(bad) and err.value.reason
 
-
-def test_an_answer_that_cannot_cross_is_that_files_error(burst, crashing_reader, tmp_path):
-    odd = tmp_path / "odd.dng"
-    odd.write_bytes(open(burst[0], "rb").read())
-    reader = IsolatedReader(read=crashing_reader)
-    try:
-        with pytest.raises(InputError, match="cannot be sent from the isolated decoder") as err:
-            reader(str(odd))
-        assert err.value.path == str(odd)
-        assert reader(burst[1]).pixels.shape == (48, 64)  # the same child goes on
-    finally:
-        reader.close()
