@@ -24,6 +24,8 @@ import mmap
 
 import numpy as np
 
+from ptc.core.numba_cache import call_cached
+
 #: Outcomes of a walk (``out[0]``; :func:`reason` words them).
 INTACT, NO_SOI, BAD_MARKER, SEGMENT, NOT_LOSSLESS, BAD_SOF, SOF_MISMATCH, BAD_DHT, BAD_SOS = range(9)
 INVALID_CODE, DATA_END, BAD_RESTART, PADDING, TRAILING_DATA, NO_EOI, EOI_EARLY = range(9, 16)
@@ -164,12 +166,12 @@ def stream_problem(path: str, tags: dict | None = None) -> str | None:
         try:
             mapped = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
         except (OSError, ValueError):  # a file that cannot be mapped (a pipe's filesystem, empty): read it
-            walk(np.frombuffer(handle.read(), np.uint8), offsets, counts, rows, width_samples, bits, out)
+            call_cached(walk, np.frombuffer(handle.read(), np.uint8), offsets, counts, rows, width_samples, bits, out)
         else:
             with mapped:
                 data = np.frombuffer(mapped, np.uint8)
                 try:
-                    walk(data, offsets, counts, rows, width_samples, bits, out)
+                    call_cached(walk, data, offsets, counts, rows, width_samples, bits, out)
                 finally:
                     del data  # the map cannot close while a view of it lives
     return reason(out) if out[0] != INTACT else None
@@ -182,7 +184,7 @@ def wait_until_loaded() -> bool:
     if walk is None:
         return False
     empty = np.zeros(0, np.int64)
-    walk(np.frombuffer(b"", np.uint8), empty, empty, empty, 1, 16, np.zeros(len(OUT_FIELDS), np.int64))
+    call_cached(walk, np.frombuffer(b"", np.uint8), empty, empty, empty, 1, 16, np.zeros(len(OUT_FIELDS), np.int64))
     return True
 
 
