@@ -165,21 +165,27 @@ class FlashrawPath:
         return FlashrawLayout(signature, black, white, pattern, (area.width, area.height), kind)
 
     def read(self, path: str, layout, buffers: BufferPool | None) -> np.ndarray:
-        """flashraw's pixels of ``path``; an LJ92 DNG's streams are checked first and its decoded values after
+        """flashraw's pixels of ``path``; an LJ92 DNG's streams and decoded values are checked after the decode
         (:func:`ptc.ingest.lj92_check.check_stream`, :func:`~ptc.ingest.lj92_check.check_decoded_range`:
         :class:`~ptc.ingest.lj92_check.StreamInconsistent` for a damaged file, LookupError when its streams
         cannot be checked; LibRaw then reads the file)."""
         lj92 = is_lj92_dng(layout.format_class)
-        if lj92:
+        try:
+            with self.flashraw.open(path) as raw:
+                frame = raw.decode("raw-u16", **FLASHRAW_OPTIONS)
+                if frame.incomplete or frame.warnings:
+                    raise OSError(f"{path}: flashraw decoded it with warnings: {frame.warnings}")
+                pixels = frame.array
+        except Exception:
+            if lj92:  # a damaged stream flashraw refused is named as one too
+                from ptc.ingest.lj92_check import check_stream
+
+                check_stream(path)
+            raise
+        if lj92:  # after the decode, which needs no compiled code: the walk may still be loading meanwhile
             from ptc.ingest.lj92_check import check_decoded_range, check_stream
 
             check_stream(path)
-        with self.flashraw.open(path) as raw:
-            frame = raw.decode("raw-u16", **FLASHRAW_OPTIONS)
-            if frame.incomplete or frame.warnings:
-                raise OSError(f"{path}: flashraw decoded it with warnings: {frame.warnings}")
-            pixels = frame.array
-        if lj92:
             check_decoded_range(path, pixels, layout.format_class.bits_per_sample)
         if pixels.dtype == np.uint16 and pixels.flags.c_contiguous:
             return pixels
@@ -382,10 +388,11 @@ def tested_path(first_path: str, decoder: str, max_pixels: int) -> tuple[FastPat
     if layout is None or layout.format_class not in PROVEN_CLASSES:
         return None
     if is_lj92_dng(layout.format_class):
-        from ptc.ingest.lj92_check import check_available
+        from ptc.ingest.lj92_check import check_available, start_loading
 
         if not check_available():
             return None
+        start_loading()  # every frame's check needs the compiled walk: its load begins beside the first decodes
     try:
         tags = checked_dng_tags(first_path, max_pixels)
     except InputError:

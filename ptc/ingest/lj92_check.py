@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import mmap
+import threading
 
 import numpy as np
 
@@ -186,6 +187,29 @@ def wait_until_loaded() -> bool:
     empty = np.zeros(0, np.int64)
     call_cached(walk, np.frombuffer(b"", np.uint8), empty, empty, empty, 1, 16, np.zeros(len(OUT_FIELDS), np.int64))
     return True
+
+
+#: The background load of the compiled walk (:func:`start_loading`), once started.
+_loader: threading.Thread | None = None
+_loader_lock = threading.Lock()
+
+
+def start_loading() -> None:
+    """Begin loading the compiled walk (:func:`wait_until_loaded`) in a background thread, once per process: a
+    burst's first frames then decode while it loads (~0.2–0.4 s of CPU holding the GIL from numba's cache)."""
+    global _loader
+    with _loader_lock:
+        if _loader is None:
+            _loader = threading.Thread(target=_load_quietly, name="ptc-lj92-walk", daemon=True)
+            _loader.start()
+
+
+def _load_quietly() -> None:
+    """:func:`wait_until_loaded`; a failure is left to the first check, which meets and reports it."""
+    try:
+        wait_until_loaded()
+    except Exception:  # noqa: BLE001 — the check itself raises it where it matters
+        pass
 
 
 @functools.cache
