@@ -1,5 +1,5 @@
 """Differential fuzz of the raw decoders: a damaged file read in a burst by ``--decoder auto`` (flashraw where
-ptc trusts it, every LJ92 frame's streams checked first: ptc.ingest.lj92_check) and by ``--decoder libraw``
+ptc trusts it, every LJ92 frame's streams checked: ptc.ingest.lj92_check) and by ``--decoder libraw``
 (the reference).
 
 A simulated DNG (``ptc simulate``'s ``fullframe-base``, 300×200 or ``--size``, uncompressed or LJ92 tiles of

@@ -220,7 +220,7 @@ PROOF_LIBRAW = (0, 22, 2)
 #:
 #: On intact LJ92 tiles flashraw 0.3.1 equals LibRaw; a damaged tile its strict policy may decode to wrong
 #: pixels without a warning (session 5's differential fuzz). So every LJ92 frame flashraw decodes has its
-#: streams checked first (:mod:`ptc.ingest.lj92_check`, exact, ~23 ms per 24 MP frame); a frame that fails
+#: streams checked before its pixels are used (:mod:`ptc.ingest.lj92_check`, exact, ~21 ms per 24 MP frame); a frame that fails
 #: the check is decoded by LibRaw and named in ``inputs.findings`` (``stream_inconsistent``). LJ92 classes
 #: are proven only where that check can run (numba installed).
 PROVEN_CLASSES = frozenset({
