@@ -398,11 +398,10 @@ def _stream_intact(data, table, row, shift, start, length, q, end, pos, last, sc
     them at ``q`` in ``data``), ends as an intact stream: its last sample a code of its table (a lane stuck
     on an invalid or long code earlier is stuck there too), inside its data, then padding and EOI."""
     if last:
-        window = load_be64(scratch, start + (pos >> 3)) << np.uint64(pos & 7)
-        taken = np.int64(table[np.uint64(row) + (window >> shift)])
-        if taken == 0:
+        after = _one(scratch, table, row, shift, 8 * start + pos) - 8 * start
+        if after == pos:  # entry 0: an invalid or a long code
             return False
-        pos += taken
+        pos = after
     window = load_be64(scratch, start + (pos >> 3)) << np.uint64(pos & 7)
     real = 8 * length - pos  # bits of the data not consumed
     if real < 0:
