@@ -1059,8 +1059,7 @@ def start_head(first: Callable[[], Frame | None], params: AlignParameters) -> No
         if frame is None:
             return
         try:
-            ahead.head.set_result(MeterHead(make_reference(frame.pixels, frame.info, params), frame.pixels.shape,
-                                            frame.info.period))
+            ahead.head.set_result(head_of(frame, params))
         except Exception as err:  # noqa: BLE001 — the meter that takes it raises it, as its own build would
             ahead.head.set_exception(err)
 
@@ -1099,6 +1098,11 @@ def meter_head(first: Frame, params: AlignParameters) -> MeterHead:
     compiled kernels has ended (as the accumulation waits for it): the compiled block means take a third of
     the numpy twin's time (the same float32 sums), and the load's GIL-bound work is not slowed meanwhile."""
     wait_for_kernels()
+    return head_of(first, params)
+
+
+def head_of(first: Frame, params: AlignParameters) -> MeterHead:
+    """The :class:`MeterHead` of a burst's first frame: its :func:`make_reference`, shape and CFA period."""
     return MeterHead(make_reference(first.pixels, first.info, params), first.pixels.shape, first.info.period)
 
 

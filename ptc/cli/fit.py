@@ -127,7 +127,7 @@ def command(files, as_json, output, report_dir, force, darks, flats, biases, prn
     sets = CalibrationInputs(darks, flats, biases,
                              calset_parameters(prnu_highpass, defect_false_alarm, threads)
                              if darks or flats or biases else None)
-    series = None if fit_range is None else series_parameters(params.fit, fit_range)
+    series = None if fit_range is None else series_for_fit_range(params.fit, fit_range)
     sampler, grabbed, on_burst = None, {}, None
     if report_dir:
         from ptc.estimate.pixel_maps import PixelSampler, maps_from_burst
@@ -190,7 +190,7 @@ def calset_parameters(prnu_highpass: int | None, false_alarm: float, threads: in
     return CalsetParameters(prnu_highpass_px=prnu_highpass, false_alarm=false_alarm, threads=threads)
 
 
-def series_parameters(fit: FitParameters, fit_range: tuple[float, float]) -> SeriesParameters:
+def series_for_fit_range(fit: FitParameters, fit_range: tuple[float, float]) -> SeriesParameters:
     """The series analysis's parameters for ``--fit-range`` (percent of saturation) and the fit thresholds ``fit``
     (importing that analysis: only a series needs it)."""
     from ptc.characterize.series import SeriesParameters

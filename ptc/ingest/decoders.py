@@ -170,6 +170,8 @@ class FlashrawPath:
         :class:`~ptc.ingest.lj92_check.StreamInconsistent` for a damaged file, LookupError when its streams
         cannot be checked; LibRaw then reads the file)."""
         lj92 = is_lj92_dng(layout.format_class)
+        if lj92:
+            from ptc.ingest.lj92_check import check_decoded_range, check_stream
         try:
             with self.flashraw.open(path) as raw:
                 frame = raw.decode("raw-u16", **FLASHRAW_OPTIONS)
@@ -178,13 +180,9 @@ class FlashrawPath:
                 pixels = frame.array
         except Exception:
             if lj92:  # a damaged stream flashraw refused is named as one too
-                from ptc.ingest.lj92_check import check_stream
-
                 check_stream(path)
             raise
         if lj92:  # after the decode, which needs no compiled code: the walk may still be loading meanwhile
-            from ptc.ingest.lj92_check import check_decoded_range, check_stream
-
             check_stream(path)
             check_decoded_range(path, pixels, layout.format_class.bits_per_sample)
         if pixels.dtype == np.uint16 and pixels.flags.c_contiguous:

@@ -90,6 +90,11 @@ def take(path: str, fast_name: str, signature: object) -> np.ndarray | None:
         if _current is None or _current.key != (fast_name, signature):
             return None
         future = _current.futures.pop(path, None)
+    return decoded(future)
+
+
+def decoded(future: Future | None) -> np.ndarray | None:
+    """The pixels a prefetched decode gave (waiting for it), or None: no such decode, or it failed."""
     if future is None:
         return None
     try:
@@ -106,12 +111,8 @@ def first_decoded() -> tuple[tuple[FastPath, object, FrameInfo], np.ndarray] | N
             return None
         current = _current
         future = current.futures.get(current.asked[0])
-    if future is None:
-        return None
-    try:
-        return current.tested, future.result()
-    except Exception:  # noqa: BLE001 — the reader decodes the file again and reports what fails
-        return None
+    pixels = decoded(future)
+    return None if pixels is None else (current.tested, pixels)
 
 
 def discard() -> None:
